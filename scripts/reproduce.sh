@@ -4,18 +4,21 @@
 # results/ (replacing earlier runs of the same experiments only once each new one is
 # complete) and records the run times and the machine in results/machine.md.
 #
-#   scripts/reproduce.sh            # both experiments (about 5 minutes on 2 cores)
+#   scripts/reproduce.sh            # both experiments and the mismatch study (about 10 minutes
+#                                   # on 2 cores)
 #   scripts/reproduce.sh corridor   # only the corridor (bPB vs rPB)
 #   scripts/reproduce.sh mountain   # only the mountain range
 #   scripts/reproduce.sh mountain-variants   # the investigation of the mountain claim
 #                                   # (configs/mountain_variants/, about 30 minutes)
+#   scripts/reproduce.sh mismatch   # Theorem 2: contractive vs γ-REN controllers on perturbed
+#                                   # plants, with `rpb certify` (needs results/mountain)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 which="${1:-all}"
 cargo build --release --locked
 rpb=./target/release/rpb
 mkdir -p results
-k=4   # scenarios per trajectory file (the plotted ones); keeps results/ small
+k=2   # scenarios per trajectory file (the plotted ones); keeps results/ small
 
 if [[ $which == all || $which == corridor ]]; then
   $rpb train configs/corridor_bpb.toml --force --quiet
@@ -39,11 +42,34 @@ if [[ $which == all || $which == mountain ]]; then
   $rpb compare mountain --config configs/mountain.toml --out results/mountain_compare --trajectories $k
   # The two scenarios the paper illustrates (Fig. 4): diagonal and straight targets.
   for v in diagonal straight; do
-    $rpb compare mountain --config configs/mountain_$v.toml --out results/mountain_compare_$v --trajectories 2
+    $rpb compare mountain --config configs/mountain_$v.toml --out results/mountain_compare_$v --trajectories 1
   done
   for d in mountain mountain_compare mountain_compare_diagonal mountain_compare_straight; do
     $rpb plot results/$d > /dev/null
   done
+fi
+
+if [[ $which == all || $which == mismatch ]]; then
+  [[ -f results/mountain/best.json ]] || $rpb train configs/mountain.toml --force --quiet
+  $rpb train configs/mountain_lipschitz.toml --force --quiet
+  out=results/mountain_mismatch
+  rm -rf "$out.staging" && mkdir -p "$out.staging"
+  for cond in nominal mass=-30% mass=-10% mass=+10% mass=+30% b2=-30% b2=-10% b2=+10% b2=+30%; do
+    name=${cond//[=%+]/}; name=${name/-/minus}
+    flag=(); [[ $cond == nominal ]] || flag=(--mismatch "$cond")
+    $rpb compare mountain mountain_lipschitz --config configs/mountain.toml "${flag[@]}" \
+      --out "$out.staging/$name" --trajectories 0 > /dev/null
+    for run in mountain mountain_lipschitz; do
+      if [[ $cond == nominal ]]; then
+        $rpb certify results/$run --out "$out.staging/$name/certificate_$run.json" > /dev/null
+      else
+        $rpb certify results/$run --mismatch "$cond" --out "$out.staging/$name/certificate_$run.json" > /dev/null
+      fi
+    done
+  done
+  python3 scripts/summarise_mismatch.py "$out.staging" > "$out.staging/summary.md"
+  rm -rf "$out" && mv "$out.staging" "$out"
+  cat "$out/summary.md"
 fi
 
 if [[ $which == mountain-variants ]]; then

@@ -279,7 +279,8 @@ pub const TRAJECTORY_HEADER: [&str; 11] = [
     "scenario", "t", "agent", "px", "py", "vx", "vy", "ref_x", "ref_y", "delta_x", "delta_y",
 ];
 
-/// Writes trajectories in long format (one row per scenario, step and robot).
+/// Writes trajectories in long format (one row per scenario, step and robot), with 8
+/// significant digits (they are for plotting; metrics keep full precision).
 pub fn write_trajectories(path: &Path, plant: &Robots, trs: &[Trajectory]) -> anyhow::Result<()> {
     let agents = plant.agents();
     let mut rows = Vec::new();
@@ -289,7 +290,7 @@ pub fn write_trajectories(path: &Path, plant: &Robots, trs: &[Trajectory]) -> an
             let r = tr.r_at(t);
             let d = tr.delta_at(t);
             for a in 0..agents {
-                let num = crate::io::num;
+                let num = |v: f64| format!("{v:.7e}");
                 rows.push(vec![
                     s.to_string(),
                     t.to_string(),
