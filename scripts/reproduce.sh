@@ -10,8 +10,9 @@
 #   scripts/reproduce.sh mountain   # only the mountain range
 #   scripts/reproduce.sh mountain-variants   # the investigation of the mountain claim
 #                                   # (configs/mountain_variants/, about 30 minutes)
-#   scripts/reproduce.sh mismatch   # Theorem 2: contractive vs γ-REN controllers on perturbed
-#                                   # plants, with `rpb certify` (needs results/mountain)
+#   scripts/reproduce.sh mismatch   # Theorem 2: the contractive-REN controller and two γ-REN
+#                                   # ones (one with a certified small gain) on perturbed plants,
+#                                   # with `rpb certify` (needs results/mountain)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 which="${1:-all}"
@@ -52,14 +53,15 @@ fi
 if [[ $which == all || $which == mismatch ]]; then
   [[ -f results/mountain/best.json ]] || $rpb train configs/mountain.toml --force --quiet
   $rpb train configs/mountain_lipschitz.toml --force --quiet
+  $rpb train configs/mountain_certified.toml --force --quiet
   out=results/mountain_mismatch
   rm -rf "$out.staging" && mkdir -p "$out.staging"
   for cond in nominal mass=-30% mass=-10% mass=+10% mass=+30% b2=-30% b2=-10% b2=+10% b2=+30%; do
     name=${cond//[=%+]/}; name=${name/-/minus}
     flag=(); [[ $cond == nominal ]] || flag=(--mismatch "$cond")
-    $rpb compare mountain mountain_lipschitz --config configs/mountain.toml "${flag[@]}" \
+    $rpb compare mountain mountain_lipschitz mountain_certified --config configs/mountain.toml "${flag[@]}" \
       --out "$out.staging/$name" --trajectories 0 > /dev/null
-    for run in mountain mountain_lipschitz; do
+    for run in mountain mountain_lipschitz mountain_certified; do
       if [[ $cond == nominal ]]; then
         $rpb certify results/$run --out "$out.staging/$name/certificate_$run.json" > /dev/null
       else

@@ -87,7 +87,10 @@ pub struct MlpBounds {
     pub lipschitz: f64,
 }
 
+/// Bounds of the MLP as evaluated (its effective parameters, see [`Mlp::effective`]).
 pub fn mlp_bounds(mlp: &Mlp) -> Option<MlpBounds> {
+    let effective = mlp.effective();
+    let mlp = &effective;
     let output_max = mlp.output_bound()?;
     let last = mlp.layers.last()?;
     let sup = mlp.activation.sup_abs();
@@ -888,15 +891,17 @@ mod certificate_tests {
     use crate::ren::OutputConvention;
 
     /// The certified bound is never below what gradient ascent finds, for every operator type
-    /// that has one: bPB with a γ-REN, rPB with a saturated γ-REN, on random parameters.
+    /// that has one: bPB with a γ-REN, rPB with a saturated γ-REN (M2 unconstrained or
+    /// Lipschitz by construction), on random parameters.
     #[test]
     fn certified_gain_is_never_below_the_empirical_estimate() {
         let plant = crate::plant::Robots::paper(2);
         for seed in 0..6u64 {
-            for (variant, gamma, bound) in [
-                (Variant::Bpb, 0.5, None),
-                (Variant::Rpb, 2.0, Some(0.7)),
-                (Variant::Rpb, 0.3, Some(3.0)),
+            for (variant, gamma, bound, m2_lipschitz) in [
+                (Variant::Bpb, 0.5, None, None),
+                (Variant::Rpb, 2.0, Some(0.7), None),
+                (Variant::Rpb, 0.3, Some(3.0), None),
+                (Variant::Rpb, 0.3, Some(3.0), Some(0.5)),
             ] {
                 let spec = ControllerSpec {
                     m1: M1Kind::Lipschitz,
@@ -905,6 +910,7 @@ mod certificate_tests {
                     ren_init_std: 1.0,
                     mlp_init_std: 1.0,
                     m1_bound: bound,
+                    m2_lipschitz,
                     ..ControllerSpec::paper(variant)
                 };
                 let c = Controller::random(&spec, 8, 4, &mut Rng::seed_from_u64(seed));

@@ -112,6 +112,8 @@ pub struct RawController {
     pub mlp_init_std: S<f64>,
     /// Optional saturation bound A of M1's output (M1 ↦ A·tanh(M1/A)).
     pub m1_bound: S<f64>,
+    /// Optional Lipschitz constant of M2, by construction (rpb only).
+    pub m2_lipschitz: S<f64>,
 }
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
@@ -741,6 +743,25 @@ fn validate(raw: &RawConfig) -> Result<Experiment, Vec<Issue>> {
         }
         x
     });
+    let m2_lipschitz = c.m2_lipschitz.as_ref().map(|b| {
+        let x = *b.get_ref();
+        if !(x.is_finite() && x > 0.0) {
+            ck.push(
+                Some(b.span()),
+                "controller.m2_lipschitz",
+                format!("is {x}, expected a positive Lipschitz constant"),
+                Some("omit it for an unconstrained M2, as in the paper"),
+            );
+        } else if variant != Variant::Rpb {
+            ck.push(
+                Some(b.span()),
+                "controller.m2_lipschitz",
+                "is set but only the rpb variant has an M2",
+                Some("remove it, or set controller.variant = \"rpb\""),
+            );
+        }
+        x
+    });
     let m1 = ck
         .get(&c.m1, "controller.m1")
         .map_or(crate::controller::M1Kind::Contractive, |s| *s.get_ref());
@@ -777,6 +798,7 @@ fn validate(raw: &RawConfig) -> Result<Experiment, Vec<Issue>> {
         m1,
         gamma,
         m1_bound,
+        m2_lipschitz,
         variant,
         ren_state: ck.count(&c.ren_state, "controller.ren_state", 1),
         ren_nl: ck.count(&c.ren_nl, "controller.ren_nl", 1),
@@ -1423,6 +1445,25 @@ mod tests {
             msg.contains("expected ≥ 1") && msg.contains("guarantees contraction"),
             "{msg}"
         );
+    }
+
+    #[test]
+    fn m2_lipschitz_reaches_the_mlp_and_bad_values_are_rejected() {
+        let e = parse("[controller]\nm2_lipschitz = 1.5\n").unwrap();
+        assert_eq!(e.controller.m2_lipschitz, Some(1.5));
+        let again = Experiment::from_str(&e.resolved_toml, "resolved.toml", "x").unwrap();
+        assert_eq!(again.controller.m2_lipschitz, Some(1.5));
+        let msg = parse("[controller]\nm2_lipschitz = 0.0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("test.toml:2:16: controller.m2_lipschitz: is 0, expected a positive"),
+            "{msg}"
+        );
+        let msg = parse("[controller]\nvariant = \"bpb\"\nm2_lipschitz = 1.0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("only the rpb variant has an M2"), "{msg}");
     }
 
     #[test]

@@ -76,6 +76,8 @@ pub struct ControllerSpec {
     pub mlp_init_std: f64,
     /// Saturation bound of M1's output (see [`Controller::m1_bound`]).
     pub m1_bound: Option<f64>,
+    /// Lipschitz constant of M2 by construction (see [`Mlp::lipschitz`]).
+    pub m2_lipschitz: Option<f64>,
 }
 
 impl ControllerSpec {
@@ -97,6 +99,7 @@ impl ControllerSpec {
             ren_init_std: 0.1,
             mlp_init_std: 0.1,
             m1_bound: None,
+            m2_lipschitz: None,
         }
     }
 }
@@ -272,7 +275,9 @@ impl Controller {
             let mut widths = vec![state_dim + reference_dim];
             widths.extend(&spec.mlp_hidden);
             widths.push(reference_dim);
-            Mlp::random(&widths, spec.mlp_activation, spec.mlp_init_std, rng)
+            let mut m = Mlp::random(&widths, spec.mlp_activation, spec.mlp_init_std, rng);
+            m.lipschitz = spec.m2_lipschitz;
+            m
         });
         Self {
             variant: spec.variant,
@@ -451,8 +456,8 @@ impl ControllerGrads {
         if let (Some(g), Some(ren), Some(free)) = (&self.ren, &compiled.ren, &controller.ren) {
             v.extend(free.param_grads_flat(&ren.implicit_grads(g)));
         }
-        if let Some(m) = &self.mlp {
-            for t in m.tensors() {
+        if let (Some(m), Some(free)) = (&self.mlp, &controller.mlp) {
+            for t in free.pull_back(m).tensors() {
                 v.extend_from_slice(t);
             }
         }

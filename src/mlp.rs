@@ -6,9 +6,17 @@
 //! |yᵢ| ≤ Σⱼ |W_L,ij| · max|σ| + |b_L,i|, which is what rPB needs from M2 (Remark 1 of the
 //! paper). The forward step records every layer's activation in caller-provided buffers; the
 //! backward step is the vector–Jacobian product that adds into [`Mlp`]-shaped gradients.
+//!
+//! Optionally ([`Mlp::lipschitz`]) the MLP is Lipschitz with a given constant L *by
+//! construction*: each layer's [W | b] is scaled onto the Frobenius ball of radius
+//! c = (L / σ'^(n−1))^(1/n) (n layers, σ' = sup of the activation's slope) whenever it leaves
+//! it, W_eff = W · min(1, c / ‖[W | b]‖_F). Since ‖W‖₂ ≤ ‖[W | b]‖_F ≤ c, the product of the
+//! layer norms times the slopes is at most L, for any raw parameters; the output bound
+//! shrinks with it. The forward pass uses W_eff (computed once per parameter update), and
+//! [`Mlp::pull_back`] maps gradients with respect to W_eff to the raw parameters.
 
 use crate::linalg::{
-    Matrix, TapeView, add_col_sums, add_gt_a, axpy, copy_small, gemv_cm_from, gemv_rm_t_set,
+    Matrix, TapeView, add_col_sums, add_gt_a, axpy, copy_small, dot, gemv_cm_from, gemv_rm_t_set,
 };
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
@@ -64,6 +72,10 @@ pub struct Layer {
 pub struct Mlp {
     pub activation: Activation,
     pub layers: Vec<Layer>,
+    /// If set, the Lipschitz constant L (Euclidean norms) that the MLP has by construction
+    /// (see the module documentation). `None`: unconstrained, as in the paper.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lipschitz: Option<f64>,
 }
 
 impl Mlp {
@@ -77,12 +89,17 @@ impl Mlp {
                 Layer { weight, bias }
             })
             .collect();
-        Self { activation, layers }
+        Self {
+            activation,
+            layers,
+            lipschitz: None,
+        }
     }
 
     pub fn zeros_like(&self) -> Self {
         Self {
             activation: self.activation,
+            lipschitz: None,
             layers: self
                 .layers
                 .iter()
@@ -145,18 +162,86 @@ impl Mlp {
         Ok(())
     }
 
-    /// A copy laid out for the hot path.
+    /// The Frobenius radius c of each layer's [W | b] that gives the Lipschitz constant
+    /// [`Mlp::lipschitz`]: c = (L / σ'^(n−1))^(1/n).
+    pub fn layer_radius(&self) -> Option<f64> {
+        let l = self.lipschitz?;
+        let n = self.layers.len() as f64;
+        let slope = self.activation.sup_slope();
+        Some((l / slope.powf(n - 1.0)).powf(1.0 / n))
+    }
+
+    /// The scale min(1, c / ‖[W | b]‖_F) of every layer (all 1 when unconstrained).
+    fn layer_scales(&self) -> Vec<f64> {
+        let radius = self.layer_radius();
+        self.layers
+            .iter()
+            .map(|l| match radius {
+                None => 1.0,
+                Some(c) => {
+                    let norm = frobenius(l);
+                    if norm > c { c / norm } else { 1.0 }
+                }
+            })
+            .collect()
+    }
+
+    /// The MLP that is actually evaluated: the raw one if unconstrained, else every layer
+    /// scaled onto its Frobenius ball (a plain, unconstrained [`Mlp`]).
+    pub fn effective(&self) -> Mlp {
+        let mut e = self.clone();
+        e.lipschitz = None;
+        for (l, s) in e.layers.iter_mut().zip(self.layer_scales()) {
+            if s != 1.0 {
+                l.weight.as_mut_slice().iter_mut().for_each(|w| *w *= s);
+                l.bias.iter_mut().for_each(|b| *b *= s);
+            }
+        }
+        e
+    }
+
+    /// Gradients with respect to the raw parameters from gradients `g` with respect to the
+    /// effective ones ([`Mlp::effective`]). For a scaled layer θ_eff = c θ / ‖θ‖:
+    /// ∂/∂θ = (c / ‖θ‖) (g − ⟨g, θ⟩ θ / ‖θ‖²).
+    pub fn pull_back(&self, g: &Mlp) -> Mlp {
+        let mut out = g.clone();
+        let Some(c) = self.layer_radius() else {
+            return out;
+        };
+        for (l, gl) in self.layers.iter().zip(out.layers.iter_mut()) {
+            let norm = frobenius(l);
+            if norm <= c {
+                continue;
+            }
+            let inner = dot(l.weight.as_slice(), gl.weight.as_slice()) + dot(&l.bias, &gl.bias);
+            let (s, k) = (c / norm, inner / (norm * norm));
+            for (gw, w) in gl.weight.as_mut_slice().iter_mut().zip(l.weight.as_slice()) {
+                *gw = s * (*gw - k * w);
+            }
+            for (gb, b) in gl.bias.iter_mut().zip(&l.bias) {
+                *gb = s * (*gb - k * b);
+            }
+        }
+        out
+    }
+
+    /// A copy laid out for the hot path (of the effective parameters).
     pub fn compiled(&self) -> MlpCompiled {
+        let e = if self.lipschitz.is_some() {
+            std::borrow::Cow::Owned(self.effective())
+        } else {
+            std::borrow::Cow::Borrowed(self)
+        };
         MlpCompiled {
-            activation: self.activation,
-            widths: self.widths(),
-            weight_cm: self.layers.iter().map(|l| l.weight.col_major()).collect(),
-            weight_rm: self
+            activation: e.activation,
+            widths: e.widths(),
+            weight_cm: e.layers.iter().map(|l| l.weight.col_major()).collect(),
+            weight_rm: e
                 .layers
                 .iter()
                 .map(|l| l.weight.as_slice().to_vec())
                 .collect(),
-            bias: self.layers.iter().map(|l| l.bias.clone()).collect(),
+            bias: e.layers.iter().map(|l| l.bias.clone()).collect(),
         }
     }
 
@@ -183,11 +268,14 @@ impl Mlp {
             .collect()
     }
 
-    /// A bound on |yᵢ| valid for every input: Σⱼ|W_L,ij|·sup|σ| + |b_L,i|, maximised over i.
-    /// (With a single, linear layer there is no bound.)
+    /// A bound on |yᵢ| valid for every input: Σⱼ|W_L,ij|·sup|σ| + |b_L,i|, maximised over i,
+    /// of the effective parameters. (With a single, linear layer there is no bound.)
     pub fn output_bound(&self) -> Option<f64> {
         if self.layers.len() < 2 {
             return None;
+        }
+        if self.lipschitz.is_some() {
+            return self.effective().output_bound();
         }
         let last = self.layers.last()?;
         let sup = self.activation.sup_abs();
@@ -197,6 +285,11 @@ impl Mlp {
             })
             .reduce(f64::max)
     }
+}
+
+/// ‖[W | b]‖_F of a layer.
+fn frobenius(l: &Layer) -> f64 {
+    (dot(l.weight.as_slice(), l.weight.as_slice()) + dot(&l.bias, &l.bias)).sqrt()
 }
 
 /// The MLP in hot-path layout: weights column-major (forward) and row-major (backward).
@@ -294,7 +387,6 @@ impl MlpCompiled {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::linalg::dot;
 
     fn eval(m: &Mlp, x: &[f64]) -> Vec<f64> {
         let c = m.compiled();
@@ -306,9 +398,21 @@ mod tests {
 
     #[test]
     fn gradients_match_central_differences() {
-        for act in [Activation::Sigmoid, Activation::Tanh] {
+        // Unconstrained, and Lipschitz-capped with every layer outside its ball (the scaling
+        // is then active and its pull-back is exercised).
+        for (act, lipschitz) in [
+            (Activation::Sigmoid, None),
+            (Activation::Tanh, None),
+            (Activation::Sigmoid, Some(0.3)),
+            (Activation::Tanh, Some(0.3)),
+        ] {
             let mut rng = Rng::seed_from_u64(4);
-            let m = Mlp::random(&[5, 7, 6, 3], act, 0.8, &mut rng);
+            let mut m = Mlp::random(&[5, 7, 6, 3], act, 0.8, &mut rng);
+            m.lipschitz = lipschitz;
+            if lipschitz.is_some() {
+                let c = m.layer_radius().unwrap();
+                assert!(m.layers.iter().all(|l| frobenius(l) > 1.5 * c));
+            }
             let x: Vec<f64> = (0..5).map(|_| rng.normal()).collect();
             let c: Vec<f64> = (0..3).map(|_| rng.normal()).collect();
             let comp = m.compiled();
@@ -324,6 +428,7 @@ mod tests {
                 TapeView::full(&acts, 1, acts.len()),
                 TapeView::full(&gz, 1, gz.len()),
             );
+            let grads = m.pull_back(&grads);
             let h = 1e-6;
             let f = |mm: &Mlp, xx: &[f64]| dot(&eval(mm, xx), &c);
             let n_t = m.tensors().len();
@@ -337,7 +442,7 @@ mod tests {
                     let an = grads.tensors()[ti][idx];
                     assert!(
                         (fd - an).abs() < 1e-7 * (1.0 + fd.abs()),
-                        "{act:?} t{ti}[{idx}]"
+                        "{act:?} {lipschitz:?} t{ti}[{idx}]: fd {fd} vs {an}"
                     );
                 }
             }
@@ -361,6 +466,35 @@ mod tests {
             let x: Vec<f64> = (0..4).map(|_| 100.0 * rng.normal()).collect();
             for y in eval(&m, &x) {
                 assert!(y.abs() <= b);
+            }
+        }
+    }
+
+    #[test]
+    fn capped_mlp_is_lipschitz_for_any_parameters() {
+        let mut rng = Rng::seed_from_u64(21);
+        for (act, lipschitz) in [(Activation::Sigmoid, 0.7), (Activation::Tanh, 2.0)] {
+            for std in [0.05, 1.0, 5.0] {
+                let mut m = Mlp::random(&[4, 9, 6, 2], act, std, &mut rng);
+                m.lipschitz = Some(lipschitz);
+                let e = m.effective();
+                let c = m.layer_radius().unwrap();
+                assert!(e.layers.iter().all(|l| frobenius(l) <= c * (1.0 + 1e-12)));
+                // Product of spectral norms (≤ Frobenius) times slopes is at most L.
+                let bound: f64 = e.layers.iter().map(frobenius).product::<f64>()
+                    * act.sup_slope().powi(e.layers.len() as i32 - 1);
+                assert!(bound <= lipschitz * (1.0 + 1e-12), "{bound} > {lipschitz}");
+                let b = m.output_bound().unwrap();
+                for _ in 0..300 {
+                    let x: Vec<f64> = (0..4).map(|_| 3.0 * rng.normal()).collect();
+                    let dx: Vec<f64> = (0..4).map(|_| 1e-2 * rng.normal()).collect();
+                    let xp: Vec<f64> = x.iter().zip(&dx).map(|(a, b)| a + b).collect();
+                    let (y, yp) = (eval(&m, &x), eval(&m, &xp));
+                    let dy: f64 = y.iter().zip(&yp).map(|(a, b)| (a - b).powi(2)).sum();
+                    let dxn: f64 = dot(&dx, &dx);
+                    assert!(dy.sqrt() <= lipschitz * dxn.sqrt() * (1.0 + 1e-9));
+                    assert!(y.iter().all(|v| v.abs() <= b));
+                }
             }
         }
     }

@@ -320,6 +320,7 @@ fn build_closed_loop(file: &str, g: &Value) -> ClosedLoopCase {
                 _ => Activation::Sigmoid,
             },
             layers: mlp_layers(get(init, "mlp", file), file),
+            lipschitz: None,
         });
         (Some(M1::Contractive(ren)), mlp)
     };

@@ -74,15 +74,29 @@ fn full_rollout_gradient_matches_central_differences() {
         b2: 0.25,
         ..RobotPhysics::PAPER
     });
-    // (variant, M1, true plant, saturation bound of M1): the fourth case saturates M1 hard;
-    // the last two use a Lipschitz (γ-) REN.
-    for (variant, m1, true_plant, bound) in [
-        (Variant::Rpb, M1Kind::Contractive, &plant, None),
-        (Variant::Bpb, M1Kind::Contractive, &plant, None),
-        (Variant::Rpb, M1Kind::Contractive, &mismatched, None),
-        (Variant::Rpb, M1Kind::Contractive, &plant, Some(0.3)),
-        (Variant::Bpb, M1Kind::Lipschitz, &mismatched, None),
-        (Variant::Rpb, M1Kind::Lipschitz, &mismatched, Some(0.5)),
+    // (variant, M1, true plant, saturation bound of M1, Lipschitz constant of M2): the fourth
+    // case saturates M1 hard; the last three use a Lipschitz (γ-) REN, the last one also an
+    // M2 whose layers are all scaled onto their Frobenius balls.
+    for (variant, m1, true_plant, bound, m2_lipschitz) in [
+        (Variant::Rpb, M1Kind::Contractive, &plant, None, None),
+        (Variant::Bpb, M1Kind::Contractive, &plant, None, None),
+        (Variant::Rpb, M1Kind::Contractive, &mismatched, None, None),
+        (Variant::Rpb, M1Kind::Contractive, &plant, Some(0.3), None),
+        (Variant::Bpb, M1Kind::Lipschitz, &mismatched, None, None),
+        (
+            Variant::Rpb,
+            M1Kind::Lipschitz,
+            &mismatched,
+            Some(0.5),
+            None,
+        ),
+        (
+            Variant::Rpb,
+            M1Kind::Lipschitz,
+            &mismatched,
+            Some(0.5),
+            Some(0.05),
+        ),
     ] {
         let mut rng = Rng::seed_from_u64(42);
         let sp = ControllerSpec {
@@ -93,10 +107,24 @@ fn full_rollout_gradient_matches_central_differences() {
             } else {
                 rpb::ren::OutputConvention::UpdatedState
             },
+            m2_lipschitz,
             ..spec(variant, 0.3)
         };
         let mut ctrl = Controller::random(&sp, 8, 4, &mut rng);
         ctrl.m1_bound = bound;
+        if let Some(m) = &ctrl.mlp
+            && m2_lipschitz.is_some()
+        {
+            let effective = m.effective();
+            assert!(
+                effective
+                    .layers
+                    .iter()
+                    .zip(&m.layers)
+                    .all(|(e, r)| e.bias != r.bias),
+                "some M2 layer is inside its ball: the test would not cover the scaling"
+            );
+        }
         let scenarios: Vec<Scenario> = (0..2).map(|_| busy_scenario(&mut rng, 2)).collect();
         let horizon = 12;
         let compiled = ctrl.compile();
@@ -145,7 +173,7 @@ fn full_rollout_gradient_matches_central_differences() {
             );
         }
         eprintln!(
-            "{variant} ({m1:?}, bound {bound:?}): {} parameters, worst relative error {worst:.2e}",
+            "{variant} ({m1:?}, bound {bound:?}, M2 Lipschitz {m2_lipschitz:?}): {} parameters, worst relative error {worst:.2e}",
             theta.len()
         );
     }
