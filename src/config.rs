@@ -466,6 +466,27 @@ impl Checker {
         x
     }
 
+    /// An optional key that, when given, must be a positive finite number.
+    fn optional_positive(
+        &mut self,
+        v: &S<f64>,
+        key: &str,
+        expect: &str,
+        hint: &str,
+    ) -> Option<f64> {
+        let s = v.as_ref()?;
+        let x = *s.get_ref();
+        if !(x.is_finite() && x > 0.0) {
+            self.push(
+                Some(s.span()),
+                key,
+                format!("is {x}, expected {expect}"),
+                Some(hint),
+            );
+        }
+        Some(x)
+    }
+
     fn count(&mut self, v: &S<usize>, key: &str, min: usize) -> usize {
         let Some(s) = self.get(v, key) else {
             return min;
@@ -731,37 +752,26 @@ fn validate(raw: &RawConfig) -> Result<Experiment, Vec<Issue>> {
             );
         }
     }
-    let m1_bound = c.m1_bound.as_ref().map(|b| {
-        let x = *b.get_ref();
-        if !(x.is_finite() && x > 0.0) {
-            ck.push(
-                Some(b.span()),
-                "controller.m1_bound",
-                format!("is {x}, expected a positive bound"),
-                Some("omit it for an unsaturated M1"),
-            );
-        }
-        x
-    });
-    let m2_lipschitz = c.m2_lipschitz.as_ref().map(|b| {
-        let x = *b.get_ref();
-        if !(x.is_finite() && x > 0.0) {
-            ck.push(
-                Some(b.span()),
-                "controller.m2_lipschitz",
-                format!("is {x}, expected a positive Lipschitz constant"),
-                Some("omit it for an unconstrained M2, as in the paper"),
-            );
-        } else if variant != Variant::Rpb {
-            ck.push(
-                Some(b.span()),
-                "controller.m2_lipschitz",
-                "is set but only the rpb variant has an M2",
-                Some("remove it, or set controller.variant = \"rpb\""),
-            );
-        }
-        x
-    });
+    let m1_bound = ck.optional_positive(
+        &c.m1_bound,
+        "controller.m1_bound",
+        "a positive bound",
+        "omit it for an unsaturated M1",
+    );
+    let m2_lipschitz = ck.optional_positive(
+        &c.m2_lipschitz,
+        "controller.m2_lipschitz",
+        "a positive Lipschitz constant",
+        "omit it for an unconstrained M2, as in the paper",
+    );
+    if let (Some(s), true) = (&c.m2_lipschitz, variant != Variant::Rpb) {
+        ck.push(
+            Some(s.span()),
+            "controller.m2_lipschitz",
+            "is set but only the rpb variant has an M2",
+            Some("remove it, or set controller.variant = \"rpb\""),
+        );
+    }
     let m1 = ck
         .get(&c.m1, "controller.m1")
         .map_or(crate::controller::M1Kind::Contractive, |s| *s.get_ref());
