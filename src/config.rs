@@ -175,6 +175,19 @@ pub struct RawTraining {
     pub adam_beta1: S<f64>,
     pub adam_beta2: S<f64>,
     pub adam_eps: S<f64>,
+    /// Train against a family of perturbed plants (one drawn per Adam step).
+    pub plant_family: Option<RawPlantFamily>,
+}
+
+/// Ranges `[lo, hi]` of relative changes of the plant's constants (`mass_change = [-0.3, 0.3]`
+/// is mass · (1 + U[−0.3, 0.3])); the constants not given keep their nominal value.
+#[derive(Clone, Debug, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPlantFamily {
+    pub mass_change: S<Vec<f64>>,
+    pub k_change: S<Vec<f64>>,
+    pub b_change: S<Vec<f64>>,
+    pub b2_change: S<Vec<f64>>,
 }
 
 fn dflt<T>(v: &mut S<T>, value: T) {
@@ -546,6 +559,40 @@ pub struct TrainingSpec {
     pub lr_final: Option<f64>,
     pub log_interval: usize,
     pub shuffle: bool,
+    /// If set, every Adam step's rollouts run on a plant drawn from this family (the
+    /// controller's internal model stays the nominal plant).
+    pub plant_family: Option<PlantFamily>,
+}
+
+/// A family of perturbed plants: each constant is nominal · (1 + c), c uniform in its range.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlantFamily {
+    pub mass: [f64; 2],
+    pub k: [f64; 2],
+    pub b: [f64; 2],
+    pub b2: [f64; 2],
+}
+
+impl PlantFamily {
+    /// The plant of Adam step `step` (0-based, counted over the whole run) of epoch `epoch`:
+    /// a pure function of the seed and the step, so that a resumed run draws the same plants.
+    pub fn draw(
+        &self,
+        nominal: &RobotPhysics,
+        seed: u64,
+        epoch: usize,
+        step: usize,
+    ) -> RobotPhysics {
+        let mut rng = crate::rng::Rng::derived(seed, &format!("plant_family/{epoch}/{step}"));
+        let mut scale = |r: [f64; 2]| 1.0 + r[0] + (r[1] - r[0]) * rng.uniform();
+        RobotPhysics {
+            h: nominal.h,
+            mass: nominal.mass * scale(self.mass),
+            k: nominal.k * scale(self.k),
+            b: nominal.b * scale(self.b),
+            b2: nominal.b2 * scale(self.b2),
+        }
+    }
 }
 
 impl TrainingSpec {
@@ -1042,15 +1089,27 @@ fn validate(raw: &RawConfig) -> Result<Experiment, Vec<Issue>> {
         shuffle: ck
             .get(&t.shuffle, "training.shuffle")
             .is_none_or(|s| *s.get_ref()),
+        plant_family: t.plant_family.as_ref().map(|f| PlantFamily {
+            mass: change_range(&mut ck, &f.mass_change, "mass", true),
+            k: change_range(&mut ck, &f.k_change, "k", false),
+            b: change_range(&mut ck, &f.b_change, "b", false),
+            b2: change_range(&mut ck, &f.b2_change, "b2", false),
+        }),
     };
 
     let (true_physics, train_on_true_plant) = match raw.true_plant.as_ref() {
         Some(tp) => {
             let tp_phys = true_physics(&mut ck, tp, &physics);
-            (
-                Some(tp_phys),
-                tp.train.as_ref().is_some_and(|t| *t.get_ref()),
-            )
+            let train = tp.train.as_ref().filter(|t| *t.get_ref());
+            if let (Some(t), Some(_)) = (train, &training.plant_family) {
+                ck.push(
+                    Some(t.span()),
+                    "true_plant.train",
+                    "is true, but [training.plant_family] is given too",
+                    Some("train either on the true plant or on a family of plants"),
+                );
+            }
+            (Some(tp_phys), train.is_some())
         }
         None => (None, false),
     };
@@ -1080,6 +1139,32 @@ fn validate(raw: &RawConfig) -> Result<Experiment, Vec<Issue>> {
         train_on_true_plant,
         resolved_toml: raw.to_toml(),
     })
+}
+
+/// A range `[lo, hi]` of relative changes of one constant in `[training.plant_family]`
+/// (`[0, 0]` when not given).
+fn change_range(ck: &mut Checker, v: &S<Vec<f64>>, key: &str, positive: bool) -> [f64; 2] {
+    let Some(s) = v.as_ref() else {
+        return [0.0, 0.0];
+    };
+    let r = s.get_ref();
+    let ok = r.len() == 2
+        && r.iter().all(|x| x.is_finite())
+        && r[0] <= r[1]
+        && if positive { r[0] > -1.0 } else { r[0] >= -1.0 };
+    if !ok {
+        ck.push(
+            Some(s.span()),
+            &format!("training.plant_family.{key}_change"),
+            format!(
+                "is {r:?}, expected [lo, hi] with {} lo ≤ hi (relative changes: -0.3 is −30 %)",
+                if positive { "-1 <" } else { "-1 ≤" }
+            ),
+            Some("e.g. [-0.3, 0.3] for ±30 %"),
+        );
+        return [0.0, 0.0];
+    }
+    [r[0], r[1]]
 }
 
 /// A value or a relative change of one constant of the true plant.
@@ -1474,6 +1559,37 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(msg.contains("only the rpb variant has an M2"), "{msg}");
+    }
+
+    #[test]
+    fn plant_family_ranges_are_validated() {
+        let e = parse("[training.plant_family]\nmass_change = [-0.3, 0.3]\n").unwrap();
+        let f = e.training.plant_family.unwrap();
+        assert_eq!(f.mass, [-0.3, 0.3]);
+        assert_eq!(f.b2, [0.0, 0.0]);
+        let p = f.draw(&e.physics, 1, 1, 0);
+        assert!((p.mass / e.physics.mass - 1.0).abs() <= 0.3);
+        assert_eq!(p.b2, e.physics.b2);
+        assert_eq!(p, f.draw(&e.physics, 1, 1, 0));
+        assert_ne!(p, f.draw(&e.physics, 1, 1, 1));
+        let msg = parse("[training.plant_family]\nmass_change = [0.3, -0.3]\nb_change = [-2, 0]\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("test.toml:2:15: training.plant_family.mass_change: is [0.3, -0.3]"),
+            "{msg}"
+        );
+        assert!(
+            msg.contains("test.toml:3:12: training.plant_family.b_change"),
+            "{msg}"
+        );
+        let msg = parse("[true_plant]\nmass = 1.2\ntrain = true\n[training.plant_family]\nmass_change = [0, 0.1]\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("true_plant.train: is true, but [training.plant_family]"),
+            "{msg}"
+        );
     }
 
     #[test]

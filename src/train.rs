@@ -355,6 +355,16 @@ pub fn train(exp: &Experiment, opts: &TrainOptions) -> Result<TrainReport> {
             exp.training.epochs,
             exp.training.batch_size
         ))?;
+        if let Some(f) = &exp.training.plant_family {
+            rep.line(&format!(
+                "each Adam step on a plant drawn from the family mass ×(1 + U{:?}), k ×(1 + U{:?}), b ×(1 + U{:?}), b2 ×(1 + U{:?}); validation on the {} plant",
+                f.mass,
+                f.k,
+                f.b,
+                f.b2,
+                if exp.train_on_true_plant { "true" } else { "nominal" }
+            ))?;
+        }
         let compiled = state.controller.compile();
         let cl = ClosedLoop {
             plant,
@@ -405,12 +415,17 @@ pub fn train(exp: &Experiment, opts: &TrainOptions) -> Result<TrainReport> {
             state.rng.shuffle(&mut order);
         }
         let mut epoch_terms = LossTerms::default();
-        for chunk in order.chunks(exp.training.batch_size) {
+        for (step, chunk) in order.chunks(exp.training.batch_size).enumerate() {
             batch.clear();
             batch.extend(chunk.iter().map(|&i| train_set[i].clone()));
             let compiled = state.controller.compile();
+            // Training against a family of plants: this step's plant.
+            let drawn = exp
+                .training
+                .plant_family
+                .map(|f| robots.with_physics(f.draw(&exp.physics, exp.seed, epoch, step)));
             let cl = ClosedLoop {
-                plant,
+                plant: drawn.as_ref().unwrap_or(plant),
                 model,
                 controller: &compiled,
                 loss: &exp.loss,

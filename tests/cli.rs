@@ -157,6 +157,40 @@ fn thread_count_does_not_change_the_run() {
     }
 }
 
+/// Training on a family of perturbed plants (one drawn per Adam step) is deterministic for
+/// any thread count and across a resume, and differs from training on the nominal plant.
+#[test]
+fn plant_family_training_is_reproducible() {
+    let sb = Sandbox::new();
+    let family = format!(
+        "{}\n[training.plant_family]\nmass_change = [-0.3, 0.3]\nb2_change = [-0.5, 0.5]\n",
+        quick_with(10)
+    );
+    let cfg = sb.write("family.toml", &family);
+    let nominal = sb.write("nominal.toml", &quick_with(10));
+    let run = |cfg: &Path, args: &[&str]| {
+        let mut a = vec!["train", cfg.to_str().unwrap(), "--quiet"];
+        a.extend_from_slice(args);
+        let o = sb.rpb(&a);
+        assert_eq!(code(&o), 0, "{}", stderr(&o));
+    };
+    run(&cfg, &["--threads", "1", "--out", "one"]);
+    run(&cfg, &["--threads", "2", "--out", "two"]);
+    run(&cfg, &["--out", "split", "--epochs", "5"]);
+    run(&cfg, &["--out", "split", "--resume"]);
+    run(&nominal, &["--out", "nominal"]);
+    let curve = |d: &str| curve_without_time(&sb.read(&format!("{d}/loss_curve.csv")));
+    assert_eq!(curve("one"), curve("two"));
+    assert_eq!(curve("one"), curve("split"));
+    let ctrl = |d: &str| {
+        checkpoint_without_time(&sb.path(d).join("checkpoint.json"))["controller"].clone()
+    };
+    assert_eq!(ctrl("one"), ctrl("two"));
+    assert_eq!(ctrl("one"), ctrl("split"));
+    assert_ne!(ctrl("one"), ctrl("nominal"));
+    assert!(sb.read("one/config.toml").contains("plant_family"));
+}
+
 #[test]
 fn resumed_run_equals_uninterrupted_run() {
     let sb = Sandbox::new();
