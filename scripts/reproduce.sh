@@ -4,15 +4,15 @@
 # results/ (replacing earlier runs of the same experiments only once each new one is
 # complete) and records the run times and the machine in results/machine.md.
 #
-#   scripts/reproduce.sh            # both experiments and the mismatch study (about 10 minutes
+#   scripts/reproduce.sh            # both experiments and the mismatch study (about 20 minutes
 #                                   # on 2 cores)
 #   scripts/reproduce.sh corridor   # only the corridor (bPB vs rPB)
 #   scripts/reproduce.sh mountain   # only the mountain range
 #   scripts/reproduce.sh mountain-variants   # the investigation of the mountain claim
-#                                   # (configs/mountain_variants/, about 30 minutes)
-#   scripts/reproduce.sh mismatch   # Theorem 2: the contractive-REN controller and two γ-REN
-#                                   # ones (one with a certified small gain) on perturbed plants,
-#                                   # with `rpb certify` (needs results/mountain)
+#                                   # (configs/mountain_variants/, about 25 minutes)
+#   scripts/reproduce.sh mismatch   # Theorem 2: the paper's controller, one trained on a family
+#                                   # of perturbed plants and two γ-REN ones (one with a certified
+#                                   # small gain) on perturbed plants, with `rpb certify`
 set -euo pipefail
 cd "$(dirname "$0")/.."
 which="${1:-all}"
@@ -20,6 +20,12 @@ cargo build --release --locked
 rpb=./target/release/rpb
 mkdir -p results
 k=2   # scenarios per trajectory file (the plotted ones); keeps results/ small
+
+# Trains CONFIG unless its run folder already holds the complete run of the same config
+# (`--resume` then has nothing left to do; it refuses a different config).
+train_once() {
+  $rpb train "$1" --resume --quiet 2> /dev/null || $rpb train "$1" --force --quiet
+}
 
 if [[ $which == all || $which == corridor ]]; then
   $rpb train configs/corridor_bpb.toml --force --quiet
@@ -51,17 +57,17 @@ if [[ $which == all || $which == mountain ]]; then
 fi
 
 if [[ $which == all || $which == mismatch ]]; then
-  [[ -f results/mountain/best.json ]] || $rpb train configs/mountain.toml --force --quiet
-  $rpb train configs/mountain_lipschitz.toml --force --quiet
-  $rpb train configs/mountain_certified.toml --force --quiet
+  for cfg in mountain mountain_lipschitz mountain_certified mountain_family; do
+    train_once configs/$cfg.toml
+  done
   out=results/mountain_mismatch
   rm -rf "$out.staging" && mkdir -p "$out.staging"
   for cond in nominal mass=-30% mass=-10% mass=+10% mass=+30% b2=-30% b2=-10% b2=+10% b2=+30%; do
     name=${cond//[=%+]/}; name=${name/-/minus}
     flag=(); [[ $cond == nominal ]] || flag=(--mismatch "$cond")
-    $rpb compare mountain mountain_lipschitz mountain_certified --config configs/mountain.toml "${flag[@]}" \
-      --out "$out.staging/$name" --trajectories 0 > /dev/null
-    for run in mountain mountain_lipschitz mountain_certified; do
+    $rpb compare mountain mountain_family mountain_lipschitz mountain_certified --config configs/mountain.toml "${flag[@]}" \
+      --horizon 4000 --out "$out.staging/$name" --trajectories 0 > /dev/null
+    for run in mountain mountain_family mountain_lipschitz mountain_certified; do
       if [[ $cond == nominal ]]; then
         $rpb certify results/$run --out "$out.staging/$name/certificate_$run.json" > /dev/null
       else
@@ -84,6 +90,10 @@ if [[ $which == mountain-variants ]]; then
       --out "results/mountain_variants/compare_$v" --trajectories 0 > /dev/null
   done
   python3 scripts/summarise_variants.py results/mountain_variants > results/mountain_variants/summary.md
+  # The variant that reaches the claim, on the paper's crossing scenario, next to the original.
+  $rpb compare mountain results/mountain_variants/col1000_margin --config configs/mountain_diagonal.toml \
+    --out results/mountain_variants/diagonal_col1000_margin --trajectories 1 > /dev/null
+  $rpb plot results/mountain_variants/diagonal_col1000_margin > /dev/null
   cat results/mountain_variants/summary.md
 fi
 
