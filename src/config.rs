@@ -1474,6 +1474,11 @@ mod tests {
         Experiment::from_str(text, "test.toml", "test")
     }
 
+    /// The error message of a config that must be refused.
+    fn refused(text: &str) -> String {
+        parse(text).unwrap_err().to_string()
+    }
+
     #[test]
     fn empty_config_gives_the_paper_defaults() {
         let e = parse("").unwrap();
@@ -1513,9 +1518,7 @@ mod tests {
         let msg = err.to_string();
         assert!(msg.contains("test.toml:2:1"), "{msg}");
         assert!(msg.contains("unknown field `mas`"), "{msg}");
-        let err = parse("[data]\nhorizon = \"long\"\n")
-            .unwrap_err()
-            .to_string();
+        let err = refused("[data]\nhorizon = \"long\"\n");
         assert!(err.contains("test.toml:2:11"), "{err}");
     }
 
@@ -1523,7 +1526,7 @@ mod tests {
     fn infeasible_reference_box_is_rejected() {
         let text =
             "[data.reference]\nkind = \"box\"\nx = [0, 0.5]\ny = [2, 2]\nmin_separation = 1.0\n";
-        let msg = parse(text).unwrap_err().to_string();
+        let msg = refused(text);
         assert!(
             msg.contains("data.reference.min_separation: 1 cannot be met by 2 targets"),
             "{msg}"
@@ -1533,9 +1536,7 @@ mod tests {
 
     #[test]
     fn contraction_rate_below_one_is_rejected_with_the_reason() {
-        let msg = parse("[controller]\ncontraction_rate_lb = 0.9\n")
-            .unwrap_err()
-            .to_string();
+        let msg = refused("[controller]\ncontraction_rate_lb = 0.9\n");
         assert!(
             msg.contains("expected ≥ 1") && msg.contains("guarantees contraction"),
             "{msg}"
@@ -1548,16 +1549,12 @@ mod tests {
         assert_eq!(e.controller.m2_lipschitz, Some(1.5));
         let again = Experiment::from_str(&e.resolved_toml, "resolved.toml", "x").unwrap();
         assert_eq!(again.controller.m2_lipschitz, Some(1.5));
-        let msg = parse("[controller]\nm2_lipschitz = 0.0\n")
-            .unwrap_err()
-            .to_string();
+        let msg = refused("[controller]\nm2_lipschitz = 0.0\n");
         assert!(
             msg.contains("test.toml:2:16: controller.m2_lipschitz: is 0, expected a positive"),
             "{msg}"
         );
-        let msg = parse("[controller]\nvariant = \"bpb\"\nm2_lipschitz = 1.0\n")
-            .unwrap_err()
-            .to_string();
+        let msg = refused("[controller]\nvariant = \"bpb\"\nm2_lipschitz = 1.0\n");
         assert!(msg.contains("only the rpb variant has an M2"), "{msg}");
     }
 
@@ -1572,9 +1569,8 @@ mod tests {
         assert_eq!(p.b2, e.physics.b2);
         assert_eq!(p, f.draw(&e.physics, 1, 1, 0));
         assert_ne!(p, f.draw(&e.physics, 1, 1, 1));
-        let msg = parse("[training.plant_family]\nmass_change = [0.3, -0.3]\nb_change = [-2, 0]\n")
-            .unwrap_err()
-            .to_string();
+        let msg =
+            refused("[training.plant_family]\nmass_change = [0.3, -0.3]\nb_change = [-2, 0]\n");
         assert!(
             msg.contains("test.toml:2:15: training.plant_family.mass_change: is [0.3, -0.3]"),
             "{msg}"
@@ -1583,9 +1579,9 @@ mod tests {
             msg.contains("test.toml:3:12: training.plant_family.b_change"),
             "{msg}"
         );
-        let msg = parse("[true_plant]\nmass = 1.2\ntrain = true\n[training.plant_family]\nmass_change = [0, 0.1]\n")
-            .unwrap_err()
-            .to_string();
+        let msg = refused(
+            "[true_plant]\nmass = 1.2\ntrain = true\n[training.plant_family]\nmass_change = [0, 0.1]\n",
+        );
         assert!(
             msg.contains("true_plant.train: is true, but [training.plant_family]"),
             "{msg}"
@@ -1599,9 +1595,7 @@ mod tests {
                 .unwrap();
         assert!(e.k_p[(0, 0)] > 0.0);
         let msg =
-            parse("[base_controller]\npoles_x = [1.2, 0.8, 0.9]\npoles_y = [0.5, 0.5, 0.5]\n")
-                .unwrap_err()
-                .to_string();
+            refused("[base_controller]\npoles_x = [1.2, 0.8, 0.9]\npoles_y = [0.5, 0.5, 0.5]\n");
         assert!(msg.contains("base_controller.poles_x"), "{msg}");
     }
 
