@@ -297,7 +297,7 @@ impl<P: Plant, M: Plant> MismatchMap<'_, P, M> {
         let mut out = Vec::with_capacity(u.len());
         let mut vs = Vec::with_capacity(u.len());
         let mut v = vec![0.0; nv];
-        for (t, ut) in u.iter().enumerate() {
+        for t in 0..u.len() {
             let mut y = vec![0.0; nx];
             if t > 0 {
                 let (x, d) = (&u[t - 1][..nx], &u[t - 1][nx..]);
@@ -309,7 +309,6 @@ impl<P: Plant, M: Plant> MismatchMap<'_, P, M> {
                 }
                 v = vn;
             }
-            let _ = ut;
             vs.push(v.clone());
             out.push(y);
         }

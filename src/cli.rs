@@ -65,20 +65,8 @@ pub enum Command {
         /// checkpoint's own.
         #[arg(long, value_name = "CONFIG")]
         config: Option<PathBuf>,
-        /// Number of test scenarios (default: data.test).
-        #[arg(long, value_name = "N")]
-        scenarios: Option<usize>,
-        /// Extended horizon for the tracking metrics (default: data.eval_horizon, 4 × the
-        /// training horizon).
-        #[arg(long, value_name = "H")]
-        horizon: Option<usize>,
-        /// How many scenarios to write to trajectories.csv.
-        #[arg(long, value_name = "K", default_value_t = 10)]
-        trajectories: usize,
-        /// Run on a true plant that differs from the controller's model, e.g.
-        /// `mass=+10%,b2=-30%` or `mass=1.3` (keys: mass, k, b, b2).
-        #[arg(long, value_name = "SPEC")]
-        mismatch: Option<String>,
+        #[command(flatten)]
+        test: TestArgs,
         /// Output folder (default: <run folder>/eval); replaced only when complete.
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
@@ -91,18 +79,8 @@ pub enum Command {
         /// Take the scenarios from this config (default: the first run's config).
         #[arg(long, value_name = "CONFIG")]
         config: Option<PathBuf>,
-        /// Number of test scenarios (default: data.test).
-        #[arg(long, value_name = "N")]
-        scenarios: Option<usize>,
-        /// Extended horizon for the tracking metrics.
-        #[arg(long, value_name = "H")]
-        horizon: Option<usize>,
-        /// How many scenarios to write per controller's trajectory file.
-        #[arg(long, value_name = "K", default_value_t = 10)]
-        trajectories: usize,
-        /// Run on a true plant that differs from the controllers' model (as for eval).
-        #[arg(long, value_name = "SPEC")]
-        mismatch: Option<String>,
+        #[command(flatten)]
+        test: TestArgs,
         /// Output folder (default: results/compare_<runs>); replaced only when complete.
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
@@ -150,6 +128,49 @@ pub enum Command {
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
     },
+}
+
+/// The test scenarios of `eval` and `compare`.
+#[derive(clap::Args, Debug)]
+pub struct TestArgs {
+    /// Number of test scenarios (default: data.test).
+    #[arg(long, value_name = "N")]
+    pub scenarios: Option<usize>,
+    /// Extended horizon for the tracking metrics (default: data.eval_horizon, 4 × the
+    /// training horizon).
+    #[arg(long, value_name = "H")]
+    pub horizon: Option<usize>,
+    /// How many scenarios to write to each trajectory file.
+    #[arg(long, value_name = "K", default_value_t = 10)]
+    pub trajectories: usize,
+    /// Run on a true plant that differs from the controllers' model, e.g.
+    /// `mass=+10%,b2=-30%` or `mass=1.3` (keys: mass, k, b, b2).
+    #[arg(long, value_name = "SPEC")]
+    pub mismatch: Option<String>,
+}
+
+/// What `eval` and `compare` run on: the experiment with the mismatch applied, its test set,
+/// the extended horizon and the (true) plant.
+struct TestSetup {
+    exp: Experiment,
+    set: Vec<crate::rollout::Scenario>,
+    eval_horizon: usize,
+    plant: crate::plant::Robots,
+}
+
+impl TestArgs {
+    fn setup(&self, exp: Experiment) -> Result<TestSetup> {
+        let exp = with_mismatch(exp, self.mismatch.as_deref())?;
+        let set = test_set(&exp, self.scenarios)?;
+        let eval_horizon = eval_horizon(&exp, self.horizon)?;
+        let plant = exp.true_robots();
+        Ok(TestSetup {
+            exp,
+            set,
+            eval_horizon,
+            plant,
+        })
+    }
 }
 
 /// Entry point used by the binary.
@@ -226,10 +247,7 @@ fn dispatch(cmd: Command) -> Result<()> {
         Command::Eval {
             checkpoint,
             config,
-            scenarios,
-            horizon,
-            trajectories,
-            mismatch,
+            test,
             out,
         } => {
             let (ck_path, run_dir) = resolve_checkpoint(&checkpoint)?;
@@ -239,10 +257,12 @@ fn dispatch(cmd: Command) -> Result<()> {
                 None => experiment_of(&ck, &ck_path)?,
             };
             check_fits(&ck.controller, &exp, &ck_path)?;
-            let exp = with_mismatch(exp, mismatch.as_deref())?;
-            let set = test_set(&exp, scenarios)?;
-            let eval_horizon = eval_horizon(&exp, horizon)?;
-            let plant = exp.true_robots();
+            let TestSetup {
+                exp,
+                set,
+                eval_horizon,
+                plant,
+            } = test.setup(exp)?;
             let (m, trs) = evaluate(
                 &exp,
                 &plant,
@@ -250,7 +270,7 @@ fn dispatch(cmd: Command) -> Result<()> {
                 &set,
                 exp.data.horizon,
                 eval_horizon,
-                trajectories,
+                test.trajectories,
             );
             let out_dir = out.unwrap_or_else(|| run_dir.join("eval"));
             let dir = OutputDir::create(&out_dir, true, "an evaluation")?;
@@ -273,10 +293,7 @@ fn dispatch(cmd: Command) -> Result<()> {
         Command::Compare {
             runs,
             config,
-            scenarios,
-            horizon,
-            trajectories,
-            mismatch,
+            test,
             out,
         } => {
             let mut entries = Vec::new();
@@ -310,10 +327,12 @@ fn dispatch(cmd: Command) -> Result<()> {
             for (path, e) in &entries {
                 check_fits(&e.controller, &exp, path)?;
             }
-            let exp = with_mismatch(exp, mismatch.as_deref())?;
-            let set = test_set(&exp, scenarios)?;
-            let eval_horizon = eval_horizon(&exp, horizon)?;
-            let plant = exp.true_robots();
+            let TestSetup {
+                exp,
+                set,
+                eval_horizon,
+                plant,
+            } = test.setup(exp)?;
             let entries: Vec<Entry> = entries.into_iter().map(|(_, e)| e).collect();
             let labels: Vec<String> = entries.iter().map(|e| e.label.clone()).collect();
             let cmp = compare(
@@ -323,7 +342,7 @@ fn dispatch(cmd: Command) -> Result<()> {
                 &set,
                 exp.data.horizon,
                 eval_horizon,
-                trajectories,
+                test.trajectories,
             );
             let out_dir = out.unwrap_or_else(|| {
                 Path::new("results").join(format!("compare_{}", labels.join("_")))

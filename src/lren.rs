@@ -138,20 +138,7 @@ impl LRenParams {
     /// Checks every tensor against the shapes implied by `d`; the error names the tensor. An
     /// empty tensor matches any empty shape (an empty matrix deserialises as 0 × 0).
     pub fn check_shapes(&self, d: RenDims) -> Result<(), String> {
-        let want = Self::zeros(d);
-        for ((name, have), (_, want)) in self.tensors().into_iter().zip(want.tensors()) {
-            let both_empty = have.as_slice().is_empty() && want.as_slice().is_empty();
-            if have.shape() != want.shape() && !both_empty {
-                return Err(format!(
-                    "Lipschitz REN parameter {name} is {}x{}, expected {}x{}",
-                    have.rows(),
-                    have.cols(),
-                    want.rows(),
-                    want.cols()
-                ));
-            }
-        }
-        Ok(())
+        crate::ren::check_tensor_shapes("Lipschitz REN", &self.tensors(), &Self::zeros(d).tensors())
     }
 }
 

@@ -108,20 +108,31 @@ impl RenParams {
 
     /// Checks every tensor against the shapes implied by `d`; the error names the tensor.
     pub fn check_shapes(&self, d: RenDims) -> Result<(), String> {
-        let want = Self::zeros(d);
-        for ((name, have), (_, want)) in self.tensors().into_iter().zip(want.tensors()) {
-            if have.shape() != want.shape() {
-                return Err(format!(
-                    "REN parameter {name} is {}x{}, expected {}x{}",
-                    have.rows(),
-                    have.cols(),
-                    want.rows(),
-                    want.cols()
-                ));
-            }
-        }
-        Ok(())
+        check_tensor_shapes("REN", &self.tensors(), &Self::zeros(d).tensors())
     }
+}
+
+/// Compares named parameter tensors with the expected ones (of a zero REN of the wanted
+/// dimensions); empty tensors match whatever their nominal shape. `what` names the REN kind
+/// in the message.
+pub(crate) fn check_tensor_shapes(
+    what: &str,
+    have: &[(&'static str, &Matrix)],
+    want: &[(&'static str, &Matrix)],
+) -> Result<(), String> {
+    for ((name, have), (_, want)) in have.iter().zip(want) {
+        let both_empty = have.as_slice().is_empty() && want.as_slice().is_empty();
+        if have.shape() != want.shape() && !both_empty {
+            return Err(format!(
+                "{what} parameter {name} is {}x{}, expected {}x{}",
+                have.rows(),
+                have.cols(),
+                want.rows(),
+                want.cols()
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// A contractive REN: free parameters plus the settings of the parametrization.

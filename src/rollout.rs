@@ -509,39 +509,29 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
             zero_small(&mut ws.gx_prev);
             zero_small(&mut ws.gv_prev);
             zero_small(&mut ws.gdelta_prev);
-            if same_model {
-                // ŵₜ = xₜ − f(prev) with xₜ = f(prev) + wₜ: the two paths through f cancel,
-                // so f's VJP takes only the other uses of xₜ (exact, by linearity).
-                plant.step_vjp_recorded(
-                    xp,
-                    vp,
-                    dp,
-                    r,
-                    rec_t,
-                    &ws.gx,
-                    &ws.gv,
-                    &mut ws.gx_prev,
-                    &mut ws.gv_prev,
-                    &mut ws.gdelta_prev,
-                );
-            } else {
-                // xₜ's uses through ŵₜ = xₜ − f̂ₓ(prev), then the plant step, then the model term.
+            // With model == plant, ŵₜ = xₜ − f(prev) and xₜ = f(prev) + wₜ: the two paths
+            // through f cancel, so f's VJP takes only the other uses of xₜ (exact, by
+            // linearity). Otherwise xₜ is also used through ŵₜ = xₜ − f̂ₓ(prev), and the model
+            // term is pulled back after the plant step.
+            if !same_model {
                 for i in 0..nx {
                     ws.gx[i] += ws.g_what[i];
                     ws.neg_g_what[i] = -ws.g_what[i];
                 }
-                plant.step_vjp_recorded(
-                    xp,
-                    vp,
-                    dp,
-                    r,
-                    rec_t,
-                    &ws.gx,
-                    &ws.gv,
-                    &mut ws.gx_prev,
-                    &mut ws.gv_prev,
-                    &mut ws.gdelta_prev,
-                );
+            }
+            plant.step_vjp_recorded(
+                xp,
+                vp,
+                dp,
+                r,
+                rec_t,
+                &ws.gx,
+                &ws.gv,
+                &mut ws.gx_prev,
+                &mut ws.gv_prev,
+                &mut ws.gdelta_prev,
+            );
+            if !same_model {
                 self.model.step_vjp(
                     xp,
                     vp,
