@@ -138,25 +138,42 @@ pub fn gradient_rollout(p: &Problem) -> impl FnMut() + '_ {
     }
 }
 
-/// One full training step on the first `batch` scenarios: compile the controller (explicit
-/// REN), batch gradient with pull-back, Adam update.
-pub fn training_step(p: &Problem, batch: usize) -> impl FnMut() + '_ {
-    let mut ctrl = p.controller.clone();
-    let mut params = ctrl.flat_params();
-    let mut adam = Adam::new(AdamConfig::default(), params.len());
-    let batch = &p.scenarios[..batch.min(p.scenarios.len())];
-    move || {
-        let compiled = ctrl.compile();
+/// A controller with its Adam state, stepped on the benchmark problem.
+pub struct BenchTrainer {
+    ctrl: crate::controller::Controller,
+    params: Vec<f64>,
+    adam: Adam,
+}
+
+impl BenchTrainer {
+    pub fn new(p: &Problem) -> Self {
+        let ctrl = p.controller.clone();
+        let params = ctrl.flat_params();
+        let adam = Adam::new(AdamConfig::default(), params.len());
+        Self { ctrl, params, adam }
+    }
+
+    /// One full training step on `batch`: compile the controller (explicit REN), batch
+    /// gradient with pull-back, Adam update.
+    pub fn step(&mut self, p: &Problem, batch: &[crate::rollout::Scenario]) {
+        let compiled = self.ctrl.compile();
         let cl = ClosedLoop {
             plant: &p.plant,
             model: &p.plant,
             controller: &compiled,
             loss: &p.loss,
         };
-        let bg = cl.batch_gradient(&ctrl, batch, p.horizon);
+        let bg = cl.batch_gradient(&self.ctrl, batch, p.horizon);
         // A tiny learning rate keeps the benchmark problem the same over many calls.
-        adam.update(&mut params, &bg.grad, 1e-9);
-        ctrl.set_flat_params(&params);
+        self.adam.update(&mut self.params, &bg.grad, 1e-9);
+        self.ctrl.set_flat_params(&self.params);
         std::hint::black_box(bg.summary);
     }
+}
+
+/// One full training step on the first `batch` scenarios (see [`BenchTrainer::step`]).
+pub fn training_step(p: &Problem, batch: usize) -> impl FnMut() + '_ {
+    let mut trainer = BenchTrainer::new(p);
+    let batch = &p.scenarios[..batch.min(p.scenarios.len())];
+    move || trainer.step(p, batch)
 }

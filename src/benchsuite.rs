@@ -1,12 +1,12 @@
 //! `rpb bench`: the benchmark suite on a config's problem (or the paper's sizes), as a table
 //! and `bench.csv`. Timing primitives and the cases themselves are in [`crate::bench`].
 
-use crate::bench::{Problem, Timing, forward_rollout, gradient_rollout, measure, training_step};
+use crate::bench::{
+    BenchTrainer, Problem, Timing, forward_rollout, gradient_rollout, measure, training_step,
+};
 use crate::config::Experiment;
 use crate::controller::{Controller, ControllerSpec, Variant};
-use crate::optim::{Adam, AdamConfig};
 use crate::rng::Rng;
-use crate::rollout::ClosedLoop;
 use crate::scenario::{SetKind, scenario_set};
 use std::time::Duration;
 
@@ -61,23 +61,12 @@ pub struct Row {
     pub throughput: Option<f64>,
 }
 
+/// One epoch: training steps over all scenarios in chunks of `batch`.
 fn one_epoch(p: &Problem, batch: usize) -> impl FnMut() + '_ {
-    let mut ctrl = p.controller.clone();
-    let mut params = ctrl.flat_params();
-    let mut adam = Adam::new(AdamConfig::default(), params.len());
+    let mut trainer = BenchTrainer::new(p);
     move || {
         for chunk in p.scenarios.chunks(batch) {
-            let compiled = ctrl.compile();
-            let cl = ClosedLoop {
-                plant: &p.plant,
-                model: &p.plant,
-                controller: &compiled,
-                loss: &p.loss,
-            };
-            let bg = cl.batch_gradient(&ctrl, chunk, p.horizon);
-            // A tiny step keeps the problem the same from one repeat to the next.
-            adam.update(&mut params, &bg.grad, 1e-9);
-            ctrl.set_flat_params(&params);
+            trainer.step(p, chunk);
         }
     }
 }
