@@ -50,6 +50,12 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).to_string()
 }
 
+/// The command was refused as bad input (exit code 2) with a message containing `needle`.
+fn assert_refused(o: &Output, needle: &str) {
+    assert_eq!(code(o), 2, "{}", stderr(o));
+    assert!(stderr(o).contains(needle), "{}", stderr(o));
+}
+
 fn stdout(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).to_string()
 }
@@ -342,18 +348,11 @@ fn bad_configs_are_explained_with_file_line_and_column() {
 fn bad_files_and_arguments_exit_with_code_2() {
     let sb = Sandbox::new();
     let o = sb.rpb(&["train", "missing.toml"]);
-    assert_eq!(code(&o), 2);
-    assert!(
-        stderr(&o).contains("cannot read config missing.toml"),
-        "{}",
-        stderr(&o)
-    );
+    assert_refused(&o, "cannot read config missing.toml");
     let o = sb.rpb(&["eval", "--checkpoint", "nowhere"]);
-    assert_eq!(code(&o), 2);
-    assert!(stderr(&o).contains("nowhere does not exist"));
+    assert_refused(&o, "nowhere does not exist");
     let o = sb.rpb(&["compare", "nosuchrun"]);
-    assert_eq!(code(&o), 2);
-    assert!(stderr(&o).contains("no run \"nosuchrun\""));
+    assert_refused(&o, "no run \"nosuchrun\"");
     let o = sb.rpb(&["train"]);
     assert_eq!(code(&o), 2, "clap usage errors are code 2");
     let o = sb.rpb(&["--threads", "0", "bench"]);
@@ -375,12 +374,7 @@ fn checkpoints_that_are_damaged_or_do_not_fit_are_refused() {
     let text = sb.read("results/quick/best.json");
     sb.write("cut.json", &text[..text.len() / 2]);
     let o = sb.rpb(&["eval", "--checkpoint", "cut.json"]);
-    assert_eq!(code(&o), 2);
-    assert!(
-        stderr(&o).contains("checkpoint cut.json: truncated at line 1"),
-        "{}",
-        stderr(&o)
-    );
+    assert_refused(&o, "checkpoint cut.json: truncated at line 1");
     // Does not fit: a config for three robots.
     let three = quick_with(0)
         .replace(
@@ -396,17 +390,11 @@ fn checkpoints_that_are_damaged_or_do_not_fit_are_refused() {
         "--config",
         other.to_str().unwrap(),
     ]);
-    assert_eq!(code(&o), 2);
-    assert!(
-        stderr(&o).contains("does not fit the config"),
-        "{}",
-        stderr(&o)
-    );
+    assert_refused(&o, "does not fit the config");
     // Not a checkpoint at all.
     sb.write("x.json", "[1, 2, 3]");
     let o = sb.rpb(&["eval", "--checkpoint", "x.json"]);
-    assert_eq!(code(&o), 2);
-    assert!(stderr(&o).contains("is not an rpb checkpoint"));
+    assert_refused(&o, "is not an rpb checkpoint");
 }
 
 #[test]
@@ -454,8 +442,7 @@ fn an_existing_run_is_kept_unless_forced() {
         "--out",
         "elsewhere",
     ]);
-    assert_eq!(code(&o), 2);
-    assert!(stderr(&o).contains("cannot resume"));
+    assert_refused(&o, "cannot resume");
 }
 
 #[test]
