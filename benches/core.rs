@@ -1,8 +1,9 @@
 //! `cargo bench`: the numerical core on the paper's sizes (REN n = l = 8, MLP 12→15→20→14→4,
 //! T = 100), one thread. Prints the median (and min–max) time per call.
 
-use rpb::bench::{Problem, forward_rollout, gradient_rollout, measure, training_step};
-use rpb::controller::Variant;
+use rpb::core::controller::Variant;
+use rpb::experiment::bench::cases::{Problem, forward_rollout, gradient_rollout, training_step};
+use rpb::experiment::bench::timing::measure;
 use std::time::Duration;
 
 fn main() {

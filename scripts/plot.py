@@ -26,7 +26,6 @@ import math
 import os
 import sys
 
-STEP_SECONDS = 0.05  # h: t in the CSVs is a step index
 DEFAULT_SCENARIOS = 4
 MAX_AGENTS = 64
 
@@ -62,15 +61,17 @@ def read_header(path):
     return header
 
 
-def read_table(path, columns):
-    """Rows (line number, [floats of `columns`]); an empty cell reads as NaN."""
+def read_table(path, columns, optional=()):
+    """Rows (line number, [floats of `columns`, then of `optional`]); an empty cell or an
+    absent optional column reads as NaN."""
     header = read_header(path)
     missing = [c for c in columns if c not in header]
     if missing:
         raise PlotError(
             f"{path}: missing column(s) {', '.join(missing)} (the header is `{','.join(header)}`)"
         )
-    index = [header.index(c) for c in columns]
+    names = list(columns) + list(optional)
+    index = [header.index(c) if c in header else None for c in names]
     rows = []
     try:
         with open(path, newline="", encoding="utf-8") as f:
@@ -86,7 +87,13 @@ def read_table(path, columns):
                         f"the header has {len(header)}"
                     )
                 rows.append(
-                    (line, [parse_cell(path, line, c, record[i]) for c, i in zip(columns, index)])
+                    (
+                        line,
+                        [
+                            math.nan if i is None else parse_cell(path, line, c, record[i])
+                            for c, i in zip(names, index)
+                        ],
+                    )
                 )
     except (UnicodeDecodeError, csv.Error) as e:
         raise PlotError(f"{path}: malformed CSV: {e}") from e
@@ -118,7 +125,7 @@ def as_index(path, line, column, value):
 def read_trajectories(path):
     """[(scenario id, [agent steps])] in order of first appearance; steps are dicts sorted by t."""
     scenarios = {}
-    for line, v in read_table(path, TRAJECTORY_COLUMNS):
+    for line, v in read_table(path, TRAJECTORY_COLUMNS, optional=("time",)):
         sid = as_index(path, line, "scenario", v[0])
         t = as_index(path, line, "t", v[1])
         agent = as_index(path, line, "agent", v[2])
@@ -131,7 +138,13 @@ def read_trajectories(path):
         while len(agents) <= agent:
             agents.append([])
         agents[agent].append(
-            {"t": t, "p": (v[3], v[4]), "target": (v[5], v[6]), "delta": (v[7], v[8])}
+            {
+                "t": t,
+                "time": v[9],
+                "p": (v[3], v[4]),
+                "target": (v[5], v[6]),
+                "delta": (v[7], v[8]),
+            }
         )
     for agents in scenarios.values():
         for steps in agents:
@@ -479,11 +492,13 @@ def delta_figure(plt, title, agents):
     """Offset delta (x solid, y dashed) and |e| = |p - target| of each agent against time."""
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
     all_zero = True
+    # Seconds from the `time` column (t·h) when the file has it, else step indices.
+    seconds = all(math.isfinite(s["time"]) for steps in agents for s in steps)
     for i, steps in enumerate(agents):
         if not steps:
             continue
         color = agent_color(i)
-        time = [s["t"] * STEP_SECONDS for s in steps]
+        time = [s["time"] if seconds else s["t"] for s in steps]
         dx = [s["delta"][0] for s in steps]
         dy = [s["delta"][1] for s in steps]
         all_zero = all_zero and all(v == 0 for v in dx + dy)
@@ -498,7 +513,7 @@ def delta_figure(plt, title, agents):
     top.set_ylabel("offset δ")
     bottom.set_ylabel("distance to target |e|")
     bottom.set_ylim(bottom=0)
-    bottom.set_xlabel(f"time [s]  (h = {STEP_SECONDS} s per step)")
+    bottom.set_xlabel("time [s]" if seconds else "step")
     for ax in (top, bottom):
         ax.grid(color="#e4e4e4", lw=0.8)
         ax.legend(loc="upper right")

@@ -1,16 +1,20 @@
-//! The command line: argument definitions (clap derive) and one function per subcommand.
+//! The command line: argument definitions (clap derive) and one function per subcommand,
+//! each a recipe over the library (parse → validate → run → export); no domain logic here.
 //!
-//! `main.rs` calls [`main`], which maps [`crate::error::Error`] to the exit-code contract:
+//! `main.rs` calls [`main`], which maps [`Error`] to the exit-code contract:
 //! 0 success, 1 the run failed, 2 bad usage, config, checkpoint or input.
 
-use crate::compare::{Entry, compare};
-use crate::config::{Experiment, Overrides};
-use crate::error::{Error, Result};
-use crate::eval::{evaluate, summary, write_metrics, write_obstacles, write_trajectories};
-use crate::io::{Checkpoint, OutputDir};
-use crate::scenario::{SetKind, scenario_set};
-use crate::train::{TrainOptions, check_fits, experiment_of, train};
-use clap::{Parser, Subcommand};
+use crate::experiment::compare::{Entry, compare};
+use crate::experiment::config::Overrides;
+use crate::experiment::error::{Error, Result};
+use crate::experiment::eval::{TestSetup, evaluate, summary, with_mismatch};
+use crate::experiment::io::run_dir::{resolve_checkpoint, resolve_run};
+use crate::experiment::io::schema::{write_metrics, write_obstacles, write_trajectories};
+use crate::experiment::io::{Checkpoint, OutputDir, read_config, write_atomic, write_json};
+use crate::experiment::scenario::{SetKind, scenario_set};
+use crate::experiment::train::{TrainOptions, train};
+use crate::report::certify::{Mismatch, SearchSettings, certify, mismatch_of};
+use clap::{Args, Parser, Subcommand};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -33,101 +37,125 @@ pub struct Cli {
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Train a controller from a TOML experiment and write a run folder.
-    Train {
-        /// The experiment config (see configs/example.toml for every key).
-        config: PathBuf,
-        /// Run folder (default: results/<experiment.name>).
-        #[arg(long, value_name = "DIR")]
-        out: Option<PathBuf>,
-        /// Override training.epochs.
-        #[arg(long, value_name = "N")]
-        epochs: Option<usize>,
-        /// Override experiment.seed.
-        #[arg(long, value_name = "S")]
-        seed: Option<u64>,
-        /// Continue the run in the output folder from its checkpoint.json (same result as an
-        /// uninterrupted run).
-        #[arg(long, conflicts_with = "force")]
-        resume: bool,
-        /// Replace an existing run folder (the old one is kept until the new run completes).
-        #[arg(long)]
-        force: bool,
-        /// Print nothing but errors (train.log is still written).
-        #[arg(long)]
-        quiet: bool,
-    },
+    Train(TrainArgs),
     /// Evaluate a trained controller on test scenarios: metrics.json, metrics.csv, trajectories.csv.
-    Eval {
-        /// A checkpoint file, or a run folder (its best.json is used).
-        #[arg(long, value_name = "PATH")]
-        checkpoint: PathBuf,
-        /// Take the scenarios (test set, horizon, obstacles) from this config instead of the
-        /// checkpoint's own.
-        #[arg(long, value_name = "CONFIG")]
-        config: Option<PathBuf>,
-        #[command(flatten)]
-        test: TestArgs,
-        /// Output folder (default: <run folder>/eval); replaced only when complete.
-        #[arg(long, value_name = "DIR")]
-        out: Option<PathBuf>,
-    },
+    Eval(EvalArgs),
     /// Evaluate several controllers and the base controller on identical scenarios.
-    Compare {
-        /// Runs: names under results/, run folders, or checkpoint files.
-        #[arg(required = true, value_name = "RUN")]
-        runs: Vec<String>,
-        /// Take the scenarios from this config (default: the first run's config).
-        #[arg(long, value_name = "CONFIG")]
-        config: Option<PathBuf>,
-        #[command(flatten)]
-        test: TestArgs,
-        /// Output folder (default: results/compare_<runs>); replaced only when complete.
-        #[arg(long, value_name = "DIR")]
-        out: Option<PathBuf>,
-    },
+    Compare(CompareArgs),
     /// Time the numerical core (median of repeats) and write bench.csv.
-    Bench {
-        /// Take sizes, horizon and training set from this config (default: the paper's sizes).
-        config: Option<PathBuf>,
-        /// Where to write bench.csv (default: the current folder).
-        #[arg(long, value_name = "DIR")]
-        out: Option<PathBuf>,
-    },
+    Bench(BenchArgs),
     /// Certificates of a trained controller: the LMI of its REN parametrization, certified
     /// incremental-gain bounds of M1, M2 and M with empirical lower estimates, and the
     /// model-mismatch condition of Theorem 2.
-    Certify {
-        /// A checkpoint file, or a run folder (its best.json is used).
-        checkpoint: PathBuf,
-        /// α_Δ: incremental ℓ2 gain of the model mismatch, to check Theorem 2.
-        #[arg(long, value_name = "ALPHA")]
-        mismatch_gain: Option<f64>,
-        /// Instead of --mismatch-gain: a true plant (e.g. `mass=+10%,b2=-30%`) whose α_Δ is
-        /// estimated empirically.
-        #[arg(long, value_name = "SPEC", conflicts_with = "mismatch_gain")]
-        mismatch: Option<String>,
-        /// α(Fˣ): incremental ℓ2 gain of the plant map (default: an empirical estimate).
-        #[arg(long, value_name = "ALPHA")]
-        plant_gain: Option<f64>,
-        /// Steps of the input sequences of the empirical gain searches.
-        #[arg(long, value_name = "T", default_value_t = 40)]
-        horizon: usize,
-        /// Random starts of each empirical search.
-        #[arg(long, value_name = "N", default_value_t = 8)]
-        restarts: usize,
-        /// Where to write the certificate (default: certificate.json next to the checkpoint).
-        #[arg(long, value_name = "FILE")]
-        out: Option<PathBuf>,
-    },
+    Certify(CertifyArgs),
     /// Draw SVG figures (trajectories, loss curves, δ over time) from a run, eval or compare
     /// folder, or a CSV file.
-    Plot {
-        /// Run folder, eval folder, compare folder, or a CSV written by rpb.
-        path: PathBuf,
-        /// Output folder (default: next to the input).
-        #[arg(long, value_name = "DIR")]
-        out: Option<PathBuf>,
-    },
+    Plot(PlotArgs),
+}
+
+/// `rpb train`.
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    /// The experiment config (see configs/example.toml for every key).
+    pub config: PathBuf,
+    /// Run folder (default: results/<experiment.name>).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Override training.epochs.
+    #[arg(long, value_name = "N")]
+    pub epochs: Option<usize>,
+    /// Override experiment.seed.
+    #[arg(long, value_name = "S")]
+    pub seed: Option<u64>,
+    /// Continue the run in the output folder from its checkpoint.json (same result as an
+    /// uninterrupted run).
+    #[arg(long, conflicts_with = "force")]
+    pub resume: bool,
+    /// Replace an existing run folder (the old one is kept until the new run completes).
+    #[arg(long)]
+    pub force: bool,
+    /// Print nothing but errors (train.log is still written).
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// `rpb eval`.
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// A checkpoint file, or a run folder (its best.json is used).
+    #[arg(long, value_name = "PATH")]
+    pub checkpoint: PathBuf,
+    /// Take the scenarios (test set, horizon, obstacles) from this config instead of the
+    /// checkpoint's own.
+    #[arg(long, value_name = "CONFIG")]
+    pub config: Option<PathBuf>,
+    #[command(flatten)]
+    pub test: TestArgs,
+    /// Output folder (default: <run folder>/eval); replaced only when complete.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+/// `rpb compare`.
+#[derive(Args, Debug)]
+pub struct CompareArgs {
+    /// Runs: names under results/, run folders, or checkpoint files.
+    #[arg(required = true, value_name = "RUN")]
+    pub runs: Vec<String>,
+    /// Take the scenarios from this config (default: the first run's config).
+    #[arg(long, value_name = "CONFIG")]
+    pub config: Option<PathBuf>,
+    #[command(flatten)]
+    pub test: TestArgs,
+    /// Output folder (default: results/compare_<runs>); replaced only when complete.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+/// `rpb bench`.
+#[derive(Args, Debug)]
+pub struct BenchArgs {
+    /// Take sizes, horizon and training set from this config (default: the paper's sizes).
+    pub config: Option<PathBuf>,
+    /// Where to write bench.csv (default: the current folder).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+/// `rpb certify`.
+#[derive(Args, Debug)]
+pub struct CertifyArgs {
+    /// A checkpoint file, or a run folder (its best.json is used).
+    pub checkpoint: PathBuf,
+    /// α_Δ: incremental ℓ2 gain of the model mismatch, to check Theorem 2.
+    #[arg(long, value_name = "ALPHA")]
+    pub mismatch_gain: Option<f64>,
+    /// Instead of --mismatch-gain: a true plant (e.g. `mass=+10%,b2=-30%`) whose α_Δ is
+    /// estimated empirically.
+    #[arg(long, value_name = "SPEC", conflicts_with = "mismatch_gain")]
+    pub mismatch: Option<String>,
+    /// α(Fˣ): incremental ℓ2 gain of the plant map (default: an empirical estimate).
+    #[arg(long, value_name = "ALPHA")]
+    pub plant_gain: Option<f64>,
+    /// Steps of the input sequences of the empirical gain searches.
+    #[arg(long, value_name = "T", default_value_t = 40)]
+    pub horizon: usize,
+    /// Random starts of each empirical search.
+    #[arg(long, value_name = "N", default_value_t = 8)]
+    pub restarts: usize,
+    /// Where to write the certificate (default: certificate.json next to the checkpoint).
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+}
+
+/// `rpb plot`.
+#[derive(Args, Debug)]
+pub struct PlotArgs {
+    /// Run folder, eval folder, compare folder, or a CSV written by rpb.
+    pub path: PathBuf,
+    /// Output folder (default: next to the input).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
 }
 
 /// The test scenarios of `eval` and `compare`.
@@ -149,27 +177,9 @@ pub struct TestArgs {
     pub mismatch: Option<String>,
 }
 
-/// What `eval` and `compare` run on: the experiment with the mismatch applied, its test set,
-/// the extended horizon and the (true) plant.
-struct TestSetup {
-    exp: Experiment,
-    set: Vec<crate::rollout::Scenario>,
-    eval_horizon: usize,
-    plant: crate::plant::Robots,
-}
-
 impl TestArgs {
-    fn setup(&self, exp: Experiment) -> Result<TestSetup> {
-        let exp = with_mismatch(exp, self.mismatch.as_deref())?;
-        let set = test_set(&exp, self.scenarios)?;
-        let eval_horizon = eval_horizon(&exp, self.horizon)?;
-        let plant = exp.true_robots();
-        Ok(TestSetup {
-            exp,
-            set,
-            eval_horizon,
-            plant,
-        })
+    fn setup(&self, exp: crate::experiment::config::Experiment) -> Result<TestSetup> {
+        TestSetup::new(exp, self.scenarios, self.horizon, self.mismatch.as_deref())
     }
 }
 
@@ -193,6 +203,7 @@ pub fn main() -> ExitCode {
     }
 }
 
+/// Runs one parsed command line in a thread pool of the requested size.
 pub fn run(cli: Cli) -> Result<()> {
     let mut builder = rayon::ThreadPoolBuilder::new();
     if let Some(n) = cli.threads {
@@ -207,359 +218,251 @@ pub fn run(cli: Cli) -> Result<()> {
     let pool = builder
         .build()
         .map_err(|e| Error::Run(anyhow::anyhow!("cannot start the thread pool: {e}")))?;
-    pool.install(|| dispatch(cli.command))
+    pool.install(|| match cli.command {
+        Command::Train(a) => train_cmd(a),
+        Command::Eval(a) => eval_cmd(a),
+        Command::Compare(a) => compare_cmd(a),
+        Command::Bench(a) => bench_cmd(a),
+        Command::Certify(a) => certify_cmd(a),
+        Command::Plot(a) => plot_cmd(a),
+    })
 }
 
-fn dispatch(cmd: Command) -> Result<()> {
-    match cmd {
-        Command::Train {
-            config,
-            out,
-            epochs,
-            seed,
-            resume,
-            force,
-            quiet,
-        } => {
-            let exp = Experiment::from_file_with(&config, &Overrides { epochs, seed })?;
-            let out = out.unwrap_or_else(|| Path::new("results").join(&exp.name));
-            let report = train(
-                &exp,
-                &TrainOptions {
-                    out,
-                    resume,
-                    force,
-                    quiet,
-                },
-            )?;
-            if !quiet {
-                println!(
-                    "{}: {} epochs in {:.1} s, best validation loss {:.6e} at epoch {}",
-                    report.out.display(),
-                    report.epochs,
-                    report.wall_seconds,
-                    report.best_val_loss,
-                    report.best_epoch
-                );
-            }
-            Ok(())
+fn train_cmd(a: TrainArgs) -> Result<()> {
+    let overrides = Overrides {
+        epochs: a.epochs,
+        seed: a.seed,
+    };
+    let exp = read_config(&a.config, &overrides)?;
+    let out = a
+        .out
+        .unwrap_or_else(|| Path::new("results").join(&exp.name));
+    let options = TrainOptions {
+        out,
+        resume: a.resume,
+        force: a.force,
+        quiet: a.quiet,
+    };
+    let report = train(&exp, &options)?;
+    if !a.quiet {
+        println!(
+            "{}: {} epochs in {:.1} s, best validation loss {:.6e} at epoch {}",
+            report.out.display(),
+            report.epochs,
+            report.wall_seconds,
+            report.best_val_loss,
+            report.best_epoch
+        );
+    }
+    Ok(())
+}
+
+fn eval_cmd(a: EvalArgs) -> Result<()> {
+    let (ckpt_path, run_dir) = resolve_checkpoint(&a.checkpoint)?;
+    let checkpoint = Checkpoint::load(&ckpt_path)?;
+    let exp = match &a.config {
+        Some(c) => read_config(c, &Overrides::default())?,
+        None => checkpoint.experiment(&ckpt_path)?,
+    };
+    checkpoint.check_fits(&exp, &ckpt_path)?;
+    let TestSetup {
+        exp,
+        set,
+        eval_horizon,
+        plant,
+    } = a.test.setup(exp)?;
+    let (m, trs) = evaluate(
+        &exp,
+        &plant,
+        &checkpoint.controller,
+        &set,
+        exp.data.horizon,
+        eval_horizon,
+        a.test.trajectories,
+    );
+    let dir = OutputDir::create(
+        &a.out.unwrap_or_else(|| run_dir.join("eval")),
+        true,
+        "an evaluation",
+    )?;
+    write_metrics(dir.path(), &m)?;
+    write_trajectories(&dir.file("trajectories.csv"), &plant, &trs)?;
+    write_obstacles(&dir.file("obstacles.csv"), &exp.loss)?;
+    let path = dir.commit()?;
+    println!(
+        "{} ({} controller, epoch {}) on {} test scenarios of {}:",
+        ckpt_path.display(),
+        checkpoint.controller.variant,
+        checkpoint.epoch,
+        m.scenarios,
+        exp.name
+    );
+    print!("{}", summary(&m));
+    println!("wrote {}", path.display());
+    Ok(())
+}
+
+fn compare_cmd(a: CompareArgs) -> Result<()> {
+    let mut entries: Vec<Entry> = Vec::new();
+    let mut paths = Vec::new();
+    let mut first_exp = None;
+    for r in &a.runs {
+        let (ckpt_path, _) = resolve_run(r)?;
+        let checkpoint = Checkpoint::load(&ckpt_path)?;
+        if first_exp.is_none() {
+            first_exp = Some(checkpoint.experiment(&ckpt_path)?);
         }
-        Command::Eval {
-            checkpoint,
-            config,
-            test,
-            out,
-        } => {
-            let (ck_path, run_dir) = resolve_checkpoint(&checkpoint)?;
-            let ck = Checkpoint::load(&ck_path)?;
-            let exp = match &config {
-                Some(c) => Experiment::from_file(c)?,
-                None => experiment_of(&ck, &ck_path)?,
-            };
-            check_fits(&ck.controller, &exp, &ck_path)?;
-            let TestSetup {
-                exp,
-                set,
-                eval_horizon,
-                plant,
-            } = test.setup(exp)?;
-            let (m, trs) = evaluate(
-                &exp,
-                &plant,
-                &ck.controller,
-                &set,
-                exp.data.horizon,
-                eval_horizon,
-                test.trajectories,
-            );
-            let out_dir = out.unwrap_or_else(|| run_dir.join("eval"));
-            let dir = OutputDir::create(&out_dir, true, "an evaluation")?;
-            write_metrics(dir.path(), &m)?;
-            write_trajectories(&dir.file("trajectories.csv"), &plant, &trs)?;
-            write_obstacles(&dir.file("obstacles.csv"), &exp.loss)?;
-            let path = dir.commit()?;
-            println!(
-                "{} ({} controller, epoch {}) on {} test scenarios of {}:",
-                ck_path.display(),
-                ck.controller.variant,
-                ck.epoch,
-                m.scenarios,
-                exp.name
-            );
-            print!("{}", summary(&m));
-            println!("wrote {}", path.display());
-            Ok(())
-        }
-        Command::Compare {
-            runs,
-            config,
-            test,
-            out,
-        } => {
-            let mut entries = Vec::new();
-            let mut first_exp = None;
-            for r in &runs {
-                let (ck_path, _) = resolve_run(r)?;
-                let ck = Checkpoint::load(&ck_path)?;
-                if first_exp.is_none() {
-                    first_exp = Some(experiment_of(&ck, &ck_path)?);
-                }
-                let mut label = ck.experiment.clone();
-                while label == "base"
-                    || entries
-                        .iter()
-                        .any(|(_, e): &(PathBuf, Entry)| e.label == label)
-                {
-                    label.push('\'');
-                }
-                entries.push((
-                    ck_path,
-                    Entry {
-                        label,
-                        controller: ck.controller,
-                    },
-                ));
-            }
-            let exp = match &config {
-                Some(c) => Experiment::from_file(c)?,
-                None => first_exp.expect("at least one run"),
-            };
-            for (path, e) in &entries {
-                check_fits(&e.controller, &exp, path)?;
-            }
-            let TestSetup {
-                exp,
-                set,
-                eval_horizon,
-                plant,
-            } = test.setup(exp)?;
-            let entries: Vec<Entry> = entries.into_iter().map(|(_, e)| e).collect();
-            let labels: Vec<String> = entries.iter().map(|e| e.label.clone()).collect();
-            let cmp = compare(
-                &exp,
-                &plant,
-                entries,
-                &set,
-                exp.data.horizon,
-                eval_horizon,
-                test.trajectories,
-            );
-            let out_dir = out.unwrap_or_else(|| {
-                Path::new("results").join(format!("compare_{}", labels.join("_")))
-            });
-            let dir = OutputDir::create(&out_dir, true, "a comparison")?;
-            let md = cmp.markdown(&format!("{} — {} test scenarios", exp.name, set.len()));
-            crate::io::write_atomic(&dir.file("compare.md"), md.as_bytes())?;
-            cmp.write_csv(&dir.file("compare.csv"))?;
-            write_obstacles(&dir.file("obstacles.csv"), &exp.loss)?;
-            for (label, m, trs) in &cmp.rows {
-                write_trajectories(&dir.file(&format!("trajectories_{label}.csv")), &plant, trs)?;
-                crate::io::write_json(&dir.file(&format!("metrics_{label}.json")), m)?;
-            }
-            let path = dir.commit()?;
-            print!("{md}");
-            println!("wrote {}", path.display());
-            Ok(())
-        }
-        Command::Bench { config, out } => {
-            let suite = match &config {
-                Some(c) => crate::benchsuite::Suite::from_experiment(&Experiment::from_file(c)?)
-                    .map_err(|e| Error::input(e, "check the [data] section"))?,
-                None => crate::benchsuite::Suite::paper_default(),
-            };
-            let rows = crate::benchsuite::run_all(&suite);
-            print!("{}", crate::benchsuite::table(&suite, &rows));
-            let dir = out.unwrap_or_else(|| PathBuf::from("."));
-            std::fs::create_dir_all(&dir).map_err(|e| {
-                Error::input(
-                    format!("cannot create {}: {e}", dir.display()),
-                    "choose another --out",
-                )
-            })?;
-            let path = dir.join("bench.csv");
-            crate::benchsuite::write_csv(&path, &rows)?;
-            println!("wrote {}", path.display());
-            Ok(())
-        }
-        Command::Certify {
-            checkpoint,
-            mismatch_gain,
-            mismatch,
-            plant_gain,
-            horizon,
-            restarts,
-            out,
-        } => {
-            for (name, v) in [
-                ("--mismatch-gain", mismatch_gain),
-                ("--plant-gain", plant_gain),
-            ] {
-                if let Some(x) = v
-                    && !(x.is_finite() && x >= 0.0)
-                {
-                    return Err(Error::input(
-                        format!("{name} {x}: expected a gain ≥ 0"),
-                        "gains are non-negative numbers",
-                    ));
-                }
-            }
-            if horizon == 0 || restarts == 0 {
-                return Err(Error::input(
-                    "--horizon and --restarts must be at least 1",
-                    "omit them for the defaults",
-                ));
-            }
-            let (ck_path, run_dir) = resolve_checkpoint(&checkpoint)?;
-            let ck = Checkpoint::load(&ck_path)?;
-            let exp = experiment_of(&ck, &ck_path)?;
-            check_fits(&ck.controller, &exp, &ck_path)?;
-            let mut e = exp.clone();
-            e.data.n_test = e.data.n_test.min(3);
-            let refs: Vec<Vec<f64>> = scenario_set(&e, SetKind::Test)
-                .map_err(|m| Error::input(m, "check the [data] section"))?
-                .iter()
-                .map(|s| s.reference_at(0).to_vec())
-                .collect();
-            let search = crate::certify::SearchSettings {
-                horizon,
-                restarts,
-                ..Default::default()
-            };
-            let true_exp = with_mismatch(exp.clone(), mismatch.as_deref())?;
-            let true_plant = true_exp.true_robots();
-            let (nom, tru) = (exp.physics, true_plant.physics());
-            let drag_only = nom.mass == tru.mass && nom.k == tru.k && nom.b == tru.b;
-            let mm = match (mismatch_gain, &mismatch) {
-                (Some(g), _) => crate::certify::Mismatch::Gain(g),
-                // Δₜ = −h (b2 − b̂2)/m tanh(qₜ₋₁): static and (h|Δb2|/m)-Lipschitz, exactly.
-                (None, Some(_)) if drag_only => {
-                    crate::certify::Mismatch::Gain(tru.h * (tru.b2 - nom.b2).abs() / tru.mass)
-                }
-                (None, Some(_)) => crate::certify::Mismatch::Plant(&true_plant),
-                (None, None) => crate::certify::Mismatch::None,
-            };
-            let exact_drag = mismatch_gain.is_none() && mismatch.is_some() && drag_only;
-            let mut cert = crate::certify::certify(
-                &ck.controller,
-                &exp.robots(),
-                &refs,
-                mm,
-                plant_gain,
-                search,
-            );
-            if exact_drag {
-                cert.notes.push("α_Δ = h|b2 − b̂2|/m is exact for a drag-only mismatch: Δₜ = −h(b2 − b̂2)/m · tanh(qₜ₋₁) is static and tanh is 1-Lipschitz".into());
-            }
-            let path = out.unwrap_or_else(|| run_dir.join("certificate.json"));
-            crate::io::write_json(&path, &cert)?;
-            println!(
-                "{} ({} of {}, epoch {}):",
-                ck_path.display(),
-                ck.controller.variant,
-                exp.name,
-                ck.epoch
-            );
-            print!("{}", cert.summary());
-            println!("wrote {}", path.display());
-            Ok(())
-        }
-        Command::Plot { path, out } => {
-            let written = crate::plot::plot_path(&path, out.as_deref()).map_err(|e| {
-                if path.exists() {
-                    Error::Run(e)
-                } else {
-                    Error::input(
-                        format!("{e:#}"),
-                        "pass a run, eval or compare folder, or a CSV written by rpb",
-                    )
-                }
-            })?;
-            for w in written {
-                println!("wrote {}", w.display());
-            }
-            Ok(())
+        entries.push(Entry::new(
+            &checkpoint.experiment,
+            checkpoint.controller,
+            &entries,
+        ));
+        paths.push(ckpt_path);
+    }
+    let exp = match (&a.config, first_exp) {
+        (Some(c), _) => read_config(c, &Overrides::default())?,
+        (None, Some(e)) => e,
+        (None, None) => return Err(Error::input("no runs to compare", "name at least one run")),
+    };
+    for (path, e) in paths.iter().zip(&entries) {
+        crate::experiment::io::checkpoint::check_fits(&e.controller, &exp, path)?;
+    }
+    let TestSetup {
+        exp,
+        set,
+        eval_horizon,
+        plant,
+    } = a.test.setup(exp)?;
+    let labels: Vec<String> = entries.iter().map(|e| e.label.clone()).collect();
+    let cmp = compare(
+        &exp,
+        &plant,
+        entries,
+        &set,
+        exp.data.horizon,
+        eval_horizon,
+        a.test.trajectories,
+    );
+    let out_dir = a
+        .out
+        .unwrap_or_else(|| Path::new("results").join(format!("compare_{}", labels.join("_"))));
+    let dir = OutputDir::create(&out_dir, true, "a comparison")?;
+    let md = cmp.markdown(&format!("{} — {} test scenarios", exp.name, set.len()));
+    write_atomic(&dir.file("compare.md"), md.as_bytes())?;
+    cmp.write_csv(&dir.file("compare.csv"))?;
+    write_obstacles(&dir.file("obstacles.csv"), &exp.loss)?;
+    for (label, m, trs) in &cmp.rows {
+        write_trajectories(&dir.file(&format!("trajectories_{label}.csv")), &plant, trs)?;
+        write_json(&dir.file(&format!("metrics_{label}.json")), m)?;
+    }
+    let path = dir.commit()?;
+    print!("{md}");
+    println!("wrote {}", path.display());
+    Ok(())
+}
+
+fn bench_cmd(a: BenchArgs) -> Result<()> {
+    use crate::experiment::bench::{Suite, run_all, table, write_csv};
+    let suite = match &a.config {
+        Some(c) => Suite::from_experiment(&read_config(c, &Overrides::default())?)
+            .map_err(|e| Error::input(e, "check the [data] section"))?,
+        None => Suite::paper_default(),
+    };
+    let rows = run_all(&suite);
+    print!("{}", table(&suite, &rows));
+    let dir = a.out.unwrap_or_else(|| PathBuf::from("."));
+    std::fs::create_dir_all(&dir).map_err(|e| {
+        Error::input(
+            format!("cannot create {}: {e}", dir.display()),
+            "choose another --out",
+        )
+    })?;
+    let path = dir.join("bench.csv");
+    write_csv(&path, &rows)?;
+    println!("wrote {}", path.display());
+    Ok(())
+}
+
+fn certify_cmd(a: CertifyArgs) -> Result<()> {
+    for (name, v) in [
+        ("--mismatch-gain", a.mismatch_gain),
+        ("--plant-gain", a.plant_gain),
+    ] {
+        if let Some(x) = v
+            && !(x.is_finite() && x >= 0.0)
+        {
+            return Err(Error::input(
+                format!("{name} {x}: expected a gain ≥ 0"),
+                "gains are non-negative numbers",
+            ));
         }
     }
-}
-
-/// A run folder gives its best.json (or checkpoint.json); a file is taken as is.
-fn resolve_checkpoint(path: &Path) -> Result<(PathBuf, PathBuf)> {
-    if path.is_dir() {
-        for name in ["best.json", "checkpoint.json"] {
-            let p = path.join(name);
-            if p.exists() {
-                return Ok((p, path.to_path_buf()));
-            }
-        }
+    if a.horizon == 0 || a.restarts == 0 {
         return Err(Error::input(
-            format!("{} has no best.json or checkpoint.json", path.display()),
-            "pass a run folder written by `rpb train`, or a checkpoint file",
+            "--horizon and --restarts must be at least 1",
+            "omit them for the defaults",
         ));
     }
-    if !path.exists() {
-        return Err(Error::input(
-            format!("{} does not exist", path.display()),
-            "pass a checkpoint file or a run folder",
-        ));
-    }
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."))
-        .to_path_buf();
-    Ok((path.to_path_buf(), dir))
+    let (ckpt_path, run_dir) = resolve_checkpoint(&a.checkpoint)?;
+    let checkpoint = Checkpoint::load(&ckpt_path)?;
+    let exp = checkpoint.experiment(&ckpt_path)?;
+    checkpoint.check_fits(&exp, &ckpt_path)?;
+    // The references at which M's (reference-dependent) gain is estimated: the first test
+    // scenarios'.
+    let mut data = exp.data.clone();
+    data.n_test = data.n_test.min(3);
+    let refs: Vec<Vec<f64>> = scenario_set(&data, exp.seed, SetKind::Test)
+        .map_err(|m| Error::input(m, "check the [data] section"))?
+        .iter()
+        .map(|s| s.reference_at(0).to_vec())
+        .collect();
+    let search = SearchSettings {
+        horizon: a.horizon,
+        restarts: a.restarts,
+        ..Default::default()
+    };
+    let true_exp = with_mismatch(exp.clone(), a.mismatch.as_deref())?;
+    let (mismatch, note) = match (a.mismatch_gain, &a.mismatch) {
+        (Some(g), _) => (Mismatch::Gain(g), None),
+        (None, Some(_)) => mismatch_of(&exp.plant, true_exp.true_plant()),
+        (None, None) => (Mismatch::None, None),
+    };
+    let mut cert = certify(
+        &checkpoint.controller,
+        &exp.plant,
+        &refs,
+        mismatch,
+        a.plant_gain,
+        search,
+    );
+    cert.notes.extend(note);
+    let path = a.out.unwrap_or_else(|| run_dir.join("certificate.json"));
+    write_json(&path, &cert)?;
+    println!(
+        "{} ({} of {}, epoch {}):",
+        ckpt_path.display(),
+        checkpoint.controller.variant,
+        exp.name,
+        checkpoint.epoch
+    );
+    print!("{}", cert.summary());
+    println!("wrote {}", path.display());
+    Ok(())
 }
 
-/// A RUN argument of `compare`: a checkpoint, a folder, or a name under results/.
-fn resolve_run(run: &str) -> Result<(PathBuf, PathBuf)> {
-    let p = Path::new(run);
-    if p.exists() {
-        return resolve_checkpoint(p);
-    }
-    let under = Path::new("results").join(run);
-    if under.exists() {
-        return resolve_checkpoint(&under);
-    }
-    Err(Error::input(
-        format!("no run {run:?}: it is neither a file, a folder, nor results/{run}"),
-        "train it first (`rpb train CONFIG`), or pass the path of its run folder",
-    ))
-}
-
-fn test_set(exp: &Experiment, n: Option<usize>) -> Result<Vec<crate::rollout::Scenario>> {
-    if n == Some(0) {
-        return Err(Error::input(
-            "--scenarios 0: nothing to evaluate",
-            "pass --scenarios 1 or more",
-        ));
-    }
-    let mut e = exp.clone();
-    if let Some(n) = n {
-        e.data.n_test = n;
-    }
-    scenario_set(&e, SetKind::Test)
-        .map_err(|m| Error::input(m, "check [data.test_reference] / [data.reference]"))
-}
-
-fn with_mismatch(exp: Experiment, spec: Option<&str>) -> Result<Experiment> {
-    match spec {
-        None => Ok(exp),
-        Some(s) => crate::config::apply_mismatch(&exp, s).map_err(|e| {
+fn plot_cmd(a: PlotArgs) -> Result<()> {
+    let written = crate::report::plot::plot_path(&a.path, a.out.as_deref()).map_err(|e| {
+        if a.path.exists() {
+            Error::Run(e)
+        } else {
             Error::input(
-                format!("--mismatch {s}: {e}"),
-                "e.g. --mismatch mass=+10%,b2=-30%",
+                format!("{e:#}"),
+                "pass a run, eval or compare folder, or a CSV written by rpb",
             )
-        }),
+        }
+    })?;
+    for w in written {
+        println!("wrote {}", w.display());
     }
-}
-
-fn eval_horizon(exp: &Experiment, h: Option<usize>) -> Result<usize> {
-    match h {
-        Some(0) => Err(Error::input(
-            "--horizon 0: the extended horizon must be at least one step",
-            "omit --horizon to use 4 × the training horizon",
-        )),
-        Some(h) => Ok(h),
-        None => Ok(exp.data.eval_horizon),
-    }
+    Ok(())
 }

@@ -6,35 +6,24 @@
 //! REN and M2 a bounded MLP. Tracking is kept for any parameter values; training by
 //! backpropagation through time only shapes the transient.
 //!
-//! Modules, bottom up: [`linalg`] and [`rng`] (numerical plumbing), [`ren`] and [`mlp`] (the
-//! two learnable operators), [`plant`] (the system with its base controller), [`controller`]
-//! (the operator M of rPB/bPB), [`loss`] (cost and metrics), [`rollout`] (closed-loop
-//! simulation under IMC and exact BPTT), [`optim`] (Adam).
+//! Three layers, each a folder, each depending only on the ones below it:
+//! - [`core`]: the mathematics (RENs, MLP, plants, the controller, the loss, the closed loop
+//!   and its exact gradient, Adam), knowing nothing of TOML, files or the command line;
+//! - [`experiment`]: configs, scenario sets, the training loop, evaluation, comparison,
+//!   benchmarks, run folders and checkpoints;
+//! - [`report`]: figures and certificates.
+//!
+//! [`cli`] maps the command line onto them, one function per subcommand.
+//!
+//! The data path of `rpb train`: [`experiment::config`] → [`experiment::train`] (the loop) →
+//! [`experiment::train::step::Trainer`] → [`core::rollout::ClosedLoop::batch_gradient`]
+//! (forward steps, backward sweep) → [`core::optim::Adam`] → [`experiment::io::Checkpoint`].
 
 // Numerical kernels index several arrays with one loop variable; iterator chains over four
 // zipped slices read worse than the formula they implement.
 #![allow(clippy::needless_range_loop)]
 
-pub mod bench;
-pub mod benchsuite;
-pub mod certify;
 pub mod cli;
-pub mod compare;
-pub mod config;
-pub mod controller;
-pub mod error;
-pub mod eval;
-pub mod fastmath;
-pub mod io;
-pub mod linalg;
-pub mod loss;
-pub mod lren;
-pub mod mlp;
-pub mod optim;
-pub mod plant;
-pub mod plot;
-pub mod ren;
-pub mod rng;
-pub mod rollout;
-pub mod scenario;
-pub mod train;
+pub mod core;
+pub mod experiment;
+pub mod report;

@@ -120,7 +120,12 @@ fn train_eval_compare_end_to_end() {
     assert!(m["extended_tracking_error"].as_f64().unwrap() < 1e-6, "{m}");
     assert!(m["extended_max_abs_delta"].as_f64().unwrap() < 1e-6, "{m}");
     let traj = sb.read("results/quick/eval/trajectories.csv");
-    assert!(traj.starts_with("scenario,t,agent,px,py,vx,vy,ref_x,ref_y,delta_x,delta_y\n"));
+    assert!(traj.starts_with("scenario,t,time,agent,px,py,vx,vy,ref_x,ref_y,delta_x,delta_y\n"));
+    // The time column is t·h (h = 0.05 s): step 3 of agent 0 is its 7th data line.
+    assert!(
+        traj.lines().nth(7).unwrap().starts_with("0,3,0.15,0,"),
+        "{traj:.400}"
+    );
     assert_eq!(traj.lines().count(), 1 + 10 * 240 * 2);
 
     let o = sb.rpb(&["compare", "quick", "--scenarios", "8", "--out", "cmp"]);
@@ -263,9 +268,9 @@ fn checkpoint_round_trip_gives_identical_evaluation() {
         code(&sb.rpb(&["train", cfg.to_str().unwrap(), "--quiet"])),
         0
     );
-    let ck = rpb::io::Checkpoint::load(&sb.path("results/quick/best.json")).unwrap();
+    let ck = rpb::experiment::io::Checkpoint::load(&sb.path("results/quick/best.json")).unwrap();
     ck.save(&sb.path("copy.json")).unwrap();
-    let again = rpb::io::Checkpoint::load(&sb.path("copy.json")).unwrap();
+    let again = rpb::experiment::io::Checkpoint::load(&sb.path("copy.json")).unwrap();
     assert_eq!(ck, again);
     for (ckp, out) in [("results/quick/best.json", "e1"), ("copy.json", "e2")] {
         let o = sb.rpb(&[
@@ -460,7 +465,7 @@ fn divergence_stops_with_exit_1_and_keeps_the_last_good_checkpoint() {
         "{}",
         stderr(&o)
     );
-    let ck = rpb::io::Checkpoint::load(&sb.path("results/quick/checkpoint.json"))
+    let ck = rpb::experiment::io::Checkpoint::load(&sb.path("results/quick/checkpoint.json"))
         .expect("last good checkpoint");
     assert!(ck.controller.flat_params().iter().all(|x| x.is_finite()));
 }
@@ -472,7 +477,8 @@ fn shipped_configs_are_valid() {
     for entry in std::fs::read_dir(&dir).unwrap() {
         let path = entry.unwrap().path();
         if path.extension().is_some_and(|e| e == "toml") {
-            rpb::config::Experiment::from_file(&path).unwrap_or_else(|e| panic!("{e}"));
+            rpb::experiment::io::read_config(&path, &Default::default())
+                .unwrap_or_else(|e| panic!("{e}"));
             n += 1;
         }
     }
@@ -481,12 +487,13 @@ fn shipped_configs_are_valid() {
         "configs/ should hold the example and the paper's experiments"
     );
     // The documented example is the defaults, apart from what it names explicitly.
-    let ex = rpb::config::Experiment::from_file(&dir.join("example.toml")).unwrap();
-    let dflt = rpb::config::Experiment::from_str("", "empty.toml", "example").unwrap();
-    assert_eq!(ex.physics, dflt.physics);
+    let ex =
+        rpb::experiment::io::read_config(&dir.join("example.toml"), &Default::default()).unwrap();
+    let dflt = rpb::experiment::config::Experiment::from_str("", "empty.toml", "example").unwrap();
+    // The plant: physics and base gains.
+    assert_eq!(ex.plant, dflt.plant);
     assert_eq!(ex.controller, dflt.controller);
     assert_eq!(ex.training, dflt.training);
-    assert_eq!((ex.k_p.clone(), ex.k_i.clone()), (dflt.k_p, dflt.k_i));
 }
 
 #[test]
@@ -537,8 +544,8 @@ fn evaluation_on_a_mismatched_plant_reports_tracking_tails() {
         "{}\n[true_plant]\nmass_change = 0.1\nb2 = 0.07\n",
         quick_with(0)
     );
-    let e = rpb::config::Experiment::from_str(&with_tp, "tp.toml", "tp").unwrap();
-    let tp = e.true_physics.unwrap();
+    let e = rpb::experiment::config::Experiment::from_str(&with_tp, "tp.toml", "tp").unwrap();
+    let tp = e.true_plant.unwrap().as_robots().unwrap().physics();
     assert!(
         (tp.mass - 1.1).abs() < 1e-12 && (tp.b2 - 0.07).abs() < 1e-12 && !e.train_on_true_plant
     );
@@ -546,7 +553,7 @@ fn evaluation_on_a_mismatched_plant_reports_tracking_tails() {
         "{}\n[true_plant]\nmass = 1.2\nmass_change = 0.1\n",
         quick_with(0)
     );
-    let err = rpb::config::Experiment::from_str(&both, "tp.toml", "tp")
+    let err = rpb::experiment::config::Experiment::from_str(&both, "tp.toml", "tp")
         .unwrap_err()
         .to_string();
     assert!(
@@ -572,8 +579,8 @@ fn checkpoints_of_format_version_1_are_upgraded() {
         .unwrap()
         .remove("kind");
     sb.write("v1.json", &v.to_string());
-    let new = rpb::io::Checkpoint::load(&sb.path("results/quick/best.json")).unwrap();
-    let old = rpb::io::Checkpoint::load(&sb.path("v1.json")).unwrap();
+    let new = rpb::experiment::io::Checkpoint::load(&sb.path("results/quick/best.json")).unwrap();
+    let old = rpb::experiment::io::Checkpoint::load(&sb.path("v1.json")).unwrap();
     assert_eq!(old.controller, new.controller);
-    assert_eq!(old.version, rpb::io::CHECKPOINT_VERSION);
+    assert_eq!(old.version, rpb::experiment::io::CHECKPOINT_VERSION);
 }

@@ -8,14 +8,14 @@
 //! of an array is measured element by element against max(|reference|, 1e-6 · ‖reference‖∞),
 //! so an entry that is zero up to rounding in a large array is judged on the array's scale.
 
-use rpb::controller::{Controller, M1, Variant};
-use rpb::linalg::Matrix;
-use rpb::loss::{LossConfig, Obstacle};
-use rpb::mlp::{Activation, Layer, Mlp};
-use rpb::optim::{Adam, AdamConfig};
-use rpb::plant::{Plant, RobotPhysics, Robots};
-use rpb::ren::{ContractiveRen, OutputConvention, RenDims, RenParams};
-use rpb::rollout::{ClosedLoop, Scenario, Trajectory};
+use rpb::core::controller::{Controller, M1, Variant};
+use rpb::core::linalg::Matrix;
+use rpb::core::loss::{LossConfig, Obstacle};
+use rpb::core::mlp::{Activation, Layer, Mlp};
+use rpb::core::optim::{Adam, AdamConfig};
+use rpb::core::plant::{Plant, RobotPhysics, Robots};
+use rpb::core::ren::{ContractiveParams, ContractiveRen, OutputConvention, RenDims};
+use rpb::core::rollout::{ClosedLoop, Scenario, Trajectory};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
@@ -66,8 +66,8 @@ fn mat(v: &Value) -> Matrix {
     Matrix::from_rows(&rows).expect("rectangular matrix")
 }
 
-fn ren_params(v: &Value, file: &str) -> RenParams {
-    RenParams {
+fn ren_params(v: &Value, file: &str) -> ContractiveParams {
+    ContractiveParams {
         X: mat(get(v, "X", file)),
         Y: mat(get(v, "Y", file)),
         B2: mat(get(v, "B2", file)),
@@ -192,7 +192,7 @@ fn check_ren(file: &str, g: &Value) {
         VALUE_TOL,
     );
 
-    let explicit = ren.explicit();
+    let explicit = ren.compile();
     let input = get(g, "input", file).as_array().expect("input").clone();
     let cot = get(g, "cotangent", file)
         .as_array()
@@ -201,7 +201,7 @@ fn check_ren(file: &str, g: &Value) {
     let mut outputs = Vec::new();
     let mut grad_in = Vec::new();
     let mut objective = 0.0;
-    let mut grads_total: Option<RenParams> = None;
+    let mut grads_total: Option<ContractiveParams> = None;
     for (b, (seq, cseq)) in input.iter().zip(&cot).enumerate() {
         let us: Vec<Vec<f64>> = seq.as_array().expect("sequence").iter().map(vec1).collect();
         let cs: Vec<Vec<f64>> = cseq
@@ -210,18 +210,18 @@ fn check_ren(file: &str, g: &Value) {
             .iter()
             .map(vec1)
             .collect();
-        let ys = rpb::ren::simulate(&explicit, &us);
+        let ys = rpb::core::ren::compiled::simulate(&explicit, &us);
         for (y, c) in ys.iter().zip(&cs) {
-            objective += rpb::linalg::dot(y, c);
+            objective += rpb::core::linalg::dot(y, c);
         }
         outputs.extend(ys.into_iter().flatten());
-        let (gp, gi) = rpb::ren::sequence_vjp(&ren, &us, &cs);
+        let (gp, gi) = rpb::core::ren::contractive::sequence_vjp(&ren, &us, &cs);
         grad_in.extend(gi.into_iter().flatten());
         grads_total = Some(match grads_total {
             None => gp,
             Some(mut acc) => {
                 for (a, bb) in acc.tensors_mut().into_iter().zip(gp.tensors()) {
-                    rpb::linalg::axpy(a.as_mut_slice(), 1.0, bb.1.as_slice());
+                    rpb::core::linalg::axpy(a.as_mut_slice(), 1.0, bb.1.as_slice());
                 }
                 acc
             }

@@ -3,11 +3,11 @@
 //! reconstruction without model mismatch, tracking kept for any parameters (Theorem 1), and
 //! results independent of the number of threads.
 
-use rpb::controller::{Controller, ControllerSpec, M1Kind, Variant};
-use rpb::loss::{LossConfig, Obstacle};
-use rpb::plant::{Plant, RobotPhysics, Robots};
-use rpb::rng::Rng;
-use rpb::rollout::{ClosedLoop, Scenario, Trajectory};
+use rpb::core::controller::{Controller, ControllerSpec, M1Kind, Variant};
+use rpb::core::loss::{LossConfig, Obstacle};
+use rpb::core::plant::{Plant, RobotPhysics, Robots};
+use rpb::core::rng::Rng;
+use rpb::core::rollout::{ClosedLoop, Scenario, Trajectory};
 
 fn corridor_loss() -> LossConfig {
     LossConfig {
@@ -103,9 +103,9 @@ fn full_rollout_gradient_matches_central_differences() {
             m1,
             gamma: 0.7,
             output_convention: if m1 == M1Kind::Lipschitz {
-                rpb::ren::OutputConvention::CurrentState
+                rpb::core::ren::OutputConvention::CurrentState
             } else {
-                rpb::ren::OutputConvention::UpdatedState
+                rpb::core::ren::OutputConvention::UpdatedState
             },
             m2_lipschitz,
             ..spec(variant, 0.3)
@@ -214,7 +214,7 @@ fn reconstructed_disturbance_equals_the_true_one_without_mismatch() {
         for t in 0..horizon {
             let w = sc.disturbance_at(t).unwrap();
             let x_scale = tr.x_at(t).iter().fold(1.0f64, |m, v| m.max(v.abs()));
-            for (a, b) in tr.what_at(t).iter().zip(w) {
+            for (a, b) in tr.w_hat_at(t).iter().zip(w) {
                 // ŵ = (f + w) − f: exact up to the rounding of the addition.
                 assert!(
                     (a - b).abs() <= 4.0 * f64::EPSILON * x_scale,
@@ -243,9 +243,9 @@ fn tracking_is_kept_with(variant: Variant, m1: M1Kind) {
             m1,
             gamma: 2.0,
             output_convention: if m1 == M1Kind::Lipschitz {
-                rpb::ren::OutputConvention::CurrentState
+                rpb::core::ren::OutputConvention::CurrentState
             } else {
-                rpb::ren::OutputConvention::UpdatedState
+                rpb::core::ren::OutputConvention::UpdatedState
             },
             ..spec(variant, std)
         };
@@ -267,14 +267,14 @@ fn tracking_is_kept_with(variant: Variant, m1: M1Kind) {
         let mut tr = Trajectory::default();
         cl.simulate(&sc, horizon, Some(&mut tr));
         let peak_delta = (0..horizon)
-            .map(|t| rpb::linalg::norm2(tr.delta_at(t)))
+            .map(|t| rpb::core::linalg::norm2(tr.delta_at(t)))
             .fold(0.0f64, f64::max);
         assert!(
             peak_delta > 1e-2,
             "draw {draw}: the controller never acted (peak |δ| {peak_delta})"
         );
         let t_end = horizon - 1;
-        let delta_end = rpb::linalg::norm2(tr.delta_at(t_end));
+        let delta_end = rpb::core::linalg::norm2(tr.delta_at(t_end));
         let err_end: f64 = plant
             .tracked()
             .iter()
@@ -365,7 +365,7 @@ fn mismatch_run(ctrl: &Controller, true_plant: &Robots, seed: u64) -> (f64, f64)
         .map(|(&i, r)| (r - tr.x_at(t)[i]).powi(2))
         .sum::<f64>()
         .sqrt();
-    (err, rpb::linalg::norm2(tr.delta_at(t)))
+    (err, rpb::core::linalg::norm2(tr.delta_at(t)))
 }
 
 /// Theorem 2: a mismatch with α(M) < α_Δ⁻¹(α(Fˣ) + 1)⁻¹ keeps tracking. A drag mismatch has
@@ -384,22 +384,22 @@ fn tracking_survives_a_mismatch_that_satisfies_theorem_2() {
             m1: M1Kind::Lipschitz,
             gamma: 0.25,
             m1_bound: Some(2.0),
-            output_convention: rpb::ren::OutputConvention::CurrentState,
+            output_convention: rpb::core::ren::OutputConvention::CurrentState,
             ren_init_std: 0.5,
             ..ControllerSpec::paper(Variant::Rpb)
         };
         let ctrl = Controller::random(&sp, 8, 4, &mut Rng::seed_from_u64(seed));
-        let search = rpb::certify::SearchSettings {
+        let search = rpb::report::certify::SearchSettings {
             horizon: 30,
             restarts: 4,
             iterations: 60,
             seed,
         };
-        let cert = rpb::certify::certify(
+        let cert = rpb::report::certify::certify(
             &ctrl,
             &nominal,
             &[vec![1.0, 2.0, -1.0, 2.0]],
-            rpb::certify::Mismatch::Gain(alpha_delta),
+            rpb::report::certify::Mismatch::Gain(alpha_delta),
             None,
             search,
         );
@@ -433,17 +433,17 @@ fn a_violated_condition_is_reported_and_its_outcome_shown() {
         ..ControllerSpec::paper(Variant::Rpb)
     };
     let ctrl = Controller::random(&sp, 8, 4, &mut Rng::seed_from_u64(3));
-    let search = rpb::certify::SearchSettings {
+    let search = rpb::report::certify::SearchSettings {
         horizon: 30,
         restarts: 4,
         iterations: 60,
         seed: 3,
     };
-    let cert = rpb::certify::certify(
+    let cert = rpb::report::certify::certify(
         &ctrl,
         &nominal,
         &[vec![1.0, 2.0, -1.0, 2.0]],
-        rpb::certify::Mismatch::Plant(&true_plant),
+        rpb::report::certify::Mismatch::Plant(&true_plant),
         None,
         search,
     );

@@ -1,0 +1,452 @@
+//! The learnable operator M of the Internal Model Control scheme, and its parameters.
+//!
+//! With ŵ the disturbance reconstructed by the controller's internal model (see
+//! [`crate::core::rollout`]) and r the reference, the offset added to the base controller's
+//! reference is
+//!   rPB:  δ = a · M1(ŵ) ⊙ M2([ŵ, r])    (M1 a contractive REN, M2 a bounded MLP),
+//!   bPB:  δ = a · M1(ŵ)                 (the original Performance Boosting: no reference),
+//!   base: δ = 0                          (the base controller alone).
+//! M1(ŵ) ∈ ℓp for ŵ ∈ ℓp and M2 is bounded, so δ ∈ ℓp and tracking is kept for *any*
+//! parameter values (Theorem 1 and Remark 1 of the paper).
+//!
+//! [`Controller`] holds the parameters (what checkpoints store and Adam updates, through a
+//! flat vector in a fixed order: REN X, Y, B2, C2, D21, D22, D12, then MLP weight/bias per
+//! layer). [`CompiledController`] is derived from it once per parameter update and runs one
+//! step forward, or one step's vector–Jacobian product ([`compiled`]).
+
+pub mod compiled;
+
+pub use compiled::{CompiledController, ControllerTape, ControllerWork};
+
+use crate::core::linalg::Matrix;
+use crate::core::mlp::{Activation, Mlp};
+use crate::core::ren::{
+    CompiledRen, ContractiveRen, ImplicitGrads, LipschitzRen, OutputConvention, RenDims, RenGrads,
+};
+use crate::core::rng::Rng;
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Hash)]
+#[serde(rename_all = "snake_case")]
+pub enum Variant {
+    /// δ = a · REN(ŵ) ⊙ MLP([ŵ, r]) — the paper's method.
+    Rpb,
+    /// δ = a · REN(ŵ) — the original Performance Boosting (baseline).
+    Bpb,
+    /// δ = 0 — the base controller alone.
+    Base,
+}
+
+impl Variant {
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::Rpb => "rpb",
+            Variant::Bpb => "bpb",
+            Variant::Base => "base",
+        }
+    }
+}
+
+impl std::fmt::Display for Variant {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Architecture and initialisation of a controller (what a config describes).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ControllerSpec {
+    pub variant: Variant,
+    /// Parametrization of M1.
+    pub m1: M1Kind,
+    /// γ of a Lipschitz M1 (its certified incremental ℓ2 gain).
+    pub gamma: f64,
+    /// REN internal state n.
+    pub ren_state: usize,
+    /// REN equilibrium layer width l.
+    pub ren_nl: usize,
+    pub posdef_tol: f64,
+    pub contraction_rate_lb: f64,
+    pub output_convention: OutputConvention,
+    /// Hidden widths of the MLP (its input is [ŵ, r], its output has the reference's size).
+    pub mlp_hidden: Vec<usize>,
+    pub mlp_activation: Activation,
+    pub amplification: f64,
+    /// Standard deviation of the initial REN parameters.
+    pub ren_init_std: f64,
+    /// Standard deviation of the initial MLP parameters.
+    pub mlp_init_std: f64,
+    /// Saturation bound of M1's output (see [`Controller::m1_bound`]).
+    pub m1_bound: Option<f64>,
+    /// Lipschitz constant of M2 by construction (see [`Mlp::lipschitz`]).
+    pub m2_lipschitz: Option<f64>,
+}
+
+impl ControllerSpec {
+    /// The paper code's architecture: REN n = l = 8, MLP hidden 15, 20, 14 (sigmoid),
+    /// amplification 20, initial std 0.1.
+    pub fn paper(variant: Variant) -> Self {
+        Self {
+            variant,
+            m1: M1Kind::Contractive,
+            gamma: 1.0,
+            ren_state: 8,
+            ren_nl: 8,
+            posdef_tol: 1e-3,
+            contraction_rate_lb: 1.0,
+            output_convention: OutputConvention::UpdatedState,
+            mlp_hidden: vec![15, 20, 14],
+            mlp_activation: Activation::Sigmoid,
+            amplification: 20.0,
+            ren_init_std: 0.1,
+            mlp_init_std: 0.1,
+            m1_bound: None,
+            m2_lipschitz: None,
+        }
+    }
+}
+
+/// Which REN parametrization M1 uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum M1Kind {
+    /// Contractive REN: ℓp-stable for any parameters (the paper's choice).
+    #[default]
+    Contractive,
+    /// Lipschitz (γ-) REN: incremental ℓ2 gain ≤ γ for any parameters (what Theorem 2 needs).
+    Lipschitz,
+}
+
+/// The operator M1: a REN in one of two direct parametrizations. Both share the explicit
+/// model, its time stepping and its VJP; only the free parameters differ.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum M1 {
+    Contractive(ContractiveRen),
+    Lipschitz(LipschitzRen),
+}
+
+impl M1 {
+    pub fn dims(&self) -> RenDims {
+        match self {
+            M1::Contractive(r) => r.dims,
+            M1::Lipschitz(r) => r.dims,
+        }
+    }
+
+    pub fn kind(&self) -> M1Kind {
+        match self {
+            M1::Contractive(_) => M1Kind::Contractive,
+            M1::Lipschitz(_) => M1Kind::Lipschitz,
+        }
+    }
+
+    pub fn compile(&self) -> CompiledRen {
+        match self {
+            M1::Contractive(r) => r.compile(),
+            M1::Lipschitz(r) => r.compile(),
+        }
+    }
+
+    pub fn num_params(&self) -> usize {
+        match self {
+            M1::Contractive(r) => r.num_params(),
+            M1::Lipschitz(r) => r.num_params(),
+        }
+    }
+
+    /// The free-parameter tensors with their names, in the flattening order.
+    pub fn tensors(&self) -> Vec<(&'static str, &Matrix)> {
+        match self {
+            M1::Contractive(r) => r.params.tensors().to_vec(),
+            M1::Lipschitz(r) => r.params.tensors(),
+        }
+    }
+
+    pub fn tensors_mut(&mut self) -> Vec<&mut Matrix> {
+        match self {
+            M1::Contractive(r) => r.params.tensors_mut().into_iter().collect(),
+            M1::Lipschitz(r) => r.params.tensors_mut(),
+        }
+    }
+
+    pub fn check_shapes(&self) -> Result<(), String> {
+        match self {
+            M1::Contractive(r) => r.params.check_shapes(r.dims),
+            M1::Lipschitz(r) => r.params.check_shapes(r.dims),
+        }
+    }
+
+    /// Gradients of the implicit matrices pulled back to the free parameters, flattened in
+    /// the order of [`Self::tensors`].
+    pub fn param_grads_flat(&self, ig: &ImplicitGrads) -> Vec<f64> {
+        let mut v = Vec::with_capacity(self.num_params());
+        match self {
+            M1::Contractive(r) => r
+                .param_grads(ig)
+                .tensors()
+                .iter()
+                .for_each(|(_, t)| v.extend_from_slice(t.as_slice())),
+            M1::Lipschitz(r) => r
+                .param_grads(ig)
+                .tensors()
+                .iter()
+                .for_each(|(_, t)| v.extend_from_slice(t.as_slice())),
+        }
+        v
+    }
+
+    pub fn as_contractive(&self) -> Option<&ContractiveRen> {
+        match self {
+            M1::Contractive(r) => Some(r),
+            M1::Lipschitz(_) => None,
+        }
+    }
+}
+
+/// The operator M with its parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Controller {
+    pub variant: Variant,
+    /// a in δ = a · M1 ⊙ M2 (20 in the paper's code).
+    pub amplification: f64,
+    /// M1 (present for rPB and bPB).
+    pub ren: Option<M1>,
+    /// M2 (present for rPB).
+    pub mlp: Option<Mlp>,
+    /// Optional bound A on M1's output, by construction: M1 ↦ A·tanh(M1/A) (1-Lipschitz, so
+    /// M1's gain is kept, and |·| ≤ |M1| so δ stays in ℓp). Needed for a certified gain of
+    /// the product M1 ⊙ M2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub m1_bound: Option<f64>,
+}
+
+impl Controller {
+    pub fn base() -> Self {
+        Self {
+            variant: Variant::Base,
+            amplification: 0.0,
+            ren: None,
+            mlp: None,
+            m1_bound: None,
+        }
+    }
+
+    /// A controller with randomly initialised parameters for a plant with state dimension
+    /// `state_dim` (the REN's input ŵ) and reference dimension `reference_dim` (δ).
+    pub fn random(
+        spec: &ControllerSpec,
+        state_dim: usize,
+        reference_dim: usize,
+        rng: &mut Rng,
+    ) -> Self {
+        if spec.variant == Variant::Base {
+            return Self::base();
+        }
+        let dims = RenDims {
+            input: state_dim,
+            output: reference_dim,
+            state: spec.ren_state,
+            nl: spec.ren_nl,
+        };
+        let ren = match spec.m1 {
+            M1Kind::Contractive => M1::Contractive(ContractiveRen::random(
+                dims,
+                spec.posdef_tol,
+                spec.contraction_rate_lb,
+                spec.output_convention,
+                spec.ren_init_std,
+                rng,
+            )),
+            M1Kind::Lipschitz => M1::Lipschitz(LipschitzRen::random(
+                dims,
+                spec.gamma,
+                spec.posdef_tol,
+                spec.ren_init_std,
+                rng,
+            )),
+        };
+        let mlp = (spec.variant == Variant::Rpb).then(|| {
+            let mut widths = vec![state_dim + reference_dim];
+            widths.extend(&spec.mlp_hidden);
+            widths.push(reference_dim);
+            let mut m = Mlp::random(&widths, spec.mlp_activation, spec.mlp_init_std, rng);
+            m.lipschitz = spec.m2_lipschitz;
+            m
+        });
+        Self {
+            variant: spec.variant,
+            amplification: spec.amplification,
+            ren: Some(ren),
+            mlp,
+            m1_bound: spec.m1_bound,
+        }
+    }
+
+    /// Checks the parts that the variant needs against the plant's dimensions.
+    pub fn check(&self, state_dim: usize, reference_dim: usize) -> Result<(), String> {
+        match (self.variant, &self.ren, &self.mlp) {
+            (Variant::Base, None, None) => return Ok(()),
+            (Variant::Base, _, _) => return Err("the base controller has no parameters".into()),
+            (Variant::Bpb, Some(_), None) | (Variant::Rpb, Some(_), Some(_)) => {}
+            (v, _, _) => {
+                return Err(format!(
+                    "variant {v} needs {}",
+                    if v == Variant::Rpb {
+                        "a REN and an MLP"
+                    } else {
+                        "a REN and no MLP"
+                    }
+                ));
+            }
+        }
+        if let Some(ren) = &self.ren {
+            ren.check_shapes()?;
+            let d = ren.dims();
+            if d.input != state_dim || d.output != reference_dim {
+                return Err(format!(
+                    "the REN maps {} inputs to {} outputs; the plant needs {state_dim} → {reference_dim}",
+                    d.input, d.output
+                ));
+            }
+        }
+        if let Some(mlp) = &self.mlp {
+            mlp.check_shapes()?;
+            if mlp.input_dim() != state_dim + reference_dim || mlp.output_dim() != reference_dim {
+                return Err(format!(
+                    "the MLP maps {} inputs to {} outputs; the plant needs {} → {reference_dim}",
+                    mlp.input_dim(),
+                    mlp.output_dim(),
+                    state_dim + reference_dim
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    pub fn num_params(&self) -> usize {
+        self.ren.as_ref().map_or(0, M1::num_params) + self.mlp.as_ref().map_or(0, Mlp::num_params)
+    }
+
+    /// All parameters as one vector (REN tensors, then MLP layers).
+    pub fn flat_params(&self) -> Vec<f64> {
+        let mut v = Vec::with_capacity(self.num_params());
+        if let Some(ren) = &self.ren {
+            for (_, t) in ren.tensors() {
+                v.extend_from_slice(t.as_slice());
+            }
+        }
+        if let Some(mlp) = &self.mlp {
+            for t in mlp.tensors() {
+                v.extend_from_slice(t);
+            }
+        }
+        v
+    }
+
+    /// Overwrites the parameters from a vector laid out as [`Self::flat_params`].
+    pub fn set_flat_params(&mut self, flat: &[f64]) {
+        assert_eq!(flat.len(), self.num_params(), "parameter vector length");
+        let mut off = 0;
+        let mut take = |dst: &mut [f64]| {
+            dst.copy_from_slice(&flat[off..off + dst.len()]);
+            off += dst.len();
+        };
+        if let Some(ren) = &mut self.ren {
+            for t in ren.tensors_mut() {
+                take(t.as_mut_slice());
+            }
+        }
+        if let Some(mlp) = &mut self.mlp {
+            for t in mlp.tensors_mut() {
+                take(t);
+            }
+        }
+    }
+
+    /// A controller of the same shape whose parameters are `flat` (e.g. a gradient), so that
+    /// tensors can be addressed by name.
+    pub fn with_flat_params(&self, flat: &[f64]) -> Self {
+        let mut c = self.clone();
+        c.set_flat_params(flat);
+        c
+    }
+
+    /// Names of the flat-vector blocks, with their lengths.
+    pub fn param_blocks(&self) -> Vec<(String, usize)> {
+        let mut v = Vec::new();
+        if let Some(ren) = &self.ren {
+            for (name, t) in ren.tensors() {
+                v.push((format!("ren.{name}"), t.as_slice().len()));
+            }
+        }
+        if let Some(mlp) = &self.mlp {
+            for (i, l) in mlp.layers.iter().enumerate() {
+                v.push((format!("mlp.{i}.weight"), l.weight.as_slice().len()));
+                v.push((format!("mlp.{i}.bias"), l.bias.len()));
+            }
+        }
+        v
+    }
+
+    /// Derives the hot-path form (once per parameter update).
+    pub fn compile(&self) -> CompiledController {
+        CompiledController {
+            variant: self.variant,
+            amplification: self.amplification,
+            m1_bound: self.m1_bound,
+            ren: self.ren.as_ref().map(M1::compile),
+            mlp: self.mlp.as_ref().map(Mlp::compile),
+        }
+    }
+}
+
+/// Gradients with respect to the explicit form, accumulated over steps and rollouts.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ControllerGrads {
+    pub ren: Option<RenGrads>,
+    pub mlp: Option<Mlp>,
+}
+
+impl ControllerGrads {
+    pub fn zeros(c: &Controller) -> Self {
+        Self {
+            ren: c.ren.as_ref().map(|r| RenGrads::zeros(r.dims())),
+            mlp: c.mlp.as_ref().map(Mlp::zeros_like),
+        }
+    }
+
+    pub fn fill_zero(&mut self) {
+        if let Some(r) = &mut self.ren {
+            r.fill_zero();
+        }
+        if let Some(m) = &mut self.mlp {
+            for t in m.tensors_mut() {
+                t.fill(0.0);
+            }
+        }
+    }
+
+    pub fn add(&mut self, other: &ControllerGrads) {
+        if let (Some(a), Some(b)) = (&mut self.ren, &other.ren) {
+            a.add(b);
+        }
+        if let (Some(a), Some(b)) = (&mut self.mlp, &other.mlp) {
+            a.add(b);
+        }
+    }
+
+    /// Pulls back to the free parameters and flattens as [`Controller::flat_params`].
+    pub fn to_flat(&self, controller: &Controller, compiled: &CompiledController) -> Vec<f64> {
+        let mut v = Vec::new();
+        if let (Some(g), Some(ren), Some(free)) = (&self.ren, &compiled.ren, &controller.ren) {
+            v.extend(free.param_grads_flat(&ren.implicit_grads(g)));
+        }
+        if let (Some(m), Some(free)) = (&self.mlp, &controller.mlp) {
+            for t in free.pull_back(m).tensors() {
+                v.extend_from_slice(t);
+            }
+        }
+        v
+    }
+}

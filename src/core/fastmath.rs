@@ -1,0 +1,284 @@
+//! `exp`, logistic and `tanh` for the hot path, accurate to a few ulp.
+//!
+//! Two kinds of use need two kinds of function. A layer of units (MLP activations, the loss's
+//! obstacle terms) wants *throughput*: many independent evaluations that should vectorise.
+//! The REN's acyclic equilibrium wᵢ = tanh(zᵢ + Σⱼ<ᵢ dᵢⱼ wⱼ) is a chain of l dependent tanh
+//! per step and wants *latency*: there [`tanh_split`] is used.
+//!
+//! The branch-free [`exp`], [`sigmoid`] and [`tanh`] share one table-free kernel, so that a loop over a layer's units vectorises
+//! (no table gather, no branch) and the dependency chain is short: with Cody–Waite reduction
+//! x = k·ln2 + r, |r| ≤ ln2/2, e^x = 2ᵏ·(1 + q) where q = eʳ − 1 is the degree-13 Taylor
+//! polynomial (truncation error < 5·10⁻¹⁸ relative) r + r²·P(r), P evaluated by Estrin's
+//! scheme with explicit fused multiply-adds (`mul_add`; LLVM never contracts a·b + c
+//! by itself). Arguments are clamped to [−708, 709] (NaN propagates).
+//!
+//! tanh|x| = (e^{2|x|} − 1)/(e^{2|x|} + 1) is evaluated as (2ᵏq + (2ᵏ − 1))/(2ᵏq + (2ᵏ + 1)):
+//! 2ᵏ ± 1 are exact (k ≥ 0 here), so numerator and denominator are each one rounding away
+//! from q, and near 0 the numerator is q itself — no cancellation, no branch at |x| = 0.625
+//! as in the classical split (which mispredicts when inputs straddle it). For |x| ≥ 19.1
+//! the quotient rounds to 1 exactly.
+//!
+//! Worst errors against glibc over the tests below: exp 1.0, logistic 2.2, tanh 2.5 (in units
+//! of ε·|f(x)|, glibc's own error included).
+//!
+//! The `*_slice` functions apply a function in place in blocks of 8 and 4 lanes (the last
+//! block padded), each block one straight-line kernel that LLVM turns into 256-bit
+//! operations; a plain loop over a short slice would instead run most of it in the scalar
+//! remainder of an unrolled vector loop.
+
+const INV_LN2: f64 = std::f64::consts::LOG2_E;
+/// ln 2 split as in fdlibm: LN2_HI has 32 significant bits, so n·LN2_HI is exact for the
+/// |n| ≤ 1023 that occur.
+#[allow(clippy::excessive_precision)]
+const LN2_HI: f64 = 6.931_471_803_691_238_164_90e-1;
+#[allow(clippy::excessive_precision)]
+const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+/// 1.5·2⁵²: adding it rounds to an integer held in the low mantissa bits.
+const SHIFT: f64 = 6_755_399_441_055_744.0;
+/// 1/k!, k = 2..=13 (correctly rounded).
+#[allow(clippy::excessive_precision)]
+const INV_FACT: [f64; 12] = [
+    0.5,
+    0.166_666_666_666_666_66,
+    0.041_666_666_666_666_664,
+    0.008_333_333_333_333_333,
+    0.001_388_888_888_888_889,
+    0.000_198_412_698_412_698_4,
+    2.480_158_730_158_730_2e-5,
+    2.755_731_922_398_589_3e-6,
+    2.755_731_922_398_589e-7,
+    2.505_210_838_544_172e-8,
+    2.087_675_698_786_81e-9,
+    1.605_904_383_682_161_3e-10,
+];
+
+/// x = k·ln2 + r with |r| ≤ ln2/2 (x clamped to [−708, 709]): returns (2ᵏ, eʳ − 1).
+#[inline(always)]
+fn exp_parts(x: f64) -> (f64, f64) {
+    let x = x.clamp(-708.0, 709.0);
+    let t = x.mul_add(INV_LN2, SHIFT);
+    let n = t - SHIFT;
+    let k = (t.to_bits() as i64).wrapping_sub(SHIFT.to_bits() as i64);
+    let r = (-n).mul_add(LN2_HI, x);
+    let r = (-n).mul_add(LN2_LO, r);
+    let c = &INV_FACT;
+    let r2 = r * r;
+    let r4 = r2 * r2;
+    let p0 = r.mul_add(c[1], c[0]);
+    let p1 = r.mul_add(c[3], c[2]);
+    let p2 = r.mul_add(c[5], c[4]);
+    let p3 = r.mul_add(c[7], c[6]);
+    let p4 = r.mul_add(c[9], c[8]);
+    let p5 = r.mul_add(c[11], c[10]);
+    let q0 = r2.mul_add(p1, p0);
+    let q1 = r2.mul_add(p3, p2);
+    let q2 = r2.mul_add(p5, p4);
+    let p = r4.mul_add(r4.mul_add(q2, q1), q0);
+    let q = r2.mul_add(p, r);
+    // k + 1023 ∈ [2, 2046]: a normal power of two.
+    let scale = f64::from_bits(((k + 1023) as u64) << 52);
+    (scale, q)
+}
+
+/// e^x (2^{±1022}-ish at the clamps instead of 0 and ∞).
+#[inline(always)]
+pub fn exp(x: f64) -> f64 {
+    let (s, q) = exp_parts(x);
+    s.mul_add(q, s)
+}
+
+/// The logistic function 1/(1 + e⁻ᶻ).
+#[inline(always)]
+pub fn sigmoid(z: f64) -> f64 {
+    1.0 / (1.0 + exp(-z))
+}
+
+/// tanh x, branch-free (see the module notes).
+#[inline(always)]
+pub fn tanh(x: f64) -> f64 {
+    let (s, q) = exp_parts(2.0 * x.abs());
+    let num = s.mul_add(q, s - 1.0);
+    let den = s.mul_add(q, s + 1.0);
+    // tanh is odd: copysign keeps the sign of −0.
+    (num / den).copysign(x)
+}
+
+// tanh_split: the classical split (as in Cephes). For |x| < 0.625 the rational
+// approximation tanh x = x + x·x²·P(x²)/Q(x²), otherwise 1 − 2/(e^{2|x|} + 1) with the sign
+// restored. Its short branch has about 10% less latency than the branch-free [`tanh`] (one
+// division and a degree-3 polynomial instead of the exponential kernel), which in the REN's
+// serial chain outweighs the occasional misprediction (measured on the benchmark rollouts).
+// Both branches are accurate to a few ulp (tested against the system's tanh below).
+
+// Cephes coefficients, kept as published (more digits than an f64 holds).
+#[allow(clippy::excessive_precision)]
+const P0: f64 = -9.643_991_794_250_522_386_28e-1;
+#[allow(clippy::excessive_precision)]
+const P1: f64 = -9.928_772_310_019_185_865_64e1;
+#[allow(clippy::excessive_precision)]
+const P2: f64 = -1.614_687_684_417_084_479_52e3;
+#[allow(clippy::excessive_precision)]
+const Q1: f64 = 1.128_116_784_916_329_314_02e2;
+#[allow(clippy::excessive_precision)]
+const Q2: f64 = 2.235_488_390_601_004_485_83e3;
+#[allow(clippy::excessive_precision)]
+const Q3: f64 = 4.844_063_053_251_254_860_48e3;
+
+/// tanh x with a branch at |x| = 0.625: lowest latency when the branch predicts well.
+#[inline]
+pub fn tanh_split(x: f64) -> f64 {
+    let a = x.abs();
+    if a < 0.625 {
+        let s = x * x;
+        let p = (P0 * s + P1) * s + P2;
+        let q = ((s + Q1) * s + Q2) * s + Q3;
+        // tanh is odd: copysign keeps the sign of −0.
+        (x + x * s * (p / q)).copysign(x)
+    } else {
+        // e^{2a} overflows to ∞ for a > 355, giving exactly 1.
+        let t = 1.0 - 2.0 / ((2.0 * a).exp() + 1.0);
+        t.copysign(x)
+    }
+}
+
+/// Applies `f` to every element, in straight-line blocks of 8 and 4 (see the module notes).
+#[inline(always)]
+fn map_slice(v: &mut [f64], f8: fn(&mut [f64; 8]), f4: fn(&mut [f64; 4])) {
+    let mut blocks = v.chunks_exact_mut(8);
+    for b in &mut blocks {
+        f8(b.try_into().expect("block of 8"));
+    }
+    let rest = blocks.into_remainder();
+    if rest.len() > 4 {
+        let mut a = [0.0; 8];
+        a[..rest.len()].copy_from_slice(rest);
+        f8(&mut a);
+        rest.copy_from_slice(&a[..rest.len()]);
+    } else if !rest.is_empty() {
+        let mut a = [0.0; 4];
+        a[..rest.len()].copy_from_slice(rest);
+        f4(&mut a);
+        rest.copy_from_slice(&a[..rest.len()]);
+    }
+}
+
+macro_rules! block_kernels {
+    ($name8:ident, $name4:ident, $f:ident) => {
+        // Not inlined: a separate small function keeps LLVM from vectorising across blocks
+        // (with shuffles and spills) instead of within one.
+        #[inline(never)]
+        fn $name8(a: &mut [f64; 8]) {
+            a.iter_mut().for_each(|z| *z = $f(*z));
+        }
+        #[inline(never)]
+        fn $name4(a: &mut [f64; 4]) {
+            a.iter_mut().for_each(|z| *z = $f(*z));
+        }
+    };
+}
+block_kernels!(sigmoid8, sigmoid4, sigmoid);
+block_kernels!(tanh8, tanh4, tanh);
+
+/// `v ← 1/(1 + e⁻ᵛ)` elementwise; the same values as [`sigmoid`].
+pub fn sigmoid_slice(v: &mut [f64]) {
+    map_slice(v, sigmoid8, sigmoid4);
+}
+
+/// `v ← tanh v` elementwise; the same values as [`tanh`].
+pub fn tanh_slice(v: &mut [f64]) {
+    map_slice(v, tanh8, tanh4);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::rng::Rng;
+
+    #[test]
+    fn exp_and_sigmoid_are_accurate_to_a_few_ulp() {
+        let mut rng = Rng::seed_from_u64(1);
+        let ulps = |got: f64, want: f64| (got - want).abs() / (want.abs() * f64::EPSILON);
+        let mut worst: f64 = 0.0;
+        for i in 0..400_000 {
+            let x = if i % 2 == 0 {
+                rng.uniform_in(-700.0, 700.0)
+            } else {
+                rng.uniform_in(-30.0, 30.0)
+            };
+            worst = worst.max(ulps(exp(x), x.exp()));
+            let s = sigmoid(x);
+            worst = worst.max(ulps(s, 1.0 / (1.0 + (-x).exp())));
+        }
+        for x in [0.0, 1e-300, -1e-300, 0.0108, -0.0108, 1.0, 709.0, -708.0] {
+            worst = worst.max(ulps(exp(x), x.exp()));
+        }
+        assert!(worst <= 3.0, "worst error {worst} ulp");
+        assert_eq!(exp(0.0), 1.0);
+        assert!(exp(f64::NAN).is_nan() && sigmoid(f64::NAN).is_nan());
+        assert!(exp(1e5).is_finite() && exp(-1e5) >= 0.0);
+        assert_eq!(sigmoid(800.0), 1.0);
+    }
+
+    #[test]
+    fn tanh_is_accurate_to_a_few_ulp() {
+        let mut rng = Rng::seed_from_u64(3);
+        let mut worst: f64 = 0.0;
+        let mut check = |x: f64| {
+            let want = x.tanh();
+            for got in [tanh(x), tanh_split(x)] {
+                let ulps = if want == 0.0 {
+                    (got - want).abs() / f64::MIN_POSITIVE
+                } else {
+                    (got - want).abs() / (want.abs() * f64::EPSILON)
+                };
+                worst = worst.max(ulps);
+            }
+        };
+        for i in 0..400_000 {
+            let x = match i % 4 {
+                0 => rng.uniform_in(-1.0, 1.0),
+                1 => rng.uniform_in(-25.0, 25.0),
+                2 => rng.normal() * 1e-6,
+                _ => rng.uniform_in(0.6, 0.65) * if i % 8 == 3 { 1.0 } else { -1.0 },
+            };
+            check(x);
+        }
+        for x in [
+            0.0,
+            -0.0,
+            1e-300,
+            0.625,
+            -0.625,
+            0.62499999999,
+            20.0,
+            400.0,
+            -1e10,
+        ] {
+            check(x);
+        }
+        assert!(worst <= 3.0, "worst error {worst} ulp");
+        for f in [tanh, tanh_split] {
+            assert_eq!(f(1e300), 1.0);
+            assert_eq!(f(-1e300), -1.0);
+            assert!(f(-0.0).is_sign_negative());
+        }
+        assert!(tanh(f64::NAN).is_nan());
+        assert_eq!(tanh(f64::INFINITY), 1.0);
+    }
+
+    #[test]
+    fn slices_give_the_scalar_values() {
+        let mut rng = Rng::seed_from_u64(5);
+        for len in 0..30 {
+            let x: Vec<f64> = (0..len).map(|_| 4.0 * rng.normal()).collect();
+            let mut s = x.clone();
+            sigmoid_slice(&mut s);
+            let mut t = x.clone();
+            tanh_slice(&mut t);
+            for i in 0..len {
+                assert_eq!(s[i].to_bits(), sigmoid(x[i]).to_bits());
+                assert_eq!(t[i].to_bits(), tanh(x[i]).to_bits());
+            }
+        }
+    }
+}

@@ -1,0 +1,24 @@
+//! The mathematics of rPB, knowing nothing of TOML, files or the command line.
+//!
+//! Bottom up: [`linalg`], [`fastmath`] and [`rng`] (numerical plumbing); [`ren`] and [`mlp`]
+//! (the two learnable operators M1 and M2); [`plant`] (the system with its base controller,
+//! behind the [`plant::Plant`] trait); [`controller`] (the operator M of rPB/bPB); [`loss`]
+//! (the training cost and the collision count); [`rollout`] (the closed loop under IMC and its
+//! exact gradient by backpropagation through time); [`optim`] (Adam and the learning-rate
+//! schedule); [`gain`] (empirical lower estimates of incremental gains).
+//!
+//! Every differentiable piece has a forward step that records what its backward needs and a
+//! vector–Jacobian product that *adds* into gradient buffers; each is checked against central
+//! differences in its own tests.
+
+pub mod controller;
+pub mod fastmath;
+pub mod gain;
+pub mod linalg;
+pub mod loss;
+pub mod mlp;
+pub mod optim;
+pub mod plant;
+pub mod ren;
+pub mod rng;
+pub mod rollout;

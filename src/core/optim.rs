@@ -1,0 +1,139 @@
+//! Adam with PyTorch's semantics (`torch.optim.Adam`, no weight decay, no amsgrad):
+//!   m ← β1 m + (1 − β1) g,   v ← β2 v + (1 − β2) g²,
+//!   θ ← θ − (lr / (1 − β1ᵏ)) · m / (√v / √(1 − β2ᵏ) + ε)      at step k = 1, 2, …
+//! The state (moments and step count) is plain data so that checkpoints resume exactly.
+
+use serde::{Deserialize, Serialize};
+
+/// Hyper-parameters; the defaults are PyTorch's.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AdamConfig {
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+}
+
+impl Default for AdamConfig {
+    fn default() -> Self {
+        Self {
+            lr: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Adam {
+    pub config: AdamConfig,
+    pub step: u64,
+    pub m: Vec<f64>,
+    pub v: Vec<f64>,
+}
+
+impl Adam {
+    pub fn new(config: AdamConfig, n_params: usize) -> Self {
+        Self {
+            config,
+            step: 0,
+            m: vec![0.0; n_params],
+            v: vec![0.0; n_params],
+        }
+    }
+
+    /// One update of `params` with gradient `grad` at learning rate `lr` (which may differ from
+    /// `config.lr` under a schedule). Panics on a length mismatch: the trainer builds both from
+    /// the same controller.
+    pub fn update(&mut self, params: &mut [f64], grad: &[f64], lr: f64) {
+        assert_eq!(params.len(), self.m.len(), "Adam: parameter length");
+        assert_eq!(grad.len(), self.m.len(), "Adam: gradient length");
+        let AdamConfig {
+            beta1, beta2, eps, ..
+        } = self.config;
+        self.step += 1;
+        let k = self.step as i32;
+        let bias1 = 1.0 - beta1.powi(k);
+        let bias2_sqrt = (1.0 - beta2.powi(k)).sqrt();
+        let step_size = lr / bias1;
+        for i in 0..params.len() {
+            let g = grad[i];
+            self.m[i] = beta1 * self.m[i] + (1.0 - beta1) * g;
+            self.v[i] = beta2 * self.v[i] + (1.0 - beta2) * g * g;
+            let denom = self.v[i].sqrt() / bias2_sqrt + eps;
+            params[i] -= step_size * self.m[i] / denom;
+        }
+    }
+}
+
+/// The learning rate over a run: constant, or decaying linearly from the initial rate at the
+/// first epoch to `final_lr` at the last.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LrSchedule {
+    pub initial: f64,
+    pub final_lr: Option<f64>,
+    pub epochs: usize,
+}
+
+impl LrSchedule {
+    /// The learning rate used during `epoch` (1-based).
+    pub fn at(&self, epoch: usize) -> f64 {
+        match self.final_lr {
+            None => self.initial,
+            Some(lf) if self.epochs > 1 => {
+                let frac = (epoch.saturating_sub(1)) as f64 / (self.epochs - 1) as f64;
+                self.initial + (lf - self.initial) * frac
+            }
+            Some(_) => self.initial,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn matches_hand_computed_first_steps() {
+        // Step 1: m = 0.1 g, v = 0.001 g², bias-corrected m̂ = g, v̂ = g², so the update is
+        // −lr · g / (|g| + ε).
+        let mut adam = Adam::new(
+            AdamConfig {
+                lr: 0.1,
+                ..AdamConfig::default()
+            },
+            2,
+        );
+        let mut p = vec![1.0, -2.0];
+        adam.update(&mut p, &[0.5, -4.0], 0.1);
+        assert!((p[0] - (1.0 - 0.1 * 0.5 / (0.5 + 1e-8))).abs() < 1e-15);
+        assert!((p[1] - (-2.0 + 0.1 * 4.0 / (4.0 + 1e-8))).abs() < 1e-15);
+        // Zero gradient leaves the parameter in place.
+        let mut adam = Adam::new(AdamConfig::default(), 1);
+        let mut q = vec![3.0];
+        adam.update(&mut q, &[0.0], 1e-3);
+        assert_eq!(q[0], 3.0);
+    }
+
+    #[test]
+    fn minimises_a_quadratic() {
+        let mut adam = Adam::new(
+            AdamConfig {
+                lr: 0.05,
+                ..AdamConfig::default()
+            },
+            3,
+        );
+        let target = [1.0, -2.0, 0.5];
+        let mut p = vec![0.0; 3];
+        for _ in 0..2000 {
+            let g: Vec<f64> = p.iter().zip(&target).map(|(a, b)| 2.0 * (a - b)).collect();
+            adam.update(&mut p, &g, 0.05);
+        }
+        for (a, b) in p.iter().zip(&target) {
+            assert!((a - b).abs() < 1e-3, "{p:?}");
+        }
+    }
+}

@@ -1,0 +1,117 @@
+//! The benchmark cases: a paper-sized problem, and closures that run one forward rollout, one
+//! rollout with its gradient, or one training step on it (the same [`Trainer`] step that
+//! `rpb train` runs).
+
+use crate::core::controller::{Controller, ControllerGrads, ControllerSpec, Variant};
+use crate::core::loss::LossConfig;
+use crate::core::optim::AdamConfig;
+use crate::core::plant::{BuiltinPlant, Robots};
+use crate::core::rng::Rng;
+use crate::core::rollout::{ClosedLoop, Scenario, Tape};
+use crate::experiment::train::step::Trainer;
+
+/// A paper-sized problem for benchmarking: two robots, the corridor loss, an rPB controller
+/// with the paper's architecture, random scenarios.
+pub struct Problem {
+    pub plant: BuiltinPlant,
+    pub loss: LossConfig,
+    pub controller: Controller,
+    pub scenarios: Vec<Scenario>,
+    pub horizon: usize,
+}
+
+impl Problem {
+    pub fn paper(variant: Variant, horizon: usize, n_scenarios: usize, seed: u64) -> Self {
+        let plant = BuiltinPlant::Robots(Robots::paper(2));
+        let mut rng = Rng::seed_from_u64(seed);
+        let controller = Controller::random(&ControllerSpec::paper(variant), 8, 4, &mut rng);
+        let scenarios = (0..n_scenarios)
+            .map(|_| {
+                let mut x0 = vec![-2.0, -2.0, 0.0, 0.0, 2.0, -2.0, 0.0, 0.0];
+                for i in [0, 1, 4, 5] {
+                    x0[i] += 0.5 * rng.normal();
+                }
+                let r = vec![
+                    rng.uniform_in(-2.0, 2.0),
+                    2.0,
+                    rng.uniform_in(-2.0, 2.0),
+                    2.0,
+                ];
+                Scenario::constant(x0, r)
+            })
+            .collect();
+        Self {
+            plant,
+            loss: crate::core::loss::LossConfig {
+                q: Some(100.0),
+                q_speed: Some(100.0),
+                alpha_u: Some(0.1 / 400.0),
+                alpha_col: Some(100.0),
+                min_dist: 1.0,
+                alpha_obst: Some(5000.0),
+                obstacles: [[-2.5, 0.0], [2.5, 0.0], [-1.5, 0.0], [1.5, 0.0]]
+                    .iter()
+                    .map(|&c| crate::core::loss::Obstacle {
+                        center: c,
+                        cov: [0.2, 0.2],
+                        radius: 0.5,
+                    })
+                    .collect(),
+            },
+            controller,
+            scenarios,
+            horizon,
+        }
+    }
+}
+
+/// One forward rollout (no tape).
+pub fn forward_rollout(p: &Problem) -> impl FnMut() + '_ {
+    let compiled = p.controller.compile();
+    move || {
+        let cl = ClosedLoop {
+            plant: &p.plant,
+            model: &p.plant,
+            controller: &compiled,
+            loss: &p.loss,
+        };
+        std::hint::black_box(cl.simulate(&p.scenarios[0], p.horizon, None));
+    }
+}
+
+/// One rollout with its gradient (explicit-form accumulation, no pull-back).
+pub fn gradient_rollout(p: &Problem) -> impl FnMut() + '_ {
+    let compiled = p.controller.compile();
+    let mut tape = Tape::new(&p.plant, &compiled, p.horizon, true);
+    let mut grads = ControllerGrads::zeros(&p.controller);
+    move || {
+        let cl = ClosedLoop {
+            plant: &p.plant,
+            model: &p.plant,
+            controller: &compiled,
+            loss: &p.loss,
+        };
+        grads.fill_zero();
+        std::hint::black_box(cl.gradient(&p.scenarios[0], p.horizon, &mut tape, &mut grads));
+    }
+}
+
+/// A [`Trainer`] on the benchmark problem. A tiny learning rate keeps the problem the same
+/// over many calls; a diverged step (it cannot happen on this problem) would only skip the
+/// update.
+pub fn trainer(p: &Problem) -> Trainer {
+    Trainer::fresh(p.controller.clone(), AdamConfig::default())
+}
+
+/// One full training step on `batch` (see [`Trainer::step`]).
+pub fn train_step(trainer: &mut Trainer, p: &Problem, batch: &[Scenario]) {
+    let summary = trainer.step(&p.plant, &p.plant, &p.loss, batch, p.horizon, 1e-9);
+    std::hint::black_box(summary.ok());
+}
+
+/// One full training step on the first `batch` scenarios.
+pub fn training_step(p: &Problem, batch: usize) -> impl FnMut() + '_ {
+    let mut t = trainer(p);
+    let batch = &p.scenarios[..batch.min(p.scenarios.len())];
+    move || train_step(&mut t, p, batch)
+}

@@ -1,0 +1,221 @@
+//! `rpb bench` and `cargo bench`: the benchmark suite on a config's problem (or the paper's
+//! sizes), as a table and `bench.csv`. The timing primitive is [`timing`], the cases are
+//! [`cases`].
+
+pub mod cases;
+pub mod timing;
+
+use crate::core::controller::{Controller, ControllerSpec, Variant};
+use crate::core::rng::Rng;
+use crate::experiment::config::Experiment;
+use crate::experiment::scenario::{SetKind, scenario_set};
+use cases::{Problem, forward_rollout, gradient_rollout, train_step, trainer, training_step};
+use std::time::Duration;
+use timing::{Timing, measure};
+
+/// A problem plus the batch size of a training epoch.
+pub struct Suite {
+    pub problem: Problem,
+    pub batch_size: usize,
+    pub label: String,
+}
+
+impl Suite {
+    /// The paper's sizes (REN n = l = 8, MLP 12→15→20→14→4, T = 100) on 256 corridor
+    /// scenarios, epochs in batches of 64.
+    pub fn paper_default() -> Self {
+        Suite {
+            problem: Problem::paper(Variant::Rpb, 100, 256, 1),
+            batch_size: 64,
+            label: "paper sizes".into(),
+        }
+    }
+
+    /// A config's plant, loss, controller architecture, horizon, training set and batch size.
+    pub fn from_experiment(exp: &Experiment) -> Result<Self, String> {
+        let scenarios = scenario_set(&exp.data, exp.seed, SetKind::Train)?;
+        let spec: ControllerSpec = exp.controller.clone();
+        let controller = Controller::random(
+            &spec,
+            exp.state_dim(),
+            exp.reference_dim(),
+            &mut Rng::derived(exp.seed, "init"),
+        );
+        Ok(Suite {
+            problem: Problem {
+                plant: exp.plant.clone(),
+                loss: exp.loss.clone(),
+                controller,
+                scenarios,
+                horizon: exp.data.horizon,
+            },
+            batch_size: exp.training.batch_size,
+            label: exp.name.clone(),
+        })
+    }
+}
+
+/// One row of the report.
+pub struct Row {
+    pub case: String,
+    pub threads: usize,
+    pub timing: Timing,
+    /// Rollouts per second where it applies.
+    pub throughput: Option<f64>,
+}
+
+/// One epoch: training steps over all scenarios in chunks of `batch`.
+fn one_epoch(p: &Problem, batch: usize) -> impl FnMut() + '_ {
+    let mut t = trainer(p);
+    move || {
+        for chunk in p.scenarios.chunks(batch) {
+            train_step(&mut t, p, chunk);
+        }
+    }
+}
+
+/// Runs every case: single-thread latencies, then epoch throughput at 1 and at all threads.
+pub fn run_all(s: &Suite) -> Vec<Row> {
+    let p = &s.problem;
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("thread pool");
+    let all_threads = rayon::current_num_threads();
+    let (warm, sample, reps) = (Duration::from_millis(300), Duration::from_millis(100), 15);
+    let mut rows = Vec::new();
+    let mut push = |case: String, threads: usize, timing: Timing, rollouts: Option<usize>| {
+        rows.push(Row {
+            case,
+            threads,
+            timing,
+            throughput: rollouts.map(|n| n as f64 / timing.median),
+        });
+    };
+    let t = one.install(|| measure(forward_rollout(p), warm, sample, reps));
+    push(
+        format!("forward rollout (T = {})", p.horizon),
+        1,
+        t,
+        Some(1),
+    );
+    let t = one.install(|| measure(gradient_rollout(p), warm, sample, reps));
+    push(
+        format!("rollout + gradient (T = {})", p.horizon),
+        1,
+        t,
+        Some(1),
+    );
+    for b in [5usize, 64] {
+        if b <= p.scenarios.len() {
+            let t = one.install(|| measure(training_step(p, b), warm, sample, reps));
+            push(format!("training step, batch {b}"), 1, t, Some(b));
+        }
+    }
+    let epoch_reps = 5;
+    let t = one.install(|| {
+        measure(
+            one_epoch(p, s.batch_size),
+            Duration::ZERO,
+            Duration::ZERO,
+            epoch_reps,
+        )
+    });
+    push(
+        format!(
+            "epoch: {} rollouts, batch {}",
+            p.scenarios.len(),
+            s.batch_size
+        ),
+        1,
+        t,
+        Some(p.scenarios.len()),
+    );
+    let t = measure(
+        one_epoch(p, s.batch_size),
+        Duration::ZERO,
+        Duration::ZERO,
+        epoch_reps,
+    );
+    push(
+        format!(
+            "epoch: {} rollouts, batch {}",
+            p.scenarios.len(),
+            s.batch_size
+        ),
+        all_threads,
+        t,
+        Some(p.scenarios.len()),
+    );
+    rows
+}
+
+/// The report as an aligned text table, with the parallel speed-up.
+pub fn table(s: &Suite, rows: &[Row]) -> String {
+    let mut out = format!(
+        "rpb bench — {} (median of repeats; min–max in brackets)\n",
+        s.label
+    );
+    out.push_str(&format!(
+        "{:<40} {:>7} {:>12} {:>26} {:>14}\n",
+        "case", "threads", "median", "[min – max]", "rollouts/s"
+    ));
+    let unit = |x: f64| {
+        if x < 1e-3 {
+            format!("{:.1} µs", x * 1e6)
+        } else {
+            format!("{:.2} ms", x * 1e3)
+        }
+    };
+    for r in rows {
+        out.push_str(&format!(
+            "{:<40} {:>7} {:>12} {:>26} {:>14}\n",
+            r.case,
+            r.threads,
+            unit(r.timing.median),
+            format!("[{} – {}]", unit(r.timing.min), unit(r.timing.max)),
+            r.throughput.map_or(String::new(), |t| format!("{t:.0}"))
+        ));
+    }
+    if let [.., a, b] = rows
+        && let (Some(ta), Some(tb)) = (a.throughput, b.throughput)
+    {
+        out.push_str(&format!(
+            "epoch throughput, {} threads vs 1: {:.2}×\n",
+            b.threads,
+            tb / ta
+        ));
+    }
+    out
+}
+
+pub fn write_csv(path: &std::path::Path, rows: &[Row]) -> anyhow::Result<()> {
+    let data: Vec<Vec<String>> = rows
+        .iter()
+        .map(|r| {
+            vec![
+                r.case.clone(),
+                r.threads.to_string(),
+                crate::experiment::io::num(r.timing.median),
+                crate::experiment::io::num(r.timing.min),
+                crate::experiment::io::num(r.timing.max),
+                r.timing.repeats.to_string(),
+                r.throughput
+                    .map_or(String::new(), crate::experiment::io::num),
+            ]
+        })
+        .collect();
+    crate::experiment::io::write_csv(
+        path,
+        &[
+            "case",
+            "threads",
+            "median_s",
+            "min_s",
+            "max_s",
+            "repeats",
+            "rollouts_per_s",
+        ],
+        &data,
+    )
+}

@@ -1,0 +1,259 @@
+//! `[data]`, `[data.reference]` and `[data.test_reference]`: the horizons, the sizes of the
+//! training, validation and test sets, how initial states and references are drawn.
+//!
+//! | key | default | |
+//! |---|---|---|
+//! | `horizon` | 100 | training horizon T (steps) |
+//! | `eval_horizon` | 4 T | extended horizon of evaluation (tracking metrics) |
+//! | `train`, `validation`, `test` | 200, 50, 500 | set sizes |
+//! | `initial_positions` | robots on a row at y = −2 | one [x, y] per agent |
+//! | `initial_noise`, `initial_velocity_noise` | 0.5, 0 | std of the initial state draws |
+//! | `target_tolerance` | 0.1 | distance at which a robot counts as settled |
+//! | `reference.kind` | `"box"` (`"fixed"` if `targets` given) | `targets`, or `x`, `y`, `min_separation` |
+//!
+//! `test_reference` (same keys) draws the test set's references differently (e.g. an unseen
+//! target).
+
+use super::diagnostics::{Checker, S, dflt, pair};
+use crate::core::rng::Rng;
+use crate::experiment::scenario::{DataSpec, ReferenceSpec, sample_separated};
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawData {
+    pub horizon: S<usize>,
+    pub eval_horizon: S<usize>,
+    pub train: S<usize>,
+    pub validation: S<usize>,
+    pub test: S<usize>,
+    pub initial_positions: S<Vec<Vec<f64>>>,
+    pub initial_noise: S<f64>,
+    pub initial_velocity_noise: S<f64>,
+    pub target_tolerance: S<f64>,
+    pub reference: Option<RawReference>,
+    pub test_reference: Option<RawReference>,
+}
+
+#[derive(Clone, Debug, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawReference {
+    /// "fixed" (targets) or "box" (x, y, min_separation).
+    pub kind: S<String>,
+    pub targets: S<Vec<Vec<f64>>>,
+    pub x: S<Vec<f64>>,
+    pub y: S<Vec<f64>>,
+    pub min_separation: S<f64>,
+}
+
+impl RawData {
+    pub(super) fn resolve(&mut self, agents: usize) {
+        let d = self;
+        dflt(&mut d.horizon, 100);
+        let horizon = d.horizon.as_ref().map_or(100, |h| *h.get_ref());
+        // A derived default must not raise an error of its own when `horizon` is invalid.
+        dflt(&mut d.eval_horizon, 4 * horizon.max(1));
+        dflt(&mut d.train, 200);
+        dflt(&mut d.validation, 50);
+        dflt(&mut d.test, 500);
+        let starts: Vec<Vec<f64>> = (0..agents)
+            .map(|i| {
+                let x = if agents == 1 {
+                    0.0
+                } else {
+                    -2.0 + 4.0 * i as f64 / (agents - 1) as f64
+                };
+                vec![x, -2.0]
+            })
+            .collect();
+        dflt(&mut d.initial_positions, starts);
+        dflt(&mut d.initial_noise, 0.5);
+        dflt(&mut d.initial_velocity_noise, 0.0);
+        dflt(&mut d.target_tolerance, 0.1);
+        let r = d.reference.get_or_insert_with(Default::default);
+        resolve_reference(r, agents);
+        if let Some(tr) = d.test_reference.as_mut() {
+            resolve_reference(tr, agents);
+        }
+    }
+
+    pub(super) fn validate(&self, checker: &mut Checker, agents: usize) -> DataSpec {
+        let d = self;
+        let horizon = checker.count(&d.horizon, "data.horizon", 1);
+        let eval_horizon = checker.count(&d.eval_horizon, "data.eval_horizon", 1);
+        let n_train = checker.count(&d.train, "data.train", 1);
+        let n_validation = checker.count(&d.validation, "data.validation", 1);
+        let n_test = checker.count(&d.test, "data.test", 1);
+        let initial_positions = match checker.get(&d.initial_positions, "data.initial_positions") {
+            Some(s) => {
+                let v: Vec<Option<[f64; 2]>> = s.get_ref().iter().map(|p| pair(p)).collect();
+                if v.len() != agents
+                    || v.iter()
+                        .any(|p| p.is_none_or(|p| !p.iter().all(|x| x.is_finite())))
+                {
+                    checker.push(
+                        Some(s.span()),
+                        "data.initial_positions",
+                        format!(
+                            "has {} entries, expected {agents} pairs [x, y] (one per agent)",
+                            v.len()
+                        ),
+                        None,
+                    );
+                    vec![[0.0; 2]; agents]
+                } else {
+                    v.into_iter().flatten().collect()
+                }
+            }
+            None => vec![[0.0; 2]; agents],
+        };
+        let reference = reference_spec(checker, d.reference.as_ref(), "data.reference", agents);
+        let test_reference = d
+            .test_reference
+            .as_ref()
+            .map(|r| reference_spec(checker, Some(r), "data.test_reference", agents));
+        DataSpec {
+            horizon,
+            eval_horizon,
+            n_train,
+            n_validation,
+            n_test,
+            initial_positions,
+            initial_noise: checker.float(
+                &d.initial_noise,
+                "data.initial_noise",
+                |x| x >= 0.0,
+                "a standard deviation ≥ 0",
+            ),
+            initial_velocity_noise: checker.float(
+                &d.initial_velocity_noise,
+                "data.initial_velocity_noise",
+                |x| x >= 0.0,
+                "a standard deviation ≥ 0",
+            ),
+            target_tolerance: checker.float(
+                &d.target_tolerance,
+                "data.target_tolerance",
+                |x| x > 0.0,
+                "a positive distance",
+            ),
+            reference,
+            test_reference,
+        }
+    }
+}
+
+fn resolve_reference(r: &mut RawReference, agents: usize) {
+    let implied = if r.targets.is_some() { "fixed" } else { "box" };
+    dflt(&mut r.kind, implied.to_string());
+    if r.kind.as_ref().is_some_and(|k| k.get_ref() == "box") {
+        dflt(&mut r.x, vec![-2.0, 2.0]);
+        dflt(&mut r.y, vec![2.0, 2.0]);
+        dflt(&mut r.min_separation, if agents > 1 { 1.0 } else { 0.0 });
+    }
+}
+
+fn reference_spec(
+    checker: &mut Checker,
+    r: Option<&RawReference>,
+    key: &str,
+    agents: usize,
+) -> ReferenceSpec {
+    let fallback = ReferenceSpec::Fixed(vec![[0.0; 2]; agents]);
+    let Some(r) = r else { return fallback };
+    let Some(kind) = checker.get(&r.kind, &format!("{key}.kind")).cloned() else {
+        return fallback;
+    };
+    match kind.get_ref().as_str() {
+        "fixed" => {
+            let k = format!("{key}.targets");
+            let Some(s) = checker.get(&r.targets, &k) else {
+                return fallback;
+            };
+            let v: Vec<Option<[f64; 2]>> = s.get_ref().iter().map(|p| pair(p)).collect();
+            if v.len() != agents
+                || v.iter()
+                    .any(|p| p.is_none_or(|p| !p.iter().all(|x| x.is_finite())))
+            {
+                checker.push(
+                    Some(s.span()),
+                    &k,
+                    format!(
+                        "has {} entries, expected {agents} pairs [x, y] (one target per agent)",
+                        v.len()
+                    ),
+                    None,
+                );
+                return fallback;
+            }
+            ReferenceSpec::Fixed(v.into_iter().flatten().collect())
+        }
+        "box" => {
+            let mut interval = |v: &S<Vec<f64>>, name: &str| -> [f64; 2] {
+                let k = format!("{key}.{name}");
+                match checker.get(v, &k) {
+                    Some(s) => match pair(s.get_ref())
+                        .filter(|p| p[0].is_finite() && p[1].is_finite() && p[0] <= p[1])
+                    {
+                        Some(p) => p,
+                        None => {
+                            checker.push(
+                                Some(s.span()),
+                                &k,
+                                format!(
+                                    "is {:?}, expected [low, high] with low ≤ high",
+                                    s.get_ref()
+                                ),
+                                None,
+                            );
+                            [0.0; 2]
+                        }
+                    },
+                    None => [0.0; 2],
+                }
+            };
+            let x = interval(&r.x, "x");
+            let y = interval(&r.y, "y");
+            let k = format!("{key}.min_separation");
+            let min_separation =
+                checker.float(&r.min_separation, &k, |v| v >= 0.0, "a distance ≥ 0");
+            if agents >= 2 && min_separation.is_finite() && min_separation > 0.0 {
+                // The farthest two points of a box are its diagonal; more agents need more
+                // room, checked by trying to draw a configuration.
+                let diag = ((x[1] - x[0]).powi(2) + (y[1] - y[0]).powi(2)).sqrt();
+                let feasible = diag >= min_separation
+                    && sample_separated(
+                        &mut Rng::seed_from_u64(0),
+                        x,
+                        y,
+                        min_separation,
+                        agents,
+                        20_000,
+                    )
+                    .is_some();
+                if !feasible {
+                    checker.push(
+                        r.min_separation.as_ref().map(|s| s.span()),
+                        &k,
+                        format!("{min_separation} cannot be met by {agents} targets in the box x ∈ [{}, {}], y ∈ [{}, {}] (diagonal {diag:.3})", x[0], x[1], y[0], y[1]),
+                        Some("enlarge the box or lower min_separation"),
+                    );
+                }
+            }
+            ReferenceSpec::Box {
+                x,
+                y,
+                min_separation,
+            }
+        }
+        other => {
+            checker.push(
+                Some(kind.span()),
+                &format!("{key}.kind"),
+                format!("is {other:?}, expected \"fixed\" or \"box\""),
+                None,
+            );
+            fallback
+        }
+    }
+}

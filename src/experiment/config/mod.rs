@@ -1,0 +1,402 @@
+//! Experiment configuration: TOML text → [`Experiment`], in two stages.
+//!
+//! 1. [`RawConfig`]: serde structs with `deny_unknown_fields` whose values keep their source
+//!    span ([`toml::Spanned`]); every key is optional. [`RawConfig::resolve`] fills the
+//!    defaults (the paper's values, see `configs/example.toml`), so that the *resolved* config
+//!    can be written back as TOML and a run repeated exactly.
+//! 2. [`Experiment`]: the validated, plain-typed experiment the rest of the program uses.
+//!    Validation collects every problem before failing ([`diagnostics`]); each names the
+//!    file, line and column of the offending value, the key, what was expected, and how to
+//!    fix it.
+//!
+//! One file per TOML section holds its raw struct, its defaults and its checks together:
+//! [`experiment`], [`plant`] (with `[base_controller]`), [`controller`], [`loss`], [`data`],
+//! [`training`], [`true_plant`]. Only this module knows TOML; reading the file is
+//! [`crate::experiment::io`]'s.
+
+pub mod controller;
+pub mod data;
+pub mod diagnostics;
+pub mod experiment;
+pub mod loss;
+pub mod plant;
+pub mod training;
+pub mod true_plant;
+
+pub use diagnostics::{ConfigError, Issue, line_col};
+pub use training::TrainingSpec;
+pub use true_plant::parse_mismatch;
+
+use crate::core::controller::ControllerSpec;
+use crate::core::loss::LossConfig;
+use crate::core::plant::{BuiltinPlant, Plant};
+use crate::experiment::scenario::DataSpec;
+use diagnostics::Checker;
+use serde::{Deserialize, Serialize};
+use toml::Spanned;
+
+/// The whole file, section by section (every section optional).
+#[derive(Clone, Debug, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawConfig {
+    pub experiment: Option<experiment::RawExperiment>,
+    pub plant: Option<plant::RawPlant>,
+    pub base_controller: Option<plant::RawBaseController>,
+    pub controller: Option<controller::RawController>,
+    pub loss: Option<loss::RawLoss>,
+    pub data: Option<data::RawData>,
+    pub training: Option<training::RawTraining>,
+    pub true_plant: Option<true_plant::RawTruePlant>,
+}
+
+impl RawConfig {
+    /// Parses TOML text. Structural errors (syntax, unknown keys, wrong types) stop here.
+    pub fn parse(text: &str, source: &str) -> Result<RawConfig, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError {
+            source: source.to_string(),
+            text: text.to_string(),
+            issues: vec![Issue {
+                span: e.span(),
+                key: String::new(),
+                message: e.message().trim().to_string(),
+                help: Some(
+                    "see configs/example.toml for every key, its type and its default".into(),
+                ),
+            }],
+        })
+    }
+
+    /// Fills every missing key with its default. `stem` names the experiment if the file
+    /// does not.
+    pub fn resolve(mut self, stem: &str) -> RawConfig {
+        self.experiment
+            .get_or_insert_with(Default::default)
+            .resolve(stem);
+        let plant = self.plant.get_or_insert_with(Default::default);
+        plant.resolve();
+        let agents = plant.agents();
+        self.base_controller
+            .get_or_insert_with(Default::default)
+            .resolve();
+        self.controller
+            .get_or_insert_with(Default::default)
+            .resolve();
+        self.loss.get_or_insert_with(Default::default).resolve();
+        self.data
+            .get_or_insert_with(Default::default)
+            .resolve(agents);
+        self.training.get_or_insert_with(Default::default).resolve();
+        self
+    }
+
+    /// The resolved config as TOML text (what `config.toml` in a run folder holds).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("a config always serialises")
+    }
+
+    /// Every section checked, every problem collected, in file order (problems without a
+    /// position — derived values — last).
+    fn validate(&self) -> Result<Experiment, Vec<Issue>> {
+        let mut checker = Checker { issues: Vec::new() };
+        let (name, seed) = self
+            .experiment
+            .clone()
+            .unwrap_or_default()
+            .validate(&mut checker);
+        let plant = plant::validate(
+            &mut checker,
+            &self.plant.clone().unwrap_or_default(),
+            &self.base_controller.clone().unwrap_or_default(),
+        );
+        let controller = self
+            .controller
+            .clone()
+            .unwrap_or_default()
+            .validate(&mut checker);
+        let loss = self.loss.clone().unwrap_or_default().validate(&mut checker);
+        let agents = plant.as_robots().map_or(1, |r| r.agents());
+        let data = self
+            .data
+            .clone()
+            .unwrap_or_default()
+            .validate(&mut checker, agents);
+        let training = self
+            .training
+            .clone()
+            .unwrap_or_default()
+            .validate(&mut checker, data.n_train);
+        let (true_plant, train_on_true_plant) = match self.true_plant.as_ref() {
+            Some(tp) => {
+                let (true_plant, train) = tp.validate(&mut checker, &plant);
+                if let (Some(span), Some(_)) = (tp.train_span(), &training.plant_family) {
+                    checker.push(
+                        Some(span),
+                        "true_plant.train",
+                        "is true, but [training.plant_family] is given too",
+                        Some("train either on the true plant or on a family of plants"),
+                    );
+                }
+                (Some(true_plant), train)
+            }
+            None => (None, false),
+        };
+        if !checker.issues.is_empty() {
+            checker.issues.sort_by_key(|is| {
+                is.span
+                    .as_ref()
+                    .filter(|sp| sp.end > 0)
+                    .map_or(usize::MAX, |sp| sp.start)
+            });
+            return Err(checker.issues);
+        }
+        Ok(Experiment {
+            name,
+            seed,
+            plant,
+            controller,
+            loss,
+            data,
+            training,
+            true_plant,
+            train_on_true_plant,
+            resolved_toml: self.to_toml(),
+        })
+    }
+}
+
+/// A validated experiment.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Experiment {
+    pub name: String,
+    pub seed: u64,
+    /// The nominal plant with its base controller (the controller's internal model).
+    pub plant: BuiltinPlant,
+    pub controller: ControllerSpec,
+    pub loss: LossConfig,
+    pub data: DataSpec,
+    pub training: TrainingSpec,
+    /// The true plant when it differs from the nominal model (`[true_plant]`, `--mismatch`).
+    pub true_plant: Option<BuiltinPlant>,
+    /// Whether training rollouts run on the true plant.
+    pub train_on_true_plant: bool,
+    /// The resolved config as TOML (defaults filled in).
+    pub resolved_toml: String,
+}
+
+/// Command-line overrides of config values (recorded in the resolved config).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Overrides {
+    pub epochs: Option<usize>,
+    pub seed: Option<u64>,
+}
+
+impl Experiment {
+    /// Parses and validates TOML text; `source` names it in messages, `stem` names the
+    /// experiment if the text does not.
+    pub fn from_str(text: &str, source: &str, stem: &str) -> Result<Experiment, ConfigError> {
+        Self::from_str_with(text, source, stem, &Overrides::default())
+    }
+
+    /// As [`Self::from_str`], with command-line overrides applied before validation.
+    pub fn from_str_with(
+        text: &str,
+        source: &str,
+        stem: &str,
+        ov: &Overrides,
+    ) -> Result<Experiment, ConfigError> {
+        let mut raw = RawConfig::parse(text, source)?.resolve(stem);
+        if let Some(e) = ov.epochs {
+            raw.training.get_or_insert_with(Default::default).epochs = Some(Spanned::new(0..0, e));
+        }
+        if let Some(s) = ov.seed {
+            raw.experiment.get_or_insert_with(Default::default).seed = Some(Spanned::new(0..0, s));
+        }
+        raw.validate().map_err(|issues| ConfigError {
+            source: source.to_string(),
+            text: text.to_string(),
+            issues,
+        })
+    }
+
+    /// Whether two experiments are the same apart from the number of epochs (what may change
+    /// when a run is resumed).
+    pub fn same_except_epochs(&self, other: &Experiment) -> bool {
+        let norm = |e: &Experiment| {
+            let mut e = e.clone();
+            e.training.epochs = 0;
+            e.resolved_toml.clear();
+            e
+        };
+        norm(self) == norm(other)
+    }
+
+    /// The plant the controller runs on: the true plant under mismatch, else the nominal one.
+    pub fn true_plant(&self) -> &BuiltinPlant {
+        self.true_plant.as_ref().unwrap_or(&self.plant)
+    }
+
+    /// The same experiment on another true plant (`--mismatch`).
+    pub fn with_true_plant(&self, plant: BuiltinPlant) -> Experiment {
+        Experiment {
+            true_plant: Some(plant),
+            ..self.clone()
+        }
+    }
+
+    /// Dimension of the plant state (the input ŵ of M).
+    pub fn state_dim(&self) -> usize {
+        self.plant.state_dim()
+    }
+
+    /// Dimension of the reference (the output δ of M).
+    pub fn reference_dim(&self) -> usize {
+        self.plant.reference_dim()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::controller::Variant;
+    use crate::core::plant::{RobotPhysics, Robots};
+
+    fn parse(text: &str) -> Result<Experiment, ConfigError> {
+        Experiment::from_str(text, "test.toml", "test")
+    }
+
+    /// The error message of a config that must be refused.
+    fn refused(text: &str) -> String {
+        parse(text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn empty_config_gives_the_paper_defaults() {
+        let e = parse("").unwrap();
+        assert_eq!(e.name, "test");
+        let robots = e.plant.as_robots().unwrap();
+        assert_eq!(robots.agents(), 2);
+        assert_eq!(robots.physics(), RobotPhysics::PAPER);
+        assert_eq!(e.controller, ControllerSpec::paper(Variant::Rpb));
+        assert_eq!(robots.k_p(), Robots::paper(2).k_p());
+        assert_eq!(e.data.eval_horizon, 400);
+        // The resolved config parses back to the same experiment.
+        let again = Experiment::from_str(&e.resolved_toml, "resolved.toml", "other").unwrap();
+        assert_eq!(again.resolved_toml, e.resolved_toml);
+        assert_eq!(again.name, "test");
+    }
+
+    #[test]
+    fn every_semantic_problem_is_reported_with_its_line_and_column() {
+        let text = "[data]\nhorizon = 0\ntrain = 3\n\n[training]\nbatch_size = 10\n\n[loss]\nmin_dist = -1\n[[loss.obstacles]]\ncenter = [0, 0]\ncov = [0.2, -0.1]\n";
+        let err = parse(text).unwrap_err();
+        let msg = err.to_string();
+        assert_eq!(err.issues.len(), 4, "{msg}");
+        assert!(
+            msg.contains("test.toml:2:11: data.horizon: is 0, expected at least 1"),
+            "{msg}"
+        );
+        assert!(msg.contains("test.toml:6:14: training.batch_size: is 10, larger than the training set (3 scenarios)"), "{msg}");
+        assert!(msg.contains("test.toml:9:12: loss.min_dist"), "{msg}");
+        assert!(
+            msg.contains("test.toml:12:7: loss.obstacles[0].cov"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn unknown_keys_and_wrong_types_point_at_the_offending_text() {
+        let err = parse("[plant]\nmas = 1.0\n").unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("test.toml:2:1"), "{msg}");
+        assert!(msg.contains("unknown field `mas`"), "{msg}");
+        let err = refused("[data]\nhorizon = \"long\"\n");
+        assert!(err.contains("test.toml:2:11"), "{err}");
+    }
+
+    #[test]
+    fn infeasible_reference_box_is_rejected() {
+        let text =
+            "[data.reference]\nkind = \"box\"\nx = [0, 0.5]\ny = [2, 2]\nmin_separation = 1.0\n";
+        let msg = refused(text);
+        assert!(
+            msg.contains("data.reference.min_separation: 1 cannot be met by 2 targets"),
+            "{msg}"
+        );
+        assert!(msg.contains("test.toml:5:18"), "{msg}");
+    }
+
+    #[test]
+    fn contraction_rate_below_one_is_rejected_with_the_reason() {
+        let msg = refused("[controller]\ncontraction_rate_lb = 0.9\n");
+        assert!(
+            msg.contains("expected ≥ 1") && msg.contains("guarantees contraction"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn m2_lipschitz_reaches_the_mlp_and_bad_values_are_rejected() {
+        let e = parse("[controller]\nm2_lipschitz = 1.5\n").unwrap();
+        assert_eq!(e.controller.m2_lipschitz, Some(1.5));
+        let again = Experiment::from_str(&e.resolved_toml, "resolved.toml", "x").unwrap();
+        assert_eq!(again.controller.m2_lipschitz, Some(1.5));
+        let msg = refused("[controller]\nm2_lipschitz = 0.0\n");
+        assert!(
+            msg.contains("test.toml:2:16: controller.m2_lipschitz: is 0, expected a positive"),
+            "{msg}"
+        );
+        let msg = refused("[controller]\nvariant = \"bpb\"\nm2_lipschitz = 1.0\n");
+        assert!(msg.contains("only the rpb variant has an M2"), "{msg}");
+    }
+
+    #[test]
+    fn plant_family_ranges_are_validated() {
+        let e = parse("[training.plant_family]\nmass_change = [-0.3, 0.3]\n").unwrap();
+        let f = e.training.plant_family.unwrap();
+        assert_eq!(f.ranges[0], [-0.3, 0.3]);
+        assert_eq!(f.ranges[3], [0.0, 0.0]);
+        let drawn = f.draw(&e.plant, 1, 1, 0);
+        let (p, nominal) = (
+            drawn.as_robots().unwrap().physics(),
+            e.plant.as_robots().unwrap().physics(),
+        );
+        assert!((p.mass / nominal.mass - 1.0).abs() <= 0.3);
+        assert_eq!(p.b2, nominal.b2);
+        assert_eq!(drawn, f.draw(&e.plant, 1, 1, 0));
+        assert_ne!(drawn, f.draw(&e.plant, 1, 1, 1));
+        let msg =
+            refused("[training.plant_family]\nmass_change = [0.3, -0.3]\nb_change = [-2, 0]\n");
+        assert!(
+            msg.contains("test.toml:2:15: training.plant_family.mass_change: is [0.3, -0.3]"),
+            "{msg}"
+        );
+        assert!(
+            msg.contains("test.toml:3:12: training.plant_family.b_change"),
+            "{msg}"
+        );
+        let msg = refused(
+            "[true_plant]\nmass = 1.2\ntrain = true\n[training.plant_family]\nmass_change = [0, 0.1]\n",
+        );
+        assert!(
+            msg.contains("true_plant.train: is true, but [training.plant_family]"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn poles_give_gains_and_bad_poles_are_rejected() {
+        let e =
+            parse("[base_controller]\npoles_x = [0.86, 0.82, 0.9]\npoles_y = [0.86, 0.82, 0.9]\n")
+                .unwrap();
+        assert!(e.plant.as_robots().unwrap().k_p()[(0, 0)] > 0.0);
+        let msg =
+            refused("[base_controller]\npoles_x = [1.2, 0.8, 0.9]\npoles_y = [0.5, 0.5, 0.5]\n");
+        assert!(msg.contains("base_controller.poles_x"), "{msg}");
+    }
+
+    #[test]
+    fn line_col_counts_from_one() {
+        assert_eq!(line_col("ab\ncd", 0), (1, 1));
+        assert_eq!(line_col("ab\ncd", 4), (2, 2));
+    }
+}

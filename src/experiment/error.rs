@@ -1,0 +1,104 @@
+//! The errors callers branch on, and the exit-code contract of the CLI:
+//! 0 success, 1 the run failed (training diverged, an I/O failure while running),
+//! 2 bad usage, config, checkpoint or other input (nothing was run).
+
+use crate::experiment::config::ConfigError;
+use std::fmt;
+
+#[derive(Debug)]
+pub enum Error {
+    /// A config file with problems (all of them, with file:line:column).
+    Config(ConfigError),
+    /// Bad input other than a config: a missing file, a bad argument combination, an existing
+    /// run folder. `help` says how to fix it.
+    Input { what: String, help: Option<String> },
+    /// A checkpoint that cannot be read or does not fit the config.
+    Checkpoint {
+        path: String,
+        what: String,
+        help: Option<String>,
+    },
+    /// Training produced a non-finite loss or gradient; the last good checkpoint is kept.
+    Diverged { epoch: usize, what: String },
+    /// Anything else that went wrong while running (I/O, …).
+    Run(anyhow::Error),
+}
+
+impl Error {
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            Error::Config(_) | Error::Input { .. } | Error::Checkpoint { .. } => 2,
+            Error::Diverged { .. } | Error::Run(_) => 1,
+        }
+    }
+
+    pub fn input(what: impl Into<String>, help: impl Into<String>) -> Self {
+        Error::Input {
+            what: what.into(),
+            help: Some(help.into()),
+        }
+    }
+
+    pub fn checkpoint(
+        path: &std::path::Path,
+        what: impl Into<String>,
+        help: impl Into<String>,
+    ) -> Self {
+        Error::Checkpoint {
+            path: path.display().to_string(),
+            what: what.into(),
+            help: Some(help.into()),
+        }
+    }
+}
+
+impl fmt::Display for Error {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let help = |f: &mut fmt::Formatter<'_>, h: &Option<String>| match h {
+            Some(h) => write!(f, "\n  help: {h}"),
+            None => Ok(()),
+        };
+        match self {
+            Error::Config(e) => write!(f, "{}", e.to_string().trim_end()),
+            Error::Input { what, help: h } => {
+                write!(f, "{what}")?;
+                help(f, h)
+            }
+            Error::Checkpoint {
+                path,
+                what,
+                help: h,
+            } => {
+                write!(f, "checkpoint {path}: {what}")?;
+                help(f, h)
+            }
+            Error::Diverged { epoch, what } => write!(
+                f,
+                "training diverged in epoch {epoch}: {what}; the last good checkpoint was kept\n  help: lower training.learning_rate, or check the loss weights"
+            ),
+            Error::Run(e) => write!(f, "{e:#}"),
+        }
+    }
+}
+
+impl std::error::Error for Error {}
+
+impl From<ConfigError> for Error {
+    fn from(e: ConfigError) -> Self {
+        Error::Config(e)
+    }
+}
+
+impl From<anyhow::Error> for Error {
+    fn from(e: anyhow::Error) -> Self {
+        Error::Run(e)
+    }
+}
+
+impl From<std::io::Error> for Error {
+    fn from(e: std::io::Error) -> Self {
+        Error::Run(e.into())
+    }
+}
+
+pub type Result<T> = std::result::Result<T, Error>;

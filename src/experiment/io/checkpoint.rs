@@ -1,0 +1,198 @@
+//! Checkpoints (`checkpoint.json`, `best.json`): self-describing (format and version, the
+//! resolved config, every parameter of the controller, the Adam state, the epoch and the RNG
+//! state), checked when loaded, and checked against the experiment they are used with.
+
+use super::write_atomic;
+use crate::core::controller::Controller;
+use crate::core::optim::Adam;
+use crate::core::rng::Rng;
+use crate::experiment::config::Experiment;
+use crate::experiment::error::{Error, Result};
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+pub const CHECKPOINT_FORMAT: &str = "rpb-checkpoint";
+/// Version 2: `controller.ren` is tagged with its parametrization (`"kind"`). Version 1 files
+/// (a bare contractive REN) are converted on load.
+pub const CHECKPOINT_VERSION: u32 = 2;
+
+/// A training checkpoint (also the format of `best.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Checkpoint {
+    pub format: String,
+    pub version: u32,
+    /// Version of rpb that wrote it.
+    pub rpb_version: String,
+    pub experiment: String,
+    /// The resolved config (TOML) the run was trained with.
+    pub config: String,
+    /// Completed epochs.
+    pub epoch: usize,
+    pub controller: Controller,
+    pub adam: Adam,
+    /// The shuffling stream, positioned after `epoch`.
+    pub rng: Rng,
+    pub best_val_loss: Option<f64>,
+    pub best_epoch: Option<usize>,
+    /// Training wall time up to `epoch`, in seconds.
+    pub wall_seconds: f64,
+}
+
+impl Checkpoint {
+    pub fn save(&self, path: &Path) -> anyhow::Result<()> {
+        let text = serde_json::to_string(self).context("cannot serialise the checkpoint")?;
+        write_atomic(path, text.as_bytes())
+    }
+
+    /// Reads and checks a checkpoint; every failure is an [`Error::Checkpoint`] saying what is
+    /// wrong and how to fix it.
+    pub fn load(path: &Path) -> Result<Checkpoint> {
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            Error::checkpoint(
+                path,
+                format!("cannot read: {e}"),
+                "pass the checkpoint.json or best.json of a run folder",
+            )
+        })?;
+        let mut value: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
+            let what = if e.is_eof() {
+                format!("truncated at line {}, column {} ({e})", e.line(), e.column())
+            } else {
+                format!("not valid JSON at line {}, column {}: {e}", e.line(), e.column())
+            };
+            Error::checkpoint(path, what, "the file is damaged; use the run's other checkpoint (best.json / checkpoint.json) or retrain")
+        })?;
+        match value.get("format").and_then(|f| f.as_str()) {
+            Some(CHECKPOINT_FORMAT) => {}
+            other => {
+                return Err(Error::checkpoint(
+                    path,
+                    format!("is not an rpb checkpoint (format {other:?})"),
+                    "pass the checkpoint.json or best.json written by `rpb train`",
+                ));
+            }
+        }
+        if value.get("version").and_then(|v| v.as_u64()) == Some(1) {
+            upgrade_v1(&mut value);
+        }
+        if let Some(v) = value.get("version").and_then(|v| v.as_u64())
+            && v != u64::from(CHECKPOINT_VERSION)
+        {
+            return Err(Error::checkpoint(
+                path,
+                format!("has format version {v}; this rpb reads version {CHECKPOINT_VERSION}"),
+                "use the rpb version that wrote it, or retrain",
+            ));
+        }
+        let ck: Checkpoint = serde_json::from_value(value).map_err(|e| {
+            Error::checkpoint(
+                path,
+                format!("has an unexpected layout: {e}"),
+                "the file was not written by this version of rpb",
+            )
+        })?;
+        let n = ck.controller.num_params();
+        if ck.adam.m.len() != n || ck.adam.v.len() != n {
+            return Err(Error::checkpoint(
+                path,
+                format!(
+                    "Adam state has {} entries for {n} parameters",
+                    ck.adam.m.len()
+                ),
+                "the file is inconsistent; retrain",
+            ));
+        }
+        if !ck.controller.flat_params().iter().all(|x| x.is_finite()) {
+            return Err(Error::checkpoint(
+                path,
+                "contains non-finite parameters",
+                "retrain, or use best.json",
+            ));
+        }
+        Ok(ck)
+    }
+}
+
+/// Version 1 → 2: the REN of version 1 is always contractive and untagged.
+fn upgrade_v1(value: &mut serde_json::Value) {
+    if let Some(ren) = value
+        .pointer_mut("/controller/ren")
+        .and_then(|r| r.as_object_mut())
+    {
+        ren.entry("kind").or_insert_with(|| "contractive".into());
+    }
+    value["version"] = CHECKPOINT_VERSION.into();
+}
+
+impl Checkpoint {
+    /// Rebuilds the experiment stored in the checkpoint (its embedded resolved config).
+    pub fn experiment(&self, path: &Path) -> Result<Experiment> {
+        Experiment::from_str(
+            &self.config,
+            &format!("{} (embedded config)", path.display()),
+            &self.experiment,
+        )
+        .map_err(|e| {
+            Error::checkpoint(
+                path,
+                format!("its embedded config is invalid: {e}"),
+                "the file is damaged; retrain",
+            )
+        })
+    }
+
+    /// Checks that the controller fits an experiment (dimensions and architecture).
+    pub fn check_fits(&self, exp: &Experiment, path: &Path) -> Result<()> {
+        check_fits(&self.controller, exp, path)
+    }
+}
+
+/// Checks that a controller fits an experiment (dimensions and architecture); `path` names
+/// the checkpoint it came from.
+pub fn check_fits(controller: &Controller, exp: &Experiment, path: &Path) -> Result<()> {
+    controller
+        .check(exp.state_dim(), exp.reference_dim())
+        .map_err(|e| {
+            Error::checkpoint(
+                path,
+                format!("does not fit the config: {e}"),
+                "evaluate it with the config it was trained with (omit --config)",
+            )
+        })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn damaged_checkpoints_are_explained() {
+        let tmp = tempfile::tempdir().unwrap();
+        let p = tmp.path().join("c.json");
+        std::fs::write(
+            &p,
+            "{\"format\": \"rpb-checkpoint\", \"version\": 1, \"controller\": {",
+        )
+        .unwrap();
+        let e = Checkpoint::load(&p).unwrap_err().to_string();
+        assert!(e.contains("truncated at line 1"), "{e}");
+        std::fs::write(&p, "{\"format\": \"rpb-checkpoint\", \"version\": 9}").unwrap();
+        assert!(
+            Checkpoint::load(&p)
+                .unwrap_err()
+                .to_string()
+                .contains("version 9")
+        );
+        std::fs::write(&p, "{\"hello\": 1}").unwrap();
+        assert!(
+            Checkpoint::load(&p)
+                .unwrap_err()
+                .to_string()
+                .contains("not an rpb checkpoint")
+        );
+        let e = Checkpoint::load(&tmp.path().join("missing.json")).unwrap_err();
+        assert_eq!(e.exit_code(), 2);
+    }
+}

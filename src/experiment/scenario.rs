@@ -1,0 +1,174 @@
+//! Seeded sampling of the scenario sets of an experiment: initial states and references.
+//!
+//! The training, validation and test sets each draw from their own stream
+//! (`Rng::derived(seed, "train" | "validation" | "test")`), so they never share draws and
+//! adding scenarios to one does not change the others.
+
+use crate::core::rng::Rng;
+use crate::core::rollout::Scenario;
+
+/// How references are chosen for a set of scenarios.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ReferenceSpec {
+    /// The same targets for every scenario, one [x, y] per agent.
+    Fixed(Vec<[f64; 2]>),
+    /// Each agent's target uniform in the box, redrawn until all pairs are at least
+    /// `min_separation` apart.
+    Box {
+        x: [f64; 2],
+        y: [f64; 2],
+        min_separation: f64,
+    },
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct DataSpec {
+    pub horizon: usize,
+    pub eval_horizon: usize,
+    pub n_train: usize,
+    pub n_validation: usize,
+    pub n_test: usize,
+    pub initial_positions: Vec<[f64; 2]>,
+    pub initial_noise: f64,
+    pub initial_velocity_noise: f64,
+    pub target_tolerance: f64,
+    pub reference: ReferenceSpec,
+    pub test_reference: Option<ReferenceSpec>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SetKind {
+    Train,
+    Validation,
+    Test,
+}
+
+impl SetKind {
+    pub fn label(self) -> &'static str {
+        match self {
+            SetKind::Train => "train",
+            SetKind::Validation => "validation",
+            SetKind::Test => "test",
+        }
+    }
+}
+
+/// Draws `agents` points uniformly in the box until every pair is at least `min_sep` apart;
+/// `None` after `max_tries` failed draws.
+pub fn sample_separated(
+    rng: &mut Rng,
+    x: [f64; 2],
+    y: [f64; 2],
+    min_sep: f64,
+    agents: usize,
+    max_tries: usize,
+) -> Option<Vec<[f64; 2]>> {
+    for _ in 0..max_tries.max(1) {
+        let pts: Vec<[f64; 2]> = (0..agents)
+            .map(|_| [rng.uniform_in(x[0], x[1]), rng.uniform_in(y[0], y[1])])
+            .collect();
+        let ok = (0..agents).all(|i| {
+            (i + 1..agents).all(|j| {
+                let d = ((pts[i][0] - pts[j][0]).powi(2) + (pts[i][1] - pts[j][1]).powi(2)).sqrt();
+                d >= min_sep
+            })
+        });
+        if ok {
+            return Some(pts);
+        }
+    }
+    None
+}
+
+/// `n` scenarios: initial positions plus N(0, noise²) on each coordinate, velocities plus
+/// N(0, velocity_noise²), and references from `reference`.
+pub fn sample(
+    data: &DataSpec,
+    reference: &ReferenceSpec,
+    n: usize,
+    rng: &mut Rng,
+) -> Result<Vec<Scenario>, String> {
+    let agents = data.initial_positions.len();
+    (0..n)
+        .map(|_| {
+            let mut x0 = Vec::with_capacity(4 * agents);
+            for p in &data.initial_positions {
+                x0.push(p[0] + data.initial_noise * rng.normal());
+                x0.push(p[1] + data.initial_noise * rng.normal());
+                x0.push(data.initial_velocity_noise * rng.normal());
+                x0.push(data.initial_velocity_noise * rng.normal());
+            }
+            let targets = match reference {
+                ReferenceSpec::Fixed(t) => t.clone(),
+                ReferenceSpec::Box { x, y, min_separation } => {
+                    sample_separated(rng, *x, *y, *min_separation, agents, 1_000_000).ok_or_else(|| {
+                        format!("could not draw {agents} targets at least {min_separation} apart in the reference box")
+                    })?
+                }
+            };
+            Ok(Scenario::constant(x0, targets.into_iter().flatten().collect()))
+        })
+        .collect()
+}
+
+/// One of an experiment's scenario sets, drawn from the stream `seed`/`kind`.
+pub fn scenario_set(data: &DataSpec, seed: u64, kind: SetKind) -> Result<Vec<Scenario>, String> {
+    let mut rng = Rng::derived(seed, kind.label());
+    let (n, reference) = match kind {
+        SetKind::Train => (data.n_train, &data.reference),
+        SetKind::Validation => (data.n_validation, &data.reference),
+        SetKind::Test => (
+            data.n_test,
+            data.test_reference.as_ref().unwrap_or(&data.reference),
+        ),
+    };
+    sample(data, reference, n, &mut rng)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn separated_targets_respect_the_box_and_the_distance() {
+        let mut rng = Rng::seed_from_u64(1);
+        for _ in 0..200 {
+            let p = sample_separated(&mut rng, [-1.0, 5.0], [4.0, 4.1], 2.0, 2, 10_000).unwrap();
+            assert!(
+                p.iter()
+                    .all(|q| (-1.0..=5.0).contains(&q[0]) && (4.0..=4.1).contains(&q[1]))
+            );
+            let d = ((p[0][0] - p[1][0]).powi(2) + (p[0][1] - p[1][1]).powi(2)).sqrt();
+            assert!(d >= 2.0);
+        }
+        assert!(sample_separated(&mut rng, [0.0, 0.5], [0.0, 0.0], 1.0, 2, 1000).is_none());
+    }
+
+    #[test]
+    fn sets_are_seeded_separately_and_reproducibly() {
+        let data = DataSpec {
+            horizon: 10,
+            eval_horizon: 40,
+            n_train: 4,
+            n_validation: 4,
+            n_test: 4,
+            initial_positions: vec![[-2.0, -2.0], [2.0, -2.0]],
+            initial_noise: 0.5,
+            initial_velocity_noise: 0.0,
+            target_tolerance: 0.1,
+            reference: ReferenceSpec::Box {
+                x: [-2.0, 2.0],
+                y: [2.0, 2.0],
+                min_separation: 1.0,
+            },
+            test_reference: None,
+        };
+        let a = scenario_set(&data, 5, SetKind::Train).unwrap();
+        let b = scenario_set(&data, 5, SetKind::Train).unwrap();
+        let v = scenario_set(&data, 5, SetKind::Validation).unwrap();
+        assert_eq!(a, b);
+        assert_ne!(a, v);
+        assert_eq!(a.len(), 4);
+        assert_eq!(a[0].x0.len(), 8);
+    }
+}

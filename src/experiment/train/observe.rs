@@ -1,0 +1,129 @@
+//! What a training run reports as it goes: `train.log` and the progress bar
+//! ([`Reporter`]), and `loss_curve.csv` ([`append_curve`], one row per logged epoch, flushed
+//! at once so that a killed run keeps its curve). The progress bar is drawn only when stderr
+//! is a terminal.
+
+use crate::core::loss::LossTerms;
+use crate::experiment::io::schema::LOSS_CURVE_COLUMNS;
+use crate::experiment::io::{num, write_csv};
+use anyhow::Context;
+use std::io::{IsTerminal, Write};
+use std::path::Path;
+
+/// Prints to stderr (unless quiet), appends to `train.log`, and drives the progress bar.
+pub struct Reporter {
+    log: std::fs::File,
+    bar: Option<indicatif::ProgressBar>,
+    quiet: bool,
+}
+
+impl Reporter {
+    /// Appends to `log_path`; draws a progress bar of `epochs` unless `quiet` or stderr is not
+    /// a terminal.
+    pub fn new(log_path: &Path, epochs: usize, quiet: bool) -> anyhow::Result<Self> {
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(log_path)
+            .with_context(|| format!("cannot open {}", log_path.display()))?;
+        let bar = (!quiet && std::io::stderr().is_terminal()).then(|| {
+            let b = indicatif::ProgressBar::new(epochs as u64);
+            b.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:30} {pos}/{len} epochs  {msg}  [{elapsed_precise} < {eta}]",
+                )
+                .expect("valid template"),
+            );
+            b
+        });
+        Ok(Self { log, bar, quiet })
+    }
+
+    /// The bar starts at `epoch` (a resumed run).
+    pub fn start_at(&self, epoch: usize) {
+        if let Some(b) = &self.bar {
+            b.set_position(epoch as u64);
+        }
+    }
+
+    /// A line in train.log and on stderr.
+    pub fn line(&mut self, msg: &str) -> anyhow::Result<()> {
+        writeln!(self.log, "{msg}").context("cannot write train.log")?;
+        match &self.bar {
+            Some(b) => b.println(msg),
+            None if !self.quiet => eprintln!("{msg}"),
+            None => {}
+        }
+        Ok(())
+    }
+
+    pub fn epoch(&self, epoch: usize, loss: f64, best: f64) {
+        if let Some(b) = &self.bar {
+            b.set_position(epoch as u64);
+            b.set_message(format!("loss {loss:.4e}  best val {best:.4e}"));
+        }
+    }
+
+    pub fn finish(&self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}
+
+/// Appends one row to `loss_curve.csv` (creating it with its header), flushed immediately
+/// so that a killed run keeps its curve.
+pub fn append_curve(path: &Path, row: &[String]) -> anyhow::Result<()> {
+    let new = !path.exists();
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .with_context(|| format!("cannot open {}", path.display()))?;
+    let mut w = csv::Writer::from_writer(file);
+    if new {
+        w.write_record(LOSS_CURVE_COLUMNS)?;
+    }
+    w.write_record(row)?;
+    w.flush()?;
+    Ok(())
+}
+
+/// Drops rows of `loss_curve.csv` beyond `epoch` (after a crash between a row and the
+/// checkpoint of that epoch).
+pub fn truncate_curve(path: &Path, epoch: usize) -> anyhow::Result<()> {
+    if !path.exists() {
+        return Ok(());
+    }
+    let mut r =
+        csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut rows = Vec::new();
+    for rec in r.records() {
+        let rec = rec.with_context(|| format!("{} is damaged", path.display()))?;
+        let e: usize = rec
+            .get(0)
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(usize::MAX);
+        if e <= epoch {
+            rows.push(rec.iter().map(str::to_string).collect::<Vec<_>>());
+        }
+    }
+    write_csv(path, &LOSS_CURVE_COLUMNS, &rows)
+}
+
+pub fn curve_row(
+    epoch: usize,
+    train: &LossTerms,
+    val: &LossTerms,
+    best: bool,
+    lr: f64,
+    wall: f64,
+) -> Vec<String> {
+    let mut row = vec![epoch.to_string(), num(train.total()), num(val.total())];
+    row.extend(train.named().iter().map(|(_, v)| num(*v)));
+    row.extend(val.named().iter().map(|(_, v)| num(*v)));
+    row.push(u8::from(best).to_string());
+    row.push(num(lr));
+    row.push(format!("{wall:.3}"));
+    row
+}

@@ -1,0 +1,177 @@
+//! Trajectories over the obstacle field: one panel per controller (or a single panel),
+//! each robot's path with its start and target, the obstacles as discs of their radius inside
+//! the 2σ disc of their Gaussian bump, equal axis scaling.
+
+use super::read::{Obstacle, ScenarioPaths};
+use super::style::*;
+use anyhow::{Context, Result};
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+use std::path::Path;
+
+/// Side of one trajectory panel and width of the legend column, in pixels.
+pub const PANEL_SIZE: u32 = 480;
+pub const LEGEND_WIDTH: u32 = 200;
+
+/// One panel of a field figure: a caption (may be empty) and the scenario drawn on it
+/// (`None`: the obstacles only).
+pub struct FieldPanel<'a> {
+    pub caption: String,
+    pub scenario: Option<&'a ScenarioPaths>,
+}
+
+/// Trajectory panels side by side, all on the same axes, with one legend on the right.
+pub fn draw_field_figure(
+    file: &Path,
+    title: &str,
+    panels: &[FieldPanel],
+    obstacles: &[Obstacle],
+) -> Result<()> {
+    let n = panels.len().max(1) as u32;
+    let caption_height = if panels.iter().any(|p| !p.caption.is_empty()) {
+        30
+    } else {
+        0
+    };
+    let size = (
+        n * PANEL_SIZE + LEGEND_WIDTH,
+        PANEL_SIZE + caption_height + 40,
+    );
+    let drawn = (|| -> Result<()> {
+        let canvas = titled_canvas(file, size, title)?;
+        let (plots, legend) = canvas.split_horizontally(n * PANEL_SIZE);
+        let bounds = field_bounds(panels, obstacles);
+        for (area, panel) in plots.split_evenly((1, n as usize)).iter().zip(panels) {
+            draw_field_panel(area, panel, obstacles, bounds)?;
+        }
+        draw_legend(&legend, &field_legend(panels, !obstacles.is_empty()))?;
+        finish(&canvas, file)
+    })();
+    drawn.with_context(|| format!("drawing {}", file.display()))
+}
+
+/// The box holding every path, target and obstacle (out to 2σ) of all panels.
+pub fn field_bounds(panels: &[FieldPanel], obstacles: &[Obstacle]) -> Bounds {
+    let mut bounds = Bounds::empty();
+    for o in obstacles {
+        let reach = o.radius.max(2.0 * o.sigma.0.max(o.sigma.1));
+        bounds.include(o.center, reach);
+    }
+    let steps = panels
+        .iter()
+        .filter_map(|p| p.scenario)
+        .flat_map(|s| s.agents.iter())
+        .flat_map(|a| a.steps.iter());
+    for step in steps {
+        bounds.include(step.position, 0.0);
+        bounds.include(step.target, 0.0);
+    }
+    bounds.padded()
+}
+
+pub fn field_legend(panels: &[FieldPanel], with_obstacles: bool) -> Vec<(Mark, String)> {
+    let agents = panels
+        .iter()
+        .filter_map(|p| p.scenario)
+        .map(|s| s.agents.len())
+        .max()
+        .unwrap_or(0);
+    let mut entries: Vec<(Mark, String)> = (0..agents)
+        .map(|i| (Mark::Line(agent_color(i)), format!("robot {}", i + 1)))
+        .collect();
+    if agents > 0 {
+        let grey = RGBColor(150, 150, 150);
+        entries.push((Mark::Dot(grey), "start".to_owned()));
+        entries.push((Mark::Star(grey), "target".to_owned()));
+    }
+    if with_obstacles {
+        entries.push((Mark::Disc(obstacle_core()), "obstacle (radius)".to_owned()));
+        entries.push((Mark::Disc(obstacle_halo()), "Gaussian bump (2σ)".to_owned()));
+    }
+    entries
+}
+
+pub fn obstacle_core() -> RGBAColor {
+    OBSTACLE_COLOR.mix(0.55)
+}
+
+pub fn obstacle_halo() -> RGBAColor {
+    OBSTACLE_COLOR.mix(0.16)
+}
+
+pub fn draw_field_panel(
+    area: &Area,
+    panel: &FieldPanel,
+    obstacles: &[Obstacle],
+    bounds: Bounds,
+) -> Result<()> {
+    let area = if panel.caption.is_empty() {
+        area.clone()
+    } else {
+        area.titled(&panel.caption, text_style(19.0))?
+    };
+    let mut builder = ChartBuilder::on(&area);
+    builder
+        .margin(14)
+        .x_label_area_size(40)
+        .y_label_area_size(48);
+    // A chart built only to learn the plotting area's size in pixels (it draws nothing).
+    let probe = builder.build_cartesian_2d(0.0..1.0, 0.0..1.0)?;
+    let b = bounds.fit_aspect(probe.plotting_area().dim_in_pixel());
+    let mut chart = builder.build_cartesian_2d(b.x.0..b.x.1, b.y.0..b.y.1)?;
+    draw_mesh(&mut chart, "x", "y")?;
+    draw_obstacles(&mut chart, obstacles)?;
+    match panel.scenario {
+        Some(scenario) => draw_paths(&mut chart, scenario),
+        None if !panel.caption.is_empty() => {
+            let centre = ((b.x.0 + b.x.1) / 2.0, (b.y.0 + b.y.1) / 2.0);
+            let style = text_style(16.0).pos(Pos::new(HPos::Center, VPos::Center));
+            chart.draw_series(std::iter::once(Text::new(
+                "no data for this scenario",
+                centre,
+                style,
+            )))?;
+            Ok(())
+        }
+        None => Ok(()),
+    }
+}
+
+pub fn draw_obstacles(chart: &mut XyChart, obstacles: &[Obstacle]) -> Result<()> {
+    chart.draw_series(obstacles.iter().map(|o| {
+        let halo = (2.0 * o.sigma.0, 2.0 * o.sigma.1);
+        Polygon::new(ellipse(o.center, halo), obstacle_halo().filled())
+    }))?;
+    chart.draw_series(obstacles.iter().map(|o| {
+        Polygon::new(
+            ellipse(o.center, (o.radius, o.radius)),
+            obstacle_core().filled(),
+        )
+    }))?;
+    Ok(())
+}
+
+/// Each agent's path, then its start (●) and final target (★) on top.
+pub fn draw_paths(chart: &mut XyChart, scenario: &ScenarioPaths) -> Result<()> {
+    for (i, agent) in scenario.agents.iter().enumerate() {
+        let points = finite(agent.steps.iter().map(|s| s.position));
+        chart.draw_series(LineSeries::new(points, agent_color(i).stroke_width(2)))?;
+    }
+    for (i, agent) in scenario.agents.iter().enumerate() {
+        let color = agent_color(i);
+        let (Some(first), Some(last)) = (agent.steps.first(), agent.steps.last()) else {
+            continue;
+        };
+        chart.draw_series(std::iter::once(
+            EmptyElement::at(first.position)
+                + Circle::new((0, 0), 5, color.filled())
+                + Circle::new((0, 0), 5, BLACK.stroke_width(1)),
+        ))?;
+        chart.draw_series(std::iter::once(
+            EmptyElement::at(last.target)
+                + Polygon::new(star(9.0), color.filled())
+                + PathElement::new(closed(star(9.0)), BLACK.stroke_width(1)),
+        ))?;
+    }
+    Ok(())
+}

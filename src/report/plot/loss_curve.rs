@@ -1,0 +1,113 @@
+//! Train and validation loss per epoch with the best epoch marked (log scale when the values
+//! span more than two decades).
+
+use super::read::LossCurve;
+use super::style::*;
+use anyhow::{Context, Result};
+use plotters::prelude::*;
+use std::path::Path;
+
+pub const TRAIN_COLOR: RGBColor = RGBColor(31, 119, 180);
+pub const VAL_COLOR: RGBColor = RGBColor(214, 39, 40);
+
+/// True when the positive values span more than two decades (and none is ≤ 0).
+pub fn wants_log_scale(values: &[f64]) -> bool {
+    let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    let (lo, hi) = finite
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+            (lo.min(v), hi.max(v))
+        });
+    !finite.is_empty() && lo > 0.0 && hi / lo > 100.0
+}
+
+pub fn draw_loss_figure(file: &Path, curve: &LossCurve) -> Result<()> {
+    let values: Vec<f64> = curve.train.iter().chain(&curve.val).copied().collect();
+    let x = value_range(curve.epoch.iter().copied(), 0.0);
+    let x = (x.0.min(0.0), x.1);
+    let drawn = (|| -> Result<()> {
+        let log = wants_log_scale(&values);
+        let title = if log {
+            "loss per epoch (log scale)"
+        } else {
+            "loss per epoch"
+        };
+        let canvas = titled_canvas(file, (900, 560), title)?;
+        let mut builder = ChartBuilder::on(&canvas);
+        builder
+            .margin(16)
+            .x_label_area_size(40)
+            .y_label_area_size(80);
+        if log {
+            let finite = values.iter().copied().filter(|v| v.is_finite());
+            let (lo, hi) = value_range(finite.map(f64::log10), 0.05);
+            let y = (10f64.powf(lo)..10f64.powf(hi)).log_scale();
+            let mut chart = builder.build_cartesian_2d(x.0..x.1, y)?;
+            draw_mesh(&mut chart, "epoch", "loss")?;
+            draw_loss_series(&mut chart, curve)?;
+        } else {
+            let y = value_range(values.iter().copied(), 0.05);
+            let mut chart = builder.build_cartesian_2d(x.0..x.1, y.0..y.1)?;
+            draw_mesh(&mut chart, "epoch", "loss")?;
+            draw_loss_series(&mut chart, curve)?;
+        }
+        finish(&canvas, file)
+    })();
+    drawn.with_context(|| format!("drawing {}", file.display()))
+}
+
+/// Train and validation curves and the best epoch (a dashed vertical line and a dot).
+pub fn draw_loss_series<Y>(chart: &mut Chart<Y>, curve: &LossCurve) -> Result<()>
+where
+    Y: Ranged<ValueType = f64>,
+{
+    let series = |values: &[f64]| -> Vec<(f64, f64)> {
+        curve
+            .epoch
+            .iter()
+            .zip(values)
+            .filter(|(_, v)| v.is_finite())
+            .map(|(&e, &v)| (e, v))
+            .collect()
+    };
+    for (values, color, name) in [
+        (&curve.train, TRAIN_COLOR, "train"),
+        (&curve.val, VAL_COLOR, "validation"),
+    ] {
+        chart
+            .draw_series(LineSeries::new(series(values), color.stroke_width(2)))?
+            .label(name)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(2))
+            });
+    }
+    if let Some((epoch, val)) = curve.best_point() {
+        let (y0, y1) = {
+            let r = chart.y_range();
+            (r.start, r.end)
+        };
+        let line = vec![(epoch, y0), (epoch, y1)];
+        chart.draw_series(DashedLineSeries::new(
+            line,
+            6,
+            5,
+            BLACK.mix(0.5).stroke_width(1),
+        ))?;
+        chart
+            .draw_series(std::iter::once(Circle::new(
+                (epoch, val),
+                6,
+                BLACK.filled(),
+            )))?
+            .label(format!("best: epoch {epoch}, val {}", format_value(val)))
+            .legend(|(x, y)| Circle::new((x + 11, y), 5, BLACK.filled()));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE)
+        .border_style(RGBColor(160, 160, 160))
+        .label_font(text_style(15.0))
+        .draw()?;
+    Ok(())
+}

@@ -1,0 +1,341 @@
+//! SVG figures from the CSV files that `rpb` writes: this module owns reading those CSVs for
+//! plotting and drawing them, and nothing else (it never runs a controller).
+//!
+//! [`plot_path`] takes a run folder, an eval folder, a compare folder or a single CSV file,
+//! decides what it is from the files present (a single CSV: from its header, else its name),
+//! and writes:
+//! - for every trajectories CSV (`trajectories.csv`, `trajectories_<label>.csv`): one figure per
+//!   plotted scenario with both robots' paths over the obstacle field (start ●, target ★,
+//!   obstacles as discs of their `radius` inside a lighter 2σ disc of the Gaussian bump, equal
+//!   axis scaling), named `trajectories[_<label>]_s<id>.svg`, and, for the first plotted
+//!   scenario, the offset δ and the distance to target |e| against time,
+//!   `delta[_<label>]_s<id>.svg`;
+//! - for `loss_curve.csv`: train and validation loss against epoch with the best epoch
+//!   marked (log scale when the values span more than two decades), `loss_curve.svg`;
+//! - for a compare folder: one figure per plotted scenario with one panel per controller in
+//!   the order of `compare.csv`, all on the same axes, `compare_s<id>.svg`, plus the δ figure
+//!   of each controller;
+//! - for a lone `obstacles.csv`: the obstacle field, `obstacles.svg`.
+//!
+//! By default the first [`DEFAULT_SCENARIOS`] scenarios present are plotted. Errors name the
+//! file and, for a bad cell, its line and column.
+
+mod delta;
+mod field;
+mod loss_curve;
+mod read;
+mod style;
+
+use anyhow::{Context, Result, anyhow, bail, ensure};
+use delta::draw_delta_figure;
+use field::{FieldPanel, draw_field_figure};
+use loss_curve::draw_loss_figure;
+use read::{
+    LOSS_READ, ScenarioPaths, TRAJECTORY_READ, read_controllers, read_header, read_loss_curve,
+    read_obstacles, read_obstacles_if_any, read_trajectories,
+};
+use std::path::{Path, PathBuf};
+
+/// How many scenarios are plotted when none are asked for.
+pub const DEFAULT_SCENARIOS: usize = 4;
+
+/// What to plot beyond the input path.
+#[derive(Clone, Debug, Default)]
+pub struct PlotOptions {
+    /// Where the SVGs go (created if needed); default: the input folder, or the folder of the
+    /// input file.
+    pub out_dir: Option<PathBuf>,
+    /// Scenario ids to plot, in this order; empty: the first [`DEFAULT_SCENARIOS`] present.
+    /// The δ figure is drawn for the first of them.
+    pub scenarios: Vec<u64>,
+}
+
+/// Plots a run folder, eval folder, compare folder or single CSV file into `out_dir`
+/// (default: the folder of the input) and returns the SVG files written.
+pub fn plot_path(input: &Path, out_dir: Option<&Path>) -> Result<Vec<PathBuf>> {
+    let options = PlotOptions {
+        out_dir: out_dir.map(Path::to_path_buf),
+        ..PlotOptions::default()
+    };
+    plot_with(input, &options)
+}
+
+/// [`plot_path`] with the scenarios to plot chosen by the caller.
+pub fn plot_with(input: &Path, options: &PlotOptions) -> Result<Vec<PathBuf>> {
+    let input_dir = if input.is_dir() {
+        input
+    } else {
+        input
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."))
+    };
+    let out = options.out_dir.as_deref().unwrap_or(input_dir);
+    let job = Job {
+        out,
+        scenarios: &options.scenarios,
+    };
+    ensure!(
+        input.exists(),
+        "{}: no such file or folder",
+        input.display()
+    );
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("cannot create output folder {}", out.display()))?;
+    if input.is_dir() {
+        plot_folder(input, &job)
+    } else {
+        plot_csv(input, &job)
+    }
+}
+
+/// Where figures go and which scenarios they show.
+struct Job<'a> {
+    out: &'a Path,
+    scenarios: &'a [u64],
+}
+
+impl Job<'_> {
+    fn file(&self, name: &str) -> PathBuf {
+        self.out.join(name)
+    }
+}
+
+/// The kinds of CSV `rpb` writes, told apart by their header.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum CsvKind {
+    Trajectories,
+    Obstacles,
+    LossCurve,
+    Compare,
+}
+
+fn classify(header: &[String]) -> Option<CsvKind> {
+    let has = |cols: &[&str]| cols.iter().all(|c| header.iter().any(|h| h == c));
+    if header
+        .first()
+        .is_some_and(|h| h == crate::experiment::io::schema::COMPARE_KEY)
+    {
+        Some(CsvKind::Compare)
+    } else if has(&TRAJECTORY_READ) {
+        Some(CsvKind::Trajectories)
+    } else if has(&LOSS_READ) {
+        Some(CsvKind::LossCurve)
+    } else if has(&crate::experiment::io::schema::OBSTACLE_COLUMNS) {
+        Some(CsvKind::Obstacles)
+    } else {
+        None
+    }
+}
+
+fn plot_csv(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
+    let header = read_header(path)?;
+    match classify(&header).or_else(|| kind_from_name(path)) {
+        Some(CsvKind::Trajectories) => plot_trajectory_file(path, job),
+        Some(CsvKind::LossCurve) => plot_loss_file(path, job),
+        Some(CsvKind::Obstacles) => plot_obstacle_file(path, job),
+        Some(CsvKind::Compare) => plot_compare(path.parent().unwrap_or(Path::new(".")), job),
+        None => bail!(
+            "{}: unrecognised CSV header `{}`; expected a trajectories, obstacles, loss_curve \
+             or compare CSV written by rpb",
+            path.display(),
+            header.join(",")
+        ),
+    }
+}
+
+/// The kind a file's name promises, so that a damaged header is reported as the columns it
+/// lacks rather than as an unknown kind of file.
+fn kind_from_name(path: &Path) -> Option<CsvKind> {
+    let name = path.file_name()?.to_str()?;
+    match name {
+        "loss_curve.csv" => Some(CsvKind::LossCurve),
+        "obstacles.csv" => Some(CsvKind::Obstacles),
+        "compare.csv" => Some(CsvKind::Compare),
+        _ if name.starts_with("trajectories") && name.ends_with(".csv") => {
+            Some(CsvKind::Trajectories)
+        }
+        _ => None,
+    }
+}
+
+fn plot_folder(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
+    if dir.join("compare.csv").is_file() {
+        return plot_compare(dir, job);
+    }
+    let mut written = Vec::new();
+    let loss = dir.join("loss_curve.csv");
+    if loss.is_file() {
+        written.extend(plot_loss_file(&loss, job)?);
+    }
+    for trajectories in [
+        dir.join("trajectories.csv"),
+        dir.join("eval").join("trajectories.csv"),
+    ] {
+        if trajectories.is_file() {
+            written.extend(plot_trajectory_file(&trajectories, job)?);
+        }
+    }
+    ensure!(
+        !written.is_empty(),
+        "{}: not a run, eval or compare folder (none of compare.csv, loss_curve.csv, \
+         trajectories.csv, eval/trajectories.csv is there)",
+        dir.display()
+    );
+    Ok(written)
+}
+
+/// `trajectories_rpb.csv` → `Some("rpb")`, `trajectories.csv` → `None`.
+fn trajectory_label(path: &Path) -> Option<String> {
+    let stem = path.file_stem()?.to_str()?;
+    let label = stem.strip_prefix("trajectories").unwrap_or(stem);
+    let label = label.trim_start_matches('_');
+    (!label.is_empty()).then(|| label.to_owned())
+}
+
+fn plot_trajectory_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
+    let label = trajectory_label(path);
+    let obstacles = read_obstacles_if_any(&path.with_file_name("obstacles.csv"))?;
+    let all = read_trajectories(path)?;
+    let selected = select_scenarios(&all, job.scenarios, path)?;
+    let suffix = label.as_deref().map_or(String::new(), |l| format!("_{l}"));
+    let prefix = label.as_deref().map_or(String::new(), |l| format!("{l}: "));
+    let mut written = Vec::new();
+    for scenario in &selected {
+        let file = job.file(&format!("trajectories{suffix}_s{}.svg", scenario.id));
+        let title = format!("{prefix}closed-loop trajectories, scenario {}", scenario.id);
+        let panel = FieldPanel {
+            caption: String::new(),
+            scenario: Some(scenario),
+        };
+        draw_field_figure(&file, &title, &[panel], &obstacles)?;
+        written.push(file);
+    }
+    if let Some(first) = selected.first() {
+        let file = job.file(&format!("delta{suffix}_s{}.svg", first.id));
+        let title = format!(
+            "{prefix}offset δ and distance to target, scenario {}",
+            first.id
+        );
+        draw_delta_figure(&file, &title, first)?;
+        written.push(file);
+    }
+    Ok(written)
+}
+
+fn plot_loss_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
+    let curve = read_loss_curve(path)?;
+    let file = job.file("loss_curve.svg");
+    draw_loss_figure(&file, &curve)?;
+    Ok(vec![file])
+}
+
+fn plot_obstacle_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
+    let obstacles = read_obstacles(path)?;
+    let file = job.file("obstacles.svg");
+    let panel = FieldPanel {
+        caption: String::new(),
+        scenario: None,
+    };
+    draw_field_figure(&file, "obstacle field", &[panel], &obstacles)?;
+    Ok(vec![file])
+}
+
+/// One controller of a compare folder: its label and its trajectories.
+struct Run {
+    label: String,
+    path: PathBuf,
+    scenarios: Vec<ScenarioPaths>,
+}
+
+impl Run {
+    fn scenario(&self, id: u64) -> Option<&ScenarioPaths> {
+        self.scenarios.iter().find(|s| s.id == id)
+    }
+}
+
+/// The controllers of compare.csv, in its order, each with `trajectories_<label>.csv`.
+fn read_runs(dir: &Path) -> Result<Vec<Run>> {
+    let labels = read_controllers(&dir.join("compare.csv"))?;
+    labels
+        .into_iter()
+        .map(|label| {
+            let path = dir.join(format!("trajectories_{label}.csv"));
+            ensure!(
+                path.is_file(),
+                "{}: controller `{label}` is listed in compare.csv but {} is missing",
+                dir.display(),
+                path.display()
+            );
+            let scenarios = read_trajectories(&path)?;
+            Ok(Run {
+                label,
+                path,
+                scenarios,
+            })
+        })
+        .collect()
+}
+
+fn plot_compare(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
+    let runs = read_runs(dir)?;
+    let obstacles = read_obstacles_if_any(&dir.join("obstacles.csv"))?;
+    let ids: Vec<u64> = select_scenarios(&runs[0].scenarios, job.scenarios, &runs[0].path)?
+        .iter()
+        .map(|s| s.id)
+        .collect();
+    let labels: Vec<&str> = runs.iter().map(|r| r.label.as_str()).collect();
+    let mut written = Vec::new();
+    for &id in &ids {
+        let panels: Vec<FieldPanel> = runs
+            .iter()
+            .map(|run| FieldPanel {
+                caption: run.label.clone(),
+                scenario: run.scenario(id),
+            })
+            .collect();
+        let file = job.file(&format!("compare_s{id}.svg"));
+        let title = format!("scenario {id}: {}", labels.join(" vs "));
+        draw_field_figure(&file, &title, &panels, &obstacles)?;
+        written.push(file);
+    }
+    // The δ of every controller, for the first plotted scenario.
+    let first = ids.first().copied();
+    for run in &runs {
+        let Some(scenario) = first.and_then(|id| run.scenario(id)) else {
+            continue;
+        };
+        let (label, id) = (&run.label, scenario.id);
+        let file = job.file(&format!("delta_{label}_s{id}.svg"));
+        let title = format!("{label}: offset δ and distance to target, scenario {id}");
+        draw_delta_figure(&file, &title, scenario)?;
+        written.push(file);
+    }
+    Ok(written)
+}
+
+fn select_scenarios<'a>(
+    all: &'a [ScenarioPaths],
+    wanted: &[u64],
+    path: &Path,
+) -> Result<Vec<&'a ScenarioPaths>> {
+    if wanted.is_empty() {
+        return Ok(all.iter().take(DEFAULT_SCENARIOS).collect());
+    }
+    wanted
+        .iter()
+        .map(|&id| {
+            all.iter().find(|s| s.id == id).ok_or_else(|| {
+                let present: Vec<String> = all.iter().map(|s| s.id.to_string()).collect();
+                anyhow!(
+                    "{}: there is no scenario {id} (present: {})",
+                    path.display(),
+                    present.join(", ")
+                )
+            })
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests;

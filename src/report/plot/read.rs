@@ -1,0 +1,343 @@
+//! Reading the CSV files rpb writes, for plotting: the columns come from
+//! [`crate::experiment::io::schema`], the same layout the writers use. Errors name the file
+//! and, for a bad cell, its line and column.
+
+use crate::experiment::io::schema::OBSTACLE_COLUMNS;
+#[cfg(test)]
+use crate::experiment::io::schema::{LOSS_CURVE_COLUMNS, TRAJECTORY_COLUMNS};
+use anyhow::{Context, Result, anyhow, ensure};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// The columns of [`TRAJECTORY_COLUMNS`] a trajectories CSV must have to be plotted (`time`,
+/// t·h in seconds, is read when present: files of older rpb versions lack it).
+pub const TRAJECTORY_READ: [&str; 9] = [
+    "scenario", "t", "agent", "px", "py", "ref_x", "ref_y", "delta_x", "delta_y",
+];
+/// The columns of [`LOSS_CURVE_COLUMNS`] the loss figure reads.
+pub const LOSS_READ: [&str; 4] = ["epoch", "train_loss", "val_loss", "best"];
+/// More agents than this in a trajectories CSV is taken as a corrupt file.
+pub const MAX_AGENTS: u64 = 64;
+
+/// The numeric columns asked for, in the order asked, with the file line of each row.
+pub struct Table {
+    pub path: PathBuf,
+    pub rows: Vec<Row>,
+}
+
+pub struct Row {
+    pub line: u64,
+    pub values: Vec<f64>,
+}
+
+impl Table {
+    /// Column `column` of `row` as a non-negative integer (scenario, step, agent, epoch).
+    fn index(&self, row: &Row, column: usize, name: &str) -> Result<u64> {
+        let v = row.values[column];
+        ensure!(
+            v.is_finite() && v >= 0.0 && v.fract() == 0.0 && v < 1e15,
+            "{}: line {}, column `{name}`: expected a non-negative integer, found {v}",
+            self.path.display(),
+            row.line
+        );
+        Ok(v as u64)
+    }
+}
+
+pub fn csv_reader(path: &Path) -> Result<csv::Reader<std::fs::File>> {
+    csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_path(path)
+        .with_context(|| format!("cannot open {}", path.display()))
+}
+
+pub fn header_of(reader: &mut csv::Reader<std::fs::File>, path: &Path) -> Result<Vec<String>> {
+    let header = reader
+        .headers()
+        .with_context(|| format!("{}: cannot read the header row", path.display()))?;
+    ensure!(
+        header.iter().any(|h| !h.is_empty()),
+        "{}: the file is empty (no header row)",
+        path.display()
+    );
+    Ok(header.iter().map(str::to_owned).collect())
+}
+
+pub fn read_header(path: &Path) -> Result<Vec<String>> {
+    header_of(&mut csv_reader(path)?, path)
+}
+
+/// Reads the named columns of a numeric CSV; an empty cell reads as NaN (not plotted).
+pub fn read_table(path: &Path, columns: &[&str]) -> Result<Table> {
+    read_table_with(path, columns, &[])
+}
+
+/// [`read_table`], plus `optional` columns after the required ones (NaN where absent).
+pub fn read_table_with(path: &Path, columns: &[&str], optional: &[&str]) -> Result<Table> {
+    let mut reader = csv_reader(path)?;
+    let header = header_of(&mut reader, path)?;
+    let missing: Vec<&str> = columns
+        .iter()
+        .copied()
+        .filter(|c| !header.iter().any(|h| h == c))
+        .collect();
+    ensure!(
+        missing.is_empty(),
+        "{}: missing column(s) {} (the header is `{}`)",
+        path.display(),
+        missing.join(", "),
+        header.join(",")
+    );
+    let index: Vec<Option<usize>> = columns
+        .iter()
+        .chain(optional)
+        .map(|c| header.iter().position(|h| h == c))
+        .collect();
+    let mut rows = Vec::new();
+    for record in reader.records() {
+        let record = record.with_context(|| format!("{}: malformed CSV", path.display()))?;
+        let line = record.position().map_or(0, |p| p.line());
+        let values = index
+            .iter()
+            .zip(columns.iter().chain(optional))
+            .map(|(&i, name)| match i {
+                Some(i) => parse_cell(path, line, name, &record[i]),
+                None => Ok(f64::NAN),
+            })
+            .collect::<Result<Vec<f64>>>()?;
+        rows.push(Row { line, values });
+    }
+    ensure!(
+        !rows.is_empty(),
+        "{}: no data rows after the header",
+        path.display()
+    );
+    Ok(Table {
+        path: path.to_owned(),
+        rows,
+    })
+}
+
+pub fn parse_cell(path: &Path, line: u64, column: &str, text: &str) -> Result<f64> {
+    if text.is_empty() {
+        return Ok(f64::NAN);
+    }
+    text.parse().map_err(|_| {
+        anyhow!(
+            "{}: line {line}, column `{column}`: `{text}` is not a number",
+            path.display()
+        )
+    })
+}
+
+/// One logged step of one agent: `t` is the step index, `time` t·h in seconds (NaN if the
+/// file has no `time` column).
+#[derive(Clone, Copy, Debug)]
+pub struct Step {
+    pub t: f64,
+    pub time: f64,
+    pub position: (f64, f64),
+    pub target: (f64, f64),
+    pub delta: (f64, f64),
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct AgentPath {
+    pub steps: Vec<Step>,
+}
+
+/// All agents of one scenario; `agents[i]` is agent i (empty if absent from the file).
+#[derive(Clone, Debug)]
+pub struct ScenarioPaths {
+    pub id: u64,
+    pub agents: Vec<AgentPath>,
+}
+
+impl ScenarioPaths {
+    /// Whether every step has its time in seconds (else time axes count steps).
+    pub fn in_seconds(&self) -> bool {
+        self.agents
+            .iter()
+            .flat_map(|a| a.steps.iter())
+            .all(|s| s.time.is_finite())
+    }
+}
+
+/// Scenarios in the order they first appear, each agent's steps sorted by t.
+pub fn read_trajectories(path: &Path) -> Result<Vec<ScenarioPaths>> {
+    let table = read_table_with(path, &TRAJECTORY_READ, &["time"])?;
+    let mut scenarios: Vec<ScenarioPaths> = Vec::new();
+    let mut position_of: HashMap<u64, usize> = HashMap::new();
+    for row in &table.rows {
+        let id = table.index(row, 0, "scenario")?;
+        let t = table.index(row, 1, "t")?;
+        let agent = table.index(row, 2, "agent")?;
+        ensure!(
+            agent < MAX_AGENTS,
+            "{}: line {}, column `agent`: {agent} is not a plausible agent index (at most {})",
+            path.display(),
+            row.line,
+            MAX_AGENTS - 1
+        );
+        let k = *position_of.entry(id).or_insert_with(|| {
+            scenarios.push(ScenarioPaths {
+                id,
+                agents: Vec::new(),
+            });
+            scenarios.len() - 1
+        });
+        let agents = &mut scenarios[k].agents;
+        if agents.len() <= agent as usize {
+            agents.resize_with(agent as usize + 1, AgentPath::default);
+        }
+        let v = &row.values;
+        agents[agent as usize].steps.push(Step {
+            t: t as f64,
+            time: v[9],
+            position: (v[3], v[4]),
+            target: (v[5], v[6]),
+            delta: (v[7], v[8]),
+        });
+    }
+    for agent in scenarios.iter_mut().flat_map(|s| s.agents.iter_mut()) {
+        agent.steps.sort_by(|a, b| a.t.total_cmp(&b.t));
+    }
+    Ok(scenarios)
+}
+
+/// A Gaussian bump: centre, standard deviations (√cov) and the intrusion radius.
+#[derive(Clone, Copy, Debug)]
+pub struct Obstacle {
+    pub center: (f64, f64),
+    pub sigma: (f64, f64),
+    pub radius: f64,
+}
+
+/// The obstacles of `path`, or none if there is no such file (paths are then drawn alone).
+pub fn read_obstacles_if_any(path: &Path) -> Result<Vec<Obstacle>> {
+    if path.is_file() {
+        read_obstacles(path)
+    } else {
+        Ok(Vec::new())
+    }
+}
+
+pub fn read_obstacles(path: &Path) -> Result<Vec<Obstacle>> {
+    let table = read_table(path, &OBSTACLE_COLUMNS)?;
+    table
+        .rows
+        .iter()
+        .map(|row| {
+            let v = &row.values;
+            ensure!(
+                v.iter().all(|x| x.is_finite()) && v[2] >= 0.0 && v[3] >= 0.0 && v[4] >= 0.0,
+                "{}: line {}: an obstacle needs finite values and non-negative cov_x, cov_y, \
+                 radius",
+                path.display(),
+                row.line
+            );
+            Ok(Obstacle {
+                center: (v[0], v[1]),
+                sigma: (v[2].sqrt(), v[3].sqrt()),
+                radius: v[4],
+            })
+        })
+        .collect()
+}
+
+pub struct LossCurve {
+    pub epoch: Vec<f64>,
+    pub train: Vec<f64>,
+    pub val: Vec<f64>,
+    pub best: Vec<bool>,
+}
+
+impl LossCurve {
+    /// The epoch of the last row flagged best (the overall best), else the lowest val loss.
+    pub fn best_point(&self) -> Option<(f64, f64)> {
+        let flagged = (0..self.epoch.len()).rev().find(|&i| self.best[i]);
+        let lowest = || {
+            (0..self.val.len())
+                .filter(|&i| self.val[i].is_finite())
+                .min_by(|&a, &b| self.val[a].total_cmp(&self.val[b]))
+        };
+        flagged
+            .or_else(lowest)
+            .map(|i| (self.epoch[i], self.val[i]))
+            .filter(|p| p.1.is_finite())
+    }
+}
+
+pub fn read_loss_curve(path: &Path) -> Result<LossCurve> {
+    let table = read_table(path, &LOSS_READ)?;
+    let mut curve = LossCurve {
+        epoch: Vec::new(),
+        train: Vec::new(),
+        val: Vec::new(),
+        best: Vec::new(),
+    };
+    for row in &table.rows {
+        curve.epoch.push(table.index(row, 0, "epoch")? as f64);
+        curve.train.push(row.values[1]);
+        curve.val.push(row.values[2]);
+        curve.best.push(row.values[3] == 1.0);
+    }
+    Ok(curve)
+}
+
+/// The controller labels of compare.csv, in order; they name `trajectories_<label>.csv`.
+pub fn read_controllers(path: &Path) -> Result<Vec<String>> {
+    let mut reader = csv_reader(path)?;
+    let header = header_of(&mut reader, path)?;
+    ensure!(
+        header[0] == "controller",
+        "{}: the first column must be `controller`, found `{}`",
+        path.display(),
+        header[0]
+    );
+    let mut labels: Vec<String> = Vec::new();
+    for record in reader.records() {
+        let record = record.with_context(|| format!("{}: malformed CSV", path.display()))?;
+        let line = record.position().map_or(0, |p| p.line());
+        let label = record[0].to_owned();
+        let safe = !label.is_empty()
+            && label
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_.+".contains(c));
+        ensure!(
+            safe && label != "." && label != "..",
+            "{}: line {line}: `{label}` is not a usable controller label (letters, digits, \
+             - _ . + only)",
+            path.display()
+        );
+        ensure!(
+            !labels.contains(&label),
+            "{}: line {line}: controller `{label}` is listed twice",
+            path.display()
+        );
+        labels.push(label);
+    }
+    ensure!(
+        !labels.is_empty(),
+        "{}: no controllers listed",
+        path.display()
+    );
+    Ok(labels)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The reader's columns are the writers' (one layout, in the schema).
+    #[test]
+    fn read_columns_are_written_columns() {
+        for c in TRAJECTORY_READ.iter().chain(&["time"]) {
+            assert!(TRAJECTORY_COLUMNS.contains(c), "{c}");
+        }
+        for c in LOSS_READ {
+            assert!(LOSS_CURVE_COLUMNS.contains(&c), "{c}");
+        }
+        assert_eq!(OBSTACLE_COLUMNS.len(), 5);
+    }
+}

@@ -1,0 +1,248 @@
+//! Drawing helpers shared by every figure: canvas, colours, axes, legends, number formats.
+
+use anyhow::{Context, Result};
+use plotters::coord::Shift;
+use plotters::coord::ranged1d::ValueFormatter;
+use plotters::coord::types::RangedCoordf64;
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+use std::path::Path;
+
+/// Robot 1 blue, robot 2 orange (as in the paper), then the rest of matplotlib's palette.
+pub const AGENT_COLORS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+];
+pub const OBSTACLE_COLOR: RGBColor = RGBColor(80, 80, 80);
+pub const GRID_COLOR: RGBColor = RGBColor(228, 228, 228);
+pub const FONT: &str = "sans-serif";
+
+pub type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
+pub type Chart<'a, Y> = ChartContext<'a, SVGBackend<'a>, Cartesian2d<RangedCoordf64, Y>>;
+pub type XyChart<'a> = Chart<'a, RangedCoordf64>;
+
+pub fn agent_color(agent: usize) -> RGBColor {
+    AGENT_COLORS[agent % AGENT_COLORS.len()]
+}
+
+pub fn text_style(size: f64) -> TextStyle<'static> {
+    TextStyle::from((FONT, size).into_font())
+}
+
+/// A white SVG canvas with a title; returns the area below the title.
+pub fn titled_canvas<'a>(file: &'a Path, size: (u32, u32), title: &str) -> Result<Area<'a>> {
+    let root = SVGBackend::new(file, size).into_drawing_area();
+    root.fill(&WHITE)?;
+    Ok(root.titled(title, text_style(22.0))?)
+}
+
+pub fn finish(area: &Area, file: &Path) -> Result<()> {
+    area.present()
+        .with_context(|| format!("cannot write {}", file.display()))
+}
+
+/// Axis-aligned box in data coordinates.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bounds {
+    pub x: (f64, f64),
+    pub y: (f64, f64),
+}
+
+impl Bounds {
+    pub fn empty() -> Self {
+        Bounds {
+            x: (f64::INFINITY, f64::NEG_INFINITY),
+            y: (f64::INFINITY, f64::NEG_INFINITY),
+        }
+    }
+
+    pub fn include(&mut self, (x, y): (f64, f64), margin: f64) {
+        if x.is_finite() && y.is_finite() {
+            self.x = (self.x.0.min(x - margin), self.x.1.max(x + margin));
+            self.y = (self.y.0.min(y - margin), self.y.1.max(y + margin));
+        }
+    }
+
+    /// Pads by 6 % of the larger side, at least 0.5 (an empty box becomes [−1, 1]²).
+    pub fn padded(self) -> Self {
+        if !(self.x.0 <= self.x.1 && self.y.0 <= self.y.1) {
+            return Bounds {
+                x: (-1.0, 1.0),
+                y: (-1.0, 1.0),
+            };
+        }
+        let pad = (0.06 * (self.x.1 - self.x.0).max(self.y.1 - self.y.0)).max(0.5);
+        Bounds {
+            x: (self.x.0 - pad, self.x.1 + pad),
+            y: (self.y.0 - pad, self.y.1 + pad),
+        }
+    }
+
+    /// Widens the short side so that one unit is as many pixels on both axes.
+    pub fn fit_aspect(self, (width, height): (u32, u32)) -> Self {
+        let (w, h) = (self.x.1 - self.x.0, self.y.1 - self.y.0);
+        let units_per_pixel = (w / width.max(1) as f64).max(h / height.max(1) as f64);
+        let grow = |(lo, hi): (f64, f64), pixels: u32| {
+            let extra = (units_per_pixel * pixels as f64 - (hi - lo)) / 2.0;
+            (lo - extra, hi + extra)
+        };
+        Bounds {
+            x: grow(self.x, width),
+            y: grow(self.y, height),
+        }
+    }
+}
+
+/// Lower and upper end of the finite values, padded by `pad` of the span; a flat or empty
+/// series gets a unit span.
+pub fn value_range(values: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
+    let (lo, hi) = values
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+    if lo > hi {
+        return (0.0, 1.0);
+    }
+    if hi - lo < 1e-12 * hi.abs().max(1.0) {
+        return (lo - 0.5, hi + 0.5);
+    }
+    let span = hi - lo;
+    (lo - pad * span, hi + pad * span)
+}
+
+/// The points with both coordinates finite (empty CSV cells read as NaN and are skipped).
+pub fn finite(points: impl Iterator<Item = (f64, f64)>) -> Vec<(f64, f64)> {
+    points
+        .filter(|p| p.0.is_finite() && p.1.is_finite())
+        .collect()
+}
+
+/// Vertices of a five-pointed star of outer radius `size` pixels, centred on (0, 0).
+pub fn star(size: f64) -> Vec<(i32, i32)> {
+    (0..10)
+        .map(|k| {
+            let r = if k % 2 == 0 { size } else { 0.45 * size };
+            let angle = std::f64::consts::PI * (k as f64 / 5.0 - 0.5);
+            (
+                (r * angle.cos()).round() as i32,
+                (r * angle.sin()).round() as i32,
+            )
+        })
+        .collect()
+}
+
+/// Points of an ellipse with semi-axes `(a, b)` around `center`, in data coordinates.
+pub fn ellipse(center: (f64, f64), (a, b): (f64, f64)) -> Vec<(f64, f64)> {
+    (0..72)
+        .map(|k| {
+            let angle = std::f64::consts::TAU * k as f64 / 72.0;
+            (center.0 + a * angle.cos(), center.1 + b * angle.sin())
+        })
+        .collect()
+}
+
+/// A legend symbol, drawn in pixel coordinates by [`draw_legend`].
+#[derive(Clone, Copy, Debug)]
+pub enum Mark {
+    Line(RGBColor),
+    Dot(RGBColor),
+    Star(RGBColor),
+    Disc(RGBAColor),
+}
+
+pub fn draw_mark(area: &Area, mark: Mark, (x, y): (i32, i32)) -> Result<()> {
+    match mark {
+        Mark::Line(color) => {
+            area.draw(&PathElement::new(
+                vec![(x - 12, y), (x + 12, y)],
+                color.stroke_width(3),
+            ))?;
+        }
+        Mark::Dot(color) => {
+            area.draw(&Circle::new((x, y), 5, color.filled()))?;
+            area.draw(&Circle::new((x, y), 5, BLACK.stroke_width(1)))?;
+        }
+        Mark::Star(color) => {
+            let points: Vec<(i32, i32)> = star(8.0).iter().map(|p| (x + p.0, y + p.1)).collect();
+            area.draw(&Polygon::new(points.clone(), color.filled()))?;
+            area.draw(&PathElement::new(closed(points), BLACK.stroke_width(1)))?;
+        }
+        Mark::Disc(color) => {
+            area.draw(&Circle::new((x, y), 9, color.filled()))?;
+        }
+    }
+    Ok(())
+}
+
+pub fn closed<T: Copy>(mut points: Vec<T>) -> Vec<T> {
+    if let Some(&first) = points.first() {
+        points.push(first);
+    }
+    points
+}
+
+/// A column of symbol + label entries starting near the top of `area`.
+pub fn draw_legend(area: &Area, entries: &[(Mark, String)]) -> Result<()> {
+    let style = text_style(15.0).pos(Pos::new(HPos::Left, VPos::Center));
+    for (i, (mark, label)) in entries.iter().enumerate() {
+        let y = 60 + 26 * i as i32;
+        draw_mark(area, *mark, (20, y))?;
+        area.draw(&Text::new(label.clone(), (40, y), style.clone()))?;
+    }
+    Ok(())
+}
+
+/// Light grid, tick labels without trailing zeros, axis descriptions.
+pub fn draw_mesh<Y>(chart: &mut Chart<Y>, x_desc: &str, y_desc: &str) -> Result<()>
+where
+    Y: Ranged<ValueType = f64> + ValueFormatter<f64>,
+{
+    chart
+        .configure_mesh()
+        .x_label_formatter(&|v| format_tick(*v))
+        .y_label_formatter(&|v| format_tick(*v))
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .bold_line_style(GRID_COLOR)
+        .light_line_style(TRANSPARENT)
+        .label_style(text_style(14.0))
+        .axis_desc_style(text_style(16.0))
+        .draw()?;
+    Ok(())
+}
+
+/// Tick text: plain decimals for ordinary magnitudes, scientific notation otherwise.
+pub fn format_tick(v: f64) -> String {
+    let a = v.abs();
+    if a != 0.0 && !(1e-2..1e5).contains(&a) {
+        format!("{v:.0e}")
+    } else {
+        let text = format!("{v:.3}");
+        let text = text.trim_end_matches('0').trim_end_matches('.');
+        if text == "-0" {
+            "0".to_owned()
+        } else {
+            text.to_owned()
+        }
+    }
+}
+
+/// Four significant digits (like `%.4g`), scientific notation for very large or small values.
+pub fn format_value(v: f64) -> String {
+    let a = v.abs();
+    if a != 0.0 && !(1e-3..1e6).contains(&a) {
+        return format!("{v:.3e}");
+    }
+    let magnitude = if a == 0.0 {
+        0
+    } else {
+        a.log10().floor() as i32
+    };
+    let decimals = (3 - magnitude).clamp(0, 6) as usize;
+    format!("{v:.decimals$}")
+}

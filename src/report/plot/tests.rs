@@ -1,0 +1,508 @@
+//! `rpb plot` end to end on hand-written CSVs and on a rollout of the library.
+
+use super::loss_curve::wants_log_scale;
+use super::style::{Bounds, format_tick, format_value};
+use super::*;
+use crate::experiment::io::schema::TRAJECTORY_COLUMNS;
+use std::fmt::Write as _;
+
+const TRAJECTORY_HEADER: &str = "scenario,t,agent,px,py,vx,vy,ref_x,ref_y,delta_x,delta_y";
+const OBSTACLES: &str = "center_x,center_y,cov_x,cov_y,radius\n\
+                         -1.5,0,0.2,0.2,0.5\n1.5,0,0.2,0.3,0.5\n";
+
+fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn read(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap()
+}
+
+fn count(svg: &str, pattern: &str) -> usize {
+    svg.matches(pattern).count()
+}
+
+fn names(files: &[PathBuf]) -> Vec<String> {
+    let name = |f: &PathBuf| f.file_name().unwrap().to_string_lossy().into_owned();
+    files.iter().map(name).collect()
+}
+
+/// Two robots crossing from (∓2, −2) to (±2, 2) with an offset that decays to zero, in the
+/// layout rpb writes (with `time`, h = 0.1 s).
+fn trajectories(scenarios: &[u64], steps: usize, delta_scale: f64) -> String {
+    let old = trajectories_without_time(scenarios, steps, delta_scale);
+    let mut lines = old.lines();
+    lines.next();
+    let mut csv = format!("{}\n", TRAJECTORY_COLUMNS.join(","));
+    for line in lines {
+        let cells: Vec<&str> = line.split(',').collect();
+        let t: f64 = cells[1].parse().unwrap();
+        writeln!(
+            csv,
+            "{},{},{},{}",
+            cells[0],
+            cells[1],
+            0.1 * t,
+            cells[2..].join(",")
+        )
+        .unwrap();
+    }
+    csv
+}
+
+/// As [`trajectories`], in the layout of rpb versions without the `time` column.
+fn trajectories_without_time(scenarios: &[u64], steps: usize, delta_scale: f64) -> String {
+    let mut csv = format!("{TRAJECTORY_HEADER}\n");
+    for &id in scenarios {
+        for t in 0..steps {
+            let s = t as f64 / (steps - 1) as f64;
+            for agent in 0..2 {
+                let side = if agent == 0 { -1.0 } else { 1.0 };
+                let (x, y) = (side * 2.0 * (1.0 - 2.0 * s), -2.0 + 4.0 * s);
+                let delta = delta_scale * (-(t as f64) / 5.0).exp();
+                let target = (-side * 2.0 + 0.1 * id as f64, 2.0);
+                writeln!(
+                    csv,
+                    "{id},{t},{agent},{x},{y},0,0,{},{},{delta},{}",
+                    target.0, target.1, -delta
+                )
+                .unwrap();
+            }
+        }
+    }
+    csv
+}
+
+/// `epochs + 1` rows of a decaying loss from `start` down to about 1; `best_at` flagged.
+fn loss_curve(epochs: usize, start: f64, best_at: &[usize]) -> String {
+    let mut csv = String::from(
+        "epoch,train_loss,val_loss,train_tracking,train_speed,train_control,\
+         train_collision,train_obstacle,val_tracking,val_speed,val_control,val_collision,\
+         val_obstacle,best,lr,wall_seconds\n",
+    );
+    for e in 0..=epochs {
+        let train = 1.0 + start * (-(e as f64) / 3.0).exp();
+        let val = 1.1 * train;
+        let best = u8::from(best_at.contains(&e));
+        writeln!(
+            csv,
+            "{e},{train},{val},0,0,0,0,0,0,0,0,0,0,{best},0.001,{e}"
+        )
+        .unwrap();
+    }
+    csv
+}
+
+fn error_text(result: Result<Vec<PathBuf>>) -> String {
+    format!("{:#}", result.expect_err("expected an error"))
+}
+
+#[test]
+fn eval_folder_gives_first_four_scenarios_and_a_delta_figure() {
+    let dir = tempfile::tempdir().unwrap();
+    write(
+        dir.path(),
+        "trajectories.csv",
+        &trajectories(&[0, 1, 2, 3, 4, 5], 30, 0.5),
+    );
+    write(dir.path(), "obstacles.csv", OBSTACLES);
+    let files = plot_path(dir.path(), None).unwrap();
+    assert_eq!(
+        names(&files),
+        [
+            "trajectories_s0.svg",
+            "trajectories_s1.svg",
+            "trajectories_s2.svg",
+            "trajectories_s3.svg",
+            "delta_s0.svg"
+        ]
+    );
+    for file in &files {
+        assert_eq!(file.parent(), Some(dir.path()));
+    }
+    let svg = read(&files[2]);
+    assert!(svg.starts_with("<svg"));
+    assert!(svg.contains("closed-loop trajectories, scenario 2"));
+    for label in [
+        "robot 1",
+        "robot 2",
+        "start",
+        "target",
+        "obstacle (radius)",
+        ">\nx\n<",
+    ] {
+        assert!(svg.contains(label), "missing {label:?}");
+    }
+    // Robot 1 blue, robot 2 orange.
+    assert!(svg.contains("#1F77B4") && svg.contains("#FF7F0E"));
+    // 2 obstacles × (2σ halo + radius disc) + 2 target stars + the legend's star.
+    assert_eq!(count(&svg, "<polygon"), 7);
+    // 2 starts (fill + outline) + legend: start (2) and the two obstacle discs.
+    assert_eq!(count(&svg, "<circle"), 8);
+    let delta = read(&files[4]);
+    for label in [
+        "offset δ",
+        "robot 1 δx",
+        "robot 2 δy",
+        "robot 1 |e|",
+        "time [s]",
+    ] {
+        assert!(delta.contains(label), "missing {label:?}");
+    }
+    assert!(!delta.contains("δ = 0 throughout"));
+    // The time axis ends at the last step's time (h = 0.1 s, 30 steps: 2.9 s).
+    assert!(delta.contains(">\n2.5\n<"), "a tick at 2.5 s");
+}
+
+#[test]
+fn trajectories_without_a_time_column_are_plotted_against_steps() {
+    let dir = tempfile::tempdir().unwrap();
+    write(
+        dir.path(),
+        "trajectories.csv",
+        &trajectories_without_time(&[0], 30, 0.5),
+    );
+    let files = plot_path(dir.path(), None).unwrap();
+    let delta = read(files.last().unwrap());
+    assert!(delta.contains(">\nstep\n<") && !delta.contains("time [s]"));
+}
+
+#[test]
+fn run_folder_gives_log_scale_loss_curve_and_eval_figures() {
+    let dir = tempfile::tempdir().unwrap();
+    write(
+        dir.path(),
+        "loss_curve.csv",
+        &loss_curve(20, 5000.0, &[0, 3, 9, 17]),
+    );
+    write(dir.path(), "config.toml", "");
+    write(
+        dir.path(),
+        "eval/trajectories.csv",
+        &trajectories(&[7], 10, 0.0),
+    );
+    write(dir.path(), "eval/obstacles.csv", OBSTACLES);
+    let out = dir.path().join("figures");
+    let files = plot_path(dir.path(), Some(&out)).unwrap();
+    assert_eq!(
+        names(&files),
+        ["loss_curve.svg", "trajectories_s7.svg", "delta_s7.svg"]
+    );
+    assert!(files.iter().all(|f| f.starts_with(&out) && f.is_file()));
+    let svg = read(&files[0]);
+    for label in [
+        "loss per epoch (log scale)",
+        "train",
+        "validation",
+        "epoch",
+        "loss",
+    ] {
+        assert!(svg.contains(label), "missing {label:?}");
+    }
+    // The last flagged row is the overall best.
+    assert!(svg.contains("best: epoch 17"));
+    assert!(
+        svg.contains(">\n1000\n<"),
+        "decade tick labels on the log axis"
+    );
+    // The base controller's δ is identically zero: said so on the figure.
+    assert!(read(&files[2]).contains("δ = 0 throughout"));
+}
+
+#[test]
+fn loss_within_two_decades_stays_linear() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write(dir.path(), "loss_curve.csv", &loss_curve(10, 20.0, &[0, 4]));
+    let files = plot_path(&path, None).unwrap();
+    assert_eq!(names(&files), ["loss_curve.svg"]);
+    let svg = read(&files[0]);
+    assert!(svg.contains("loss per epoch") && !svg.contains("log scale"));
+    assert!(svg.contains("best: epoch 4"));
+}
+
+#[test]
+fn compare_folder_gives_one_panel_per_controller_in_compare_order() {
+    let dir = tempfile::tempdir().unwrap();
+    write(
+        dir.path(),
+        "compare.csv",
+        "controller,loss\nbase,3\nrpb,1\nbpb,2\n",
+    );
+    write(dir.path(), "compare.md", "");
+    write(dir.path(), "obstacles.csv", OBSTACLES);
+    for (label, scale) in [("base", 0.0), ("rpb", 0.5)] {
+        let name = format!("trajectories_{label}.csv");
+        write(dir.path(), &name, &trajectories(&[0, 1], 20, scale));
+    }
+    // bpb lacks scenario 1: its panel says so.
+    write(
+        dir.path(),
+        "trajectories_bpb.csv",
+        &trajectories(&[0], 20, 1.0),
+    );
+    let files = plot_path(dir.path(), None).unwrap();
+    assert_eq!(
+        names(&files),
+        [
+            "compare_s0.svg",
+            "compare_s1.svg",
+            "delta_base_s0.svg",
+            "delta_rpb_s0.svg",
+            "delta_bpb_s0.svg"
+        ]
+    );
+    let svg = read(&files[1]);
+    assert!(svg.contains("scenario 1: base vs rpb vs bpb"));
+    let at = |label: &str| svg.find(&format!(">\n{label}\n<")).unwrap();
+    assert!(at("base") < at("rpb") && at("rpb") < at("bpb"));
+    // Three panels of 2 obstacles × 2 discs, stars in two of them, the legend's star.
+    assert_eq!(count(&svg, "<polygon"), 3 * 4 + 2 * 2 + 1);
+    assert!(svg.contains("no data") && !read(&files[0]).contains("no data"));
+    // Passing compare.csv itself plots the same folder.
+    let again = plot_path(&dir.path().join("compare.csv"), None).unwrap();
+    assert_eq!(names(&again), names(&files));
+}
+
+#[test]
+fn single_csv_files_are_dispatched_on_their_header() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let obstacles = write(dir.path(), "obstacles.csv", OBSTACLES);
+    let files = plot_path(&obstacles, Some(&out)).unwrap();
+    assert_eq!(names(&files), ["obstacles.svg"]);
+    assert!(read(&files[0]).contains("obstacle field"));
+    // A trajectories file under any name; its label comes from `trajectories_<label>`.
+    let rpb = write(
+        dir.path(),
+        "trajectories_rpb.csv",
+        &trajectories(&[3], 12, 0.2),
+    );
+    let files = plot_path(&rpb, Some(&out)).unwrap();
+    assert_eq!(
+        names(&files),
+        ["trajectories_rpb_s3.svg", "delta_rpb_s3.svg"]
+    );
+    assert!(read(&files[0]).contains("rpb: closed-loop trajectories, scenario 3"));
+    let odd = write(dir.path(), "mine.csv", &trajectories(&[0], 5, 0.0));
+    let files = plot_path(&odd, Some(&out)).unwrap();
+    assert_eq!(
+        names(&files),
+        ["trajectories_mine_s0.svg", "delta_mine_s0.svg"]
+    );
+}
+
+#[test]
+fn chosen_scenarios_are_plotted_in_order_and_unknown_ones_rejected() {
+    let dir = tempfile::tempdir().unwrap();
+    write(
+        dir.path(),
+        "trajectories.csv",
+        &trajectories(&[0, 2, 5], 8, 0.1),
+    );
+    let options = PlotOptions {
+        out_dir: None,
+        scenarios: vec![5, 2],
+    };
+    let files = plot_with(dir.path(), &options).unwrap();
+    assert_eq!(
+        names(&files),
+        ["trajectories_s5.svg", "trajectories_s2.svg", "delta_s5.svg"]
+    );
+    // Without obstacles.csv the paths are still drawn, and no obstacle legend entry.
+    assert!(!read(&files[0]).contains("obstacle (radius)"));
+    let options = PlotOptions {
+        out_dir: None,
+        scenarios: vec![9],
+    };
+    let message = error_text(plot_with(dir.path(), &options));
+    assert!(message.contains("trajectories.csv") && message.contains("no scenario 9"));
+    assert!(message.contains("present: 0, 2, 5"), "{message}");
+}
+
+#[test]
+fn garbled_csvs_are_errors_naming_the_file_line_and_column() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut text = trajectories_without_time(&[0], 4, 0.0);
+    text = text.replacen("\n0,1,0,", "\n0,1,0,abc", 1);
+    let path = write(dir.path(), "trajectories.csv", &text);
+    let message = error_text(plot_path(&path, None));
+    assert!(message.contains(&path.display().to_string()), "{message}");
+    assert!(
+        message.contains("line 4") && message.contains("`px`"),
+        "{message}"
+    );
+    assert!(message.contains("not a number"), "{message}");
+
+    let path = write(
+        dir.path(),
+        "short.csv",
+        &format!("{TRAJECTORY_HEADER}\n0,0,0,1,2\n"),
+    );
+    let message = error_text(plot_path(&path, None));
+    assert!(message.contains("short.csv") && message.contains("malformed CSV"));
+
+    let path = write(
+        dir.path(),
+        "agent.csv",
+        &format!("{TRAJECTORY_HEADER}\n0,0,1.5,0,0,0,0,0,0,0,0\n"),
+    );
+    let message = error_text(plot_path(&path, None));
+    assert!(
+        message.contains("agent.csv") && message.contains("`agent`"),
+        "{message}"
+    );
+
+    // A bad obstacles.csv next to good trajectories is reported by its own name.
+    let eval = dir.path().join("eval");
+    write(&eval, "trajectories.csv", &trajectories(&[0], 4, 0.0));
+    write(
+        &eval,
+        "obstacles.csv",
+        "center_x,center_y,cov_x,cov_y,radius\n0,0,-1,0.2,0.5\n",
+    );
+    let message = error_text(plot_path(&eval, None));
+    assert!(
+        message.contains("obstacles.csv") && message.contains("line 2"),
+        "{message}"
+    );
+
+    // A known file name with a damaged header: the missing columns are named.
+    let path = write(
+        dir.path(),
+        "loss_curve.csv",
+        "epoch,train_loss,val_loss\n0,1,1\n",
+    );
+    let message = error_text(plot_path(&path, None));
+    assert!(message.contains("loss_curve.csv"), "{message}");
+    assert!(message.contains("missing column(s) best"), "{message}");
+}
+
+#[test]
+fn unknown_inputs_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let message = error_text(plot_path(&dir.path().join("nope"), None));
+    assert!(message.contains("nope") && message.contains("no such file"));
+    let message = error_text(plot_path(dir.path(), None));
+    assert!(
+        message.contains("not a run, eval or compare folder"),
+        "{message}"
+    );
+    let path = write(dir.path(), "other.csv", "a,b\n1,2\n");
+    let message = error_text(plot_path(&path, None));
+    assert!(
+        message.contains("other.csv") && message.contains("`a,b`"),
+        "{message}"
+    );
+    let path = write(dir.path(), "empty.csv", "");
+    let message = error_text(plot_path(&path, None));
+    assert!(
+        message.contains("empty.csv") && message.contains("empty"),
+        "{message}"
+    );
+    let path = write(
+        dir.path(),
+        "header_only.csv",
+        &format!("{TRAJECTORY_HEADER}\n"),
+    );
+    let message = error_text(plot_path(&path, None));
+    assert!(message.contains("no data rows"), "{message}");
+}
+
+#[test]
+fn compare_folder_problems_are_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    write(
+        dir.path(),
+        "compare.csv",
+        "controller,loss\nbase,1\nrpb,2\n",
+    );
+    write(
+        dir.path(),
+        "trajectories_base.csv",
+        &trajectories(&[0], 4, 0.0),
+    );
+    let message = error_text(plot_path(dir.path(), None));
+    assert!(message.contains("`rpb`") && message.contains("trajectories_rpb.csv"));
+    write(dir.path(), "compare.csv", "controller,loss\n../x,1\n");
+    let message = error_text(plot_path(dir.path(), None));
+    assert!(
+        message.contains("compare.csv") && message.contains("`../x`"),
+        "{message}"
+    );
+}
+
+#[test]
+fn rollout_of_the_library_plots() {
+    use crate::core::controller::Variant;
+    use crate::core::rollout::{ClosedLoop, Trajectory};
+    use crate::experiment::bench::cases::Problem;
+    let p = Problem::paper(Variant::Rpb, 60, 2, 1);
+    let compiled = p.controller.compile();
+    let closed_loop = ClosedLoop {
+        plant: &p.plant,
+        model: &p.plant,
+        controller: &compiled,
+        loss: &p.loss,
+    };
+    let mut csv = format!("{TRAJECTORY_HEADER}\n");
+    for (id, scenario) in p.scenarios.iter().enumerate() {
+        let mut tr = Trajectory::default();
+        closed_loop.simulate(scenario, p.horizon, Some(&mut tr));
+        for t in 0..tr.horizon {
+            let x = &tr.x[t * 8..t * 8 + 8];
+            let (d, r) = (&tr.delta[t * 4..t * 4 + 4], &tr.r[t * 4..t * 4 + 4]);
+            for a in 0..2 {
+                let (x, d, r) = (&x[4 * a..], &d[2 * a..], &r[2 * a..]);
+                let row = [x[0], x[1], x[2], x[3], r[0], r[1], d[0], d[1]];
+                let row: Vec<String> = row.iter().map(f64::to_string).collect();
+                writeln!(csv, "{id},{t},{a},{}", row.join(",")).unwrap();
+            }
+        }
+    }
+    let mut obstacles = String::from("center_x,center_y,cov_x,cov_y,radius\n");
+    for o in &p.loss.obstacles {
+        let [cx, cy] = o.center;
+        let [sx, sy] = o.cov;
+        writeln!(obstacles, "{cx},{cy},{sx},{sy},{}", o.radius).unwrap();
+    }
+    let dir = tempfile::tempdir().unwrap();
+    write(dir.path(), "trajectories.csv", &csv);
+    write(dir.path(), "obstacles.csv", &obstacles);
+    let files = plot_path(dir.path(), None).unwrap();
+    assert_eq!(files.len(), 3);
+    let svg = read(&files[0]);
+    // 4 obstacles × 2 discs, 2 targets, the legend's star.
+    assert_eq!(count(&svg, "<polygon"), 11);
+}
+
+#[test]
+fn equal_aspect_gives_one_scale_on_both_axes() {
+    let b = Bounds {
+        x: (-1.0, 1.0),
+        y: (0.0, 4.0),
+    };
+    let fitted = b.fit_aspect((300, 200));
+    let per_pixel_x = (fitted.x.1 - fitted.x.0) / 300.0;
+    let per_pixel_y = (fitted.y.1 - fitted.y.0) / 200.0;
+    assert!((per_pixel_x - per_pixel_y).abs() < 1e-12);
+    assert!(fitted.x.0 <= -1.0 && fitted.x.1 >= 1.0 && fitted.y == (0.0, 4.0));
+}
+
+#[test]
+fn log_scale_and_tick_text() {
+    assert!(wants_log_scale(&[0.5, 1.0, 60.0]));
+    assert!(!wants_log_scale(&[0.5, 1.0, 40.0]));
+    assert!(!wants_log_scale(&[0.0, 1.0, 1e6]));
+    assert!(!wants_log_scale(&[f64::NAN]));
+    assert_eq!(format_tick(3.0), "3");
+    assert_eq!(format_tick(-0.5), "-0.5");
+    assert_eq!(format_tick(-0.0), "0");
+    assert_eq!(format_tick(1e6), "1e6");
+    assert_eq!(format_value(1167.1588), "1167");
+    assert_eq!(format_value(12.2895), "12.29");
+    assert_eq!(format_value(0.012345), "0.01235");
+    assert_eq!(format_value(2.5e7), "2.500e7");
+}
