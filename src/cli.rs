@@ -8,12 +8,14 @@ use crate::experiment::compare::{Entry, compare};
 use crate::experiment::config::Overrides;
 use crate::experiment::error::{Error, Result};
 use crate::experiment::eval::{TestSetup, evaluate, summary, with_mismatch};
-use crate::experiment::io::run_dir::{resolve_checkpoint, resolve_run};
+use crate::experiment::io::run_dir::{OutputKind, resolve_checkpoint, resolve_run};
 use crate::experiment::io::schema::{write_metrics, write_obstacles, write_trajectories};
-use crate::experiment::io::{Checkpoint, OutputDir, read_config, write_atomic, write_json};
+use crate::experiment::io::{
+    Checkpoint, OutputDir, read_config, write_atomic, write_json, write_own_file,
+};
 use crate::experiment::scenario::{SetKind, scenario_set};
 use crate::experiment::train::{TrainOptions, train};
-use crate::report::certify::{Mismatch, SearchSettings, certify, mismatch_of};
+use crate::report::certify::{Mismatch, SearchSettings, certify, is_certificate, mismatch_of};
 use clap::{Args, Parser, Subcommand};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -91,9 +93,13 @@ pub struct EvalArgs {
     pub config: Option<PathBuf>,
     #[command(flatten)]
     pub test: TestArgs,
-    /// Output folder (default: <run folder>/eval); replaced only when complete.
+    /// Output folder (default: <run folder>/eval).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Replace an existing evaluation folder (only one rpb wrote; kept until the new one is
+    /// complete).
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// `rpb compare`.
@@ -107,9 +113,13 @@ pub struct CompareArgs {
     pub config: Option<PathBuf>,
     #[command(flatten)]
     pub test: TestArgs,
-    /// Output folder (default: results/compare_<runs>); replaced only when complete.
+    /// Output folder (default: results/compare_<runs>).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Replace an existing comparison folder (only one rpb wrote; kept until the new one is
+    /// complete).
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// `rpb bench`.
@@ -128,14 +138,14 @@ pub struct CertifyArgs {
     /// A checkpoint file, or a run folder (its best.json is used).
     pub checkpoint: PathBuf,
     /// α_Δ: incremental ℓ2 gain of the model mismatch, to check Theorem 2.
-    #[arg(long, value_name = "ALPHA")]
+    #[arg(long, value_name = "ALPHA", allow_negative_numbers = true)]
     pub mismatch_gain: Option<f64>,
     /// Instead of --mismatch-gain: a true plant (e.g. `mass=+10%,b2=-30%`) whose α_Δ is
     /// estimated empirically.
     #[arg(long, value_name = "SPEC", conflicts_with = "mismatch_gain")]
     pub mismatch: Option<String>,
     /// α(Fˣ): incremental ℓ2 gain of the plant map (default: an empirical estimate).
-    #[arg(long, value_name = "ALPHA")]
+    #[arg(long, value_name = "ALPHA", allow_negative_numbers = true)]
     pub plant_gain: Option<f64>,
     /// Steps of the input sequences of the empirical gain searches.
     #[arg(long, value_name = "T", default_value_t = 40)]
@@ -282,8 +292,8 @@ fn eval_cmd(a: EvalArgs) -> Result<()> {
     );
     let dir = OutputDir::create(
         &a.out.unwrap_or_else(|| run_dir.join("eval")),
-        true,
-        "an evaluation",
+        a.force,
+        OutputKind::Evaluation,
     )?;
     write_metrics(dir.path(), &m)?;
     write_trajectories(&dir.file("trajectories.csv"), &plant, &trs)?;
@@ -299,7 +309,31 @@ fn eval_cmd(a: EvalArgs) -> Result<()> {
     );
     print!("{}", summary(&m));
     println!("wrote {}", path.display());
-    Ok(())
+    non_finite_is_failure(&[("", &m)])
+}
+
+/// Exit 1 when some rollouts diverged: their metrics are written (counted in
+/// `non_finite_rollouts`), but a non-finite number is a failure, never a result.
+fn non_finite_is_failure(metrics: &[(&str, &crate::experiment::eval::Metrics)]) -> Result<()> {
+    let bad: Vec<String> = metrics
+        .iter()
+        .filter(|(_, m)| m.non_finite_rollouts > 0)
+        .map(|(label, m)| {
+            let who = if label.is_empty() {
+                String::new()
+            } else {
+                format!("{label}: ")
+            };
+            format!("{who}{} of {}", m.non_finite_rollouts, m.scenarios)
+        })
+        .collect();
+    if bad.is_empty() {
+        return Ok(());
+    }
+    Err(Error::Run(anyhow::anyhow!(
+        "rollouts produced non-finite states, offsets or losses ({}); they are counted in non_finite_rollouts and left out of every other metric",
+        bad.join(", ")
+    )))
 }
 
 fn compare_cmd(a: CompareArgs) -> Result<()> {
@@ -346,7 +380,7 @@ fn compare_cmd(a: CompareArgs) -> Result<()> {
     let out_dir = a
         .out
         .unwrap_or_else(|| Path::new("results").join(format!("compare_{}", labels.join("_"))));
-    let dir = OutputDir::create(&out_dir, true, "a comparison")?;
+    let dir = OutputDir::create(&out_dir, a.force, OutputKind::Comparison)?;
     let md = cmp.markdown(&format!("{} — {} test scenarios", exp.name, set.len()));
     write_atomic(&dir.file("compare.md"), md.as_bytes())?;
     cmp.write_csv(&dir.file("compare.csv"))?;
@@ -358,11 +392,13 @@ fn compare_cmd(a: CompareArgs) -> Result<()> {
     let path = dir.commit()?;
     print!("{md}");
     println!("wrote {}", path.display());
-    Ok(())
+    let metrics: Vec<(&str, &crate::experiment::eval::Metrics)> =
+        cmp.rows.iter().map(|(l, m, _)| (l.as_str(), m)).collect();
+    non_finite_is_failure(&metrics)
 }
 
 fn bench_cmd(a: BenchArgs) -> Result<()> {
-    use crate::experiment::bench::{Suite, run_all, table, write_csv};
+    use crate::experiment::bench::{Suite, csv_bytes, is_bench_csv, run_all, table};
     let suite = match &a.config {
         Some(c) => Suite::from_experiment(&read_config(c, &Overrides::default())?)
             .map_err(|e| Error::input(e, "check the [data] section"))?,
@@ -378,7 +414,7 @@ fn bench_cmd(a: BenchArgs) -> Result<()> {
         )
     })?;
     let path = dir.join("bench.csv");
-    write_csv(&path, &rows)?;
+    write_own_file(&path, &csv_bytes(&rows)?, "a bench.csv", is_bench_csv)?;
     println!("wrote {}", path.display());
     Ok(())
 }
@@ -437,7 +473,8 @@ fn certify_cmd(a: CertifyArgs) -> Result<()> {
     );
     cert.notes.extend(note);
     let path = a.out.unwrap_or_else(|| run_dir.join("certificate.json"));
-    write_json(&path, &cert)?;
+    let text = serde_json::to_string_pretty(&cert).map_err(anyhow::Error::from)?;
+    write_own_file(&path, text.as_bytes(), "a certificate", is_certificate)?;
     println!(
         "{} ({} of {}, epoch {}):",
         ckpt_path.display(),
@@ -451,16 +488,17 @@ fn certify_cmd(a: CertifyArgs) -> Result<()> {
 }
 
 fn plot_cmd(a: PlotArgs) -> Result<()> {
-    let written = crate::report::plot::plot_path(&a.path, a.out.as_deref()).map_err(|e| {
-        if a.path.exists() {
-            Error::Run(e)
-        } else {
-            Error::input(
-                format!("{e:#}"),
-                "pass a run, eval or compare folder, or a CSV written by rpb",
-            )
-        }
-    })?;
+    // Bad input (exit 2) or a failure to draw or write (exit 1), see plot::plot_with.
+    let written =
+        crate::report::plot::plot_path(&a.path, a.out.as_deref()).map_err(
+            |e| match Error::from(e) {
+                Error::Input { what, .. } => Error::input(
+                    what,
+                    "pass a run, eval or compare folder, or a CSV written by rpb",
+                ),
+                other => other,
+            },
+        )?;
     for w in written {
         println!("wrote {}", w.display());
     }

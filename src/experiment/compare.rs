@@ -16,12 +16,20 @@ pub struct Entry {
 
 impl Entry {
     /// An entry labelled `name`, made unique among `taken` (and distinct from the base
-    /// controller's label "base") by appending primes.
+    /// controller's label "base") by a suffix `-2`, `-3`, …. Labels name files, so `name`
+    /// must already be a safe name (checkpoints' names are checked when loaded).
     pub fn new(name: &str, controller: Controller, taken: &[Entry]) -> Entry {
-        let mut label = name.to_string();
-        while label == "base" || taken.iter().any(|e| e.label == label) {
-            label.push('\'');
-        }
+        let free = |l: &str| l != "base" && !taken.iter().any(|e| e.label == l);
+        let label = (1..)
+            .map(|k| {
+                if k == 1 {
+                    name.to_string()
+                } else {
+                    format!("{name}-{k}")
+                }
+            })
+            .find(|l| free(l))
+            .expect("some suffix is free");
         Entry { label, controller }
     }
 }
@@ -80,9 +88,7 @@ pub fn compare(
 }
 
 fn fmt(v: f64) -> String {
-    if v.is_nan() {
-        "–".into()
-    } else if v.fract() == 0.0 && v.abs() < 1e12 {
+    if v.fract() == 0.0 && v.abs() < 1e12 {
         format!("{v:.0}")
     } else if v.abs() < 1e-3 {
         format!("{v:.2e}")
@@ -106,12 +112,7 @@ impl Comparison {
         for (key, name) in TABLE {
             s.push_str(&format!("| {name} |"));
             for (_, m, _) in &self.rows {
-                let v = m
-                    .rows()
-                    .into_iter()
-                    .find(|(k, _)| *k == key)
-                    .map_or(f64::NAN, |(_, v)| v);
-                s.push_str(&format!(" {} |", fmt(v)));
+                s.push_str(&format!(" {} |", m.get(key).map_or("–".into(), fmt)));
             }
             s.push('\n');
         }
@@ -136,7 +137,11 @@ impl Comparison {
             .iter()
             .map(|(label, m, _)| {
                 let mut r = vec![label.clone()];
-                r.extend(m.rows().iter().map(|(_, v)| crate::experiment::io::num(*v)));
+                r.extend(
+                    m.rows()
+                        .iter()
+                        .map(|(_, v)| v.map_or(String::new(), crate::experiment::io::num)),
+                );
                 r
             })
             .collect();

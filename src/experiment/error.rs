@@ -18,8 +18,13 @@ pub enum Error {
         what: String,
         help: Option<String>,
     },
-    /// Training produced a non-finite loss or gradient; the last good checkpoint is kept.
-    Diverged { epoch: usize, what: String },
+    /// Training produced a non-finite loss, gradient or update. `kept` says what is left: the
+    /// last good checkpoint (its path and epoch), or nothing.
+    Diverged {
+        epoch: usize,
+        what: String,
+        kept: Option<(String, usize)>,
+    },
     /// Anything else that went wrong while running (I/O, …).
     Run(anyhow::Error),
 }
@@ -72,10 +77,17 @@ impl fmt::Display for Error {
                 write!(f, "checkpoint {path}: {what}")?;
                 help(f, h)
             }
-            Error::Diverged { epoch, what } => write!(
-                f,
-                "training diverged in epoch {epoch}: {what}; the last good checkpoint was kept\n  help: lower training.learning_rate, or check the loss weights"
-            ),
+            Error::Diverged { epoch, what, kept } => {
+                write!(f, "training diverged in epoch {epoch}: {what}; ")?;
+                match kept {
+                    Some((path, e)) => write!(f, "the last good checkpoint (epoch {e}) is {path}")?,
+                    None => write!(f, "no checkpoint was written")?,
+                }
+                write!(
+                    f,
+                    "\n  help: lower training.learning_rate, check the loss weights and the plant's constants"
+                )
+            }
             Error::Run(e) => write!(f, "{e:#}"),
         }
     }
@@ -90,10 +102,34 @@ impl From<ConfigError> for Error {
 }
 
 impl From<anyhow::Error> for Error {
+    /// A failure while running (exit 1), unless it is bad input met on the way: an output
+    /// path that is not a regular file, or a file that cannot be read as what it should be.
     fn from(e: anyhow::Error) -> Self {
+        if e.downcast_ref::<crate::experiment::io::NotAFile>()
+            .is_some()
+            || e.downcast_ref::<BadInput>().is_some()
+        {
+            return Error::Input {
+                what: format!("{e:#}"),
+                help: Some("check the path and the file's content".into()),
+            };
+        }
         Error::Run(e)
     }
 }
+
+/// Bad input found while running (a damaged CSV to plot or to resume, …): wrapped in an
+/// `anyhow::Error` it still becomes exit code 2.
+#[derive(Debug)]
+pub struct BadInput(pub String);
+
+impl fmt::Display for BadInput {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for BadInput {}
 
 impl From<std::io::Error> for Error {
     fn from(e: std::io::Error) -> Self {

@@ -17,18 +17,31 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 /// What `rpb eval` reports (`metrics.json`, `metrics.csv`, and the summary table).
+///
+/// Statistics are over the *finite* rollouts only: a rollout whose states, offsets or loss
+/// are not finite (it diverged) is counted in `non_finite_rollouts` and contributes to
+/// nothing else. A statistic that is not defined (no finite rollout, a single robot's
+/// distances, no settled scenario) is absent from metrics.json, never 0.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct Metrics {
     pub scenarios: usize,
+    /// Rollouts with a non-finite state, offset or loss: excluded from every statistic.
+    pub non_finite_rollouts: usize,
     pub horizon: usize,
     pub eval_horizon: usize,
-    /// Mean over scenarios of the training loss (mean over the horizon).
-    pub mean_loss: f64,
-    pub loss_tracking: f64,
-    pub loss_speed: f64,
-    pub loss_control: f64,
-    pub loss_collision: f64,
-    pub loss_obstacle: f64,
+    /// Mean over scenarios of the training loss (mean over the horizon), and its terms.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean_loss: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub loss_tracking: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub loss_speed: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub loss_control: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub loss_collision: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub loss_obstacle: Option<f64>,
     /// (scenario, step, pair) with 10⁻⁴ < d² < min_dist² — the paper code's count.
     pub robot_collisions: usize,
     pub rollouts_with_collision: usize,
@@ -36,52 +49,59 @@ pub struct Metrics {
     pub obstacle_intrusions: usize,
     pub rollouts_with_intrusion: usize,
     /// Smallest distance between two robots over all scenarios and steps.
-    pub min_robot_distance: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub min_robot_distance: Option<f64>,
     /// Mean over scenarios of the largest robot-to-target distance at the last training step.
-    pub final_tracking_error: f64,
-    pub max_final_tracking_error: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub final_tracking_error: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_final_tracking_error: Option<f64>,
     /// Mean over scenarios of the largest robot-to-target distance at the end of the extended
     /// horizon, and its maximum over scenarios.
-    pub extended_tracking_error: f64,
-    pub max_extended_tracking_error: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub extended_tracking_error: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_extended_tracking_error: Option<f64>,
     /// Largest |δ| at the end of the extended horizon, over scenarios.
-    pub extended_max_abs_delta: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub extended_max_abs_delta: Option<f64>,
     /// Largest robot-to-target distance and largest |δ| over the last quarter of the extended
     /// horizon, over scenarios: whether tracking survived (e.g. under model mismatch).
-    pub tail_tracking_error: f64,
-    pub tail_max_abs_delta: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tail_tracking_error: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tail_max_abs_delta: Option<f64>,
     /// Fraction of scenarios in which every robot ends within the tolerance of its target and
     /// stays there until the end of the extended horizon.
-    pub settled_fraction: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub settled_fraction: Option<f64>,
     /// Mean time (seconds) from which that holds, over the settled scenarios.
-    pub mean_settling_time: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean_settling_time: Option<f64>,
     /// Mean over scenarios of the summed path length of the robots (training horizon).
-    pub mean_path_length: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean_path_length: Option<f64>,
 }
 
 impl Metrics {
-    /// (name, value) in a fixed order, for CSV and tables.
-    pub fn rows(&self) -> Vec<(&'static str, f64)> {
+    /// (name, value) in a fixed order, for CSV and tables; `None`: not defined.
+    pub fn rows(&self) -> Vec<(&'static str, Option<f64>)> {
+        let n = |v: usize| Some(v as f64);
         vec![
-            ("scenarios", self.scenarios as f64),
-            ("horizon", self.horizon as f64),
-            ("eval_horizon", self.eval_horizon as f64),
+            ("scenarios", n(self.scenarios)),
+            ("non_finite_rollouts", n(self.non_finite_rollouts)),
+            ("horizon", n(self.horizon)),
+            ("eval_horizon", n(self.eval_horizon)),
             ("mean_loss", self.mean_loss),
             ("loss_tracking", self.loss_tracking),
             ("loss_speed", self.loss_speed),
             ("loss_control", self.loss_control),
             ("loss_collision", self.loss_collision),
             ("loss_obstacle", self.loss_obstacle),
-            ("robot_collisions", self.robot_collisions as f64),
-            (
-                "rollouts_with_collision",
-                self.rollouts_with_collision as f64,
-            ),
-            ("obstacle_intrusions", self.obstacle_intrusions as f64),
-            (
-                "rollouts_with_intrusion",
-                self.rollouts_with_intrusion as f64,
-            ),
+            ("robot_collisions", n(self.robot_collisions)),
+            ("rollouts_with_collision", n(self.rollouts_with_collision)),
+            ("obstacle_intrusions", n(self.obstacle_intrusions)),
+            ("rollouts_with_intrusion", n(self.rollouts_with_intrusion)),
             ("min_robot_distance", self.min_robot_distance),
             ("final_tracking_error", self.final_tracking_error),
             ("max_final_tracking_error", self.max_final_tracking_error),
@@ -98,11 +118,22 @@ impl Metrics {
             ("mean_path_length", self.mean_path_length),
         ]
     }
+
+    /// The value of a metric by name.
+    pub fn get(&self, name: &str) -> Option<f64> {
+        self.rows()
+            .into_iter()
+            .find(|(k, _)| *k == name)
+            .and_then(|(_, v)| v)
+    }
 }
 
 /// Per-scenario facts, reduced into [`Metrics`] in scenario order.
 #[derive(Clone, Debug, Default)]
 struct ScenarioFacts {
+    /// Whether every state, offset and loss term of the rollout is finite; if not, nothing
+    /// else below is meaningful.
+    finite: bool,
     terms: LossTerms,
     collisions: usize,
     intrusions: usize,
@@ -141,6 +172,12 @@ fn facts(
         min_dist: f64::INFINITY,
         ..Default::default()
     };
+    let all_finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+    f.finite =
+        all_finite(&tr.x) && all_finite(&tr.delta) && tr.step_terms.iter().all(|t| t.is_finite());
+    if !f.finite {
+        return f;
+    }
     let mut pos = vec![0.0; idx.len()];
     let mut prev: Option<Vec<f64>> = None;
     for t in 0..t_train {
@@ -226,51 +263,64 @@ pub fn evaluate(
             (f, (i < keep).then_some(tr))
         })
         .collect();
-    let n = scenarios.len().max(1) as f64;
     let mut m = Metrics {
         scenarios: scenarios.len(),
         horizon,
         eval_horizon,
-        min_robot_distance: f64::INFINITY,
         ..Default::default()
     };
-    let mut terms = LossTerms::default();
-    let (mut settled, mut settle_time) = (0usize, 0.0);
-    for (f, _) in &results {
-        terms.add(&f.terms);
-        m.robot_collisions += f.collisions;
-        m.rollouts_with_collision += usize::from(f.collisions > 0);
-        m.obstacle_intrusions += f.intrusions;
-        m.rollouts_with_intrusion += usize::from(f.intrusions > 0);
-        m.min_robot_distance = m.min_robot_distance.min(f.min_dist);
-        m.final_tracking_error += f.final_err / n;
-        m.max_final_tracking_error = m.max_final_tracking_error.max(f.final_err);
-        m.extended_tracking_error += f.ext_err / n;
-        m.max_extended_tracking_error = m.max_extended_tracking_error.max(f.ext_err);
-        m.extended_max_abs_delta = m.extended_max_abs_delta.max(f.ext_delta);
-        m.tail_tracking_error = m.tail_tracking_error.max(f.tail_err);
-        m.tail_max_abs_delta = m.tail_max_abs_delta.max(f.tail_delta);
-        m.mean_path_length += f.path_length / n;
-        if let Some(s) = f.settle_step {
-            settled += 1;
-            settle_time += s as f64 * plant.time_step();
+    let finite: Vec<&ScenarioFacts> = results
+        .iter()
+        .map(|(f, _)| f)
+        .filter(|f| f.finite)
+        .collect();
+    m.non_finite_rollouts = scenarios.len() - finite.len();
+    if !finite.is_empty() {
+        let n = finite.len() as f64;
+        let mut terms = LossTerms::default();
+        let (mut settled, mut settle_time) = (0usize, 0.0);
+        let (mut min_dist, mut final_err, mut ext_err, mut path) = (f64::INFINITY, 0.0, 0.0, 0.0);
+        let (mut max_final, mut max_ext, mut ext_delta, mut tail_err, mut tail_delta) =
+            (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        for f in &finite {
+            terms.add(&f.terms);
+            m.robot_collisions += f.collisions;
+            m.rollouts_with_collision += usize::from(f.collisions > 0);
+            m.obstacle_intrusions += f.intrusions;
+            m.rollouts_with_intrusion += usize::from(f.intrusions > 0);
+            min_dist = min_dist.min(f.min_dist);
+            final_err += f.final_err / n;
+            max_final = max_final.max(f.final_err);
+            ext_err += f.ext_err / n;
+            max_ext = max_ext.max(f.ext_err);
+            ext_delta = ext_delta.max(f.ext_delta);
+            tail_err = tail_err.max(f.tail_err);
+            tail_delta = tail_delta.max(f.tail_delta);
+            path += f.path_length / n;
+            if let Some(s) = f.settle_step {
+                settled += 1;
+                settle_time += s as f64 * plant.time_step();
+            }
         }
-    }
-    let terms = terms.scaled(1.0 / n);
-    m.mean_loss = terms.total();
-    m.loss_tracking = terms.tracking;
-    m.loss_speed = terms.speed;
-    m.loss_control = terms.control;
-    m.loss_collision = terms.collision;
-    m.loss_obstacle = terms.obstacle;
-    m.settled_fraction = settled as f64 / n;
-    m.mean_settling_time = if settled > 0 {
-        settle_time / settled as f64
-    } else {
-        f64::NAN
-    };
-    if !m.min_robot_distance.is_finite() {
-        m.min_robot_distance = f64::NAN; // a single robot
+        let terms = terms.scaled(1.0 / n);
+        m.mean_loss = Some(terms.total());
+        m.loss_tracking = Some(terms.tracking);
+        m.loss_speed = Some(terms.speed);
+        m.loss_control = Some(terms.control);
+        m.loss_collision = Some(terms.collision);
+        m.loss_obstacle = Some(terms.obstacle);
+        // A single robot has no pairwise distance.
+        m.min_robot_distance = min_dist.is_finite().then_some(min_dist);
+        m.final_tracking_error = Some(final_err);
+        m.max_final_tracking_error = Some(max_final);
+        m.extended_tracking_error = Some(ext_err);
+        m.max_extended_tracking_error = Some(max_ext);
+        m.extended_max_abs_delta = Some(ext_delta);
+        m.tail_tracking_error = Some(tail_err);
+        m.tail_max_abs_delta = Some(tail_delta);
+        m.settled_fraction = Some(settled as f64 / n);
+        m.mean_settling_time = (settled > 0).then(|| settle_time / settled as f64);
+        m.mean_path_length = Some(path);
     }
     let trajectories = results.into_iter().filter_map(|(_, t)| t).collect();
     (m, trajectories)
@@ -280,6 +330,10 @@ pub fn evaluate(
 pub fn summary(m: &Metrics) -> String {
     let mut s = String::new();
     for (k, v) in m.rows() {
+        let Some(v) = v else {
+            s.push_str(&format!("  {k:<28} n/a\n"));
+            continue;
+        };
         let val = if v.fract() == 0.0 && v.abs() < 1e15 {
             format!("{v:.0}")
         } else if v.abs() < 1e-3 {

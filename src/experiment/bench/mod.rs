@@ -189,33 +189,37 @@ pub fn table(s: &Suite, rows: &[Row]) -> String {
     out
 }
 
-pub fn write_csv(path: &std::path::Path, rows: &[Row]) -> anyhow::Result<()> {
-    let data: Vec<Vec<String>> = rows
-        .iter()
-        .map(|r| {
-            vec![
-                r.case.clone(),
-                r.threads.to_string(),
-                crate::experiment::io::num(r.timing.median),
-                crate::experiment::io::num(r.timing.min),
-                crate::experiment::io::num(r.timing.max),
-                r.timing.repeats.to_string(),
-                r.throughput
-                    .map_or(String::new(), crate::experiment::io::num),
-            ]
-        })
-        .collect();
-    crate::experiment::io::write_csv(
-        path,
-        &[
-            "case",
-            "threads",
-            "median_s",
-            "min_s",
-            "max_s",
-            "repeats",
-            "rollouts_per_s",
-        ],
-        &data,
-    )
+/// The columns of bench.csv.
+pub const BENCH_COLUMNS: [&str; 7] = [
+    "case",
+    "threads",
+    "median_s",
+    "min_s",
+    "max_s",
+    "repeats",
+    "rollouts_per_s",
+];
+
+/// Whether `bytes` are a bench.csv rpb wrote (so that it may replace them).
+pub fn is_bench_csv(bytes: &[u8]) -> bool {
+    bytes.starts_with(BENCH_COLUMNS.join(",").as_bytes())
+}
+
+/// bench.csv: one row per case.
+pub fn csv_bytes(rows: &[Row]) -> anyhow::Result<Vec<u8>> {
+    use crate::experiment::io::num;
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(BENCH_COLUMNS)?;
+    for r in rows {
+        w.write_record([
+            r.case.clone(),
+            r.threads.to_string(),
+            num(r.timing.median),
+            num(r.timing.min),
+            num(r.timing.max),
+            r.timing.repeats.to_string(),
+            r.throughput.map_or(String::new(), num),
+        ])?;
+    }
+    w.into_inner().map_err(|e| anyhow::anyhow!("csv: {e}"))
 }

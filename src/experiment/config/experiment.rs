@@ -28,14 +28,12 @@ impl RawExperiment {
             .get(&self.name, "experiment.name")
             .map(|s| s.get_ref().clone())
             .unwrap_or_default();
-        if let Some(s) = &self.name
-            && (name.is_empty() || name.contains(['/', '\\']) || name == "." || name == "..")
-        {
+        if let (Some(s), Err(why)) = (&self.name, check_name(&name)) {
             checker.push(
                 Some(s.span()),
                 "experiment.name",
-                format!("{name:?} cannot name a folder"),
-                Some("use letters, digits, '-' and '_'"),
+                format!("{name:?} cannot name a folder: {why}"),
+                Some("use letters, digits, '-', '_', '.' and '+' (not first), at most 100"),
             );
         }
         let seed = checker
@@ -43,4 +41,27 @@ impl RawExperiment {
             .map_or(0, |s| *s.get_ref());
         (name, seed)
     }
+}
+
+/// Whether `name` can be a single path component rpb creates (an experiment's run folder, a
+/// compare label, a sweep point): ASCII letters, digits, `-`, `_`, `.`, `+`, not starting
+/// with `.`, 1 to 100 characters. Names from configs and checkpoints pass this before they
+/// become paths.
+pub fn check_name(name: &str) -> Result<(), String> {
+    if name.is_empty() {
+        return Err("it is empty".into());
+    }
+    if name.len() > 100 {
+        return Err(format!("it has {} characters (at most 100)", name.len()));
+    }
+    if name.starts_with('.') {
+        return Err("it starts with '.'".into());
+    }
+    if let Some(c) = name
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || "-_.+".contains(*c)))
+    {
+        return Err(format!("it contains {c:?}"));
+    }
+    Ok(())
 }

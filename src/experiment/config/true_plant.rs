@@ -99,7 +99,16 @@ pub fn parse_mismatch(
 ) -> Result<BuiltinPlant, String> {
     let mut values: Vec<(&str, f64)> = Vec::new();
     let names = nominal.parameter_names();
-    for item in spec.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+    if spec.split(',').all(|s| s.trim().is_empty()) {
+        return Err(format!(
+            "{spec:?} names no constant: expected KEY=VALUE[,KEY=VALUE…] with KEY one of {}",
+            names.join(", ")
+        ));
+    }
+    for item in spec.split(',').map(str::trim) {
+        if item.is_empty() {
+            return Err(format!("{spec:?} has an empty item between commas"));
+        }
         let (key, val) = item
             .split_once('=')
             .ok_or_else(|| format!("{item:?}: expected KEY=VALUE, e.g. mass=+10%"))?;
@@ -125,6 +134,9 @@ pub fn parse_mismatch(
             return Err(format!(
                 "{item:?}: gives {key} = {x}, expected a positive value"
             ));
+        }
+        if values.iter().any(|(n, _)| *n == name) {
+            return Err(format!("{key} is given twice"));
         }
         values.push((name, x));
     }

@@ -7,6 +7,7 @@ use crate::core::controller::Controller;
 use crate::core::optim::Adam;
 use crate::core::rng::Rng;
 use crate::experiment::config::Experiment;
+use crate::experiment::config::experiment::check_name;
 use crate::experiment::error::{Error, Result};
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
@@ -41,9 +42,30 @@ pub struct Checkpoint {
 }
 
 impl Checkpoint {
+    /// Writes the checkpoint atomically; a checkpoint holding a non-finite number is refused
+    /// (JSON would store it as `null`, which no reader accepts).
     pub fn save(&self, path: &Path) -> anyhow::Result<()> {
+        if let Some(what) = self.non_finite() {
+            anyhow::bail!("refusing to write {}: {what} is not finite", path.display());
+        }
         let text = serde_json::to_string(self).context("cannot serialise the checkpoint")?;
         write_atomic(path, text.as_bytes())
+    }
+
+    /// The first non-finite part, if any.
+    fn non_finite(&self) -> Option<&'static str> {
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        if !finite(&self.controller.flat_params()) {
+            Some("a controller parameter")
+        } else if !finite(&self.adam.m) || !finite(&self.adam.v) {
+            Some("an Adam moment")
+        } else if self.best_val_loss.is_some_and(|v| !v.is_finite()) {
+            Some("the best validation loss")
+        } else if !self.wall_seconds.is_finite() {
+            Some("the wall time")
+        } else {
+            None
+        }
     }
 
     /// Reads and checks a checkpoint; every failure is an [`Error::Checkpoint`] saying what is
@@ -104,11 +126,21 @@ impl Checkpoint {
                 "the file is inconsistent; retrain",
             ));
         }
-        if !ck.controller.flat_params().iter().all(|x| x.is_finite()) {
+        if let Some(what) = ck.non_finite() {
             return Err(Error::checkpoint(
                 path,
-                "contains non-finite parameters",
-                "retrain, or use best.json",
+                format!("{what} is not finite"),
+                "retrain, or use the run's other checkpoint (best.json / checkpoint.json)",
+            ));
+        }
+        if let Err(why) = check_name(&ck.experiment) {
+            return Err(Error::checkpoint(
+                path,
+                format!(
+                    "its experiment name {:?} cannot name a file: {why}",
+                    ck.experiment
+                ),
+                "the file is damaged or not rpb's; retrain",
             ));
         }
         Ok(ck)

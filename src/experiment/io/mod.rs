@@ -40,18 +40,98 @@ pub fn read_config(path: &Path, overrides: &Overrides) -> Result<Experiment> {
     )?)
 }
 
-/// Writes `bytes` to `path` atomically (temporary file + rename in the same folder).
+/// Writes `bytes` to `path` atomically: a temporary file in the same folder, flushed to disk,
+/// renamed over `path`, and the folder flushed, so that a crash leaves the old file or the
+/// new one, never a mix. `path` must be absent or a regular file (a device, a folder or a
+/// link is refused, not replaced).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
+    use std::io::Write;
+    if let Ok(meta) = std::fs::symlink_metadata(path)
+        && !meta.file_type().is_file()
+    {
+        return Err(anyhow::Error::new(NotAFile(path.to_path_buf())));
+    }
+    let dir = parent_of(path);
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))?;
-    Ok(())
+    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let tmp = dir.join(format!(".{name}.tmp-{}-{n}", std::process::id()));
+    let written = (|| -> anyhow::Result<()> {
+        let mut f = std::fs::File::create(&tmp)
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
+        f.write_all(bytes)
+            .and_then(|()| f.sync_all())
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
+        std::fs::rename(&tmp, path)
+            .with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))?;
+        sync_dir(dir)
+    })();
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
+}
+
+/// The folder a path is in (`.` for a bare name).
+pub fn parent_of(path: &Path) -> &Path {
+    path.parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."))
+}
+
+/// Flushes a folder's entries (a rename or a new file in it) to disk.
+pub fn sync_dir(dir: &Path) -> anyhow::Result<()> {
+    std::fs::File::open(dir)
+        .and_then(|d| d.sync_all())
+        .with_context(|| format!("cannot flush folder {}", dir.display()))
+}
+
+/// An output path that exists but is not a regular file: rpb does not replace it.
+#[derive(Debug)]
+pub struct NotAFile(pub std::path::PathBuf);
+
+impl std::fmt::Display for NotAFile {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} exists and is not a regular file (a folder, device or link): rpb writes only regular files",
+            self.0.display()
+        )
+    }
+}
+
+impl std::error::Error for NotAFile {}
+
+/// Writes `bytes` to `path` (atomically) only if `path` is absent or a file rpb wrote, as
+/// told by `is_ours` on its current content; `what` names the file in the refusal.
+pub fn write_own_file(
+    path: &Path,
+    bytes: &[u8],
+    what: &str,
+    is_ours: impl Fn(&[u8]) -> bool,
+) -> Result<()> {
+    match std::fs::symlink_metadata(path) {
+        Err(_) => {}
+        Ok(meta) if !meta.file_type().is_file() => {
+            return Err(Error::input(
+                NotAFile(path.to_path_buf()).to_string(),
+                "choose another output path",
+            ));
+        }
+        Ok(_) => {
+            let current = std::fs::read(path).unwrap_or_default();
+            if !is_ours(&current) {
+                return Err(Error::input(
+                    format!(
+                        "{} exists and is not {what} written by rpb: rpb replaces only its own files",
+                        path.display()
+                    ),
+                    "move it away, or choose another output path",
+                ));
+            }
+        }
+    }
+    write_atomic(path, bytes).map_err(Error::from)
 }
 
 /// Writes rows as CSV (atomically).

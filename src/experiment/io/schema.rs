@@ -111,7 +111,7 @@ pub fn write_metrics(dir: &Path, m: &Metrics) -> anyhow::Result<()> {
     let rows: Vec<Vec<String>> = m
         .rows()
         .iter()
-        .map(|(k, v)| vec![k.to_string(), num(*v)])
+        .map(|(k, v)| vec![k.to_string(), v.map_or(String::new(), num)])
         .collect();
     write_csv(&dir.join("metrics.csv"), &METRIC_COLUMNS, &rows)
 }

@@ -22,6 +22,7 @@ use crate::core::rollout::{ClosedLoop, Scenario};
 use crate::experiment::config::Experiment;
 use crate::experiment::error::{Error, Result};
 use crate::experiment::io::OutputDir;
+use crate::experiment::io::run_dir::OutputKind;
 use crate::experiment::io::write_atomic;
 use crate::experiment::scenario::{SetKind, scenario_set};
 use observe::{Reporter, append_curve, curve_row, truncate_curve};
@@ -53,34 +54,70 @@ pub struct TrainReport {
 /// checkpoints at every log epoch, then commit the folder.
 pub fn train(exp: &Experiment, opts: &TrainOptions) -> Result<TrainReport> {
     let out = open_run_folder(opts)?;
-    let mut run = Run::new(exp, opts, &out)?;
-    let mut state = run.start()?;
-    while state.epoch < exp.training.epochs {
-        let train_terms = run.epoch(&mut state)?;
-        if run.logs(state.epoch) {
-            run.log_epoch(&mut state, &train_terms)?;
+    let mut run = Run::new(exp, opts, out)?;
+    let result = run.run();
+    let Run {
+        mut reporter,
+        out,
+        saved,
+        ..
+    } = run;
+    reporter.finish();
+    match result {
+        Ok(state) => {
+            reporter.line(&format!(
+                "done: {} epochs in {:.1} s; best validation loss {:.6e} at epoch {}",
+                state.epoch, state.wall, state.best_val, state.best_epoch
+            ))?;
+            Ok(TrainReport {
+                out: out.commit()?,
+                epochs: state.epoch,
+                best_epoch: state.best_epoch,
+                best_val_loss: state.best_val,
+                wall_seconds: state.wall,
+            })
+        }
+        Err(Error::Diverged { epoch, what, .. }) => {
+            // What is left: a run folder of its own keeps its last good checkpoint (it is
+            // resumable); a run that was to replace another is discarded, the other kept.
+            let kept = if out.path() == out.target() {
+                saved.map(|e| (out.file("checkpoint.json").display().to_string(), e))
+            } else {
+                None
+            };
+            let replaced = out.path() != out.target() && out.target().exists();
+            let target = out.target().to_path_buf();
+            let _ = reporter.line(&format!("diverged in epoch {epoch}: {what}"));
+            if out.path() != out.target() {
+                out.discard();
+            }
+            let what = if replaced {
+                format!("{what}; {} was left as it was", target.display())
+            } else {
+                what
+            };
+            Err(Error::Diverged { epoch, what, kept })
+        }
+        Err(e) => {
+            let _ = reporter.line(&format!("stopped: {e}"));
+            Err(e)
         }
     }
-    run.reporter.finish();
-    run.reporter.line(&format!(
-        "done: {} epochs in {:.1} s; best validation loss {:.6e} at epoch {}",
-        state.epoch, state.wall, state.best_val, state.best_epoch
-    ))?;
-    Ok(TrainReport {
-        out: out.commit()?,
-        epochs: state.epoch,
-        best_epoch: state.best_epoch,
-        best_val_loss: state.best_val,
-        wall_seconds: state.wall,
-    })
 }
 
-/// The run folder: the existing one (`--resume`), or a new one (replacing an old run only
-/// with `--force`, once the new one is complete).
+/// The run folder: the existing one (`--resume`), or a new one, staged until it is
+/// resumable (and, replacing an old run with `--force`, until it is complete).
 fn open_run_folder(opts: &TrainOptions) -> Result<OutputDir> {
     if !opts.resume {
-        return OutputDir::create(&opts.out, opts.force, "a run");
+        return OutputDir::create(&opts.out, opts.force, OutputKind::Run);
     }
+    let dir = OutputDir::existing(&opts.out, OutputKind::Run).map_err(|e| match e {
+        Error::Input { .. } if !opts.out.exists() => Error::input(
+            format!("cannot resume: {} does not exist", opts.out.display()),
+            "start the run without --resume",
+        ),
+        e => e,
+    })?;
     let ck = opts.out.join("checkpoint.json");
     if !ck.exists() {
         return Err(Error::input(
@@ -88,7 +125,7 @@ fn open_run_folder(opts: &TrainOptions) -> Result<OutputDir> {
             "start the run without --resume",
         ));
     }
-    Ok(OutputDir::existing(&opts.out))
+    Ok(dir)
 }
 
 /// What stays fixed during a run: the experiment, its plant and scenario sets, where the
@@ -102,9 +139,10 @@ struct Run<'a> {
     plant: &'a BuiltinPlant,
     train_set: Vec<Scenario>,
     val_set: Vec<Scenario>,
-    out: &'a OutputDir,
-    curve: PathBuf,
+    out: OutputDir,
     reporter: Reporter,
+    /// The epoch of the last checkpoint written.
+    saved: Option<usize>,
     started: Instant,
     /// Wall time of the run before this process (resumed runs).
     wall0: f64,
@@ -112,7 +150,7 @@ struct Run<'a> {
 }
 
 impl<'a> Run<'a> {
-    fn new(exp: &'a Experiment, opts: &TrainOptions, out: &'a OutputDir) -> Result<Run<'a>> {
+    fn new(exp: &'a Experiment, opts: &TrainOptions, out: OutputDir) -> Result<Run<'a>> {
         let plant = if exp.train_on_true_plant {
             exp.true_plant()
         } else {
@@ -133,11 +171,28 @@ impl<'a> Run<'a> {
             train_set,
             val_set,
             out,
-            curve: out.file("loss_curve.csv"),
             reporter,
+            saved: None,
             started: Instant::now(),
             wall0: 0.0,
         })
+    }
+
+    /// Start, then epochs of Adam steps with a validation, a curve row and checkpoints at
+    /// every log epoch.
+    fn run(&mut self) -> Result<State> {
+        let mut state = self.start()?;
+        while state.epoch < self.exp.training.epochs {
+            let train_terms = self.epoch(&mut state)?;
+            if self.logs(state.epoch) {
+                self.log_epoch(&mut state, &train_terms)?;
+            }
+        }
+        Ok(state)
+    }
+
+    fn curve(&self) -> PathBuf {
+        self.out.file("loss_curve.csv")
     }
 
     fn wall(&self) -> f64 {
@@ -151,7 +206,11 @@ impl<'a> Run<'a> {
         let epochs = exp.training.epochs;
         let mut state = if self.resume {
             let state = State::resume(exp, self.out.path())?;
-            truncate_curve(&self.curve, state.epoch)?;
+            // Rows beyond the checkpoint (a crash after the row), and a row of an epoch this
+            // schedule does not log (the last epoch of a shorter run), are not the
+            // uninterrupted run's.
+            truncate_curve(&self.curve(), |e| e <= state.epoch && self.logs(e))?;
+            self.saved = Some(state.epoch);
             state
         } else {
             State::fresh(exp)
@@ -202,11 +261,15 @@ impl<'a> Run<'a> {
             return Err(Error::Diverged {
                 epoch: 0,
                 what: "the untrained controller's loss is not finite".into(),
+                kept: None,
             });
         }
         state.best_val = va.total();
         let lr = exp.training.schedule().at(1);
-        append_curve(&self.curve, &curve_row(0, &tr, &va, true, lr, self.wall()))?;
+        append_curve(
+            &self.curve(),
+            &curve_row(0, &tr, &va, true, lr, self.wall()),
+        )?;
         self.reporter.line(&format!(
             "epoch 0/{epochs}  train {:.6e}  val {:.6e} (best)",
             tr.total(),
@@ -214,6 +277,8 @@ impl<'a> Run<'a> {
         ))?;
         state.wall = self.wall();
         self.save(&state, true)?;
+        // Resumable from here on: a new folder is moved into place now.
+        self.out.publish_if_new()?;
         Ok(state)
     }
 
@@ -246,6 +311,7 @@ impl<'a> Run<'a> {
                     Error::Diverged {
                         epoch,
                         what: d.what,
+                        kept: None,
                     }
                 })?;
             epoch_terms.add(&summary.terms.scaled(chunk.len() as f64));
@@ -257,7 +323,8 @@ impl<'a> Run<'a> {
         Ok(train_terms)
     }
 
-    /// Whether `epoch` is validated, logged and checkpointed.
+    /// Whether `epoch` is validated, logged and checkpointed (a multiple of the log interval,
+    /// or the last epoch).
     fn logs(&self, epoch: usize) -> bool {
         epoch % self.exp.training.log_interval == 0 || epoch == self.exp.training.epochs
     }
@@ -273,10 +340,14 @@ impl<'a> Run<'a> {
             return Err(Error::Diverged {
                 epoch,
                 what: format!("the validation loss is {}", va.total()),
+                kept: None,
             });
         }
         let val = va.total();
-        let best = val < state.best_val;
+        // Only the epochs of the log interval compete for best.json: the last epoch of a run
+        // that stops between them is validated but cannot be best, so that a shorter run
+        // resumed to more epochs equals the uninterrupted run.
+        let best = val < state.best_val && epoch % self.exp.training.log_interval == 0;
         if best {
             state.best_val = val;
             state.best_epoch = epoch;
@@ -284,7 +355,7 @@ impl<'a> Run<'a> {
         }
         state.wall = self.wall();
         append_curve(
-            &self.curve,
+            &self.curve(),
             &curve_row(epoch, train_terms, &va, best, lr, state.wall),
         )?;
         self.reporter.line(&format!(
@@ -297,7 +368,7 @@ impl<'a> Run<'a> {
     }
 
     /// checkpoint.json, and best.json when `best`.
-    fn save(&self, state: &State, best: bool) -> Result<()> {
+    fn save(&mut self, state: &State, best: bool) -> Result<()> {
         if best {
             state
                 .checkpoint(self.exp, true)
@@ -306,6 +377,7 @@ impl<'a> Run<'a> {
         state
             .checkpoint(self.exp, false)
             .save(&self.out.file("checkpoint.json"))?;
+        self.saved = Some(state.epoch);
         Ok(())
     }
 

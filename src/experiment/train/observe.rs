@@ -4,6 +4,7 @@
 //! is a terminal.
 
 use crate::core::loss::LossTerms;
+use crate::experiment::error::BadInput;
 use crate::experiment::io::schema::LOSS_CURVE_COLUMNS;
 use crate::experiment::io::{num, write_csv};
 use anyhow::Context;
@@ -89,22 +90,32 @@ pub fn append_curve(path: &Path, row: &[String]) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Drops rows of `loss_curve.csv` beyond `epoch` (after a crash between a row and the
-/// checkpoint of that epoch).
-pub fn truncate_curve(path: &Path, epoch: usize) -> anyhow::Result<()> {
+/// Keeps the rows of `loss_curve.csv` whose epoch passes `keep` (on resume: those of the
+/// checkpoint and before). A damaged curve is bad input (exit 2), not a failure.
+pub fn truncate_curve(path: &Path, keep: impl Fn(usize) -> bool) -> anyhow::Result<()> {
     if !path.exists() {
         return Ok(());
     }
-    let mut r =
-        csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let damaged = |why: String| {
+        anyhow::Error::new(BadInput(format!(
+            "{} is damaged ({why}); the run cannot be resumed exactly",
+            path.display()
+        )))
+    };
+    let mut r = csv::Reader::from_path(path).map_err(|e| damaged(e.to_string()))?;
+    let header = r.headers().map_err(|e| damaged(e.to_string()))?.clone();
+    if header.iter().ne(LOSS_CURVE_COLUMNS.iter().copied()) {
+        return Err(damaged("its header is not rpb's".into()));
+    }
     let mut rows = Vec::new();
     for rec in r.records() {
-        let rec = rec.with_context(|| format!("{} is damaged", path.display()))?;
+        let rec = rec.map_err(|e| damaged(e.to_string()))?;
+        let line = rec.position().map_or(0, |p| p.line());
         let e: usize = rec
             .get(0)
             .and_then(|v| v.parse().ok())
-            .unwrap_or(usize::MAX);
-        if e <= epoch {
+            .ok_or_else(|| damaged(format!("line {line}: no epoch")))?;
+        if keep(e) {
             rows.push(rec.iter().map(str::to_string).collect::<Vec<_>>());
         }
     }

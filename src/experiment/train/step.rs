@@ -74,7 +74,21 @@ impl Trainer {
                 ),
             });
         }
+        // A finite gradient can still give a non-finite update (a huge learning rate): then
+        // nothing changes, so that the state (and any checkpoint of it) stays finite.
+        let before = (self.params.clone(), self.adam.clone());
         self.adam.update(&mut self.params, &bg.grad, lr);
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        if !(finite(&self.params) && finite(&self.adam.m) && finite(&self.adam.v)) {
+            let i = self.params.iter().position(|x| !x.is_finite()).unwrap_or(0);
+            (self.params, self.adam) = before;
+            return Err(Divergence {
+                what: format!(
+                    "the Adam update of {} (learning rate {lr:e}) is not finite",
+                    self.parameter_name(i)
+                ),
+            });
+        }
         self.controller.set_flat_params(&self.params);
         Ok(bg.summary)
     }

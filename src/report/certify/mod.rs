@@ -24,6 +24,8 @@ use maps::{ControllerMap, MismatchMap, PlantMap};
 /// that is not available; `note` says why.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct Certificate {
+    /// "rpb-certificate": marks the file as rpb's (it is replaced only then).
+    pub format: &'static str,
     pub variant: String,
     /// "contractive" or "lipschitz".
     pub m1_kind: Option<String>,
@@ -55,6 +57,17 @@ pub struct Certificate {
     pub theorem2_holds: Option<bool>,
     pub theorem2_margin: Option<f64>,
     pub notes: Vec<String>,
+}
+
+/// The `format` field of certificate.json.
+pub const CERTIFICATE_FORMAT: &str = "rpb-certificate";
+
+/// Whether `bytes` are a certificate rpb wrote (so that it may replace them).
+pub fn is_certificate(bytes: &[u8]) -> bool {
+    serde_json::from_slice::<serde_json::Value>(bytes)
+        .ok()
+        .and_then(|v| v.get("format").and_then(|f| f.as_str()).map(str::to_owned))
+        .is_some_and(|f| f == CERTIFICATE_FORMAT)
 }
 
 /// What is known of the mismatch between the controller's model `nominal` and a given true
@@ -240,6 +253,7 @@ pub fn certify<P: Plant>(
         notes.push("the condition uses estimated gains; it is certified only if those estimates are bounds".into());
     }
     Certificate {
+        format: CERTIFICATE_FORMAT,
         variant: controller.variant.to_string(),
         m1_kind,
         lmi_holds: lmi.map(|e| e > 0.0),

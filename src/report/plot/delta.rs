@@ -2,21 +2,23 @@
 
 use super::read::{ScenarioPaths, Step};
 use super::style::*;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use std::path::Path;
 
 pub fn draw_delta_figure(file: &Path, title: &str, scenario: &ScenarioPaths) -> Result<()> {
+    let mut svg = String::new();
     let drawn = (|| -> Result<()> {
-        let canvas = titled_canvas(file, (900, 700), title)?;
+        let canvas = titled_canvas(&mut svg, (900, 700), title)?;
         let (_, height) = canvas.dim_in_pixel();
         let (top, bottom) = canvas.split_vertically(height / 2);
         draw_delta_panel(&top, scenario)?;
         draw_error_panel(&bottom, scenario)?;
-        finish(&canvas, file)
+        finish(&canvas)
     })();
-    drawn.with_context(|| format!("drawing {}", file.display()))
+    drawn.map_err(|e| draw_error(file, e))?;
+    write_svg(file, svg)
 }
 
 /// A step's position on the time axis: seconds when the file has them, else the step index.

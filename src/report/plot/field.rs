@@ -4,7 +4,7 @@
 
 use super::read::{Obstacle, ScenarioPaths};
 use super::style::*;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use std::path::Path;
@@ -37,17 +37,19 @@ pub fn draw_field_figure(
         n * PANEL_SIZE + LEGEND_WIDTH,
         PANEL_SIZE + caption_height + 40,
     );
+    let mut svg = String::new();
     let drawn = (|| -> Result<()> {
-        let canvas = titled_canvas(file, size, title)?;
+        let canvas = titled_canvas(&mut svg, size, title)?;
         let (plots, legend) = canvas.split_horizontally(n * PANEL_SIZE);
         let bounds = field_bounds(panels, obstacles);
         for (area, panel) in plots.split_evenly((1, n as usize)).iter().zip(panels) {
             draw_field_panel(area, panel, obstacles, bounds)?;
         }
         draw_legend(&legend, &field_legend(panels, !obstacles.is_empty()))?;
-        finish(&canvas, file)
+        finish(&canvas)
     })();
-    drawn.with_context(|| format!("drawing {}", file.display()))
+    drawn.map_err(|e| draw_error(file, e))?;
+    write_svg(file, svg)
 }
 
 /// The box holding every path, target and obstacle (out to 2σ) of all panels.

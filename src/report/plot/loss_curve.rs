@@ -3,7 +3,7 @@
 
 use super::read::LossCurve;
 use super::style::*;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -25,6 +25,7 @@ pub fn draw_loss_figure(file: &Path, curve: &LossCurve) -> Result<()> {
     let values: Vec<f64> = curve.train.iter().chain(&curve.val).copied().collect();
     let x = value_range(curve.epoch.iter().copied(), 0.0);
     let x = (x.0.min(0.0), x.1);
+    let mut svg = String::new();
     let drawn = (|| -> Result<()> {
         let log = wants_log_scale(&values);
         let title = if log {
@@ -32,7 +33,7 @@ pub fn draw_loss_figure(file: &Path, curve: &LossCurve) -> Result<()> {
         } else {
             "loss per epoch"
         };
-        let canvas = titled_canvas(file, (900, 560), title)?;
+        let canvas = titled_canvas(&mut svg, (900, 560), title)?;
         let mut builder = ChartBuilder::on(&canvas);
         builder
             .margin(16)
@@ -51,9 +52,10 @@ pub fn draw_loss_figure(file: &Path, curve: &LossCurve) -> Result<()> {
             draw_mesh(&mut chart, "epoch", "loss")?;
             draw_loss_series(&mut chart, curve)?;
         }
-        finish(&canvas, file)
+        finish(&canvas)
     })();
-    drawn.with_context(|| format!("drawing {}", file.display()))
+    drawn.map_err(|e| draw_error(file, e))?;
+    write_svg(file, svg)
 }
 
 /// Train and validation curves and the best epoch (a dashed vertical line and a dot).

@@ -26,7 +26,8 @@ mod loss_curve;
 mod read;
 mod style;
 
-use anyhow::{Context, Result, anyhow, bail, ensure};
+use crate::experiment::error::BadInput;
+use anyhow::{Result, anyhow, bail, ensure};
 use delta::draw_delta_figure;
 use field::{FieldPanel, draw_field_figure};
 use loss_curve::draw_loss_figure;
@@ -60,8 +61,20 @@ pub fn plot_path(input: &Path, out_dir: Option<&Path>) -> Result<Vec<PathBuf>> {
     plot_with(input, &options)
 }
 
-/// [`plot_path`] with the scenarios to plot chosen by the caller.
+/// [`plot_path`] with the scenarios to plot chosen by the caller. A failure to draw or write
+/// a figure is an error of its own ([`style::DrawError`]); every other error (a missing or
+/// damaged input) is [`BadInput`].
 pub fn plot_with(input: &Path, options: &PlotOptions) -> Result<Vec<PathBuf>> {
+    plot_inner(input, options).map_err(|e| {
+        if e.downcast_ref::<style::DrawError>().is_some() {
+            e
+        } else {
+            anyhow::Error::new(BadInput(format!("{e:#}")))
+        }
+    })
+}
+
+fn plot_inner(input: &Path, options: &PlotOptions) -> Result<Vec<PathBuf>> {
     let input_dir = if input.is_dir() {
         input
     } else {
@@ -80,8 +93,12 @@ pub fn plot_with(input: &Path, options: &PlotOptions) -> Result<Vec<PathBuf>> {
         "{}: no such file or folder",
         input.display()
     );
-    std::fs::create_dir_all(out)
-        .with_context(|| format!("cannot create output folder {}", out.display()))?;
+    std::fs::create_dir_all(out).map_err(|e| {
+        anyhow::Error::new(style::DrawError(format!(
+            "cannot create output folder {}: {e}",
+            out.display()
+        )))
+    })?;
     if input.is_dir() {
         plot_folder(input, &job)
     } else {

@@ -1,6 +1,6 @@
 //! Drawing helpers shared by every figure: canvas, colours, axes, legends, number formats.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use plotters::coord::Shift;
 use plotters::coord::ranged1d::ValueFormatter;
 use plotters::coord::types::RangedCoordf64;
@@ -34,15 +34,57 @@ pub fn text_style(size: f64) -> TextStyle<'static> {
 }
 
 /// A white SVG canvas with a title; returns the area below the title.
-pub fn titled_canvas<'a>(file: &'a Path, size: (u32, u32), title: &str) -> Result<Area<'a>> {
-    let root = SVGBackend::new(file, size).into_drawing_area();
+pub fn titled_canvas<'a>(svg: &'a mut String, size: (u32, u32), title: &str) -> Result<Area<'a>> {
+    let root = SVGBackend::with_string(svg, size).into_drawing_area();
     root.fill(&WHITE)?;
     Ok(root.titled(title, text_style(22.0))?)
 }
 
-pub fn finish(area: &Area, file: &Path) -> Result<()> {
-    area.present()
-        .with_context(|| format!("cannot write {}", file.display()))
+pub fn finish(area: &Area) -> Result<()> {
+    area.present().map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+/// A failure to draw or write a figure (not bad input): exit code 1.
+#[derive(Debug)]
+pub struct DrawError(pub String);
+
+impl std::fmt::Display for DrawError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for DrawError {}
+
+pub fn draw_error(file: &Path, e: anyhow::Error) -> anyhow::Error {
+    anyhow::Error::new(DrawError(format!("drawing {}: {e:#}", file.display())))
+}
+
+/// The comment that marks an SVG as written by `rpb plot`.
+pub const SVG_MARK: &str = "<!-- written by rpb plot -->";
+
+/// Whether an existing file is an SVG of rpb's: marked, or (older rpb) a plotters SVG.
+pub fn is_rpb_svg(bytes: &[u8]) -> bool {
+    let text = String::from_utf8_lossy(&bytes[..bytes.len().min(4096)]);
+    text.contains(SVG_MARK) || text.starts_with("<svg width=")
+}
+
+/// Writes an SVG atomically, marked as rpb's; an existing file of that name is replaced only
+/// if it is one of rpb's figures.
+pub fn write_svg(file: &Path, mut svg: String) -> Result<()> {
+    if let Ok(current) = std::fs::read(file)
+        && !is_rpb_svg(&current)
+    {
+        anyhow::bail!(
+            "{} exists and is not a figure rpb drew: it was left alone (pass another --out)",
+            file.display()
+        );
+    }
+    if let Some(end) = svg.find('>') {
+        svg.insert_str(end + 1, &format!("\n{SVG_MARK}"));
+    }
+    crate::experiment::io::write_atomic(file, svg.as_bytes())
+        .map_err(|e| anyhow::Error::new(DrawError(format!("{e:#}"))))
 }
 
 /// Axis-aligned box in data coordinates.
