@@ -11,7 +11,7 @@ use crate::experiment::eval::{TestSetup, evaluate, summary, with_mismatch};
 use crate::experiment::io::run_dir::{OutputKind, resolve_checkpoint, resolve_run};
 use crate::experiment::io::schema::{write_metrics, write_obstacles, write_trajectories};
 use crate::experiment::io::{
-    Checkpoint, OutputDir, read_config, write_atomic, write_json, write_own_file,
+    Checkpoint, OutputDir, check_own_file, read_config, write_atomic, write_json, write_own_file,
 };
 use crate::experiment::scenario::{SetKind, scenario_set};
 use crate::experiment::train::{TrainOptions, train};
@@ -189,7 +189,13 @@ pub struct TestArgs {
 
 impl TestArgs {
     fn setup(&self, exp: crate::experiment::config::Experiment) -> Result<TestSetup> {
-        TestSetup::new(exp, self.scenarios, self.horizon, self.mismatch.as_deref())
+        TestSetup::new(
+            exp,
+            self.scenarios,
+            self.horizon,
+            self.mismatch.as_deref(),
+            self.trajectories,
+        )
     }
 }
 
@@ -404,16 +410,17 @@ fn bench_cmd(a: BenchArgs) -> Result<()> {
             .map_err(|e| Error::input(e, "check the [data] section"))?,
         None => Suite::paper_default(),
     };
+    let dir = a.out.unwrap_or_else(|| PathBuf::from("."));
+    let path = dir.join("bench.csv");
+    check_own_file(&path, "a bench.csv", is_bench_csv)?;
     let rows = run_all(&suite);
     print!("{}", table(&suite, &rows));
-    let dir = a.out.unwrap_or_else(|| PathBuf::from("."));
     std::fs::create_dir_all(&dir).map_err(|e| {
         Error::input(
             format!("cannot create {}: {e}", dir.display()),
             "choose another --out",
         )
     })?;
-    let path = dir.join("bench.csv");
     write_own_file(&path, &csv_bytes(&rows)?, "a bench.csv", is_bench_csv)?;
     println!("wrote {}", path.display());
     Ok(())
@@ -437,6 +444,18 @@ fn certify_cmd(a: CertifyArgs) -> Result<()> {
         return Err(Error::input(
             "--horizon and --restarts must be at least 1",
             "omit them for the defaults",
+        ));
+    }
+    // Each search runs restarts × iterations × 4 sequence maps of `horizon` steps.
+    let steps =
+        a.restarts as u128 * SearchSettings::default().iterations as u128 * 4 * a.horizon as u128;
+    if steps > 2_000_000_000 {
+        return Err(Error::input(
+            format!(
+                "--restarts {} --horizon {}: the gain searches would run {steps} map steps, hours of work",
+                a.restarts, a.horizon
+            ),
+            "use at most a few hundred restarts and a few thousand steps",
         ));
     }
     let (ckpt_path, run_dir) = resolve_checkpoint(&a.checkpoint)?;

@@ -312,7 +312,7 @@ fn expect_config_error(config_text: &str, needles: &[&str]) {
 fn bad_configs_are_explained_with_file_line_and_column() {
     expect_config_error(
         "[plant]\nmas = 1.0\n",
-        &["bad.toml:2:1", "unknown field `mas`"],
+        &["bad.toml:2:1", "unknown key `mas`", "did you mean `mass`?"],
     );
     expect_config_error(
         "[data]\nhorizon = \"long\"\n",

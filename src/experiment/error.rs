@@ -81,7 +81,7 @@ impl fmt::Display for Error {
                 write!(f, "training diverged in epoch {epoch}: {what}; ")?;
                 match kept {
                     Some((path, e)) => write!(f, "the last good checkpoint (epoch {e}) is {path}")?,
-                    None => write!(f, "no checkpoint was written")?,
+                    None => write!(f, "no checkpoint of this run was kept")?,
                 }
                 write!(
                     f,

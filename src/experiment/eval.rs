@@ -376,6 +376,7 @@ impl TestSetup {
         scenarios: Option<usize>,
         horizon: Option<usize>,
         mismatch: Option<&str>,
+        keep: usize,
     ) -> Result<TestSetup> {
         let exp = with_mismatch(exp, mismatch)?;
         if scenarios == Some(0) {
@@ -388,8 +389,6 @@ impl TestSetup {
         if let Some(n) = scenarios {
             data.n_test = n;
         }
-        let set = scenario_set(&data, exp.seed, SetKind::Test)
-            .map_err(|m| Error::input(m, "check [data.test_reference] / [data.reference]"))?;
         let eval_horizon = match horizon {
             Some(0) => {
                 return Err(Error::input(
@@ -400,6 +399,19 @@ impl TestSetup {
             Some(h) => h,
             None => exp.data.eval_horizon,
         };
+        crate::experiment::budget::evaluation(
+            &exp,
+            data.n_test,
+            eval_horizon.max(exp.data.horizon),
+            keep,
+            rayon::current_num_threads(),
+        )
+        .check(
+            crate::experiment::budget::machine_memory(),
+            "the evaluation",
+        )?;
+        let set = scenario_set(&data, exp.seed, SetKind::Test)
+            .map_err(|m| Error::input(m, "check [data.test_reference] / [data.reference]"))?;
         let plant = exp.true_plant().clone();
         Ok(TestSetup {
             exp,

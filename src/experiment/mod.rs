@@ -4,10 +4,11 @@
 //! [`config`] turns TOML into a validated [`config::Experiment`]; [`scenario`] draws its
 //! seeded scenario sets; [`train`] runs the training loop around one Adam step; [`eval`] and
 //! [`compare`] roll trained controllers out on the test set and reduce the trajectories to
-//! metrics; [`bench`] times the training step; [`io`] owns the filesystem (run folders,
+//! metrics; [`bench`] times the training step; [`budget`] refuses what would not fit in memory; [`io`] owns the filesystem (run folders,
 //! checkpoints, CSV layouts); [`error`] is the error type with its exit codes.
 
 pub mod bench;
+pub mod budget;
 pub mod compare;
 pub mod config;
 pub mod error;

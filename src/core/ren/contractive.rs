@@ -72,7 +72,21 @@ impl ContractiveParams {
 
     /// Checks every tensor against the shapes implied by `d`; the error names the tensor.
     pub fn check_shapes(&self, d: RenDims) -> Result<(), String> {
-        check_tensor_shapes("REN", &self.tensors(), &Self::zeros(d).tensors())
+        check_tensor_shapes("REN", &self.tensors(), &Self::shapes(d))
+    }
+
+    /// The shapes of [`Self::tensors`] for dimensions `d`.
+    pub fn shapes(d: RenDims) -> [(usize, usize); 7] {
+        let (n, l, m, p) = (d.state, d.nl, d.input, d.output);
+        [
+            (2 * n + l, 2 * n + l),
+            (n, n),
+            (n, m),
+            (p, n),
+            (p, l),
+            (p, m),
+            (l, m),
+        ]
     }
 }
 

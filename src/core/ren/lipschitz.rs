@@ -139,7 +139,20 @@ impl LipschitzParams {
     /// Checks every tensor against the shapes implied by `d`; the error names the tensor. An
     /// empty tensor matches any empty shape (an empty matrix deserialises as 0 × 0).
     pub fn check_shapes(&self, d: RenDims) -> Result<(), String> {
-        check_tensor_shapes("Lipschitz REN", &self.tensors(), &Self::zeros(d).tensors())
+        let (n, l, m, p) = (d.state, d.nl, d.input, d.output);
+        let k = m.min(p);
+        let shapes = [
+            (2 * n + l, 2 * n + l),
+            (n, n),
+            (k, k),
+            (k, k),
+            (m.abs_diff(p), k),
+            (n, m),
+            (p, n),
+            (p, l),
+            (l, m),
+        ];
+        check_tensor_shapes("Lipschitz REN", &self.tensors(), &shapes)
     }
 }
 

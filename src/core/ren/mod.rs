@@ -52,23 +52,23 @@ pub enum OutputConvention {
     CurrentState,
 }
 
-/// Compares named parameter tensors with the expected ones (of a zero REN of the wanted
-/// dimensions); empty tensors match whatever their nominal shape. `kind` names the REN kind
-/// in the message.
+/// Compares named parameter tensors with the expected shapes (computed, not allocated: a
+/// checkpoint's dimensions are not trusted); an empty tensor matches any empty shape. `kind`
+/// names the REN kind in the message.
 pub(crate) fn check_tensor_shapes(
     kind: &str,
     have: &[(&'static str, &Matrix)],
-    want: &[(&'static str, &Matrix)],
+    want: &[(usize, usize)],
 ) -> Result<(), String> {
-    for ((name, have), (_, want)) in have.iter().zip(want) {
-        let both_empty = have.as_slice().is_empty() && want.as_slice().is_empty();
-        if have.shape() != want.shape() && !both_empty {
+    for ((name, have), &want) in have.iter().zip(want) {
+        let both_empty = have.as_slice().is_empty() && want.0 * want.1 == 0;
+        if have.shape() != want && !both_empty {
             return Err(format!(
                 "{kind} parameter {name} is {}x{}, expected {}x{}",
                 have.rows(),
                 have.cols(),
-                want.rows(),
-                want.cols()
+                want.0,
+                want.1
             ));
         }
     }

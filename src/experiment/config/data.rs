@@ -52,7 +52,7 @@ impl RawData {
         dflt(&mut d.horizon, 100);
         let horizon = d.horizon.as_ref().map_or(100, |h| *h.get_ref());
         // A derived default must not raise an error of its own when `horizon` is invalid.
-        dflt(&mut d.eval_horizon, 4 * horizon.max(1));
+        dflt(&mut d.eval_horizon, horizon.max(1).saturating_mul(4));
         dflt(&mut d.train, 200);
         dflt(&mut d.validation, 50);
         dflt(&mut d.test, 500);
@@ -98,7 +98,7 @@ impl RawData {
                             "has {} entries, expected {agents} pairs [x, y] (one per agent)",
                             v.len()
                         ),
-                        None,
+                        Some("e.g. initial_positions = [[-2.0, -2.0], [2.0, -2.0]] for two robots"),
                     );
                     vec![[0.0; 2]; agents]
                 } else {
@@ -182,7 +182,7 @@ fn reference_spec(
                         "has {} entries, expected {agents} pairs [x, y] (one target per agent)",
                         v.len()
                     ),
-                    None,
+                    Some("e.g. targets = [[2.0, 2.0], [-2.0, 2.0]] for two robots"),
                 );
                 return fallback;
             }
@@ -204,7 +204,7 @@ fn reference_spec(
                                     "is {:?}, expected [low, high] with low ≤ high",
                                     s.get_ref()
                                 ),
-                                None,
+                                Some("e.g. x = [-2.0, 2.0]; a point is [v, v]"),
                             );
                             [0.0; 2]
                         }
@@ -251,7 +251,9 @@ fn reference_spec(
                 Some(kind.span()),
                 &format!("{key}.kind"),
                 format!("is {other:?}, expected \"fixed\" or \"box\""),
-                None,
+                Some(
+                    "\"fixed\" takes targets = [[x, y], …]; \"box\" takes x, y and min_separation",
+                ),
             );
             fallback
         }

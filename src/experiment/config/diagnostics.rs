@@ -100,6 +100,7 @@ pub struct Checker {
 }
 
 impl Checker {
+    /// Records a problem; every problem says how to fix it (`help`).
     pub fn push(
         &mut self,
         span: Option<Range<usize>>,
@@ -107,11 +108,15 @@ impl Checker {
         message: impl Into<String>,
         help: Option<&str>,
     ) {
+        let help = help.map_or_else(
+            || format!("see `{key}` in configs/example.toml (every key, its meaning and default)"),
+            str::to_string,
+        );
         self.issues.push(Issue {
             span,
             key: key.to_string(),
             message: message.into(),
-            help: help.map(str::to_string),
+            help: Some(help),
         });
     }
 
@@ -123,17 +128,43 @@ impl Checker {
         v.as_ref()
     }
 
+    /// A required key of a table written at `table` (reported there when missing).
+    pub fn get_in<'a, T>(
+        &mut self,
+        v: &'a S<T>,
+        key: &str,
+        table: Range<usize>,
+    ) -> Option<&'a Spanned<T>> {
+        if v.is_none() {
+            let name = key.rsplit('.').next().unwrap_or(key);
+            self.push(
+                Some(table),
+                key,
+                format!("missing: this table has no `{name}`"),
+                Some(&format!(
+                    "add `{name} = …` to it (see configs/example.toml)"
+                )),
+            );
+        }
+        v.as_ref()
+    }
+
     pub fn float(&mut self, v: &S<f64>, key: &str, ok: impl Fn(f64) -> bool, expect: &str) -> f64 {
         let Some(s) = self.get(v, key) else {
             return f64::NAN;
         };
         let x = *s.get_ref();
         if !x.is_finite() || !ok(x) {
+            let help = if x.is_finite() {
+                format!("set {key} to {expect}, or remove it for its default")
+            } else {
+                format!("nan and inf are not values: set {key} to {expect}")
+            };
             self.push(
                 Some(s.span()),
                 key,
                 format!("is {x}, expected {expect}"),
-                None,
+                Some(&help),
             );
         }
         x
@@ -170,9 +201,231 @@ impl Checker {
                 Some(s.span()),
                 key,
                 format!("is {x}, expected at least {min}"),
-                None,
+                Some(&format!("set {key} to a whole number ≥ {min}")),
             );
         }
         x
     }
+}
+
+/// Every structural problem of a config at once: TOML syntax (the first one; the parser
+/// cannot go on after it), unknown keys and values of the wrong type (all of them). `parse`
+/// is tried on the text; after each schema error the offending entry is blanked out (bytes
+/// replaced by spaces, so that every other offset stays valid) and the parse is tried again.
+/// Returns the value parsed from the remaining text (if it parses) with every issue found.
+pub fn parse_all<T: serde::de::DeserializeOwned>(text: &str) -> (Option<T>, Vec<Issue>) {
+    if let Err(e) = text.parse::<toml::Table>() {
+        let issue = Issue {
+            span: e.span(),
+            key: String::new(),
+            message: e.message().trim().to_string(),
+            help: Some(
+                "fix the TOML syntax (strings in quotes, lists in [ ], one key = value per line)"
+                    .into(),
+            ),
+        };
+        return (None, vec![issue]);
+    }
+    let mut work = text.to_string();
+    let mut issues = Vec::new();
+    for _ in 0..200 {
+        match toml::from_str::<T>(&work) {
+            Ok(v) => return (Some(v), issues),
+            Err(e) => {
+                let Some(span) = e.span() else {
+                    issues.push(schema_issue(text, None, e.message()));
+                    return (None, issues);
+                };
+                issues.push(schema_issue(text, Some(span.clone()), e.message()));
+                let before = work.clone();
+                blank_entry(&mut work, span);
+                if work == before || work.parse::<toml::Table>().is_err() {
+                    return (None, issues);
+                }
+            }
+        }
+    }
+    (None, issues)
+}
+
+/// The dotted key at byte `offset`: the table header above it and the key on its line.
+pub fn key_path_at(text: &str, offset: usize) -> String {
+    let offset = offset.min(text.len());
+    let line_start = text[..offset].rfind('\n').map_or(0, |i| i + 1);
+    let line = text[line_start..].lines().next().unwrap_or("");
+    let table = text[..line_start]
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('['))
+        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_string());
+    let trimmed = line.trim();
+    if trimmed.starts_with('[') {
+        return trimmed
+            .trim_matches(|c| c == '[' || c == ']')
+            .trim()
+            .to_string();
+    }
+    let key = trimmed
+        .split('=')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .trim_matches('"');
+    match table {
+        Some(t) if !key.is_empty() => format!("{t}.{key}"),
+        Some(t) => t,
+        None => key.to_string(),
+    }
+}
+
+/// Replaces the entry at `span` by spaces: its whole line(s), or a whole table when the span
+/// is on a table header.
+fn blank_entry(work: &mut String, span: Range<usize>) {
+    let bytes = work.as_bytes();
+    let start = work[..span.start.min(work.len())]
+        .rfind('\n')
+        .map_or(0, |i| i + 1);
+    let mut end = work[span.end.min(work.len())..]
+        .find('\n')
+        .map_or(work.len(), |i| span.end + i);
+    if work[start..].trim_start().starts_with('[') {
+        // The table's keys go with its header: blank up to the next header.
+        let mut pos = end;
+        while pos < work.len() {
+            let next = work[pos + 1..]
+                .find('\n')
+                .map_or(work.len(), |i| pos + 1 + i);
+            if work[pos + 1..next].trim_start().starts_with('[') {
+                break;
+            }
+            pos = next;
+        }
+        end = pos;
+    }
+    let blanked: Vec<u8> = bytes
+        .iter()
+        .enumerate()
+        .map(|(i, &b)| {
+            if i >= start && i < end && b != b'\n' {
+                b' '
+            } else {
+                b
+            }
+        })
+        .collect();
+    *work = String::from_utf8(blanked).unwrap_or_default();
+}
+
+/// An issue from a serde/toml schema error, rephrased for a user, with a help line.
+fn schema_issue(text: &str, span: Option<Range<usize>>, message: &str) -> Issue {
+    let message = message.trim();
+    let key = span
+        .as_ref()
+        .map(|s| key_path_at(text, s.start))
+        .unwrap_or_default();
+    let names = |m: &str| -> Vec<String> {
+        m.split('`')
+            .skip(1)
+            .step_by(2)
+            .map(str::to_string)
+            .collect()
+    };
+    if let Some(rest) = message.strip_prefix("unknown field") {
+        let found = names(rest);
+        let (unknown, expected) = found
+            .split_first()
+            .map_or((String::new(), Vec::new()), |(u, e)| {
+                (u.clone(), e.to_vec())
+            });
+        let section = key
+            .rsplit_once('.')
+            .map_or(String::new(), |(t, _)| t.to_string());
+        let help = match closest(&unknown, &expected) {
+            Some(best) => format!(
+                "did you mean `{best}`? (the keys here: {})",
+                expected.join(", ")
+            ),
+            None => format!(
+                "the keys {}are: {}",
+                if section.is_empty() {
+                    String::new()
+                } else {
+                    format!("of [{section}] ")
+                },
+                expected.join(", ")
+            ),
+        };
+        return Issue {
+            span,
+            key,
+            message: format!("unknown key `{unknown}`"),
+            help: Some(help),
+        };
+    }
+    if let Some(rest) = message.strip_prefix("unknown variant") {
+        let found = names(rest);
+        let (unknown, expected) = found
+            .split_first()
+            .map_or((String::new(), Vec::new()), |(u, e)| {
+                (u.clone(), e.to_vec())
+            });
+        let help = match closest(&unknown, &expected) {
+            Some(best) => format!("did you mean \"{best}\"? (one of {})", quoted(&expected)),
+            None => format!("one of {}", quoted(&expected)),
+        };
+        return Issue {
+            span,
+            key,
+            message: format!("\"{unknown}\" is not a known value"),
+            help: Some(help),
+        };
+    }
+    let help = if message.contains("expected usize") || message.contains("expected u64") {
+        "write a whole number ≥ 0 without quotes, e.g. 100".to_string()
+    } else if message.contains("expected f64") {
+        "write a number without quotes, e.g. 0.5 (nan and inf are refused later)".to_string()
+    } else if message.contains("expected a boolean") || message.contains("expected bool") {
+        "write true or false".to_string()
+    } else if message.contains("expected a sequence") {
+        "write a list in brackets, e.g. [1.0, 2.0]".to_string()
+    } else if message.contains("expected a string") {
+        "write a string in quotes".to_string()
+    } else {
+        "see configs/example.toml for every key, its type and its default".to_string()
+    };
+    Issue {
+        span,
+        key,
+        message: message.to_string(),
+        help: Some(help),
+    }
+}
+
+fn quoted(names: &[String]) -> String {
+    names
+        .iter()
+        .map(|n| format!("\"{n}\""))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The candidate closest to `word`, if it is close (at most 2 edits, or a shared prefix).
+pub fn closest<'a>(word: &str, candidates: &'a [String]) -> Option<&'a String> {
+    candidates
+        .iter()
+        .map(|c| (strsim::damerau_levenshtein(word, c), c))
+        .filter(|(d, c)| *d <= 2.max(c.len() / 4) && *d < c.len().max(word.len()))
+        .min_by_key(|(d, _)| *d)
+        .map(|(_, c)| c)
+}
+
+/// Issues in file order; those without a position (derived values) last.
+pub fn sort_issues(issues: &mut [Issue]) {
+    issues.sort_by_key(|is| {
+        is.span
+            .as_ref()
+            .filter(|sp| sp.end > 0)
+            .map_or(usize::MAX, |sp| sp.start)
+    });
 }

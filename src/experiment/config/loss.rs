@@ -24,7 +24,8 @@ pub struct RawLoss {
     pub alpha_col: S<f64>,
     pub min_dist: S<f64>,
     pub alpha_obst: S<f64>,
-    pub obstacles: Option<Vec<RawObstacle>>,
+    /// Each with the span of its table (a missing key is reported there).
+    pub obstacles: Option<Vec<toml::Spanned<RawObstacle>>>,
 }
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
@@ -45,7 +46,7 @@ impl RawLoss {
         dflt(&mut l.min_dist, 1.0);
         dflt(&mut l.alpha_obst, 5000.0);
         let obstacles = l.obstacles.get_or_insert_with(Vec::new);
-        for ob in obstacles.iter_mut() {
+        for ob in obstacles.iter_mut().map(|o| o.get_mut()) {
             dflt(&mut ob.cov, vec![0.2, 0.2]);
             let sigma = ob
                 .cov
@@ -74,9 +75,10 @@ impl RawLoss {
             (w > 0.0).then_some(w)
         };
         let mut obstacles = Vec::new();
-        for (i, ob) in l.obstacles.clone().unwrap_or_default().iter().enumerate() {
+        for (i, table) in l.obstacles.clone().unwrap_or_default().iter().enumerate() {
+            let ob = table.get_ref();
             let key = |k: &str| format!("loss.obstacles[{i}].{k}");
-            let center = match checker.get(&ob.center, &key("center")) {
+            let center = match checker.get_in(&ob.center, &key("center"), table.span()) {
                 Some(s) => match pair(s.get_ref()).filter(|c| c.iter().all(|v| v.is_finite())) {
                     Some(c) => c,
                     None => {
@@ -84,7 +86,7 @@ impl RawLoss {
                             Some(s.span()),
                             &key("center"),
                             format!("is {:?}, expected [x, y]", s.get_ref()),
-                            None,
+                            Some("e.g. center = [1.5, 0.0]"),
                         );
                         [0.0; 2]
                     }

@@ -50,20 +50,17 @@ pub struct RawConfig {
 }
 
 impl RawConfig {
-    /// Parses TOML text. Structural errors (syntax, unknown keys, wrong types) stop here.
+    /// Parses TOML text. Structural errors (syntax, unknown keys, wrong types) stop here, all
+    /// of them reported at once.
     pub fn parse(text: &str, source: &str) -> Result<RawConfig, ConfigError> {
-        toml::from_str(text).map_err(|e| ConfigError {
-            source: source.to_string(),
-            text: text.to_string(),
-            issues: vec![Issue {
-                span: e.span(),
-                key: String::new(),
-                message: e.message().trim().to_string(),
-                help: Some(
-                    "see configs/example.toml for every key, its type and its default".into(),
-                ),
-            }],
-        })
+        match diagnostics::parse_all(text) {
+            (Some(raw), issues) if issues.is_empty() => Ok(raw),
+            (_, issues) => Err(ConfigError {
+                source: source.to_string(),
+                text: text.to_string(),
+                issues,
+            }),
+        }
     }
 
     /// Fills every missing key with its default. `stem` names the experiment if the file
@@ -141,12 +138,6 @@ impl RawConfig {
             None => (None, false),
         };
         if !checker.issues.is_empty() {
-            checker.issues.sort_by_key(|is| {
-                is.span
-                    .as_ref()
-                    .filter(|sp| sp.end > 0)
-                    .map_or(usize::MAX, |sp| sp.start)
-            });
             return Err(checker.issues);
         }
         Ok(Experiment {
@@ -204,18 +195,36 @@ impl Experiment {
         stem: &str,
         ov: &Overrides,
     ) -> Result<Experiment, ConfigError> {
-        let mut raw = RawConfig::parse(text, source)?.resolve(stem);
+        // Structural problems (unknown keys, wrong types) and semantic ones (values out of
+        // range, sections that disagree) come out together: the semantic checks run on what
+        // is left of the file without the entries that could not be read.
+        let (raw, mut issues) = diagnostics::parse_all::<RawConfig>(text);
+        let error = |mut issues: Vec<Issue>| {
+            diagnostics::sort_issues(&mut issues);
+            ConfigError {
+                source: source.to_string(),
+                text: text.to_string(),
+                issues,
+            }
+        };
+        let Some(raw) = raw else {
+            return Err(error(issues));
+        };
+        let mut raw = raw.resolve(stem);
         if let Some(e) = ov.epochs {
             raw.training.get_or_insert_with(Default::default).epochs = Some(Spanned::new(0..0, e));
         }
         if let Some(s) = ov.seed {
             raw.experiment.get_or_insert_with(Default::default).seed = Some(Spanned::new(0..0, s));
         }
-        raw.validate().map_err(|issues| ConfigError {
-            source: source.to_string(),
-            text: text.to_string(),
-            issues,
-        })
+        match raw.validate() {
+            Ok(exp) if issues.is_empty() => Ok(exp),
+            Ok(_) => Err(error(issues)),
+            Err(more) => {
+                issues.extend(more);
+                Err(error(issues))
+            }
+        }
     }
 
     /// Whether two experiments are the same apart from the number of epochs (what may change
@@ -307,10 +316,61 @@ mod tests {
     fn unknown_keys_and_wrong_types_point_at_the_offending_text() {
         let err = parse("[plant]\nmas = 1.0\n").unwrap_err();
         let msg = err.to_string();
-        assert!(msg.contains("test.toml:2:1"), "{msg}");
-        assert!(msg.contains("unknown field `mas`"), "{msg}");
+        assert!(
+            msg.contains("test.toml:2:1: plant.mas: unknown key `mas`"),
+            "{msg}"
+        );
+        assert!(msg.contains("help: did you mean `mass`?"), "{msg}");
         let err = refused("[data]\nhorizon = \"long\"\n");
-        assert!(err.contains("test.toml:2:11"), "{err}");
+        assert!(err.contains("test.toml:2:11: data.horizon"), "{err}");
+        assert!(err.contains("help: write a whole number"), "{err}");
+    }
+
+    /// Unknown keys, wrong types, unknown values and semantic problems in one file come out
+    /// in one run, in file order, each with its place and a help line.
+    #[test]
+    fn every_problem_of_a_file_is_reported_at_once() {
+        let text = "[plant]\nmas = 1.0\nagents = \"two\"\n\n[controler]\nvariant = \"rpb\"\n\n\
+                    [controller]\nvariant = \"rbp\"\n\n[data]\nhorizon = -3\ntrain = 5\n\n\
+                    [training]\nbatch_size = 10\nlearning_rate = nan\n";
+        let err = parse(text).unwrap_err();
+        let msg = err.to_string();
+        let places: Vec<String> = err
+            .issues
+            .iter()
+            .map(|i| {
+                let (l, c) = line_col(text, i.span.clone().unwrap().start);
+                format!("{l}:{c} {}", i.key)
+            })
+            .collect();
+        assert_eq!(
+            places,
+            [
+                "2:1 plant.mas",
+                "3:10 plant.agents",
+                "5:2 controler",
+                "9:11 controller.variant",
+                "12:11 data.horizon",
+                "16:14 training.batch_size",
+                "17:17 training.learning_rate"
+            ],
+            "{msg}"
+        );
+        assert!(msg.contains("did you mean `controller`?"), "{msg}");
+        assert!(msg.contains("did you mean \"rpb\"?"), "{msg}");
+        assert!(msg.contains("nan and inf are not values"), "{msg}");
+        assert!(err.issues.iter().all(|i| i.help.is_some()), "{msg}");
+    }
+
+    /// A key missing from a table points at the table.
+    #[test]
+    fn a_missing_key_points_at_its_table() {
+        let msg = refused("[loss]\nq = 1\n\n[[loss.obstacles]]\ncov = [0.2, 0.2]\n");
+        assert!(
+            msg.contains("test.toml:4:1: loss.obstacles[0].center: missing"),
+            "{msg}"
+        );
+        assert!(msg.contains("help: add `center = …`"), "{msg}");
     }
 
     #[test]

@@ -44,6 +44,9 @@ pub struct RawBaseController {
     pub placement: S<PolePlacement>,
 }
 
+/// The most robots a plant may have (the collision loss and count are O(N²) per step).
+pub const MAX_AGENTS: usize = 1000;
+
 impl RawPlant {
     pub(super) fn resolve(&mut self) {
         let phys = RobotPhysics::PAPER;
@@ -58,12 +61,24 @@ impl RawPlant {
     /// The number of agents as written (2 if absent or unusable): other sections' defaults
     /// depend on it.
     pub(super) fn agents(&self) -> usize {
-        self.agents.as_ref().map_or(2, |a| *a.get_ref())
+        self.agents
+            .as_ref()
+            .map_or(2, |a| *a.get_ref())
+            .min(MAX_AGENTS)
     }
 
     /// (agents, physics).
     fn validate(&self, checker: &mut Checker) -> (usize, RobotPhysics) {
-        let agents = checker.count(&self.agents, "plant.agents", 1);
+        let mut agents = checker.count(&self.agents, "plant.agents", 1);
+        if agents > MAX_AGENTS {
+            checker.push(
+                self.agents.as_ref().map(|a| a.span()),
+                "plant.agents",
+                format!("is {agents}, more than the {MAX_AGENTS} robots rpb simulates"),
+                Some("the collision terms grow with the square of the number of robots; use fewer"),
+            );
+            agents = MAX_AGENTS;
+        }
         let physics = RobotPhysics {
             h: checker.float(&self.h, "plant.h", |x| x > 0.0, "a positive time step"),
             mass: checker.float(&self.mass, "plant.mass", |x| x > 0.0, "a positive mass"),
@@ -197,7 +212,7 @@ impl RawBaseController {
                     Some(gains.span()),
                     "base_controller.gains",
                     format!("is {other:?}, expected \"paper\", \"explicit\" or \"poles\""),
-                    None,
+                    Some("\"explicit\" takes k_p and k_i, \"poles\" takes poles_x and poles_y"),
                 );
                 fallback
             }

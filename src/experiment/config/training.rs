@@ -109,7 +109,7 @@ impl RawTraining {
                     Some(s.span()),
                     "training.lr_final",
                     format!("is {x}, expected a learning rate ≥ 0"),
-                    None,
+                    Some("e.g. lr_final = 1e-4, or remove it for a constant learning rate"),
                 );
             }
             x

@@ -68,7 +68,7 @@ impl RawTruePlant {
                     sp,
                     &format!("true_plant.{key}"),
                     format!("is {out}, expected a finite value ≥ {min}"),
-                    None,
+                    Some("give a value, or a relative change such as mass_change = 0.1 (+10 %)"),
                 );
             }
             values.push((key, out));

@@ -72,6 +72,14 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     written
 }
 
+/// The machine's physical memory in bytes (`MemTotal` of /proc/meminfo).
+pub fn machine_memory() -> Option<u128> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
+    let kib: u128 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
 /// The folder a path is in (`.` for a bare name).
 pub fn parent_of(path: &Path) -> &Path {
     path.parent()
@@ -110,6 +118,13 @@ pub fn write_own_file(
     what: &str,
     is_ours: impl Fn(&[u8]) -> bool,
 ) -> Result<()> {
+    check_own_file(path, what, is_ours)?;
+    write_atomic(path, bytes).map_err(Error::from)
+}
+
+/// Whether [`write_own_file`] may write `path`: absent, or a regular file rpb wrote. Checked
+/// before a long computation whose result goes there.
+pub fn check_own_file(path: &Path, what: &str, is_ours: impl Fn(&[u8]) -> bool) -> Result<()> {
     match std::fs::symlink_metadata(path) {
         Err(_) => {}
         Ok(meta) if !meta.file_type().is_file() => {
@@ -131,7 +146,7 @@ pub fn write_own_file(
             }
         }
     }
-    write_atomic(path, bytes).map_err(Error::from)
+    Ok(())
 }
 
 /// Writes rows as CSV (atomically).

@@ -258,9 +258,15 @@ fn other_rpb_alive(pid: u32) -> bool {
         .is_ok_and(|c| String::from_utf8_lossy(&c).contains("rpb"))
 }
 
-/// Deletes a hidden folder rpb made, after checking it carries rpb's marker.
+/// Deletes a hidden folder rpb made, after checking it carries rpb's marker (or, killed
+/// between creating it and writing the marker, holds nothing but rpb's temporary files).
 fn remove_own(dir: &Path) -> Result<()> {
-    if read_marker(dir).is_none() {
+    let only_temporary = std::fs::read_dir(dir).is_ok_and(|entries| {
+        entries
+            .flatten()
+            .all(|e| is_temporary(&e.file_name().to_string_lossy()))
+    });
+    if read_marker(dir).is_none() && !only_temporary {
         return Err(Error::input(
             format!(
                 "{} looks like rpb's but has no {MARKER} marker; it was left alone",

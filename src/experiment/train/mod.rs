@@ -19,6 +19,7 @@ pub mod step;
 use crate::core::loss::LossTerms;
 use crate::core::plant::BuiltinPlant;
 use crate::core::rollout::{ClosedLoop, Scenario};
+use crate::experiment::budget;
 use crate::experiment::config::Experiment;
 use crate::experiment::error::{Error, Result};
 use crate::experiment::io::OutputDir;
@@ -53,6 +54,8 @@ pub struct TrainReport {
 /// start (fresh or resumed), then epochs of Adam steps with a validation, a curve row and
 /// checkpoints at every log epoch, then commit the folder.
 pub fn train(exp: &Experiment, opts: &TrainOptions) -> Result<TrainReport> {
+    budget::training(exp, rayon::current_num_threads())
+        .check(budget::machine_memory(), "training")?;
     let out = open_run_folder(opts)?;
     let mut run = Run::new(exp, opts, out)?;
     let result = run.run();

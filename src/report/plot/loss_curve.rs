@@ -21,17 +21,55 @@ pub fn wants_log_scale(values: &[f64]) -> bool {
     !finite.is_empty() && lo > 0.0 && hi / lo > 100.0
 }
 
+/// More decades than this on a log axis are drawn as log₁₀ of the loss on a linear axis (a
+/// log axis over hundreds of decades — a diverged run — has no readable ticks).
+const MAX_DECADES: f64 = 30.0;
+
 pub fn draw_loss_figure(file: &Path, curve: &LossCurve) -> Result<()> {
+    let values: Vec<f64> = curve.train.iter().chain(&curve.val).copied().collect();
+    if wants_log_scale(&values) {
+        let finite = values.iter().copied().filter(|v| v.is_finite());
+        let (lo, hi) = finite.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+        if (hi / lo).log10() > MAX_DECADES || !(hi / lo).is_finite() {
+            let log10 = |v: &[f64]| v.iter().map(|x| x.log10()).collect::<Vec<_>>();
+            let logged = LossCurve {
+                epoch: curve.epoch.clone(),
+                train: log10(&curve.train),
+                val: log10(&curve.val),
+                best: curve.best.clone(),
+            };
+            return draw_curve(file, &logged, Scale::Log10Values);
+        }
+        return draw_curve(file, curve, Scale::Log);
+    }
+    draw_curve(file, curve, Scale::Linear)
+}
+
+/// How the loss axis is drawn.
+#[derive(Clone, Copy, PartialEq)]
+enum Scale {
+    Linear,
+    Log,
+    /// The curve holds log₁₀ of the loss, on a linear axis.
+    Log10Values,
+}
+
+fn draw_curve(file: &Path, curve: &LossCurve, scale: Scale) -> Result<()> {
     let values: Vec<f64> = curve.train.iter().chain(&curve.val).copied().collect();
     let x = value_range(curve.epoch.iter().copied(), 0.0);
     let x = (x.0.min(0.0), x.1);
     let mut svg = String::new();
     let drawn = (|| -> Result<()> {
-        let log = wants_log_scale(&values);
-        let title = if log {
-            "loss per epoch (log scale)"
-        } else {
-            "loss per epoch"
+        let log = scale == Scale::Log;
+        let (title, y_desc) = match scale {
+            Scale::Log => ("loss per epoch (log scale)", "loss"),
+            Scale::Linear => ("loss per epoch", "loss"),
+            Scale::Log10Values => (
+                "loss per epoch (log₁₀ of the loss: it spans too many decades for a log axis)",
+                "log₁₀ loss",
+            ),
         };
         let canvas = titled_canvas(&mut svg, (900, 560), title)?;
         let mut builder = ChartBuilder::on(&canvas);
@@ -44,12 +82,12 @@ pub fn draw_loss_figure(file: &Path, curve: &LossCurve) -> Result<()> {
             let (lo, hi) = value_range(finite.map(f64::log10), 0.05);
             let y = (10f64.powf(lo)..10f64.powf(hi)).log_scale();
             let mut chart = builder.build_cartesian_2d(x.0..x.1, y)?;
-            draw_mesh(&mut chart, "epoch", "loss")?;
+            draw_mesh(&mut chart, "epoch", y_desc)?;
             draw_loss_series(&mut chart, curve)?;
         } else {
             let y = value_range(values.iter().copied(), 0.05);
             let mut chart = builder.build_cartesian_2d(x.0..x.1, y.0..y.1)?;
-            draw_mesh(&mut chart, "epoch", "loss")?;
+            draw_mesh(&mut chart, "epoch", y_desc)?;
             draw_loss_series(&mut chart, curve)?;
         }
         finish(&canvas)

@@ -93,6 +93,11 @@ fn plot_inner(input: &Path, options: &PlotOptions) -> Result<Vec<PathBuf>> {
         "{}: no such file or folder",
         input.display()
     );
+    ensure!(
+        std::fs::symlink_metadata(out).map_or(true, |m| m.is_dir()),
+        "{}: not a folder (--out takes the folder the figures go to)",
+        out.display()
+    );
     std::fs::create_dir_all(out).map_err(|e| {
         anyhow::Error::new(style::DrawError(format!(
             "cannot create output folder {}: {e}",

@@ -1,0 +1,663 @@
+//! Fault injection: rpb killed at random instants, pointed at folders and files that are not
+//! its own, fed non-finite numbers, traversal names, oversize sizes and damaged files. Every
+//! case asserts the exit code, the message, and that the user's files are byte-identical
+//! afterwards: rpb deletes or replaces only what it wrote, a run killed at any instant
+//! leaves nothing or a complete run, and a non-finite number is an error, never a metric.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
+
+const QUICK: &str = include_str!("../configs/quick.toml");
+
+/// The quick config with more epochs, so that a kill can land anywhere in a run.
+fn long_quick() -> String {
+    QUICK.replace("epochs = 20", "epochs = 120")
+}
+
+struct Sandbox {
+    dir: tempfile::TempDir,
+}
+
+impl Sandbox {
+    fn new() -> Self {
+        Self {
+            dir: tempfile::tempdir().expect("temp dir"),
+        }
+    }
+
+    fn path(&self, rel: &str) -> PathBuf {
+        self.dir.path().join(rel)
+    }
+
+    fn write(&self, rel: &str, text: &str) -> PathBuf {
+        let p = self.path(rel);
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    fn command(&self, args: &[&str]) -> Command {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_rpb"));
+        c.args(args).current_dir(self.dir.path());
+        c
+    }
+
+    fn rpb(&self, args: &[&str]) -> Output {
+        self.command(args).output().expect("run rpb")
+    }
+
+    /// A user's folder: files and a subfolder.
+    fn user_folder(&self, rel: &str) -> PathBuf {
+        self.write(&format!("{rel}/notes.txt"), "my notes\n");
+        self.write(&format!("{rel}/data/raw.csv"), "a,b\n1,2\n");
+        self.path(rel)
+    }
+}
+
+fn code(o: &Output) -> i32 {
+    o.status.code().unwrap_or(-1)
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Exit code 2, `needle` in the message, no panic.
+fn assert_refused(o: &Output, needle: &str) {
+    let err = stderr(o);
+    assert_eq!(code(o), 2, "{err}");
+    assert!(err.contains(needle), "expected {needle:?} in:\n{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+/// Every file under `dir` (hidden ones too) with its bytes; folders as empty entries.
+fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Option<Vec<u8>>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let e = e.unwrap();
+            let p = e.path();
+            let rel = p.strip_prefix(dir).unwrap().to_path_buf();
+            let t = e.file_type().unwrap();
+            if t.is_dir() {
+                out.insert(rel, None);
+                stack.push(p);
+            } else {
+                out.insert(rel, Some(std::fs::read(&p).unwrap_or_default()));
+            }
+        }
+    }
+    out
+}
+
+/// A checkpoint's JSON without its wall-clock field.
+fn checkpoint(path: &Path) -> serde_json::Value {
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    v.as_object_mut().unwrap().remove("wall_seconds");
+    v
+}
+
+/// loss_curve.csv without its wall-clock column.
+fn curve(path: &Path) -> Vec<String> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| l.rsplit_once(',').map_or(l, |(a, _)| a).to_string())
+        .collect()
+}
+
+/// Names in `dir` that start with `.` (rpb's staging and old folders are hidden).
+fn hidden(dir: &Path) -> Vec<String> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect()
+}
+
+/// A seeded stream of delays in [0, max_ms], most of them short (the first milliseconds of a
+/// run are where it creates its folder and first checkpoint).
+fn delays(seed: u64, n: usize, max_ms: f64) -> Vec<Duration> {
+    let mut s = seed;
+    (0..n)
+        .map(|_| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let u = (s >> 11) as f64 / (1u64 << 53) as f64;
+            Duration::from_secs_f64(u * u * max_ms / 1000.0)
+        })
+        .collect()
+}
+
+/// Starts `rpb args`, kills it (SIGKILL) after `delay`; returns whether it had already ended.
+fn kill_after(sb: &Sandbox, args: &[&str], delay: Duration) -> bool {
+    let mut child = sb
+        .command(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn rpb");
+    std::thread::sleep(delay);
+    let finished = child.try_wait().unwrap().is_some();
+    let _ = child.kill();
+    let _ = child.wait();
+    finished
+}
+
+#[test]
+fn a_run_killed_at_any_instant_leaves_nothing_or_a_complete_resumable_run() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", &long_quick());
+    let cfg = cfg.to_str().unwrap();
+    // The uninterrupted run, the reference.
+    let o = sb.rpb(&["train", cfg, "--out", "reference", "--quiet"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let (mut absent, mut resumed, mut complete) = (0, 0, 0);
+    for (k, delay) in delays(11, 28, 260.0).into_iter().enumerate() {
+        let out = format!("run{k}");
+        let finished = kill_after(&sb, &["train", cfg, "--out", &out, "--quiet"], delay);
+        let dir = sb.path(&out);
+        if !dir.exists() {
+            // Nothing was published: the next plain run cleans up and succeeds.
+            absent += 1;
+            let o = sb.rpb(&["train", cfg, "--out", &out, "--quiet"]);
+            assert_eq!(
+                code(&o),
+                0,
+                "rerun after a kill at {delay:?}: {}",
+                stderr(&o)
+            );
+        } else if finished {
+            complete += 1;
+        } else {
+            // A published run is resumable to exactly the uninterrupted result.
+            resumed += 1;
+            let o = sb.rpb(&["train", cfg, "--out", &out, "--resume", "--quiet"]);
+            assert_eq!(
+                code(&o),
+                0,
+                "resume after a kill at {delay:?}: {}",
+                stderr(&o)
+            );
+        }
+        for f in ["checkpoint.json", "best.json"] {
+            assert_eq!(
+                checkpoint(&dir.join(f)),
+                checkpoint(&sb.path("reference").join(f)),
+                "{f} after a kill at {delay:?}"
+            );
+        }
+        assert_eq!(
+            curve(&dir.join("loss_curve.csv")),
+            curve(&sb.path("reference/loss_curve.csv")),
+            "curve after a kill at {delay:?}"
+        );
+        let left = hidden(sb.dir.path());
+        assert!(left.is_empty(), "left behind after {delay:?}: {left:?}");
+    }
+    eprintln!("kills: {absent} before the run existed, {resumed} resumed, {complete} already done");
+    assert!(absent > 0 && resumed > 0, "the kills must hit both windows");
+}
+
+#[test]
+fn a_forced_replacement_killed_at_any_instant_keeps_the_old_run_or_the_new_one() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", &long_quick());
+    let cfg = cfg.to_str().unwrap();
+    let o = sb.rpb(&["train", cfg, "--out", "run", "--quiet"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let mut current = checkpoint(&sb.path("run/checkpoint.json"));
+    // Each replacement trains with another seed, so that old and new can be told apart.
+    for (k, delay) in delays(5, 16, 260.0).into_iter().enumerate() {
+        let seed = (100 + k).to_string();
+        kill_after(
+            &sb,
+            &[
+                "train", cfg, "--out", "run", "--force", "--seed", &seed, "--quiet",
+            ],
+            delay,
+        );
+        // The next command that uses the folder repairs whatever the kill left.
+        let o = sb.rpb(&[
+            "eval",
+            "--checkpoint",
+            "run",
+            "--scenarios",
+            "2",
+            "--out",
+            &format!("e{k}"),
+        ]);
+        assert_eq!(
+            code(&o),
+            0,
+            "eval after a kill at {delay:?}: {}",
+            stderr(&o)
+        );
+        let now = checkpoint(&sb.path("run/checkpoint.json"));
+        let new_seed = now["config"]
+            .as_str()
+            .unwrap()
+            .contains(&format!("seed = {seed}"));
+        if new_seed {
+            assert_eq!(
+                now["epoch"], 120,
+                "a replacement is swapped in only when complete"
+            );
+            current = now;
+        } else {
+            assert_eq!(
+                now, current,
+                "the old run, whole, after a kill at {delay:?}"
+            );
+        }
+        assert!(
+            hidden(sb.dir.path()).is_empty(),
+            "{:?}",
+            hidden(sb.dir.path())
+        );
+    }
+    // Not killed, the replacement happens.
+    let o = sb.rpb(&[
+        "train", cfg, "--out", "run", "--force", "--seed", "999", "--quiet",
+    ]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let now = checkpoint(&sb.path("run/checkpoint.json"));
+    assert!(now["config"].as_str().unwrap().contains("seed = 999"));
+}
+
+#[test]
+fn folders_and_files_that_are_not_rpbs_are_never_replaced() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", QUICK);
+    let cfg = cfg.to_str().unwrap();
+    let o = sb.rpb(&["train", cfg, "--out", "run", "--quiet"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    sb.user_folder("mydata");
+    sb.write("plain.txt", "mine\n");
+    sb.write("mydata.old/keep.txt", "mine\n");
+    sb.write("run.staging/keep.txt", "mine\n");
+    sb.write("results/other/notes.md", "mine\n");
+    let before = snapshot(sb.dir.path());
+    for args in [
+        vec!["train", cfg, "--out", "mydata", "--force"],
+        vec!["train", cfg, "--out", "plain.txt", "--force"],
+        vec!["train", cfg, "--out", "mydata"],
+        vec!["eval", "--checkpoint", "run", "--out", "mydata", "--force"],
+        vec!["eval", "--checkpoint", "run", "--out", "results", "--force"],
+        vec!["eval", "--checkpoint", "run", "--out", "run", "--force"],
+        vec!["compare", "run", "--out", "mydata", "--force"],
+        vec!["compare", "run", "--out", "plain.txt", "--force"],
+        vec!["compare", "run", "--out", "run", "--force"],
+        vec!["plot", "run", "--out", "plain.txt"],
+    ] {
+        let o = sb.rpb(&args);
+        assert_eq!(code(&o), 2, "{args:?}: {}", stderr(&o));
+        assert!(!stderr(&o).contains("panicked"), "{args:?}: {}", stderr(&o));
+    }
+    assert_eq!(snapshot(sb.dir.path()), before, "a user's file changed");
+    // A user's file put into an rpb run makes it no longer rpb's alone.
+    sb.write("run/mine.txt", "mine\n");
+    let o = sb.rpb(&["train", cfg, "--out", "run", "--force", "--quiet"]);
+    assert_refused(&o, "\"mine.txt\"");
+    assert_eq!(
+        std::fs::read_to_string(sb.path("run/mine.txt")).unwrap(),
+        "mine\n"
+    );
+    // Without --force even rpb's own output is kept.
+    let o = sb.rpb(&[
+        "eval",
+        "--checkpoint",
+        "run",
+        "--scenarios",
+        "2",
+        "--out",
+        "ev",
+    ]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let o = sb.rpb(&[
+        "eval",
+        "--checkpoint",
+        "run",
+        "--scenarios",
+        "2",
+        "--out",
+        "ev",
+    ]);
+    assert_refused(&o, "--force");
+}
+
+#[test]
+fn outputs_go_only_to_regular_files() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", QUICK);
+    let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--out", "run", "--quiet"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    // A device, a folder, and a file of the user's where certificate.json would go.
+    let o = sb.rpb(&[
+        "certify",
+        "run",
+        "--horizon",
+        "5",
+        "--restarts",
+        "1",
+        "--out",
+        "/dev/null",
+    ]);
+    assert_refused(&o, "not a regular file");
+    assert!(!Path::new("/dev/null").is_file());
+    std::fs::create_dir(sb.path("adir")).unwrap();
+    let o = sb.rpb(&[
+        "certify",
+        "run",
+        "--horizon",
+        "5",
+        "--restarts",
+        "1",
+        "--out",
+        "adir",
+    ]);
+    assert_refused(&o, "not a regular file");
+    sb.write("mine.json", "{\"mine\": 1}");
+    let o = sb.rpb(&[
+        "certify",
+        "run",
+        "--horizon",
+        "5",
+        "--restarts",
+        "1",
+        "--out",
+        "mine.json",
+    ]);
+    assert_refused(&o, "not a certificate written by rpb");
+    assert_eq!(
+        std::fs::read_to_string(sb.path("mine.json")).unwrap(),
+        "{\"mine\": 1}"
+    );
+    // rpb's own certificate is replaced.
+    for _ in 0..2 {
+        let o = sb.rpb(&["certify", "run", "--horizon", "5", "--restarts", "1"]);
+        assert_eq!(code(&o), 0, "{}", stderr(&o));
+    }
+    sb.write("b/bench.csv", "my,own\n");
+    let o = sb.rpb(&["bench", "--out", "b"]);
+    assert_refused(&o, "not a bench.csv written by rpb");
+    assert_eq!(
+        std::fs::read_to_string(sb.path("b/bench.csv")).unwrap(),
+        "my,own\n"
+    );
+}
+
+#[test]
+fn non_finite_rollouts_are_errors_and_never_tracking() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", QUICK);
+    let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--out", "run", "--quiet"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    for spec in ["k=1e308", "mass=1e-320", "b=1e308"] {
+        let out = format!("ev_{}", spec.replace(['=', '-'], "_"));
+        let o = sb.rpb(&[
+            "eval",
+            "--checkpoint",
+            "run",
+            "--mismatch",
+            spec,
+            "--out",
+            &out,
+        ]);
+        assert_eq!(code(&o), 1, "{spec}: {}", stderr(&o));
+        assert!(stderr(&o).contains("non-finite"), "{spec}: {}", stderr(&o));
+        let m: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(sb.path(&format!("{out}/metrics.json"))).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(m["non_finite_rollouts"], m["scenarios"], "{spec}: {m}");
+        for key in [
+            "final_tracking_error",
+            "tail_tracking_error",
+            "settled_fraction",
+            "mean_loss",
+        ] {
+            assert!(
+                m.get(key).is_none(),
+                "{spec}: {key} reported for diverged rollouts: {m}"
+            );
+        }
+        let o = sb.rpb(&[
+            "compare",
+            "run",
+            "--mismatch",
+            spec,
+            "--scenarios",
+            "3",
+            "--out",
+            &format!("c{out}"),
+        ]);
+        assert_eq!(code(&o), 1, "{spec}: {}", stderr(&o));
+        assert!(!String::from_utf8_lossy(&o.stdout).contains("| tracking error at end | 0 |"));
+    }
+    // A checkpoint whose parameters are finite but huge diverges the same way.
+    let mut ck: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(sb.path("run/best.json")).unwrap()).unwrap();
+    let scale = |v: &mut serde_json::Value| {
+        for row in v.as_array_mut().unwrap() {
+            for x in row.as_array_mut().unwrap() {
+                *x = serde_json::json!(x.as_f64().unwrap() * 1e300);
+            }
+        }
+    };
+    scale(&mut ck["controller"]["ren"]["params"]["D22"]);
+    scale(&mut ck["controller"]["ren"]["params"]["B2"]);
+    sb.write("huge.json", &ck.to_string());
+    let o = sb.rpb(&["eval", "--checkpoint", "huge.json", "--out", "evh"]);
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    // A checkpoint with null (a non-finite number once written) is refused as damaged.
+    let text = std::fs::read_to_string(sb.path("run/checkpoint.json")).unwrap();
+    let broken = text.replacen("\"m\":[", "\"m\":[null,", 1);
+    sb.write("null.json", &broken);
+    let o = sb.rpb(&["eval", "--checkpoint", "null.json", "--out", "evn"]);
+    assert_refused(&o, "null.json");
+}
+
+#[test]
+fn divergence_stops_with_finite_checkpoints_and_says_what_is_left() {
+    let sb = Sandbox::new();
+    // A learning rate that explodes the first update: no checkpoint beyond epoch 0.
+    let cfg = sb.write(
+        "lr.toml",
+        &QUICK.replace("learning_rate = 2e-3", "learning_rate = 1e50"),
+    );
+    let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--out", "run", "--quiet"]);
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(
+        err.contains("diverged in epoch 1") && err.contains("epoch 0"),
+        "{err}"
+    );
+    // What is left loads, is finite, and train.log records the divergence.
+    let ck = sb.rpb(&[
+        "eval",
+        "--checkpoint",
+        "run",
+        "--scenarios",
+        "2",
+        "--out",
+        "ev",
+    ]);
+    assert_eq!(code(&ck), 0, "{}", stderr(&ck));
+    let log = std::fs::read_to_string(sb.path("run/train.log")).unwrap();
+    assert!(log.contains("diverged in epoch 1"), "{log}");
+    // A plant family with absurd springs: the rollouts themselves diverge.
+    let cfg = sb.write(
+        "fam.toml",
+        &format!("{QUICK}\n[training.plant_family]\nk_change = [0, 3e5]\n"),
+    );
+    let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--out", "fam", "--quiet"]);
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    for f in ["checkpoint.json", "best.json"] {
+        let text = std::fs::read_to_string(sb.path("fam").join(f)).unwrap();
+        assert!(!text.contains("null"), "{f} holds a non-finite number");
+    }
+    // Diverging at epoch 0 (the untrained loss is not finite) leaves nothing.
+    let cfg = sb.write(
+        "nan.toml",
+        &format!("{QUICK}\n[true_plant]\nk = 1e308\ntrain = true\n"),
+    );
+    let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--out", "nan", "--quiet"]);
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("no checkpoint of this run was kept"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!sb.path("nan").exists() && hidden(sb.dir.path()).is_empty());
+    // A diverging --force replacement leaves the old run as it was.
+    let good = sb.write("good.toml", QUICK);
+    let o = sb.rpb(&["train", good.to_str().unwrap(), "--out", "keep", "--quiet"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let before = snapshot(&sb.path("keep"));
+    let o = sb.rpb(&[
+        "train",
+        sb.path("lr.toml").to_str().unwrap(),
+        "--out",
+        "keep",
+        "--force",
+        "--quiet",
+    ]);
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    assert!(stderr(&o).contains("was left as it was"), "{}", stderr(&o));
+    assert_eq!(snapshot(&sb.path("keep")), before);
+    assert!(hidden(sb.dir.path()).is_empty());
+}
+
+#[test]
+fn names_from_checkpoints_never_leave_the_output_folder() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", QUICK);
+    let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--out", "run", "--quiet"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let text = std::fs::read_to_string(sb.path("run/best.json")).unwrap();
+    for name in ["../../../outside", "a/b", ".hidden", ""] {
+        let evil = text.replacen(
+            "\"experiment\":\"quick\"",
+            &format!("\"experiment\":{name:?}"),
+            1,
+        );
+        assert_ne!(evil, text);
+        sb.write("evil/best.json", &evil);
+        let before = snapshot(sb.dir.path());
+        let o = sb.rpb(&["compare", "evil", "--out", "cmp"]);
+        assert_refused(&o, "cannot name a file");
+        assert_eq!(snapshot(sb.dir.path()), before, "{name}");
+    }
+    let outside = sb.dir.path().parent().unwrap().join("outside");
+    assert!(!outside.exists());
+}
+
+#[test]
+fn oversize_requests_are_refused_before_allocating() {
+    let sb = Sandbox::new();
+    for (extra, needle) in [
+        ("[controller]\nren_state = 100000\n", "would need"),
+        ("[controller]\nmlp_hidden = [100000000]\n", "would need"),
+        ("[data]\ntrain = 10000000000000\n", "would need"),
+        ("[plant]\nagents = 100000000\n", "plant.agents"),
+    ] {
+        let cfg = sb.write("big.toml", extra);
+        let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--out", "big", "--quiet"]);
+        assert_refused(&o, needle);
+        assert!(!sb.path("big").exists());
+    }
+    let cfg = sb.write("quick.toml", QUICK);
+    let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--out", "run", "--quiet"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    for args in [
+        vec!["eval", "--checkpoint", "run", "--horizon", "100000000000"],
+        vec![
+            "eval",
+            "--checkpoint",
+            "run",
+            "--scenarios",
+            "1000000000000",
+        ],
+        vec!["certify", "run", "--restarts", "100000000000"],
+    ] {
+        let o = sb.rpb(&args);
+        assert_eq!(code(&o), 2, "{args:?}: {}", stderr(&o));
+    }
+}
+
+#[test]
+fn damaged_inputs_are_bad_input_and_stay_as_they_were() {
+    let sb = Sandbox::new();
+    sb.write("empty.csv", "");
+    sb.write(
+        "ragged.csv",
+        "scenario,t,agent,px,py,ref_x,ref_y,delta_x,delta_y\n0,0,0,1\n",
+    );
+    sb.write("binary.csv", "\u{0}\u{1}\u{2}\u{fffd}garbage");
+    sb.write("config.toml", QUICK);
+    sb.user_folder("notarun");
+    let before = snapshot(sb.dir.path());
+    for target in [
+        "empty.csv",
+        "ragged.csv",
+        "binary.csv",
+        "config.toml",
+        "notarun",
+        "/dev/null",
+    ] {
+        let o = sb.rpb(&["plot", target, "--out", "figs"]);
+        assert_eq!(code(&o), 2, "{target}: {}", stderr(&o));
+    }
+    let mut after = snapshot(sb.dir.path());
+    after.retain(|p, _| !p.starts_with("figs"));
+    assert_eq!(after, before);
+    // A loss curve damaged before --resume.
+    let cfg = sb.write("quick.toml", QUICK);
+    let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--out", "run", "--quiet"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    sb.write("run/loss_curve.csv", "epoch,oops\nnot,a,curve\n");
+    let o = sb.rpb(&[
+        "train",
+        cfg.to_str().unwrap(),
+        "--out",
+        "run",
+        "--resume",
+        "--epochs",
+        "25",
+        "--quiet",
+    ]);
+    assert_refused(&o, "loss_curve.csv");
+}
+
+#[test]
+fn command_line_mistakes_are_refused_with_a_reason() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", QUICK);
+    let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--out", "run", "--quiet"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    for (spec, needle) in [
+        ("", "names no constant"),
+        (",", "names no constant"),
+        ("mass=+10%,mass=+20%", "mass is given twice"),
+        ("mas=+10%", "unknown plant constant"),
+    ] {
+        let o = sb.rpb(&[
+            "eval",
+            "--checkpoint",
+            "run",
+            "--mismatch",
+            spec,
+            "--out",
+            "ev",
+        ]);
+        assert_refused(&o, needle);
+    }
+    let o = sb.rpb(&["certify", "run", "--mismatch-gain", "-0.1"]);
+    assert_refused(&o, "--mismatch-gain -0.1: expected a gain ≥ 0");
+}
