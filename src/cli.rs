@@ -4,8 +4,10 @@
 //! `main.rs` calls [`main`], which maps [`Error`] to the exit-code contract:
 //! 0 success, 1 the run failed, 2 bad usage, config, checkpoint or input.
 
+use crate::core::controller::Controller;
 use crate::experiment::compare::{Entry, compare};
 use crate::experiment::config::Overrides;
+use crate::experiment::config::overrides::Set;
 use crate::experiment::error::{Error, Result};
 use crate::experiment::eval::{TestSetup, evaluate, summary, with_mismatch};
 use crate::experiment::io::run_dir::{OutputKind, resolve_checkpoint, resolve_run};
@@ -14,6 +16,7 @@ use crate::experiment::io::{
     Checkpoint, OutputDir, check_own_file, read_config, write_atomic, write_json, write_own_file,
 };
 use crate::experiment::scenario::{SetKind, scenario_set};
+use crate::experiment::sweep;
 use crate::experiment::train::{TrainOptions, train};
 use crate::report::certify::{Mismatch, SearchSettings, certify, is_certificate, mismatch_of};
 use clap::{Args, Parser, Subcommand};
@@ -42,8 +45,12 @@ pub enum Command {
     Train(TrainArgs),
     /// Evaluate a trained controller on test scenarios: metrics.json, metrics.csv, trajectories.csv.
     Eval(EvalArgs),
-    /// Evaluate several controllers and the base controller on identical scenarios.
+    /// Evaluate several controllers and the base controller on identical scenarios; a sweep
+    /// folder gives one controller per grid point, with statistics over its seeds.
     Compare(CompareArgs),
+    /// Train one experiment over training seeds and a grid of config values: one run folder
+    /// per (grid point, seed), resumable, in parallel or one task at a time.
+    Sweep(SweepArgs),
     /// Time the numerical core (median of repeats) and write bench.csv.
     Bench(BenchArgs),
     /// Certificates of a trained controller: the LMI of its REN parametrization, certified
@@ -66,9 +73,14 @@ pub struct TrainArgs {
     /// Override training.epochs.
     #[arg(long, value_name = "N")]
     pub epochs: Option<usize>,
-    /// Override experiment.seed.
+    /// Override experiment.seed (the training set, the initial parameters and the shuffling;
+    /// the validation and test sets come from data.test_seed).
     #[arg(long, value_name = "S")]
     pub seed: Option<u64>,
+    /// Override any config key, e.g. `--set loss.alpha_col=1000` (repeatable; recorded in the
+    /// run's config.toml).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
     /// Continue the run in the output folder from its checkpoint.json (same result as an
     /// uninterrupted run).
     #[arg(long, conflicts_with = "force")]
@@ -120,6 +132,35 @@ pub struct CompareArgs {
     /// complete).
     #[arg(long)]
     pub force: bool,
+}
+
+/// `rpb sweep`.
+#[derive(Args, Debug)]
+pub struct SweepArgs {
+    /// The experiment config.
+    pub config: PathBuf,
+    /// Training seeds, e.g. `1,2,3,4,5`.
+    #[arg(long, value_name = "S1,S2,…", value_delimiter = ',', required = true)]
+    pub seeds: Vec<u64>,
+    /// A grid axis, `KEY=V1,V2,…` (any config key; repeatable: the grid is their product;
+    /// separate list values by `;`).
+    #[arg(long = "grid", value_name = "KEY=V1,V2,…")]
+    pub grid: Vec<String>,
+    /// Sweep folder (default: results/sweep_<experiment.name>).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Runs trained side by side (default: all cores when a batch is small, else 1).
+    #[arg(long, value_name = "N")]
+    pub jobs: Option<usize>,
+    /// Print one shell command per run (for GNU parallel, xargs, a job runner) and exit.
+    #[arg(long, conflicts_with_all = ["task", "emit"])]
+    pub list: bool,
+    /// Run only run I (0-based, as --list numbers them), e.g. `--task $SLURM_ARRAY_TASK_ID`.
+    #[arg(long, value_name = "I")]
+    pub task: Option<usize>,
+    /// Write a batch script for a job runner into the sweep folder and exit (`slurm`).
+    #[arg(long, value_name = "RUNNER", value_parser = ["slurm"])]
+    pub emit: Option<String>,
 }
 
 /// `rpb bench`.
@@ -238,6 +279,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Train(a) => train_cmd(a),
         Command::Eval(a) => eval_cmd(a),
         Command::Compare(a) => compare_cmd(a),
+        Command::Sweep(a) => sweep_cmd(a),
         Command::Bench(a) => bench_cmd(a),
         Command::Certify(a) => certify_cmd(a),
         Command::Plot(a) => plot_cmd(a),
@@ -245,9 +287,18 @@ pub fn run(cli: Cli) -> Result<()> {
 }
 
 fn train_cmd(a: TrainArgs) -> Result<()> {
+    let sets = a
+        .sets
+        .iter()
+        .map(|s| {
+            Set::parse(s)
+                .map_err(|e| Error::input(format!("--set {e}"), "e.g. --set loss.alpha_col=1000"))
+        })
+        .collect::<Result<Vec<_>>>()?;
     let overrides = Overrides {
         epochs: a.epochs,
         seed: a.seed,
+        sets,
     };
     let exp = read_config(&a.config, &overrides)?;
     let out = a
@@ -343,29 +394,65 @@ fn non_finite_is_failure(metrics: &[(&str, &crate::experiment::eval::Metrics)]) 
 }
 
 fn compare_cmd(a: CompareArgs) -> Result<()> {
+    // Each RUN is a checkpoint or run folder (one controller), or a sweep folder (one
+    // controller per grid point, each over its seeds).
     let mut entries: Vec<Entry> = Vec::new();
-    let mut paths = Vec::new();
+    let mut checks: Vec<(PathBuf, usize, usize)> = Vec::new();
     let mut first_exp = None;
+    let mut sweep_dir = None;
     for r in &a.runs {
+        let dir = Path::new(r);
+        if dir.is_dir() && sweep::is_sweep(dir) {
+            let plan = sweep::SweepPlan::load(dir)?;
+            sweep_dir.get_or_insert_with(|| dir.to_path_buf());
+            for (point, runs) in plan.points() {
+                let mut members = Vec::new();
+                for run in runs {
+                    let Some(best) = sweep::best_of(dir, run) else {
+                        return Err(Error::input(
+                            format!("{}: run {} has not been trained", dir.display(), run.dir),
+                            "finish the sweep first (the same `rpb sweep` command resumes it)",
+                        ));
+                    };
+                    let checkpoint = Checkpoint::load(&best)?;
+                    if first_exp.is_none() {
+                        first_exp = Some(checkpoint.experiment(&best)?);
+                    }
+                    checks.push((best, entries.len(), members.len()));
+                    members.push((Some(run.seed), checkpoint.controller));
+                }
+                let name = if point.is_empty() {
+                    first_exp
+                        .as_ref()
+                        .map_or("sweep".to_string(), |e| e.name.clone())
+                } else {
+                    point
+                };
+                let mut entry = Entry::new(&name, Controller::base(), &entries);
+                entry.members = members;
+                entries.push(entry);
+            }
+            continue;
+        }
         let (ckpt_path, _) = resolve_run(r)?;
         let checkpoint = Checkpoint::load(&ckpt_path)?;
         if first_exp.is_none() {
             first_exp = Some(checkpoint.experiment(&ckpt_path)?);
         }
+        checks.push((ckpt_path, entries.len(), 0));
         entries.push(Entry::new(
             &checkpoint.experiment,
             checkpoint.controller,
             &entries,
         ));
-        paths.push(ckpt_path);
     }
     let exp = match (&a.config, first_exp) {
         (Some(c), _) => read_config(c, &Overrides::default())?,
         (None, Some(e)) => e,
         (None, None) => return Err(Error::input("no runs to compare", "name at least one run")),
     };
-    for (path, e) in paths.iter().zip(&entries) {
-        crate::experiment::io::checkpoint::check_fits(&e.controller, &exp, path)?;
+    for (path, e, m) in &checks {
+        crate::experiment::io::checkpoint::check_fits(&entries[*e].members[*m].1, &exp, path)?;
     }
     let TestSetup {
         exp,
@@ -383,24 +470,151 @@ fn compare_cmd(a: CompareArgs) -> Result<()> {
         eval_horizon,
         a.test.trajectories,
     );
-    let out_dir = a
-        .out
-        .unwrap_or_else(|| Path::new("results").join(format!("compare_{}", labels.join("_"))));
+    let out_dir = a.out.unwrap_or_else(|| match &sweep_dir {
+        Some(d) if a.runs.len() == 1 => d.join("compare"),
+        _ => Path::new("results").join(format!("compare_{}", labels.join("_"))),
+    });
     let dir = OutputDir::create(&out_dir, a.force, OutputKind::Comparison)?;
     let md = cmp.markdown(&format!("{} — {} test scenarios", exp.name, set.len()));
     write_atomic(&dir.file("compare.md"), md.as_bytes())?;
     cmp.write_csv(&dir.file("compare.csv"))?;
+    if cmp.has_seeds() {
+        cmp.write_seed_csvs(dir.path())?;
+    }
     write_obstacles(&dir.file("obstacles.csv"), &exp.loss)?;
-    for (label, m, trs) in &cmp.rows {
-        write_trajectories(&dir.file(&format!("trajectories_{label}.csv")), &plant, trs)?;
-        write_json(&dir.file(&format!("metrics_{label}.json")), m)?;
+    for g in &cmp.groups {
+        write_trajectories(
+            &dir.file(&format!("trajectories_{}.csv", g.label)),
+            &plant,
+            &g.trajectories,
+        )?;
+        if let [(_, m)] = g.members.as_slice() {
+            write_json(&dir.file(&format!("metrics_{}.json", g.label)), m)?;
+        }
     }
     let path = dir.commit()?;
     print!("{md}");
     println!("wrote {}", path.display());
-    let metrics: Vec<(&str, &crate::experiment::eval::Metrics)> =
-        cmp.rows.iter().map(|(l, m, _)| (l.as_str(), m)).collect();
+    let metrics: Vec<(&str, &crate::experiment::eval::Metrics)> = cmp
+        .groups
+        .iter()
+        .flat_map(|g| g.members.iter().map(move |(_, m)| (g.label.as_str(), m)))
+        .collect();
     non_finite_is_failure(&metrics)
+}
+
+fn sweep_cmd(a: SweepArgs) -> Result<()> {
+    let grid = a
+        .grid
+        .iter()
+        .map(|g| {
+            sweep::GridAxis::parse(g)
+                .map_err(|e| Error::input(e, "e.g. --grid loss.alpha_col=100,1000"))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let plan = sweep::SweepPlan::new(&a.config, &a.seeds, &grid)?;
+    // Every run's config is checked before any run starts.
+    let experiments = plan
+        .runs
+        .iter()
+        .map(|r| plan.experiment(r))
+        .collect::<Result<Vec<_>>>()?;
+    let dir = a
+        .out
+        .clone()
+        .unwrap_or_else(|| Path::new("results").join(format!("sweep_{}", experiments[0].name)));
+    // The sweep's own arguments, for the commands of its tasks.
+    let mut args = vec![a.config.display().to_string(), "--seeds".into()];
+    args.push(
+        a.seeds
+            .iter()
+            .map(u64::to_string)
+            .collect::<Vec<_>>()
+            .join(","),
+    );
+    for g in &a.grid {
+        args.push("--grid".into());
+        args.push(g.clone());
+    }
+    args.push("--out".into());
+    args.push(dir.display().to_string());
+    let program = std::env::args().next().unwrap_or_else(|| "rpb".into());
+    if a.list {
+        for r in &plan.runs {
+            println!(
+                "{}",
+                sweep::task_command(&program, &args, &r.index.to_string())
+            );
+        }
+        return Ok(());
+    }
+    sweep::open(&dir, &plan)?;
+    if a.emit.is_some() {
+        let path = dir.join("sbatch.sh");
+        write_atomic(
+            &path,
+            sweep::slurm_script(&program, &args, &plan, &dir).as_bytes(),
+        )?;
+        println!(
+            "wrote {} ({} array tasks): sbatch {}",
+            path.display(),
+            plan.runs.len(),
+            path.display()
+        );
+        return Ok(());
+    }
+    let cores = rayon::current_num_threads();
+    let failed = match a.task {
+        Some(i) => {
+            let Some(run) = plan.runs.get(i) else {
+                return Err(Error::input(
+                    format!(
+                        "--task {i}: the sweep has {} runs (0 to {})",
+                        plan.runs.len(),
+                        plan.runs.len().saturating_sub(1)
+                    ),
+                    "see --list",
+                ));
+            };
+            let what = sweep::run_one(&dir, run, &experiments[i])?;
+            eprintln!("[task {i}] {}: {what}", run.dir);
+            Vec::new()
+        }
+        None => {
+            let jobs = a
+                .jobs
+                .unwrap_or_else(|| sweep::default_jobs(&experiments[0], cores, plan.runs.len()))
+                .clamp(1, plan.runs.len().max(1));
+            let threads = (cores / jobs).max(1);
+            eprintln!(
+                "sweep {}: {} runs ({} grid points × {} seeds), {jobs} at a time, {threads} thread(s) each",
+                dir.display(),
+                plan.runs.len(),
+                plan.points().len(),
+                plan.seeds.len()
+            );
+            sweep::run_all(&dir, &plan, &experiments, jobs, threads)
+        }
+    };
+    if failed.is_empty() {
+        println!(
+            "{}: {} runs complete; `rpb compare {}` aggregates them",
+            dir.display(),
+            plan.runs.len(),
+            dir.display()
+        );
+        return Ok(());
+    }
+    let list: Vec<String> = failed
+        .iter()
+        .map(|(i, e)| format!("{}: {e}", plan.runs[*i].dir))
+        .collect();
+    Err(Error::Run(anyhow::anyhow!(
+        "{} of {} runs failed:\n  {}",
+        failed.len(),
+        plan.runs.len(),
+        list.join("\n  ")
+    )))
 }
 
 fn bench_cmd(a: BenchArgs) -> Result<()> {

@@ -1,23 +1,31 @@
-//! Side-by-side evaluation of several trained controllers and the base controller on
-//! *identical* scenarios: a markdown table, `compare.csv`, and one trajectory file per
-//! controller.
+//! Side-by-side evaluation of trained controllers and the base controller on *identical*
+//! scenarios: a markdown table, `compare.csv`, and one trajectory file per controller.
+//!
+//! A controller is a [`Group`] of runs: one checkpoint, or every training seed of one grid
+//! point of a sweep. A group of several seeds is reduced to statistics over its seeds
+//! ([`Stats`]: n, mean, sample std, min, max and a 95 % confidence interval of the mean by
+//! Student's t), written long-format to `aggregate.csv` (one row per controller and metric)
+//! and `per_seed.csv`, and shown as mean ± std with "k of n seeds" for the count metrics.
 
 use crate::core::controller::Controller;
 use crate::core::plant::BuiltinPlant;
 use crate::core::rollout::{Scenario, Trajectory};
 use crate::experiment::config::Experiment;
 use crate::experiment::eval::{Metrics, evaluate};
+use crate::experiment::io::{num, schema::COMPARE_KEY, write_csv};
+use std::path::Path;
 
-/// One controller to compare, with its label.
+/// One controller (or one grid point's seeds) to compare, with its label.
 pub struct Entry {
     pub label: String,
-    pub controller: Controller,
+    /// The controllers, with their training seed when they come from a sweep.
+    pub members: Vec<(Option<u64>, Controller)>,
 }
 
 impl Entry {
-    /// An entry labelled `name`, made unique among `taken` (and distinct from the base
-    /// controller's label "base") by a suffix `-2`, `-3`, …. Labels name files, so `name`
-    /// must already be a safe name (checkpoints' names are checked when loaded).
+    /// An entry of one controller labelled `name`, made unique among `taken` (and distinct
+    /// from the base controller's label "base") by a suffix `-2`, `-3`, …. Labels name files,
+    /// so `name` must already be a safe name (checkpoints' names are checked when loaded).
     pub fn new(name: &str, controller: Controller, taken: &[Entry]) -> Entry {
         let free = |l: &str| l != "base" && !taken.iter().any(|e| e.label == l);
         let label = (1..)
@@ -30,13 +38,77 @@ impl Entry {
             })
             .find(|l| free(l))
             .expect("some suffix is free");
-        Entry { label, controller }
+        Entry {
+            label,
+            members: vec![(None, controller)],
+        }
+    }
+}
+
+/// The evaluation of one entry: the metrics of each member, the trajectories of the first.
+pub struct Group {
+    pub label: String,
+    pub members: Vec<(Option<u64>, Metrics)>,
+    pub trajectories: Vec<Trajectory>,
+}
+
+impl Group {
+    /// Statistics of a metric over the members (`None`: not defined for any).
+    pub fn stats(&self, metric: &str) -> Option<Stats> {
+        let values: Vec<f64> = self
+            .members
+            .iter()
+            .filter_map(|(_, m)| m.get(metric))
+            .collect();
+        Stats::of(&values)
     }
 }
 
 /// The evaluation of every entry (the base controller first).
 pub struct Comparison {
-    pub rows: Vec<(String, Metrics, Vec<Trajectory>)>,
+    pub groups: Vec<Group>,
+}
+
+/// Statistics of one metric over seeds.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Stats {
+    pub n: usize,
+    pub mean: f64,
+    /// Sample standard deviation (n − 1); 0 for a single value.
+    pub std: f64,
+    pub min: f64,
+    pub max: f64,
+    /// 95 % confidence interval of the mean, mean ± t₀.₉₇₅,ₙ₋₁ · std/√n (the mean itself for a
+    /// single value: no spread is known).
+    pub ci95: (f64, f64),
+}
+
+impl Stats {
+    pub fn of(values: &[f64]) -> Option<Stats> {
+        let n = values.len();
+        if n == 0 {
+            return None;
+        }
+        let mean = values.iter().sum::<f64>() / n as f64;
+        let std = if n > 1 {
+            (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+        } else {
+            0.0
+        };
+        let half = if n > 1 {
+            distrs::StudentsT::ppf(0.975, (n - 1) as f64) * std / (n as f64).sqrt()
+        } else {
+            0.0
+        };
+        Some(Stats {
+            n,
+            mean,
+            std,
+            min: values.iter().copied().fold(f64::INFINITY, f64::min),
+            max: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            ci95: (mean - half, mean + half),
+        })
+    }
 }
 
 /// Metrics shown in the table, in order (all are in compare.csv).
@@ -55,6 +127,13 @@ const TABLE: [(&str, &str); 12] = [
     ("mean_path_length", "path length"),
 ];
 
+/// Count metrics whose zero is a claim ("no collisions"): reported as k of n seeds.
+const ZERO_COUNTS: [(&str, &str); 2] = [
+    ("robot_collisions", "0 robot collisions"),
+    ("obstacle_intrusions", "0 obstacle intrusions"),
+];
+
+/// Evaluates the base controller and every entry's members on `scenarios`, in order.
 pub fn compare(
     exp: &Experiment,
     plant: &BuiltinPlant,
@@ -66,85 +145,232 @@ pub fn compare(
 ) -> Comparison {
     let mut all = vec![Entry {
         label: "base".into(),
-        controller: Controller::base(),
+        members: vec![(None, Controller::base())],
     }];
     all.extend(entries);
-    let rows = all
+    let groups = all
         .into_iter()
         .map(|e| {
-            let (m, trs) = evaluate(
-                exp,
-                plant,
-                &e.controller,
-                scenarios,
-                horizon,
-                eval_horizon,
-                keep,
-            );
-            (e.label, m, trs)
+            let mut members = Vec::new();
+            let mut trajectories = Vec::new();
+            for (k, (seed, controller)) in e.members.iter().enumerate() {
+                let keep = if k == 0 { keep } else { 0 };
+                let (m, trs) = evaluate(
+                    exp,
+                    plant,
+                    controller,
+                    scenarios,
+                    horizon,
+                    eval_horizon,
+                    keep,
+                );
+                if k == 0 {
+                    trajectories = trs;
+                }
+                members.push((*seed, m));
+            }
+            Group {
+                label: e.label,
+                members,
+                trajectories,
+            }
         })
         .collect();
-    Comparison { rows }
+    Comparison { groups }
 }
 
-fn fmt(v: f64) -> String {
-    if v.fract() == 0.0 && v.abs() < 1e12 {
-        format!("{v:.0}")
-    } else if v.abs() < 1e-3 {
-        format!("{v:.2e}")
-    } else if v.abs() >= 100.0 {
-        format!("{v:.1}")
-    } else {
-        format!("{v:.4}")
+/// Numbers in tables: integers as such, four significant digits otherwise (scientific below
+/// 10⁻³ and from 10⁶).
+pub fn fmt(v: f64) -> String {
+    let a = v.abs();
+    if v.fract() == 0.0 && a < 1e12 {
+        return format!("{v:.0}");
     }
+    if a != 0.0 && !(1e-3..1e6).contains(&a) {
+        return format!("{v:.3e}");
+    }
+    let digits = (3 - a.log10().floor() as i32).clamp(0, 6) as usize;
+    format!("{v:.digits$}")
 }
 
 impl Comparison {
-    /// The markdown table (controllers as columns).
+    /// Whether some controller has several seeds.
+    pub fn has_seeds(&self) -> bool {
+        self.groups.iter().any(|g| g.members.len() > 1)
+    }
+
+    /// The markdown table (controllers as columns): values, or mean ± std over seeds with
+    /// n, and "k of n seeds" for the claims of zero.
     pub fn markdown(&self, title: &str) -> String {
+        let seeds = self.has_seeds();
         let mut s = format!("### {title}\n\n| metric |");
-        for (label, _, _) in &self.rows {
-            s.push_str(&format!(" {label} |"));
+        for g in &self.groups {
+            s.push_str(&format!(" {} |", g.label));
         }
         s.push_str("\n|---|");
-        s.push_str(&"---:|".repeat(self.rows.len()));
+        s.push_str(&"---:|".repeat(self.groups.len()));
         s.push('\n');
-        for (key, name) in TABLE {
-            s.push_str(&format!("| {name} |"));
-            for (_, m, _) in &self.rows {
-                s.push_str(&format!(" {} |", m.get(key).map_or("–".into(), fmt)));
+        if seeds {
+            s.push_str("| training seeds |");
+            for g in &self.groups {
+                s.push_str(&format!(" {} |", g.members.len()));
             }
             s.push('\n');
         }
-        if let Some((_, m, _)) = self.rows.first() {
+        for (key, name) in TABLE {
+            s.push_str(&format!("| {name} |"));
+            for g in &self.groups {
+                let cell = match g.stats(key) {
+                    None => "–".to_string(),
+                    Some(st) if st.n == 1 => fmt(st.mean),
+                    Some(st) => format!("{} ± {}", fmt(st.mean), fmt(st.std)),
+                };
+                s.push_str(&format!(" {cell} |"));
+            }
+            s.push('\n');
+        }
+        if seeds {
+            for (key, name) in ZERO_COUNTS {
+                s.push_str(&format!("| seeds with {name} |"));
+                for g in &self.groups {
+                    let zero = g
+                        .members
+                        .iter()
+                        .filter(|(_, m)| m.get(key) == Some(0.0))
+                        .count();
+                    s.push_str(&format!(" {zero} of {} |", g.members.len()));
+                }
+                s.push('\n');
+            }
+        }
+        if let Some((_, m)) = self.groups.first().and_then(|g| g.members.first()) {
             s.push_str(&format!(
-                "\n{} scenarios; loss, collisions and intrusions over the training horizon T = {} steps; \"end\" is the extended horizon of {} steps.\n",
+                "\n{} scenarios; loss, collisions and intrusions over the training horizon T = {} steps; \"end\" is the extended horizon of {} steps.",
                 m.scenarios, m.horizon, m.eval_horizon
             ));
+            if seeds {
+                s.push_str(" Mean ± sample standard deviation over training seeds, every seed on the same test scenarios; aggregate.csv has n, min, max and the 95 % confidence interval of each mean.");
+            }
+            s.push('\n');
         }
         s
     }
 
-    /// compare.csv: one row per controller, every metric as a column.
-    pub fn write_csv(&self, path: &std::path::Path) -> anyhow::Result<()> {
-        let Some((_, first, _)) = self.rows.first() else {
+    /// compare.csv: one row per controller, every metric as a column (the mean over seeds).
+    pub fn write_csv(&self, path: &Path) -> anyhow::Result<()> {
+        let Some((_, first)) = self.groups.first().and_then(|g| g.members.first()) else {
             return Ok(());
         };
-        let mut header = vec![crate::experiment::io::schema::COMPARE_KEY];
-        header.extend(first.rows().iter().map(|(k, _)| *k));
+        let names: Vec<&str> = first.rows().iter().map(|(k, _)| *k).collect();
+        let mut header = vec![COMPARE_KEY];
+        header.extend(&names);
         let rows: Vec<Vec<String>> = self
-            .rows
+            .groups
             .iter()
-            .map(|(label, m, _)| {
-                let mut r = vec![label.clone()];
+            .map(|g| {
+                let mut r = vec![g.label.clone()];
                 r.extend(
-                    m.rows()
+                    names
                         .iter()
-                        .map(|(_, v)| v.map_or(String::new(), crate::experiment::io::num)),
+                        .map(|k| g.stats(k).map_or(String::new(), |s| num(s.mean))),
                 );
                 r
             })
             .collect();
-        crate::experiment::io::write_csv(path, &header, &rows)
+        write_csv(path, &header, &rows)
+    }
+
+    /// aggregate.csv (controller, metric, n, mean, std, min, max, ci95_low, ci95_high) and
+    /// per_seed.csv (controller, seed, metric, value), long format.
+    pub fn write_seed_csvs(&self, dir: &Path) -> anyhow::Result<()> {
+        let Some((_, first)) = self.groups.first().and_then(|g| g.members.first()) else {
+            return Ok(());
+        };
+        let names: Vec<&str> = first.rows().iter().map(|(k, _)| *k).collect();
+        let mut agg = Vec::new();
+        let mut per = Vec::new();
+        for g in &self.groups {
+            for name in &names {
+                if let Some(s) = g.stats(name) {
+                    agg.push(vec![
+                        g.label.clone(),
+                        name.to_string(),
+                        s.n.to_string(),
+                        num(s.mean),
+                        num(s.std),
+                        num(s.min),
+                        num(s.max),
+                        num(s.ci95.0),
+                        num(s.ci95.1),
+                    ]);
+                }
+            }
+            for (seed, m) in &g.members {
+                for (name, v) in m.rows() {
+                    if let Some(v) = v {
+                        per.push(vec![
+                            g.label.clone(),
+                            seed.map_or(String::new(), |s| s.to_string()),
+                            name.to_string(),
+                            num(v),
+                        ]);
+                    }
+                }
+            }
+        }
+        write_csv(
+            &dir.join("aggregate.csv"),
+            &[
+                COMPARE_KEY,
+                "metric",
+                "n",
+                "mean",
+                "std",
+                "min",
+                "max",
+                "ci95_low",
+                "ci95_high",
+            ],
+            &agg,
+        )?;
+        write_csv(
+            &dir.join("per_seed.csv"),
+            &[COMPARE_KEY, "seed", "metric", "value"],
+            &per,
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn statistics_of_known_values() {
+        let s = Stats::of(&[1.0, 2.0, 3.0, 4.0, 5.0]).unwrap();
+        assert_eq!((s.n, s.mean, s.min, s.max), (5, 3.0, 1.0, 5.0));
+        assert!((s.std - 2.5f64.sqrt()).abs() < 1e-15);
+        // t₀.₉₇₅ with 4 degrees of freedom is 2.7764451051977987.
+        let half = 2.7764451051977987 * 2.5f64.sqrt() / 5f64.sqrt();
+        assert!((s.ci95.0 - (3.0 - half)).abs() < 1e-6, "{s:?}");
+        assert!((s.ci95.1 - (3.0 + half)).abs() < 1e-6, "{s:?}");
+        // Two values: t₀.₉₇₅,₁ = 12.706204736174698.
+        let s = Stats::of(&[0.0, 2.0]).unwrap();
+        let half = 12.706204736174698 * 2f64.sqrt() / 2f64.sqrt();
+        assert!((s.ci95.1 - (1.0 + half)).abs() < 1e-5, "{s:?}");
+        let one = Stats::of(&[7.0]).unwrap();
+        assert_eq!((one.std, one.ci95), (0.0, (7.0, 7.0)));
+        assert!(Stats::of(&[]).is_none());
+    }
+
+    #[test]
+    fn numbers_have_four_significant_digits() {
+        assert_eq!(fmt(3.0), "3");
+        assert_eq!(fmt(1167.1588), "1167");
+        assert_eq!(fmt(12.2895), "12.29");
+        assert_eq!(fmt(0.012345), "0.01235");
+        assert_eq!(fmt(8.1e-9), "8.100e-9");
+        assert_eq!(fmt(2.5e7), "25000000");
+        assert_eq!(fmt(2.5e7 + 0.5), "2.500e7");
     }
 }

@@ -15,4 +15,5 @@ pub mod error;
 pub mod eval;
 pub mod io;
 pub mod scenario;
+pub mod sweep;
 pub mod train;

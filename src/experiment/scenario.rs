@@ -28,6 +28,8 @@ pub struct DataSpec {
     pub n_train: usize,
     pub n_validation: usize,
     pub n_test: usize,
+    /// Seed of the validation and test sets (the training set uses the experiment's seed).
+    pub test_seed: u64,
     pub initial_positions: Vec<[f64; 2]>,
     pub initial_noise: f64,
     pub initial_velocity_noise: f64,
@@ -111,9 +113,16 @@ pub fn sample(
         .collect()
 }
 
-/// One of an experiment's scenario sets, drawn from the stream `seed`/`kind`.
+/// One of an experiment's scenario sets: the training set from the stream
+/// `seed`/"train" (`seed` the experiment's, so it moves with `--seed`), the validation and
+/// test sets from `data.test_seed`/"validation" and `data.test_seed`/"test" (the same for
+/// every training seed).
 pub fn scenario_set(data: &DataSpec, seed: u64, kind: SetKind) -> Result<Vec<Scenario>, String> {
-    let mut rng = Rng::derived(seed, kind.label());
+    let stream_seed = match kind {
+        SetKind::Train => seed,
+        SetKind::Validation | SetKind::Test => data.test_seed,
+    };
+    let mut rng = Rng::derived(stream_seed, kind.label());
     let (n, reference) = match kind {
         SetKind::Train => (data.n_train, &data.reference),
         SetKind::Validation => (data.n_validation, &data.reference),
@@ -152,6 +161,7 @@ mod tests {
             n_train: 4,
             n_validation: 4,
             n_test: 4,
+            test_seed: 5,
             initial_positions: vec![[-2.0, -2.0], [2.0, -2.0]],
             initial_noise: 0.5,
             initial_velocity_noise: 0.0,
@@ -170,5 +180,21 @@ mod tests {
         assert_ne!(a, v);
         assert_eq!(a.len(), 4);
         assert_eq!(a[0].x0.len(), 8);
+        // Another training seed moves the training set only.
+        assert_ne!(scenario_set(&data, 6, SetKind::Train).unwrap(), a);
+        for kind in [SetKind::Validation, SetKind::Test] {
+            assert_eq!(
+                scenario_set(&data, 6, kind).unwrap(),
+                scenario_set(&data, 5, kind).unwrap()
+            );
+        }
+        let other = DataSpec {
+            test_seed: 7,
+            ..data.clone()
+        };
+        assert_ne!(
+            scenario_set(&other, 5, SetKind::Test).unwrap(),
+            scenario_set(&data, 5, SetKind::Test).unwrap()
+        );
     }
 }

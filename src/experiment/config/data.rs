@@ -19,6 +19,10 @@ use crate::core::rng::Rng;
 use crate::experiment::scenario::{DataSpec, ReferenceSpec, sample_separated};
 use serde::{Deserialize, Serialize};
 
+/// The default seed of the validation and test sets: the paper code's seed, so that the
+/// paper's configs (experiment.seed = 5) keep their test scenarios.
+pub const DEFAULT_TEST_SEED: u64 = 5;
+
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawData {
@@ -27,6 +31,9 @@ pub struct RawData {
     pub train: S<usize>,
     pub validation: S<usize>,
     pub test: S<usize>,
+    /// Seed of the validation and test sets (independent of experiment.seed, so that every
+    /// training seed is validated and tested on the same scenarios).
+    pub test_seed: S<u64>,
     pub initial_positions: S<Vec<Vec<f64>>>,
     pub initial_noise: S<f64>,
     pub initial_velocity_noise: S<f64>,
@@ -56,6 +63,7 @@ impl RawData {
         dflt(&mut d.train, 200);
         dflt(&mut d.validation, 50);
         dflt(&mut d.test, 500);
+        dflt(&mut d.test_seed, DEFAULT_TEST_SEED);
         let starts: Vec<Vec<f64>> = (0..agents)
             .map(|i| {
                 let x = if agents == 1 {
@@ -118,6 +126,10 @@ impl RawData {
             n_train,
             n_validation,
             n_test,
+            test_seed: d
+                .test_seed
+                .as_ref()
+                .map_or(DEFAULT_TEST_SEED, |s| *s.get_ref()),
             initial_positions,
             initial_noise: checker.float(
                 &d.initial_noise,

@@ -19,6 +19,7 @@ pub mod data;
 pub mod diagnostics;
 pub mod experiment;
 pub mod loss;
+pub mod overrides;
 pub mod plant;
 pub mod training;
 pub mod true_plant;
@@ -179,6 +180,8 @@ pub struct Experiment {
 pub struct Overrides {
     pub epochs: Option<usize>,
     pub seed: Option<u64>,
+    /// `--set KEY=VALUE`, applied to the text in order.
+    pub sets: Vec<overrides::Set>,
 }
 
 impl Experiment {
@@ -198,6 +201,27 @@ impl Experiment {
         // Structural problems (unknown keys, wrong types) and semantic ones (values out of
         // range, sections that disagree) come out together: the semantic checks run on what
         // is left of the file without the entries that could not be read.
+        let with_sets;
+        let (text, source) = if ov.sets.is_empty() {
+            (text, source.to_string())
+        } else {
+            with_sets = overrides::apply(text, &ov.sets).map_err(|e| ConfigError {
+                source: source.to_string(),
+                text: text.to_string(),
+                issues: vec![Issue {
+                    span: None,
+                    key: String::new(),
+                    message: e,
+                    help: Some("--set takes KEY=VALUE with KEY a dotted config key".into()),
+                }],
+            })?;
+            let args: Vec<String> = ov.sets.iter().map(overrides::Set::arg).collect();
+            (
+                with_sets.as_str(),
+                format!("{source} with --set {}", args.join(" --set ")),
+            )
+        };
+        let source = source.as_str();
         let (raw, mut issues) = diagnostics::parse_all::<RawConfig>(text);
         let error = |mut issues: Vec<Issue>| {
             diagnostics::sort_issues(&mut issues);

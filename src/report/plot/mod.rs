@@ -24,6 +24,7 @@ mod delta;
 mod field;
 mod loss_curve;
 mod read;
+mod seeds;
 mod style;
 
 use crate::experiment::error::BadInput;
@@ -183,7 +184,18 @@ fn kind_from_name(path: &Path) -> Option<CsvKind> {
 
 fn plot_folder(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     if dir.join("compare.csv").is_file() {
-        return plot_compare(dir, job);
+        let mut written = plot_compare(dir, job)?;
+        let per_seed = dir.join("per_seed.csv");
+        if per_seed.is_file() {
+            let rows = seeds::read_per_seed(&per_seed)?;
+            let file = job.file("spread.svg");
+            seeds::draw_spread(&file, &rows)?;
+            written.push(file);
+        }
+        return Ok(written);
+    }
+    if crate::experiment::sweep::is_sweep(dir) {
+        return plot_sweep(dir, job);
     }
     let mut written = Vec::new();
     let loss = dir.join("loss_curve.csv");
@@ -204,6 +216,42 @@ fn plot_folder(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
          trajectories.csv, eval/trajectories.csv is there)",
         dir.display()
     );
+    Ok(written)
+}
+
+/// A sweep folder: the loss curves of every seed of every grid point, and the figures of its
+/// comparison if it has one.
+fn plot_sweep(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
+    let plan = crate::experiment::sweep::SweepPlan::load(dir).map_err(|e| anyhow!("{e}"))?;
+    let mut curves: seeds::SweepCurves = Vec::new();
+    for (point, runs) in plan.points() {
+        let mut cs = Vec::new();
+        for run in runs {
+            let path = dir.join(&run.dir).join("loss_curve.csv");
+            if path.is_file() {
+                cs.push((run.seed, read_loss_curve(&path)?));
+            }
+        }
+        if !cs.is_empty() {
+            curves.push((point, cs));
+        }
+    }
+    ensure!(
+        !curves.is_empty(),
+        "{}: no run of the sweep has a loss curve yet",
+        dir.display()
+    );
+    let file = job.file("loss_curves.svg");
+    seeds::draw_sweep_losses(&file, &curves)?;
+    let mut written = vec![file];
+    let compare = dir.join("compare");
+    if compare.join("compare.csv").is_file() {
+        let sub = Job {
+            out: &compare,
+            scenarios: job.scenarios,
+        };
+        written.extend(plot_folder(&compare, &sub)?);
+    }
     Ok(written)
 }
 

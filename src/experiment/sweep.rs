@@ -1,0 +1,486 @@
+//! `rpb sweep`: one experiment over training seeds and a grid of config values, as
+//! independent training runs — run here side by side, or one task at a time by an existing
+//! job runner (Slurm array jobs, GNU parallel, xargs).
+//!
+//! A sweep is a plan ([`SweepPlan`], written to `DIR/sweep.toml` first): the config, the
+//! seeds, the grid axes (any config key, `--grid loss.alpha_col=100,1000`) and the runs, one
+//! per (grid point, seed), each `DIR/<point>/seed<k>/` (or `DIR/seed<k>/` without a grid),
+//! trained with `--seed k --set key=value …`. Every point's config is validated before any
+//! run starts. Running is resumable: complete runs are skipped, partial ones resumed, so that
+//! an interrupted sweep, or its tasks run separately (`--task I`), give the same run folders
+//! and checkpoints as one uninterrupted local sweep.
+
+use crate::experiment::config::overrides::Set;
+use crate::experiment::config::{Experiment, Overrides};
+use crate::experiment::error::{Error, Result};
+use crate::experiment::io::run_dir::{MARKER, OutputKind, foreign_reason};
+use crate::experiment::io::{Checkpoint, read_config, write_atomic};
+use crate::experiment::train::{TrainOptions, train};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// One grid axis: a config key and its values (TOML values as written).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct GridAxis {
+    pub key: String,
+    pub values: Vec<String>,
+}
+
+impl GridAxis {
+    /// Parses `KEY=V1,V2,…` (a list value: `KEY=[0,1];[1,2]` separates by `;`).
+    pub fn parse(arg: &str) -> std::result::Result<GridAxis, String> {
+        let (key, values) = arg.split_once('=').ok_or_else(|| {
+            format!("--grid {arg:?}: expected KEY=V1,V2,…, e.g. loss.alpha_col=100,1000")
+        })?;
+        let sep = if values.contains('[') { ';' } else { ',' };
+        let values: Vec<String> = values.split(sep).map(|v| v.trim().to_string()).collect();
+        if values.iter().any(String::is_empty) {
+            return Err(format!("--grid {arg:?}: an empty value"));
+        }
+        // The key is checked like a --set key.
+        Set::parse(&format!("{key}={}", values[0])).map_err(|e| format!("--grid {e}"))?;
+        let mut unique = values.clone();
+        unique.sort();
+        unique.dedup();
+        if unique.len() != values.len() {
+            return Err(format!("--grid {arg:?}: a value is given twice"));
+        }
+        Ok(GridAxis {
+            key: key.trim().to_string(),
+            values,
+        })
+    }
+
+    /// The last part of the key (`loss.alpha_col` → `alpha_col`), for folder names.
+    fn short(&self) -> &str {
+        self.key.rsplit('.').next().unwrap_or(&self.key)
+    }
+}
+
+/// One run of a sweep.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PlannedRun {
+    pub index: usize,
+    /// The grid point's label (`alpha_col-1000_min_dist-1.3`; empty without a grid).
+    pub point: String,
+    pub seed: u64,
+    /// The grid point's overrides, `KEY=VALUE`.
+    pub sets: Vec<String>,
+    /// The run folder, relative to the sweep folder.
+    pub dir: String,
+}
+
+/// What `sweep.toml` holds: everything needed to run, resume, list or aggregate the sweep.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SweepPlan {
+    pub format: String,
+    /// The config file, as given on the command line.
+    pub config: String,
+    pub seeds: Vec<u64>,
+    pub grid: Vec<GridAxis>,
+    pub runs: Vec<PlannedRun>,
+}
+
+pub const SWEEP_FORMAT: &str = "rpb-sweep";
+
+/// A label usable as a folder name: `-` between key and value, `_` between axes, and
+/// characters other than letters, digits, `.`, `+`, `-` replaced by `~`.
+fn point_label(axes: &[(&GridAxis, &String)]) -> String {
+    axes.iter()
+        .map(|(a, v)| {
+            let v: String = v
+                .chars()
+                .map(|c| {
+                    if c.is_ascii_alphanumeric() || ".+-".contains(c) {
+                        c
+                    } else {
+                        '~'
+                    }
+                })
+                .collect();
+            format!("{}-{v}", a.short())
+        })
+        .collect::<Vec<_>>()
+        .join("_")
+}
+
+impl SweepPlan {
+    /// The plan of a sweep: the grid's cartesian product (first axis slowest) × the seeds.
+    pub fn new(config: &Path, seeds: &[u64], grid: &[GridAxis]) -> Result<SweepPlan> {
+        if seeds.is_empty() {
+            return Err(Error::input(
+                "--seeds names no seed",
+                "e.g. --seeds 1,2,3,4,5",
+            ));
+        }
+        let mut sorted = seeds.to_vec();
+        sorted.sort_unstable();
+        sorted.dedup();
+        if sorted.len() != seeds.len() {
+            return Err(Error::input(
+                "--seeds names a seed twice",
+                "list each seed once",
+            ));
+        }
+        let mut points: Vec<Vec<(&GridAxis, &String)>> = vec![Vec::new()];
+        for axis in grid {
+            points = points
+                .into_iter()
+                .flat_map(|p| {
+                    axis.values.iter().map(move |v| {
+                        let mut q = p.clone();
+                        q.push((axis, v));
+                        q
+                    })
+                })
+                .collect();
+        }
+        let mut runs = Vec::new();
+        for point in &points {
+            let label = point_label(point);
+            let sets: Vec<String> = point
+                .iter()
+                .map(|(a, v)| format!("{}={v}", a.key))
+                .collect();
+            for &seed in seeds {
+                let dir = if label.is_empty() {
+                    format!("seed{seed}")
+                } else {
+                    format!("{label}/seed{seed}")
+                };
+                runs.push(PlannedRun {
+                    index: runs.len(),
+                    point: label.clone(),
+                    seed,
+                    sets: sets.clone(),
+                    dir,
+                });
+            }
+        }
+        Ok(SweepPlan {
+            format: SWEEP_FORMAT.into(),
+            config: config.display().to_string(),
+            seeds: seeds.to_vec(),
+            grid: grid.to_vec(),
+            runs,
+        })
+    }
+
+    /// The experiment of one run (the config with its seed and overrides), validated.
+    pub fn experiment(&self, run: &PlannedRun) -> Result<Experiment> {
+        let sets = run
+            .sets
+            .iter()
+            .map(|s| Set::parse(s).map_err(|e| Error::input(format!("--grid {e}"), "fix the grid")))
+            .collect::<Result<Vec<_>>>()?;
+        read_config(
+            Path::new(&self.config),
+            &Overrides {
+                seed: Some(run.seed),
+                sets,
+                ..Default::default()
+            },
+        )
+    }
+
+    /// The grid points, in order, each with its runs.
+    pub fn points(&self) -> Vec<(String, Vec<&PlannedRun>)> {
+        let mut out: Vec<(String, Vec<&PlannedRun>)> = Vec::new();
+        for r in &self.runs {
+            match out.last_mut() {
+                Some((p, runs)) if *p == r.point => runs.push(r),
+                _ => out.push((r.point.clone(), vec![r])),
+            }
+        }
+        out
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("a plan serialises")
+    }
+
+    /// Reads `DIR/sweep.toml`.
+    pub fn load(dir: &Path) -> Result<SweepPlan> {
+        let path = dir.join("sweep.toml");
+        let text = std::fs::read_to_string(&path).map_err(|e| {
+            Error::input(
+                format!("cannot read {}: {e}", path.display()),
+                "pass a folder written by `rpb sweep`",
+            )
+        })?;
+        let plan: SweepPlan = toml::from_str(&text).map_err(|e| {
+            Error::input(
+                format!(
+                    "{} is not an rpb sweep plan: {}",
+                    path.display(),
+                    e.message()
+                ),
+                "pass a folder written by `rpb sweep`",
+            )
+        })?;
+        if plan.format != SWEEP_FORMAT {
+            return Err(Error::input(
+                format!("{} is not an rpb sweep plan", path.display()),
+                "pass a folder written by `rpb sweep`",
+            ));
+        }
+        Ok(plan)
+    }
+}
+
+/// Whether `dir` is a sweep folder.
+pub fn is_sweep(dir: &Path) -> bool {
+    dir.join("sweep.toml").is_file()
+}
+
+/// Opens (or creates) the sweep folder for `plan`: a new one gets its marker and sweep.toml;
+/// an existing one must be this sweep (the same plan), else it is refused.
+pub fn open(dir: &Path, plan: &SweepPlan) -> Result<()> {
+    if std::fs::symlink_metadata(dir).is_ok() {
+        if let Some(why) = foreign_reason(dir, OutputKind::Sweep) {
+            return Err(Error::input(
+                format!("{} {why}: it is not a sweep of rpb's", dir.display()),
+                "choose another --out",
+            ));
+        }
+        let old = SweepPlan::load(dir)?;
+        if old != *plan {
+            return Err(Error::input(
+                format!(
+                    "{} holds another sweep (its sweep.toml differs: config, seeds or grid)",
+                    dir.display()
+                ),
+                "run the same sweep command to resume it, or choose another --out",
+            ));
+        }
+        return Ok(());
+    }
+    std::fs::create_dir_all(dir).map_err(|e| {
+        Error::input(
+            format!("cannot create {}: {e}", dir.display()),
+            "choose another --out",
+        )
+    })?;
+    let marker = serde_json::json!({
+        "format": "rpb-output",
+        "kind": "sweep",
+        "rpb_version": env!("CARGO_PKG_VERSION"),
+    });
+    write_atomic(&dir.join(MARKER), marker.to_string().as_bytes())?;
+    write_atomic(&dir.join("sweep.toml"), plan.to_toml().as_bytes())?;
+    Ok(())
+}
+
+/// The state of one run's folder.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RunState {
+    Absent,
+    /// Trained to this epoch of the config's.
+    Partial(usize),
+    Complete,
+}
+
+pub fn run_state(dir: &Path, exp: &Experiment) -> RunState {
+    match Checkpoint::load(&dir.join("checkpoint.json")) {
+        Ok(ck) if ck.epoch >= exp.training.epochs => RunState::Complete,
+        Ok(ck) => RunState::Partial(ck.epoch),
+        Err(_) if dir.exists() => RunState::Partial(0),
+        Err(_) => RunState::Absent,
+    }
+}
+
+/// Trains one run of the sweep in `dir` (resumed if partial, skipped if complete), with the
+/// current thread pool. Returns what happened, for the progress line.
+pub fn run_one(dir: &Path, run: &PlannedRun, exp: &Experiment) -> Result<String> {
+    let out = dir.join(&run.dir);
+    let state = run_state(&out, exp);
+    if state == RunState::Complete {
+        return Ok("complete, skipped".into());
+    }
+    if let Some(parent) = out.parent() {
+        std::fs::create_dir_all(parent).map_err(anyhow::Error::from)?;
+    }
+    let report = train(
+        exp,
+        &TrainOptions {
+            out: out.clone(),
+            resume: state != RunState::Absent && out.join("checkpoint.json").exists(),
+            force: false,
+            quiet: true,
+        },
+    )?;
+    Ok(format!(
+        "{} epochs in {:.1} s, best validation loss {:.4e}",
+        report.epochs, report.wall_seconds, report.best_val_loss
+    ))
+}
+
+/// Runs every run of the plan, `jobs` at a time, each with `threads` worker threads; a
+/// line per run on stderr. Returns the failed runs.
+pub fn run_all(
+    dir: &Path,
+    plan: &SweepPlan,
+    experiments: &[Experiment],
+    jobs: usize,
+    threads: usize,
+) -> Vec<(usize, Error)> {
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let failed = Mutex::new(Vec::new());
+    let total = plan.runs.len();
+    std::thread::scope(|s| {
+        for _ in 0..jobs.max(1) {
+            s.spawn(|| {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads.max(1))
+                    .build()
+                    .expect("a thread pool");
+                loop {
+                    let i = next.fetch_add(1, Ordering::SeqCst);
+                    if i >= total {
+                        break;
+                    }
+                    let run = &plan.runs[i];
+                    let started = std::time::Instant::now();
+                    let result = pool.install(|| run_one(dir, run, &experiments[i]));
+                    let k = done.fetch_add(1, Ordering::SeqCst) + 1;
+                    match result {
+                        Ok(what) => eprintln!(
+                            "[{k}/{total}] {}: {what} ({:.1} s)",
+                            run.dir,
+                            started.elapsed().as_secs_f64()
+                        ),
+                        Err(e) => {
+                            eprintln!("[{k}/{total}] {}: FAILED: {e}", run.dir);
+                            failed.lock().expect("no panics").push((i, e));
+                        }
+                    }
+                }
+            });
+        }
+    });
+    let mut failed = failed.into_inner().expect("no panics");
+    failed.sort_by_key(|(i, _)| *i);
+    failed
+}
+
+/// `--jobs` by default: whole runs side by side when a batch is too small to keep the cores
+/// busy (fewer rollouts than 4 per core), else one run at a time on every core.
+pub fn default_jobs(exp: &Experiment, cores: usize, runs: usize) -> usize {
+    if exp.training.batch_size < 4 * cores {
+        cores.min(runs).max(1)
+    } else {
+        1
+    }
+}
+
+/// One POSIX shell word.
+pub fn shell_quote(s: &str) -> String {
+    if !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_./=,+:%@".contains(c))
+    {
+        s.to_string()
+    } else {
+        format!("'{}'", s.replace('\'', "'\\''"))
+    }
+}
+
+/// The command line of run `index` of this sweep (`args` the sweep's own arguments, without
+/// `--list`, `--task`, `--emit`).
+pub fn task_command(program: &str, args: &[String], index: &str) -> String {
+    let mut words = vec![shell_quote(program), "sweep".to_string()];
+    words.extend(args.iter().map(|a| shell_quote(a)));
+    words.push("--task".into());
+    words.push(index.to_string());
+    words.join(" ")
+}
+
+/// A Slurm batch script that runs the sweep as an array job, one task per run.
+pub fn slurm_script(program: &str, args: &[String], plan: &SweepPlan, dir: &Path) -> String {
+    let n = plan.runs.len();
+    format!(
+        "#!/bin/bash\n\
+         # Written by rpb sweep --emit slurm: one array task per run of {dir}/sweep.toml.\n\
+         # Submit with: sbatch {dir}/sbatch.sh   (adjust the resources below to your cluster)\n\
+         #SBATCH --job-name=rpb-sweep\n\
+         #SBATCH --array=0-{last}\n\
+         #SBATCH --cpus-per-task=2\n\
+         #SBATCH --output={dir}/slurm-%A_%a.out\n\
+         set -euo pipefail\n\
+         {command}\n",
+        dir = dir.display(),
+        last = n.saturating_sub(1),
+        command = task_command(program, args, "\"$SLURM_ARRAY_TASK_ID\""),
+    )
+}
+
+/// Where a finished run's best checkpoint is, if the run is complete.
+pub fn best_of(dir: &Path, run: &PlannedRun) -> Option<PathBuf> {
+    let p = dir.join(&run.dir).join("best.json");
+    p.is_file().then_some(p)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_plan_is_the_grid_times_the_seeds_with_safe_names() {
+        let grid = vec![
+            GridAxis::parse("loss.alpha_col=100,1000").unwrap(),
+            GridAxis::parse("loss.min_dist=1.0,1.3").unwrap(),
+        ];
+        let plan = SweepPlan::new(Path::new("c.toml"), &[1, 2, 3], &grid).unwrap();
+        assert_eq!(plan.runs.len(), 12);
+        let dirs: Vec<&str> = plan.runs.iter().map(|r| r.dir.as_str()).collect();
+        assert_eq!(dirs[0], "alpha_col-100_min_dist-1.0/seed1");
+        assert_eq!(dirs[2], "alpha_col-100_min_dist-1.0/seed3");
+        assert_eq!(dirs[3], "alpha_col-100_min_dist-1.3/seed1");
+        assert_eq!(dirs[11], "alpha_col-1000_min_dist-1.3/seed3");
+        assert_eq!(
+            plan.runs[11].sets,
+            ["loss.alpha_col=1000", "loss.min_dist=1.3"]
+        );
+        assert!(plan.runs.iter().enumerate().all(|(i, r)| r.index == i));
+        assert_eq!(plan.points().len(), 4);
+        // Round trip through sweep.toml.
+        let back: SweepPlan = toml::from_str(&plan.to_toml()).unwrap();
+        assert_eq!(back, plan);
+        // No grid: one point, one folder per seed.
+        let plan = SweepPlan::new(Path::new("c.toml"), &[5, 7], &[]).unwrap();
+        assert_eq!(plan.runs[1].dir, "seed7");
+        assert_eq!(plan.points()[0].0, "");
+        // List values, odd characters.
+        let axis = GridAxis::parse("data.reference.x=[-1,1];[-2,2]").unwrap();
+        assert_eq!(axis.values, ["[-1,1]", "[-2,2]"]);
+        let plan = SweepPlan::new(Path::new("c.toml"), &[1], &[axis]).unwrap();
+        assert_eq!(plan.runs[0].dir, "x-~-1~1~/seed1");
+    }
+
+    #[test]
+    fn bad_plans_are_refused() {
+        assert!(GridAxis::parse("loss.alpha_col").is_err());
+        assert!(GridAxis::parse("loss.alpha_col=1,,2").is_err());
+        assert!(GridAxis::parse("loss.alpha_col=1,1").is_err());
+        assert!(SweepPlan::new(Path::new("c.toml"), &[], &[]).is_err());
+        assert!(SweepPlan::new(Path::new("c.toml"), &[1, 1], &[]).is_err());
+    }
+
+    #[test]
+    fn commands_are_quoted_for_the_shell() {
+        assert_eq!(
+            shell_quote("loss.alpha_col=100,1000"),
+            "loss.alpha_col=100,1000"
+        );
+        assert_eq!(shell_quote("a b"), "'a b'");
+        assert_eq!(shell_quote("it's"), "'it'\\''s'");
+        let args = vec!["c.toml".to_string(), "--seeds".into(), "1,2".into()];
+        assert_eq!(
+            task_command("rpb", &args, "3"),
+            "rpb sweep c.toml --seeds 1,2 --task 3"
+        );
+    }
+}
