@@ -20,6 +20,7 @@ use crate::experiment::sweep;
 use crate::experiment::train::{TrainOptions, train};
 use crate::report::certify::{Mismatch, SearchSettings, certify, is_certificate, mismatch_of};
 use clap::{Args, Parser, Subcommand};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -179,14 +180,14 @@ pub struct CertifyArgs {
     /// A checkpoint file, or a run folder (its best.json is used).
     pub checkpoint: PathBuf,
     /// α_Δ: incremental ℓ2 gain of the model mismatch, to check Theorem 2.
-    #[arg(long, value_name = "ALPHA", allow_negative_numbers = true)]
+    #[arg(long, value_name = "ALPHA", allow_hyphen_values = true)]
     pub mismatch_gain: Option<f64>,
     /// Instead of --mismatch-gain: a true plant (e.g. `mass=+10%,b2=-30%`) whose α_Δ is
     /// estimated empirically.
     #[arg(long, value_name = "SPEC", conflicts_with = "mismatch_gain")]
     pub mismatch: Option<String>,
     /// α(Fˣ): incremental ℓ2 gain of the plant map (default: an empirical estimate).
-    #[arg(long, value_name = "ALPHA", allow_negative_numbers = true)]
+    #[arg(long, value_name = "ALPHA", allow_hyphen_values = true)]
     pub plant_gain: Option<f64>,
     /// Steps of the input sequences of the empirical gain searches.
     #[arg(long, value_name = "T", default_value_t = 40)]
@@ -240,6 +241,27 @@ impl TestArgs {
     }
 }
 
+/// More worker threads than this is refused (thread creation alone would take minutes).
+const MAX_THREADS: usize = 256;
+
+/// Writes to stdout. A closed pipe (`rpb … | head`) ends the output quietly; any other
+/// failure (e.g. a full disk) is an I/O error of the command.
+fn emit(text: &str) -> Result<()> {
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        Err(e) => Err(Error::Run(anyhow::anyhow!(
+            "cannot write to standard output: {e}"
+        ))),
+    }
+}
+
+/// A line on stderr; failing to write it is not the command's failure.
+fn note_line(text: &str) {
+    let _ = writeln!(std::io::stderr(), "{text}");
+}
+
 /// Entry point used by the binary.
 pub fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
@@ -254,7 +276,7 @@ pub fn main() -> ExitCode {
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e}");
+            let _ = writeln!(std::io::stderr(), "error: {e}");
             ExitCode::from(e.exit_code())
         }
     }
@@ -264,10 +286,13 @@ pub fn main() -> ExitCode {
 pub fn run(cli: Cli) -> Result<()> {
     let mut builder = rayon::ThreadPoolBuilder::new();
     if let Some(n) = cli.threads {
-        if n == 0 {
+        if n == 0 || n > MAX_THREADS {
             return Err(Error::input(
-                "--threads 0: at least one thread is needed",
-                "pass --threads 1 or more, or omit it",
+                format!("--threads {n}: expected 1 to {MAX_THREADS}"),
+                format!(
+                    "this machine has {} cores; omit --threads to use them all",
+                    std::thread::available_parallelism().map_or(1, |n| n.get())
+                ),
             ));
         }
         builder = builder.num_threads(n);
@@ -312,14 +337,14 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
     };
     let report = train(&exp, &options)?;
     if !a.quiet {
-        println!(
-            "{}: {} epochs in {:.1} s, best validation loss {:.6e} at epoch {}",
+        emit(&format!(
+            "{}: {} epochs in {:.1} s, best validation loss {:.6e} at epoch {}\n",
             report.out.display(),
             report.epochs,
             report.wall_seconds,
             report.best_val_loss,
             report.best_epoch
-        );
+        ))?;
     }
     Ok(())
 }
@@ -338,6 +363,11 @@ fn eval_cmd(a: EvalArgs) -> Result<()> {
         eval_horizon,
         plant,
     } = a.test.setup(exp)?;
+    let dir = OutputDir::create(
+        &a.out.clone().unwrap_or_else(|| run_dir.join("eval")),
+        a.force,
+        OutputKind::Evaluation,
+    )?;
     let (m, trs) = evaluate(
         &exp,
         &plant,
@@ -347,25 +377,20 @@ fn eval_cmd(a: EvalArgs) -> Result<()> {
         eval_horizon,
         a.test.trajectories,
     );
-    let dir = OutputDir::create(
-        &a.out.unwrap_or_else(|| run_dir.join("eval")),
-        a.force,
-        OutputKind::Evaluation,
-    )?;
     write_metrics(dir.path(), &m)?;
     write_trajectories(&dir.file("trajectories.csv"), &plant, &trs)?;
     write_obstacles(&dir.file("obstacles.csv"), &exp.loss)?;
     let path = dir.commit()?;
-    println!(
-        "{} ({} controller, epoch {}) on {} test scenarios of {}:",
+    emit(&format!(
+        "{} ({} controller, epoch {}) on {} test scenarios of {}:\n",
         ckpt_path.display(),
         checkpoint.controller.variant,
         checkpoint.epoch,
         m.scenarios,
         exp.name
-    );
-    print!("{}", summary(&m));
-    println!("wrote {}", path.display());
+    ))?;
+    emit(&summary(&m))?;
+    emit(&format!("wrote {}\n", path.display()))?;
     non_finite_is_failure(&[("", &m)])
 }
 
@@ -461,6 +486,11 @@ fn compare_cmd(a: CompareArgs) -> Result<()> {
         plant,
     } = a.test.setup(exp)?;
     let labels: Vec<String> = entries.iter().map(|e| e.label.clone()).collect();
+    let out_dir = a.out.unwrap_or_else(|| match &sweep_dir {
+        Some(d) if a.runs.len() == 1 => d.join("compare"),
+        _ => Path::new("results").join(default_compare_name(&labels)),
+    });
+    let dir = OutputDir::create(&out_dir, a.force, OutputKind::Comparison)?;
     let cmp = compare(
         &exp,
         &plant,
@@ -470,11 +500,6 @@ fn compare_cmd(a: CompareArgs) -> Result<()> {
         eval_horizon,
         a.test.trajectories,
     );
-    let out_dir = a.out.unwrap_or_else(|| match &sweep_dir {
-        Some(d) if a.runs.len() == 1 => d.join("compare"),
-        _ => Path::new("results").join(format!("compare_{}", labels.join("_"))),
-    });
-    let dir = OutputDir::create(&out_dir, a.force, OutputKind::Comparison)?;
     let md = cmp.markdown(&format!("{} — {} test scenarios", exp.name, set.len()));
     write_atomic(&dir.file("compare.md"), md.as_bytes())?;
     cmp.write_csv(&dir.file("compare.csv"))?;
@@ -493,14 +518,23 @@ fn compare_cmd(a: CompareArgs) -> Result<()> {
         }
     }
     let path = dir.commit()?;
-    print!("{md}");
-    println!("wrote {}", path.display());
+    emit(&md)?;
+    emit(&format!("wrote {}\n", path.display()))?;
     let metrics: Vec<(&str, &crate::experiment::eval::Metrics)> = cmp
         .groups
         .iter()
         .flat_map(|g| g.members.iter().map(move |(_, m)| (g.label.as_str(), m)))
         .collect();
     non_finite_is_failure(&metrics)
+}
+
+/// `compare_<labels>`, shortened when there are many runs (a folder name must stay short).
+fn default_compare_name(labels: &[String]) -> String {
+    let name = format!("compare_{}", labels.join("_"));
+    if name.len() <= 100 {
+        return name;
+    }
+    format!("compare_{}_and_{}_more", labels[0], labels.len() - 1)
 }
 
 fn sweep_cmd(a: SweepArgs) -> Result<()> {
@@ -541,10 +575,10 @@ fn sweep_cmd(a: SweepArgs) -> Result<()> {
     let program = std::env::args().next().unwrap_or_else(|| "rpb".into());
     if a.list {
         for r in &plan.runs {
-            println!(
-                "{}",
+            emit(&format!(
+                "{}\n",
                 sweep::task_command(&program, &args, &r.index.to_string())
-            );
+            ))?;
         }
         return Ok(());
     }
@@ -555,12 +589,12 @@ fn sweep_cmd(a: SweepArgs) -> Result<()> {
             &path,
             sweep::slurm_script(&program, &args, &plan, &dir).as_bytes(),
         )?;
-        println!(
-            "wrote {} ({} array tasks): sbatch {}",
+        emit(&format!(
+            "wrote {} ({} array tasks): sbatch {}\n",
             path.display(),
             plan.runs.len(),
             path.display()
-        );
+        ))?;
         return Ok(());
     }
     let cores = rayon::current_num_threads();
@@ -577,7 +611,7 @@ fn sweep_cmd(a: SweepArgs) -> Result<()> {
                 ));
             };
             let what = sweep::run_one(&dir, run, &experiments[i])?;
-            eprintln!("[task {i}] {}: {what}", run.dir);
+            note_line(&format!("[task {i}] {}: {what}", run.dir));
             Vec::new()
         }
         None => {
@@ -586,23 +620,23 @@ fn sweep_cmd(a: SweepArgs) -> Result<()> {
                 .unwrap_or_else(|| sweep::default_jobs(&experiments[0], cores, plan.runs.len()))
                 .clamp(1, plan.runs.len().max(1));
             let threads = (cores / jobs).max(1);
-            eprintln!(
+            note_line(&format!(
                 "sweep {}: {} runs ({} grid points × {} seeds), {jobs} at a time, {threads} thread(s) each",
                 dir.display(),
                 plan.runs.len(),
                 plan.points().len(),
                 plan.seeds.len()
-            );
+            ));
             sweep::run_all(&dir, &plan, &experiments, jobs, threads)
         }
     };
     if failed.is_empty() {
-        println!(
-            "{}: {} runs complete; `rpb compare {}` aggregates them",
+        emit(&format!(
+            "{}: {} runs complete; `rpb compare {}` aggregates them\n",
             dir.display(),
             plan.runs.len(),
             dir.display()
-        );
+        ))?;
         return Ok(());
     }
     let list: Vec<String> = failed
@@ -626,9 +660,9 @@ fn bench_cmd(a: BenchArgs) -> Result<()> {
     };
     let dir = a.out.unwrap_or_else(|| PathBuf::from("."));
     let path = dir.join("bench.csv");
-    check_own_file(&path, "a bench.csv", is_bench_csv)?;
+    prepare_file_output(&path, "a bench.csv", is_bench_csv)?;
     let rows = run_all(&suite);
-    print!("{}", table(&suite, &rows));
+    emit(&table(&suite, &rows))?;
     std::fs::create_dir_all(&dir).map_err(|e| {
         Error::input(
             format!("cannot create {}: {e}", dir.display()),
@@ -636,7 +670,7 @@ fn bench_cmd(a: BenchArgs) -> Result<()> {
         )
     })?;
     write_own_file(&path, &csv_bytes(&rows)?, "a bench.csv", is_bench_csv)?;
-    println!("wrote {}", path.display());
+    emit(&format!("wrote {}\n", path.display()))?;
     Ok(())
 }
 
@@ -690,6 +724,12 @@ fn certify_cmd(a: CertifyArgs) -> Result<()> {
         restarts: a.restarts,
         ..Default::default()
     };
+    // Where the certificate goes is checked before the searches run.
+    let path = a
+        .out
+        .clone()
+        .unwrap_or_else(|| run_dir.join("certificate.json"));
+    prepare_file_output(&path, "a certificate", is_certificate)?;
     let true_exp = with_mismatch(exp.clone(), a.mismatch.as_deref())?;
     let (mismatch, note) = match (a.mismatch_gain, &a.mismatch) {
         (Some(g), _) => (Mismatch::Gain(g), None),
@@ -705,19 +745,44 @@ fn certify_cmd(a: CertifyArgs) -> Result<()> {
         search,
     );
     cert.notes.extend(note);
-    let path = a.out.unwrap_or_else(|| run_dir.join("certificate.json"));
     let text = serde_json::to_string_pretty(&cert).map_err(anyhow::Error::from)?;
     write_own_file(&path, text.as_bytes(), "a certificate", is_certificate)?;
-    println!(
-        "{} ({} of {}, epoch {}):",
+    emit(&format!(
+        "{} ({} of {}, epoch {}):\n",
         ckpt_path.display(),
         checkpoint.controller.variant,
         exp.name,
         checkpoint.epoch
-    );
-    print!("{}", cert.summary());
-    println!("wrote {}", path.display());
+    ))?;
+    emit(&cert.summary())?;
+    emit(&format!("wrote {}\n", path.display()))?;
     Ok(())
+}
+
+/// An output file: its folder is created (an ancestor that is a file is bad input), and an
+/// existing file must be one rpb wrote.
+fn prepare_file_output(path: &Path, what: &str, is_ours: impl Fn(&[u8]) -> bool) -> Result<()> {
+    let parent = crate::experiment::io::parent_of(path);
+    let mut p = Some(parent);
+    while let Some(dir) = p {
+        if let Ok(meta) = std::fs::metadata(dir) {
+            if !meta.is_dir() {
+                return Err(Error::input(
+                    format!("{} is not a folder", dir.display()),
+                    "choose an output path whose folders exist or can be created",
+                ));
+            }
+            break;
+        }
+        p = dir.parent();
+    }
+    std::fs::create_dir_all(parent).map_err(|e| {
+        Error::input(
+            format!("cannot create {}: {e}", parent.display()),
+            "choose another output path",
+        )
+    })?;
+    check_own_file(path, what, is_ours)
 }
 
 fn plot_cmd(a: PlotArgs) -> Result<()> {
@@ -733,7 +798,7 @@ fn plot_cmd(a: PlotArgs) -> Result<()> {
             },
         )?;
     for w in written {
-        println!("wrote {}", w.display());
+        emit(&format!("wrote {}\n", w.display()))?;
     }
     Ok(())
 }

@@ -110,12 +110,13 @@ fn curve(path: &Path) -> Vec<String> {
         .collect()
 }
 
-/// Names in `dir` that start with `.` (rpb's staging and old folders are hidden).
+/// Names in `dir` that start with `.` (rpb's staging and old folders are hidden), but for
+/// rpb's write locks, which stay by design.
 fn hidden(dir: &Path) -> Vec<String> {
     std::fs::read_dir(dir)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with('.'))
+        .filter(|n| n.starts_with('.') && !n.ends_with(".rpb-lock") && n != ".rpb-output")
         .collect()
 }
 
@@ -660,4 +661,174 @@ fn command_line_mistakes_are_refused_with_a_reason() {
     }
     let o = sb.rpb(&["certify", "run", "--mismatch-gain", "-0.1"]);
     assert_refused(&o, "--mismatch-gain -0.1: expected a gain ≥ 0");
+}
+
+/// The failures a hostile review found after the first round of fixes, each reproduced.
+#[test]
+fn hostile_review_cases_stay_fixed() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", QUICK);
+    let cfg = cfg.to_str().unwrap();
+    let o = sb.rpb(&["train", cfg, "--out", "run", "--quiet"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let copy = |from: &str, to: &str| {
+        let st = Command::new("cp")
+            .args(["-r", from, to])
+            .current_dir(sb.dir.path())
+            .status()
+            .unwrap();
+        assert!(st.success());
+    };
+    // A sealed replacement left next to a folder the user has since added a file to: no
+    // later command swaps it in over the user's file.
+    copy("run", "x3");
+    copy("run", ".x3.rpb-staging-999999-1");
+    sb.write(".x3.rpb-staging-999999-1/.rpb-sealed", "");
+    sb.write("x3/notes.txt", "notes\n");
+    let o = sb.rpb(&[
+        "eval",
+        "--checkpoint",
+        "x3",
+        "--scenarios",
+        "2",
+        "--out",
+        "e3",
+    ]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let o = sb.rpb(&["train", cfg, "--out", "x3", "--force", "--quiet"]);
+    assert_refused(&o, "notes.txt");
+    assert_eq!(
+        std::fs::read_to_string(sb.path("x3/notes.txt")).unwrap(),
+        "notes\n"
+    );
+    // Entries rpb does not write, even if they look like its own: a figures/ folder, a PNG,
+    // a temporary-looking name, a symlink, an SVG of the user's.
+    for (rel, text) in [
+        ("figures/thesis.tex", "thesis"),
+        ("talk.png", "slides"),
+        (".draft.tmp-2024", "draft"),
+        (
+            "mine.svg",
+            "<svg xmlns=\"http://www.w3.org/2000/svg\"></svg>",
+        ),
+    ] {
+        copy("run", "t9");
+        sb.write(&format!("t9/{rel}"), text);
+        let o = sb.rpb(&["train", cfg, "--out", "t9", "--force", "--quiet"]);
+        assert_refused(&o, "");
+        assert_eq!(
+            std::fs::read_to_string(sb.path(&format!("t9/{rel}"))).unwrap(),
+            text
+        );
+        std::fs::remove_dir_all(sb.path("t9")).unwrap();
+    }
+    // A folder from before the marker (like the committed results/) is replaced, and its
+    // old copy deleted; so is an old copy a kill left half deleted (its marker goes last).
+    let o = sb.rpb(&["eval", "--checkpoint", "run", "--scenarios", "2"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    copy("run/eval", "run/.eval.rpb-old-999999-2");
+    std::fs::remove_file(sb.path("run/.eval.rpb-old-999999-2/metrics.json")).unwrap();
+    std::fs::remove_file(sb.path("run/eval/.rpb-output")).unwrap();
+    let o = sb.rpb(&["eval", "--checkpoint", "run", "--scenarios", "3", "--force"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(sb.path("run/eval/metrics.json")).unwrap())
+            .unwrap();
+    assert_eq!(m["scenarios"], 3);
+    assert!(
+        hidden(&sb.path("run")).is_empty(),
+        "{:?}",
+        hidden(&sb.path("run"))
+    );
+    // One writer at a time: a --force while a --resume trains is refused.
+    let o = sb.rpb(&["train", cfg, "--out", "rf", "--epochs", "10", "--quiet"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let mut resume = sb
+        .command(&[
+            "train", cfg, "--out", "rf", "--epochs", "2000", "--resume", "--quiet",
+        ])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let o = sb.rpb(&["train", cfg, "--out", "rf", "--force", "--quiet"]);
+    let _ = resume.kill();
+    let _ = resume.wait();
+    assert_refused(&o, "another rpb is writing");
+    // A link or a pipe inside a run folder: --resume refuses to write through it.
+    let o = sb.rpb(&["train", cfg, "--out", "t4", "--epochs", "5", "--quiet"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    sb.write("diary.txt", "dear diary\n");
+    std::fs::remove_file(sb.path("t4/train.log")).unwrap();
+    std::os::unix::fs::symlink(sb.path("diary.txt"), sb.path("t4/train.log")).unwrap();
+    let o = sb.rpb(&["train", cfg, "--out", "t4", "--resume", "--quiet"]);
+    assert_refused(&o, "link");
+    assert_eq!(
+        std::fs::read_to_string(sb.path("diary.txt")).unwrap(),
+        "dear diary\n"
+    );
+    // A trailing slash does not follow a link.
+    std::fs::create_dir(sb.path("tgt")).unwrap();
+    std::os::unix::fs::symlink(sb.path("tgt"), sb.path("l2")).unwrap();
+    let o = sb.rpb(&["train", cfg, "--out", "l2/", "--force", "--quiet"]);
+    assert_refused(&o, "symbolic link");
+    assert!(
+        std::fs::symlink_metadata(sb.path("l2"))
+            .unwrap()
+            .file_type()
+            .is_symlink()
+    );
+    // A closed stdout is not a panic; a full one is an I/O error.
+    let mut child = sb
+        .command(&["compare", "run", "--scenarios", "2", "--out", "cp"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("panicked"));
+    assert_eq!(out.status.code(), Some(0));
+    let full = std::fs::File::create("/dev/full").unwrap();
+    let o = sb
+        .command(&[
+            "eval",
+            "--checkpoint",
+            "run",
+            "--scenarios",
+            "2",
+            "--out",
+            "e9",
+        ])
+        .stdout(full)
+        .output()
+        .unwrap();
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    // Limits and paths that name no folder.
+    let o = sb.rpb(&["--threads", "100000", "train", cfg, "--out", "th"]);
+    assert_refused(&o, "--threads 100000");
+    let o = sb.rpb(&["train", cfg, "--out", "newdir/..", "--quiet"]);
+    assert_refused(&o, "does not name a folder");
+    let o = sb.rpb(&[
+        "certify",
+        "run",
+        "--horizon",
+        "5",
+        "--restarts",
+        "1",
+        "--out",
+        "quick.toml/c.json",
+    ]);
+    assert_refused(&o, "not a folder");
+    // A checkpoint whose settings its config would refuse.
+    let text = std::fs::read_to_string(sb.path("run/best.json")).unwrap();
+    let bad = text.replacen(
+        "\"contraction_rate_lb\":1.0",
+        "\"contraction_rate_lb\":0.0",
+        1,
+    );
+    assert_ne!(bad, text);
+    sb.write("rho0.json", &bad);
+    let o = sb.rpb(&["eval", "--checkpoint", "rho0.json", "--out", "e10"]);
+    assert_refused(&o, "contraction_rate_lb");
 }

@@ -145,8 +145,9 @@ pub fn evaluation(
     let mut b = Budget::default();
     let (nx, nr) = (exp.state_dim() as u128, exp.reference_dim() as u128);
     let nv = nr;
-    // A trajectory records x, v, δ, r, ŵ and the loss terms per step.
-    let per_step = (2 * nx + nv + 2 * nr + 5) * F64;
+    // A trajectory records x, v, δ, r, ŵ and the loss terms per step; its vectors grow by
+    // doubling, so up to twice that is allocated.
+    let per_step = 2 * (2 * nx + nv + 2 * nr + 5) * F64;
     let recorded = (threads.max(1) + keep.min(scenarios)) as u128;
     b.add(
         "trajectories (--horizon / data.eval_horizon × --trajectories and threads)",

@@ -85,7 +85,7 @@ impl fmt::Display for Error {
                 }
                 write!(
                     f,
-                    "\n  help: lower training.learning_rate, check the loss weights and the plant's constants"
+                    "\n  help: lower training.learning_rate, check the loss weights, the plant's constants and the ranges of training.plant_family"
                 )
             }
             Error::Run(e) => write!(f, "{e:#}"),

@@ -347,13 +347,16 @@ pub fn run_all(
                     let result = pool.install(|| run_one(dir, run, &experiments[i]));
                     let k = done.fetch_add(1, Ordering::SeqCst) + 1;
                     match result {
-                        Ok(what) => eprintln!(
+                        Ok(what) => crate::experiment::io::progress(&format!(
                             "[{k}/{total}] {}: {what} ({:.1} s)",
                             run.dir,
                             started.elapsed().as_secs_f64()
-                        ),
+                        )),
                         Err(e) => {
-                            eprintln!("[{k}/{total}] {}: FAILED: {e}", run.dir);
+                            crate::experiment::io::progress(&format!(
+                                "[{k}/{total}] {}: FAILED: {e}",
+                                run.dir
+                            ));
                             failed.lock().expect("no panics").push((i, e));
                         }
                     }

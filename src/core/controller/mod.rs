@@ -300,6 +300,7 @@ impl Controller {
                 ));
             }
         }
+        self.check_settings()?;
         if let Some(ren) = &self.ren {
             ren.check_shapes()?;
             let d = ren.dims();
@@ -326,6 +327,51 @@ impl Controller {
 
     pub fn num_params(&self) -> usize {
         self.ren.as_ref().map_or(0, M1::num_params) + self.mlp.as_ref().map_or(0, Mlp::num_params)
+    }
+
+    /// The settings the guarantees rest on, in the ranges a config allows: a positive ε and a
+    /// contraction rate ρ ≥ 1 (contraction holds only then), a positive γ, finite
+    /// amplification, positive bounds.
+    fn check_settings(&self) -> Result<(), String> {
+        let positive = |x: f64| x.is_finite() && x > 0.0;
+        if !self.amplification.is_finite() {
+            return Err(format!(
+                "amplification {} is not finite",
+                self.amplification
+            ));
+        }
+        match &self.ren {
+            Some(M1::Contractive(r)) => {
+                if !positive(r.posdef_tol) {
+                    return Err(format!("REN posdef_tol {} is not positive", r.posdef_tol));
+                }
+                if !(r.contraction_rate_lb.is_finite() && r.contraction_rate_lb >= 1.0) {
+                    return Err(format!(
+                        "REN contraction_rate_lb {} is below 1: the REN need not contract",
+                        r.contraction_rate_lb
+                    ));
+                }
+            }
+            Some(M1::Lipschitz(r)) if !positive(r.gamma) || !positive(r.posdef_tol) => {
+                return Err(format!(
+                    "Lipschitz REN gamma {} / posdef_tol {} must be positive",
+                    r.gamma, r.posdef_tol
+                ));
+            }
+            Some(M1::Lipschitz(_)) => {}
+            None => {}
+        }
+        if let Some(b) = self.m1_bound
+            && !positive(b)
+        {
+            return Err(format!("m1_bound {b} is not positive"));
+        }
+        if let Some(l) = self.mlp.as_ref().and_then(|m| m.lipschitz)
+            && !positive(l)
+        {
+            return Err(format!("the MLP's Lipschitz constant {l} is not positive"));
+        }
+        Ok(())
     }
 
     /// All parameters as one vector (REN tensors, then MLP layers).

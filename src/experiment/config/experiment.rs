@@ -29,11 +29,21 @@ impl RawExperiment {
             .map(|s| s.get_ref().clone())
             .unwrap_or_default();
         if let (Some(s), Err(why)) = (&self.name, check_name(&name)) {
+            // A zero span: the name was not written, it is the file's stem.
+            let from_file = s.span() == (0..0);
             checker.push(
-                Some(s.span()),
+                (!from_file).then(|| s.span()),
                 "experiment.name",
-                format!("{name:?} cannot name a folder: {why}"),
-                Some("use letters, digits, '-', '_', '.' and '+' (not first), at most 100"),
+                if from_file {
+                    format!("{name:?} (taken from the file name) cannot name a folder: {why}")
+                } else {
+                    format!("{name:?} cannot name a folder: {why}")
+                },
+                Some(if from_file {
+                    "set [experiment] name = \"…\" in the config, or rename the file"
+                } else {
+                    "use letters, digits, '-', '_', '.' and '+' (not first), at most 100"
+                }),
             );
         }
         let seed = checker

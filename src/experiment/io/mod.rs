@@ -72,12 +72,47 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     written
 }
 
-/// The machine's physical memory in bytes (`MemTotal` of /proc/meminfo).
+/// The memory this process may use, in bytes: the smallest of the machine's physical
+/// memory (`MemTotal`), the control group's limit (cgroup v2 `memory.max`, v1
+/// `memory.limit_in_bytes`) and 80 % of the address-space limit (`ulimit -v`; the rest is
+/// the program and its threads' stacks). `None` if none can be read.
 pub fn machine_memory() -> Option<u128> {
-    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
-    let kib: u128 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib * 1024)
+    let read = |p: &str| std::fs::read_to_string(p).ok();
+    let mem_total = read("/proc/meminfo").and_then(|t| {
+        let line = t.lines().find(|l| l.starts_with("MemTotal:"))?.to_string();
+        line.split_whitespace()
+            .nth(1)?
+            .parse::<u128>()
+            .ok()
+            .map(|k| k * 1024)
+    });
+    let cgroup = read("/sys/fs/cgroup/memory.max")
+        .or_else(|| read("/sys/fs/cgroup/memory/memory.limit_in_bytes"))
+        .and_then(|t| t.trim().parse::<u128>().ok());
+    let address_space = read("/proc/self/limits").and_then(|t| {
+        let line = t
+            .lines()
+            .find(|l| l.starts_with("Max address space"))?
+            .to_string();
+        let soft = line.split_whitespace().nth(3)?;
+        soft.parse::<u128>().ok().map(|b| b / 10 * 8)
+    });
+    [mem_total, cgroup, address_space]
+        .into_iter()
+        .flatten()
+        .min()
+}
+
+/// A note on stderr (a failure to write it is not an error of the command).
+pub fn note(line: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "note: {line}");
+}
+
+/// A progress line on stderr (a failure to write it is not an error of the command).
+pub fn progress(line: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "{line}");
 }
 
 /// The folder a path is in (`.` for a bare name).
@@ -147,6 +182,42 @@ pub fn check_own_file(path: &Path, what: &str, is_ours: impl Fn(&[u8]) -> bool) 
         }
     }
     Ok(())
+}
+
+/// Writes a file atomically like [`write_atomic`], its content streamed by `fill` (for large
+/// outputs: nothing is held in memory but the writer's buffer).
+pub fn write_atomic_with(
+    path: &Path,
+    fill: impl FnOnce(&mut dyn std::io::Write) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
+    if let Ok(meta) = std::fs::symlink_metadata(path)
+        && !meta.file_type().is_file()
+    {
+        return Err(anyhow::Error::new(NotAFile(path.to_path_buf())));
+    }
+    let dir = parent_of(path);
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
+    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let tmp = dir.join(format!(".{name}.tmp-{}-s{n}", std::process::id()));
+    let written = (|| -> anyhow::Result<()> {
+        let file = std::fs::File::create(&tmp)
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
+        let mut w = std::io::BufWriter::new(file);
+        fill(&mut w)?;
+        let file = w
+            .into_inner()
+            .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", tmp.display()))?;
+        file.sync_all()
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
+        std::fs::rename(&tmp, path)
+            .with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))?;
+        sync_dir(dir)
+    })();
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
 }
 
 /// Writes rows as CSV (atomically).

@@ -53,6 +53,34 @@ pub const METRIC_COLUMNS: [&str; 2] = ["metric", "value"];
 /// The first column of `compare.csv`.
 pub const COMPARE_KEY: &str = "controller";
 
+/// The comment that marks an SVG as drawn by `rpb plot`.
+pub const SVG_MARK: &str = "<!-- written by rpb plot -->";
+
+/// Whether a file is an SVG `rpb plot` drew: marked, or drawn by an rpb version before the
+/// mark (plotters' exact opening tag).
+pub fn is_rpb_svg(bytes: &[u8]) -> bool {
+    let text = String::from_utf8_lossy(&bytes[..bytes.len().min(4096)]);
+    if text.contains(SVG_MARK) {
+        return true;
+    }
+    // `<svg width="W" height="H" viewBox="0 0 W H" xmlns="http://www.w3.org/2000/svg">`
+    let Some(first) = text.lines().next() else {
+        return false;
+    };
+    let Some(rest) = first.strip_prefix("<svg width=\"") else {
+        return false;
+    };
+    let mut nums = rest.split('"');
+    let w = nums.next().unwrap_or("");
+    let h = nums.nth(1).unwrap_or("");
+    w.bytes().all(|b| b.is_ascii_digit())
+        && h.bytes().all(|b| b.is_ascii_digit())
+        && first
+            == format!(
+                "<svg width=\"{w}\" height=\"{h}\" viewBox=\"0 0 {w} {h}\" xmlns=\"http://www.w3.org/2000/svg\">"
+            )
+}
+
 /// Writes trajectories in long format (one row per scenario, step and robot), with 8
 /// significant digits (they are for plotting; metrics keep full precision).
 pub fn write_trajectories(
@@ -62,32 +90,38 @@ pub fn write_trajectories(
 ) -> anyhow::Result<()> {
     let agents = plant.as_robots().map_or(0, |r| r.agents());
     let h = plant.time_step();
-    let mut rows = Vec::new();
-    for (s, tr) in trs.iter().enumerate() {
-        for t in 0..tr.horizon {
-            let x = tr.x_at(t);
-            let r = tr.r_at(t);
-            let d = tr.delta_at(t);
-            for a in 0..agents {
-                let num = |v: f64| format!("{v:.7e}");
-                rows.push(vec![
-                    s.to_string(),
-                    t.to_string(),
-                    format!("{}", (t as f64 * h * 1e9).round() / 1e9),
-                    a.to_string(),
-                    num(x[4 * a]),
-                    num(x[4 * a + 1]),
-                    num(x[4 * a + 2]),
-                    num(x[4 * a + 3]),
-                    num(r[2 * a]),
-                    num(r[2 * a + 1]),
-                    num(d[2 * a]),
-                    num(d[2 * a + 1]),
-                ]);
+    // Streamed row by row: a long extended horizon must not be held as strings.
+    super::write_atomic_with(path, |w| {
+        let mut out = csv::Writer::from_writer(w);
+        out.write_record(TRAJECTORY_COLUMNS)?;
+        let num = |v: f64| format!("{v:.7e}");
+        for (s, tr) in trs.iter().enumerate() {
+            for t in 0..tr.horizon {
+                let x = tr.x_at(t);
+                let r = tr.r_at(t);
+                let d = tr.delta_at(t);
+                let time = format!("{}", (t as f64 * h * 1e9).round() / 1e9);
+                for a in 0..agents {
+                    out.write_record([
+                        s.to_string(),
+                        t.to_string(),
+                        time.clone(),
+                        a.to_string(),
+                        num(x[4 * a]),
+                        num(x[4 * a + 1]),
+                        num(x[4 * a + 2]),
+                        num(x[4 * a + 3]),
+                        num(r[2 * a]),
+                        num(r[2 * a + 1]),
+                        num(d[2 * a]),
+                        num(d[2 * a + 1]),
+                    ])?;
+                }
             }
         }
-    }
-    write_csv(path, &TRAJECTORY_COLUMNS, &rows)
+        out.flush()?;
+        Ok(())
+    })
 }
 
 /// Writes the obstacles (for plotting).

@@ -329,7 +329,7 @@ impl<'a> Run<'a> {
     /// Whether `epoch` is validated, logged and checkpointed (a multiple of the log interval,
     /// or the last epoch).
     fn logs(&self, epoch: usize) -> bool {
-        epoch % self.exp.training.log_interval == 0 || epoch == self.exp.training.epochs
+        epoch.is_multiple_of(self.exp.training.log_interval) || epoch == self.exp.training.epochs
     }
 
     /// The validation loss, the best snapshot if it improved, a curve row, a log line and
@@ -350,7 +350,7 @@ impl<'a> Run<'a> {
         // Only the epochs of the log interval compete for best.json: the last epoch of a run
         // that stops between them is validated but cannot be best, so that a shorter run
         // resumed to more epochs equals the uninterrupted run.
-        let best = val < state.best_val && epoch % self.exp.training.log_interval == 0;
+        let best = val < state.best_val && epoch.is_multiple_of(self.exp.training.log_interval);
         if best {
             state.best_val = val;
             state.best_epoch = epoch;

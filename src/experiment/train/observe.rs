@@ -52,7 +52,7 @@ impl Reporter {
         writeln!(self.log, "{msg}").context("cannot write train.log")?;
         match &self.bar {
             Some(b) => b.println(msg),
-            None if !self.quiet => eprintln!("{msg}"),
+            None if !self.quiet => crate::experiment::io::progress(msg),
             None => {}
         }
         Ok(())

@@ -67,6 +67,17 @@ impl State {
             ));
         }
         check_fits(&ck.controller, exp, &ck_path)?;
+        if ck.epoch > exp.training.epochs {
+            return Err(Error::input(
+                format!(
+                    "cannot resume {} to {} epochs: it is already trained to epoch {}",
+                    dir.display(),
+                    exp.training.epochs,
+                    ck.epoch
+                ),
+                "pass --epochs at least as large as the run's, or start a new run",
+            ));
+        }
         let best = Checkpoint::load(&dir.join("best.json"))?;
         Ok(State {
             epoch: ck.epoch,

@@ -128,7 +128,7 @@ pub fn draw_error_panel(area: &Area, scenario: &ScenarioPaths) -> Result<()> {
             .steps
             .iter()
             .map(|s| (step_time(scenario, s), distance(s)))
-            .filter(|p| p.1.is_finite())
+            .filter(|p| plottable(p.1))
             .collect();
         chart
             .draw_series(LineSeries::new(points, color.stroke_width(2)))?

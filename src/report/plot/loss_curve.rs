@@ -27,12 +27,13 @@ const MAX_DECADES: f64 = 30.0;
 
 pub fn draw_loss_figure(file: &Path, curve: &LossCurve) -> Result<()> {
     let values: Vec<f64> = curve.train.iter().chain(&curve.val).copied().collect();
-    if wants_log_scale(&values) {
+    let huge = values.iter().any(|v| v.is_finite() && v.abs() > 1e300);
+    if wants_log_scale(&values) || huge {
         let finite = values.iter().copied().filter(|v| v.is_finite());
         let (lo, hi) = finite.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
             (lo.min(v), hi.max(v))
         });
-        if (hi / lo).log10() > MAX_DECADES || !(hi / lo).is_finite() {
+        if huge || (hi / lo).log10() > MAX_DECADES || !(hi / lo).is_finite() {
             let log10 = |v: &[f64]| v.iter().map(|x| x.log10()).collect::<Vec<_>>();
             let logged = LossCurve {
                 epoch: curve.epoch.clone(),
@@ -106,7 +107,7 @@ where
             .epoch
             .iter()
             .zip(values)
-            .filter(|(_, v)| v.is_finite())
+            .filter(|(_, v)| plottable(**v))
             .map(|(&e, &v)| (e, v))
             .collect()
     };

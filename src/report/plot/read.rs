@@ -44,7 +44,24 @@ impl Table {
     }
 }
 
+/// The largest CSV plotted: rpb writes trajectories of a few scenarios (`--trajectories`), so
+/// a larger file is not one of its outputs.
+const MAX_CSV_BYTES: u64 = 1 << 30;
+
 pub fn csv_reader(path: &Path) -> Result<csv::Reader<std::fs::File>> {
+    let meta =
+        std::fs::metadata(path).with_context(|| format!("cannot open {}", path.display()))?;
+    ensure!(
+        meta.is_file(),
+        "{}: not a regular file (a device, folder or pipe cannot be plotted)",
+        path.display()
+    );
+    ensure!(
+        meta.len() <= MAX_CSV_BYTES,
+        "{}: {} bytes, more than rpb writes (at most {MAX_CSV_BYTES}); plot fewer scenarios",
+        path.display(),
+        meta.len()
+    );
     csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .from_path(path)

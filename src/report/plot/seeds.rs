@@ -28,7 +28,7 @@ fn mean_curve(curves: &[(u64, LossCurve)]) -> Vec<(f64, f64)> {
                         .iter()
                         .position(|&x| x == e)
                         .map(|i| c.val[i])
-                        .filter(|v| v.is_finite())
+                        .filter(|v| plottable(*v))
                 })
                 .collect();
             (vals.len() == curves.len()).then(|| (e, vals.iter().sum::<f64>() / vals.len() as f64))
@@ -40,7 +40,7 @@ pub fn draw_sweep_losses(file: &Path, curves: &SweepCurves) -> Result<()> {
     let values: Vec<f64> = curves
         .iter()
         .flat_map(|(_, cs)| cs.iter().flat_map(|(_, c)| c.val.iter().copied()))
-        .filter(|v| v.is_finite())
+        .filter(|v| plottable(*v))
         .collect();
     let epochs = curves
         .iter()
@@ -89,7 +89,7 @@ where
                 .epoch
                 .iter()
                 .zip(&c.val)
-                .filter(|(_, v)| v.is_finite())
+                .filter(|(_, v)| plottable(**v))
                 .map(|(&e, &v)| (e, v))
                 .collect();
             chart.draw_series(LineSeries::new(pts, color.mix(0.35).stroke_width(1)))?;

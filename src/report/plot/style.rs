@@ -60,20 +60,11 @@ pub fn draw_error(file: &Path, e: anyhow::Error) -> anyhow::Error {
     anyhow::Error::new(DrawError(format!("drawing {}: {e:#}", file.display())))
 }
 
-/// The comment that marks an SVG as written by `rpb plot`.
-pub const SVG_MARK: &str = "<!-- written by rpb plot -->";
-
-/// Whether an existing file is an SVG of rpb's: marked, or (older rpb) a plotters SVG.
-pub fn is_rpb_svg(bytes: &[u8]) -> bool {
-    let text = String::from_utf8_lossy(&bytes[..bytes.len().min(4096)]);
-    text.contains(SVG_MARK) || text.starts_with("<svg width=")
-}
-
 /// Writes an SVG atomically, marked as rpb's; an existing file of that name is replaced only
 /// if it is one of rpb's figures.
 pub fn write_svg(file: &Path, mut svg: String) -> Result<()> {
     if let Ok(current) = std::fs::read(file)
-        && !is_rpb_svg(&current)
+        && !crate::experiment::io::schema::is_rpb_svg(&current)
     {
         anyhow::bail!(
             "{} exists and is not a figure rpb drew: it was left alone (pass another --out)",
@@ -81,7 +72,10 @@ pub fn write_svg(file: &Path, mut svg: String) -> Result<()> {
         );
     }
     if let Some(end) = svg.find('>') {
-        svg.insert_str(end + 1, &format!("\n{SVG_MARK}"));
+        svg.insert_str(
+            end + 1,
+            &format!("\n{}", crate::experiment::io::schema::SVG_MARK),
+        );
     }
     crate::experiment::io::write_atomic(file, svg.as_bytes())
         .map_err(|e| anyhow::Error::new(DrawError(format!("{e:#}"))))
@@ -103,7 +97,7 @@ impl Bounds {
     }
 
     pub fn include(&mut self, (x, y): (f64, f64), margin: f64) {
-        if x.is_finite() && y.is_finite() {
+        if plottable(x) && plottable(y) {
             self.x = (self.x.0.min(x - margin), self.x.1.max(x + margin));
             self.y = (self.y.0.min(y - margin), self.y.1.max(y + margin));
         }
@@ -143,7 +137,7 @@ impl Bounds {
 /// series gets a unit span.
 pub fn value_range(values: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
     let (lo, hi) = values
-        .filter(|v| v.is_finite())
+        .filter(|v| plottable(*v))
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
             (lo.min(v), hi.max(v))
         });
@@ -160,8 +154,14 @@ pub fn value_range(values: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
 /// The points with both coordinates finite (empty CSV cells read as NaN and are skipped).
 pub fn finite(points: impl Iterator<Item = (f64, f64)>) -> Vec<(f64, f64)> {
     points
-        .filter(|p| p.0.is_finite() && p.1.is_finite())
+        .filter(|p| plottable(p.0) && plottable(p.1))
         .collect()
+}
+
+/// Finite and below 10³⁰⁰ in magnitude: an axis over larger values overflows (its span is
+/// not finite), so they are left out like NaN.
+pub fn plottable(v: f64) -> bool {
+    v.is_finite() && v.abs() <= 1e300
 }
 
 /// Vertices of a five-pointed star of outer radius `size` pixels, centred on (0, 0).
