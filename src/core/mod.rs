@@ -3,7 +3,8 @@
 //! Bottom up: [`linalg`], [`fastmath`] and [`rng`] (numerical plumbing); [`ren`] and [`mlp`]
 //! (the two learnable operators M1 and M2); [`plant`] (the system with its base controller,
 //! behind the [`plant::Plant`] trait); [`controller`] (the operator M of rPB/bPB); [`loss`]
-//! (the training cost and the collision count); [`rollout`] (the closed loop under IMC and its
+//! (the training cost and the collision count); [`lurie`] (certified incremental-gain bounds
+//! of Lur'e systems by an SDP verified in f64); [`rollout`] (the closed loop under IMC and its
 //! exact gradient by backpropagation through time); [`optim`] (Adam and the learning-rate
 //! schedule); [`gain`] (empirical lower estimates of incremental gains).
 //!
@@ -16,6 +17,7 @@ pub mod fastmath;
 pub mod gain;
 pub mod linalg;
 pub mod loss;
+pub mod lurie;
 pub mod mlp;
 pub mod optim;
 pub mod plant;
