@@ -27,11 +27,25 @@ fn sq_dist(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
 /// Result of an empirical gain search.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct GainEstimate {
-    /// The worst ratio ‖F(u₁) − F(u₂)‖ / ‖u₁ − u₂‖ found.
+    /// The worst ratio ‖F(u₁) − F(u₂)‖ / ‖u₁ − u₂‖ found (over finite outputs).
     pub ratio: f64,
     pub horizon: usize,
+    /// Random starts, and starts given by the caller (e.g. sinusoids at a peak frequency).
     pub restarts: usize,
+    pub given_starts: usize,
     pub iterations: usize,
+    /// Whether the map returned a non-finite output (an overflow) for some input pair: then
+    /// `ratio` says nothing about the gain, which may be unbounded, and must not be used.
+    pub non_finite: bool,
+}
+
+/// A start of the ascent given by the caller: an input pair and its step size (Adam's
+/// learning rate, in the inputs' units).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Start {
+    pub u1: Vec<Vec<f64>>,
+    pub u2: Vec<Vec<f64>>,
+    pub step: f64,
 }
 
 /// Gradient ascent (Adam on the log-ratio) over input pairs from `restarts` random starts of
@@ -43,30 +57,83 @@ pub fn empirical_gain(
     iterations: usize,
     rng: &mut Rng,
 ) -> GainEstimate {
+    empirical_gain_from(map, &[], horizon, restarts, iterations, rng)
+}
+
+/// [`empirical_gain`], first from the caller's `starts` (each of `horizon` steps), then from
+/// `restarts` random ones.
+pub fn empirical_gain_from(
+    map: &dyn SequenceMap,
+    starts: &[Start],
+    horizon: usize,
+    restarts: usize,
+    iterations: usize,
+    rng: &mut Rng,
+) -> GainEstimate {
     let m = map.input_dim();
-    let mut best = 0.0f64;
+    let mut search = Search {
+        best: 0.0,
+        non_finite: false,
+    };
+    for s in starts {
+        debug_assert!(s.u1.len() == horizon && s.u2.len() == horizon);
+        search.ascend(map, s.u1.clone(), s.u2.clone(), iterations, s.step);
+    }
     let amplitudes = [0.01, 0.1, 1.0, 3.0];
     for rs in 0..restarts {
         let amp = amplitudes[rs % amplitudes.len()];
-        let mut u1: Vec<Vec<f64>> = (0..horizon)
+        let u1: Vec<Vec<f64>> = (0..horizon)
             .map(|_| (0..m).map(|_| amp * rng.normal()).collect())
             .collect();
-        let mut u2: Vec<Vec<f64>> = u1
+        let u2: Vec<Vec<f64>> = u1
             .iter()
             .map(|row| row.iter().map(|x| x + 0.1 * amp * rng.normal()).collect())
             .collect();
+        search.ascend(map, u1, u2, iterations, 0.02 * amp);
+    }
+    GainEstimate {
+        ratio: search.best,
+        horizon,
+        restarts,
+        given_starts: starts.len(),
+        iterations,
+        non_finite: search.non_finite,
+    }
+}
+
+/// The state of a search: the best ratio so far, and whether an output was not finite.
+struct Search {
+    best: f64,
+    non_finite: bool,
+}
+
+impl Search {
+    /// Adam on log(‖F(u₁) − F(u₂)‖² / ‖u₁ − u₂‖²) from (u₁, u₂), step size `lr`.
+    fn ascend(
+        &mut self,
+        map: &dyn SequenceMap,
+        mut u1: Vec<Vec<f64>>,
+        mut u2: Vec<Vec<f64>>,
+        iterations: usize,
+        lr: f64,
+    ) {
+        let horizon = u1.len();
+        let m = map.input_dim();
         let n_var = 2 * horizon * m;
         let (mut mo, mut vo) = (vec![0.0; n_var], vec![0.0; n_var]);
-        let lr = 0.02 * amp;
         for it in 0..iterations {
             let y1 = map.apply(&u1);
             let y2 = map.apply(&u2);
             let num = sq_dist(&y1, &y2);
             let den = sq_dist(&u1, &u2);
-            if den <= 0.0 || !num.is_finite() {
+            if !num.is_finite() || !den.is_finite() {
+                self.non_finite = true;
                 break;
             }
-            best = best.max((num / den).sqrt());
+            if den <= 0.0 {
+                break;
+            }
+            self.best = self.best.max((num / den).sqrt());
             // ∂ log(num/den): 2 J₁ᵀ(y₁ − y₂)/num − 2(u₁ − u₂)/den, and the opposite for u₂.
             let diff: Vec<Vec<f64>> = y1
                 .iter()
@@ -104,11 +171,5 @@ pub fn empirical_gain(
                 }
             }
         }
-    }
-    GainEstimate {
-        ratio: best,
-        horizon,
-        restarts,
-        iterations,
     }
 }

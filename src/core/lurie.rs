@@ -462,9 +462,10 @@ pub fn incremental_gain_bound(sys: &LurieSystem) -> Result<GainBound, String> {
     let start = Instant::now();
     let dims = sys.validate()?;
     let rho = spectral_radius(&sys.a)?;
-    if rho >= 1.0 {
+    // A NaN radius (an overflow in the eigensolver) is refused too.
+    if rho.is_nan() || rho >= 1.0 {
         return Err(format!(
-            "A is not Schur stable (spectral radius {rho}): φ ≡ 0 is an admissible \
+            "A is not Schur stable (spectral radius {rho:e}): φ ≡ 0 is an admissible \
              nonlinearity, and L ≺ 0 with P ⪰ 0 requires AᵀPA − P ≺ 0, which has no solution"
         ));
     }
@@ -929,6 +930,37 @@ fn solve_sdp(sys: &LurieSystem, objective: Objective) -> Result<SdpSolution, Str
 // Frequency sweep
 // ---------------------------------------------------------------------------------------
 
+/// The input a linearisation amplifies most in steady state: with slopes `sigma`
+/// ([`LurieSystem::linearised`]), ω the frequency of its largest gain ([`hinf_norm_sweep`])
+/// and v = v_r + i v_i the top right-singular vector of G(e^{iω}) (unit norm),
+/// u_t = a (v_r cos ωt − v_i sin ωt) for t < `steps`. Returns (ω, the gain there, u); `None`
+/// for a system without inputs or outputs, or a singular pencil.
+pub fn peak_sinusoid(
+    sys: &LurieSystem,
+    sigma: &[f64],
+    steps: usize,
+    amplitude: f64,
+) -> Option<(f64, f64, Vec<Vec<f64>>)> {
+    let (a, b, c, d) = sys.linearised(sigma);
+    let m = b.cols();
+    if m == 0 || c.rows() == 0 {
+        return None;
+    }
+    let (gain, omega) = hinf_norm_sweep(&a, &b, &c, &d, 2000);
+    let (_, emb) = frequency_response(&a, &b, &c, &d, omega)?;
+    let svd = emb.to_faer().thin_svd().ok()?;
+    let v = svd.V();
+    let u = (0..steps)
+        .map(|t| {
+            let (co, si) = ((omega * t as f64).cos(), (omega * t as f64).sin());
+            (0..m)
+                .map(|j| amplitude * (v[(j, 0)] * co - v[(m + j, 0)] * si))
+                .collect()
+        })
+        .collect();
+    Some((omega, gain, u))
+}
+
 /// σ_max(C (e^{iω} I − A)⁻¹ B + D), through the real embedding of the complex solve:
 /// [[cI − A, −sI], [sI, cI − A]] [X_r; X_i] = [B; 0] (c = cos ω, s = sin ω), and
 /// σ_max(G) = σ_max([[G_r, −G_i], [G_i, G_r]]). ∞ if the pencil is singular.
@@ -936,8 +968,9 @@ pub fn frequency_gain(a: &Matrix, b: &Matrix, c: &Matrix, d: &Matrix, omega: f64
     frequency_response(a, b, c, d, omega).map_or(f64::INFINITY, |(g, _)| g)
 }
 
-/// σ_max at ω and the real embedding [[G_r, −G_i], [G_i, G_r]].
-fn frequency_response(
+/// σ_max at ω and the real embedding [[G_r, −G_i], [G_i, G_r]] (it maps [x_r; x_i] to the
+/// real and imaginary parts of G (x_r + i x_i)); `None` if the pencil is singular.
+pub fn frequency_response(
     a: &Matrix,
     b: &Matrix,
     c: &Matrix,
@@ -1125,20 +1158,10 @@ mod tests {
 
     /// ‖Δy‖/‖Δu‖ of the nonlinear map for u¹ = 0 and u² a small sinusoid at ω along the
     /// top right-singular vector of the slope-1 linearisation there.
-    fn empirical_ratio(sys: &LurieSystem, omega: f64, amplitude: f64, steps: usize) -> f64 {
-        let (a, b, c, d) = sys.linearised(&vec![1.0; sys.slopes.len()]);
-        let (_, emb) = frequency_response(&a, &b, &c, &d, omega).unwrap();
-        let svd = emb.to_faer().thin_svd().unwrap();
-        let m = b.cols();
-        let v = svd.V();
-        let u2: Vec<Vec<f64>> = (0..steps)
-            .map(|t| {
-                let (co, si) = ((omega * t as f64).cos(), (omega * t as f64).sin());
-                (0..m)
-                    .map(|j| amplitude * (v[(j, 0)] * co - v[(m + j, 0)] * si))
-                    .collect()
-            })
-            .collect();
+    fn empirical_ratio(sys: &LurieSystem, amplitude: f64, steps: usize) -> f64 {
+        let ones = vec![1.0; sys.slopes.len()];
+        let (_, _, u2) = peak_sinusoid(sys, &ones, steps, amplitude).unwrap();
+        let m = sys.b_u.cols();
         let u1 = vec![vec![0.0; m]; steps];
         let (y1, y2) = (
             sys.simulate(&u1, |_, z| z.tanh()),
@@ -1160,8 +1183,8 @@ mod tests {
             let bound = incremental_gain_bound(&sys).unwrap();
             let sweeps: Vec<(f64, f64)> = [0.0, 0.5, 1.0].iter().map(|&s| sweep(&sys, s)).collect();
             // Small inputs see tanh' ≈ 1; large ones saturate it (slope → 0).
-            let ratio = empirical_ratio(&sys, sweeps[2].1, 1e-3, 8000);
-            let ratio_large = empirical_ratio(&sys, sweeps[2].1, 3.0, 8000);
+            let ratio = empirical_ratio(&sys, 1e-3, 8000);
+            let ratio_large = empirical_ratio(&sys, 3.0, 8000);
             eprintln!(
                 "b2 = {b2}: certified {:.6} (solver {:.6}, raise {:e}, margin SDP {}, margin {:.3e}, floor {:.3e}, {} its in {} solves, solver {:.3} s, total {:.3} s); sweeps σ=0 {:.6}@{:.4}, σ=0.5 {:.6}@{:.4}, σ=1 {:.6}@{:.4}; simulated {ratio:.6} (amplitude 1e-3), {ratio_large:.6} (amplitude 3); status {}; λ = {:?}",
                 bound.gamma,
