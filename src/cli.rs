@@ -18,7 +18,10 @@ use crate::experiment::io::{
 use crate::experiment::scenario::{SetKind, scenario_set};
 use crate::experiment::sweep;
 use crate::experiment::train::{TrainOptions, train};
-use crate::report::certify::{Mismatch, SearchSettings, certify, is_certificate, mismatch_of};
+use crate::report::certify::{
+    SearchSettings, certify, is_certificate, mismatch, plant_gain, plant_gain::Scope,
+    quantity::short_number,
+};
 use clap::{Args, Parser, Subcommand};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -178,19 +181,26 @@ pub struct BenchArgs {
 pub struct CertifyArgs {
     /// A checkpoint file, or a run folder (its best.json is used).
     pub checkpoint: PathBuf,
-    /// α_Δ: incremental ℓ2 gain of the model mismatch, to check Theorem 2.
+    /// α_Δ: a bound on the incremental ℓ2 gain of the model mismatch, to check Theorem 2
+    /// (the true plant is then unknown: α(Fˣ) is the model's, or the plant family's).
     #[arg(long, value_name = "ALPHA", allow_negative_numbers = true)]
     pub mismatch_gain: Option<f64>,
-    /// Instead of --mismatch-gain: a true plant (e.g. `mass=+10%,b2=-30%`) whose α_Δ is
-    /// estimated empirically.
+    /// Instead of --mismatch-gain: a true plant (e.g. `mass=+10%,b2=-30%`). α(Fˣ) is then
+    /// the true plant's; α_Δ is exact for a mismatch of the same mass, unbounded for a mass
+    /// mismatch, estimated otherwise.
     #[arg(long, value_name = "SPEC", conflicts_with = "mismatch_gain")]
     pub mismatch: Option<String>,
-    /// α(Fˣ): incremental ℓ2 gain of the plant map (default: an empirical estimate).
+    /// α(Fˣ): a bound on the incremental ℓ2 gain of the plant map (default: certified by a
+    /// Lur'e LMI where the plant kind has one, else estimated).
     #[arg(long, value_name = "ALPHA", allow_negative_numbers = true)]
     pub plant_gain: Option<f64>,
-    /// Steps of the input sequences of the empirical gain searches.
+    /// Steps of the input sequences of the empirical search for α(M).
     #[arg(long, value_name = "T", default_value_t = 40)]
     pub horizon: usize,
+    /// Steps of the empirical searches for α(Fˣ) and α_Δ (long enough for the plant's slow
+    /// modes).
+    #[arg(long, value_name = "T", default_value_t = 400)]
+    pub plant_horizon: usize,
     /// Random starts of each empirical search.
     #[arg(long, value_name = "N", default_value_t = 8)]
     pub restarts: usize,
@@ -654,9 +664,9 @@ fn certify_cmd(a: CertifyArgs) -> Result<()> {
             ));
         }
     }
-    if a.horizon == 0 || a.restarts == 0 {
+    if a.horizon == 0 || a.plant_horizon == 0 || a.restarts == 0 {
         return Err(Error::input(
-            "--horizon and --restarts must be at least 1",
+            "--horizon, --plant-horizon and --restarts must be at least 1",
             "omit them for the defaults",
         ));
     }
@@ -677,7 +687,7 @@ fn certify_cmd(a: CertifyArgs) -> Result<()> {
     let exp = checkpoint.experiment(&ckpt_path)?;
     checkpoint.check_fits(&exp, &ckpt_path)?;
     // The references at which M's (reference-dependent) gain is estimated: the first test
-    // scenarios'.
+    // scenarios'; the plant and mismatch searches hold the first of them.
     let mut data = exp.data.clone();
     data.n_test = data.n_test.min(3);
     let refs: Vec<Vec<f64>> = scenario_set(&data, exp.seed, SetKind::Test)
@@ -685,26 +695,66 @@ fn certify_cmd(a: CertifyArgs) -> Result<()> {
         .iter()
         .map(|s| s.reference_at(0).to_vec())
         .collect();
+    let r0 = refs
+        .first()
+        .cloned()
+        .unwrap_or_else(|| vec![0.0; crate::core::plant::Plant::reference_dim(&exp.plant)]);
     let search = SearchSettings {
         horizon: a.horizon,
+        plant_horizon: a.plant_horizon,
         restarts: a.restarts,
         ..Default::default()
     };
+    // The true plant: --mismatch, else the run's [true_plant], else unknown.
     let true_exp = with_mismatch(exp.clone(), a.mismatch.as_deref())?;
-    let (mismatch, note) = match (a.mismatch_gain, &a.mismatch) {
-        (Some(g), _) => (Mismatch::Gain(g), None),
-        (None, Some(_)) => mismatch_of(&exp.plant, true_exp.true_plant()),
-        (None, None) => (Mismatch::None, None),
+    let true_plant = true_exp.true_plant.as_ref();
+    let describe = |p: &crate::core::plant::BuiltinPlant| {
+        let values: Vec<String> = p
+            .parameter_names()
+            .iter()
+            .filter_map(|&n| p.parameter(n).map(|v| format!("{n} = {}", short_number(v))))
+            .collect();
+        format!("the true plant ({})", values.join(", "))
     };
-    let mut cert = certify(
+    let plant_gain = match (a.plant_gain, true_plant, &exp.training.plant_family) {
+        (Some(g), Some(tp), _) => {
+            let est = plant_gain::estimate(tp, plant_gain::lurie_form(tp).as_ref(), &r0, &search);
+            plant_gain::given(g, est, describe(tp))
+        }
+        (Some(g), None, _) => {
+            let est = plant_gain::estimate(
+                &exp.plant,
+                plant_gain::lurie_form(&exp.plant).as_ref(),
+                &r0,
+                &search,
+            );
+            plant_gain::given(g, est, "the true plant (the estimate is the model's)")
+        }
+        (None, Some(tp), _) => {
+            plant_gain::of_plant(tp, Scope::TruePlant, describe(tp), &r0, &search)
+        }
+        (None, None, Some(family)) => plant_gain::of_family(&exp.plant, family, &r0, &search),
+        (None, None, None) => plant_gain::of_plant(
+            &exp.plant,
+            Scope::Model,
+            "the controller's model (no true plant given)",
+            &r0,
+            &search,
+        ),
+    };
+    let mismatch = match (a.mismatch_gain, true_plant) {
+        (Some(g), _) => Some(mismatch::given(g)),
+        (None, Some(tp)) => Some(mismatch::of_plants(&exp.plant, tp, &r0, &search)),
+        (None, None) => None,
+    };
+    let cert = certify(
         &checkpoint.controller,
         &exp.plant,
         &refs,
+        plant_gain,
         mismatch,
-        a.plant_gain,
         search,
     );
-    cert.notes.extend(note);
     let path = a.out.unwrap_or_else(|| run_dir.join("certificate.json"));
     let text = serde_json::to_string_pretty(&cert).map_err(anyhow::Error::from)?;
     write_own_file(&path, text.as_bytes(), "a certificate", is_certificate)?;

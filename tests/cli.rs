@@ -584,3 +584,131 @@ fn checkpoints_of_format_version_1_are_upgraded() {
     assert_eq!(old.controller, new.controller);
     assert_eq!(old.version, rpb::experiment::io::CHECKPOINT_VERSION);
 }
+
+/// `rpb certify` on a committed checkpoint with small searches, writing into the sandbox;
+/// returns the output and the certificate.
+fn certify_run(sb: &Sandbox, run: &str, extra: &[&str]) -> (Output, serde_json::Value) {
+    let ckpt = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("results")
+        .join(run)
+        .join("best.json");
+    let out = sb.path(&format!(
+        "cert_{}.json",
+        extra.join("_").replace(['=', '%', '+', '-'], "")
+    ));
+    let mut args = vec![
+        "certify",
+        ckpt.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--horizon",
+        "10",
+        "--plant-horizon",
+        "100",
+        "--restarts",
+        "2",
+    ];
+    args.extend_from_slice(extra);
+    let o = sb.rpb(&args);
+    assert_eq!(code(&o), 0, "{extra:?}: {}", stderr(&o));
+    let cert = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    (o, cert)
+}
+
+/// The end-to-end certify promises of README.md: certificate.json's fields, every number
+/// with its kind, the verdicts, --plant-gain and --mismatch-gain, and bad input refused.
+#[test]
+fn certify_reports_bounds_estimates_and_verdicts_end_to_end() {
+    let sb = Sandbox::new();
+    let val = |c: &serde_json::Value, k: &str| c[k]["value"].as_f64();
+    let kind = |c: &serde_json::Value, k: &str| c[k]["kind"].as_str().unwrap().to_string();
+    // A drag mismatch on the certified controller: certified, with its true margin.
+    let (o, c) = certify_run(&sb, "mountain_certified", &["--mismatch", "b2=+30%"]);
+    assert_eq!(c["format"], "rpb-certificate");
+    assert_eq!(c["theorem2_verdict"], "certified", "{c:#}");
+    assert_eq!(c["theorem2_holds"], true);
+    assert_eq!(kind(&c, "plant_gain"), "bound");
+    assert_eq!(c["plant_gain_scope"], "true_plant");
+    let af = val(&c, "plant_gain").unwrap();
+    assert!((27.58..27.9).contains(&af), "{af}");
+    assert!(val(&c, "plant_gain_estimate").unwrap() <= af);
+    assert_eq!(kind(&c, "plant_gain_estimate"), "estimate");
+    assert_eq!(kind(&c, "mismatch_gain"), "exact");
+    assert!((val(&c, "mismatch_gain").unwrap() - 0.0015).abs() < 1e-15);
+    let am = val(&c, "m_gain").unwrap();
+    assert_eq!(kind(&c, "m_gain"), "bound");
+    assert!((9.8..9.9).contains(&am), "α(M) {am}");
+    assert!(val(&c, "m2_lipschitz").unwrap() < 0.05);
+    assert!(val(&c, "m2_lipschitz_all_inputs").unwrap() > 0.5);
+    let limit = val(&c, "theorem2_limit").unwrap();
+    assert!((limit - 1.0 / (0.0015 * (af + 1.0))).abs() < 1e-9);
+    assert!((c["theorem2_margin"].as_f64().unwrap() - (limit - am)).abs() < 1e-9);
+    assert_eq!(c["lmi"]["status"], "holds");
+    assert!(c["plant_gain_solver"]["seconds"].as_f64().unwrap() > 0.0);
+    let text = stdout(&o);
+    assert!(text.contains("certified (margin"), "{text}");
+    assert!(text.contains("27.7") && text.contains("bound"), "{text}");
+    // A mass mismatch: α_Δ unbounded, null with the reason.
+    let (_, c) = certify_run(&sb, "mountain_certified", &["--mismatch", "mass=+30%"]);
+    assert_eq!(c["theorem2_verdict"], "not_applicable");
+    assert_eq!(c["theorem2_holds"], false);
+    assert!(c["mismatch_gain"]["value"].is_null());
+    assert!(
+        c["mismatch_gain"]["how"]
+            .as_str()
+            .unwrap()
+            .contains("unbounded")
+    );
+    // Given gains count as bounds; a given α(Fˣ) below the estimate does not.
+    let given = ["--plant-gain", "27.8", "--mismatch-gain", "0.0015"];
+    let (_, c) = certify_run(&sb, "mountain_certified", &given);
+    assert_eq!(kind(&c, "plant_gain"), "given");
+    assert_eq!(kind(&c, "mismatch_gain"), "given");
+    assert_eq!(c["plant_gain_scope"], "given");
+    assert_eq!(c["theorem2_verdict"], "certified");
+    let low = ["--plant-gain", "1", "--mismatch-gain", "0.0015"];
+    let (_, c) = certify_run(&sb, "mountain_certified", &low);
+    assert_eq!(kind(&c, "plant_gain"), "estimate");
+    assert_eq!(c["theorem2_verdict"], "holds_with_estimates");
+    // --mismatch-gain alone: α(Fˣ) is the model's, not the (unknown) true plant's.
+    let (_, c) = certify_run(&sb, "mountain_certified", &["--mismatch-gain", "0.0015"]);
+    assert_eq!(c["plant_gain_scope"], "model");
+    assert_eq!(c["theorem2_verdict"], "holds_with_estimates");
+    // A large mismatch gain: the condition fails, with a negative margin.
+    let (o, c) = certify_run(&sb, "mountain_certified", &["--mismatch-gain", "0.01"]);
+    assert_eq!(c["theorem2_verdict"], "fails");
+    assert!(c["theorem2_margin"].as_f64().unwrap() < 0.0);
+    assert!(stdout(&o).contains("fails"));
+    // An absurd true plant: nothing becomes a gain of 0.
+    let (_, c) = certify_run(&sb, "mountain_certified", &["--mismatch", "k=1e308"]);
+    assert_eq!(c["theorem2_verdict"], "not_applicable");
+    for k in ["plant_gain", "plant_gain_estimate", "mismatch_gain"] {
+        assert!(c[k]["value"].is_null(), "{k}: {}", c[k]);
+        assert_eq!(kind(&c, k), "not_available");
+    }
+    // The paper's contractive controller: no certified α(M), no verdict.
+    let (_, c) = certify_run(&sb, "mountain", &[]);
+    assert!(c["m_gain"]["value"].is_null());
+    assert_eq!(kind(&c, "m_gain_estimate"), "estimate");
+    assert_eq!(c["theorem2_verdict"], "not_applicable");
+    assert_eq!(c["plant_gain_scope"], "model");
+    // Bad input: exit 2 with the flag named, nothing run.
+    let ckpt = Path::new(env!("CARGO_MANIFEST_DIR")).join("results/mountain_certified/best.json");
+    let ck = ckpt.to_str().unwrap();
+    for (args, needle) in [
+        (vec!["--plant-horizon", "0"], "--plant-horizon"),
+        (vec!["--plant-gain", "-1"], "--plant-gain"),
+        (vec!["--mismatch-gain", "nan"], "--mismatch-gain"),
+        (vec!["--mismatch", "inertia=2"], "--mismatch"),
+        (
+            vec!["--mismatch", "b2=+30%", "--mismatch-gain", "0.1"],
+            "cannot be used with",
+        ),
+    ] {
+        let mut all = vec!["certify", ck, "--out", "never.json"];
+        all.extend(args);
+        let o = sb.rpb(&all);
+        assert_refused(&o, needle);
+        assert!(!sb.path("never.json").exists());
+    }
+}

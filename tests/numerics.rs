@@ -5,7 +5,7 @@
 
 use rpb::core::controller::{Controller, ControllerSpec, M1Kind, Variant};
 use rpb::core::loss::{LossConfig, Obstacle};
-use rpb::core::plant::{Plant, RobotPhysics, Robots};
+use rpb::core::plant::{BuiltinPlant, Plant, RobotPhysics, Robots};
 use rpb::core::rng::Rng;
 use rpb::core::rollout::{ClosedLoop, Scenario, Trajectory};
 
@@ -368,17 +368,35 @@ fn mismatch_run(ctrl: &Controller, true_plant: &Robots, seed: u64) -> (f64, f64)
     (err, rpb::core::linalg::norm2(tr.delta_at(t)))
 }
 
-/// Theorem 2: a mismatch with α(M) < α_Δ⁻¹(α(Fˣ) + 1)⁻¹ keeps tracking. A drag mismatch has
-/// the exact α_Δ = h|Δb2|/m; γ-REN controllers with a saturated M1 have a certified α(M).
+/// Theorem 2 with a *certified* condition (issue 17, item 2): a +30 % drag mismatch has the
+/// exact α_Δ = h|Δb2|/m, the true plant's α(Fˣ) is bounded by its Lur'e LMI, and γ-REN
+/// controllers with a saturated M1 have a certified α(M); every verdict is "certified", and
+/// tracking is kept on the true plant.
 #[test]
-fn tracking_survives_a_mismatch_that_satisfies_theorem_2() {
-    let nominal = Robots::paper(2);
-    let phys = RobotPhysics {
-        b2: 0.13,
-        ..RobotPhysics::PAPER
+fn tracking_survives_a_mismatch_that_satisfies_a_certified_theorem_2() {
+    use rpb::report::certify::{Verdict, certify, mismatch, plant_gain};
+    let nominal = BuiltinPlant::Robots(Robots::paper(2));
+    let true_builtin = nominal.with_parameters(&[("b2", 0.13)]).unwrap();
+    let true_plant = true_builtin.as_robots().unwrap().clone();
+    let r = vec![1.0, 2.0, -1.0, 2.0];
+    let search = rpb::report::certify::SearchSettings {
+        horizon: 30,
+        plant_horizon: 200,
+        restarts: 4,
+        iterations: 60,
+        seed: 1,
     };
-    let true_plant = nominal.with_physics(phys);
-    let alpha_delta = phys.h * (0.13f64 - 0.1).abs() / phys.mass;
+    let pg = plant_gain::of_plant(
+        &true_builtin,
+        plant_gain::Scope::TruePlant,
+        "b2 = 0.13",
+        &r,
+        &search,
+    );
+    let af = pg.gain.value.unwrap();
+    assert!(pg.gain.is_bound() && af >= 27.58, "{:?}", pg.gain);
+    let mm = mismatch::of_plants(&nominal, &true_builtin, &r, &search);
+    assert!((mm.gain.value.unwrap() - 0.05 * 0.03).abs() < 1e-15);
     for seed in 0..8u64 {
         let sp = ControllerSpec {
             m1: M1Kind::Lipschitz,
@@ -389,26 +407,21 @@ fn tracking_survives_a_mismatch_that_satisfies_theorem_2() {
             ..ControllerSpec::paper(Variant::Rpb)
         };
         let ctrl = Controller::random(&sp, 8, 4, &mut Rng::seed_from_u64(seed));
-        let search = rpb::report::certify::SearchSettings {
-            horizon: 30,
-            restarts: 4,
-            iterations: 60,
-            seed,
-        };
-        let cert = rpb::report::certify::certify(
+        let cert = certify(
             &ctrl,
             &nominal,
-            &[vec![1.0, 2.0, -1.0, 2.0]],
-            rpb::report::certify::Mismatch::Gain(alpha_delta),
-            None,
-            search,
+            std::slice::from_ref(&r),
+            pg.clone(),
+            Some(mm.clone()),
+            rpb::report::certify::SearchSettings { seed, ..search },
         );
         assert_eq!(
-            cert.theorem2_holds,
-            Some(true),
+            cert.theorem2_verdict,
+            Verdict::Certified,
             "seed {seed}: {}",
             cert.summary()
         );
+        assert!(cert.theorem2_holds && cert.theorem2_margin.unwrap() > 0.0);
         let (err, delta) = mismatch_run(&ctrl, &true_plant, seed);
         assert!(
             err < 1e-6 && delta < 1e-6,
@@ -417,45 +430,180 @@ fn tracking_survives_a_mismatch_that_satisfies_theorem_2() {
     }
 }
 
-/// When the condition is violated the theory promises nothing: the certificate says so, and
-/// the outcome is reported, not asserted.
+/// The tracking error and ‖δ‖ after 4000 steps of a trained controller (a committed
+/// checkpoint in results/) on a true plant, for each of the first `n` test scenarios of its
+/// experiment.
+fn trained_on(run: &str, true_plant: &Robots, n: usize) -> Vec<(f64, f64)> {
+    use rpb::experiment::io::Checkpoint;
+    use rpb::experiment::scenario::{SetKind, scenario_set};
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("results")
+        .join(run)
+        .join("best.json");
+    let ck = Checkpoint::load(&path).unwrap();
+    let exp = ck.experiment(&path).unwrap();
+    let model = exp.plant.as_robots().unwrap().clone();
+    let loss = exp.loss.clone();
+    let compiled = ck.controller.compile();
+    let cl = ClosedLoop {
+        plant: true_plant,
+        model: &model,
+        controller: &compiled,
+        loss: &loss,
+    };
+    let mut data = exp.data.clone();
+    data.n_test = n;
+    let horizon = 4000;
+    scenario_set(&data, exp.seed, SetKind::Test)
+        .unwrap()
+        .iter()
+        .map(|sc| {
+            let mut tr = Trajectory::default();
+            cl.simulate(sc, horizon, Some(&mut tr));
+            let t = horizon - 1;
+            let err = model
+                .tracked()
+                .iter()
+                .zip(tr.r_at(t))
+                .map(|(&i, r)| (r - tr.x_at(t)[i]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            (err, rpb::core::linalg::norm2(tr.delta_at(t)))
+        })
+        .collect()
+}
+
+/// Issue 17, item 2, the other side: a +30 % mass mismatch, for which α_Δ is unbounded and
+/// Theorem 2 says nothing, breaks the tracking of the paper's (contractive, uncertified)
+/// mountain controller — while the base controller alone and the certified controller keep
+/// it on the same plant.
 #[test]
-fn a_violated_condition_is_reported_and_its_outcome_shown() {
-    let nominal = Robots::paper(2);
-    let true_plant = nominal.with_physics(RobotPhysics {
-        mass: 4.0,
-        b2: 1.0,
-        ..RobotPhysics::PAPER
-    });
-    let sp = ControllerSpec {
-        ren_init_std: 2.0,
-        mlp_init_std: 2.0,
-        ..ControllerSpec::paper(Variant::Rpb)
-    };
-    let ctrl = Controller::random(&sp, 8, 4, &mut Rng::seed_from_u64(3));
+fn a_mass_mismatch_breaks_an_uncertified_controller() {
+    use rpb::report::certify::{Verdict, certify, mismatch, plant_gain};
+    let nominal = BuiltinPlant::Robots(Robots::paper(2));
+    let heavy = nominal.with_parameters(&[("mass", 1.3)]).unwrap();
+    let heavy_robots = heavy.as_robots().unwrap().clone();
+    let broken = trained_on("mountain", &heavy_robots, 6);
+    let worst = broken.iter().map(|e| e.0).fold(0.0, f64::max);
+    assert!(
+        worst > 1e-2,
+        "the mountain controller still tracks on mass × 1.3: {broken:?}"
+    );
+    for (run, what) in [("mountain_certified", "certified"), ("mountain", "paper")] {
+        let kept = trained_on(run, &nominal.as_robots().unwrap().clone(), 6);
+        assert!(
+            kept.iter().all(|e| e.0 < 1e-6),
+            "{what} controller on the nominal plant: {kept:?}"
+        );
+    }
+    let certified = trained_on("mountain_certified", &heavy_robots, 6);
+    assert!(
+        certified.iter().all(|e| e.0 < 1e-6),
+        "certified controller on mass × 1.3: {certified:?}"
+    );
+    // What certify says of it: α_Δ unbounded, hence not_applicable (and M has no certified gain).
+    let r = vec![1.0, 4.0, 3.0, 4.0];
     let search = rpb::report::certify::SearchSettings {
-        horizon: 30,
-        restarts: 4,
-        iterations: 60,
-        seed: 3,
+        horizon: 10,
+        plant_horizon: 100,
+        restarts: 2,
+        iterations: 20,
+        seed: 1,
     };
-    let cert = rpb::report::certify::certify(
-        &ctrl,
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("results/mountain/best.json");
+    let ck = rpb::experiment::io::Checkpoint::load(&path).unwrap();
+    let cert = certify(
+        &ck.controller,
         &nominal,
-        &[vec![1.0, 2.0, -1.0, 2.0]],
-        rpb::report::certify::Mismatch::Plant(&true_plant),
+        std::slice::from_ref(&r),
+        plant_gain::given(
+            27.8,
+            rpb::report::certify::Quantity::not_available("not searched"),
+            "test",
+        ),
+        Some(mismatch::of_plants(&nominal, &heavy, &r, &search)),
+        search,
+    );
+    assert_eq!(cert.theorem2_verdict, Verdict::NotApplicable);
+    assert!(cert.mismatch_gain.value.is_none() && cert.m_gain.value.is_none());
+    eprintln!(
+        "mass × 1.3: mountain (contractive) |e_T| per scenario {:?}; mountain_certified {:?}",
+        broken.iter().map(|e| e.0).collect::<Vec<_>>(),
+        certified.iter().map(|e| e.0).collect::<Vec<_>>()
+    );
+}
+
+/// Largest singular value by power iteration on MᵀM (independent of the crate's SVD).
+fn power_norm(m: &rpb::core::linalg::Matrix) -> f64 {
+    let mut v = vec![1.0; m.cols()];
+    let mut s = 0.0;
+    for _ in 0..3000 {
+        let mv: Vec<f64> = (0..m.rows())
+            .map(|i| (0..m.cols()).map(|j| m[(i, j)] * v[j]).sum())
+            .collect();
+        let mtmv: Vec<f64> = (0..m.cols())
+            .map(|j| (0..m.rows()).map(|i| m[(i, j)] * mv[i]).sum())
+            .collect();
+        let n = mtmv.iter().map(|x| x * x).sum::<f64>().sqrt();
+        s = n.sqrt();
+        v = mtmv.iter().map(|x| x / n).collect();
+    }
+    s
+}
+
+/// Issue 17, item 3: on the committed certified controller (results/mountain_certified), the
+/// certified α(M) equals a (B γ + A L2) recomputed here from its parameters (L2 over W₁'s ŵ
+/// columns only), is above the empirical estimate, and within a factor 1.25 of it — an
+/// inflated or infinite bound fails. (Measured: 9.86 against 8.94.)
+#[test]
+fn certified_gain_of_the_trained_controller_is_recomputed_and_close_to_its_estimate() {
+    use rpb::core::controller::M1;
+    use rpb::report::certify::{Kind, Quantity, certify, plant_gain};
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("results/mountain_certified/best.json");
+    let ck = rpb::experiment::io::Checkpoint::load(&path).unwrap();
+    let c = &ck.controller;
+    let nominal = Robots::paper(2);
+    let search = rpb::report::certify::SearchSettings {
+        horizon: 40,
+        plant_horizon: 10,
+        restarts: 8,
+        iterations: 150,
+        seed: 1,
+    };
+    let cert = certify(
+        c,
+        &nominal,
+        &[vec![1.0, 4.0, 3.0, 4.0]],
+        plant_gain::given(27.8, Quantity::not_available("not searched"), "test"),
         None,
         search,
     );
-    assert_ne!(cert.theorem2_holds, Some(true), "{}", cert.summary());
-    assert!(cert.mismatch_gain.is_some_and(|g| g > 0.0) && cert.m_gain.is_none());
-    let (err, delta) = mismatch_run(&ctrl, &true_plant, 3);
-    let (err_base, _) = mismatch_run(&Controller::base(), &true_plant, 3);
+    let bound = cert.m_gain.value.unwrap();
+    assert_eq!(cert.m_gain.kind, Kind::Bound);
+    let mlp = c.mlp.as_ref().unwrap().effective();
+    let last = mlp.layers.last().unwrap();
+    let b = (0..last.weight.rows())
+        .map(|i| last.weight.row(i).iter().map(|w| w.abs()).sum::<f64>() + last.bias[i].abs())
+        .fold(0.0, f64::max);
+    let w1 = &mlp.layers[0].weight;
+    let w1_hat = rpb::core::linalg::Matrix::from_fn(w1.rows(), 8, |i, j| w1[(i, j)]);
+    let mut l2 = power_norm(&w1_hat);
+    for l in &mlp.layers[1..] {
+        l2 *= 0.25 * power_norm(&l.weight);
+    }
+    let Some(M1::Lipschitz(ren)) = &c.ren else {
+        panic!("a γ-REN")
+    };
+    let want = c.amplification * (b * ren.gamma + c.m1_bound.unwrap() * l2);
     assert!(
-        err_base < 1e-6,
-        "the base controller alone still tracks on this plant: {err_base:.3e}"
+        (bound - want).abs() <= 1e-8 * want,
+        "certified {bound} vs recomputed {want} (B {b}, L2 {l2})"
     );
-    eprintln!(
-        "mass ×2, b2 ×5, large-gain contractive rPB (no certified α(M)): after 4000 steps |e_T| = {err:.3e}, |δ_T| = {delta:.3e} (the base controller alone: |e_T| = {err_base:.3e})"
+    let est = cert.m_gain_estimate.value.unwrap();
+    assert!(
+        est <= bound && bound <= 1.25 * est,
+        "bound {bound} vs estimate {est}"
     );
+    eprintln!("mountain_certified: α(M) ≤ {bound:.6} (B {b:.6}, L2 {l2:.6}), estimate {est:.6}");
 }

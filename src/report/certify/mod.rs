@@ -1,61 +1,120 @@
 //! `rpb certify`: the guarantees a user can check for a trained controller — certified
-//! bounds that hold for any parameters, next to empirical *lower* estimates of the same
-//! incremental gains, and the model-mismatch condition of Theorem 2.
+//! bounds, each beside an empirical *lower* estimate of the same quantity, and the
+//! model-mismatch condition of Theorem 2 with a verdict that says what it rests on.
 //!
-//! - The contraction certificate of a contractive REN is its direct-parametrization LMI
-//!   evaluated numerically ([`crate::core::ren::ContractiveRen::lmi`]); a Lipschitz REN's is
-//!   its γ-IQC LMI ([`crate::core::ren::LipschitzRen::lmi`]). Each is reported as its
-//!   smallest eigenvalue.
-//! - [`bounds`]: the MLP's output and Lipschitz bounds, hence a certified gain of M where the
-//!   architecture has one.
-//! - [`maps`]: M, the plant map Fˣ and the mismatch Δ as sequence maps, whose gains are
-//!   estimated by gradient ascent ([`crate::core::gain`]): lower estimates, never bounds.
+//! Every number is a [`Quantity`]: a bound (certified by rpb), exact, given by the user, an
+//! estimate (search or simulation: never a bound), or not available with the reason.
+//! - The REN's LMI (contraction, or the γ-IQC LMI of a Lipschitz REN) is checked numerically:
+//!   its smallest eigenvalue relative to ‖L‖, against a rounding floor ([`bounds::lmi_check`]).
+//! - [`bounds`]: the MLP's output bound B and its Lipschitz constant L2 *in ŵ* (Theorem 2
+//!   compares trajectories with the same reference), hence α(M) ≤ a (B γ + A L2) for rPB
+//!   with a γ-REN saturated at A, and a·γ for bPB.
+//! - [`plant_gain`]: α(Fˣ) of the true plant (or every member of the run's plant family, or
+//!   the model), certified by a Lur'e LMI where the plant kind has one.
+//! - [`mismatch`]: α_Δ, exact for the robots with the same mass, unbounded for a mass
+//!   mismatch, else estimated.
+//! - [`maps`]: M, Fˣ and Δ as sequence maps for the empirical searches ([`crate::core::gain`]).
+//!
+//! The verdict ([`Verdict`]) is "certified" only when α(M), α(Fˣ) and α_Δ are all bounds
+//! (α(Fˣ) for the true plant) and α(M) < α_Δ⁻¹ (α(Fˣ) + 1)⁻¹.
 
 pub mod bounds;
 pub mod maps;
+pub mod mismatch;
+pub mod plant_gain;
+pub mod quantity;
 
+pub use mismatch::MismatchGain;
+pub use plant_gain::{PlantGain, Scope, SolverReport};
+pub use quantity::{Kind, Quantity};
+
+use crate::core::controller::{Controller, M1, Variant};
 use crate::core::gain::empirical_gain;
-use crate::core::plant::{BuiltinPlant, Plant};
+use crate::core::plant::Plant;
 use crate::core::rng::Rng;
-use bounds::mlp_bounds;
-use maps::{ControllerMap, MismatchMap, PlantMap};
+use bounds::{LmiCheck, LmiStatus, any_parameter_output_bound, lmi_check, mlp_bounds};
+use maps::ControllerMap;
+use serde::Serialize;
 
-/// What `rpb certify` reports (and writes as JSON). Every `Option` that is `None` is a bound
-/// that is not available; `note` says why.
-#[derive(Clone, Debug, serde::Serialize)]
+/// What the certificate concludes about Theorem 2's condition α(M) < α_Δ⁻¹ (α(Fˣ) + 1)⁻¹.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    /// The condition holds and every quantity in it is a bound (α(Fˣ) for the true plant or
+    /// every member of its family): tracking is kept on the true plant.
+    Certified,
+    /// The condition holds with the numbers at hand, but at least one of α(Fˣ), α_Δ is an
+    /// estimate (or α(Fˣ) is the model's): not a guarantee.
+    HoldsWithEstimates,
+    /// The condition does not hold with a certified α(M): Theorem 2 promises nothing.
+    Fails,
+    /// The condition cannot be checked or says nothing: no mismatch given, α_Δ unbounded or
+    /// not available, no certified α(M), or the proof's assumptions fail.
+    NotApplicable,
+}
+
+impl Verdict {
+    pub fn name(self) -> &'static str {
+        match self {
+            Verdict::Certified => "certified",
+            Verdict::HoldsWithEstimates => "holds_with_estimates",
+            Verdict::Fails => "fails",
+            Verdict::NotApplicable => "not_applicable",
+        }
+    }
+}
+
+/// What `rpb certify` reports (and writes as JSON).
+#[derive(Clone, Debug, Serialize)]
 pub struct Certificate {
     /// "rpb-certificate": marks the file as rpb's (it is replaced only then).
     pub format: &'static str,
+    /// 2 since every number carries its kind.
+    pub version: u32,
     pub variant: String,
     /// "contractive" or "lipschitz".
     pub m1_kind: Option<String>,
-    /// Smallest eigenvalue of the LMI the parametrization makes positive definite (the
-    /// contraction LMI, or the γ-IQC LMI of a Lipschitz REN).
-    pub lmi_min_eigenvalue: Option<f64>,
-    pub lmi_holds: Option<bool>,
-    /// Certified incremental ℓ2 gain of M1 (γ for a Lipschitz REN).
-    pub m1_gain: Option<f64>,
-    /// Certified bound on |M1|∞ (its saturation bound A).
-    pub m1_bound: Option<f64>,
-    /// Certified bound on |M2|∞ (B) and its Lipschitz constant L2.
-    pub m2_bound: Option<f64>,
-    pub m2_lipschitz: Option<f64>,
-    /// Certified incremental ℓ2 gain of M = a·M1 (bPB) or a·M1 ⊙ M2 (rPB): a·γ1, or
-    /// a·(B·γ1 + A·L2).
-    pub m_gain: Option<f64>,
-    /// Empirical lower estimate of the incremental gain of M (never above `m_gain`).
-    pub m_gain_estimate: f64,
-    /// α(Fˣ): given, or an empirical lower estimate for the plant.
-    pub plant_gain: f64,
-    pub plant_gain_is_estimate: bool,
-    /// α_Δ: given, or an empirical lower estimate for a given true plant.
-    pub mismatch_gain: Option<f64>,
-    pub mismatch_gain_is_estimate: bool,
-    /// α_Δ⁻¹ (α(Fˣ) + 1)⁻¹, the largest α(M) Theorem 2 allows.
-    pub theorem2_limit: Option<f64>,
-    /// Whether α(M) < limit holds for the *certified* α(M), and limit − α(M).
-    pub theorem2_holds: Option<bool>,
+    /// The LMI the REN's parametrization makes positive definite (the contraction LMI, or
+    /// the γ-IQC LMI of a Lipschitz REN), checked numerically.
+    pub lmi: Option<LmiCheck>,
+    /// Incremental ℓ2 gain of M1 (γ for a Lipschitz REN).
+    pub m1_gain: Quantity,
+    /// |M1|∞ ≤ A (its saturation bound).
+    pub m1_bound: Quantity,
+    /// |M2|∞ ≤ B.
+    pub m2_bound: Quantity,
+    /// L2: the Lipschitz constant of M2 in ŵ, the reference held (what Theorem 2 needs).
+    pub m2_lipschitz: Quantity,
+    /// The Lipschitz constant of M2 in its whole input [ŵ, r] (for reference).
+    pub m2_lipschitz_all_inputs: Quantity,
+    /// α(M) of the trained parameters: a·γ (bPB), a·(B·γ + A·L2) (rPB).
+    pub m_gain: Quantity,
+    /// α(M) for any parameters of the architecture, where it has such a bound.
+    pub m_gain_any_parameters: Quantity,
+    /// The empirical lower estimate of α(M).
+    pub m_gain_estimate: Quantity,
+    /// Which plant α(Fˣ) is of, in words and as a scope.
+    pub plant_gain_of: String,
+    pub plant_gain_scope: Scope,
+    /// α(Fˣ) as Theorem 2 uses it (the bound where there is one), and the estimate beside it.
+    pub plant_gain: Quantity,
+    pub plant_gain_estimate: Quantity,
+    pub plant_gain_solver: Option<SolverReport>,
+    /// The mismatch, in words (`null`: none given).
+    pub mismatch: Option<String>,
+    /// α_Δ as Theorem 2 uses it, and an estimate beside it where the true plant is known.
+    pub mismatch_gain: Quantity,
+    pub mismatch_gain_estimate: Option<Quantity>,
+    /// α_Δ⁻¹ (α(Fˣ) + 1)⁻¹, the largest α(M) Theorem 2 allows (a bound: a lower bound of the
+    /// true limit, computed from upper bounds).
+    pub theorem2_limit: Quantity,
+    /// limit − α(M) with the certified α(M).
     pub theorem2_margin: Option<f64>,
+    pub theorem2_verdict: Verdict,
+    /// `theorem2_verdict == "certified"`.
+    pub theorem2_holds: bool,
+    /// Why the verdict is what it is.
+    pub theorem2_reason: String,
     pub notes: Vec<String>,
 }
 
@@ -70,39 +129,13 @@ pub fn is_certificate(bytes: &[u8]) -> bool {
         .is_some_and(|f| f == CERTIFICATE_FORMAT)
 }
 
-/// What is known of the mismatch between the controller's model `nominal` and a given true
-/// plant, with a note on how α_Δ was obtained. For the robots with a drag-only mismatch,
-/// Δₜ = −h(b2 − b̂2)/m · tanh(qₜ₋₁) is static and tanh is 1-Lipschitz, so α_Δ = h|b2 − b̂2|/m
-/// exactly; otherwise Δ is given as the true plant, for an estimate.
-pub fn mismatch_of<'a>(
-    nominal: &BuiltinPlant,
-    true_plant: &'a BuiltinPlant,
-) -> (Mismatch<'a, BuiltinPlant>, Option<String>) {
-    if let (Some(nom), Some(tru)) = (nominal.as_robots(), true_plant.as_robots()) {
-        let (nom, tru) = (nom.physics(), tru.physics());
-        if nom.mass == tru.mass && nom.k == tru.k && nom.b == tru.b {
-            return (
-                Mismatch::Gain(tru.h * (tru.b2 - nom.b2).abs() / tru.mass),
-                Some("α_Δ = h|b2 − b̂2|/m is exact for a drag-only mismatch: Δₜ = −h(b2 − b̂2)/m · tanh(qₜ₋₁) is static and tanh is 1-Lipschitz".into()),
-            );
-        }
-    }
-    (Mismatch::Plant(true_plant), None)
-}
-
-/// What is known of the model mismatch Δ = F − F̂.
-pub enum Mismatch<'a, P: Plant> {
-    None,
-    /// A bound α_Δ given by the user.
-    Gain(f64),
-    /// The true plant: α_Δ is estimated.
-    Plant(&'a P),
-}
-
 /// Settings of the empirical searches.
 #[derive(Clone, Copy, Debug)]
 pub struct SearchSettings {
+    /// Steps of the input sequences of the search for α(M).
     pub horizon: usize,
+    /// Steps of the searches for α(Fˣ) and α_Δ: long enough for the plant's slow modes.
+    pub plant_horizon: usize,
     pub restarts: usize,
     pub iterations: usize,
     pub seed: u64,
@@ -112,6 +145,7 @@ impl Default for SearchSettings {
     fn default() -> Self {
         Self {
             horizon: 40,
+            plant_horizon: 400,
             restarts: 8,
             iterations: 150,
             seed: 1,
@@ -119,234 +153,411 @@ impl Default for SearchSettings {
     }
 }
 
-/// Certifies `controller` for a plant of `state_dim`; `references` are the references at
-/// which the (reference-dependent) empirical gain of M is estimated.
+/// Certifies `controller` (whose internal model is `model`); `references` are the references
+/// at which the (reference-dependent) empirical gain of M is estimated; `plant_gain` and
+/// `mismatch` come from [`plant_gain`] and [`mismatch`] (`None`: no mismatch given).
 pub fn certify<P: Plant>(
-    controller: &crate::core::controller::Controller,
-    plant: &P,
+    controller: &Controller,
+    model: &P,
     references: &[Vec<f64>],
-    mismatch: Mismatch<'_, P>,
-    plant_gain: Option<f64>,
+    plant_gain: PlantGain,
+    mismatch: Option<MismatchGain>,
     search: SearchSettings,
 ) -> Certificate {
-    use crate::core::controller::{M1, Variant};
     let mut notes = Vec::new();
     let a = controller.amplification.abs();
-    let (m1_kind, lmi, m1_gain) = match &controller.ren {
+    let (m1_kind, lmi, gamma) = match &controller.ren {
         Some(M1::Contractive(r)) => {
-            notes.push("a contractive REN certifies contraction (hence ℓp-stability), not an incremental gain: no certified α(M1); use controller.m1 = \"lipschitz\" for Theorem 2".into());
-            (Some("contractive".to_string()), Some(r.lmi().1), None)
+            let (l, ev) = r.lmi();
+            (Some("contractive"), Some(lmi_check(&l, ev)), None)
         }
-        Some(M1::Lipschitz(r)) => (
-            Some("lipschitz".to_string()),
-            Some(r.lmi().1),
-            Some(r.gamma),
-        ),
+        Some(M1::Lipschitz(r)) => {
+            let (l, ev) = r.lmi();
+            (Some("lipschitz"), Some(lmi_check(&l, ev)), Some(r.gamma))
+        }
         None => (None, None, None),
     };
-    let m2 = controller.mlp.as_ref().and_then(mlp_bounds);
+    if let Some(c) = lmi
+        && c.status == LmiStatus::WithinRounding
+    {
+        notes.push(format!(
+            "the REN's LMI is positive definite by construction, but its smallest eigenvalue relative to ‖L‖ ({:.3e}) is within the rounding floor {:.3e}: f64 cannot tell it from singular",
+            c.relative_min_eigenvalue, c.relative_rounding_floor
+        ));
+    }
+    let m1_gain = match (m1_kind, lmi, gamma) {
+        (None, _, _) => Quantity::not_available("no M1 (the base controller alone)"),
+        (Some("contractive"), _, _) => Quantity::not_available(
+            "a contractive REN certifies contraction (hence ℓp-stability), not an incremental gain: use controller.m1 = \"lipschitz\" for Theorem 2",
+        ),
+        (_, Some(c), _) if c.status == LmiStatus::Fails => Quantity::not_available(format!(
+            "the γ-IQC LMI check failed (λ_min/‖L‖ = {:.3e}): γ is not certified",
+            c.relative_min_eigenvalue
+        )),
+        (_, _, Some(g)) => Quantity::bound(
+            g,
+            "γ of the γ-REN: its direct parametrization makes the γ-IQC LMI hold for any parameters (checked numerically, see lmi)",
+        ),
+        _ => Quantity::not_available("no certified gain of M1"),
+    };
+    let m1_bound = match controller.m1_bound {
+        Some(bound) => Quantity::bound(
+            bound,
+            "M1's output is saturated as A·tanh(y/A): |M1| < A for any parameters, and 1-Lipschitz",
+        ),
+        None => Quantity::not_available("M1 is not saturated (no controller.m1_bound)"),
+    };
+    let state_dim = model.state_dim();
+    let m2 = controller
+        .mlp
+        .as_ref()
+        .and_then(|mlp| mlp_bounds(mlp, state_dim));
+    let no_mlp = || Quantity::not_available("no bounded MLP M2");
+    let m2_bound = m2.map_or_else(no_mlp, |b| {
+        Quantity::bound(
+            b.output_max,
+            "max_i Σ_j |W_L,ij|·sup|σ| + |b_L,i| of the trained parameters",
+        )
+    });
+    let m2_lipschitz = m2.map_or_else(no_mlp, |b| {
+        Quantity::bound(
+            b.lipschitz_first,
+            format!(
+                "‖W₁[:, ŵ]‖₂ · Π_k ‖W_k‖₂ · (sup σ')^(layers − 1) over the {} ŵ columns of the first layer, r held: Theorem 2 compares trajectories with the same reference",
+                b.first_inputs
+            ),
+        )
+    });
+    let m2_lipschitz_all_inputs = m2.map_or_else(no_mlp, |b| {
+        Quantity::bound(
+            b.lipschitz,
+            "Π_k ‖W_k‖₂ · (sup σ')^(layers − 1), in the whole input [ŵ, r]",
+        )
+    });
     let m_gain = match controller.variant {
-        Variant::Base => Some(0.0),
-        Variant::Bpb => m1_gain.map(|g| a * g),
-        Variant::Rpb => match (m1_gain, controller.m1_bound, m2) {
-            (Some(g1), Some(bound_a), Some(b)) => {
-                Some(a * (b.output_max * g1 + bound_a * b.lipschitz))
-            }
-            (Some(_), None, _) => {
-                notes.push("M1 is not bounded (no controller.m1_bound), so the product M1 ⊙ M2 has no certified gain".into());
-                None
-            }
-            _ => None,
+        Variant::Base => Quantity::exact(0.0, "δ = 0"),
+        Variant::Bpb => match m1_gain.value {
+            Some(g) => Quantity::bound(a * g, "a·γ"),
+            None => Quantity::not_available(m1_gain.how.clone()),
+        },
+        Variant::Rpb => match (m1_gain.value, controller.m1_bound, m2) {
+            (Some(g), Some(bound_a), Some(b)) => Quantity::bound(
+                a * (b.output_max * g + bound_a * b.lipschitz_first),
+                "a·(B·γ + A·L2), L2 in ŵ: δ₁ − δ₂ = a((M1₁ − M1₂) ⊙ M2₁ + M1₂ ⊙ (M2₁ − M2₂)) with |M2| ≤ B, |M1| ≤ A",
+            ),
+            (Some(_), None, _) => Quantity::not_available(
+                "M1 is not bounded (no controller.m1_bound), so the product M1 ⊙ M2 has no certified gain",
+            ),
+            (None, _, _) => Quantity::not_available(m1_gain.how.clone()),
+            (Some(_), Some(_), None) => no_mlp(),
         },
     };
-    let mut rng = Rng::seed_from_u64(search.seed);
-    let compiled = controller.compile();
-    let state_dim = plant.state_dim();
-    let refs: Vec<Vec<f64>> = if references.is_empty() {
-        vec![vec![0.0; plant.reference_dim()]]
-    } else {
-        references.to_vec()
-    };
-    let m_gain_estimate = if controller.variant == Variant::Base {
-        0.0
-    } else {
-        refs.iter()
-            .map(|r| {
-                let map = ControllerMap {
-                    compiled: &compiled,
-                    state_dim,
-                    r: r.clone(),
-                };
-                empirical_gain(
-                    &map,
-                    search.horizon,
-                    search.restarts,
-                    search.iterations,
-                    &mut rng,
-                )
-                .ratio
-            })
-            .fold(0.0, f64::max)
-    };
-    let (plant_gain, plant_gain_is_estimate) = match plant_gain {
-        Some(g) => (g, false),
-        None => {
-            let map = PlantMap {
-                plant,
-                r: refs[0].clone(),
-            };
+    let m_gain_any_parameters = any_parameter_gain(controller, &m1_gain, a);
+    let m_gain_estimate = estimate_m(controller, model, references, &search);
+    let plant = plant_gain;
+    for (name, bound, est) in [
+        ("α(M)", &m_gain, &m_gain_estimate),
+        ("α(Fˣ)", &plant.gain, &plant.estimate),
+    ] {
+        if let (true, Some(b), Some(e)) = (bound.kind == Kind::Bound, bound.value, est.value)
+            && b < e * (1.0 - 1e-9)
+        {
             notes.push(format!(
-                "α(Fˣ) is an empirical lower estimate (gradient ascent over {} input pairs of {} steps), not a bound; pass --plant-gain for a known bound",
-                search.restarts, search.horizon
+                "{name}: the bound {b} is below the estimate {e}, which an input pair reaches: one of them is wrong"
             ));
-            (
-                empirical_gain(
-                    &map,
-                    search.horizon,
-                    search.restarts,
-                    search.iterations,
-                    &mut rng,
-                )
-                .ratio,
-                true,
-            )
         }
-    };
-    let (mismatch_gain, mismatch_gain_is_estimate) = match mismatch {
-        Mismatch::None => (None, false),
-        Mismatch::Gain(g) => (Some(g), false),
-        Mismatch::Plant(true_plant) => {
-            let map = MismatchMap {
-                plant: true_plant,
-                model: plant,
-                r: refs[0].clone(),
-            };
-            notes.push(format!(
-                "α_Δ is an empirical lower estimate for the given true plant over {} steps, not a bound (a mismatch that involves the integrator's force, e.g. in the mass, grows with the horizon)",
-                search.horizon
-            ));
-            (
-                Some(
-                    empirical_gain(
-                        &map,
-                        search.horizon,
-                        search.restarts,
-                        search.iterations,
-                        &mut rng,
-                    )
-                    .ratio,
-                ),
-                true,
-            )
-        }
-    };
-    let theorem2_limit = mismatch_gain.map(|ad| 1.0 / (ad * (plant_gain + 1.0)));
-    let (theorem2_holds, theorem2_margin) = match (theorem2_limit, m_gain) {
-        (Some(lim), Some(g)) => (Some(g < lim), Some(lim - g)),
-        (Some(_), None) => {
-            notes.push("Theorem 2 cannot be checked without a certified α(M)".into());
-            (None, None)
-        }
-        _ => (None, None),
-    };
-    if (plant_gain_is_estimate || mismatch_gain_is_estimate) && theorem2_holds == Some(true) {
-        notes.push("the condition uses estimated gains; it is certified only if those estimates are bounds".into());
+    }
+    let t2 = theorem2(&m_gain, &plant, mismatch.as_ref(), &notes);
+    if t2.verdict != Verdict::NotApplicable || t2.limit.value.is_some() {
+        notes.push(
+            "Theorem 2's proof compares with the trajectory that tracks the reference exactly and needs M(ŵ_ref) = 0 along it: true for a constant reference (one target per scenario, as in rpb's configs), where the robots are at rest, a drag or damping mismatch vanishes (q = 0), and M(0) = 0 (no biases in M1; A·tanh(0) = 0). For a reference that changes over time ŵ_ref ≠ 0, and this verdict does not cover it".into(),
+        );
     }
     Certificate {
         format: CERTIFICATE_FORMAT,
+        version: 2,
         variant: controller.variant.to_string(),
-        m1_kind,
-        lmi_holds: lmi.map(|e| e > 0.0),
-        lmi_min_eigenvalue: lmi,
+        m1_kind: m1_kind.map(str::to_string),
+        lmi,
         m1_gain,
-        m1_bound: controller.m1_bound,
-        m2_bound: m2.map(|b| b.output_max),
-        m2_lipschitz: m2.map(|b| b.lipschitz),
+        m1_bound,
+        m2_bound,
+        m2_lipschitz,
+        m2_lipschitz_all_inputs,
         m_gain,
+        m_gain_any_parameters,
         m_gain_estimate,
-        plant_gain,
-        plant_gain_is_estimate,
-        mismatch_gain,
-        mismatch_gain_is_estimate,
-        theorem2_limit,
-        theorem2_holds,
-        theorem2_margin,
+        plant_gain_of: plant.of,
+        plant_gain_scope: plant.scope,
+        plant_gain: plant.gain,
+        plant_gain_estimate: plant.estimate,
+        plant_gain_solver: plant.solver,
+        mismatch: mismatch.as_ref().map(|m| m.of.clone()),
+        mismatch_gain: mismatch.as_ref().map_or_else(
+            || Quantity::not_available("no mismatch given (--mismatch or --mismatch-gain)"),
+            |m| m.gain.clone(),
+        ),
+        mismatch_gain_estimate: mismatch.and_then(|m| m.estimate),
+        theorem2_limit: t2.limit,
+        theorem2_margin: t2.margin,
+        theorem2_verdict: t2.verdict,
+        theorem2_holds: t2.verdict == Verdict::Certified,
+        theorem2_reason: t2.reason,
         notes,
     }
 }
 
-impl Certificate {
-    /// A readable report.
-    pub fn summary(&self) -> String {
-        let opt = |v: Option<f64>| v.map_or("not available".to_string(), |x| format!("{x:.6}"));
-        let mut s = String::new();
-        s.push_str(&format!(
-            "  variant                        {}\n",
-            self.variant
-        ));
-        s.push_str(&format!(
-            "  M1                             {}\n",
-            self.m1_kind.as_deref().unwrap_or("none")
-        ));
-        if let Some(ev) = self.lmi_min_eigenvalue {
-            s.push_str(&format!(
-                "  LMI smallest eigenvalue        {ev:.6e} ({})\n",
-                if ev > 0.0 {
-                    "positive definite: holds"
-                } else {
-                    "NOT positive definite"
+/// α(M) for any parameters: a·γ for bPB with a γ-REN; a·(B·γ + A·L) for rPB with a γ-REN
+/// saturated at A and an M2 that is L-Lipschitz by construction (then B ≤ √(n + 1)·c for any
+/// parameters, see [`any_parameter_output_bound`], and its Lipschitz constant in ŵ is ≤ L).
+fn any_parameter_gain(controller: &Controller, m1_gain: &Quantity, a: f64) -> Quantity {
+    let Some(g) = m1_gain.value else {
+        return Quantity::not_available(m1_gain.how.clone());
+    };
+    match controller.variant {
+        Variant::Base => Quantity::exact(0.0, "δ = 0"),
+        Variant::Bpb => Quantity::bound(a * g, "a·γ, for any parameters"),
+        Variant::Rpb => {
+            let mlp = controller.mlp.as_ref();
+            match (
+                controller.m1_bound,
+                mlp.and_then(|m| m.lipschitz),
+                mlp.and_then(any_parameter_output_bound),
+            ) {
+                (Some(bound_a), Some(l), Some(b)) => Quantity::bound(
+                    a * (b * g + bound_a * l),
+                    format!(
+                        "a·(B·γ + A·L) for any parameters: M2 is {l}-Lipschitz by construction (in ŵ too) and B ≤ √(n + 1)·c = {b:.6}"
+                    ),
+                ),
+                (None, _, _) => {
+                    Quantity::not_available("M1 is not bounded (no controller.m1_bound)")
                 }
-            ));
-        }
-        s.push_str(&format!(
-            "  certified α(M1)                {}\n",
-            opt(self.m1_gain)
-        ));
-        s.push_str(&format!(
-            "  bound |M1|∞ (saturation A)     {}\n",
-            opt(self.m1_bound)
-        ));
-        s.push_str(&format!(
-            "  bound |M2|∞ (B)                {}\n",
-            opt(self.m2_bound)
-        ));
-        s.push_str(&format!(
-            "  Lipschitz constant of M2 (L2)  {}\n",
-            opt(self.m2_lipschitz)
-        ));
-        s.push_str(&format!(
-            "  certified α(M)                 {}\n",
-            opt(self.m_gain)
-        ));
-        s.push_str(&format!(
-            "  empirical α(M) (lower est.)    {:.6}\n",
-            self.m_gain_estimate
-        ));
-        s.push_str(&format!(
-            "  α(Fˣ) ({})        {:.6}\n",
-            if self.plant_gain_is_estimate {
-                "lower estimate"
-            } else {
-                "given       "
-            },
-            self.plant_gain
-        ));
-        if let (Some(ad), Some(lim)) = (self.mismatch_gain, self.theorem2_limit) {
-            let kind = if self.mismatch_gain_is_estimate {
-                "lower estimate"
-            } else {
-                "bound"
-            };
-            s.push_str(&format!("  α_Δ ({kind:<14})            {ad:.6}\n"));
-            s.push_str(&format!("  Theorem 2 limit α_Δ⁻¹(α(Fˣ)+1)⁻¹ {lim:.6}\n"));
-            match (self.theorem2_holds, self.theorem2_margin) {
-                (Some(h), Some(m)) => s.push_str(&format!(
-                    "  Theorem 2 condition            {} (margin {m:.6})\n",
-                    if h { "holds" } else { "does NOT hold" }
-                )),
-                _ => s.push_str("  Theorem 2 condition            cannot be checked\n"),
+                _ => Quantity::not_available(
+                    "M2 is not Lipschitz by construction (no controller.m2_lipschitz): the bound holds for the trained parameters only",
+                ),
             }
         }
+    }
+}
+
+/// The empirical lower estimate of α(M), the reference held at each of `references`.
+fn estimate_m<P: Plant>(
+    controller: &Controller,
+    model: &P,
+    references: &[Vec<f64>],
+    search: &SearchSettings,
+) -> Quantity {
+    if controller.variant == Variant::Base {
+        return Quantity::exact(0.0, "δ = 0");
+    }
+    let mut rng = Rng::seed_from_u64(search.seed);
+    let compiled = controller.compile();
+    let refs: Vec<Vec<f64>> = if references.is_empty() {
+        vec![vec![0.0; model.reference_dim()]]
+    } else {
+        references.to_vec()
+    };
+    let mut best = 0.0f64;
+    for r in &refs {
+        let map = ControllerMap {
+            compiled: &compiled,
+            state_dim: model.state_dim(),
+            r: r.clone(),
+        };
+        let est = empirical_gain(
+            &map,
+            search.horizon,
+            search.restarts,
+            search.iterations,
+            &mut rng,
+        );
+        if est.non_finite {
+            return Quantity::not_available("M's output was not finite for some inputs");
+        }
+        best = best.max(est.ratio);
+    }
+    Quantity::estimate(
+        best,
+        format!(
+            "gradient ascent over ŵ pairs of {} steps, r held at each of {} test references, {} random starts: a lower estimate, not a bound",
+            search.horizon,
+            refs.len(),
+            search.restarts
+        ),
+    )
+}
+
+/// The Theorem 2 part of a certificate.
+struct Theorem2 {
+    limit: Quantity,
+    margin: Option<f64>,
+    verdict: Verdict,
+    reason: String,
+}
+
+fn theorem2(
+    m_gain: &Quantity,
+    plant: &PlantGain,
+    mismatch: Option<&MismatchGain>,
+    notes: &[String],
+) -> Theorem2 {
+    let not_applicable = |limit: Quantity, reason: String| Theorem2 {
+        limit,
+        margin: None,
+        verdict: Verdict::NotApplicable,
+        reason,
+    };
+    let Some(mm) = mismatch else {
+        return not_applicable(
+            Quantity::not_available("no mismatch given"),
+            "no model mismatch given: pass --mismatch SPEC (a true plant) or --mismatch-gain α_Δ"
+                .into(),
+        );
+    };
+    let Some(ad) = mm.gain.value else {
+        return not_applicable(
+            Quantity::not_available("α_Δ is not available"),
+            format!("α_Δ is not available: {}", mm.gain.how),
+        );
+    };
+    if ad == 0.0 {
+        return not_applicable(
+            Quantity::not_available("unbounded: α_Δ = 0"),
+            "α_Δ = 0: the true plant acts as the model, so Theorem 1 (tracking for any parameters) applies without Theorem 2".into(),
+        );
+    }
+    let Some(af) = plant.gain.value else {
+        return not_applicable(
+            Quantity::not_available("α(Fˣ) is not available"),
+            format!("α(Fˣ) is not available: {}", plant.gain.how),
+        );
+    };
+    let limit_value = 1.0 / (ad * (af + 1.0));
+    let mut estimated = Vec::new();
+    if !mm.gain.is_bound() {
+        estimated.push(format!("α_Δ is {}", mm.gain.kind.label()));
+    }
+    if !plant.gain.is_bound() {
+        estimated.push(format!("α(Fˣ) is {}", plant.gain.kind.label()));
+    } else if plant.scope == Scope::Model {
+        estimated.push(
+            "α(Fˣ) is certified for the model, not for the true plant (unknown: pass --mismatch SPEC or --plant-gain)".into(),
+        );
+    }
+    if notes.iter().any(|n| n.contains("one of them is wrong")) {
+        estimated.push("a bound is below its estimate".into());
+    }
+    let limit = if estimated.is_empty() {
+        Quantity::bound(
+            limit_value,
+            "α_Δ⁻¹ (α(Fˣ) + 1)⁻¹ from bounds of α_Δ and α(Fˣ): a lower bound of the true limit",
+        )
+    } else {
+        Quantity::estimate(
+            limit_value,
+            format!(
+                "α_Δ⁻¹ (α(Fˣ) + 1)⁻¹ with {}: not a bound of the true limit",
+                estimated.join(", ")
+            ),
+        )
+    };
+    if let Some(why) = &mm.inapplicable {
+        return not_applicable(limit, format!("Theorem 2's proof does not apply: {why}"));
+    }
+    let Some(am) = m_gain.value.filter(|_| m_gain.is_bound()) else {
+        return not_applicable(limit, format!("no certified α(M): {}", m_gain.how));
+    };
+    let Some(lim) = limit.value else {
+        return not_applicable(limit, "the limit is not finite".into());
+    };
+    let margin = lim - am;
+    let (verdict, reason) = if am >= lim {
+        (
+            Verdict::Fails,
+            format!(
+                "the certified α(M) ≤ {am:.6} is not below the limit {lim:.6}: the condition fails, and Theorem 2 promises nothing"
+            ),
+        )
+    } else if estimated.is_empty() {
+        (
+            Verdict::Certified,
+            format!(
+                "α(M) ≤ {am:.6} < {lim:.6} ≤ α_Δ⁻¹ (α(Fˣ) + 1)⁻¹, every quantity a bound: tracking is kept on the true plant"
+            ),
+        )
+    } else {
+        (
+            Verdict::HoldsWithEstimates,
+            format!(
+                "α(M) ≤ {am:.6} < {lim:.6}, but {}: not a guarantee",
+                estimated.join("; ")
+            ),
+        )
+    };
+    Theorem2 {
+        limit,
+        margin: Some(margin),
+        verdict,
+        reason,
+    }
+}
+
+impl Certificate {
+    /// A readable report: every number with its kind.
+    pub fn summary(&self) -> String {
+        let mut s = String::new();
+        let mut line = |label: &str, text: String| s.push_str(&format!("  {label:<38} {text}\n"));
+        let q = |x: &Quantity| match x.value {
+            Some(_) => x.cell(),
+            None => format!("not available: {}", x.how),
+        };
+        line("variant", self.variant.clone());
+        line("M1", self.m1_kind.clone().unwrap_or_else(|| "none".into()));
+        if let Some(c) = self.lmi {
+            let what = match c.status {
+                LmiStatus::Holds => "positive definite: holds",
+                LmiStatus::WithinRounding => "within the rounding floor: cannot be told from 0",
+                LmiStatus::Fails => "NOT positive definite",
+            };
+            line(
+                "REN LMI λ_min/‖L‖ (rounding floor)",
+                format!(
+                    "{:.3e} ({:.1e}): {what}; λ_min = {:.6e}, ‖L‖ = {:.4e}",
+                    c.relative_min_eigenvalue, c.relative_rounding_floor, c.min_eigenvalue, c.norm
+                ),
+            );
+        }
+        line("α(M1)", q(&self.m1_gain));
+        line("|M1|∞ ≤ A", q(&self.m1_bound));
+        line("|M2|∞ ≤ B", q(&self.m2_bound));
+        line("L2: Lipschitz constant of M2 in ŵ", q(&self.m2_lipschitz));
+        line("    … in [ŵ, r]", q(&self.m2_lipschitz_all_inputs));
+        line("α(M)", q(&self.m_gain));
+        line("α(M) for any parameters", q(&self.m_gain_any_parameters));
+        line("α(M) by search", q(&self.m_gain_estimate));
+        line("α(Fˣ) is of", self.plant_gain_of.clone());
+        let solver = self.plant_gain_solver.as_ref().map_or(String::new(), |r| {
+            format!(" (LMI in {:.2} s, {} solves)", r.seconds, r.solves)
+        });
+        line("α(Fˣ)", format!("{}{solver}", q(&self.plant_gain)));
+        line("α(Fˣ) by search", q(&self.plant_gain_estimate));
+        if let Some(m) = &self.mismatch {
+            line("mismatch", m.clone());
+            line("α_Δ", q(&self.mismatch_gain));
+            if let Some(e) = &self.mismatch_gain_estimate {
+                line("α_Δ by search", q(e));
+            }
+            line("Theorem 2 limit α_Δ⁻¹(α(Fˣ)+1)⁻¹", q(&self.theorem2_limit));
+        }
+        let margin = self
+            .theorem2_margin
+            .map_or(String::new(), |m| format!(" (margin {m:.6})"));
+        line(
+            "Theorem 2",
+            format!("{}{margin}", self.theorem2_verdict.name()),
+        );
+        line("", self.theorem2_reason.clone());
         for n in &self.notes {
             s.push_str(&format!("  note: {n}\n"));
         }
@@ -355,90 +566,4 @@ impl Certificate {
 }
 
 #[cfg(test)]
-mod certificate_tests {
-    use super::*;
-    use crate::core::controller::{Controller, ControllerSpec, M1Kind, Variant};
-    use crate::core::ren::OutputConvention;
-
-    /// The certified bound is never below what gradient ascent finds, for every operator type
-    /// that has one: bPB with a γ-REN, rPB with a saturated γ-REN (M2 unconstrained or
-    /// Lipschitz by construction), on random parameters.
-    #[test]
-    fn certified_gain_is_never_below_the_empirical_estimate() {
-        let plant = crate::core::plant::Robots::paper(2);
-        for seed in 0..6u64 {
-            for (variant, gamma, bound, m2_lipschitz) in [
-                (Variant::Bpb, 0.5, None, None),
-                (Variant::Rpb, 2.0, Some(0.7), None),
-                (Variant::Rpb, 0.3, Some(3.0), None),
-                (Variant::Rpb, 0.3, Some(3.0), Some(0.5)),
-            ] {
-                let spec = ControllerSpec {
-                    m1: M1Kind::Lipschitz,
-                    gamma,
-                    output_convention: OutputConvention::CurrentState,
-                    ren_init_std: 1.0,
-                    mlp_init_std: 1.0,
-                    m1_bound: bound,
-                    m2_lipschitz,
-                    ..ControllerSpec::paper(variant)
-                };
-                let c = Controller::random(&spec, 8, 4, &mut Rng::seed_from_u64(seed));
-                let refs = vec![vec![1.0, 2.0, -1.0, 2.0], vec![0.0; 4]];
-                let cert = certify(
-                    &c,
-                    &plant,
-                    &refs,
-                    Mismatch::Gain(0.1),
-                    Some(1.0),
-                    SearchSettings {
-                        horizon: 20,
-                        restarts: 4,
-                        iterations: 80,
-                        seed,
-                    },
-                );
-                let bound_m = cert.m_gain.expect("certified");
-                assert!(
-                    cert.m_gain_estimate <= bound_m * (1.0 + 1e-9),
-                    "seed {seed} {variant}: estimate {} > bound {bound_m}",
-                    cert.m_gain_estimate
-                );
-                assert!(cert.m_gain_estimate > 0.0);
-                assert_eq!(cert.lmi_holds, Some(true));
-            }
-        }
-    }
-
-    #[test]
-    fn contractive_m1_has_no_certified_gain_and_says_why() {
-        let plant = crate::core::plant::Robots::paper(2);
-        let c = Controller::random(
-            &ControllerSpec::paper(Variant::Rpb),
-            8,
-            4,
-            &mut Rng::seed_from_u64(1),
-        );
-        let cert = certify(
-            &c,
-            &plant,
-            &[],
-            Mismatch::Gain(0.1),
-            None,
-            SearchSettings {
-                horizon: 10,
-                restarts: 2,
-                iterations: 20,
-                seed: 1,
-            },
-        );
-        assert!(cert.m_gain.is_none() && cert.theorem2_holds.is_none());
-        assert!(
-            cert.notes
-                .iter()
-                .any(|n| n.contains("not an incremental gain"))
-        );
-        assert!(cert.plant_gain_is_estimate && cert.plant_gain > 0.0);
-        assert_eq!(cert.lmi_holds, Some(true));
-    }
-}
+mod certificate_tests;
