@@ -686,6 +686,8 @@ fn certify_cmd(a: CertifyArgs) -> Result<()> {
     let checkpoint = Checkpoint::load(&ckpt_path)?;
     let exp = checkpoint.experiment(&ckpt_path)?;
     checkpoint.check_fits(&exp, &ckpt_path)?;
+    let path = a.out.unwrap_or_else(|| run_dir.join("certificate.json"));
+    check_own_file(&path, "a certificate", is_certificate)?;
     // The references at which M's (reference-dependent) gain is estimated: the first test
     // scenarios'; the plant and mismatch searches hold the first of them.
     let mut data = exp.data.clone();
@@ -755,7 +757,6 @@ fn certify_cmd(a: CertifyArgs) -> Result<()> {
         mismatch,
         search,
     );
-    let path = a.out.unwrap_or_else(|| run_dir.join("certificate.json"));
     let text = serde_json::to_string_pretty(&cert).map_err(anyhow::Error::from)?;
     write_own_file(&path, text.as_bytes(), "a certificate", is_certificate)?;
     println!(

@@ -692,8 +692,13 @@ fn certify_reports_bounds_estimates_and_verdicts_end_to_end() {
     assert_eq!(kind(&c, "m_gain_estimate"), "estimate");
     assert_eq!(c["theorem2_verdict"], "not_applicable");
     assert_eq!(c["plant_gain_scope"], "model");
-    // Bad input: exit 2 with the flag named, nothing run.
+    // A foreign file at the output path is refused (before anything is computed).
+    sb.write("foreign.json", "{\"mine\": true}");
     let ckpt = Path::new(env!("CARGO_MANIFEST_DIR")).join("results/mountain_certified/best.json");
+    let o = sb.rpb(&["certify", ckpt.to_str().unwrap(), "--out", "foreign.json"]);
+    assert_refused(&o, "not a certificate written by rpb");
+    assert_eq!(sb.read("foreign.json"), "{\"mine\": true}");
+    // Bad input: exit 2 with the flag named, nothing run.
     let ck = ckpt.to_str().unwrap();
     for (args, needle) in [
         (vec!["--plant-horizon", "0"], "--plant-horizon"),

@@ -382,3 +382,35 @@ fn non_finite_maps_never_become_a_gain() {
         "{text}"
     );
 }
+
+/// rpb replaces only its own certificates: the current ones, and the unmarked layout of
+/// earlier versions; any other file is foreign.
+#[test]
+fn certificates_are_recognised_old_and_new() {
+    let plant = Robots::paper(2);
+    let c = gamma_rpb(0.05, 0.5, Some(1.0), 3);
+    let cert = certify(
+        &c,
+        &plant,
+        &[],
+        plant_gain_of(27.0, Kind::Given, Scope::Given),
+        None,
+        quick_search(1),
+    );
+    assert!(is_certificate(
+        serde_json::to_string(&cert).unwrap().as_bytes()
+    ));
+    let old = r#"{"variant": "rpb", "m1_kind": "lipschitz", "m_gain": 18.9,
+        "m_gain_estimate": 8.9, "plant_gain": 24.0, "plant_gain_is_estimate": true,
+        "mismatch_gain": 0.0015, "mismatch_gain_is_estimate": false,
+        "theorem2_holds": true, "notes": []}"#;
+    assert!(is_certificate(old.as_bytes()));
+    for foreign in [
+        r#"{"variant": "rpb", "theorem2_holds": true}"#,
+        r#"{"format": "something-else", "variant": "rpb"}"#,
+        "[1, 2]",
+        "not json",
+    ] {
+        assert!(!is_certificate(foreign.as_bytes()), "{foreign}");
+    }
+}
