@@ -28,6 +28,16 @@ def fmt(v):
     return f"{v:.3g}" if abs(v) < 1e-2 or abs(v) >= 1e4 else f"{v:.4g}"
 
 
+def num(q, tag=True):
+    """A certificate quantity: its value with its kind ("bound", "exact", "given",
+    "estimate"), or why it is not available."""
+    if q.get("value") is None:
+        how = q.get("how", "")
+        return "unbounded" if how.startswith("unbounded") else "n/a"
+    kind = {"bound": "", "exact": " (exact)", "given": " (given)", "estimate": " (est.)"}
+    return fmt(q["value"]) + (kind.get(q["kind"], "") if tag else "")
+
+
 def main() -> int:
     if len(sys.argv) != 2:
         print(__doc__, file=sys.stderr)
@@ -48,20 +58,18 @@ def main() -> int:
                       f"| {fmt(r['extended_tracking_error'])} | {fmt(r['tail_tracking_error'])} "
                       f"| {fmt(r['tail_max_abs_delta'])} |")
     print()
-    print("| true plant | controller | certified α(M) | empirical α(M) | α_Δ | α(Fˣ) (est.) "
-          "| Theorem 2 limit | condition |")
-    print("|---|---|---:|---:|---:|---:|---:|---|")
+    print("| true plant | controller | α(M) (bound) | α(M) (est.) | α_Δ | α(Fˣ) | α(Fˣ) (est.) "
+          "| Theorem 2 limit | margin | verdict |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---|")
     for c in conds:
         for cert_path in sorted((root / c).glob("certificate_*.json")):
             run = cert_path.stem.removeprefix("certificate_")
             k = json.loads(cert_path.read_text())
-            ad = k.get("mismatch_gain")
-            ad_s = "–" if ad is None else fmt(ad) + (" (est.)" if k.get("mismatch_gain_is_estimate") else " (exact)")
-            holds = k.get("theorem2_holds")
-            cond = "–" if k.get("theorem2_limit") is None else (
-                "cannot be checked" if holds is None else ("holds" if holds else "violated"))
-            print(f"| {LABEL[c]} | {run} | {fmt(k.get('m_gain'))} | {fmt(k.get('m_gain_estimate'))} "
-                  f"| {ad_s} | {fmt(k.get('plant_gain'))} | {fmt(k.get('theorem2_limit'))} | {cond} |")
+            print(f"| {LABEL[c]} | {run} | {num(k['m_gain'], False)} | {num(k['m_gain_estimate'], False)} "
+                  f"| {num(k['mismatch_gain']) if k.get('mismatch') else '–'} | {num(k['plant_gain'])} "
+                  f"| {num(k['plant_gain_estimate'], False)} "
+                  f"| {num(k['theorem2_limit']) if k.get('mismatch') else '–'} "
+                  f"| {fmt(k.get('theorem2_margin'))} | {k['theorem2_verdict']} |")
     return 0
 
 
