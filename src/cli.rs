@@ -57,8 +57,10 @@ pub enum Command {
     /// Time the numerical core (median of repeats) and write bench.csv.
     Bench(BenchArgs),
     /// Certificates of a trained controller: the LMI of its REN parametrization, certified
-    /// incremental-gain bounds of M1, M2 and M with empirical lower estimates, and the
-    /// model-mismatch condition of Theorem 2.
+    /// incremental-gain bounds of M, of the plant map Fˣ (a Lur'e LMI) and of the mismatch Δ,
+    /// each beside an empirical lower estimate and labelled as bound or estimate, and the
+    /// verdict on Theorem 2's condition (certified, holds_with_estimates, fails,
+    /// not_applicable).
     Certify(CertifyArgs),
     /// Draw SVG figures (trajectories, loss curves, δ over time) from a run, eval or compare
     /// folder, or a CSV file.
