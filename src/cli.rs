@@ -672,14 +672,17 @@ fn certify_cmd(a: CertifyArgs) -> Result<()> {
             "omit them for the defaults",
         ));
     }
-    // Each search runs restarts × iterations × 4 sequence maps of `horizon` steps.
-    let steps =
-        a.restarts as u128 * SearchSettings::default().iterations as u128 * 4 * a.horizon as u128;
+    // Each search runs (restarts + 2 sinusoids) × iterations × 4 sequence maps: M's at 3
+    // references of `horizon` steps, Fˣ's and Δ's of `plant_horizon` steps.
+    let steps = (a.restarts as u128 + 2)
+        * SearchSettings::default().iterations as u128
+        * 4
+        * (3 * a.horizon as u128 + 2 * a.plant_horizon as u128);
     if steps > 2_000_000_000 {
         return Err(Error::input(
             format!(
-                "--restarts {} --horizon {}: the gain searches would run {steps} map steps, hours of work",
-                a.restarts, a.horizon
+                "--restarts {} --horizon {} --plant-horizon {}: the gain searches would run {steps} map steps, hours of work",
+                a.restarts, a.horizon, a.plant_horizon
             ),
             "use at most a few hundred restarts and a few thousand steps",
         ));
