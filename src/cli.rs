@@ -9,7 +9,7 @@ use crate::experiment::config::Overrides;
 use crate::experiment::error::{Error, Result};
 use crate::experiment::eval::{TestSetup, evaluate, summary, with_mismatch};
 use crate::experiment::io::run_dir::{resolve_checkpoint, resolve_run};
-use crate::experiment::io::schema::{write_metrics, write_obstacles, write_trajectories};
+use crate::experiment::io::schema::{write_metrics, write_rollouts};
 use crate::experiment::io::{Checkpoint, OutputDir, read_config, write_atomic, write_json};
 use crate::experiment::scenario::{SetKind, scenario_set};
 use crate::experiment::train::{TrainOptions, train};
@@ -172,7 +172,8 @@ pub struct TestArgs {
     #[arg(long, value_name = "K", default_value_t = 10)]
     pub trajectories: usize,
     /// Run on a true plant that differs from the controllers' model, e.g.
-    /// `mass=+10%,b2=-30%` or `mass=1.3` (keys: mass, k, b, b2).
+    /// `mass=+10%,b2=-30%` or `mass=1.3` (robots: mass, k, b, b2; pendulum: mass, length,
+    /// b, g; linear: entries of A and B, `A[1][0]=+20%`).
     #[arg(long, value_name = "SPEC")]
     pub mismatch: Option<String>,
 }
@@ -286,8 +287,7 @@ fn eval_cmd(a: EvalArgs) -> Result<()> {
         "an evaluation",
     )?;
     write_metrics(dir.path(), &m)?;
-    write_trajectories(&dir.file("trajectories.csv"), &plant, &trs)?;
-    write_obstacles(&dir.file("obstacles.csv"), &exp.loss)?;
+    write_rollouts(dir.path(), "", &plant, &exp.loss, &trs)?;
     let path = dir.commit()?;
     println!(
         "{} ({} controller, epoch {}) on {} test scenarios of {}:",
@@ -350,9 +350,8 @@ fn compare_cmd(a: CompareArgs) -> Result<()> {
     let md = cmp.markdown(&format!("{} — {} test scenarios", exp.name, set.len()));
     write_atomic(&dir.file("compare.md"), md.as_bytes())?;
     cmp.write_csv(&dir.file("compare.csv"))?;
-    write_obstacles(&dir.file("obstacles.csv"), &exp.loss)?;
     for (label, m, trs) in &cmp.rows {
-        write_trajectories(&dir.file(&format!("trajectories_{label}.csv")), &plant, trs)?;
+        write_rollouts(dir.path(), &format!("_{label}"), &plant, &exp.loss, trs)?;
         write_json(&dir.file(&format!("metrics_{label}.json")), m)?;
     }
     let path = dir.commit()?;

@@ -375,6 +375,8 @@ fn build_closed_loop(file: &str, g: &Value) -> ClosedLoopCase {
         min_dist: opt_num(lc.get("min_dist")).unwrap_or(0.0),
         alpha_obst: opt_num(lc.get("alpha_obst")),
         obstacles,
+        planar_agents: true,
+        limits: Vec::new(),
     };
 
     let x0s: Vec<Vec<f64>> = get(g, "x0", file)

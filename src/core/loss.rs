@@ -9,6 +9,14 @@
 //! N(p; c, diag(σ²)) = exp(−½ Σₖ (pₖ − cₖ)²/σ²ₖ) / (2π √(σ²ₓ σ²ᵧ)). A rollout's loss is the
 //! mean of ℓ over its horizon; a batch's is the mean over rollouts. Every term has its own
 //! weight and can be switched off (weight `None`).
+//!
+//! For any plant, p are the tracked outputs y = h(x) ([`crate::core::plant::Plant::output`])
+//! and q the components of x the plant lists as velocities; the collision and obstacle terms
+//! need planar agents (`planar_agents`: the outputs are (x, y) positions, as for the robots).
+//! Soft box constraints on chosen states add, for each [`StateLimit`] on xᵢ,
+//!   α · (max(0, xᵢ − max)² + max(0, min − xᵢ)²)
+//! to ℓ (the `limit` term), a quadratic penalty that is zero inside the box and
+//! differentiable everywhere; [`LossConfig::violation`] is the largest excess, for metrics.
 
 use serde::{Deserialize, Serialize};
 
@@ -53,6 +61,35 @@ pub struct LossConfig {
     /// Weight of the obstacle term.
     pub alpha_obst: Option<f64>,
     pub obstacles: Vec<Obstacle>,
+    /// Whether the outputs are planar agents' positions (the robots): the collision and
+    /// obstacle terms and their counts are defined only then.
+    pub planar_agents: bool,
+    /// Soft box constraints on states (empty: none).
+    pub limits: Vec<StateLimit>,
+}
+
+/// A soft box constraint min ≤ x[state] ≤ max (either bound may be absent), penalised by
+/// weight · (excess)².
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StateLimit {
+    pub state: usize,
+    pub min: Option<f64>,
+    pub max: Option<f64>,
+    pub weight: f64,
+}
+
+impl StateLimit {
+    /// How far x[state] is outside the box (0 inside), signed: > 0 above max, < 0 below min.
+    #[inline]
+    pub fn excess(&self, x: &[f64]) -> f64 {
+        let v = x[self.state];
+        match (self.min, self.max) {
+            (_, Some(hi)) if v > hi => v - hi,
+            (Some(lo), _) if v < lo => v - lo,
+            _ => 0.0,
+        }
+    }
 }
 
 /// The weighted loss terms (already multiplied by their weights).
@@ -63,11 +100,13 @@ pub struct LossTerms {
     pub control: f64,
     pub collision: f64,
     pub obstacle: f64,
+    /// The soft box constraints' penalty.
+    pub limit: f64,
 }
 
 impl LossTerms {
     pub fn total(&self) -> f64 {
-        self.tracking + self.speed + self.control + self.collision + self.obstacle
+        self.tracking + self.speed + self.control + self.collision + self.obstacle + self.limit
     }
 
     pub fn add(&mut self, o: &LossTerms) {
@@ -76,6 +115,7 @@ impl LossTerms {
         self.control += o.control;
         self.collision += o.collision;
         self.obstacle += o.obstacle;
+        self.limit += o.limit;
     }
 
     pub fn scaled(&self, a: f64) -> LossTerms {
@@ -85,6 +125,7 @@ impl LossTerms {
             control: a * self.control,
             collision: a * self.collision,
             obstacle: a * self.obstacle,
+            limit: a * self.limit,
         }
     }
 
@@ -93,14 +134,28 @@ impl LossTerms {
     }
 
     /// (name, value) pairs in a fixed order, for CSV columns and summaries.
-    pub fn named(&self) -> [(&'static str, f64); 5] {
+    pub fn named(&self) -> [(&'static str, f64); 6] {
         [
             ("tracking", self.tracking),
             ("speed", self.speed),
             ("control", self.control),
             ("collision", self.collision),
             ("obstacle", self.obstacle),
+            ("limit", self.limit),
         ]
+    }
+
+    /// The values of the terms called `names`, in that order.
+    pub fn values_of(&self, names: &[&str]) -> Vec<f64> {
+        let all = self.named();
+        names
+            .iter()
+            .map(|n| {
+                all.iter()
+                    .find(|(k, _)| k == n)
+                    .map_or(f64::NAN, |(_, v)| *v)
+            })
+            .collect()
     }
 }
 
@@ -120,6 +175,63 @@ pub struct LossGrad<'a> {
 }
 
 impl LossConfig {
+    /// Only the quadratic terms: tracking (weight `q`), speed (`q_speed`) and offset
+    /// (`alpha_u`) — the loss for a plant without planar agents; add `limits` as needed.
+    pub fn quadratic(q: f64, q_speed: f64, alpha_u: f64) -> Self {
+        let on = |w: f64| (w > 0.0).then_some(w);
+        Self {
+            q: on(q),
+            q_speed: on(q_speed),
+            alpha_u: on(alpha_u),
+            alpha_col: None,
+            min_dist: 0.0,
+            alpha_obst: None,
+            obstacles: Vec::new(),
+            planar_agents: false,
+            limits: Vec::new(),
+        }
+    }
+
+    /// The names of the terms that are defined for this loss ([`LossTerms::named`]): the
+    /// quadratic ones always, collision and obstacle for planar agents, limit when there are
+    /// limits.
+    pub fn term_names(&self) -> Vec<&'static str> {
+        let mut names = vec!["tracking", "speed", "control"];
+        if self.planar_agents {
+            names.extend(["collision", "obstacle"]);
+        }
+        if !self.limits.is_empty() {
+            names.push("limit");
+        }
+        names
+    }
+
+    /// The soft box constraints' penalty at state x; with `grad`, adds scale × its gradient
+    /// with respect to x into it.
+    #[inline]
+    pub fn limits_step(&self, x: &[f64], grad: Option<(&mut [f64], f64)>) -> f64 {
+        let mut total = 0.0;
+        let mut grad = grad;
+        for lim in &self.limits {
+            let e = lim.excess(x);
+            if e != 0.0 {
+                total += lim.weight * e * e;
+                if let Some((g, scale)) = grad.as_mut() {
+                    g[lim.state] += *scale * 2.0 * lim.weight * e;
+                }
+            }
+        }
+        total
+    }
+
+    /// The largest |excess| of x over the limits (0 inside every box, or without limits).
+    pub fn violation(&self, x: &[f64]) -> f64 {
+        self.limits
+            .iter()
+            .map(|l| l.excess(x).abs())
+            .fold(0.0, f64::max)
+    }
+
     /// One step's loss. `pos` are the agents' positions [p1x, p1y, p2x, p2y, …], `vel` the
     /// velocities in the same layout, `delta` the offset, `r` the reference. If `grad` is
     /// given, adds `scale` × the gradient with respect to (pos, vel, δ) into its buffers.
@@ -246,6 +358,9 @@ impl LossConfig {
 
     /// Number of agent pairs at this step with 10⁻⁴ < d² < min_dist² (the paper code's count).
     pub fn collisions(&self, pos: &[f64]) -> usize {
+        if !self.planar_agents {
+            return 0;
+        }
         let agents = pos.len() / 2;
         let md2 = self.min_dist * self.min_dist;
         let mut n = 0;
@@ -275,6 +390,8 @@ mod tests {
             alpha_col: Some(7.0),
             min_dist: 1.0,
             alpha_obst: Some(11.0),
+            planar_agents: true,
+            limits: Vec::new(),
             obstacles: vec![
                 Obstacle {
                     center: [0.3, -0.2],
@@ -368,6 +485,72 @@ mod tests {
             cfg.collisions(&[0.0, 0.0, 0.0, 0.0]),
             0,
             "coincident robots are not counted"
+        );
+    }
+
+    #[test]
+    fn limit_penalty_has_the_gradient_of_central_differences_and_counts_violations() {
+        let mut cfg = LossConfig::quadratic(1.0, 0.0, 0.0);
+        cfg.limits = vec![
+            StateLimit {
+                state: 1,
+                min: None,
+                max: Some(0.5),
+                weight: 30.0,
+            },
+            StateLimit {
+                state: 0,
+                min: Some(-0.2),
+                max: Some(0.3),
+                weight: 7.0,
+            },
+            StateLimit {
+                state: 2,
+                min: Some(1.0),
+                max: None,
+                weight: 2.0,
+            },
+        ];
+        assert_eq!(cfg.term_names(), ["tracking", "speed", "control", "limit"]);
+        // Inside the box: no penalty, no violation.
+        let inside = [0.0, 0.4, 1.5];
+        assert_eq!(cfg.limits_step(&inside, None), 0.0);
+        assert_eq!(cfg.violation(&inside), 0.0);
+        // Penalty by hand: 30·0.25² + 7·0.1² + 2·0.5².
+        let outside = [-0.3, 0.75, 0.5];
+        let want = 30.0 * 0.0625 + 7.0 * 0.01 + 2.0 * 0.25;
+        assert!((cfg.limits_step(&outside, None) - want).abs() < 1e-12);
+        assert!((cfg.violation(&outside) - 0.5).abs() < 1e-15);
+        let mut rng = Rng::seed_from_u64(12);
+        for _ in 0..50 {
+            let x: Vec<f64> = (0..3).map(|_| rng.normal()).collect();
+            let mut g = vec![0.0; 3];
+            cfg.limits_step(&x, Some((&mut g, 0.5)));
+            for j in 0..3 {
+                let h = 1e-6;
+                let mut xp = x.clone();
+                xp[j] += h;
+                let fp = cfg.limits_step(&xp, None);
+                xp[j] -= 2.0 * h;
+                let fm = cfg.limits_step(&xp, None);
+                let fd = 0.5 * (fp - fm) / (2.0 * h);
+                assert!(
+                    (fd - g[j]).abs() < 1e-6 * (1.0 + fd.abs()),
+                    "x[{j}]: {fd} vs {}",
+                    g[j]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn collisions_are_not_counted_without_planar_agents() {
+        let cfg = LossConfig::quadratic(1.0, 1.0, 1.0);
+        assert_eq!(cfg.collisions(&[0.0, 0.0, 0.5, 0.0]), 0);
+        assert_eq!(cfg.term_names(), ["tracking", "speed", "control"]);
+        assert_eq!(
+            config().term_names(),
+            ["tracking", "speed", "control", "collision", "obstacle"]
         );
     }
 }

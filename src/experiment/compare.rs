@@ -31,15 +31,20 @@ pub struct Comparison {
     pub rows: Vec<(String, Metrics, Vec<Trajectory>)>,
 }
 
-/// Metrics shown in the table, in order (all are in compare.csv).
-const TABLE: [(&str, &str); 12] = [
+/// Metrics shown in the table, in order, where the plant defines them (all are in
+/// compare.csv).
+const TABLE: [(&str, &str); 16] = [
     ("mean_loss", "loss"),
     ("loss_obstacle", "obstacle term"),
     ("loss_collision", "collision term"),
+    ("loss_limit", "limit term"),
     ("robot_collisions", "robot collisions"),
     ("rollouts_with_collision", "rollouts w/ collision"),
     ("obstacle_intrusions", "obstacle intrusions"),
     ("rollouts_with_intrusion", "rollouts w/ intrusion"),
+    ("limit_violations", "limit violations (steps)"),
+    ("rollouts_with_violation", "rollouts w/ violation"),
+    ("max_limit_violation", "max limit violation"),
     ("min_robot_distance", "min robot distance"),
     ("final_tracking_error", "tracking error at T"),
     ("extended_tracking_error", "tracking error at end"),
@@ -104,6 +109,13 @@ impl Comparison {
         s.push_str(&"---:|".repeat(self.rows.len()));
         s.push('\n');
         for (key, name) in TABLE {
+            let defined = self
+                .rows
+                .iter()
+                .any(|(_, m, _)| m.rows().iter().any(|(k, _)| *k == key));
+            if !defined {
+                continue;
+            }
             s.push_str(&format!("| {name} |"));
             for (_, m, _) in &self.rows {
                 let v = m
@@ -116,8 +128,14 @@ impl Comparison {
             s.push('\n');
         }
         if let Some((_, m, _)) = self.rows.first() {
+            let counted = match (m.robot_collisions.is_some(), m.limit_violations.is_some()) {
+                (true, true) => "loss, collisions, intrusions and limit violations",
+                (true, false) => "loss, collisions and intrusions",
+                (false, true) => "loss and limit violations",
+                (false, false) => "loss",
+            };
             s.push_str(&format!(
-                "\n{} scenarios; loss, collisions and intrusions over the training horizon T = {} steps; \"end\" is the extended horizon of {} steps.\n",
+                "\n{} scenarios; {counted} over the training horizon T = {} steps; \"end\" is the extended horizon of {} steps.\n",
                 m.scenarios, m.horizon, m.eval_horizon
             ));
         }

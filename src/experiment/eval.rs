@@ -1,10 +1,20 @@
 //! Evaluation of a controller on a scenario set: metrics and trajectories.
 //!
 //! Each scenario is simulated once over the *extended* horizon (by default 4 × the training
-//! horizon, as the paper's code does). The loss terms, collision and obstacle counts and the
-//! minimum robot distance are taken over the first `horizon` steps (the training horizon, so
-//! that the loss is the training objective); the tracking error and |δ| at the end of the
-//! extended horizon and the settling time over all of it show whether tracking is kept.
+//! horizon, as the paper's code does). The loss terms, collision and obstacle counts, the
+//! minimum robot distance and the limit violations are taken over the first `horizon` steps
+//! (the training horizon, so that the loss is the training objective); the tracking error
+//! and |δ| at the end of the extended horizon and the settling time over all of it show
+//! whether tracking is kept.
+//!
+//! The tracking error at a step is the largest robot-to-target distance for planar agents
+//! (the robots), else the largest |rᵢ − yᵢ| over the outputs. Metrics that a plant does not
+//! define — collisions, obstacles, robot distances and path lengths without planar agents,
+//! limit violations without limits — are absent from [`Metrics`] (`None`, left out of
+//! metrics.json, metrics.csv and compare tables), not 0.
+//!
+//! [`evaluate_plant`] works for any [`Plant`] (a user's own); [`evaluate`] is its use by
+//! `rpb eval` and `rpb compare` on an experiment's built-in plant.
 
 use crate::core::controller::Controller;
 use crate::core::loss::{LossConfig, LossTerms};
@@ -16,7 +26,8 @@ use crate::experiment::scenario::{SetKind, scenario_set};
 use rayon::prelude::*;
 use serde::Serialize;
 
-/// What `rpb eval` reports (`metrics.json`, `metrics.csv`, and the summary table).
+/// What `rpb eval` reports (`metrics.json`, `metrics.csv`, and the summary table). `None`:
+/// not defined for this plant or loss (see the module doc).
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct Metrics {
     pub scenarios: usize,
@@ -27,76 +38,113 @@ pub struct Metrics {
     pub loss_tracking: f64,
     pub loss_speed: f64,
     pub loss_control: f64,
-    pub loss_collision: f64,
-    pub loss_obstacle: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub loss_collision: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub loss_obstacle: Option<f64>,
+    /// The soft box constraints' penalty.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub loss_limit: Option<f64>,
     /// (scenario, step, pair) with 10⁻⁴ < d² < min_dist² — the paper code's count.
-    pub robot_collisions: usize,
-    pub rollouts_with_collision: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub robot_collisions: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rollouts_with_collision: Option<usize>,
     /// (scenario, step, robot) with the robot inside some obstacle's radius.
-    pub obstacle_intrusions: usize,
-    pub rollouts_with_intrusion: usize,
-    /// Smallest distance between two robots over all scenarios and steps.
-    pub min_robot_distance: f64,
-    /// Mean over scenarios of the largest robot-to-target distance at the last training step.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub obstacle_intrusions: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rollouts_with_intrusion: Option<usize>,
+    /// (scenario, step) with some state outside its limits.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub limit_violations: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rollouts_with_violation: Option<usize>,
+    /// The largest excess of a state over its limit, over scenarios and steps.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_limit_violation: Option<f64>,
+    /// Smallest distance between two robots over all scenarios and steps (NaN: one robot).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub min_robot_distance: Option<f64>,
+    /// Mean over scenarios of the tracking error at the last training step (the largest
+    /// robot-to-target distance, or the largest |rᵢ − yᵢ|).
     pub final_tracking_error: f64,
     pub max_final_tracking_error: f64,
-    /// Mean over scenarios of the largest robot-to-target distance at the end of the extended
-    /// horizon, and its maximum over scenarios.
+    /// Mean over scenarios of the tracking error at the end of the extended horizon, and its
+    /// maximum over scenarios.
     pub extended_tracking_error: f64,
     pub max_extended_tracking_error: f64,
     /// Largest |δ| at the end of the extended horizon, over scenarios.
     pub extended_max_abs_delta: f64,
-    /// Largest robot-to-target distance and largest |δ| over the last quarter of the extended
+    /// Largest tracking error and largest |δ| over the last quarter of the extended
     /// horizon, over scenarios: whether tracking survived (e.g. under model mismatch).
     pub tail_tracking_error: f64,
     pub tail_max_abs_delta: f64,
-    /// Fraction of scenarios in which every robot ends within the tolerance of its target and
-    /// stays there until the end of the extended horizon.
+    /// Fraction of scenarios whose tracking error ends within the tolerance and stays there
+    /// until the end of the extended horizon.
     pub settled_fraction: f64,
     /// Mean time (seconds) from which that holds, over the settled scenarios.
     pub mean_settling_time: f64,
     /// Mean over scenarios of the summed path length of the robots (training horizon).
-    pub mean_path_length: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean_path_length: Option<f64>,
 }
 
 impl Metrics {
-    /// (name, value) in a fixed order, for CSV and tables.
+    /// (name, value) of the defined metrics in a fixed order, for CSV and tables.
     pub fn rows(&self) -> Vec<(&'static str, f64)> {
-        vec![
-            ("scenarios", self.scenarios as f64),
-            ("horizon", self.horizon as f64),
-            ("eval_horizon", self.eval_horizon as f64),
-            ("mean_loss", self.mean_loss),
-            ("loss_tracking", self.loss_tracking),
-            ("loss_speed", self.loss_speed),
-            ("loss_control", self.loss_control),
+        let count = |v: Option<usize>| v.map(|n| n as f64);
+        let all: [(&'static str, Option<f64>); 28] = [
+            ("scenarios", Some(self.scenarios as f64)),
+            ("horizon", Some(self.horizon as f64)),
+            ("eval_horizon", Some(self.eval_horizon as f64)),
+            ("mean_loss", Some(self.mean_loss)),
+            ("loss_tracking", Some(self.loss_tracking)),
+            ("loss_speed", Some(self.loss_speed)),
+            ("loss_control", Some(self.loss_control)),
             ("loss_collision", self.loss_collision),
             ("loss_obstacle", self.loss_obstacle),
-            ("robot_collisions", self.robot_collisions as f64),
+            ("loss_limit", self.loss_limit),
+            ("robot_collisions", count(self.robot_collisions)),
             (
                 "rollouts_with_collision",
-                self.rollouts_with_collision as f64,
+                count(self.rollouts_with_collision),
             ),
-            ("obstacle_intrusions", self.obstacle_intrusions as f64),
+            ("obstacle_intrusions", count(self.obstacle_intrusions)),
             (
                 "rollouts_with_intrusion",
-                self.rollouts_with_intrusion as f64,
+                count(self.rollouts_with_intrusion),
             ),
+            ("limit_violations", count(self.limit_violations)),
+            (
+                "rollouts_with_violation",
+                count(self.rollouts_with_violation),
+            ),
+            ("max_limit_violation", self.max_limit_violation),
             ("min_robot_distance", self.min_robot_distance),
-            ("final_tracking_error", self.final_tracking_error),
-            ("max_final_tracking_error", self.max_final_tracking_error),
-            ("extended_tracking_error", self.extended_tracking_error),
+            ("final_tracking_error", Some(self.final_tracking_error)),
+            (
+                "max_final_tracking_error",
+                Some(self.max_final_tracking_error),
+            ),
+            (
+                "extended_tracking_error",
+                Some(self.extended_tracking_error),
+            ),
             (
                 "max_extended_tracking_error",
-                self.max_extended_tracking_error,
+                Some(self.max_extended_tracking_error),
             ),
-            ("extended_max_abs_delta", self.extended_max_abs_delta),
-            ("tail_tracking_error", self.tail_tracking_error),
-            ("tail_max_abs_delta", self.tail_max_abs_delta),
-            ("settled_fraction", self.settled_fraction),
-            ("mean_settling_time", self.mean_settling_time),
+            ("extended_max_abs_delta", Some(self.extended_max_abs_delta)),
+            ("tail_tracking_error", Some(self.tail_tracking_error)),
+            ("tail_max_abs_delta", Some(self.tail_max_abs_delta)),
+            ("settled_fraction", Some(self.settled_fraction)),
+            ("mean_settling_time", Some(self.mean_settling_time)),
             ("mean_path_length", self.mean_path_length),
-        ]
+        ];
+        all.into_iter()
+            .filter_map(|(k, v)| v.map(|v| (k, v)))
+            .collect()
     }
 }
 
@@ -106,6 +154,8 @@ struct ScenarioFacts {
     terms: LossTerms,
     collisions: usize,
     intrusions: usize,
+    violations: usize,
+    max_violation: f64,
     min_dist: f64,
     final_err: f64,
     ext_err: f64,
@@ -116,39 +166,58 @@ struct ScenarioFacts {
     path_length: f64,
 }
 
-fn agent_errors(plant: &BuiltinPlant, tr: &Trajectory, t: usize) -> f64 {
-    let x = tr.x_at(t);
+/// The tracking error at step t: the largest robot-to-target distance for planar agents,
+/// else the largest |rᵢ − yᵢ|. `y` is scratch of the reference's length.
+fn tracking_error<P: Plant>(
+    plant: &P,
+    planar: bool,
+    tr: &Trajectory,
+    t: usize,
+    y: &mut [f64],
+) -> f64 {
+    plant.output(tr.x_at(t), y);
     let r = tr.r_at(t);
-    let idx = plant.tracked();
-    (0..idx.len() / 2)
-        .map(|a| {
-            ((r[2 * a] - x[idx[2 * a]]).powi(2) + (r[2 * a + 1] - x[idx[2 * a + 1]]).powi(2)).sqrt()
-        })
-        .fold(0.0, f64::max)
+    if planar {
+        (0..y.len() / 2)
+            .map(|a| ((r[2 * a] - y[2 * a]).powi(2) + (r[2 * a + 1] - y[2 * a + 1]).powi(2)).sqrt())
+            .fold(0.0, f64::max)
+    } else {
+        y.iter()
+            .zip(r)
+            .map(|(y, r)| (r - y).abs())
+            .fold(0.0, f64::max)
+    }
 }
 
-fn facts(
-    plant: &BuiltinPlant,
+fn facts<P: Plant>(
+    plant: &P,
     loss: &LossConfig,
     tr: &Trajectory,
     horizon: usize,
     tol: f64,
 ) -> ScenarioFacts {
-    let idx = plant.tracked();
-    let agents = idx.len() / 2;
+    let planar = loss.planar_agents;
+    let nr = plant.reference_dim();
+    let agents = if planar { nr / 2 } else { 0 };
     let t_train = horizon.min(tr.horizon);
     let mut f = ScenarioFacts {
         min_dist: f64::INFINITY,
         ..Default::default()
     };
-    let mut pos = vec![0.0; idx.len()];
+    let mut pos = vec![0.0; nr];
     let mut prev: Option<Vec<f64>> = None;
     for t in 0..t_train {
         let x = tr.x_at(t);
-        for (p, &i) in pos.iter_mut().zip(idx) {
-            *p = x[i];
-        }
+        plant.output(x, &mut pos);
         f.terms.add(&tr.step_terms[t]);
+        if !loss.limits.is_empty() {
+            let v = loss.violation(x);
+            f.violations += usize::from(v > 0.0);
+            f.max_violation = f.max_violation.max(v);
+        }
+        if !planar {
+            continue;
+        }
         f.collisions += loss.collisions(&pos);
         for a in 0..agents {
             let (px, py) = (pos[2 * a], pos[2 * a + 1]);
@@ -172,18 +241,20 @@ fn facts(
         prev = Some(pos.clone());
     }
     f.terms = f.terms.scaled(1.0 / t_train.max(1) as f64);
-    f.final_err = agent_errors(plant, tr, t_train - 1);
+    let mut err = |t: usize| tracking_error(plant, planar, tr, t, &mut pos);
+    f.final_err = err(t_train - 1);
     let last = tr.horizon - 1;
-    f.ext_err = agent_errors(plant, tr, last);
+    f.ext_err = err(last);
     f.ext_delta = crate::core::linalg::norm2(tr.delta_at(last));
     for t in (3 * tr.horizon / 4)..tr.horizon {
-        f.tail_err = f.tail_err.max(agent_errors(plant, tr, t));
+        f.tail_err = f.tail_err.max(err(t));
         f.tail_delta = f.tail_delta.max(crate::core::linalg::norm2(tr.delta_at(t)));
     }
-    // Settling: the first step from which every robot stays within `tol` until the end.
+    // Settling: the first step from which the tracking error stays within `tol` until the
+    // end.
     let mut settle = None;
     for t in (0..tr.horizon).rev() {
-        if agent_errors(plant, tr, t) <= tol {
+        if err(t) <= tol {
             settle = Some(t);
         } else {
             break;
@@ -193,8 +264,124 @@ fn facts(
     f
 }
 
-/// Evaluates `controller` on `scenarios`; returns the metrics and the trajectories of the
-/// first `keep` scenarios.
+/// How [`evaluate_plant`] measures: the settling tolerance on the tracking error and the
+/// duration of a step (for settling times).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EvalSettings {
+    pub target_tolerance: f64,
+    pub time_step: f64,
+}
+
+/// Evaluates `controller` on `scenarios`, simulated on `plant` with the controller's model
+/// `model` (pass the same object for no mismatch); returns the metrics and the
+/// trajectories of the first `keep` scenarios. Works for any [`Plant`].
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_plant<P: Plant, M: Plant>(
+    plant: &P,
+    model: &M,
+    controller: &Controller,
+    loss: &LossConfig,
+    scenarios: &[Scenario],
+    horizon: usize,
+    eval_horizon: usize,
+    keep: usize,
+    settings: &EvalSettings,
+) -> (Metrics, Vec<Trajectory>) {
+    let compiled = controller.compile();
+    let cl = ClosedLoop {
+        plant,
+        model,
+        controller: &compiled,
+        loss,
+    };
+    let eval_horizon = eval_horizon.max(horizon);
+    let tol = settings.target_tolerance;
+    let results: Vec<(ScenarioFacts, Option<Trajectory>)> = scenarios
+        .par_iter()
+        .enumerate()
+        .map(|(i, sc)| {
+            let mut tr = Trajectory::default();
+            cl.simulate(sc, eval_horizon, Some(&mut tr));
+            let f = facts(plant, loss, &tr, horizon, tol);
+            (f, (i < keep).then_some(tr))
+        })
+        .collect();
+    let n = scenarios.len().max(1) as f64;
+    let planar = loss.planar_agents;
+    let limits = !loss.limits.is_empty();
+    let mut m = Metrics {
+        scenarios: scenarios.len(),
+        horizon,
+        eval_horizon,
+        ..Default::default()
+    };
+    let (mut collisions, mut with_collision, mut intrusions, mut with_intrusion) = (0, 0, 0, 0);
+    let (mut violations, mut with_violation, mut max_violation) = (0, 0, 0.0f64);
+    let (mut min_dist, mut path) = (f64::INFINITY, 0.0);
+    let mut terms = LossTerms::default();
+    let (mut settled, mut settle_time) = (0usize, 0.0);
+    for (f, _) in &results {
+        terms.add(&f.terms);
+        collisions += f.collisions;
+        with_collision += usize::from(f.collisions > 0);
+        intrusions += f.intrusions;
+        with_intrusion += usize::from(f.intrusions > 0);
+        violations += f.violations;
+        with_violation += usize::from(f.violations > 0);
+        max_violation = max_violation.max(f.max_violation);
+        min_dist = min_dist.min(f.min_dist);
+        m.final_tracking_error += f.final_err / n;
+        m.max_final_tracking_error = m.max_final_tracking_error.max(f.final_err);
+        m.extended_tracking_error += f.ext_err / n;
+        m.max_extended_tracking_error = m.max_extended_tracking_error.max(f.ext_err);
+        m.extended_max_abs_delta = m.extended_max_abs_delta.max(f.ext_delta);
+        m.tail_tracking_error = m.tail_tracking_error.max(f.tail_err);
+        m.tail_max_abs_delta = m.tail_max_abs_delta.max(f.tail_delta);
+        path += f.path_length / n;
+        if let Some(s) = f.settle_step {
+            settled += 1;
+            settle_time += s as f64 * settings.time_step;
+        }
+    }
+    let terms = terms.scaled(1.0 / n);
+    m.mean_loss = terms.total();
+    m.loss_tracking = terms.tracking;
+    m.loss_speed = terms.speed;
+    m.loss_control = terms.control;
+    if planar {
+        m.loss_collision = Some(terms.collision);
+        m.loss_obstacle = Some(terms.obstacle);
+        m.robot_collisions = Some(collisions);
+        m.rollouts_with_collision = Some(with_collision);
+        m.obstacle_intrusions = Some(intrusions);
+        m.rollouts_with_intrusion = Some(with_intrusion);
+        // A single robot has no distance to another.
+        m.min_robot_distance = Some(if min_dist.is_finite() {
+            min_dist
+        } else {
+            f64::NAN
+        });
+        m.mean_path_length = Some(path);
+    }
+    if limits {
+        m.loss_limit = Some(terms.limit);
+        m.limit_violations = Some(violations);
+        m.rollouts_with_violation = Some(with_violation);
+        m.max_limit_violation = Some(max_violation);
+    }
+    m.settled_fraction = settled as f64 / n;
+    m.mean_settling_time = if settled > 0 {
+        settle_time / settled as f64
+    } else {
+        f64::NAN
+    };
+    let trajectories = results.into_iter().filter_map(|(_, t)| t).collect();
+    (m, trajectories)
+}
+
+/// Evaluates `controller` on `scenarios` on `plant` (the experiment's true plant, or its
+/// nominal one) with the experiment's nominal plant as the controller's model; returns the
+/// metrics and the trajectories of the first `keep` scenarios.
 pub fn evaluate(
     exp: &Experiment,
     plant: &BuiltinPlant,
@@ -207,73 +394,21 @@ pub fn evaluate(
     let nominal = &exp.plant;
     // Without mismatch the model is the plant itself (one evaluation of the step per step).
     let model = if plant == nominal { plant } else { nominal };
-    let compiled = controller.compile();
-    let cl = ClosedLoop {
+    let settings = EvalSettings {
+        target_tolerance: exp.data.target_tolerance,
+        time_step: plant.time_step(),
+    };
+    evaluate_plant(
         plant,
         model,
-        controller: &compiled,
-        loss: &exp.loss,
-    };
-    let eval_horizon = eval_horizon.max(horizon);
-    let tol = exp.data.target_tolerance;
-    let results: Vec<(ScenarioFacts, Option<Trajectory>)> = scenarios
-        .par_iter()
-        .enumerate()
-        .map(|(i, sc)| {
-            let mut tr = Trajectory::default();
-            cl.simulate(sc, eval_horizon, Some(&mut tr));
-            let f = facts(plant, &exp.loss, &tr, horizon, tol);
-            (f, (i < keep).then_some(tr))
-        })
-        .collect();
-    let n = scenarios.len().max(1) as f64;
-    let mut m = Metrics {
-        scenarios: scenarios.len(),
+        controller,
+        &exp.loss,
+        scenarios,
         horizon,
         eval_horizon,
-        min_robot_distance: f64::INFINITY,
-        ..Default::default()
-    };
-    let mut terms = LossTerms::default();
-    let (mut settled, mut settle_time) = (0usize, 0.0);
-    for (f, _) in &results {
-        terms.add(&f.terms);
-        m.robot_collisions += f.collisions;
-        m.rollouts_with_collision += usize::from(f.collisions > 0);
-        m.obstacle_intrusions += f.intrusions;
-        m.rollouts_with_intrusion += usize::from(f.intrusions > 0);
-        m.min_robot_distance = m.min_robot_distance.min(f.min_dist);
-        m.final_tracking_error += f.final_err / n;
-        m.max_final_tracking_error = m.max_final_tracking_error.max(f.final_err);
-        m.extended_tracking_error += f.ext_err / n;
-        m.max_extended_tracking_error = m.max_extended_tracking_error.max(f.ext_err);
-        m.extended_max_abs_delta = m.extended_max_abs_delta.max(f.ext_delta);
-        m.tail_tracking_error = m.tail_tracking_error.max(f.tail_err);
-        m.tail_max_abs_delta = m.tail_max_abs_delta.max(f.tail_delta);
-        m.mean_path_length += f.path_length / n;
-        if let Some(s) = f.settle_step {
-            settled += 1;
-            settle_time += s as f64 * plant.time_step();
-        }
-    }
-    let terms = terms.scaled(1.0 / n);
-    m.mean_loss = terms.total();
-    m.loss_tracking = terms.tracking;
-    m.loss_speed = terms.speed;
-    m.loss_control = terms.control;
-    m.loss_collision = terms.collision;
-    m.loss_obstacle = terms.obstacle;
-    m.settled_fraction = settled as f64 / n;
-    m.mean_settling_time = if settled > 0 {
-        settle_time / settled as f64
-    } else {
-        f64::NAN
-    };
-    if !m.min_robot_distance.is_finite() {
-        m.min_robot_distance = f64::NAN; // a single robot
-    }
-    let trajectories = results.into_iter().filter_map(|(_, t)| t).collect();
-    (m, trajectories)
+        keep,
+        &settings,
+    )
 }
 
 /// A readable summary.

@@ -10,14 +10,46 @@ use crate::core::rollout::Scenario;
 /// How references are chosen for a set of scenarios.
 #[derive(Clone, Debug, PartialEq)]
 pub enum ReferenceSpec {
-    /// The same targets for every scenario, one [x, y] per agent.
+    /// Robots: the same targets for every scenario, one [x, y] per agent.
     Fixed(Vec<[f64; 2]>),
-    /// Each agent's target uniform in the box, redrawn until all pairs are at least
+    /// Robots: each agent's target uniform in the box, redrawn until all pairs are at least
     /// `min_separation` apart.
     Box {
         x: [f64; 2],
         y: [f64; 2],
         min_separation: f64,
+    },
+    /// Any plant: the same reference r for every scenario.
+    Value(Vec<f64>),
+    /// Any plant: each component rᵢ uniform in [lowᵢ, highᵢ].
+    Uniform { low: Vec<f64>, high: Vec<f64> },
+}
+
+impl ReferenceSpec {
+    /// The largest |rᵢ| it can draw (what a plant with a limited range of stable set-points
+    /// must accept).
+    pub fn max_abs(&self) -> f64 {
+        let m = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        match self {
+            ReferenceSpec::Fixed(t) => m(&t.iter().flatten().copied().collect::<Vec<_>>()),
+            ReferenceSpec::Box { x, y, .. } => m(&[x[0], x[1], y[0], y[1]]),
+            ReferenceSpec::Value(v) => m(v),
+            ReferenceSpec::Uniform { low, high } => m(low).max(m(high)),
+        }
+    }
+}
+
+/// How initial states are chosen.
+#[derive(Clone, Debug, PartialEq)]
+pub enum InitialSpec {
+    /// Robots: one [x, y] per agent at rest; `initial_noise` on the positions,
+    /// `initial_velocity_noise` on the velocities.
+    Agents(Vec<[f64; 2]>),
+    /// Any plant: the mean state; `initial_velocity_noise` on the components listed in
+    /// `velocities`, `initial_noise` on the others.
+    State {
+        mean: Vec<f64>,
+        velocities: Vec<usize>,
     },
 }
 
@@ -28,7 +60,7 @@ pub struct DataSpec {
     pub n_train: usize,
     pub n_validation: usize,
     pub n_test: usize,
-    pub initial_positions: Vec<[f64; 2]>,
+    pub initial: InitialSpec,
     pub initial_noise: f64,
     pub initial_velocity_noise: f64,
     pub target_tolerance: f64,
@@ -80,33 +112,59 @@ pub fn sample_separated(
     None
 }
 
-/// `n` scenarios: initial positions plus N(0, noise²) on each coordinate, velocities plus
-/// N(0, velocity_noise²), and references from `reference`.
+/// `n` scenarios: initial states from `data.initial` (plus N(0, noise²) per component), and
+/// references from `reference`.
 pub fn sample(
     data: &DataSpec,
     reference: &ReferenceSpec,
     n: usize,
     rng: &mut Rng,
 ) -> Result<Vec<Scenario>, String> {
-    let agents = data.initial_positions.len();
     (0..n)
         .map(|_| {
-            let mut x0 = Vec::with_capacity(4 * agents);
-            for p in &data.initial_positions {
-                x0.push(p[0] + data.initial_noise * rng.normal());
-                x0.push(p[1] + data.initial_noise * rng.normal());
-                x0.push(data.initial_velocity_noise * rng.normal());
-                x0.push(data.initial_velocity_noise * rng.normal());
-            }
-            let targets = match reference {
-                ReferenceSpec::Fixed(t) => t.clone(),
+            let x0 = match &data.initial {
+                InitialSpec::Agents(positions) => {
+                    let mut x0 = Vec::with_capacity(4 * positions.len());
+                    for p in positions {
+                        x0.push(p[0] + data.initial_noise * rng.normal());
+                        x0.push(p[1] + data.initial_noise * rng.normal());
+                        x0.push(data.initial_velocity_noise * rng.normal());
+                        x0.push(data.initial_velocity_noise * rng.normal());
+                    }
+                    x0
+                }
+                InitialSpec::State { mean, velocities } => mean
+                    .iter()
+                    .enumerate()
+                    .map(|(i, m)| {
+                        let std = if velocities.contains(&i) {
+                            data.initial_velocity_noise
+                        } else {
+                            data.initial_noise
+                        };
+                        m + std * rng.normal()
+                    })
+                    .collect(),
+            };
+            let r = match reference {
+                ReferenceSpec::Fixed(t) => t.iter().flatten().copied().collect(),
                 ReferenceSpec::Box { x, y, min_separation } => {
+                    let agents = match &data.initial {
+                        InitialSpec::Agents(p) => p.len(),
+                        InitialSpec::State { .. } => 1,
+                    };
                     sample_separated(rng, *x, *y, *min_separation, agents, 1_000_000).ok_or_else(|| {
                         format!("could not draw {agents} targets at least {min_separation} apart in the reference box")
-                    })?
+                    })?.into_iter().flatten().collect()
                 }
+                ReferenceSpec::Value(v) => v.clone(),
+                ReferenceSpec::Uniform { low, high } => low
+                    .iter()
+                    .zip(high)
+                    .map(|(&lo, &hi)| rng.uniform_in(lo, hi))
+                    .collect(),
             };
-            Ok(Scenario::constant(x0, targets.into_iter().flatten().collect()))
+            Ok(Scenario::constant(x0, r))
         })
         .collect()
 }
@@ -152,7 +210,7 @@ mod tests {
             n_train: 4,
             n_validation: 4,
             n_test: 4,
-            initial_positions: vec![[-2.0, -2.0], [2.0, -2.0]],
+            initial: InitialSpec::Agents(vec![[-2.0, -2.0], [2.0, -2.0]]),
             initial_noise: 0.5,
             initial_velocity_noise: 0.0,
             target_tolerance: 0.1,

@@ -10,16 +10,46 @@
 //! nothing is kept — [`Robots`] keeps tanh(q)). The plant knows nothing of controllers,
 //! losses or configuration files.
 //!
-//! The plants rpb ships are the variants of [`BuiltinPlant`], each in its own file:
-//! - [`robots`]: the paper's N point-mass robots with an integral controller.
+//! # Your own plant
+//! Implement [`Plant`] for a type of yours and pass it to
+//! [`crate::core::rollout::ClosedLoop`], [`crate::experiment::train::fit`] and
+//! [`crate::experiment::eval::evaluate_plant`] as the true plant and as the controller's
+//! model (the same object: no mismatch). What the closed loop relies on:
+//! - **tracking**: for every constant r (in the range you use) and δ = 0, the noise-free loop
+//!   (x, v) ↦ f(x, v, 0, r) has an equilibrium with y = r ([`Plant::output`]) that attracts
+//!   the states you start from, exponentially — the base controller tracks. Then rPB keeps
+//!   it for any δ ∈ ℓp, i.e. for any parameters of M (Theorem 1 of the paper). Integral
+//!   action on r + δ − y is the usual way to get it.
+//! - **dimensions**: x has [`Plant::state_dim`] components (the disturbance w too), v
+//!   [`Plant::controller_dim`], r, δ and y [`Plant::reference_dim`].
+//! - **differentiability**: [`Plant::step_vjp`] is the exact VJP of [`Plant::step`] with
+//!   respect to (x, v, δ) — r is data, not differentiated — and *adds* into its output
+//!   buffers; [`Plant::output_vjp`] is that of [`Plant::output`]. Check both with
+//!   [`check::check_vjp`] before training.
+//! - **purity**: `step` depends only on its arguments (no interior state), so that rollouts
+//!   can run in parallel and give the same bits on any number of threads.
+//!
+//! The plants rpb ships are the variants of [`BuiltinPlant`], each in its own folder:
+//! - [`robots`]: the paper's N point-mass robots with an integral controller;
+//! - [`linear`]: x⁺ = A x + B u, y = C x, any sizes, an integral controller designed by LQR,
+//!   pole placement or given;
+//! - [`pendulum`]: N damped pendulums (single-link arms) under PI-D control (Khalil).
 //!
 //! [`family`] holds what model mismatch needs of any built-in plant: its physical constants
-//! by name, relative changes of them, and families of perturbed plants.
+//! by name, changes of them, and families of perturbed plants; [`error`] the refusals of a
+//! plant specification.
 
+pub mod check;
+pub mod error;
 pub mod family;
+pub mod linear;
+pub mod pendulum;
 pub mod robots;
 
-pub use family::PlantFamily;
+pub use error::{PlantError, PlantErrorKind};
+pub use family::{Domain, PlantFamily};
+pub use linear::LinearPlant;
+pub use pendulum::{LinkGains, PendulumPhysics, Pendulums};
 pub use robots::{PAPER_KI_AGENT, PAPER_KP_AGENT, RobotPhysics, Robots};
 
 /// A discrete-time plant with a base controller that tracks references.
@@ -30,10 +60,32 @@ pub trait Plant: Send + Sync {
     fn controller_dim(&self) -> usize;
     /// Dimension of the reference r (and of the offset δ).
     fn reference_dim(&self) -> usize;
-    /// Components of x that track r, in the order of r: e = r − x[tracked].
+    /// Components of x that track r, in the order of r (e = r − x[tracked]), when the
+    /// outputs are components of x; empty when they are not (then [`Plant::output`] is
+    /// overridden).
     fn tracked(&self) -> &[usize];
-    /// Components of x that are velocities (penalised by the speed term of the loss).
+    /// Components of x that are velocities (penalised by the speed term of the loss); may be
+    /// empty.
     fn velocities(&self) -> &[usize];
+    /// The tracked outputs y = h(x), in the order of r (length [`Plant::reference_dim`]): the
+    /// tracking error is e = r − y. By default y = x[tracked]; a plant whose outputs are not
+    /// components of x (a linear plant with a general C) overrides this and
+    /// [`Plant::output_vjp`].
+    #[inline]
+    fn output(&self, x: &[f64], y: &mut [f64]) {
+        for (yi, &i) in y.iter_mut().zip(self.tracked()) {
+            *yi = x[i];
+        }
+    }
+    /// Vector–Jacobian product of [`Plant::output`]: given the cotangent of y, *adds* that
+    /// of x.
+    #[inline]
+    fn output_vjp(&self, x: &[f64], gy: &[f64], gx: &mut [f64]) {
+        let _ = x;
+        for (g, &i) in gy.iter().zip(self.tracked()) {
+            gx[i] += *g;
+        }
+    }
     /// The noise-free step (x⁺, v⁺) = f(x, v, δ, r).
     fn step(
         &self,
@@ -105,6 +157,8 @@ pub trait Plant: Send + Sync {
 #[derive(Clone, Debug, PartialEq)]
 pub enum BuiltinPlant {
     Robots(Robots),
+    Linear(LinearPlant),
+    Pendulum(Pendulums),
 }
 
 impl BuiltinPlant {
@@ -112,13 +166,20 @@ impl BuiltinPlant {
     pub fn kind(&self) -> &'static str {
         match self {
             BuiltinPlant::Robots(_) => "robots",
+            BuiltinPlant::Linear(_) => "linear",
+            BuiltinPlant::Pendulum(_) => "pendulum",
         }
     }
+
+    /// The names of the kinds, in the order of the variants.
+    pub const KINDS: [&'static str; 3] = ["robots", "linear", "pendulum"];
 
     /// Duration of one step, in seconds.
     pub fn time_step(&self) -> f64 {
         match self {
             BuiltinPlant::Robots(r) => r.physics().h,
+            BuiltinPlant::Linear(l) => l.time_step(),
+            BuiltinPlant::Pendulum(p) => p.physics().h,
         }
     }
 
@@ -126,6 +187,18 @@ impl BuiltinPlant {
     pub fn as_robots(&self) -> Option<&Robots> {
         match self {
             BuiltinPlant::Robots(r) => Some(r),
+            _ => None,
+        }
+    }
+
+    /// Refuses a plant whose base loop does not track: a linear loop that is not Schur
+    /// stable, pendulums whose hanging set-point is unstable (the robots' loop is checked
+    /// where its gains are made).
+    pub fn check_base_loop(&self) -> Result<(), PlantError> {
+        match self {
+            BuiltinPlant::Robots(_) => Ok(()),
+            BuiltinPlant::Linear(l) => l.check_stable(),
+            BuiltinPlant::Pendulum(p) => p.with_physics(p.physics()).map(|_| ()),
         }
     }
 }
@@ -135,6 +208,8 @@ macro_rules! dispatch {
     ($self:ident, $p:ident => $e:expr) => {
         match $self {
             BuiltinPlant::Robots($p) => $e,
+            BuiltinPlant::Linear($p) => $e,
+            BuiltinPlant::Pendulum($p) => $e,
         }
     };
 }
@@ -159,6 +234,14 @@ impl Plant for BuiltinPlant {
     #[inline]
     fn velocities(&self) -> &[usize] {
         dispatch!(self, p => p.velocities())
+    }
+    #[inline]
+    fn output(&self, x: &[f64], y: &mut [f64]) {
+        dispatch!(self, p => p.output(x, y))
+    }
+    #[inline]
+    fn output_vjp(&self, x: &[f64], gy: &[f64], gx: &mut [f64]) {
+        dispatch!(self, p => p.output_vjp(x, gy, gx))
     }
     #[inline]
     fn step(

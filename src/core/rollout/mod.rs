@@ -7,7 +7,8 @@
 //!   2. ŵₜ = xₜ − f̂ₓ(xₜ₋₁, vₜ₋₁, δₜ₋₁, rₜ)                      — the controller's nominal
 //!      model, fed the same reference the plant step used (eq. (10a) of the paper);
 //!   3. δₜ = M(ŵₜ:₀, rₜ)                                         — see [`crate::core::controller`];
-//!   4. ℓₜ = loss(xₜ, δₜ, rₜ).
+//!   4. ℓₜ = loss(h(xₜ), xₜ, δₜ, rₜ), on the tracked outputs yₜ = h(xₜ)
+//!      ([`Plant::output`]), the state and the offset.
 //!
 //! With no model mismatch ŵ = w exactly, and the loop is "open": δ depends only on (w, r).
 //!
@@ -229,18 +230,25 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         // 3. δₜ = M(ŵₜ:₀, rₜ), the REN state carried over from step t − 1.
         let dt = &mut tape.delta[cur * nr..(cur + 1) * nr];
         tape.controller.step(self.controller, t, &tape.w_hat, r, dt);
-        // 4. The loss at t (and its gradient with respect to (xₜ, δₜ)).
+        // 4. The loss at t (and its gradient with respect to (xₜ, δₜ)): on the outputs
+        //    yₜ = h(xₜ), the velocities and δₜ, plus the limits on xₜ.
         let xt = &tape.x[cur * nx..(cur + 1) * nx];
-        gather(&mut tape.pos, xt, plant.tracked());
+        plant.output(xt, &mut tape.pos);
         gather(&mut tape.vel, xt, plant.velocities());
         let terms = match grad_scale {
-            None => self.loss.step(&tape.pos, &tape.vel, dt, r, None),
+            None => {
+                let mut terms = self.loss.step(&tape.pos, &tape.vel, dt, r, None);
+                if !self.loss.limits.is_empty() {
+                    terms.limit = self.loss.limits_step(xt, None);
+                }
+                terms
+            }
             Some(scale) => {
                 zero_small(&mut tape.gpos);
                 zero_small(&mut tape.gvel);
                 let gdt = &mut tape.gloss_delta[cur * nr..(cur + 1) * nr];
                 zero_small(gdt);
-                let terms = self.loss.step(
+                let mut terms = self.loss.step(
                     &tape.pos,
                     &tape.vel,
                     dt,
@@ -254,8 +262,11 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
                 );
                 let gxt = &mut tape.gloss_x[cur * nx..(cur + 1) * nx];
                 zero_small(gxt);
-                scatter_add(gxt, &tape.gpos, plant.tracked());
+                plant.output_vjp(xt, &tape.gpos, gxt);
                 scatter_add(gxt, &tape.gvel, plant.velocities());
+                if !self.loss.limits.is_empty() {
+                    terms.limit = self.loss.limits_step(xt, Some((gxt, scale)));
+                }
                 terms
             }
         };

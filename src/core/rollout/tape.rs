@@ -68,7 +68,7 @@ impl Tape {
                 Vec::new()
             }
         };
-        let (nt, nvel) = (plant.tracked().len(), plant.velocities().len());
+        let (nt, nvel) = (plant.reference_dim(), plant.velocities().len());
         Self {
             slots,
             nx,
@@ -116,7 +116,7 @@ impl Tape {
             && self.nv == plant.controller_dim()
             && self.nr == plant.reference_dim()
             && self.rec_len == plant.record_len()
-            && self.pos.len() == plant.tracked().len()
+            && self.pos.len() == plant.reference_dim()
             && self.vel.len() == plant.velocities().len()
             && self.slots >= slots
             && self.controller.fits(controller, slots, backward)

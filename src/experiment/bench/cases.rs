@@ -49,6 +49,8 @@ impl Problem {
                 alpha_col: Some(100.0),
                 min_dist: 1.0,
                 alpha_obst: Some(5000.0),
+                planar_agents: true,
+                limits: Vec::new(),
                 obstacles: [[-2.5, 0.0], [2.5, 0.0], [-1.5, 0.0], [1.5, 0.0]]
                     .iter()
                     .map(|&c| crate::core::loss::Obstacle {

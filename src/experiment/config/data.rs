@@ -13,10 +13,20 @@
 //!
 //! `test_reference` (same keys) draws the test set's references differently (e.g. an unseen
 //! target).
+//!
+//! Plants other than the robots use, instead of `initial_positions` and the robots' reference
+//! keys:
+//!
+//! | key | default | |
+//! |---|---|---|
+//! | `initial_state` | 0 | the mean initial state x₀ (n values) |
+//! | `initial_noise`, `initial_velocity_noise` | 0, 0 | std of x₀'s non-velocity and velocity components |
+//! | `reference.kind` | `"uniform"` (`"fixed"` if `value` given) | `value` (p values), or `low`, `high` (p values each, default −1, 1) |
 
 use super::diagnostics::{Checker, S, dflt, pair};
+use super::plant::PlantShape;
 use crate::core::rng::Rng;
-use crate::experiment::scenario::{DataSpec, ReferenceSpec, sample_separated};
+use crate::experiment::scenario::{DataSpec, InitialSpec, ReferenceSpec, sample_separated};
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
@@ -28,6 +38,7 @@ pub struct RawData {
     pub validation: S<usize>,
     pub test: S<usize>,
     pub initial_positions: S<Vec<Vec<f64>>>,
+    pub initial_state: S<Vec<f64>>,
     pub initial_noise: S<f64>,
     pub initial_velocity_noise: S<f64>,
     pub target_tolerance: S<f64>,
@@ -44,10 +55,13 @@ pub struct RawReference {
     pub x: S<Vec<f64>>,
     pub y: S<Vec<f64>>,
     pub min_separation: S<f64>,
+    pub value: S<Vec<f64>>,
+    pub low: S<Vec<f64>>,
+    pub high: S<Vec<f64>>,
 }
 
 impl RawData {
-    pub(super) fn resolve(&mut self, agents: usize) {
+    pub(super) fn resolve(&mut self, plant: &PlantShape) {
         let d = self;
         dflt(&mut d.horizon, 100);
         let horizon = d.horizon.as_ref().map_or(100, |h| *h.get_ref());
@@ -56,6 +70,21 @@ impl RawData {
         dflt(&mut d.train, 200);
         dflt(&mut d.validation, 50);
         dflt(&mut d.test, 500);
+        if !plant.is_robots() {
+            if let Some((n, p)) = plant.dims {
+                dflt(&mut d.initial_state, vec![0.0; n]);
+                let r = d.reference.get_or_insert_with(Default::default);
+                resolve_state_reference(r, p);
+                if let Some(tr) = d.test_reference.as_mut() {
+                    resolve_state_reference(tr, p);
+                }
+            }
+            dflt(&mut d.initial_noise, 0.0);
+            dflt(&mut d.initial_velocity_noise, 0.0);
+            dflt(&mut d.target_tolerance, 0.1);
+            return;
+        }
+        let agents = plant.agents;
         let starts: Vec<Vec<f64>> = (0..agents)
             .map(|i| {
                 let x = if agents == 1 {
@@ -77,48 +106,52 @@ impl RawData {
         }
     }
 
-    pub(super) fn validate(&self, checker: &mut Checker, agents: usize) -> DataSpec {
+    pub(super) fn validate(&self, checker: &mut Checker, plant: &PlantShape) -> DataSpec {
         let d = self;
+        let agents = plant.agents;
+        self.refuse_foreign_keys(checker, plant);
         let horizon = checker.count(&d.horizon, "data.horizon", 1);
         let eval_horizon = checker.count(&d.eval_horizon, "data.eval_horizon", 1);
         let n_train = checker.count(&d.train, "data.train", 1);
         let n_validation = checker.count(&d.validation, "data.validation", 1);
         let n_test = checker.count(&d.test, "data.test", 1);
-        let initial_positions = match checker.get(&d.initial_positions, "data.initial_positions") {
-            Some(s) => {
-                let v: Vec<Option<[f64; 2]>> = s.get_ref().iter().map(|p| pair(p)).collect();
-                if v.len() != agents
-                    || v.iter()
-                        .any(|p| p.is_none_or(|p| !p.iter().all(|x| x.is_finite())))
-                {
+        let initial = if plant.is_robots() {
+            InitialSpec::Agents(self.initial_positions(checker, agents))
+        } else {
+            let n = plant.dims.map_or(0, |d| d.0);
+            let mean = match checker.get(&d.initial_state, "data.initial_state") {
+                Some(s) if s.get_ref().len() != n || s.get_ref().iter().any(|x| !x.is_finite()) => {
                     checker.push(
                         Some(s.span()),
-                        "data.initial_positions",
+                        "data.initial_state",
                         format!(
-                            "has {} entries, expected {agents} pairs [x, y] (one per agent)",
-                            v.len()
+                            "has {} entries, expected the n = {n} finite components of x₀",
+                            s.get_ref().len()
                         ),
                         None,
                     );
-                    vec![[0.0; 2]; agents]
-                } else {
-                    v.into_iter().flatten().collect()
+                    vec![0.0; n]
                 }
+                Some(s) => s.get_ref().clone(),
+                None => vec![0.0; n],
+            };
+            InitialSpec::State {
+                mean,
+                velocities: plant.velocities.clone(),
             }
-            None => vec![[0.0; 2]; agents],
         };
-        let reference = reference_spec(checker, d.reference.as_ref(), "data.reference", agents);
+        let reference = reference_spec(checker, d.reference.as_ref(), "data.reference", plant);
         let test_reference = d
             .test_reference
             .as_ref()
-            .map(|r| reference_spec(checker, Some(r), "data.test_reference", agents));
+            .map(|r| reference_spec(checker, Some(r), "data.test_reference", plant));
         DataSpec {
             horizon,
             eval_horizon,
             n_train,
             n_validation,
             n_test,
-            initial_positions,
+            initial,
             initial_noise: checker.float(
                 &d.initial_noise,
                 "data.initial_noise",
@@ -141,6 +174,100 @@ impl RawData {
             test_reference,
         }
     }
+
+    /// The robots' initial positions, one pair per agent.
+    fn initial_positions(&self, checker: &mut Checker, agents: usize) -> Vec<[f64; 2]> {
+        let d = self;
+        match checker.get(&d.initial_positions, "data.initial_positions") {
+            Some(s) => {
+                let v: Vec<Option<[f64; 2]>> = s.get_ref().iter().map(|p| pair(p)).collect();
+                if v.len() != agents
+                    || v.iter()
+                        .any(|p| p.is_none_or(|p| !p.iter().all(|x| x.is_finite())))
+                {
+                    checker.push(
+                        Some(s.span()),
+                        "data.initial_positions",
+                        format!(
+                            "has {} entries, expected {agents} pairs [x, y] (one per agent)",
+                            v.len()
+                        ),
+                        None,
+                    );
+                    vec![[0.0; 2]; agents]
+                } else {
+                    v.into_iter().flatten().collect()
+                }
+            }
+            None => vec![[0.0; 2]; agents],
+        }
+    }
+
+    /// Keys of the other kind of data: the robots' `initial_positions` and reference box
+    /// for other plants, `initial_state` and a reference vector for the robots.
+    fn refuse_foreign_keys(&self, checker: &mut Checker, plant: &PlantShape) {
+        let foreign: &[&str] = if plant.is_robots() {
+            &["linear", "pendulum"]
+        } else {
+            &["robots"]
+        };
+        let sp = |v: Option<std::ops::Range<usize>>| v;
+        let mut keys: Vec<(String, Option<std::ops::Range<usize>>)> = Vec::new();
+        if plant.is_robots() {
+            keys.push((
+                "data.initial_state".into(),
+                sp(self.initial_state.as_ref().map(|s| s.span())),
+            ));
+        } else {
+            keys.push((
+                "data.initial_positions".into(),
+                sp(self.initial_positions.as_ref().map(|s| s.span())),
+            ));
+        }
+        for (name, r) in [
+            ("reference", &self.reference),
+            ("test_reference", &self.test_reference),
+        ] {
+            let Some(r) = r else { continue };
+            if plant.is_robots() {
+                for (k, v) in [("value", &r.value), ("low", &r.low), ("high", &r.high)] {
+                    keys.push((format!("data.{name}.{k}"), v.as_ref().map(|s| s.span())));
+                }
+            } else {
+                keys.push((
+                    format!("data.{name}.targets"),
+                    r.targets.as_ref().map(|s| s.span()),
+                ));
+                for (k, v) in [("x", &r.x), ("y", &r.y)] {
+                    keys.push((format!("data.{name}.{k}"), v.as_ref().map(|s| s.span())));
+                }
+                keys.push((
+                    format!("data.{name}.min_separation"),
+                    r.min_separation.as_ref().map(|s| s.span()),
+                ));
+            }
+        }
+        for (key, span) in keys {
+            if let Some(span) = span {
+                checker.foreign_key(span, &key, foreign, plant.kind);
+            }
+        }
+    }
+}
+
+/// The reference defaults of a plant other than the robots: fixed at `value`, or uniform in
+/// [−1, 1] per component.
+fn resolve_state_reference(r: &mut RawReference, p: usize) {
+    let implied = if r.value.is_some() {
+        "fixed"
+    } else {
+        "uniform"
+    };
+    dflt(&mut r.kind, implied.to_string());
+    if r.kind.as_ref().is_some_and(|k| k.get_ref() == "uniform") {
+        dflt(&mut r.low, vec![-1.0; p]);
+        dflt(&mut r.high, vec![1.0; p]);
+    }
 }
 
 fn resolve_reference(r: &mut RawReference, agents: usize) {
@@ -157,8 +284,12 @@ fn reference_spec(
     checker: &mut Checker,
     r: Option<&RawReference>,
     key: &str,
-    agents: usize,
+    plant: &PlantShape,
 ) -> ReferenceSpec {
+    if !plant.is_robots() {
+        return state_reference_spec(checker, r, key, plant.dims.map_or(0, |d| d.1));
+    }
+    let agents = plant.agents;
     let fallback = ReferenceSpec::Fixed(vec![[0.0; 2]; agents]);
     let Some(r) = r else { return fallback };
     let Some(kind) = checker.get(&r.kind, &format!("{key}.kind")).cloned() else {
@@ -251,6 +382,67 @@ fn reference_spec(
                 Some(kind.span()),
                 &format!("{key}.kind"),
                 format!("is {other:?}, expected \"fixed\" or \"box\""),
+                None,
+            );
+            fallback
+        }
+    }
+}
+
+/// The reference of a plant other than the robots: `"fixed"` (`value`) or `"uniform"`
+/// (`low`, `high`), p components each.
+fn state_reference_spec(
+    checker: &mut Checker,
+    r: Option<&RawReference>,
+    key: &str,
+    p: usize,
+) -> ReferenceSpec {
+    let fallback = ReferenceSpec::Value(vec![0.0; p]);
+    let Some(r) = r else { return fallback };
+    let Some(kind) = checker.get(&r.kind, &format!("{key}.kind")).cloned() else {
+        return fallback;
+    };
+    let vector = |checker: &mut Checker, v: &S<Vec<f64>>, name: &str| -> Option<Vec<f64>> {
+        let k = format!("{key}.{name}");
+        let s = checker.get(v, &k)?;
+        let x = s.get_ref();
+        if x.len() != p || x.iter().any(|v| !v.is_finite()) {
+            checker.push(
+                Some(s.span()),
+                &k,
+                format!("has {} entries, expected the p = {p} finite components of the reference (one per tracked output)", x.len()),
+                None,
+            );
+            return None;
+        }
+        Some(x.clone())
+    };
+    match kind.get_ref().as_str() {
+        "fixed" => vector(checker, &r.value, "value").map_or(fallback, ReferenceSpec::Value),
+        "uniform" => {
+            let low = vector(checker, &r.low, "low");
+            let high = vector(checker, &r.high, "high");
+            match (low, high) {
+                (Some(low), Some(high)) => {
+                    if let Some(i) = (0..p).find(|&i| low[i] > high[i]) {
+                        checker.push(
+                            r.low.as_ref().map(|s| s.span()),
+                            &format!("{key}.low"),
+                            format!("component {i} is {}, above high = {}", low[i], high[i]),
+                            None,
+                        );
+                        return fallback;
+                    }
+                    ReferenceSpec::Uniform { low, high }
+                }
+                _ => fallback,
+            }
+        }
+        other => {
+            checker.push(
+                Some(kind.span()),
+                &format!("{key}.kind"),
+                format!("is {other:?}, expected \"fixed\" (value) or \"uniform\" (low, high)"),
                 None,
             );
             fallback

@@ -115,6 +115,25 @@ impl Checker {
         });
     }
 
+    /// A key that belongs to other plant kinds than `kind` (`kinds`: those it belongs to).
+    pub fn foreign_key(&mut self, span: Range<usize>, key: &str, kinds: &[&str], kind: &str) {
+        let owners = if kinds.is_empty() {
+            "of no plant kind".to_string()
+        } else {
+            format!("a key of kind {}", kinds.join(" and "))
+        };
+        let help = match kinds.first() {
+            Some(k) => format!("remove it, or set [plant] kind = \"{k}\""),
+            None => "remove it".into(),
+        };
+        self.issues.push(Issue {
+            span: Some(span),
+            key: key.to_string(),
+            message: format!("is {owners}, not of kind {kind} (this config's plant)"),
+            help: Some(help),
+        });
+    }
+
     /// A required value (always present after `resolve`).
     pub fn get<'a, T>(&mut self, v: &'a S<T>, key: &str) -> Option<&'a Spanned<T>> {
         if v.is_none() {

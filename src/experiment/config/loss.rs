@@ -8,11 +8,16 @@
 //! | `alpha_col`, `min_dist` | 100, 1.0 | robot–robot collision term, active below min_dist + 0.2 |
 //! | `alpha_obst` | 5000 | obstacle term |
 //! | `obstacles` | none | `center = [x, y]`, `cov = [σ²x, σ²y]` (0.2, 0.2), `radius` (√max cov) |
+//! | `limits` | none | soft box constraints: `state` (index into x), `min` and/or `max`, `weight` (1000) |
 //!
-//! A weight of 0 switches its term off.
+//! A weight of 0 switches its term off. `q` weighs the tracking error of the plant's outputs,
+//! `q_speed` its velocity components; the collision and obstacle keys (`alpha_col`,
+//! `min_dist`, `alpha_obst`, `obstacles`) are the robots' only: for other plants they are an
+//! error (their transient goals are `limits`).
 
 use super::diagnostics::{Checker, S, dflt, pair};
-use crate::core::loss::{LossConfig, Obstacle};
+use super::plant::PlantShape;
+use crate::core::loss::{LossConfig, Obstacle, StateLimit};
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
@@ -25,7 +30,20 @@ pub struct RawLoss {
     pub min_dist: S<f64>,
     pub alpha_obst: S<f64>,
     pub obstacles: Option<Vec<RawObstacle>>,
+    pub limits: Option<Vec<RawLimit>>,
 }
+
+#[derive(Clone, Debug, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawLimit {
+    pub state: S<usize>,
+    pub min: S<f64>,
+    pub max: S<f64>,
+    pub weight: S<f64>,
+}
+
+/// Default weight of a soft box constraint.
+pub const LIMIT_WEIGHT: f64 = 1000.0;
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
@@ -36,11 +54,17 @@ pub struct RawObstacle {
 }
 
 impl RawLoss {
-    pub(super) fn resolve(&mut self) {
+    pub(super) fn resolve(&mut self, plant: &PlantShape) {
         let l = self;
         dflt(&mut l.q, 100.0);
         dflt(&mut l.q_speed, 100.0);
         dflt(&mut l.alpha_u, 0.1 / 400.0);
+        for lim in l.limits.iter_mut().flatten() {
+            dflt(&mut lim.weight, LIMIT_WEIGHT);
+        }
+        if !plant.is_robots() {
+            return;
+        }
         dflt(&mut l.alpha_col, 100.0);
         dflt(&mut l.min_dist, 1.0);
         dflt(&mut l.alpha_obst, 5000.0);
@@ -62,8 +86,108 @@ impl RawLoss {
         }
     }
 
-    pub(super) fn validate(&self, checker: &mut Checker) -> LossConfig {
+    pub(super) fn validate(&self, checker: &mut Checker, plant: &PlantShape) -> LossConfig {
         let l = self;
+        if !plant.is_robots() {
+            let first_obstacle = l
+                .obstacles
+                .iter()
+                .flatten()
+                .find_map(|o| o.center.as_ref().or(o.cov.as_ref()).map(|s| s.span()));
+            for (key, sp) in [
+                ("alpha_col", l.alpha_col.as_ref().map(|s| s.span())),
+                ("min_dist", l.min_dist.as_ref().map(|s| s.span())),
+                ("alpha_obst", l.alpha_obst.as_ref().map(|s| s.span())),
+                ("obstacles", first_obstacle),
+            ] {
+                if let Some(sp) = sp {
+                    checker.push(
+                        Some(sp),
+                        &format!("loss.{key}"),
+                        format!(
+                            "is a key of kind robots, not of kind {}: collisions and obstacles need planar agents",
+                            plant.kind
+                        ),
+                        Some("express a transient goal of this plant as soft box constraints on its states: [[loss.limits]] state = …, max = …"),
+                    );
+                }
+            }
+        }
+        let state_dim = plant.dims.map(|d| d.0);
+        let mut limits = Vec::new();
+        for (i, lim) in l.limits.iter().flatten().enumerate() {
+            let key = |k: &str| format!("loss.limits[{i}].{k}");
+            let state = match checker.get(&lim.state, &key("state")) {
+                Some(s) => {
+                    let j = *s.get_ref();
+                    if let Some(n) = state_dim
+                        && j >= n
+                    {
+                        checker.push(
+                            Some(s.span()),
+                            &key("state"),
+                            format!("is {j}, expected a state index below n = {n}"),
+                            Some("states are numbered from 0 in the plant's order"),
+                        );
+                    }
+                    j
+                }
+                None => 0,
+            };
+            let bound = |checker: &mut Checker, v: &S<f64>, name: &str| {
+                let s = v.as_ref()?;
+                let x = *s.get_ref();
+                if !x.is_finite() {
+                    checker.push(
+                        Some(s.span()),
+                        &key(name),
+                        format!("is {x}, expected a finite bound"),
+                        None,
+                    );
+                }
+                Some(x)
+            };
+            let min = bound(checker, &lim.min, "min");
+            let max = bound(checker, &lim.max, "max");
+            let sp = lim.state.as_ref().map(|s| s.span());
+            match (min, max) {
+                (None, None) => checker.push(
+                    sp,
+                    &format!("loss.limits[{i}]"),
+                    "has neither min nor max",
+                    Some("give min, max or both"),
+                ),
+                (Some(lo), Some(hi)) if lo > hi => checker.push(
+                    lim.min.as_ref().map(|s| s.span()),
+                    &key("min"),
+                    format!("is {lo}, above max = {hi}"),
+                    None,
+                ),
+                _ => {}
+            }
+            let weight = checker.float(
+                &lim.weight,
+                &key("weight"),
+                |x| x > 0.0,
+                "a positive weight",
+            );
+            limits.push(StateLimit {
+                state,
+                min,
+                max,
+                weight,
+            });
+        }
+        if !plant.is_robots() {
+            return LossConfig {
+                limits,
+                ..LossConfig::quadratic(
+                    weight_or_zero(checker, &l.q, "loss.q"),
+                    weight_or_zero(checker, &l.q_speed, "loss.q_speed"),
+                    weight_or_zero(checker, &l.alpha_u, "loss.alpha_u"),
+                )
+            };
+        }
         let weight = |checker: &mut Checker, v: &S<f64>, key: &str| {
             let w = checker.float(
                 v,
@@ -132,6 +256,19 @@ impl RawLoss {
             ),
             alpha_obst: weight(checker, &l.alpha_obst, "loss.alpha_obst"),
             obstacles,
+            planar_agents: true,
+            limits,
         }
     }
+}
+
+/// A weight ≥ 0 of a quadratic term (0: off).
+fn weight_or_zero(checker: &mut Checker, v: &S<f64>, key: &str) -> f64 {
+    let w = checker.float(
+        v,
+        key,
+        |x| x >= 0.0,
+        "a weight ≥ 0 (0 switches the term off)",
+    );
+    if w.is_finite() { w.max(0.0) } else { 0.0 }
 }

@@ -73,20 +73,68 @@ impl RawConfig {
             .get_or_insert_with(Default::default)
             .resolve(stem);
         let plant = self.plant.get_or_insert_with(Default::default);
-        plant.resolve();
-        let agents = plant.agents();
-        self.base_controller
-            .get_or_insert_with(Default::default)
-            .resolve();
+        plant.resolve(self.base_controller.get_or_insert_with(Default::default));
+        let shape = plant.shape();
         self.controller
             .get_or_insert_with(Default::default)
             .resolve();
-        self.loss.get_or_insert_with(Default::default).resolve();
+        self.loss
+            .get_or_insert_with(Default::default)
+            .resolve(&shape);
         self.data
             .get_or_insert_with(Default::default)
-            .resolve(agents);
+            .resolve(&shape);
         self.training.get_or_insert_with(Default::default).resolve();
         self
+    }
+
+    /// Problems in file order (those without a position — derived values — last).
+    fn sorted(mut issues: Vec<Issue>) -> Vec<Issue> {
+        issues.sort_by_key(|is| {
+            is.span
+                .as_ref()
+                .filter(|sp| sp.end > 0)
+                .map_or(usize::MAX, |sp| sp.start)
+        });
+        issues
+    }
+
+    /// Pendulums track only set-points whose equilibrium their loop makes stable: refuses
+    /// references beyond that range, at the reference keys.
+    fn check_setpoints(&self, checker: &mut Checker, plant: &BuiltinPlant, data: &DataSpec) {
+        let BuiltinPlant::Pendulum(p) = plant else {
+            return;
+        };
+        let raw = self.data.clone().unwrap_or_default();
+        for (key, spec, raw_ref) in [
+            (
+                "data.reference",
+                Some(&data.reference),
+                raw.reference.as_ref(),
+            ),
+            (
+                "data.test_reference",
+                data.test_reference.as_ref(),
+                raw.test_reference.as_ref(),
+            ),
+        ] {
+            let Some(spec) = spec else { continue };
+            if let Err(e) = p.check_setpoints(spec.max_abs()) {
+                let sp = raw_ref.and_then(|r| {
+                    [&r.value, &r.high, &r.low]
+                        .into_iter()
+                        .flatten()
+                        .map(|s| s.span())
+                        .next()
+                });
+                checker.push(
+                    sp,
+                    key,
+                    e.message,
+                    Some("choose references inside the stable range, or stronger gains in [base_controller]"),
+                );
+            }
+        }
     }
 
     /// The resolved config as TOML text (what `config.toml` in a run folder holds).
@@ -103,9 +151,11 @@ impl RawConfig {
             .clone()
             .unwrap_or_default()
             .validate(&mut checker);
+        let raw_plant = self.plant.clone().unwrap_or_default();
+        let shape = raw_plant.shape();
         let plant = plant::validate(
             &mut checker,
-            &self.plant.clone().unwrap_or_default(),
+            &raw_plant,
             &self.base_controller.clone().unwrap_or_default(),
         );
         let controller = self
@@ -113,21 +163,24 @@ impl RawConfig {
             .clone()
             .unwrap_or_default()
             .validate(&mut checker);
-        let loss = self.loss.clone().unwrap_or_default().validate(&mut checker);
-        let agents = plant.as_robots().map_or(1, |r| r.agents());
+        let loss = self
+            .loss
+            .clone()
+            .unwrap_or_default()
+            .validate(&mut checker, &shape);
         let data = self
             .data
             .clone()
             .unwrap_or_default()
-            .validate(&mut checker, agents);
-        let training = self
-            .training
-            .clone()
-            .unwrap_or_default()
-            .validate(&mut checker, data.n_train);
-        let (true_plant, train_on_true_plant) = match self.true_plant.as_ref() {
-            Some(tp) => {
-                let (true_plant, train) = tp.validate(&mut checker, &plant);
+            .validate(&mut checker, &shape);
+        let training = self.training.clone().unwrap_or_default().validate(
+            &mut checker,
+            data.n_train,
+            plant.as_ref(),
+        );
+        let (true_plant, train_on_true_plant) = match (self.true_plant.as_ref(), &plant) {
+            (Some(tp), Some(plant)) => {
+                let (true_plant, train) = tp.validate(&mut checker, plant);
                 if let (Some(span), Some(_)) = (tp.train_span(), &training.plant_family) {
                     checker.push(
                         Some(span),
@@ -138,16 +191,16 @@ impl RawConfig {
                 }
                 (Some(true_plant), train)
             }
-            None => (None, false),
+            _ => (None, false),
+        };
+        for p in plant.iter().chain(&true_plant) {
+            self.check_setpoints(&mut checker, p, &data);
+        }
+        let Some(plant) = plant else {
+            return Err(Self::sorted(checker.issues));
         };
         if !checker.issues.is_empty() {
-            checker.issues.sort_by_key(|is| {
-                is.span
-                    .as_ref()
-                    .filter(|sp| sp.end > 0)
-                    .map_or(usize::MAX, |sp| sp.start)
-            });
-            return Err(checker.issues);
+            return Err(Self::sorted(checker.issues));
         }
         Ok(Experiment {
             name,

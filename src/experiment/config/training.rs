@@ -8,11 +8,16 @@
 //! | `log_interval` | 10 | epochs between validations, curve rows and checkpoints |
 //! | `shuffle` | true | reshuffle the training set every epoch |
 //! | `adam_beta1`, `adam_beta2`, `adam_eps` | 0.9, 0.999, 10⁻⁸ | PyTorch's |
-//! | `plant_family.<constant>_change` | none | `[lo, hi]` relative changes (mass, k, b, b2) |
+//! | `plant_family.<constant>_change` | none | `[lo, hi]` relative changes (robots: mass, k, b, b2; pendulum: mass, length, b, g) |
+//! | `plant_family.A_change`, `B_change` | none | linear: matrices of amplitudes a ≥ 0, entry (i, j) × (1 + U[−a, a]) |
+//!
+//! A family some of whose members the base controller does not stabilise (tried on the
+//! corners of the ranges and on random members) is refused.
 
 use super::diagnostics::{Checker, S, dflt};
+use super::plant::matrix_of;
 use crate::core::optim::{AdamConfig, LrSchedule};
-use crate::core::plant::PlantFamily;
+use crate::core::plant::{BuiltinPlant, PlantFamily};
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
@@ -40,6 +45,109 @@ pub struct RawPlantFamily {
     pub k_change: S<Vec<f64>>,
     pub b_change: S<Vec<f64>>,
     pub b2_change: S<Vec<f64>>,
+    pub length_change: S<Vec<f64>>,
+    pub g_change: S<Vec<f64>>,
+    #[serde(rename = "A_change")]
+    pub a_change: S<Vec<Vec<f64>>>,
+    #[serde(rename = "B_change")]
+    pub b_change_matrix: S<Vec<Vec<f64>>>,
+}
+
+impl RawPlantFamily {
+    /// The scalar ranges: (constant, kinds that have it, its key).
+    fn scalars(&self) -> [(&'static str, &'static [&'static str], &S<Vec<f64>>); 6] {
+        [
+            ("mass", &["robots", "pendulum"], &self.mass_change),
+            ("k", &["robots"], &self.k_change),
+            ("b", &["robots", "pendulum"], &self.b_change),
+            ("b2", &["robots"], &self.b2_change),
+            ("length", &["pendulum"], &self.length_change),
+            ("g", &["pendulum"], &self.g_change),
+        ]
+    }
+
+    /// One range per constant of `plant`, in its order.
+    fn validate(&self, checker: &mut Checker, plant: &BuiltinPlant) -> PlantFamily {
+        let kind = plant.kind();
+        let names = plant.parameter_names();
+        let mut ranges = vec![[0.0, 0.0]; names.len()];
+        for (name, kinds, v) in self.scalars() {
+            if !kinds.contains(&kind) {
+                if let Some(s) = v {
+                    checker.foreign_key(
+                        s.span(),
+                        &format!("training.plant_family.{name}_change"),
+                        kinds,
+                        kind,
+                    );
+                }
+                continue;
+            }
+            let positive = plant.parameter_domain(name) == crate::core::plant::Domain::Positive;
+            if let Some(i) = names.iter().position(|n| n == name) {
+                ranges[i] = change_range(checker, v, name, positive);
+            }
+        }
+        for (name, v) in [("A", &self.a_change), ("B", &self.b_change_matrix)] {
+            let Some(s) = v else { continue };
+            let key = format!("training.plant_family.{name}_change");
+            let BuiltinPlant::Linear(lin) = plant else {
+                checker.foreign_key(s.span(), &key, &["linear"], kind);
+                continue;
+            };
+            let nom = if name == "A" { lin.a() } else { lin.b() };
+            let Some(m) = matrix_of(
+                checker,
+                s.get_ref(),
+                Some(s.span()),
+                &key,
+                (Some(nom.rows()), Some(nom.cols())),
+                "amplitudes a ≥ 0 of the relative change of each entry",
+            ) else {
+                continue;
+            };
+            if let Some(bad) = m.as_slice().iter().find(|a| **a < 0.0) {
+                checker.push(
+                    Some(s.span()),
+                    &key,
+                    format!(
+                        "has the amplitude {bad}, expected amplitudes ≥ 0 (entry × (1 + U[−a, a]))"
+                    ),
+                    Some("e.g. 0.2 for ±20 %, 0 to keep an entry nominal"),
+                );
+                continue;
+            }
+            for i in 0..m.rows() {
+                for j in 0..m.cols() {
+                    let entry = format!("{name}[{i}][{j}]");
+                    if let Some(k) = names.iter().position(|n| *n == entry) {
+                        ranges[k] = [-m[(i, j)], m[(i, j)]];
+                    }
+                }
+            }
+        }
+        let family = PlantFamily { ranges };
+        if let Err(e) = family.check(plant) {
+            let sp = self
+                .scalars()
+                .iter()
+                .filter_map(|(_, _, v)| v.as_ref().map(|s| s.span()))
+                .chain(
+                    [&self.a_change, &self.b_change_matrix]
+                        .into_iter()
+                        .flatten()
+                        .map(|s| s.span()),
+                )
+                .min_by_key(|s| s.start);
+            checker.push(
+                sp,
+                "training.plant_family",
+                e,
+                Some("narrow the ranges: the base controller must track on every plant of the family"),
+            );
+        }
+        family
+    }
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -81,8 +189,14 @@ impl RawTraining {
         dflt(&mut t.adam_eps, adam.eps);
     }
 
-    /// `n_train` is the size of the training set (a batch cannot be larger).
-    pub(super) fn validate(&self, checker: &mut Checker, n_train: usize) -> TrainingSpec {
+    /// `n_train` is the size of the training set (a batch cannot be larger); `plant` the
+    /// nominal plant (what a plant family perturbs), if it could be built.
+    pub(super) fn validate(
+        &self,
+        checker: &mut Checker,
+        n_train: usize,
+        plant: Option<&BuiltinPlant>,
+    ) -> TrainingSpec {
         let t = self;
         let batch_s = checker.get(&t.batch_size, "training.batch_size").cloned();
         let batch_size = checker.count(&t.batch_size, "training.batch_size", 1);
@@ -143,14 +257,11 @@ impl RawTraining {
             shuffle: checker
                 .get(&t.shuffle, "training.shuffle")
                 .is_none_or(|s| *s.get_ref()),
-            plant_family: t.plant_family.as_ref().map(|f| PlantFamily {
-                ranges: vec![
-                    change_range(checker, &f.mass_change, "mass", true),
-                    change_range(checker, &f.k_change, "k", false),
-                    change_range(checker, &f.b_change, "b", false),
-                    change_range(checker, &f.b2_change, "b2", false),
-                ],
-            }),
+            plant_family: match (t.plant_family.as_ref(), plant) {
+                (Some(f), Some(p)) => Some(f.validate(checker, p)),
+                (Some(_), None) => Some(PlantFamily { ranges: Vec::new() }),
+                (None, _) => None,
+            },
         }
     }
 }

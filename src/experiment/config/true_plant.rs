@@ -1,13 +1,21 @@
 //! `[true_plant]` and `--mismatch`: the plant the controller actually runs on, when it
-//! differs from the nominal model in `[plant]` (model mismatch, Theorem 2 of the paper).
-//! Each constant of the plant ([`BuiltinPlant::parameter_names`]; for the robots mass, k, b,
-//! b2) is given as a value or as a relative change (`mass_change = 0.1` is +10 %), not both.
+//! differs from the nominal model in `[plant]` (model mismatch, Theorem 2 of the paper). The
+//! base controller is the nominal one; only the plant's constants change
+//! ([`BuiltinPlant::parameter_names`]):
+//! - robots: `mass`, `k`, `b`, `b2`; pendulums: `mass`, `length`, `b`, `g` — each as a value
+//!   or as a relative change (`mass_change = 0.1` is +10 %), not both;
+//! - linear: `A` and `B` as the true matrices, or `A_change` and `B_change` as matrices of
+//!   relative changes of each entry (0: unchanged), not both.
+//!
 //! `train = true` trains against the true plant too (default: train on the nominal model,
-//! evaluate on the true plant).
+//! evaluate on the true plant). A true plant on which the base controller no longer tracks
+//! (an unstable base loop) is refused.
 
 use super::diagnostics::{Checker, S};
+use super::plant::matrix_of;
 use crate::core::plant::BuiltinPlant;
 use serde::{Deserialize, Serialize};
+use std::ops::Range;
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
@@ -20,29 +28,87 @@ pub struct RawTruePlant {
     pub b_change: S<f64>,
     pub b2: S<f64>,
     pub b2_change: S<f64>,
+    pub length: S<f64>,
+    pub length_change: S<f64>,
+    pub g: S<f64>,
+    pub g_change: S<f64>,
+    #[serde(rename = "A")]
+    pub a_matrix: S<Vec<Vec<f64>>>,
+    #[serde(rename = "A_change")]
+    pub a_change: S<Vec<Vec<f64>>>,
+    #[serde(rename = "B")]
+    pub b_matrix: S<Vec<Vec<f64>>>,
+    #[serde(rename = "B_change")]
+    pub b_change_matrix: S<Vec<Vec<f64>>>,
     /// Train against the true plant too.
     pub train: S<bool>,
 }
 
+/// The scalar constants: (name, kinds that have it).
+const SCALARS: [(&str, &[&str]); 6] = [
+    ("mass", &["robots", "pendulum"]),
+    ("k", &["robots"]),
+    ("b", &["robots", "pendulum"]),
+    ("b2", &["robots"]),
+    ("length", &["pendulum"]),
+    ("g", &["pendulum"]),
+];
+
 impl RawTruePlant {
-    /// (value, relative change) of each constant, in the plant's order.
-    fn keys(&self) -> [(&'static str, &S<f64>, &S<f64>); 4] {
+    /// (value, relative change) of each scalar constant, in [`SCALARS`] order.
+    fn scalars(&self) -> [(&S<f64>, &S<f64>); 6] {
         [
-            ("mass", &self.mass, &self.mass_change),
-            ("k", &self.k, &self.k_change),
-            ("b", &self.b, &self.b_change),
-            ("b2", &self.b2, &self.b2_change),
+            (&self.mass, &self.mass_change),
+            (&self.k, &self.k_change),
+            (&self.b, &self.b_change),
+            (&self.b2, &self.b2_change),
+            (&self.length, &self.length_change),
+            (&self.g, &self.g_change),
         ]
     }
 
-    /// (the true plant, whether to train on it).
+    /// The first key written (where a refusal of the whole true plant points).
+    fn first_span(&self) -> Option<Range<usize>> {
+        let mut spans: Vec<Range<usize>> = self
+            .scalars()
+            .iter()
+            .flat_map(|(v, c)| [v.as_ref(), c.as_ref()])
+            .flatten()
+            .map(|s| s.span())
+            .chain(
+                [
+                    &self.a_matrix,
+                    &self.a_change,
+                    &self.b_matrix,
+                    &self.b_change_matrix,
+                ]
+                .into_iter()
+                .flatten()
+                .map(|s| s.span()),
+            )
+            .collect();
+        spans.sort_by_key(|s| s.start);
+        spans.into_iter().next()
+    }
+
+    /// (the true plant, whether to train on it); the nominal plant when it is refused (the
+    /// problem is in `checker`).
     pub(super) fn validate(
         &self,
         checker: &mut Checker,
         nominal: &BuiltinPlant,
     ) -> (BuiltinPlant, bool) {
-        let mut values = Vec::new();
-        for (key, value, change) in self.keys() {
+        let kind = nominal.kind();
+        let mut values: Vec<(String, f64)> = Vec::new();
+        for ((key, kinds), (value, change)) in SCALARS.iter().zip(self.scalars()) {
+            if !kinds.contains(&kind) {
+                for (k, v) in [(key.to_string(), value), (format!("{key}_change"), change)] {
+                    if let Some(s) = v {
+                        checker.foreign_key(s.span(), &format!("true_plant.{k}"), kinds, kind);
+                    }
+                }
+                continue;
+            }
             let Some(nom) = nominal.parameter(key) else {
                 continue;
             };
@@ -58,26 +124,106 @@ impl RawTruePlant {
                 }
                 (Some(v), None) => *v.get_ref(),
                 (None, Some(c)) => nom * (1.0 + c.get_ref()),
-                (None, None) => nom,
+                (None, None) => continue,
             };
-            let (floor, strict) = nominal.parameter_floor(key);
-            let min = if strict { f64::MIN_POSITIVE } else { floor };
-            if !out.is_finite() || out < min {
+            let domain = nominal.parameter_domain(key);
+            if !domain.admits(out) {
                 let sp = value.as_ref().or(change.as_ref()).map(|s| s.span());
                 checker.push(
                     sp,
                     &format!("true_plant.{key}"),
-                    format!("is {out}, expected a finite value ≥ {min}"),
+                    format!("is {out}, expected {}", domain.describe()),
                     None,
                 );
+                continue;
             }
-            values.push((key, out));
+            values.push((key.to_string(), out));
         }
-        let plant = nominal
-            .with_parameters(&values)
-            .unwrap_or_else(|_| nominal.clone());
+        let matrices = [
+            ("A", &self.a_matrix, &self.a_change),
+            ("B", &self.b_matrix, &self.b_change_matrix),
+        ];
+        for (name, value, change) in matrices {
+            if kind != "linear" {
+                for (k, v) in [
+                    (name.to_string(), value),
+                    (format!("{name}_change"), change),
+                ] {
+                    if let Some(s) = v {
+                        checker.foreign_key(
+                            s.span(),
+                            &format!("true_plant.{k}"),
+                            &["linear"],
+                            kind,
+                        );
+                    }
+                }
+                continue;
+            }
+            let BuiltinPlant::Linear(lin) = nominal else {
+                continue;
+            };
+            let nom = if name == "A" { lin.a() } else { lin.b() };
+            let shape = (Some(nom.rows()), Some(nom.cols()));
+            let (given, relative) = match (value, change) {
+                (Some(_), Some(c)) => {
+                    checker.push(
+                        Some(c.span()),
+                        &format!("true_plant.{name}_change"),
+                        format!("given together with true_plant.{name}"),
+                        Some("give either the true matrix or the relative changes of its entries"),
+                    );
+                    continue;
+                }
+                (Some(v), None) => (v, false),
+                (None, Some(c)) => (c, true),
+                (None, None) => continue,
+            };
+            let key = if relative {
+                format!("true_plant.{name}_change")
+            } else {
+                format!("true_plant.{name}")
+            };
+            let what = if relative {
+                "relative changes of the entries (0.1 is +10 %), the nominal matrix's size"
+            } else {
+                "the true matrix, of the nominal one's size"
+            };
+            let Some(m) = matrix_of(
+                checker,
+                given.get_ref(),
+                Some(given.span()),
+                &key,
+                shape,
+                what,
+            ) else {
+                continue;
+            };
+            for i in 0..m.rows() {
+                for j in 0..m.cols() {
+                    let v = if relative {
+                        nom[(i, j)] * (1.0 + m[(i, j)])
+                    } else {
+                        m[(i, j)]
+                    };
+                    values.push((format!("{name}[{i}][{j}]"), v));
+                }
+            }
+        }
         let train = self.train.as_ref().is_some_and(|t| *t.get_ref());
-        (plant, train)
+        let named: Vec<(&str, f64)> = values.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+        match nominal.with_parameters(&named) {
+            Ok(plant) => (plant, train),
+            Err(e) => {
+                checker.push(
+                    self.first_span(),
+                    "true_plant",
+                    e,
+                    Some("the base controller must still track on the true plant: choose a smaller change"),
+                );
+                (nominal.clone(), train)
+            }
+        }
     }
 
     /// Where `train = true` is written (for the check against a plant family).
@@ -89,28 +235,28 @@ impl RawTruePlant {
     }
 }
 
-/// Parses a mismatch given on the command line, e.g. `mass=+10%,b2=-30%` or `mass=1.3`:
-/// relative changes of the nominal plant's constants, or values. `base` is the true plant
-/// the change starts from (a config's `[true_plant]`), else the nominal plant.
+/// Parses a mismatch given on the command line, e.g. `mass=+10%,b2=-30%`, `mass=1.3` or, for
+/// a linear plant, `A[1][0]=+20%`: relative changes of the nominal plant's constants, or
+/// values. `base` is the true plant the change starts from (a config's `[true_plant]`), else
+/// the nominal plant.
 pub fn parse_mismatch(
     nominal: &BuiltinPlant,
     base: Option<&BuiltinPlant>,
     spec: &str,
 ) -> Result<BuiltinPlant, String> {
-    let mut values: Vec<(&str, f64)> = Vec::new();
-    let names = nominal.parameter_names();
+    let mut values: Vec<(String, f64)> = Vec::new();
     for item in spec.split(',').map(str::trim).filter(|s| !s.is_empty()) {
         let (key, val) = item
             .split_once('=')
             .ok_or_else(|| format!("{item:?}: expected KEY=VALUE, e.g. mass=+10%"))?;
         let (key, val) = (key.trim(), val.trim());
-        let Some(&name) = names.iter().find(|n| **n == key) else {
+        let Some(nom) = nominal.parameter(key) else {
             return Err(format!(
-                "{key:?}: unknown plant constant (expected {})",
-                names.join(", ")
+                "{key:?}: unknown constant of the {} plant (expected {})",
+                nominal.kind(),
+                nominal.describe_names()
             ));
         };
-        let nom = nominal.parameter(name).unwrap_or(0.0);
         let x = if let Some(pct) = val.strip_suffix('%') {
             let p: f64 = pct
                 .parse()
@@ -120,13 +266,15 @@ pub fn parse_mismatch(
             val.parse()
                 .map_err(|_| format!("{item:?}: {val:?} is not a number (or a change like +10%)"))?
         };
-        let (floor, strict) = nominal.parameter_floor(name);
-        if !x.is_finite() || x < floor || (strict && x <= floor) {
+        let domain = nominal.parameter_domain(key);
+        if !domain.admits(x) {
             return Err(format!(
-                "{item:?}: gives {key} = {x}, expected a positive value"
+                "{item:?}: gives {key} = {x}, expected {}",
+                domain.describe()
             ));
         }
-        values.push((name, x));
+        values.push((key.to_string(), x));
     }
-    base.unwrap_or(nominal).with_parameters(&values)
+    let named: Vec<(&str, f64)> = values.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+    base.unwrap_or(nominal).with_parameters(&named)
 }

@@ -3,15 +3,18 @@
 //!
 //! | file | columns |
 //! |---|---|
-//! | `trajectories*.csv` | [`TRAJECTORY_COLUMNS`]: long format, one row per scenario, step and agent |
+//! | `trajectories*.csv` (robots) | [`TRAJECTORY_COLUMNS`]: long format, one row per scenario, step and agent |
+//! | `trajectories*.csv` (other plants) | [`OUTPUT_TRAJECTORY_COLUMNS`]: long format, one row per scenario, step and output channel |
+//! | `states*.csv` (other plants) | [`STATE_COLUMNS`]: long format, one row per scenario, step and state component |
+//! | `limits.csv` | [`LIMIT_COLUMNS`]: the soft box constraints on states (written when there are some) |
 //! | `obstacles.csv` | [`OBSTACLE_COLUMNS`] |
-//! | `loss_curve.csv` | [`LOSS_CURVE_COLUMNS`]: one row per logged epoch |
-//! | `metrics.csv` | `metric,value` |
+//! | `loss_curve.csv` | [`loss_curve_columns`] (the robots': [`LOSS_CURVE_COLUMNS`]): one row per logged epoch |
+//! | `metrics.csv` | `metric,value` (the metrics the plant defines) |
 //! | `compare.csv` | `controller`, then one column per metric |
 
 use super::{num, write_csv};
 use crate::core::loss::LossConfig;
-use crate::core::plant::BuiltinPlant;
+use crate::core::plant::{BuiltinPlant, Plant};
 use crate::core::rollout::Trajectory;
 use crate::experiment::eval::Metrics;
 use std::path::Path;
@@ -22,6 +25,17 @@ pub const TRAJECTORY_COLUMNS: [&str; 12] = [
     "scenario", "t", "time", "agent", "px", "py", "vx", "vy", "ref_x", "ref_y", "delta_x",
     "delta_y",
 ];
+
+/// `trajectories.csv` of a plant other than the robots: per scenario, step and output
+/// channel i, the output yᵢ = h(x)ᵢ, its reference rᵢ and the offset δᵢ.
+pub const OUTPUT_TRAJECTORY_COLUMNS: [&str; 7] =
+    ["scenario", "t", "time", "channel", "output", "ref", "delta"];
+
+/// `states.csv`: per scenario, step and state component, its value.
+pub const STATE_COLUMNS: [&str; 5] = ["scenario", "t", "time", "state", "value"];
+
+/// `limits.csv`: one soft box constraint per row (an empty cell: no bound on that side).
+pub const LIMIT_COLUMNS: [&str; 3] = ["state", "min", "max"];
 
 /// `obstacles.csv`: one Gaussian bump per row.
 pub const OBSTACLE_COLUMNS: [&str; 5] = ["center_x", "center_y", "cov_x", "cov_y", "radius"];
@@ -47,20 +61,39 @@ pub const LOSS_CURVE_COLUMNS: [&str; 16] = [
     "wall_seconds",
 ];
 
+/// The columns of `loss_curve.csv` for a loss with the terms `terms`
+/// ([`LossConfig::term_names`]): epoch, the train and validation totals, each term of the
+/// train and then of the validation loss, best, lr, wall_seconds.
+pub fn loss_curve_columns(terms: &[&str]) -> Vec<String> {
+    let mut cols: Vec<String> = ["epoch", "train_loss", "val_loss"]
+        .map(String::from)
+        .to_vec();
+    for set in ["train", "val"] {
+        cols.extend(terms.iter().map(|t| format!("{set}_{t}")));
+    }
+    cols.extend(["best", "lr", "wall_seconds"].map(String::from));
+    cols
+}
+
 /// `metrics.csv`.
 pub const METRIC_COLUMNS: [&str; 2] = ["metric", "value"];
 
 /// The first column of `compare.csv`.
 pub const COMPARE_KEY: &str = "controller";
 
-/// Writes trajectories in long format (one row per scenario, step and robot), with 8
-/// significant digits (they are for plotting; metrics keep full precision).
+/// Writes trajectories in long format with 8 significant digits (they are for plotting;
+/// metrics keep full precision): one row per scenario, step and robot for the robots
+/// ([`TRAJECTORY_COLUMNS`]), else one per scenario, step and output channel
+/// ([`write_output_trajectories`]).
 pub fn write_trajectories(
     path: &Path,
     plant: &BuiltinPlant,
     trs: &[Trajectory],
 ) -> anyhow::Result<()> {
-    let agents = plant.as_robots().map_or(0, |r| r.agents());
+    let Some(robots) = plant.as_robots() else {
+        return write_output_trajectories(path, plant, plant.time_step(), trs);
+    };
+    let agents = robots.agents();
     let h = plant.time_step();
     let mut rows = Vec::new();
     for (s, tr) in trs.iter().enumerate() {
@@ -73,7 +106,7 @@ pub fn write_trajectories(
                 rows.push(vec![
                     s.to_string(),
                     t.to_string(),
-                    format!("{}", (t as f64 * h * 1e9).round() / 1e9),
+                    time_cell(t, h),
                     a.to_string(),
                     num(x[4 * a]),
                     num(x[4 * a + 1]),
@@ -88,6 +121,100 @@ pub fn write_trajectories(
         }
     }
     write_csv(path, &TRAJECTORY_COLUMNS, &rows)
+}
+
+fn time_cell(t: usize, h: f64) -> String {
+    format!("{}", (t as f64 * h * 1e9).round() / 1e9)
+}
+
+/// Writes the outputs yₜ = h(xₜ) of any plant with their references and offsets
+/// ([`OUTPUT_TRAJECTORY_COLUMNS`]); `h` is the duration of a step in seconds.
+pub fn write_output_trajectories<P: Plant>(
+    path: &Path,
+    plant: &P,
+    h: f64,
+    trs: &[Trajectory],
+) -> anyhow::Result<()> {
+    let nr = plant.reference_dim();
+    let mut y = vec![0.0; nr];
+    let num = |v: f64| format!("{v:.7e}");
+    let mut rows = Vec::new();
+    for (s, tr) in trs.iter().enumerate() {
+        for t in 0..tr.horizon {
+            plant.output(tr.x_at(t), &mut y);
+            let (r, d) = (tr.r_at(t), tr.delta_at(t));
+            for i in 0..nr {
+                rows.push(vec![
+                    s.to_string(),
+                    t.to_string(),
+                    time_cell(t, h),
+                    i.to_string(),
+                    num(y[i]),
+                    num(r[i]),
+                    num(d[i]),
+                ]);
+            }
+        }
+    }
+    write_csv(path, &OUTPUT_TRAJECTORY_COLUMNS, &rows)
+}
+
+/// Writes every state component of the trajectories ([`STATE_COLUMNS`]).
+pub fn write_states(path: &Path, h: f64, trs: &[Trajectory]) -> anyhow::Result<()> {
+    let num = |v: f64| format!("{v:.7e}");
+    let mut rows = Vec::new();
+    for (s, tr) in trs.iter().enumerate() {
+        for t in 0..tr.horizon {
+            for (i, x) in tr.x_at(t).iter().enumerate() {
+                rows.push(vec![
+                    s.to_string(),
+                    t.to_string(),
+                    time_cell(t, h),
+                    i.to_string(),
+                    num(*x),
+                ]);
+            }
+        }
+    }
+    write_csv(path, &STATE_COLUMNS, &rows)
+}
+
+/// Writes the soft box constraints ([`LIMIT_COLUMNS`]).
+pub fn write_limits(path: &Path, loss: &LossConfig) -> anyhow::Result<()> {
+    let bound = |b: Option<f64>| b.map_or(String::new(), num);
+    let rows: Vec<Vec<String>> = loss
+        .limits
+        .iter()
+        .map(|l| vec![l.state.to_string(), bound(l.min), bound(l.max)])
+        .collect();
+    write_csv(path, &LIMIT_COLUMNS, &rows)
+}
+
+/// What `rpb eval` writes of the trajectories of a plant into `dir`: `trajectories.csv` (and,
+/// for plants other than the robots, `states.csv`), `obstacles.csv` for the robots and
+/// `limits.csv` when there are limits; `suffix` (e.g. `_rpb`) names the files of one
+/// controller of a comparison.
+pub fn write_rollouts(
+    dir: &Path,
+    suffix: &str,
+    plant: &BuiltinPlant,
+    loss: &LossConfig,
+    trs: &[Trajectory],
+) -> anyhow::Result<()> {
+    write_trajectories(&dir.join(format!("trajectories{suffix}.csv")), plant, trs)?;
+    if plant.as_robots().is_some() {
+        write_obstacles(&dir.join("obstacles.csv"), loss)?;
+    } else {
+        write_states(
+            &dir.join(format!("states{suffix}.csv")),
+            plant.time_step(),
+            trs,
+        )?;
+    }
+    if !loss.limits.is_empty() {
+        write_limits(&dir.join("limits.csv"), loss)?;
+    }
+    Ok(())
 }
 
 /// Writes the obstacles (for plotting).
@@ -114,4 +241,43 @@ pub fn write_metrics(dir: &Path, m: &Metrics) -> anyhow::Result<()> {
         .map(|(k, v)| vec![k.to_string(), num(*v)])
         .collect();
     write_csv(&dir.join("metrics.csv"), &METRIC_COLUMNS, &rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_robots_loss_curve_keeps_its_columns() {
+        let loss = crate::experiment::config::Experiment::from_str("", "t.toml", "t")
+            .unwrap()
+            .loss;
+        assert_eq!(loss_curve_columns(&loss.term_names()), LOSS_CURVE_COLUMNS);
+        let mut plain = LossConfig::quadratic(1.0, 1.0, 1.0);
+        plain.limits.push(crate::core::loss::StateLimit {
+            state: 0,
+            min: None,
+            max: Some(1.0),
+            weight: 1.0,
+        });
+        assert_eq!(
+            loss_curve_columns(&plain.term_names()),
+            [
+                "epoch",
+                "train_loss",
+                "val_loss",
+                "train_tracking",
+                "train_speed",
+                "train_control",
+                "train_limit",
+                "val_tracking",
+                "val_speed",
+                "val_control",
+                "val_limit",
+                "best",
+                "lr",
+                "wall_seconds"
+            ]
+        );
+    }
 }

@@ -11,10 +11,16 @@
 //! Everything random is drawn from streams derived from the experiment seed ("init",
 //! "shuffle", the scenario sets), and the shuffling stream is saved in checkpoints, so that a
 //! resumed run is identical to an uninterrupted one.
+//!
+//! [`fit`] is the same Adam step over a training set in memory, for a library user's own
+//! plant (no files).
 
+pub mod fit;
 pub mod observe;
 pub mod state;
 pub mod step;
+
+pub use fit::{FitOptions, fit};
 
 use crate::core::loss::LossTerms;
 use crate::core::plant::BuiltinPlant;
@@ -22,6 +28,7 @@ use crate::core::rollout::{ClosedLoop, Scenario};
 use crate::experiment::config::Experiment;
 use crate::experiment::error::{Error, Result};
 use crate::experiment::io::OutputDir;
+use crate::experiment::io::schema::loss_curve_columns;
 use crate::experiment::io::write_atomic;
 use crate::experiment::scenario::{SetKind, scenario_set};
 use observe::{Reporter, append_curve, curve_row, truncate_curve};
@@ -104,6 +111,9 @@ struct Run<'a> {
     val_set: Vec<Scenario>,
     out: &'a OutputDir,
     curve: PathBuf,
+    /// The loss terms the curve logs, and its header.
+    terms: Vec<&'static str>,
+    curve_header: Vec<String>,
     reporter: Reporter,
     started: Instant,
     /// Wall time of the run before this process (resumed runs).
@@ -134,6 +144,8 @@ impl<'a> Run<'a> {
             val_set,
             out,
             curve: out.file("loss_curve.csv"),
+            terms: exp.loss.term_names(),
+            curve_header: loss_curve_columns(&exp.loss.term_names()),
             reporter,
             started: Instant::now(),
             wall0: 0.0,
@@ -151,7 +163,7 @@ impl<'a> Run<'a> {
         let epochs = exp.training.epochs;
         let mut state = if self.resume {
             let state = State::resume(exp, self.out.path())?;
-            truncate_curve(&self.curve, state.epoch)?;
+            truncate_curve(&self.curve, &self.curve_header, state.epoch)?;
             state
         } else {
             State::fresh(exp)
@@ -206,7 +218,11 @@ impl<'a> Run<'a> {
         }
         state.best_val = va.total();
         let lr = exp.training.schedule().at(1);
-        append_curve(&self.curve, &curve_row(0, &tr, &va, true, lr, self.wall()))?;
+        append_curve(
+            &self.curve,
+            &self.curve_header,
+            &curve_row(&self.terms, 0, &tr, &va, true, lr, self.wall()),
+        )?;
         self.reporter.line(&format!(
             "epoch 0/{epochs}  train {:.6e}  val {:.6e} (best)",
             tr.total(),
@@ -285,7 +301,8 @@ impl<'a> Run<'a> {
         state.wall = self.wall();
         append_curve(
             &self.curve,
-            &curve_row(epoch, train_terms, &va, best, lr, state.wall),
+            &self.curve_header,
+            &curve_row(&self.terms, epoch, train_terms, &va, best, lr, state.wall),
         )?;
         self.reporter.line(&format!(
             "epoch {epoch}/{epochs}  train {:.6e}  val {val:.6e}{}  lr {lr:.2e}  {:.1} s",

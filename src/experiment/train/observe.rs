@@ -4,7 +4,6 @@
 //! is a terminal.
 
 use crate::core::loss::LossTerms;
-use crate::experiment::io::schema::LOSS_CURVE_COLUMNS;
 use crate::experiment::io::{num, write_csv};
 use anyhow::Context;
 use std::io::{IsTerminal, Write};
@@ -73,7 +72,7 @@ impl Reporter {
 
 /// Appends one row to `loss_curve.csv` (creating it with its header), flushed immediately
 /// so that a killed run keeps its curve.
-pub fn append_curve(path: &Path, row: &[String]) -> anyhow::Result<()> {
+pub fn append_curve(path: &Path, header: &[String], row: &[String]) -> anyhow::Result<()> {
     let new = !path.exists();
     let file = std::fs::OpenOptions::new()
         .create(true)
@@ -82,7 +81,7 @@ pub fn append_curve(path: &Path, row: &[String]) -> anyhow::Result<()> {
         .with_context(|| format!("cannot open {}", path.display()))?;
     let mut w = csv::Writer::from_writer(file);
     if new {
-        w.write_record(LOSS_CURVE_COLUMNS)?;
+        w.write_record(header)?;
     }
     w.write_record(row)?;
     w.flush()?;
@@ -91,7 +90,7 @@ pub fn append_curve(path: &Path, row: &[String]) -> anyhow::Result<()> {
 
 /// Drops rows of `loss_curve.csv` beyond `epoch` (after a crash between a row and the
 /// checkpoint of that epoch).
-pub fn truncate_curve(path: &Path, epoch: usize) -> anyhow::Result<()> {
+pub fn truncate_curve(path: &Path, header: &[String], epoch: usize) -> anyhow::Result<()> {
     if !path.exists() {
         return Ok(());
     }
@@ -108,10 +107,15 @@ pub fn truncate_curve(path: &Path, epoch: usize) -> anyhow::Result<()> {
             rows.push(rec.iter().map(str::to_string).collect::<Vec<_>>());
         }
     }
-    write_csv(path, &LOSS_CURVE_COLUMNS, &rows)
+    let header: Vec<&str> = header.iter().map(String::as_str).collect();
+    write_csv(path, &header, &rows)
 }
 
+/// One row of `loss_curve.csv` with the loss terms called `terms`
+/// ([`crate::core::loss::LossConfig::term_names`]), in the layout of
+/// [`crate::experiment::io::schema::loss_curve_columns`].
 pub fn curve_row(
+    terms: &[&str],
     epoch: usize,
     train: &LossTerms,
     val: &LossTerms,
@@ -120,8 +124,8 @@ pub fn curve_row(
     wall: f64,
 ) -> Vec<String> {
     let mut row = vec![epoch.to_string(), num(train.total()), num(val.total())];
-    row.extend(train.named().iter().map(|(_, v)| num(*v)));
-    row.extend(val.named().iter().map(|(_, v)| num(*v)));
+    row.extend(train.values_of(terms).into_iter().map(num));
+    row.extend(val.values_of(terms).into_iter().map(num));
     row.push(u8::from(best).to_string());
     row.push(num(lr));
     row.push(format!("{wall:.3}"));

@@ -1,8 +1,4 @@
-//! `[plant]` and `[base_controller]`: the base system, the plant with the controller that
-//! already tracks references. Together they build a [`BuiltinPlant`] (nominal: the
-//! controller's internal model).
-//!
-//! `[plant]` (the paper's robots; defaults are the paper's):
+//! The robots' `[plant]` and `[base_controller]` keys (the paper's defaults):
 //!
 //! | key | default | |
 //! |---|---|---|
@@ -15,37 +11,14 @@
 //! poles per axis, `placement` = `"closed_loop"` or `"reference_code"`); implied by the keys
 //! given when `gains` is absent.
 
-use super::diagnostics::{Checker, S, dflt};
+use super::{RawBaseController, RawPlant};
 use crate::core::linalg::Matrix;
 use crate::core::plant::robots::{PolePlacement, place_axis};
 use crate::core::plant::{BuiltinPlant, PAPER_KI_AGENT, PAPER_KP_AGENT, RobotPhysics, Robots};
-use serde::{Deserialize, Serialize};
-
-#[derive(Clone, Debug, Default, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct RawPlant {
-    pub agents: S<usize>,
-    pub h: S<f64>,
-    pub mass: S<f64>,
-    pub k: S<f64>,
-    pub b: S<f64>,
-    pub b2: S<f64>,
-}
-
-#[derive(Clone, Debug, Default, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct RawBaseController {
-    /// "paper" (the reference code's gains), "explicit" (k_p, k_i) or "poles" (poles_x, poles_y).
-    pub gains: S<String>,
-    pub k_p: S<Vec<Vec<f64>>>,
-    pub k_i: S<Vec<Vec<f64>>>,
-    pub poles_x: S<Vec<f64>>,
-    pub poles_y: S<Vec<f64>>,
-    pub placement: S<PolePlacement>,
-}
+use crate::experiment::config::diagnostics::{Checker, S, dflt};
 
 impl RawPlant {
-    pub(super) fn resolve(&mut self) {
+    pub(super) fn resolve_robots(&mut self) {
         let phys = RobotPhysics::PAPER;
         dflt(&mut self.agents, 2);
         dflt(&mut self.h, phys.h);
@@ -57,12 +30,12 @@ impl RawPlant {
 
     /// The number of agents as written (2 if absent or unusable): other sections' defaults
     /// depend on it.
-    pub(super) fn agents(&self) -> usize {
+    pub(in crate::experiment::config) fn agents(&self) -> usize {
         self.agents.as_ref().map_or(2, |a| *a.get_ref())
     }
 
     /// (agents, physics).
-    fn validate(&self, checker: &mut Checker) -> (usize, RobotPhysics) {
+    fn validate_robots(&self, checker: &mut Checker) -> (usize, RobotPhysics) {
         let agents = checker.count(&self.agents, "plant.agents", 1);
         let physics = RobotPhysics {
             h: checker.float(&self.h, "plant.h", |x| x > 0.0, "a positive time step"),
@@ -81,7 +54,7 @@ impl RawPlant {
 }
 
 impl RawBaseController {
-    pub(super) fn resolve(&mut self) {
+    pub(super) fn resolve_robots(&mut self) {
         let implied = if self.k_p.is_some() || self.k_i.is_some() {
             "explicit"
         } else if self.poles_x.is_some() || self.poles_y.is_some() {
@@ -107,7 +80,7 @@ impl RawBaseController {
     }
 
     /// K_p (2N × 4N) and K_i (2N × 2N), block-diagonal over the agents.
-    fn validate(
+    fn validate_robots(
         &self,
         checker: &mut Checker,
         agents: usize,
@@ -205,13 +178,13 @@ impl RawBaseController {
     }
 }
 
-/// The nominal plant with its base controller, from both sections.
+/// The robots with their base controller, from both sections.
 pub(super) fn validate(
     checker: &mut Checker,
     plant: &RawPlant,
     base: &RawBaseController,
 ) -> BuiltinPlant {
-    let (agents, physics) = plant.validate(checker);
-    let (k_p, k_i) = base.validate(checker, agents, &physics);
+    let (agents, physics) = plant.validate_robots(checker);
+    let (k_p, k_i) = base.validate_robots(checker, agents, &physics);
     BuiltinPlant::Robots(Robots::new(agents, physics, &k_p, &k_i))
 }

@@ -1,0 +1,272 @@
+//! A check of a plant's hand-written derivatives against central differences, for users who
+//! implement [`Plant`] themselves (and for the built-in plants' tests).
+//!
+//! At random points (x, v, δ, r) and random cotangents (ḡx⁺, ḡv⁺), the VJP of
+//! [`Plant::step`] must equal the central difference of ⟨ḡx⁺, x⁺⟩ + ⟨ḡv⁺, v⁺⟩ with respect
+//! to every component of x, v and δ, and must *add* into its buffers; the VJP of
+//! [`Plant::output`] likewise; [`Plant::step_recorded`] must give the step's values and
+//! [`Plant::step_vjp_recorded`] the VJP's. The first disagreement is returned with what it
+//! concerns, so that a wrong partial derivative can be found.
+
+use super::Plant;
+use crate::core::linalg::dot;
+use crate::core::rng::Rng;
+use std::fmt;
+
+/// Settings of [`check_vjp`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VjpCheck {
+    /// How many random points.
+    pub points: usize,
+    /// Standard deviation of the random x, v, δ and r (choose the size of the states your
+    /// plant visits).
+    pub scale: f64,
+    /// Step of the central differences.
+    pub step: f64,
+    /// Largest accepted |analytic − central| / (1 + max(|analytic|, |central|)).
+    pub tolerance: f64,
+    pub seed: u64,
+}
+
+impl Default for VjpCheck {
+    /// 5 points of scale 1, step 10⁻⁶, tolerance 10⁻⁶.
+    fn default() -> Self {
+        Self {
+            points: 5,
+            scale: 1.0,
+            step: 1e-6,
+            tolerance: 1e-6,
+            seed: 0,
+        }
+    }
+}
+
+/// What a passed check measured.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VjpReport {
+    /// The worst relative error over every checked partial derivative.
+    pub worst_relative_error: f64,
+    /// How many partial derivatives (of the step and of the output) were compared.
+    pub compared: usize,
+}
+
+/// The first disagreement a check found.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VjpMismatch {
+    /// What disagrees, e.g. "step_vjp: d/dx[2]" or "step_vjp does not add into gx".
+    pub what: String,
+    /// The random point (0-based).
+    pub point: usize,
+    pub analytic: f64,
+    pub central: f64,
+}
+
+impl fmt::Display for VjpMismatch {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{} at random point {}: analytic {:.9e}, central difference {:.9e}",
+            self.what, self.point, self.analytic, self.central
+        )
+    }
+}
+
+impl std::error::Error for VjpMismatch {}
+
+fn rel(a: f64, b: f64) -> f64 {
+    let e = (a - b).abs() / (1.0 + a.abs().max(b.abs()));
+    if e.is_nan() { f64::INFINITY } else { e }
+}
+
+/// Checks [`Plant::step_vjp`], [`Plant::output_vjp`] and the recorded variants of `plant`
+/// against central differences (see the module doc).
+pub fn check_vjp<P: Plant>(plant: &P, settings: &VjpCheck) -> Result<VjpReport, VjpMismatch> {
+    let (nx, nv, nr) = (
+        plant.state_dim(),
+        plant.controller_dim(),
+        plant.reference_dim(),
+    );
+    let mut rng = Rng::seed_from_u64(settings.seed);
+    let mut worst = 0.0f64;
+    let mut compared = 0;
+    let tol = settings.tolerance;
+    let h = settings.step;
+    for point in 0..settings.points {
+        let mut rand =
+            |n: usize, s: f64| -> Vec<f64> { (0..n).map(|_| s * rng.normal()).collect() };
+        let s = settings.scale;
+        let (x, v, d, r) = (rand(nx, s), rand(nv, s), rand(nr, s), rand(nr, s));
+        let (cx, cv, cy) = (rand(nx, 1.0), rand(nv, 1.0), rand(nr, 1.0));
+        let mismatch = |what: String, analytic: f64, central: f64| VjpMismatch {
+            what,
+            point,
+            analytic,
+            central,
+        };
+        let pairing = |x: &[f64], v: &[f64], d: &[f64]| {
+            let (mut xn, mut vn) = (vec![0.0; nx], vec![0.0; nv]);
+            plant.step(x, v, d, &r, &mut xn, &mut vn);
+            dot(&xn, &cx) + dot(&vn, &cv)
+        };
+        // The VJP adds: start from non-zero buffers and take the difference.
+        let base = [0.5, -0.25, 0.125];
+        let (mut gx, mut gv, mut gd) = (vec![base[0]; nx], vec![base[1]; nv], vec![base[2]; nr]);
+        plant.step_vjp(&x, &v, &d, &r, &cx, &cv, &mut gx, &mut gv, &mut gd);
+        for (which, (name, len)) in [("x", nx), ("v", nv), ("δ", nr)].into_iter().enumerate() {
+            for j in 0..len {
+                let mut args = [x.clone(), v.clone(), d.clone()];
+                args[which][j] += h;
+                let fp = pairing(&args[0], &args[1], &args[2]);
+                args[which][j] -= 2.0 * h;
+                let fm = pairing(&args[0], &args[1], &args[2]);
+                let central = (fp - fm) / (2.0 * h);
+                let analytic = [&gx, &gv, &gd][which][j] - base[which];
+                let e = rel(analytic, central);
+                worst = worst.max(e);
+                compared += 1;
+                if e > tol {
+                    return Err(mismatch(
+                        format!("step_vjp: d⟨ḡ, (x⁺, v⁺)⟩/d{name}[{j}]"),
+                        analytic,
+                        central,
+                    ));
+                }
+            }
+        }
+        // The recorded variants give the same values.
+        let (mut xn, mut vn, mut xr, mut vr) =
+            (vec![0.0; nx], vec![0.0; nv], vec![0.0; nx], vec![0.0; nv]);
+        let mut record = vec![0.0; plant.record_len()];
+        plant.step(&x, &v, &d, &r, &mut xn, &mut vn);
+        plant.step_recorded(&x, &v, &d, &r, &mut xr, &mut vr, &mut record);
+        for (i, (a, b)) in xn.iter().chain(&vn).zip(xr.iter().chain(&vr)).enumerate() {
+            if rel(*a, *b) > tol {
+                return Err(mismatch(
+                    format!("step_recorded differs from step in output {i}"),
+                    *b,
+                    *a,
+                ));
+            }
+        }
+        let (mut hx, mut hv, mut hd) = (vec![base[0]; nx], vec![base[1]; nv], vec![base[2]; nr]);
+        plant.step_vjp_recorded(&x, &v, &d, &r, &record, &cx, &cv, &mut hx, &mut hv, &mut hd);
+        for (i, (a, b)) in gx
+            .iter()
+            .chain(&gv)
+            .chain(&gd)
+            .zip(hx.iter().chain(&hv).chain(&hd))
+            .enumerate()
+        {
+            if rel(*a, *b) > tol {
+                return Err(mismatch(
+                    format!("step_vjp_recorded differs from step_vjp in cotangent {i}"),
+                    *b,
+                    *a,
+                ));
+            }
+        }
+        // The output map.
+        let out = |x: &[f64]| {
+            let mut y = vec![0.0; nr];
+            plant.output(x, &mut y);
+            dot(&y, &cy)
+        };
+        let mut gxo = vec![base[0]; nx];
+        plant.output_vjp(&x, &cy, &mut gxo);
+        for j in 0..nx {
+            let mut xp = x.clone();
+            xp[j] += h;
+            let fp = out(&xp);
+            xp[j] -= 2.0 * h;
+            let fm = out(&xp);
+            let central = (fp - fm) / (2.0 * h);
+            let analytic = gxo[j] - base[0];
+            let e = rel(analytic, central);
+            worst = worst.max(e);
+            compared += 1;
+            if e > tol {
+                return Err(mismatch(
+                    format!("output_vjp: d⟨ḡ, y⟩/dx[{j}]"),
+                    analytic,
+                    central,
+                ));
+            }
+        }
+    }
+    Ok(VjpReport {
+        worst_relative_error: worst,
+        compared,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::plant::{BuiltinPlant, Pendulums, Robots};
+
+    /// x⁺ = x + h(−x + u) with u = −x − v⁺, tracked x; `wrong` flips a sign in the VJP.
+    struct Lag {
+        wrong: bool,
+    }
+
+    impl Plant for Lag {
+        fn state_dim(&self) -> usize {
+            1
+        }
+        fn controller_dim(&self) -> usize {
+            1
+        }
+        fn reference_dim(&self) -> usize {
+            1
+        }
+        fn tracked(&self) -> &[usize] {
+            &[0]
+        }
+        fn velocities(&self) -> &[usize] {
+            &[]
+        }
+        fn step(&self, x: &[f64], v: &[f64], d: &[f64], r: &[f64], xn: &mut [f64], vn: &mut [f64]) {
+            vn[0] = v[0] + r[0] + d[0] - x[0];
+            xn[0] = x[0] + 0.1 * (-2.0 * x[0] + 0.5 * vn[0] * vn[0]);
+        }
+        fn step_vjp(
+            &self,
+            x: &[f64],
+            v: &[f64],
+            d: &[f64],
+            r: &[f64],
+            gxn: &[f64],
+            gvn: &[f64],
+            gx: &mut [f64],
+            gv: &mut [f64],
+            gd: &mut [f64],
+        ) {
+            let vn = v[0] + r[0] + d[0] - x[0];
+            let sign = if self.wrong { -1.0 } else { 1.0 };
+            let g_vn = gvn[0] + gxn[0] * 0.1 * vn * sign;
+            gx[0] += gxn[0] * (1.0 - 0.2) - g_vn;
+            gv[0] += g_vn;
+            gd[0] += g_vn;
+        }
+    }
+
+    #[test]
+    fn a_correct_vjp_passes_and_a_wrong_one_is_named() {
+        let report = check_vjp(&Lag { wrong: false }, &VjpCheck::default()).unwrap();
+        assert!(report.worst_relative_error < 1e-8, "{report:?}");
+        assert_eq!(report.compared, 5 * (3 + 1));
+        let e = check_vjp(&Lag { wrong: true }, &VjpCheck::default()).unwrap_err();
+        assert!(e.what.starts_with("step_vjp: d⟨ḡ, (x⁺, v⁺)⟩/dx[0]"), "{e}");
+    }
+
+    #[test]
+    fn the_built_in_plants_pass() {
+        for plant in [
+            BuiltinPlant::Robots(Robots::paper(2)),
+            BuiltinPlant::Pendulum(Pendulums::with_default_gains(2).unwrap()),
+        ] {
+            let r = check_vjp(&plant, &VjpCheck::default()).unwrap();
+            assert!(r.worst_relative_error < 1e-7, "{}: {r:?}", plant.kind());
+        }
+    }
+}

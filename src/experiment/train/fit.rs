@@ -1,0 +1,71 @@
+//! Training in memory, for library users with their own plant: the same Adam step as
+//! `rpb train` ([`Trainer::step`]) over a training set, without run folders, validation or
+//! checkpoints. Generic over [`Plant`], so a plant defined outside the crate trains as the
+//! built-in ones do.
+
+use super::step::{Divergence, Trainer};
+use crate::core::controller::Controller;
+use crate::core::loss::{LossConfig, LossTerms};
+use crate::core::optim::AdamConfig;
+use crate::core::plant::Plant;
+use crate::core::rng::Rng;
+use crate::core::rollout::Scenario;
+
+/// Settings of [`fit`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FitOptions {
+    pub epochs: usize,
+    pub batch_size: usize,
+    pub adam: AdamConfig,
+    /// Seeds the order in which the training set is visited (reshuffled every epoch).
+    pub seed: u64,
+}
+
+impl Default for FitOptions {
+    /// 100 epochs, batches of 5, Adam with learning rate 2·10⁻³ (the paper's), seed 0.
+    fn default() -> Self {
+        Self {
+            epochs: 100,
+            batch_size: 5,
+            adam: AdamConfig {
+                lr: 2e-3,
+                ..AdamConfig::default()
+            },
+            seed: 0,
+        }
+    }
+}
+
+/// Trains `controller` on `train_set` over `horizon` steps, simulated on `plant` with the
+/// controller's internal model `model` (the same object for no mismatch): every epoch visits
+/// the set in a freshly shuffled order, one Adam step per batch of the mean closed-loop loss.
+/// Returns the trained controller and each epoch's mean training loss terms; stops at the
+/// first non-finite loss or gradient. The result depends on the seed only, not on the
+/// number of threads.
+pub fn fit<P: Plant, M: Plant>(
+    plant: &P,
+    model: &M,
+    loss: &LossConfig,
+    controller: Controller,
+    train_set: &[Scenario],
+    horizon: usize,
+    options: &FitOptions,
+) -> Result<(Controller, Vec<LossTerms>), Divergence> {
+    let mut trainer = Trainer::fresh(controller, options.adam);
+    let mut rng = Rng::derived(options.seed, "fit/shuffle");
+    let mut order: Vec<usize> = (0..train_set.len()).collect();
+    let mut curve = Vec::with_capacity(options.epochs);
+    let mut batch = Vec::with_capacity(options.batch_size);
+    for _ in 0..options.epochs {
+        rng.shuffle(&mut order);
+        let mut terms = LossTerms::default();
+        for chunk in order.chunks(options.batch_size.max(1)) {
+            batch.clear();
+            batch.extend(chunk.iter().map(|&i| train_set[i].clone()));
+            let summary = trainer.step(plant, model, loss, &batch, horizon, options.adam.lr)?;
+            terms.add(&summary.terms.scaled(chunk.len() as f64));
+        }
+        curve.push(terms.scaled(1.0 / train_set.len().max(1) as f64));
+    }
+    Ok((trainer.controller, curve))
+}
