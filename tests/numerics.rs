@@ -461,3 +461,318 @@ fn a_violated_condition_is_reported_and_its_outcome_shown() {
         "mass ×2, b2 ×5, large-gain contractive rPB (no certified α(M)): after 4000 steps |e_T| = {err:.3e}, |δ_T| = {delta:.3e} (the base controller alone: |e_T| = {err_base:.3e})"
     );
 }
+
+// ---------------------------------------------------------------------------------------
+// Every plant kind: the same properties on the linear plants and the pendulums.
+
+use rpb::core::linalg::Matrix;
+use rpb::core::loss::StateLimit;
+use rpb::core::plant::{BuiltinPlant, LinearPlant, Pendulums};
+
+/// The two-mass flexible system of configs/linear.toml (zero-order hold, h = 0.05): force on
+/// the motor mass, the load position tracked (a selection C); LQR gains.
+fn two_mass() -> LinearPlant {
+    let a = Matrix::from_rows(&[
+        vec![
+            0.995049652571,
+            0.0049503474294,
+            0.0495454748322,
+            0.000329733240989,
+        ],
+        vec![
+            0.0049503474294,
+            0.995049652571,
+            0.000329733240989,
+            0.0495454748322,
+        ],
+        vec![
+            -0.196862966365,
+            0.196862966365,
+            0.980251956769,
+            0.0147605224235,
+        ],
+        vec![
+            0.196862966365,
+            -0.196862966365,
+            0.0147605224235,
+            0.980251956769,
+        ],
+    ])
+    .unwrap();
+    let b = Matrix::from_rows(&[
+        vec![0.00124275306279],
+        vec![5.16620544065e-06],
+        vec![0.0495454748322],
+        vec![0.000329733240989],
+    ])
+    .unwrap();
+    let c = Matrix::from_rows(&[vec![0.0, 1.0, 0.0, 0.0]]).unwrap();
+    let q = Matrix::from_fn(5, 5, |i, j| {
+        if i == j {
+            [1.0, 10.0, 0.1, 0.1, 1.0][i]
+        } else {
+            0.0
+        }
+    });
+    let r = Matrix::from_fn(1, 1, |_, _| 0.01);
+    LinearPlant::lqr(&a, &b, &c, &q, &r, &[2, 3]).unwrap().0
+}
+
+/// A random open-loop unstable plant with 3 states, 2 inputs and 2 general outputs y = C x
+/// (not components of x: the closed loop must use `output` and `output_vjp`); LQR gains.
+fn random_linear() -> LinearPlant {
+    let mut rng = Rng::seed_from_u64(21);
+    let mut m = |r: usize, c: usize, s: f64| Matrix::from_fn(r, c, |_, _| s * rng.normal());
+    let (a, b, c) = (m(3, 3, 0.6), m(3, 2, 1.0), m(2, 3, 1.0));
+    LinearPlant::lqr(&a, &b, &c, &Matrix::identity(5), &Matrix::identity(2), &[0])
+        .unwrap()
+        .0
+}
+
+/// (name, plant, state scale, reference scale) of every kind.
+fn plants_of_every_kind() -> Vec<(&'static str, BuiltinPlant, f64, f64)> {
+    vec![
+        ("robots", BuiltinPlant::Robots(Robots::paper(2)), 3.0, 4.0),
+        (
+            "linear two-mass",
+            BuiltinPlant::Linear(two_mass()),
+            1.0,
+            2.0,
+        ),
+        (
+            "linear general C",
+            BuiltinPlant::Linear(random_linear()),
+            1.0,
+            2.0,
+        ),
+        (
+            "pendulum",
+            BuiltinPlant::Pendulum(Pendulums::with_default_gains(2).unwrap()),
+            0.5,
+            1.0,
+        ),
+    ]
+}
+
+/// A loss with every term a non-robot plant has, the limits active on typical states.
+fn limit_loss(plant: &BuiltinPlant) -> LossConfig {
+    let mut loss = LossConfig::quadratic(10.0, 1.0, 0.1);
+    let n = plant.state_dim();
+    loss.limits = vec![
+        StateLimit {
+            state: 0,
+            min: Some(-0.2),
+            max: Some(0.3),
+            weight: 50.0,
+        },
+        StateLimit {
+            state: n - 1,
+            min: None,
+            max: Some(0.1),
+            weight: 20.0,
+        },
+    ];
+    loss
+}
+
+#[test]
+fn every_kind_passes_the_public_vjp_check() {
+    use rpb::core::plant::check::{VjpCheck, check_vjp};
+    for (name, plant, scale, _) in plants_of_every_kind() {
+        let settings = VjpCheck {
+            points: 8,
+            scale,
+            ..VjpCheck::default()
+        };
+        let report = check_vjp(&plant, &settings).unwrap_or_else(|e| panic!("{name}: {e}"));
+        eprintln!(
+            "{name}: {} partial derivatives, worst relative error {:.2e}",
+            report.compared, report.worst_relative_error
+        );
+        assert!(report.worst_relative_error < 1e-7, "{name}: {report:?}");
+    }
+}
+
+#[test]
+fn full_rollout_gradient_matches_central_differences_for_every_new_kind() {
+    for (name, plant, scale, r_scale) in plants_of_every_kind().into_iter().skip(1) {
+        // A mismatched true plant from named constants: ŵ then depends on the past too.
+        let changes: Vec<(&str, f64)> = match &plant {
+            BuiltinPlant::Pendulum(_) => vec![("mass", 1.3), ("b", 0.3)],
+            _ => vec![("A[1][0]", plant.parameter("A[1][0]").unwrap() * 1.2 + 0.01)],
+        };
+        let mismatched = plant.with_parameters(&changes).unwrap();
+        let loss = limit_loss(&plant);
+        let (nx, nr) = (plant.state_dim(), plant.reference_dim());
+        for (label, true_plant) in [("nominal", &plant), ("mismatched", &mismatched)] {
+            for variant in [Variant::Rpb, Variant::Bpb] {
+                let mut rng = Rng::seed_from_u64(17);
+                let ctrl = Controller::random(&spec(variant, 0.3), nx, nr, &mut rng);
+                let scenarios: Vec<Scenario> = (0..2)
+                    .map(|_| {
+                        let mut reference = vec![random_vec(&mut rng, nr, r_scale); 5];
+                        reference.push(random_vec(&mut rng, nr, r_scale));
+                        let mut disturbances = vec![vec![0.0; nx]; 4];
+                        disturbances[1] = random_vec(&mut rng, nx, 0.2 * scale);
+                        disturbances[3] = random_vec(&mut rng, nx, 0.2 * scale);
+                        Scenario {
+                            x0: random_vec(&mut rng, nx, scale),
+                            reference,
+                            disturbances,
+                        }
+                    })
+                    .collect();
+                let horizon = 12;
+                let compiled = ctrl.compile();
+                let cl = ClosedLoop {
+                    plant: true_plant,
+                    model: &plant,
+                    controller: &compiled,
+                    loss: &loss,
+                };
+                let bg = cl.batch_gradient(&ctrl, &scenarios, horizon);
+                assert!(
+                    bg.summary.terms.limit > 0.0,
+                    "{name}: the limits are inactive, the test would not cover them"
+                );
+                let theta = ctrl.flat_params();
+                let loss_at = |p: &[f64]| {
+                    let comp = ctrl.with_flat_params(p).compile();
+                    let cl = ClosedLoop {
+                        plant: true_plant,
+                        model: &plant,
+                        controller: &comp,
+                        loss: &loss,
+                    };
+                    cl.batch_loss(&scenarios, horizon).terms.total()
+                };
+                let scale_g = bg.grad.iter().fold(0.0f64, |m, g| m.max(g.abs()));
+                assert!(scale_g > 0.0);
+                let h = 1e-6;
+                let mut worst = 0.0f64;
+                for i in 0..theta.len() {
+                    let mut p = theta.clone();
+                    p[i] += h;
+                    let fp = loss_at(&p);
+                    p[i] -= 2.0 * h;
+                    let fm = loss_at(&p);
+                    let fd = (fp - fm) / (2.0 * h);
+                    let err = (fd - bg.grad[i]).abs() / fd.abs().max(1e-3 * scale_g);
+                    worst = worst.max(err);
+                    assert!(
+                        err < 1e-5,
+                        "{name} {label} {variant} param {i} ({:?}): fd {fd} vs bptt {}",
+                        block_of(&ctrl, i),
+                        bg.grad[i]
+                    );
+                }
+                eprintln!(
+                    "{name} {label} {variant}: {} parameters, worst relative error {worst:.2e}",
+                    theta.len()
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn reconstructed_disturbance_equals_the_true_one_without_mismatch_for_every_kind() {
+    for (name, plant, scale, r_scale) in plants_of_every_kind() {
+        let loss = limit_loss(&plant);
+        let (nx, nr) = (plant.state_dim(), plant.reference_dim());
+        let mut rng = Rng::seed_from_u64(7);
+        for variant in [Variant::Rpb, Variant::Bpb, Variant::Base] {
+            let ctrl = Controller::random(&spec(variant, 0.5), nx, nr, &mut rng);
+            let compiled = ctrl.compile();
+            let cl = ClosedLoop {
+                plant: &plant,
+                model: &plant,
+                controller: &compiled,
+                loss: &loss,
+            };
+            let horizon = 200;
+            let sc = Scenario {
+                x0: random_vec(&mut rng, nx, scale),
+                reference: vec![random_vec(&mut rng, nr, r_scale)],
+                disturbances: (0..horizon)
+                    .map(|_| random_vec(&mut rng, nx, 0.2 * scale))
+                    .collect(),
+            };
+            let mut tr = Trajectory::default();
+            cl.simulate(&sc, horizon, Some(&mut tr));
+            for t in 0..horizon {
+                let w = sc.disturbance_at(t).unwrap();
+                let x_scale = tr.x_at(t).iter().fold(1.0f64, |m, v| m.max(v.abs()));
+                for (a, b) in tr.w_hat_at(t).iter().zip(w) {
+                    assert!(
+                        (a - b).abs() <= 4.0 * f64::EPSILON * x_scale,
+                        "{name} {variant} t={t}: ŵ {a} vs w {b}"
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// Theorem 1 on every kind: untrained rPB and bPB controllers with large parameters, random
+/// references and disturbances that stop; over 4000 steps δ and the tracking error r − y
+/// (through the plant's output map) vanish.
+#[test]
+fn tracking_is_kept_for_any_parameters_on_every_kind() {
+    for (name, plant, scale, r_scale) in plants_of_every_kind().into_iter().skip(1) {
+        let loss = limit_loss(&plant);
+        let (nx, nr) = (plant.state_dim(), plant.reference_dim());
+        let horizon = 4000;
+        for variant in [Variant::Rpb, Variant::Bpb] {
+            let mut worst = (0.0f64, 0.0f64);
+            for draw in 0..10u64 {
+                let mut rng = Rng::seed_from_u64(300 + draw);
+                let std = 1.0 + 2.0 * rng.uniform();
+                let ctrl = Controller::random(&spec(variant, std), nx, nr, &mut rng);
+                let compiled = ctrl.compile();
+                let cl = ClosedLoop {
+                    plant: &plant,
+                    model: &plant,
+                    controller: &compiled,
+                    loss: &loss,
+                };
+                let active = 50 + rng.below(150);
+                let sc = Scenario {
+                    x0: random_vec(&mut rng, nx, scale),
+                    reference: vec![random_vec(&mut rng, nr, r_scale)],
+                    disturbances: (0..active)
+                        .map(|_| random_vec(&mut rng, nx, 0.1 * scale))
+                        .collect(),
+                };
+                let mut tr = Trajectory::default();
+                cl.simulate(&sc, horizon, Some(&mut tr));
+                let peak_delta = (0..horizon)
+                    .map(|t| rpb::core::linalg::norm2(tr.delta_at(t)))
+                    .fold(0.0f64, f64::max);
+                assert!(
+                    peak_delta > 1e-2,
+                    "{name} {variant} draw {draw}: the controller never acted (peak |δ| {peak_delta})"
+                );
+                let t_end = horizon - 1;
+                let mut y = vec![0.0; nr];
+                plant.output(tr.x_at(t_end), &mut y);
+                let err_end = y
+                    .iter()
+                    .zip(tr.r_at(t_end))
+                    .map(|(y, r)| (r - y).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                let delta_end = rpb::core::linalg::norm2(tr.delta_at(t_end));
+                assert!(
+                    delta_end < 1e-6 * peak_delta.max(1.0) && err_end < 1e-6,
+                    "{name} {variant} draw {draw} (std {std:.2}): |δ_T| = {delta_end:.3e} (peak {peak_delta:.3e}), |e_T| = {err_end:.3e}"
+                );
+                worst = (worst.0.max(err_end), worst.1.max(delta_end));
+            }
+            eprintln!(
+                "{name} {variant}: after {horizon} steps worst |e_T| = {:.2e}, |δ_T| = {:.2e} over 10 random controllers",
+                worst.0, worst.1
+            );
+        }
+    }
+}
