@@ -15,7 +15,12 @@
 //! - for a compare folder: one figure per plotted scenario with one panel per controller in
 //!   the order of `compare.csv`, all on the same axes, `compare_s<id>.svg`, plus the δ figure
 //!   of each controller;
-//! - for a lone `obstacles.csv`: the obstacle field, `obstacles.svg`.
+//! - for a lone `obstacles.csv`: the obstacle field, `obstacles.svg`;
+//! - for plants other than the robots, whose trajectories CSV has one row per output channel:
+//!   per plotted scenario the outputs with their references and the offset δ,
+//!   `outputs[_<label>]_s<id>.svg`, and, when `states[_<label>].csv` is next to it, the states
+//!   with the limits of `limits.csv`, `states[_<label>]_s<id>.svg`; for a compare folder, all
+//!   controllers' outputs and limited states on the same axes, `compare_s<id>.svg`.
 //!
 //! By default the first [`DEFAULT_SCENARIOS`] scenarios present are plotted. Errors name the
 //! file and, for a bad cell, its line and column.
@@ -24,6 +29,7 @@ mod delta;
 mod field;
 mod loss_curve;
 mod read;
+mod signals;
 mod style;
 
 use anyhow::{Context, Result, anyhow, bail, ensure};
@@ -34,6 +40,8 @@ use read::{
     LOSS_READ, ScenarioPaths, TRAJECTORY_READ, read_controllers, read_header, read_loss_curve,
     read_obstacles, read_obstacles_if_any, read_trajectories,
 };
+use read::{SignalScenario, read_limits_if_any, read_outputs, read_states};
+use signals::{SignalRun, draw_compare_signals, draw_outputs_figure, draw_states_figure};
 use std::path::{Path, PathBuf};
 
 /// How many scenarios are plotted when none are asked for.
@@ -105,6 +113,10 @@ impl Job<'_> {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum CsvKind {
     Trajectories,
+    /// The trajectories of a plant other than the robots: one row per output channel.
+    Outputs,
+    States,
+    Limits,
     Obstacles,
     LossCurve,
     Compare,
@@ -119,6 +131,12 @@ fn classify(header: &[String]) -> Option<CsvKind> {
         Some(CsvKind::Compare)
     } else if has(&TRAJECTORY_READ) {
         Some(CsvKind::Trajectories)
+    } else if has(&crate::experiment::io::schema::OUTPUT_TRAJECTORY_COLUMNS) {
+        Some(CsvKind::Outputs)
+    } else if has(&crate::experiment::io::schema::STATE_COLUMNS) {
+        Some(CsvKind::States)
+    } else if has(&crate::experiment::io::schema::LIMIT_COLUMNS) {
+        Some(CsvKind::Limits)
     } else if has(&LOSS_READ) {
         Some(CsvKind::LossCurve)
     } else if has(&crate::experiment::io::schema::OBSTACLE_COLUMNS) {
@@ -132,6 +150,12 @@ fn plot_csv(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     let header = read_header(path)?;
     match classify(&header).or_else(|| kind_from_name(path)) {
         Some(CsvKind::Trajectories) => plot_trajectory_file(path, job),
+        Some(CsvKind::Outputs) => plot_output_file(path, job),
+        Some(CsvKind::States) => plot_state_file(path, job),
+        Some(CsvKind::Limits) => bail!(
+            "{}: limits are drawn with the states they bound; plot the folder or its states CSV",
+            path.display()
+        ),
         Some(CsvKind::LossCurve) => plot_loss_file(path, job),
         Some(CsvKind::Obstacles) => plot_obstacle_file(path, job),
         Some(CsvKind::Compare) => plot_compare(path.parent().unwrap_or(Path::new(".")), job),
@@ -152,6 +176,8 @@ fn kind_from_name(path: &Path) -> Option<CsvKind> {
         "loss_curve.csv" => Some(CsvKind::LossCurve),
         "obstacles.csv" => Some(CsvKind::Obstacles),
         "compare.csv" => Some(CsvKind::Compare),
+        "limits.csv" => Some(CsvKind::Limits),
+        _ if name.starts_with("states") && name.ends_with(".csv") => Some(CsvKind::States),
         _ if name.starts_with("trajectories") && name.ends_with(".csv") => {
             Some(CsvKind::Trajectories)
         }
@@ -173,7 +199,11 @@ fn plot_folder(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
         dir.join("eval").join("trajectories.csv"),
     ] {
         if trajectories.is_file() {
-            written.extend(plot_trajectory_file(&trajectories, job)?);
+            if is_output_file(&trajectories)? {
+                written.extend(plot_output_file(&trajectories, job)?);
+            } else {
+                written.extend(plot_trajectory_file(&trajectories, job)?);
+            }
         }
     }
     ensure!(
@@ -219,6 +249,128 @@ fn plot_trajectory_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
         );
         draw_delta_figure(&file, &title, first)?;
         written.push(file);
+    }
+    Ok(written)
+}
+
+/// Whether a trajectories CSV is of a plant other than the robots (one row per channel).
+fn is_output_file(path: &Path) -> Result<bool> {
+    Ok(classify(&read_header(path)?) == Some(CsvKind::Outputs))
+}
+
+/// `trajectories_rpb.csv` → `states_rpb.csv` next to it.
+fn states_path(trajectories: &Path) -> PathBuf {
+    let name = trajectories
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or("trajectories.csv");
+    let rest = name.strip_prefix("trajectories").unwrap_or(name);
+    trajectories.with_file_name(format!("states{rest}"))
+}
+
+/// The outputs figure of every plotted scenario, and its states figure when the states
+/// were written.
+fn plot_output_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
+    let label = trajectory_label(path);
+    let suffix = label.as_deref().map_or(String::new(), |l| format!("_{l}"));
+    let prefix = label.as_deref().map_or(String::new(), |l| format!("{l}: "));
+    let all = read_outputs(path)?;
+    let selected = select_by_id(&all, |s| s.id, job.scenarios, path)?;
+    let states_file = states_path(path);
+    let states = if states_file.is_file() {
+        read_states(&states_file)?
+    } else {
+        Vec::new()
+    };
+    let limits = read_limits_if_any(&path.with_file_name("limits.csv"))?;
+    let mut written = Vec::new();
+    for scenario in &selected {
+        let file = job.file(&format!("outputs{suffix}_s{}.svg", scenario.id));
+        let title = format!("{prefix}outputs and offset δ, scenario {}", scenario.id);
+        draw_outputs_figure(&file, &title, scenario)?;
+        written.push(file);
+        if let Some(st) = states.iter().find(|s| s.id == scenario.id) {
+            let file = job.file(&format!("states{suffix}_s{}.svg", scenario.id));
+            let title = format!("{prefix}states, scenario {}", scenario.id);
+            draw_states_figure(&file, &title, st, &limits)?;
+            written.push(file);
+        }
+    }
+    Ok(written)
+}
+
+fn plot_state_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
+    let stem = path
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("states");
+    let all = read_states(path)?;
+    let limits = read_limits_if_any(&path.with_file_name("limits.csv"))?;
+    let mut written = Vec::new();
+    for scenario in select_by_id(&all, |s| s.id, job.scenarios, path)? {
+        let file = job.file(&format!("{stem}_s{}.svg", scenario.id));
+        draw_states_figure(
+            &file,
+            &format!("states, scenario {}", scenario.id),
+            scenario,
+            &limits,
+        )?;
+        written.push(file);
+    }
+    Ok(written)
+}
+
+/// A compare folder of a plant other than the robots: every controller's outputs and
+/// limited states per plotted scenario, and each controller's outputs figure for the first.
+fn plot_signal_compare(dir: &Path, labels: Vec<String>, job: &Job) -> Result<Vec<PathBuf>> {
+    let mut runs: Vec<(String, PathBuf, Vec<SignalScenario>, Vec<SignalScenario>)> = Vec::new();
+    for label in labels {
+        let path = dir.join(format!("trajectories_{label}.csv"));
+        let outputs = read_outputs(&path)?;
+        let states_file = states_path(&path);
+        let states = if states_file.is_file() {
+            read_states(&states_file)?
+        } else {
+            Vec::new()
+        };
+        runs.push((label, path, outputs, states));
+    }
+    let limits = read_limits_if_any(&dir.join("limits.csv"))?;
+    let ids: Vec<u64> = select_by_id(&runs[0].2, |s| s.id, job.scenarios, &runs[0].1)?
+        .iter()
+        .map(|s| s.id)
+        .collect();
+    let names: Vec<&str> = runs.iter().map(|r| r.0.as_str()).collect();
+    let mut written = Vec::new();
+    for &id in &ids {
+        let shown: Vec<SignalRun> = runs
+            .iter()
+            .filter_map(|(label, _, outputs, states)| {
+                Some(SignalRun {
+                    label,
+                    outputs: outputs.iter().find(|s| s.id == id)?,
+                    states: states.iter().find(|s| s.id == id),
+                })
+            })
+            .collect();
+        let file = job.file(&format!("compare_s{id}.svg"));
+        draw_compare_signals(
+            &file,
+            &format!("scenario {id}: {}", names.join(" vs ")),
+            &shown,
+            &limits,
+        )?;
+        written.push(file);
+    }
+    if let Some(&first) = ids.first() {
+        for (label, _, outputs, _) in &runs {
+            if let Some(scenario) = outputs.iter().find(|s| s.id == first) {
+                let file = job.file(&format!("outputs_{label}_s{first}.svg"));
+                let title = format!("{label}: outputs and offset δ, scenario {first}");
+                draw_outputs_figure(&file, &title, scenario)?;
+                written.push(file);
+            }
+        }
     }
     Ok(written)
 }
@@ -278,6 +430,11 @@ fn read_runs(dir: &Path) -> Result<Vec<Run>> {
 }
 
 fn plot_compare(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
+    let labels = read_controllers(&dir.join("compare.csv"))?;
+    let first = dir.join(format!("trajectories_{}.csv", labels[0]));
+    if first.is_file() && is_output_file(&first)? {
+        return plot_signal_compare(dir, labels, job);
+    }
     let runs = read_runs(dir)?;
     let obstacles = read_obstacles_if_any(&dir.join("obstacles.csv"))?;
     let ids: Vec<u64> = select_scenarios(&runs[0].scenarios, job.scenarios, &runs[0].path)?
@@ -319,14 +476,24 @@ fn select_scenarios<'a>(
     wanted: &[u64],
     path: &Path,
 ) -> Result<Vec<&'a ScenarioPaths>> {
+    select_by_id(all, |s| s.id, wanted, path)
+}
+
+/// The scenarios asked for (by id, in that order), or the first [`DEFAULT_SCENARIOS`].
+fn select_by_id<'a, T>(
+    all: &'a [T],
+    id_of: impl Fn(&T) -> u64,
+    wanted: &[u64],
+    path: &Path,
+) -> Result<Vec<&'a T>> {
     if wanted.is_empty() {
         return Ok(all.iter().take(DEFAULT_SCENARIOS).collect());
     }
     wanted
         .iter()
         .map(|&id| {
-            all.iter().find(|s| s.id == id).ok_or_else(|| {
-                let present: Vec<String> = all.iter().map(|s| s.id.to_string()).collect();
+            all.iter().find(|s| id_of(s) == id).ok_or_else(|| {
+                let present: Vec<String> = all.iter().map(|s| id_of(s).to_string()).collect();
                 anyhow!(
                     "{}: there is no scenario {id} (present: {})",
                     path.display(),

@@ -2,7 +2,9 @@
 //! [`crate::experiment::io::schema`], the same layout the writers use. Errors name the file
 //! and, for a bad cell, its line and column.
 
-use crate::experiment::io::schema::OBSTACLE_COLUMNS;
+use crate::experiment::io::schema::{
+    LIMIT_COLUMNS, OBSTACLE_COLUMNS, OUTPUT_TRAJECTORY_COLUMNS, STATE_COLUMNS,
+};
 #[cfg(test)]
 use crate::experiment::io::schema::{LOSS_CURVE_COLUMNS, TRAJECTORY_COLUMNS};
 use anyhow::{Context, Result, anyhow, ensure};
@@ -203,6 +205,119 @@ pub fn read_trajectories(path: &Path) -> Result<Vec<ScenarioPaths>> {
         agent.steps.sort_by(|a, b| a.t.total_cmp(&b.t));
     }
     Ok(scenarios)
+}
+
+/// One step of a signal: step index, time in seconds, and values (output, reference, offset
+/// for an output channel; the value alone for a state).
+#[derive(Clone, Copy, Debug)]
+pub struct SignalStep {
+    pub t: f64,
+    pub time: f64,
+    pub values: [f64; 3],
+}
+
+/// The signals of one scenario: `signals[i]` is channel (or state) i, its steps sorted by t.
+#[derive(Clone, Debug)]
+pub struct SignalScenario {
+    pub id: u64,
+    pub signals: Vec<Vec<SignalStep>>,
+}
+
+/// More signals than this in a file is taken as a corrupt file.
+pub const MAX_SIGNALS: u64 = 4096;
+
+/// Reads a long-format signal file: `index_column` names the signal, `value_columns` its
+/// values (one to three).
+fn read_signals(
+    path: &Path,
+    index_column: &str,
+    value_columns: &[&str],
+) -> Result<Vec<SignalScenario>> {
+    let mut columns = vec!["scenario", "t", "time", index_column];
+    columns.extend_from_slice(value_columns);
+    let table = read_table(path, &columns)?;
+    let mut scenarios: Vec<SignalScenario> = Vec::new();
+    let mut position_of: HashMap<u64, usize> = HashMap::new();
+    for row in &table.rows {
+        let id = table.index(row, 0, "scenario")?;
+        let t = table.index(row, 1, "t")?;
+        let i = table.index(row, 3, index_column)?;
+        ensure!(
+            i < MAX_SIGNALS,
+            "{}: line {}, column `{index_column}`: {i} is not a plausible index",
+            path.display(),
+            row.line
+        );
+        let k = *position_of.entry(id).or_insert_with(|| {
+            scenarios.push(SignalScenario {
+                id,
+                signals: Vec::new(),
+            });
+            scenarios.len() - 1
+        });
+        let signals = &mut scenarios[k].signals;
+        if signals.len() <= i as usize {
+            signals.resize_with(i as usize + 1, Vec::new);
+        }
+        let mut values = [f64::NAN; 3];
+        for (v, x) in values.iter_mut().zip(&row.values[4..]) {
+            *v = *x;
+        }
+        signals[i as usize].push(SignalStep {
+            t: t as f64,
+            time: row.values[2],
+            values,
+        });
+    }
+    for signal in scenarios.iter_mut().flat_map(|s| s.signals.iter_mut()) {
+        signal.sort_by(|a, b| a.t.total_cmp(&b.t));
+    }
+    Ok(scenarios)
+}
+
+/// A trajectories CSV of a plant other than the robots ([`OUTPUT_TRAJECTORY_COLUMNS`]):
+/// values (output, reference, offset) per channel.
+pub fn read_outputs(path: &Path) -> Result<Vec<SignalScenario>> {
+    read_signals(path, "channel", &OUTPUT_TRAJECTORY_COLUMNS[4..])
+}
+
+/// A states CSV ([`STATE_COLUMNS`]): the value of each state component.
+pub fn read_states(path: &Path) -> Result<Vec<SignalScenario>> {
+    read_signals(path, "state", &STATE_COLUMNS[4..])
+}
+
+/// A soft box constraint: state index and bounds (NaN: none on that side).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Limit {
+    pub state: usize,
+    pub min: f64,
+    pub max: f64,
+}
+
+/// The limits of `path`, or none if there is no such file.
+pub fn read_limits_if_any(path: &Path) -> Result<Vec<Limit>> {
+    if !path.is_file() {
+        return Ok(Vec::new());
+    }
+    let table = read_table(path, &LIMIT_COLUMNS)?;
+    table
+        .rows
+        .iter()
+        .map(|row| {
+            let state = table.index(row, 0, "state")?;
+            ensure!(
+                state < MAX_SIGNALS,
+                "{}: line {}: {state} is not a plausible state index",
+                path.display(),
+                row.line
+            );
+            Ok(Limit {
+                state: state as usize,
+                min: row.values[1],
+                max: row.values[2],
+            })
+        })
+        .collect()
 }
 
 /// A Gaussian bump: centre, standard deviations (√cov) and the intrusion radius.
