@@ -6,6 +6,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 const QUICK: &str = include_str!("../configs/quick.toml");
+const LINEAR: &str = include_str!("../configs/linear.toml");
+const PENDULUM: &str = include_str!("../configs/pendulum.toml");
 
 struct Sandbox {
     dir: tempfile::TempDir,
@@ -583,4 +585,129 @@ fn checkpoints_of_format_version_1_are_upgraded() {
     let old = rpb::experiment::io::Checkpoint::load(&sb.path("v1.json")).unwrap();
     assert_eq!(old.controller, new.controller);
     assert_eq!(old.version, rpb::experiment::io::CHECKPOINT_VERSION);
+}
+
+/// A shipped experiment of a plant other than the robots, made small enough for a test.
+fn small(config: &str) -> String {
+    let s = config
+        .replace("train = 200", "train = 20")
+        .replace("validation = 50", "validation = 5")
+        .replace("test = 500", "test = 6")
+        .replace("epochs = 300", "epochs = 3")
+        .replace("eval_horizon = 1200", "eval_horizon = 400");
+    assert_ne!(s, config, "the shipped config changed: update small()");
+    s
+}
+
+#[test]
+fn linear_and_pendulum_plants_train_evaluate_compare_certify_and_plot() {
+    for (name, text, mismatch, foreign) in [
+        ("linear", LINEAR, "B[2][0]=+10%", "mass=+10%"),
+        ("pendulum", PENDULUM, "length=-10%", "b2=+10%"),
+    ] {
+        let sb = Sandbox::new();
+        let cfg = sb.write(&format!("{name}.toml"), &small(text));
+        let cfg = cfg.to_str().unwrap();
+        let o = sb.rpb(&["train", cfg, "--quiet"]);
+        assert_eq!(code(&o), 0, "{name}: {}", stderr(&o));
+        let run = format!("results/{name}");
+        let o = sb.rpb(&["eval", "--checkpoint", &run]);
+        assert_eq!(code(&o), 0, "{name}: {}", stderr(&o));
+        let metrics: serde_json::Value =
+            serde_json::from_str(&sb.read(&format!("{run}/eval/metrics.json"))).unwrap();
+        for absent in [
+            "robot_collisions",
+            "obstacle_intrusions",
+            "min_robot_distance",
+            "mean_path_length",
+        ] {
+            assert!(
+                metrics.get(absent).is_none(),
+                "{name}: {absent} in {metrics}"
+            );
+        }
+        assert!(metrics["limit_violations"].is_u64(), "{name}: {metrics}");
+        assert!(
+            metrics["extended_tracking_error"].as_f64().unwrap() < 1e-3,
+            "{name}: {metrics}"
+        );
+        assert!(!stdout(&o).contains("robot_collisions"));
+        let traj = sb.read(&format!("{run}/eval/trajectories.csv"));
+        assert!(
+            traj.starts_with("scenario,t,time,channel,output,ref,delta\n"),
+            "{name}"
+        );
+        assert!(
+            sb.read(&format!("{run}/eval/states.csv"))
+                .starts_with("scenario,t,time,state,value\n")
+        );
+        assert!(
+            sb.read(&format!("{run}/eval/limits.csv"))
+                .starts_with("state,min,max\n")
+        );
+        assert!(!sb.path(&format!("{run}/eval/obstacles.csv")).exists());
+        // Model mismatch by named constants of the kind; another kind's constant is refused.
+        let o = sb.rpb(&[
+            "eval",
+            "--checkpoint",
+            &run,
+            "--mismatch",
+            mismatch,
+            "--out",
+            "mm",
+        ]);
+        assert_eq!(code(&o), 0, "{name}: {}", stderr(&o));
+        let o = sb.rpb(&[
+            "eval",
+            "--checkpoint",
+            &run,
+            "--mismatch",
+            foreign,
+            "--out",
+            "mm2",
+        ]);
+        assert_refused(&o, &format!("unknown constant of the {name} plant"));
+        let o = sb.rpb(&["compare", &run, "--out", "cmp"]);
+        assert_eq!(code(&o), 0, "{name}: {}", stderr(&o));
+        let md = sb.read("cmp/compare.md");
+        assert!(
+            md.contains("| limit violations (steps) |") && !md.contains("robot collisions"),
+            "{md}"
+        );
+        let o = sb.rpb(&["plot", "cmp"]);
+        assert_eq!(code(&o), 0, "{name}: {}", stderr(&o));
+        assert!(sb.path("cmp/compare_s0.svg").is_file());
+        let o = sb.rpb(&["plot", &run]);
+        assert_eq!(code(&o), 0, "{name}: {}", stderr(&o));
+        assert!(sb.path(&format!("{run}/states_s0.svg")).is_file());
+        assert!(sb.path(&format!("{run}/outputs_s0.svg")).is_file());
+        let o = sb.rpb(&["certify", &run, "--horizon", "10", "--restarts", "1"]);
+        assert_eq!(code(&o), 0, "{name}: {}", stderr(&o));
+    }
+}
+
+#[test]
+fn bad_plants_of_the_new_kinds_are_explained_with_file_line_and_column() {
+    expect_config_error(
+        &LINEAR.replace(
+            "gains = \"lqr\"",
+            "gains = \"explicit\"\nk_p = [[0.0, 0.0, 0.0, 0.0]]\nk_i = [[0.0]]",
+        ),
+        &[
+            "bad.toml:",
+            "base_controller.k_p: the base loop is not Schur stable",
+            "help:",
+        ],
+    );
+    expect_config_error(
+        "[plant]\nkind = \"linear\"\nA = [[1.0, 0.1], [0.0, 1.0]]\nB = [[0.1]]\nC = [[1.0, 0.0]]\n",
+        &[
+            "bad.toml:4:5: plant.B: is 1 × 1",
+            "expected the input matrix B",
+        ],
+    );
+    expect_config_error(
+        &PENDULUM.replace("kind = \"pendulum\"", "kind = \"pendulum\"\nagents = 3"),
+        &["plant.agents: is a key of kind robots, not of kind pendulum"],
+    );
 }

@@ -564,12 +564,14 @@ fn limit_loss(plant: &BuiltinPlant) -> LossConfig {
             min: Some(-0.2),
             max: Some(0.3),
             weight: 50.0,
+            margin: 0.05,
         },
         StateLimit {
             state: n - 1,
             min: None,
             max: Some(0.1),
             weight: 20.0,
+            margin: 0.0,
         },
     ];
     loss

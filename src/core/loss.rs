@@ -13,10 +13,11 @@
 //! For any plant, p are the tracked outputs y = h(x) ([`crate::core::plant::Plant::output`])
 //! and q the components of x the plant lists as velocities; the collision and obstacle terms
 //! need planar agents (`planar_agents`: the outputs are (x, y) positions, as for the robots).
-//! Soft box constraints on chosen states add, for each [`StateLimit`] on xᵢ,
-//!   α · (max(0, xᵢ − max)² + max(0, min − xᵢ)²)
-//! to ℓ (the `limit` term), a quadratic penalty that is zero inside the box and
-//! differentiable everywhere; [`LossConfig::violation`] is the largest excess, for metrics.
+//! Soft box constraints on chosen states add, for each [`StateLimit`] on xᵢ with margin m,
+//!   α · (max(0, xᵢ − (max − m))² + max(0, (min + m) − xᵢ)²)
+//! to ℓ (the `limit` term), a quadratic penalty that is zero inside the (shrunk) box and
+//! differentiable everywhere; [`LossConfig::violation`] is the largest excess over the box
+//! itself, for metrics.
 
 use serde::{Deserialize, Serialize};
 
@@ -69,7 +70,8 @@ pub struct LossConfig {
 }
 
 /// A soft box constraint min ≤ x[state] ≤ max (either bound may be absent), penalised by
-/// weight · (excess)².
+/// weight · (excess)² beyond the box shrunk by `margin` on each side (a safety margin in
+/// training); violations are counted against the box itself.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StateLimit {
@@ -77,18 +79,36 @@ pub struct StateLimit {
     pub min: Option<f64>,
     pub max: Option<f64>,
     pub weight: f64,
+    /// How far inside the box the penalty starts (≥ 0).
+    pub margin: f64,
 }
 
 impl StateLimit {
-    /// How far x[state] is outside the box (0 inside), signed: > 0 above max, < 0 below min.
+    /// How far `v` is outside [lo, hi] (0 inside), signed: > 0 above hi, < 0 below lo.
     #[inline]
-    pub fn excess(&self, x: &[f64]) -> f64 {
-        let v = x[self.state];
-        match (self.min, self.max) {
+    fn outside(v: f64, lo: Option<f64>, hi: Option<f64>) -> f64 {
+        match (lo, hi) {
             (_, Some(hi)) if v > hi => v - hi,
             (Some(lo), _) if v < lo => v - lo,
             _ => 0.0,
         }
+    }
+
+    /// How far x[state] is outside the box (0 inside), signed: > 0 above max, < 0 below min.
+    #[inline]
+    pub fn excess(&self, x: &[f64]) -> f64 {
+        Self::outside(x[self.state], self.min, self.max)
+    }
+
+    /// The excess the penalty weighs: beyond the box shrunk by the margin.
+    #[inline]
+    pub fn penalised_excess(&self, x: &[f64]) -> f64 {
+        let m = self.margin;
+        Self::outside(
+            x[self.state],
+            self.min.map(|lo| lo + m),
+            self.max.map(|hi| hi - m),
+        )
     }
 }
 
@@ -213,7 +233,7 @@ impl LossConfig {
         let mut total = 0.0;
         let mut grad = grad;
         for lim in &self.limits {
-            let e = lim.excess(x);
+            let e = lim.penalised_excess(x);
             if e != 0.0 {
                 total += lim.weight * e * e;
                 if let Some((g, scale)) = grad.as_mut() {
@@ -497,18 +517,21 @@ mod tests {
                 min: None,
                 max: Some(0.5),
                 weight: 30.0,
+                margin: 0.0,
             },
             StateLimit {
                 state: 0,
                 min: Some(-0.2),
                 max: Some(0.3),
                 weight: 7.0,
+                margin: 0.0,
             },
             StateLimit {
                 state: 2,
                 min: Some(1.0),
                 max: None,
                 weight: 2.0,
+                margin: 0.0,
             },
         ];
         assert_eq!(cfg.term_names(), ["tracking", "speed", "control", "limit"]);
@@ -521,24 +544,32 @@ mod tests {
         let want = 30.0 * 0.0625 + 7.0 * 0.01 + 2.0 * 0.25;
         assert!((cfg.limits_step(&outside, None) - want).abs() < 1e-12);
         assert!((cfg.violation(&outside) - 0.5).abs() < 1e-15);
+        // A margin moves the penalty inside the box, not the violation.
+        let mut shrunk = cfg.clone();
+        shrunk.limits[1].margin = 0.05;
+        let edge = [0.27, 0.4, 1.5];
+        assert_eq!(shrunk.violation(&edge), 0.0);
+        assert!((shrunk.limits_step(&edge, None) - 7.0 * 0.02f64.powi(2)).abs() < 1e-12);
         let mut rng = Rng::seed_from_u64(12);
-        for _ in 0..50 {
-            let x: Vec<f64> = (0..3).map(|_| rng.normal()).collect();
-            let mut g = vec![0.0; 3];
-            cfg.limits_step(&x, Some((&mut g, 0.5)));
-            for j in 0..3 {
-                let h = 1e-6;
-                let mut xp = x.clone();
-                xp[j] += h;
-                let fp = cfg.limits_step(&xp, None);
-                xp[j] -= 2.0 * h;
-                let fm = cfg.limits_step(&xp, None);
-                let fd = 0.5 * (fp - fm) / (2.0 * h);
-                assert!(
-                    (fd - g[j]).abs() < 1e-6 * (1.0 + fd.abs()),
-                    "x[{j}]: {fd} vs {}",
-                    g[j]
-                );
+        for cfg in [&cfg, &shrunk] {
+            for _ in 0..50 {
+                let x: Vec<f64> = (0..3).map(|_| rng.normal()).collect();
+                let mut g = vec![0.0; 3];
+                cfg.limits_step(&x, Some((&mut g, 0.5)));
+                for j in 0..3 {
+                    let h = 1e-6;
+                    let mut xp = x.clone();
+                    xp[j] += h;
+                    let fp = cfg.limits_step(&xp, None);
+                    xp[j] -= 2.0 * h;
+                    let fm = cfg.limits_step(&xp, None);
+                    let fd = 0.5 * (fp - fm) / (2.0 * h);
+                    assert!(
+                        (fd - g[j]).abs() < 1e-6 * (1.0 + fd.abs()),
+                        "x[{j}]: {fd} vs {}",
+                        g[j]
+                    );
+                }
             }
         }
     }

@@ -490,3 +490,122 @@ impl TestSetup {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::linalg::Matrix;
+    use crate::core::loss::StateLimit;
+    use crate::core::plant::LinearPlant;
+
+    /// A double integrator tracking its position, LQR gains.
+    fn double_integrator() -> LinearPlant {
+        let a = Matrix::from_rows(&[vec![1.0, 0.1], vec![0.0, 1.0]]).unwrap();
+        let b = Matrix::from_rows(&[vec![0.005], vec![0.1]]).unwrap();
+        let c = Matrix::from_rows(&[vec![1.0, 0.0]]).unwrap();
+        LinearPlant::lqr(&a, &b, &c, &Matrix::identity(3), &Matrix::identity(1), &[1])
+            .unwrap()
+            .0
+    }
+
+    #[test]
+    fn metrics_a_plant_does_not_define_are_absent_and_limit_violations_are_counted() {
+        let plant = double_integrator();
+        let mut loss = LossConfig::quadratic(1.0, 0.0, 0.0);
+        loss.limits.push(StateLimit {
+            state: 0,
+            min: None,
+            max: Some(0.5),
+            weight: 1.0,
+            margin: 0.0,
+        });
+        let scenarios: Vec<Scenario> = [0.3, 1.0, 2.0]
+            .iter()
+            .map(|&r| Scenario::constant(vec![0.0, 0.0], vec![r]))
+            .collect();
+        let settings = EvalSettings {
+            target_tolerance: 1e-3,
+            time_step: 0.1,
+        };
+        let (horizon, eval_horizon) = (60, 600);
+        let (m, trs) = evaluate_plant(
+            &plant,
+            &plant,
+            &Controller::base(),
+            &loss,
+            &scenarios,
+            horizon,
+            eval_horizon,
+            3,
+            &settings,
+        );
+        // The same counts by hand from the trajectories.
+        let mut steps = 0;
+        let mut rollouts = 0;
+        let mut worst = 0.0f64;
+        for tr in &trs {
+            let above: Vec<f64> = (0..horizon)
+                .map(|t| tr.x_at(t)[0] - 0.5)
+                .filter(|e| *e > 0.0)
+                .collect();
+            steps += above.len();
+            rollouts += usize::from(!above.is_empty());
+            worst = above.iter().fold(worst, |w, e| w.max(*e));
+        }
+        assert!(steps > 0 && rollouts == 2, "{steps} {rollouts}");
+        assert_eq!(m.limit_violations, Some(steps));
+        assert_eq!(m.rollouts_with_violation, Some(rollouts));
+        assert_eq!(m.max_limit_violation, Some(worst));
+        assert!(m.loss_limit.unwrap() > 0.0);
+        // The base controller tracks: |r − y| at the end of the extended horizon is tiny.
+        assert!(m.max_extended_tracking_error < 1e-9, "{m:?}");
+        assert_eq!(m.settled_fraction, 1.0);
+        // No planar agents: no collisions, obstacles, robot distances or path lengths.
+        let json = serde_json::to_value(&m).unwrap();
+        for key in [
+            "robot_collisions",
+            "rollouts_with_collision",
+            "obstacle_intrusions",
+            "rollouts_with_intrusion",
+            "min_robot_distance",
+            "mean_path_length",
+            "loss_collision",
+            "loss_obstacle",
+        ] {
+            assert!(json.get(key).is_none(), "{key} in {json}");
+            assert!(m.rows().iter().all(|(k, _)| *k != key), "{key}");
+        }
+        assert_eq!(json["limit_violations"], steps);
+        // Without limits, the limit metrics are absent too.
+        let (m, _) = evaluate_plant(
+            &plant,
+            &plant,
+            &Controller::base(),
+            &LossConfig::quadratic(1.0, 0.0, 0.0),
+            &scenarios,
+            horizon,
+            eval_horizon,
+            0,
+            &settings,
+        );
+        let json = serde_json::to_value(&m).unwrap();
+        assert!(json.get("limit_violations").is_none() && json.get("loss_limit").is_none());
+    }
+
+    #[test]
+    fn the_robots_report_their_planar_metrics() {
+        let exp = Experiment::from_str("[data]\ntest = 3\n", "t.toml", "t").unwrap();
+        let set = scenario_set(&exp.data, exp.seed, SetKind::Test).unwrap();
+        let (m, _) = evaluate(&exp, &exp.plant, &Controller::base(), &set, 100, 400, 0);
+        let json = serde_json::to_value(&m).unwrap();
+        for key in [
+            "robot_collisions",
+            "obstacle_intrusions",
+            "min_robot_distance",
+            "mean_path_length",
+        ] {
+            assert!(json.get(key).is_some(), "{key}");
+        }
+        assert!(json.get("limit_violations").is_none());
+    }
+}

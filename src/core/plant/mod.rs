@@ -154,6 +154,9 @@ pub trait Plant: Send + Sync {
 /// One of the plants rpb ships, as chosen by a config's `[plant]` section. It dispatches
 /// [`Plant`] to its variant; the rollout is generic over [`Plant`], so a user's own plant
 /// type is used the same way without going through this enum.
+// One plant is built per experiment (and per plant-family draw): the size of the linear
+// variant costs nothing, and a Box would add an indirection to every step's dispatch.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq)]
 pub enum BuiltinPlant {
     Robots(Robots),

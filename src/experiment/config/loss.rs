@@ -8,7 +8,7 @@
 //! | `alpha_col`, `min_dist` | 100, 1.0 | robot–robot collision term, active below min_dist + 0.2 |
 //! | `alpha_obst` | 5000 | obstacle term |
 //! | `obstacles` | none | `center = [x, y]`, `cov = [σ²x, σ²y]` (0.2, 0.2), `radius` (√max cov) |
-//! | `limits` | none | soft box constraints: `state` (index into x), `min` and/or `max`, `weight` (1000) |
+//! | `limits` | none | soft box constraints: `state` (index into x), `min` and/or `max`, `weight` (1000), `margin` (0: the penalty starts that far inside the box; violations count from the box) |
 //!
 //! A weight of 0 switches its term off. `q` weighs the tracking error of the plant's outputs,
 //! `q_speed` its velocity components; the collision and obstacle keys (`alpha_col`,
@@ -40,6 +40,7 @@ pub struct RawLimit {
     pub min: S<f64>,
     pub max: S<f64>,
     pub weight: S<f64>,
+    pub margin: S<f64>,
 }
 
 /// Default weight of a soft box constraint.
@@ -61,6 +62,7 @@ impl RawLoss {
         dflt(&mut l.alpha_u, 0.1 / 400.0);
         for lim in l.limits.iter_mut().flatten() {
             dflt(&mut lim.weight, LIMIT_WEIGHT);
+            dflt(&mut lim.margin, 0.0);
         }
         if !plant.is_robots() {
             return;
@@ -171,11 +173,29 @@ impl RawLoss {
                 |x| x > 0.0,
                 "a positive weight",
             );
+            let margin = checker.float(
+                &lim.margin,
+                &key("margin"),
+                |x| x >= 0.0,
+                "a margin ≥ 0 (how far inside the box the penalty starts)",
+            );
+            if let (Some(lo), Some(hi)) = (min, max)
+                && margin.is_finite()
+                && lo + margin > hi - margin
+            {
+                checker.push(
+                    lim.margin.as_ref().map(|s| s.span()),
+                    &key("margin"),
+                    format!("is {margin}, more than half the box [{lo}, {hi}]"),
+                    None,
+                );
+            }
             limits.push(StateLimit {
                 state,
                 min,
                 max,
                 weight,
+                margin,
             });
         }
         if !plant.is_robots() {

@@ -53,9 +53,12 @@ pub struct RawPlantFamily {
     pub b_change_matrix: S<Vec<Vec<f64>>>,
 }
 
+/// A scalar range of a plant family: (constant, kinds that have it, its key).
+type ScalarRange<'a> = (&'static str, &'static [&'static str], &'a S<Vec<f64>>);
+
 impl RawPlantFamily {
-    /// The scalar ranges: (constant, kinds that have it, its key).
-    fn scalars(&self) -> [(&'static str, &'static [&'static str], &S<Vec<f64>>); 6] {
+    /// The scalar ranges.
+    fn scalars(&self) -> [ScalarRange<'_>; 6] {
         [
             ("mass", &["robots", "pendulum"], &self.mass_change),
             ("k", &["robots"], &self.k_change),

@@ -190,10 +190,9 @@ pub fn write_limits(path: &Path, loss: &LossConfig) -> anyhow::Result<()> {
     write_csv(path, &LIMIT_COLUMNS, &rows)
 }
 
-/// What `rpb eval` writes of the trajectories of a plant into `dir`: `trajectories.csv` (and,
-/// for plants other than the robots, `states.csv`), `obstacles.csv` for the robots and
-/// `limits.csv` when there are limits; `suffix` (e.g. `_rpb`) names the files of one
-/// controller of a comparison.
+/// What `rpb eval` writes of the trajectories of a plant into `dir`: `trajectories.csv` and
+/// `obstacles.csv` for the robots, [`write_signal_rollouts`] for other plants; `suffix`
+/// (e.g. `_rpb`) names the files of one controller of a comparison.
 pub fn write_rollouts(
     dir: &Path,
     suffix: &str,
@@ -201,16 +200,36 @@ pub fn write_rollouts(
     loss: &LossConfig,
     trs: &[Trajectory],
 ) -> anyhow::Result<()> {
-    write_trajectories(&dir.join(format!("trajectories{suffix}.csv")), plant, trs)?;
-    if plant.as_robots().is_some() {
-        write_obstacles(&dir.join("obstacles.csv"), loss)?;
-    } else {
-        write_states(
-            &dir.join(format!("states{suffix}.csv")),
-            plant.time_step(),
-            trs,
-        )?;
+    if plant.as_robots().is_none() {
+        return write_signal_rollouts(dir, suffix, plant, plant.time_step(), loss, trs);
     }
+    write_trajectories(&dir.join(format!("trajectories{suffix}.csv")), plant, trs)?;
+    write_obstacles(&dir.join("obstacles.csv"), loss)?;
+    if !loss.limits.is_empty() {
+        write_limits(&dir.join("limits.csv"), loss)?;
+    }
+    Ok(())
+}
+
+/// The trajectories of any plant (a user's own too) into `dir`, as `rpb plot` reads them:
+/// `trajectories{suffix}.csv` (outputs, references, offsets per channel),
+/// `states{suffix}.csv`, and `limits.csv` when the loss has limits; `h` is the duration of a
+/// step in seconds.
+pub fn write_signal_rollouts<P: Plant>(
+    dir: &Path,
+    suffix: &str,
+    plant: &P,
+    h: f64,
+    loss: &LossConfig,
+    trs: &[Trajectory],
+) -> anyhow::Result<()> {
+    write_output_trajectories(
+        &dir.join(format!("trajectories{suffix}.csv")),
+        plant,
+        h,
+        trs,
+    )?;
+    write_states(&dir.join(format!("states{suffix}.csv")), h, trs)?;
     if !loss.limits.is_empty() {
         write_limits(&dir.join("limits.csv"), loss)?;
     }
@@ -259,6 +278,7 @@ mod tests {
             min: None,
             max: Some(1.0),
             weight: 1.0,
+            margin: 0.0,
         });
         assert_eq!(
             loss_curve_columns(&plain.term_names()),

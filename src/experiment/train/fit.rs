@@ -69,3 +69,54 @@ pub fn fit<P: Plant, M: Plant>(
     }
     Ok((trainer.controller, curve))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::controller::{ControllerSpec, Variant};
+    use crate::core::plant::Pendulums;
+
+    #[test]
+    fn fit_is_reproducible_and_lowers_the_loss() {
+        let plant = Pendulums::with_default_gains(1).unwrap();
+        let loss = LossConfig::quadratic(10.0, 0.01, 0.001);
+        let mut rng = Rng::seed_from_u64(3);
+        let set: Vec<Scenario> = (0..8)
+            .map(|_| Scenario::constant(vec![-0.5 + 0.1 * rng.normal(), 0.0], vec![1.0]))
+            .collect();
+        let controller = Controller::random(
+            &ControllerSpec::paper(Variant::Rpb),
+            2,
+            1,
+            &mut Rng::seed_from_u64(1),
+        );
+        let options = FitOptions {
+            epochs: 6,
+            batch_size: 4,
+            ..FitOptions::default()
+        };
+        let run = || {
+            fit(
+                &plant,
+                &plant,
+                &loss,
+                controller.clone(),
+                &set,
+                50,
+                &options,
+            )
+            .unwrap()
+        };
+        let (a, curve) = run();
+        let (b, _) = run();
+        assert_eq!(a.flat_params(), b.flat_params());
+        assert_eq!(curve.len(), 6);
+        assert!(
+            curve[5].total() < curve[0].total(),
+            "{} → {}",
+            curve[0].total(),
+            curve[5].total()
+        );
+        assert_ne!(a.flat_params(), controller.flat_params());
+    }
+}

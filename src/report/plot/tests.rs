@@ -506,3 +506,110 @@ fn log_scale_and_tick_text() {
     assert_eq!(format_value(0.012345), "0.01235");
     assert_eq!(format_value(2.5e7), "2.500e7");
 }
+
+/// A pendulum's evaluation through the library's writers and a comparison folder of two
+/// controllers: outputs, states with their limit, and the comparison on shared axes.
+#[test]
+fn plants_other_than_the_robots_plot_their_outputs_states_and_limits() {
+    use crate::core::controller::{Controller, ControllerSpec, Variant};
+    use crate::core::loss::{LossConfig, StateLimit};
+    use crate::core::plant::{BuiltinPlant, Pendulums};
+    use crate::core::rng::Rng;
+    use crate::core::rollout::Scenario;
+    use crate::experiment::eval::{EvalSettings, evaluate_plant};
+    use crate::experiment::io::schema::{write_rollouts, write_signal_rollouts};
+    let plant = BuiltinPlant::Pendulum(Pendulums::with_default_gains(2).unwrap());
+    let mut loss = LossConfig::quadratic(1.0, 0.0, 0.0);
+    loss.limits.push(StateLimit {
+        state: 0,
+        min: Some(-0.6),
+        max: Some(1.1),
+        weight: 1.0,
+        margin: 0.0,
+    });
+    let set: Vec<Scenario> = (0..3)
+        .map(|i| Scenario::constant(vec![-0.5, 0.0, 0.2, 0.0], vec![1.0, 0.1 * i as f64]))
+        .collect();
+    let settings = EvalSettings {
+        target_tolerance: 0.01,
+        time_step: 0.01,
+    };
+    let rpb = Controller::random(
+        &ControllerSpec::paper(Variant::Rpb),
+        4,
+        2,
+        &mut Rng::seed_from_u64(2),
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let eval = dir.path().join("eval");
+    let cmp = dir.path().join("cmp");
+    std::fs::create_dir_all(&eval).unwrap();
+    std::fs::create_dir_all(&cmp).unwrap();
+    let mut rows = String::from("controller,mean_loss\n");
+    for (label, c) in [("base", Controller::base()), ("rpb", rpb)] {
+        let (m, trs) = evaluate_plant(&plant, &plant, &c, &loss, &set, 100, 200, 2, &settings);
+        write_rollouts(&cmp, &format!("_{label}"), &plant, &loss, &trs).unwrap();
+        writeln!(rows, "{label},{}", m.mean_loss).unwrap();
+        if label == "rpb" {
+            write_signal_rollouts(&eval, "", &plant, 0.01, &loss, &trs).unwrap();
+        }
+    }
+    write(&cmp, "compare.csv", &rows);
+    assert!(
+        read(&eval.join("trajectories.csv"))
+            .starts_with("scenario,t,time,channel,output,ref,delta\n")
+    );
+    assert!(read(&eval.join("states.csv")).starts_with("scenario,t,time,state,value\n"));
+    assert_eq!(
+        read(&eval.join("limits.csv")),
+        "state,min,max\n0,-0.6,1.1\n"
+    );
+    let files = plot_path(dir.path(), None).unwrap();
+    assert_eq!(
+        names(&files),
+        [
+            "outputs_s0.svg",
+            "states_s0.svg",
+            "outputs_s1.svg",
+            "states_s1.svg"
+        ]
+    );
+    let states = read(&dir.path().join("states_s0.svg"));
+    assert!(
+        states.contains("limit 1.100") && states.contains("limit -0.600"),
+        "the limits are drawn"
+    );
+    let outputs = read(&dir.path().join("outputs_s0.svg"));
+    assert!(outputs.contains("δ1") && outputs.contains("r0"));
+    let files = plot_path(&cmp, None).unwrap();
+    assert_eq!(
+        names(&files),
+        [
+            "compare_s0.svg",
+            "compare_s1.svg",
+            "outputs_base_s0.svg",
+            "outputs_rpb_s0.svg"
+        ]
+    );
+    let svg = read(&cmp.join("compare_s0.svg"));
+    assert!(svg.contains("base") && svg.contains("rpb") && svg.contains("limit 1.100"));
+    // Single files: the states CSV alone is plotted, limits alone are refused clearly.
+    let files = plot_path(&eval.join("states.csv"), Some(&dir.path().join("single"))).unwrap();
+    assert_eq!(names(&files), ["states_s0.svg", "states_s1.svg"]);
+    let err = error_text(plot_path(&eval.join("limits.csv"), None));
+    assert!(
+        err.contains("limits are drawn with the states they bound"),
+        "{err}"
+    );
+    // A bad cell is named by file, line and column.
+    write(
+        &eval,
+        "trajectories.csv",
+        "scenario,t,time,channel,output,ref,delta\n0,0,0,0,x,1,0\n",
+    );
+    let err = error_text(plot_path(&eval.join("trajectories.csv"), None));
+    assert!(
+        err.contains("line 2, column `output`: `x` is not a number"),
+        "{err}"
+    );
+}

@@ -16,6 +16,8 @@
 pub mod linear;
 pub mod pendulum;
 pub mod robots;
+#[cfg(test)]
+mod tests;
 
 use super::diagnostics::{Checker, S};
 use crate::core::linalg::Matrix;
