@@ -69,7 +69,7 @@ pub struct LossConfig {
     pub limits: Vec<StateLimit>,
 }
 
-/// A soft box constraint min ≤ x[state] ≤ max (either bound may be absent), penalised by
+/// A soft box constraint min ≤ `x[state]` ≤ max (either bound may be absent), penalised by
 /// weight · (excess)² beyond the box shrunk by `margin` on each side (a safety margin in
 /// training); violations are counted against the box itself.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -94,7 +94,7 @@ impl StateLimit {
         }
     }
 
-    /// How far x[state] is outside the box (0 inside), signed: > 0 above max, < 0 below min.
+    /// How far `x[state]` is outside the box (0 inside), signed: > 0 above max, < 0 below min.
     #[inline]
     pub fn excess(&self, x: &[f64]) -> f64 {
         Self::outside(x[self.state], self.min, self.max)

@@ -53,7 +53,7 @@ pub struct VjpReport {
 /// The first disagreement a check found.
 #[derive(Clone, Debug, PartialEq)]
 pub struct VjpMismatch {
-    /// What disagrees, e.g. "step_vjp: d/dx[2]" or "step_vjp does not add into gx".
+    /// What disagrees, e.g. `step_vjp: d/dx[2]` or "step_vjp does not add into gx".
     pub what: String,
     /// The random point (0-based).
     pub point: usize,

@@ -12,7 +12,7 @@
 //!
 //! # Your own plant
 //! Implement [`Plant`] for a type of yours and pass it to
-//! [`crate::core::rollout::ClosedLoop`], [`crate::experiment::train::fit`] and
+//! [`crate::core::rollout::ClosedLoop`], [`crate::experiment::train::fit::fit`] and
 //! [`crate::experiment::eval::evaluate_plant`] as the true plant and as the controller's
 //! model (the same object: no mismatch). What the closed loop relies on:
 //! - **tracking**: for every constant r (in the range you use) and δ = 0, the noise-free loop
@@ -60,7 +60,7 @@ pub trait Plant: Send + Sync {
     fn controller_dim(&self) -> usize;
     /// Dimension of the reference r (and of the offset δ).
     fn reference_dim(&self) -> usize;
-    /// Components of x that track r, in the order of r (e = r − x[tracked]), when the
+    /// Components of x that track r, in the order of r (e = r − `x[tracked]`), when the
     /// outputs are components of x; empty when they are not (then [`Plant::output`] is
     /// overridden).
     fn tracked(&self) -> &[usize];
@@ -68,7 +68,7 @@ pub trait Plant: Send + Sync {
     /// empty.
     fn velocities(&self) -> &[usize];
     /// The tracked outputs y = h(x), in the order of r (length [`Plant::reference_dim`]): the
-    /// tracking error is e = r − y. By default y = x[tracked]; a plant whose outputs are not
+    /// tracking error is e = r − y. By default y = `x[tracked]`; a plant whose outputs are not
     /// components of x (a linear plant with a general C) overrides this and
     /// [`Plant::output_vjp`].
     #[inline]

@@ -12,7 +12,7 @@
 //! "shuffle", the scenario sets), and the shuffling stream is saved in checkpoints, so that a
 //! resumed run is identical to an uninterrupted one.
 //!
-//! [`fit`] is the same Adam step over a training set in memory, for a library user's own
+//! [`fit()`](fit::fit) is the same Adam step over a training set in memory, for a library user's own
 //! plant (no files).
 
 pub mod fit;

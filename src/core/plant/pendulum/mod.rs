@@ -16,13 +16,13 @@
 //!   v⁺ = v + (r + δ − θ),   τ = −k_p θ − k_d ω − k_i v⁺
 //! (v in rad: the sum of the per-step errors; k_p in N·m/rad, k_d in N·m·s/rad, k_i in N·m/rad,
 //! k_i < 0 for integral action that pulls θ up to r). Link i's state is x[2i..2i+2] = [θ, ω];
-//! its set-point is r[i]; all links share the physics and the gains.
+//! its set-point is `r[i]`; all links share the physics and the gains.
 //!
 //! Equilibria and their stability. For a set-point r the equilibrium is θ = r, ω = 0,
 //! v = −(m g l sin r + k_p r)/k_i (the integrator supplies the gravity torque), for any r if
 //! k_i ≠ 0. Its linearisation is the linear plant of [`crate::core::plant::linear`] with
 //! A = [[1, h], [−h (g/l) cos r, 1 − h b/(m l²)]], B = [0; h/(m l²)], C = [1, 0],
-//! K = [k_p, k_d], K_i = [k_i]; it depends on r only through cos r. Where its spectral radius
+//! K = `[k_p, k_d]`, K_i = `[k_i]`; it depends on r only through cos r. Where its spectral radius
 //! is < 1 the equilibrium is locally exponentially stable (Lyapunov's indirect method for
 //! maps), and the loop tracks r with zero steady-state error from nearby states.
 //! [`Pendulums::stable_setpoint_range`] finds the largest R with ρ(r) < 1 for all |r| ≤ R (a

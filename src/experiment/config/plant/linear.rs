@@ -4,7 +4,7 @@
 //! | `[plant]` key | default | |
 //! |---|---|---|
 //! | `A`, `B`, `C` | required | n × n, n × m, p × n, as lists of rows |
-//! | `h` | 1 | duration of a step [s] (labels time axes only) |
+//! | `h` | 1 | duration of a step (s; labels time axes only) |
 //! | `velocities` | `[]` | state components penalised by `loss.q_speed` |
 //!
 //! `[base_controller]`: `gains = "lqr"` (the default: discrete LQR on the augmented model of

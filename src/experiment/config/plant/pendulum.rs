@@ -4,11 +4,11 @@
 //! | `[plant]` key | default | |
 //! |---|---|---|
 //! | `links` | 1 | number of pendulums |
-//! | `h` | 0.01 | time step [s] |
-//! | `mass`, `length`, `b`, `g` | 1, 1, 0.5, 9.81 | tip mass [kg], length [m], viscous friction [N·m·s/rad], gravity [m/s²] |
+//! | `h` | 0.01 | time step (s) |
+//! | `mass`, `length`, `b`, `g` | 1, 1, 0.5, 9.81 | tip mass (kg), length (m), viscous friction (N·m·s/rad), gravity (m/s²) |
 //!
 //! `[base_controller]`: `gains = "poles"` (the default: `poles`, the three poles of one link's
-//! loop linearised at the set-point `about` [rad], default exp(h·{−4, −5, −6}) about 0) or
+//! loop linearised at the set-point `about` (rad), default exp(h·{−4, −5, −6}) about 0) or
 //! `"explicit"` (`k_p = [[k_p, k_d]]`, `k_i = [[k_i]]`: τ = −k_p θ − k_d ω − k_i v⁺).
 //! The references must lie in the set-points whose equilibria the loop makes locally stable
 //! (checked with the `[data]` section).
@@ -88,8 +88,8 @@ pub(super) fn validate(
                     Some(s.span()),
                     "base_controller.poles",
                     format!(
-                        "is {:?}, expected the 3 discrete-time poles (θ, ω, integrator) inside the unit circle",
-                        s.get_ref()
+                        "is [{}], expected the 3 discrete-time poles (θ, ω, integrator) inside the unit circle",
+                        poles.iter().map(|z| if z.im == 0.0 { format!("{}", z.re) } else { format!("{z}") }).collect::<Vec<_>>().join(", ")
                     ),
                     Some("e.g. exp(h·[-4, -5, -6]) = [0.9608, 0.9512, 0.9418] for h = 0.01"),
                 );
