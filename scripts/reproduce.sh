@@ -13,6 +13,8 @@
 #   scripts/reproduce.sh mismatch   # Theorem 2: the paper's controller, one trained on a family
 #                                   # of perturbed plants and two γ-REN ones (one with a certified
 #                                   # small gain) on perturbed plants, with `rpb certify`
+#   scripts/reproduce.sh kinds      # the linear and pendulum plants: base vs bPB vs rPB, three
+#                                   # training seeds each on one test set (about 3 minutes)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 which="${1:-all}"
@@ -53,6 +55,58 @@ if [[ $which == all || $which == mountain ]]; then
   done
   for d in mountain mountain_compare mountain_compare_diagonal mountain_compare_straight; do
     $rpb plot results/$d > /dev/null
+  done
+fi
+
+if [[ $which == all || $which == kinds ]]; then
+  for kind in linear pendulum; do
+    seeds=results/${kind}_seeds
+    rm -rf "$seeds" && mkdir -p "$seeds"
+    for run in $kind ${kind}_bpb; do
+      # Seed 1 is the config's own: the main run, evaluated and plotted.
+      $rpb train configs/$run.toml --force --quiet
+      $rpb eval --checkpoint results/$run --trajectories $k
+      for s in 2 3; do
+        $rpb train configs/$run.toml --seed $s --out "$seeds/${run}_s$s" --force --quiet
+      done
+    done
+    # Every run on the test set of configs/$kind.toml (its seed is fixed, whatever the
+    # training seed was).
+    $rpb compare ${kind}_bpb $kind --config configs/$kind.toml --out results/${kind}_compare --trajectories $k
+    $rpb compare results/$kind "$seeds/${kind}_s2" "$seeds/${kind}_s3" \
+      results/${kind}_bpb "$seeds/${kind}_bpb_s2" "$seeds/${kind}_bpb_s3" \
+      --config configs/$kind.toml --out "$seeds/compare" --trajectories 0 > /dev/null
+    python3 scripts/summarise_seeds.py "$seeds/compare/compare.csv" > "$seeds/summary.md"
+    # The set-point where the base controller overshoots most, for the figures.
+    near=$([[ $kind == linear ]] && echo near_wall || echo near_limit)
+    $rpb compare ${kind}_bpb $kind --config configs/${kind}_$near.toml --out results/${kind}_compare_$near --trajectories 1
+    for d in $kind ${kind}_bpb ${kind}_compare ${kind}_compare_$near; do
+      $rpb plot results/$d > /dev/null
+    done
+  done
+  # The trained controllers on true plants that differ from their model, over 4000 steps
+  # (their M has no certified gain: Theorem 2 promises nothing; this shows what happens).
+  train_once configs/pendulum_family.toml
+  for kind in linear pendulum; do
+    out=results/${kind}_mismatch
+    rm -rf "$out.staging" && mkdir -p "$out.staging"
+    if [[ $kind == linear ]]; then
+      runs=(linear_bpb linear)
+      conds=(nominal "B[0][0]=-10%,B[2][0]=-10%" "B[0][0]=+10%,B[2][0]=+10%" "B[0][0]=-20%,B[2][0]=-20%")
+    else
+      runs=(pendulum_bpb pendulum pendulum_family)
+      conds=(nominal mass=-10% mass=+10% mass=+20%)
+    fi
+    for i in "${!conds[@]}"; do
+      cond=${conds[$i]}
+      flag=(); [[ $cond == nominal ]] || flag=(--mismatch "$cond")
+      $rpb compare "${runs[@]}" --config configs/$kind.toml "${flag[@]}" --horizon 4000 \
+        --out "$out.staging/$i" --trajectories 0 > /dev/null
+      echo "$cond" > "$out.staging/$i/condition.txt"
+    done
+    python3 scripts/summarise_kinds_mismatch.py "$out.staging" > "$out.staging/summary.md"
+    rm -rf "$out" && mv "$out.staging" "$out"
+    cat "$out/summary.md"
   done
 fi
 
@@ -97,6 +151,9 @@ if [[ $which == mountain-variants ]]; then
   cat results/mountain_variants/summary.md
 fi
 
+# The kinds' runs alone do not rewrite the record of the paper's runs (their times are in
+# results/README.md, section 4).
+[[ $which == kinds ]] && { echo "done; see results/README.md"; exit 0; }
 {
   echo "# Machine and run times"
   echo
