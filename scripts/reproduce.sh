@@ -65,14 +65,14 @@ if [[ $which == all || $which == kinds ]]; then
     for run in $kind ${kind}_bpb; do
       # Seed 1 is the config's own: the main run, evaluated and plotted.
       $rpb train configs/$run.toml --force --quiet
-      $rpb eval --checkpoint results/$run --trajectories $k
+      $rpb eval --checkpoint results/$run --trajectories 1
       for s in 2 3; do
         $rpb train configs/$run.toml --seed $s --out "$seeds/${run}_s$s" --force --quiet
       done
     done
     # Every run on the test set of configs/$kind.toml (its seed is fixed, whatever the
     # training seed was).
-    $rpb compare ${kind}_bpb $kind --config configs/$kind.toml --out results/${kind}_compare --trajectories $k
+    $rpb compare ${kind}_bpb $kind --config configs/$kind.toml --out results/${kind}_compare --trajectories 1
     $rpb compare results/$kind "$seeds/${kind}_s2" "$seeds/${kind}_s3" \
       results/${kind}_bpb "$seeds/${kind}_bpb_s2" "$seeds/${kind}_bpb_s3" \
       --config configs/$kind.toml --out "$seeds/compare" --trajectories 0 > /dev/null
