@@ -119,7 +119,11 @@ impl RawData {
             InitialSpec::Agents(self.initial_positions(checker, agents))
         } else {
             let n = plant.dims.map_or(0, |d| d.0);
-            let mean = match checker.get(&d.initial_state, "data.initial_state") {
+            // Unknown sizes (a bad plant, reported there) leave nothing to check here.
+            let mean = match plant
+                .dims
+                .and_then(|_| checker.get(&d.initial_state, "data.initial_state"))
+            {
                 Some(s) if s.get_ref().len() != n || s.get_ref().iter().any(|x| !x.is_finite()) => {
                     checker.push(
                         Some(s.span()),
