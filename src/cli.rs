@@ -11,7 +11,7 @@ use crate::experiment::config::overrides::Set;
 use crate::experiment::error::{Error, Result};
 use crate::experiment::eval::{TestSetup, evaluate, summary, with_mismatch};
 use crate::experiment::io::run_dir::{OutputKind, resolve_checkpoint, resolve_run};
-use crate::experiment::io::schema::{write_metrics, write_obstacles, write_trajectories};
+use crate::experiment::io::schema::{write_metrics, write_rollouts};
 use crate::experiment::io::{
     Checkpoint, OutputDir, check_own_file, read_config, write_atomic, write_json, write_own_file,
 };
@@ -236,7 +236,8 @@ pub struct TestArgs {
     #[arg(long, value_name = "K", default_value_t = 10)]
     pub trajectories: usize,
     /// Run on a true plant that differs from the controllers' model, e.g.
-    /// `mass=+10%,b2=-30%` or `mass=1.3` (keys: mass, k, b, b2).
+    /// `mass=+10%,b2=-30%` or `mass=1.3` (robots: mass, k, b, b2; pendulum: mass, length,
+    /// b, g; linear: entries of A and B, `A[1][0]=+20%`).
     #[arg(long, value_name = "SPEC")]
     pub mismatch: Option<String>,
 }
@@ -390,8 +391,7 @@ fn eval_cmd(a: EvalArgs) -> Result<()> {
         a.test.trajectories,
     );
     write_metrics(dir.path(), &m)?;
-    write_trajectories(&dir.file("trajectories.csv"), &plant, &trs)?;
-    write_obstacles(&dir.file("obstacles.csv"), &exp.loss)?;
+    write_rollouts(dir.path(), "", &plant, &exp.loss, &trs)?;
     let path = dir.commit()?;
     emit(&format!(
         "{} ({} controller, epoch {}) on {} test scenarios of {}:\n",
@@ -518,11 +518,12 @@ fn compare_cmd(a: CompareArgs) -> Result<()> {
     if cmp.has_seeds() {
         cmp.write_seed_csvs(dir.path())?;
     }
-    write_obstacles(&dir.file("obstacles.csv"), &exp.loss)?;
     for g in &cmp.groups {
-        write_trajectories(
-            &dir.file(&format!("trajectories_{}.csv", g.label)),
+        write_rollouts(
+            dir.path(),
+            &format!("_{}", g.label),
             &plant,
+            &exp.loss,
             &g.trajectories,
         )?;
         if let [(_, m)] = g.members.as_slice() {
@@ -757,7 +758,7 @@ fn certify_cmd(a: CertifyArgs) -> Result<()> {
         let values: Vec<String> = p
             .parameter_names()
             .iter()
-            .filter_map(|&n| p.parameter(n).map(|v| format!("{n} = {}", short_number(v))))
+            .filter_map(|n| p.parameter(n).map(|v| format!("{n} = {}", short_number(v))))
             .collect();
         format!("the true plant ({})", values.join(", "))
     };

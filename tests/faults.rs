@@ -646,7 +646,10 @@ fn command_line_mistakes_are_refused_with_a_reason() {
         ("", "names no constant"),
         (",", "names no constant"),
         ("mass=+10%,mass=+20%", "mass is given twice"),
-        ("mas=+10%", "unknown plant constant"),
+        (
+            "mas=+10%",
+            "unknown constant of the robots plant (expected mass, k, b, b2); did you mean \"mass\"?",
+        ),
     ] {
         let o = sb.rpb(&[
             "eval",

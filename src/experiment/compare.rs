@@ -111,15 +111,20 @@ impl Stats {
     }
 }
 
-/// Metrics shown in the table, in order (all are in compare.csv).
-const TABLE: [(&str, &str); 12] = [
+/// Metrics shown in the table, in order, where the plant defines them (all are in
+/// compare.csv).
+const TABLE: [(&str, &str); 16] = [
     ("mean_loss", "loss"),
     ("loss_obstacle", "obstacle term"),
     ("loss_collision", "collision term"),
+    ("loss_limit", "limit term"),
     ("robot_collisions", "robot collisions"),
     ("rollouts_with_collision", "rollouts w/ collision"),
     ("obstacle_intrusions", "obstacle intrusions"),
     ("rollouts_with_intrusion", "rollouts w/ intrusion"),
+    ("limit_violations", "limit violations (steps)"),
+    ("rollouts_with_violation", "rollouts w/ violation"),
+    ("max_limit_violation", "max limit violation"),
     ("min_robot_distance", "min robot distance"),
     ("final_tracking_error", "tracking error at T"),
     ("extended_tracking_error", "tracking error at end"),
@@ -128,9 +133,10 @@ const TABLE: [(&str, &str); 12] = [
 ];
 
 /// Count metrics whose zero is a claim ("no collisions"): reported as k of n seeds.
-const ZERO_COUNTS: [(&str, &str); 2] = [
+const ZERO_COUNTS: [(&str, &str); 3] = [
     ("robot_collisions", "0 robot collisions"),
     ("obstacle_intrusions", "0 obstacle intrusions"),
+    ("limit_violations", "0 limit violations"),
 ];
 
 /// Evaluates the base controller and every entry's members on `scenarios`, in order.
@@ -217,7 +223,17 @@ impl Comparison {
             }
             s.push('\n');
         }
+        // Rows of the metrics this plant and loss define.
+        let defined = |key: &str| {
+            self.groups
+                .iter()
+                .flat_map(|g| &g.members)
+                .any(|(_, m)| m.rows().iter().any(|(k, _)| *k == key))
+        };
         for (key, name) in TABLE {
+            if !defined(key) {
+                continue;
+            }
             s.push_str(&format!("| {name} |"));
             for g in &self.groups {
                 let cell = match g.stats(key) {
@@ -231,6 +247,9 @@ impl Comparison {
         }
         if seeds {
             for (key, name) in ZERO_COUNTS {
+                if !defined(key) {
+                    continue;
+                }
                 s.push_str(&format!("| seeds with {name} |"));
                 for g in &self.groups {
                     let zero = g
@@ -244,8 +263,14 @@ impl Comparison {
             }
         }
         if let Some((_, m)) = self.groups.first().and_then(|g| g.members.first()) {
+            let counted = match (m.planar, m.limits) {
+                (true, true) => "loss, collisions, intrusions and limit violations",
+                (true, false) => "loss, collisions and intrusions",
+                (false, true) => "loss and limit violations",
+                (false, false) => "loss",
+            };
             s.push_str(&format!(
-                "\n{} scenarios; loss, collisions and intrusions over the training horizon T = {} steps; \"end\" is the extended horizon of {} steps.",
+                "\n{} scenarios; {counted} over the training horizon T = {} steps; \"end\" is the extended horizon of {} steps.",
                 m.scenarios, m.horizon, m.eval_horizon
             ));
             if seeds {

@@ -1,10 +1,26 @@
 //! Evaluation of a controller on a scenario set: metrics and trajectories.
 //!
 //! Each scenario is simulated once over the *extended* horizon (by default 4 × the training
-//! horizon, as the paper's code does). The loss terms, collision and obstacle counts and the
-//! minimum robot distance are taken over the first `horizon` steps (the training horizon, so
-//! that the loss is the training objective); the tracking error and |δ| at the end of the
-//! extended horizon and the settling time over all of it show whether tracking is kept.
+//! horizon, as the paper's code does). The loss terms, collision and obstacle counts, the
+//! minimum robot distance and the limit violations are taken over the first `horizon` steps
+//! (the training horizon, so that the loss is the training objective); the tracking error
+//! and |δ| at the end of the extended horizon and the settling time over all of it show
+//! whether tracking is kept.
+//!
+//! Statistics are over the *finite* rollouts only: a rollout whose states, offsets or loss
+//! are not finite (it diverged) is counted in `non_finite_rollouts` and contributes to
+//! nothing else. With no finite rollout, no statistic is defined.
+//!
+//! The tracking error at a step is the largest robot-to-target distance for planar agents
+//! (the robots), else the largest |rᵢ − yᵢ| over the outputs. Metrics that a plant does not
+//! define — collisions, obstacles, robot distances and path lengths without planar agents,
+//! limit violations without limits — are absent from [`Metrics`] (`None`, left out of
+//! metrics.json, metrics.csv and compare tables), not 0. So is a statistic without data (no
+//! finite rollout, a single robot's distances, no settled scenario): absent from
+//! metrics.json, an empty cell in the CSVs.
+//!
+//! [`evaluate_plant`] works for any [`Plant`] (a user's own); [`evaluate`] is its use by
+//! `rpb eval` and `rpb compare` on an experiment's built-in plant.
 
 use crate::core::controller::Controller;
 use crate::core::loss::{LossConfig, LossTerms};
@@ -16,12 +32,8 @@ use crate::experiment::scenario::{SetKind, scenario_set};
 use rayon::prelude::*;
 use serde::Serialize;
 
-/// What `rpb eval` reports (`metrics.json`, `metrics.csv`, and the summary table).
-///
-/// Statistics are over the *finite* rollouts only: a rollout whose states, offsets or loss
-/// are not finite (it diverged) is counted in `non_finite_rollouts` and contributes to
-/// nothing else. A statistic that is not defined (no finite rollout, a single robot's
-/// distances, no settled scenario) is absent from metrics.json, never 0.
+/// What `rpb eval` reports (`metrics.json`, `metrics.csv`, and the summary table). `None`:
+/// not defined for this plant or loss, or without data (see the module doc).
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct Metrics {
     pub scenarios: usize,
@@ -29,6 +41,12 @@ pub struct Metrics {
     pub non_finite_rollouts: usize,
     pub horizon: usize,
     pub eval_horizon: usize,
+    /// Whether the plant has planar agents (collisions, obstacles, distances, paths) and the
+    /// loss has state limits: which metrics exist at all.
+    #[serde(skip)]
+    pub planar: bool,
+    #[serde(skip)]
+    pub limits: bool,
     /// Mean over scenarios of the training loss (mean over the horizon), and its terms.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mean_loss: Option<f64>,
@@ -42,22 +60,38 @@ pub struct Metrics {
     pub loss_collision: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub loss_obstacle: Option<f64>,
+    /// The soft box constraints' penalty.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub loss_limit: Option<f64>,
     /// (scenario, step, pair) with 10⁻⁴ < d² < min_dist² — the paper code's count.
-    pub robot_collisions: usize,
-    pub rollouts_with_collision: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub robot_collisions: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rollouts_with_collision: Option<usize>,
     /// (scenario, step, robot) with the robot inside some obstacle's radius.
-    pub obstacle_intrusions: usize,
-    pub rollouts_with_intrusion: usize,
-    /// Smallest distance between two robots over all scenarios and steps.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub obstacle_intrusions: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rollouts_with_intrusion: Option<usize>,
+    /// (scenario, step) with some state outside its limits.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub limit_violations: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rollouts_with_violation: Option<usize>,
+    /// The largest excess of a state over its limit, over scenarios and steps.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_limit_violation: Option<f64>,
+    /// Smallest distance between two robots over all scenarios and steps (absent: one robot).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub min_robot_distance: Option<f64>,
-    /// Mean over scenarios of the largest robot-to-target distance at the last training step.
+    /// Mean over scenarios of the tracking error at the last training step (the largest
+    /// robot-to-target distance, or the largest |rᵢ − yᵢ|).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub final_tracking_error: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_final_tracking_error: Option<f64>,
-    /// Mean over scenarios of the largest robot-to-target distance at the end of the extended
-    /// horizon, and its maximum over scenarios.
+    /// Mean over scenarios of the tracking error at the end of the extended horizon, and its
+    /// maximum over scenarios.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub extended_tracking_error: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -65,14 +99,14 @@ pub struct Metrics {
     /// Largest |δ| at the end of the extended horizon, over scenarios.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub extended_max_abs_delta: Option<f64>,
-    /// Largest robot-to-target distance and largest |δ| over the last quarter of the extended
+    /// Largest tracking error and largest |δ| over the last quarter of the extended
     /// horizon, over scenarios: whether tracking survived (e.g. under model mismatch).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub tail_tracking_error: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub tail_max_abs_delta: Option<f64>,
-    /// Fraction of scenarios in which every robot ends within the tolerance of its target and
-    /// stays there until the end of the extended horizon.
+    /// Fraction of scenarios whose tracking error ends within the tolerance and stays there
+    /// until the end of the extended horizon.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub settled_fraction: Option<f64>,
     /// Mean time (seconds) from which that holds, over the settled scenarios.
@@ -84,39 +118,71 @@ pub struct Metrics {
 }
 
 impl Metrics {
-    /// (name, value) in a fixed order, for CSV and tables; `None`: not defined.
+    /// (name, value) of the metrics this plant and loss define, in a fixed order, for CSV
+    /// and tables; a `None` value has no data (e.g. every rollout diverged).
     pub fn rows(&self) -> Vec<(&'static str, Option<f64>)> {
         let n = |v: usize| Some(v as f64);
-        vec![
-            ("scenarios", n(self.scenarios)),
-            ("non_finite_rollouts", n(self.non_finite_rollouts)),
-            ("horizon", n(self.horizon)),
-            ("eval_horizon", n(self.eval_horizon)),
-            ("mean_loss", self.mean_loss),
-            ("loss_tracking", self.loss_tracking),
-            ("loss_speed", self.loss_speed),
-            ("loss_control", self.loss_control),
-            ("loss_collision", self.loss_collision),
-            ("loss_obstacle", self.loss_obstacle),
-            ("robot_collisions", n(self.robot_collisions)),
-            ("rollouts_with_collision", n(self.rollouts_with_collision)),
-            ("obstacle_intrusions", n(self.obstacle_intrusions)),
-            ("rollouts_with_intrusion", n(self.rollouts_with_intrusion)),
-            ("min_robot_distance", self.min_robot_distance),
-            ("final_tracking_error", self.final_tracking_error),
-            ("max_final_tracking_error", self.max_final_tracking_error),
-            ("extended_tracking_error", self.extended_tracking_error),
+        let count = |v: Option<usize>| v.map(|n| n as f64);
+        let (p, l) = (self.planar, self.limits);
+        let all: [(&'static str, bool, Option<f64>); 29] = [
+            ("scenarios", true, n(self.scenarios)),
+            ("non_finite_rollouts", true, n(self.non_finite_rollouts)),
+            ("horizon", true, n(self.horizon)),
+            ("eval_horizon", true, n(self.eval_horizon)),
+            ("mean_loss", true, self.mean_loss),
+            ("loss_tracking", true, self.loss_tracking),
+            ("loss_speed", true, self.loss_speed),
+            ("loss_control", true, self.loss_control),
+            ("loss_collision", p, self.loss_collision),
+            ("loss_obstacle", p, self.loss_obstacle),
+            ("loss_limit", l, self.loss_limit),
+            ("robot_collisions", p, count(self.robot_collisions)),
+            (
+                "rollouts_with_collision",
+                p,
+                count(self.rollouts_with_collision),
+            ),
+            ("obstacle_intrusions", p, count(self.obstacle_intrusions)),
+            (
+                "rollouts_with_intrusion",
+                p,
+                count(self.rollouts_with_intrusion),
+            ),
+            ("limit_violations", l, count(self.limit_violations)),
+            (
+                "rollouts_with_violation",
+                l,
+                count(self.rollouts_with_violation),
+            ),
+            ("max_limit_violation", l, self.max_limit_violation),
+            ("min_robot_distance", p, self.min_robot_distance),
+            ("final_tracking_error", true, self.final_tracking_error),
+            (
+                "max_final_tracking_error",
+                true,
+                self.max_final_tracking_error,
+            ),
+            (
+                "extended_tracking_error",
+                true,
+                self.extended_tracking_error,
+            ),
             (
                 "max_extended_tracking_error",
+                true,
                 self.max_extended_tracking_error,
             ),
-            ("extended_max_abs_delta", self.extended_max_abs_delta),
-            ("tail_tracking_error", self.tail_tracking_error),
-            ("tail_max_abs_delta", self.tail_max_abs_delta),
-            ("settled_fraction", self.settled_fraction),
-            ("mean_settling_time", self.mean_settling_time),
-            ("mean_path_length", self.mean_path_length),
-        ]
+            ("extended_max_abs_delta", true, self.extended_max_abs_delta),
+            ("tail_tracking_error", true, self.tail_tracking_error),
+            ("tail_max_abs_delta", true, self.tail_max_abs_delta),
+            ("settled_fraction", true, self.settled_fraction),
+            ("mean_settling_time", true, self.mean_settling_time),
+            ("mean_path_length", p, self.mean_path_length),
+        ];
+        all.into_iter()
+            .filter(|(_, defined, _)| *defined)
+            .map(|(k, _, v)| (k, v))
+            .collect()
     }
 
     /// The value of a metric by name.
@@ -137,6 +203,8 @@ struct ScenarioFacts {
     terms: LossTerms,
     collisions: usize,
     intrusions: usize,
+    violations: usize,
+    max_violation: f64,
     min_dist: f64,
     final_err: f64,
     ext_err: f64,
@@ -147,26 +215,39 @@ struct ScenarioFacts {
     path_length: f64,
 }
 
-fn agent_errors(plant: &BuiltinPlant, tr: &Trajectory, t: usize) -> f64 {
-    let x = tr.x_at(t);
+/// The tracking error at step t: the largest robot-to-target distance for planar agents,
+/// else the largest |rᵢ − yᵢ|. `y` is scratch of the reference's length.
+fn tracking_error<P: Plant>(
+    plant: &P,
+    planar: bool,
+    tr: &Trajectory,
+    t: usize,
+    y: &mut [f64],
+) -> f64 {
+    plant.output(tr.x_at(t), y);
     let r = tr.r_at(t);
-    let idx = plant.tracked();
-    (0..idx.len() / 2)
-        .map(|a| {
-            ((r[2 * a] - x[idx[2 * a]]).powi(2) + (r[2 * a + 1] - x[idx[2 * a + 1]]).powi(2)).sqrt()
-        })
-        .fold(0.0, f64::max)
+    if planar {
+        (0..y.len() / 2)
+            .map(|a| ((r[2 * a] - y[2 * a]).powi(2) + (r[2 * a + 1] - y[2 * a + 1]).powi(2)).sqrt())
+            .fold(0.0, f64::max)
+    } else {
+        y.iter()
+            .zip(r)
+            .map(|(y, r)| (r - y).abs())
+            .fold(0.0, f64::max)
+    }
 }
 
-fn facts(
-    plant: &BuiltinPlant,
+fn facts<P: Plant>(
+    plant: &P,
     loss: &LossConfig,
     tr: &Trajectory,
     horizon: usize,
     tol: f64,
 ) -> ScenarioFacts {
-    let idx = plant.tracked();
-    let agents = idx.len() / 2;
+    let planar = loss.planar_agents;
+    let nr = plant.reference_dim();
+    let agents = if planar { nr / 2 } else { 0 };
     let t_train = horizon.min(tr.horizon);
     let mut f = ScenarioFacts {
         min_dist: f64::INFINITY,
@@ -178,14 +259,20 @@ fn facts(
     if !f.finite {
         return f;
     }
-    let mut pos = vec![0.0; idx.len()];
+    let mut pos = vec![0.0; nr];
     let mut prev: Option<Vec<f64>> = None;
     for t in 0..t_train {
         let x = tr.x_at(t);
-        for (p, &i) in pos.iter_mut().zip(idx) {
-            *p = x[i];
-        }
+        plant.output(x, &mut pos);
         f.terms.add(&tr.step_terms[t]);
+        if !loss.limits.is_empty() {
+            let v = loss.violation(x);
+            f.violations += usize::from(v > 0.0);
+            f.max_violation = f.max_violation.max(v);
+        }
+        if !planar {
+            continue;
+        }
         f.collisions += loss.collisions(&pos);
         for a in 0..agents {
             let (px, py) = (pos[2 * a], pos[2 * a + 1]);
@@ -209,18 +296,20 @@ fn facts(
         prev = Some(pos.clone());
     }
     f.terms = f.terms.scaled(1.0 / t_train.max(1) as f64);
-    f.final_err = agent_errors(plant, tr, t_train - 1);
+    let mut err = |t: usize| tracking_error(plant, planar, tr, t, &mut pos);
+    f.final_err = err(t_train - 1);
     let last = tr.horizon - 1;
-    f.ext_err = agent_errors(plant, tr, last);
+    f.ext_err = err(last);
     f.ext_delta = crate::core::linalg::norm2(tr.delta_at(last));
     for t in (3 * tr.horizon / 4)..tr.horizon {
-        f.tail_err = f.tail_err.max(agent_errors(plant, tr, t));
+        f.tail_err = f.tail_err.max(err(t));
         f.tail_delta = f.tail_delta.max(crate::core::linalg::norm2(tr.delta_at(t)));
     }
-    // Settling: the first step from which every robot stays within `tol` until the end.
+    // Settling: the first step from which the tracking error stays within `tol` until the
+    // end.
     let mut settle = None;
     for t in (0..tr.horizon).rev() {
-        if agent_errors(plant, tr, t) <= tol {
+        if err(t) <= tol {
             settle = Some(t);
         } else {
             break;
@@ -230,8 +319,141 @@ fn facts(
     f
 }
 
-/// Evaluates `controller` on `scenarios`; returns the metrics and the trajectories of the
-/// first `keep` scenarios.
+/// How [`evaluate_plant`] measures: the settling tolerance on the tracking error and the
+/// duration of a step (for settling times).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EvalSettings {
+    pub target_tolerance: f64,
+    pub time_step: f64,
+}
+
+/// Evaluates `controller` on `scenarios`, simulated on `plant` with the controller's model
+/// `model` (pass the same object for no mismatch); returns the metrics and the
+/// trajectories of the first `keep` scenarios. Works for any [`Plant`].
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_plant<P: Plant, M: Plant>(
+    plant: &P,
+    model: &M,
+    controller: &Controller,
+    loss: &LossConfig,
+    scenarios: &[Scenario],
+    horizon: usize,
+    eval_horizon: usize,
+    keep: usize,
+    settings: &EvalSettings,
+) -> (Metrics, Vec<Trajectory>) {
+    let compiled = controller.compile();
+    let cl = ClosedLoop {
+        plant,
+        model,
+        controller: &compiled,
+        loss,
+    };
+    let eval_horizon = eval_horizon.max(horizon);
+    let tol = settings.target_tolerance;
+    let results: Vec<(ScenarioFacts, Option<Trajectory>)> = scenarios
+        .par_iter()
+        .enumerate()
+        .map(|(i, sc)| {
+            let mut tr = Trajectory::default();
+            cl.simulate(sc, eval_horizon, Some(&mut tr));
+            let f = facts(plant, loss, &tr, horizon, tol);
+            (f, (i < keep).then_some(tr))
+        })
+        .collect();
+    let planar = loss.planar_agents;
+    let limits = !loss.limits.is_empty();
+    let mut m = Metrics {
+        scenarios: scenarios.len(),
+        horizon,
+        eval_horizon,
+        planar,
+        limits,
+        ..Default::default()
+    };
+    let finite: Vec<&ScenarioFacts> = results
+        .iter()
+        .map(|(f, _)| f)
+        .filter(|f| f.finite)
+        .collect();
+    m.non_finite_rollouts = scenarios.len() - finite.len();
+    if !finite.is_empty() {
+        reduce(&mut m, &finite, settings.time_step);
+    }
+    let trajectories = results.into_iter().filter_map(|(_, t)| t).collect();
+    (m, trajectories)
+}
+
+/// The statistics of `m` over the finite rollouts' facts (at least one).
+fn reduce(m: &mut Metrics, finite: &[&ScenarioFacts], time_step: f64) {
+    let n = finite.len() as f64;
+    let (mut collisions, mut with_collision, mut intrusions, mut with_intrusion) = (0, 0, 0, 0);
+    let (mut violations, mut with_violation, mut max_violation) = (0, 0, 0.0f64);
+    let (mut min_dist, mut path) = (f64::INFINITY, 0.0);
+    let mut terms = LossTerms::default();
+    let (mut settled, mut settle_time) = (0usize, 0.0);
+    let (mut final_err, mut ext_err) = (0.0, 0.0);
+    let (mut max_final, mut max_ext, mut ext_delta, mut tail_err, mut tail_delta) =
+        (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    for f in finite {
+        terms.add(&f.terms);
+        collisions += f.collisions;
+        with_collision += usize::from(f.collisions > 0);
+        intrusions += f.intrusions;
+        with_intrusion += usize::from(f.intrusions > 0);
+        violations += f.violations;
+        with_violation += usize::from(f.violations > 0);
+        max_violation = max_violation.max(f.max_violation);
+        min_dist = min_dist.min(f.min_dist);
+        final_err += f.final_err / n;
+        max_final = max_final.max(f.final_err);
+        ext_err += f.ext_err / n;
+        max_ext = max_ext.max(f.ext_err);
+        ext_delta = ext_delta.max(f.ext_delta);
+        tail_err = tail_err.max(f.tail_err);
+        tail_delta = tail_delta.max(f.tail_delta);
+        path += f.path_length / n;
+        if let Some(s) = f.settle_step {
+            settled += 1;
+            settle_time += s as f64 * time_step;
+        }
+    }
+    let terms = terms.scaled(1.0 / n);
+    m.mean_loss = Some(terms.total());
+    m.loss_tracking = Some(terms.tracking);
+    m.loss_speed = Some(terms.speed);
+    m.loss_control = Some(terms.control);
+    if m.planar {
+        m.loss_collision = Some(terms.collision);
+        m.loss_obstacle = Some(terms.obstacle);
+        m.robot_collisions = Some(collisions);
+        m.rollouts_with_collision = Some(with_collision);
+        m.obstacle_intrusions = Some(intrusions);
+        m.rollouts_with_intrusion = Some(with_intrusion);
+        // A single robot has no distance to another.
+        m.min_robot_distance = min_dist.is_finite().then_some(min_dist);
+        m.mean_path_length = Some(path);
+    }
+    if m.limits {
+        m.loss_limit = Some(terms.limit);
+        m.limit_violations = Some(violations);
+        m.rollouts_with_violation = Some(with_violation);
+        m.max_limit_violation = Some(max_violation);
+    }
+    m.final_tracking_error = Some(final_err);
+    m.max_final_tracking_error = Some(max_final);
+    m.extended_tracking_error = Some(ext_err);
+    m.max_extended_tracking_error = Some(max_ext);
+    m.extended_max_abs_delta = Some(ext_delta);
+    m.tail_tracking_error = Some(tail_err);
+    m.tail_max_abs_delta = Some(tail_delta);
+    m.settled_fraction = Some(settled as f64 / n);
+    m.mean_settling_time = (settled > 0).then(|| settle_time / settled as f64);
+}
+
+/// Evaluates `controller` on `scenarios` on `plant` (the experiment's true plant, or its
+/// nominal one) with the experiment's nominal plant as the controller's model; returns the
+/// metrics and the trajectories of the first `keep` scenarios.
 pub fn evaluate(
     exp: &Experiment,
     plant: &BuiltinPlant,
@@ -244,86 +466,21 @@ pub fn evaluate(
     let nominal = &exp.plant;
     // Without mismatch the model is the plant itself (one evaluation of the step per step).
     let model = if plant == nominal { plant } else { nominal };
-    let compiled = controller.compile();
-    let cl = ClosedLoop {
+    let settings = EvalSettings {
+        target_tolerance: exp.data.target_tolerance,
+        time_step: plant.time_step(),
+    };
+    evaluate_plant(
         plant,
         model,
-        controller: &compiled,
-        loss: &exp.loss,
-    };
-    let eval_horizon = eval_horizon.max(horizon);
-    let tol = exp.data.target_tolerance;
-    let results: Vec<(ScenarioFacts, Option<Trajectory>)> = scenarios
-        .par_iter()
-        .enumerate()
-        .map(|(i, sc)| {
-            let mut tr = Trajectory::default();
-            cl.simulate(sc, eval_horizon, Some(&mut tr));
-            let f = facts(plant, &exp.loss, &tr, horizon, tol);
-            (f, (i < keep).then_some(tr))
-        })
-        .collect();
-    let mut m = Metrics {
-        scenarios: scenarios.len(),
+        controller,
+        &exp.loss,
+        scenarios,
         horizon,
         eval_horizon,
-        ..Default::default()
-    };
-    let finite: Vec<&ScenarioFacts> = results
-        .iter()
-        .map(|(f, _)| f)
-        .filter(|f| f.finite)
-        .collect();
-    m.non_finite_rollouts = scenarios.len() - finite.len();
-    if !finite.is_empty() {
-        let n = finite.len() as f64;
-        let mut terms = LossTerms::default();
-        let (mut settled, mut settle_time) = (0usize, 0.0);
-        let (mut min_dist, mut final_err, mut ext_err, mut path) = (f64::INFINITY, 0.0, 0.0, 0.0);
-        let (mut max_final, mut max_ext, mut ext_delta, mut tail_err, mut tail_delta) =
-            (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
-        for f in &finite {
-            terms.add(&f.terms);
-            m.robot_collisions += f.collisions;
-            m.rollouts_with_collision += usize::from(f.collisions > 0);
-            m.obstacle_intrusions += f.intrusions;
-            m.rollouts_with_intrusion += usize::from(f.intrusions > 0);
-            min_dist = min_dist.min(f.min_dist);
-            final_err += f.final_err / n;
-            max_final = max_final.max(f.final_err);
-            ext_err += f.ext_err / n;
-            max_ext = max_ext.max(f.ext_err);
-            ext_delta = ext_delta.max(f.ext_delta);
-            tail_err = tail_err.max(f.tail_err);
-            tail_delta = tail_delta.max(f.tail_delta);
-            path += f.path_length / n;
-            if let Some(s) = f.settle_step {
-                settled += 1;
-                settle_time += s as f64 * plant.time_step();
-            }
-        }
-        let terms = terms.scaled(1.0 / n);
-        m.mean_loss = Some(terms.total());
-        m.loss_tracking = Some(terms.tracking);
-        m.loss_speed = Some(terms.speed);
-        m.loss_control = Some(terms.control);
-        m.loss_collision = Some(terms.collision);
-        m.loss_obstacle = Some(terms.obstacle);
-        // A single robot has no pairwise distance.
-        m.min_robot_distance = min_dist.is_finite().then_some(min_dist);
-        m.final_tracking_error = Some(final_err);
-        m.max_final_tracking_error = Some(max_final);
-        m.extended_tracking_error = Some(ext_err);
-        m.max_extended_tracking_error = Some(max_ext);
-        m.extended_max_abs_delta = Some(ext_delta);
-        m.tail_tracking_error = Some(tail_err);
-        m.tail_max_abs_delta = Some(tail_delta);
-        m.settled_fraction = Some(settled as f64 / n);
-        m.mean_settling_time = (settled > 0).then(|| settle_time / settled as f64);
-        m.mean_path_length = Some(path);
-    }
-    let trajectories = results.into_iter().filter_map(|(_, t)| t).collect();
-    (m, trajectories)
+        keep,
+        &settings,
+    )
 }
 
 /// A readable summary.
@@ -419,5 +576,124 @@ impl TestSetup {
             eval_horizon,
             plant,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::linalg::Matrix;
+    use crate::core::loss::StateLimit;
+    use crate::core::plant::LinearPlant;
+
+    /// A double integrator tracking its position, LQR gains.
+    fn double_integrator() -> LinearPlant {
+        let a = Matrix::from_rows(&[vec![1.0, 0.1], vec![0.0, 1.0]]).unwrap();
+        let b = Matrix::from_rows(&[vec![0.005], vec![0.1]]).unwrap();
+        let c = Matrix::from_rows(&[vec![1.0, 0.0]]).unwrap();
+        LinearPlant::lqr(&a, &b, &c, &Matrix::identity(3), &Matrix::identity(1), &[1])
+            .unwrap()
+            .0
+    }
+
+    #[test]
+    fn metrics_a_plant_does_not_define_are_absent_and_limit_violations_are_counted() {
+        let plant = double_integrator();
+        let mut loss = LossConfig::quadratic(1.0, 0.0, 0.0);
+        loss.limits.push(StateLimit {
+            state: 0,
+            min: None,
+            max: Some(0.5),
+            weight: 1.0,
+            margin: 0.0,
+        });
+        let scenarios: Vec<Scenario> = [0.3, 1.0, 2.0]
+            .iter()
+            .map(|&r| Scenario::constant(vec![0.0, 0.0], vec![r]))
+            .collect();
+        let settings = EvalSettings {
+            target_tolerance: 1e-3,
+            time_step: 0.1,
+        };
+        let (horizon, eval_horizon) = (60, 600);
+        let (m, trs) = evaluate_plant(
+            &plant,
+            &plant,
+            &Controller::base(),
+            &loss,
+            &scenarios,
+            horizon,
+            eval_horizon,
+            3,
+            &settings,
+        );
+        // The same counts by hand from the trajectories.
+        let mut steps = 0;
+        let mut rollouts = 0;
+        let mut worst = 0.0f64;
+        for tr in &trs {
+            let above: Vec<f64> = (0..horizon)
+                .map(|t| tr.x_at(t)[0] - 0.5)
+                .filter(|e| *e > 0.0)
+                .collect();
+            steps += above.len();
+            rollouts += usize::from(!above.is_empty());
+            worst = above.iter().fold(worst, |w, e| w.max(*e));
+        }
+        assert!(steps > 0 && rollouts == 2, "{steps} {rollouts}");
+        assert_eq!(m.limit_violations, Some(steps));
+        assert_eq!(m.rollouts_with_violation, Some(rollouts));
+        assert_eq!(m.max_limit_violation, Some(worst));
+        assert!(m.loss_limit.unwrap() > 0.0);
+        // The base controller tracks: |r − y| at the end of the extended horizon is tiny.
+        assert!(m.max_extended_tracking_error.unwrap() < 1e-9, "{m:?}");
+        assert_eq!(m.settled_fraction, Some(1.0));
+        // No planar agents: no collisions, obstacles, robot distances or path lengths.
+        let json = serde_json::to_value(&m).unwrap();
+        for key in [
+            "robot_collisions",
+            "rollouts_with_collision",
+            "obstacle_intrusions",
+            "rollouts_with_intrusion",
+            "min_robot_distance",
+            "mean_path_length",
+            "loss_collision",
+            "loss_obstacle",
+        ] {
+            assert!(json.get(key).is_none(), "{key} in {json}");
+            assert!(m.rows().iter().all(|(k, _)| *k != key), "{key}");
+        }
+        assert_eq!(json["limit_violations"], steps);
+        // Without limits, the limit metrics are absent too.
+        let (m, _) = evaluate_plant(
+            &plant,
+            &plant,
+            &Controller::base(),
+            &LossConfig::quadratic(1.0, 0.0, 0.0),
+            &scenarios,
+            horizon,
+            eval_horizon,
+            0,
+            &settings,
+        );
+        let json = serde_json::to_value(&m).unwrap();
+        assert!(json.get("limit_violations").is_none() && json.get("loss_limit").is_none());
+    }
+
+    #[test]
+    fn the_robots_report_their_planar_metrics() {
+        let exp = Experiment::from_str("[data]\ntest = 3\n", "t.toml", "t").unwrap();
+        let set = scenario_set(&exp.data, exp.seed, SetKind::Test).unwrap();
+        let (m, _) = evaluate(&exp, &exp.plant, &Controller::base(), &set, 100, 400, 0);
+        let json = serde_json::to_value(&m).unwrap();
+        for key in [
+            "robot_collisions",
+            "obstacle_intrusions",
+            "min_robot_distance",
+            "mean_path_length",
+        ] {
+            assert!(json.get(key).is_some(), "{key}");
+        }
+        assert!(json.get("limit_violations").is_none());
     }
 }

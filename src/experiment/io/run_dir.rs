@@ -82,7 +82,9 @@ impl OutputKind {
                 "metrics.json"
                     | "metrics.csv"
                     | "trajectories.csv"
+                    | "states.csv"
                     | "obstacles.csv"
+                    | "limits.csv"
                     | "scenarios.csv"
             ),
             OutputKind::Comparison => {
@@ -91,10 +93,12 @@ impl OutputKind {
                     "compare.md"
                         | "compare.csv"
                         | "obstacles.csv"
+                        | "limits.csv"
                         | "scenarios.csv"
                         | "per_seed.csv"
                         | "aggregate.csv"
                 ) || (name.starts_with("trajectories_") && name.ends_with(".csv"))
+                    || (name.starts_with("states_") && name.ends_with(".csv"))
                     || (name.starts_with("metrics_") && name.ends_with(".json"))
             }
             OutputKind::Sweep => matches!(name, "sweep.toml" | "sbatch.sh"),

@@ -11,10 +11,16 @@
 //! Everything random is drawn from streams derived from the experiment seed ("init",
 //! "shuffle", the scenario sets), and the shuffling stream is saved in checkpoints, so that a
 //! resumed run is identical to an uninterrupted one.
+//!
+//! [`fit()`](fit::fit) is the same Adam step over a training set in memory, for a library user's own
+//! plant (no files).
 
+pub mod fit;
 pub mod observe;
 pub mod state;
 pub mod step;
+
+pub use fit::{FitOptions, fit};
 
 use crate::core::loss::LossTerms;
 use crate::core::plant::BuiltinPlant;
@@ -24,6 +30,7 @@ use crate::experiment::config::Experiment;
 use crate::experiment::error::{Error, Result};
 use crate::experiment::io::OutputDir;
 use crate::experiment::io::run_dir::OutputKind;
+use crate::experiment::io::schema::loss_curve_columns;
 use crate::experiment::io::write_atomic;
 use crate::experiment::scenario::{SetKind, scenario_set};
 use observe::{Reporter, append_curve, curve_row, truncate_curve};
@@ -143,6 +150,9 @@ struct Run<'a> {
     train_set: Vec<Scenario>,
     val_set: Vec<Scenario>,
     out: OutputDir,
+    /// The loss terms the curve logs, and its header.
+    terms: Vec<&'static str>,
+    curve_header: Vec<String>,
     reporter: Reporter,
     /// The epoch of the last checkpoint written.
     saved: Option<usize>,
@@ -174,6 +184,8 @@ impl<'a> Run<'a> {
             train_set,
             val_set,
             out,
+            terms: exp.loss.term_names(),
+            curve_header: loss_curve_columns(&exp.loss.term_names()),
             reporter,
             saved: None,
             started: Instant::now(),
@@ -212,7 +224,9 @@ impl<'a> Run<'a> {
             // Rows beyond the checkpoint (a crash after the row), and a row of an epoch this
             // schedule does not log (the last epoch of a shorter run), are not the
             // uninterrupted run's.
-            truncate_curve(&self.curve(), |e| e <= state.epoch && self.logs(e))?;
+            truncate_curve(&self.curve(), &self.curve_header, |e| {
+                e <= state.epoch && self.logs(e)
+            })?;
             self.saved = Some(state.epoch);
             state
         } else {
@@ -271,7 +285,8 @@ impl<'a> Run<'a> {
         let lr = exp.training.schedule().at(1);
         append_curve(
             &self.curve(),
-            &curve_row(0, &tr, &va, true, lr, self.wall()),
+            &self.curve_header,
+            &curve_row(&self.terms, 0, &tr, &va, true, lr, self.wall()),
         )?;
         self.reporter.line(&format!(
             "epoch 0/{epochs}  train {:.6e}  val {:.6e} (best)",
@@ -359,7 +374,8 @@ impl<'a> Run<'a> {
         state.wall = self.wall();
         append_curve(
             &self.curve(),
-            &curve_row(epoch, train_terms, &va, best, lr, state.wall),
+            &self.curve_header,
+            &curve_row(&self.terms, epoch, train_terms, &va, best, lr, state.wall),
         )?;
         self.reporter.line(&format!(
             "epoch {epoch}/{epochs}  train {:.6e}  val {val:.6e}{}  lr {lr:.2e}  {:.1} s",

@@ -5,7 +5,6 @@
 
 use crate::core::loss::LossTerms;
 use crate::experiment::error::BadInput;
-use crate::experiment::io::schema::LOSS_CURVE_COLUMNS;
 use crate::experiment::io::{num, write_csv};
 use anyhow::Context;
 use std::io::{IsTerminal, Write};
@@ -74,7 +73,7 @@ impl Reporter {
 
 /// Appends one row to `loss_curve.csv` (creating it with its header), flushed immediately
 /// so that a killed run keeps its curve.
-pub fn append_curve(path: &Path, row: &[String]) -> anyhow::Result<()> {
+pub fn append_curve(path: &Path, header: &[String], row: &[String]) -> anyhow::Result<()> {
     let new = !path.exists();
     let file = std::fs::OpenOptions::new()
         .create(true)
@@ -83,16 +82,21 @@ pub fn append_curve(path: &Path, row: &[String]) -> anyhow::Result<()> {
         .with_context(|| format!("cannot open {}", path.display()))?;
     let mut w = csv::Writer::from_writer(file);
     if new {
-        w.write_record(LOSS_CURVE_COLUMNS)?;
+        w.write_record(header)?;
     }
     w.write_record(row)?;
     w.flush()?;
     Ok(())
 }
 
-/// Keeps the rows of `loss_curve.csv` whose epoch passes `keep` (on resume: those of the
-/// checkpoint and before). A damaged curve is bad input (exit 2), not a failure.
-pub fn truncate_curve(path: &Path, keep: impl Fn(usize) -> bool) -> anyhow::Result<()> {
+/// Keeps the rows of `loss_curve.csv` (whose columns are `columns`) whose epoch passes
+/// `keep` (on resume: those of the checkpoint and before). A damaged curve is bad input
+/// (exit 2), not a failure.
+pub fn truncate_curve(
+    path: &Path,
+    columns: &[String],
+    keep: impl Fn(usize) -> bool,
+) -> anyhow::Result<()> {
     if !path.exists() {
         return Ok(());
     }
@@ -104,7 +108,7 @@ pub fn truncate_curve(path: &Path, keep: impl Fn(usize) -> bool) -> anyhow::Resu
     };
     let mut r = csv::Reader::from_path(path).map_err(|e| damaged(e.to_string()))?;
     let header = r.headers().map_err(|e| damaged(e.to_string()))?.clone();
-    if header.iter().ne(LOSS_CURVE_COLUMNS.iter().copied()) {
+    if header.iter().ne(columns.iter().map(String::as_str)) {
         return Err(damaged("its header is not rpb's".into()));
     }
     let mut rows = Vec::new();
@@ -119,10 +123,15 @@ pub fn truncate_curve(path: &Path, keep: impl Fn(usize) -> bool) -> anyhow::Resu
             rows.push(rec.iter().map(str::to_string).collect::<Vec<_>>());
         }
     }
-    write_csv(path, &LOSS_CURVE_COLUMNS, &rows)
+    let header: Vec<&str> = header.iter().collect();
+    write_csv(path, &header, &rows)
 }
 
+/// One row of `loss_curve.csv` with the loss terms called `terms`
+/// ([`crate::core::loss::LossConfig::term_names`]), in the layout of
+/// [`crate::experiment::io::schema::loss_curve_columns`].
 pub fn curve_row(
+    terms: &[&str],
     epoch: usize,
     train: &LossTerms,
     val: &LossTerms,
@@ -131,8 +140,8 @@ pub fn curve_row(
     wall: f64,
 ) -> Vec<String> {
     let mut row = vec![epoch.to_string(), num(train.total()), num(val.total())];
-    row.extend(train.named().iter().map(|(_, v)| num(*v)));
-    row.extend(val.named().iter().map(|(_, v)| num(*v)));
+    row.extend(train.values_of(terms).into_iter().map(num));
+    row.extend(val.values_of(terms).into_iter().map(num));
     row.push(u8::from(best).to_string());
     row.push(num(lr));
     row.push(format!("{wall:.3}"));

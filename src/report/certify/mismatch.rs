@@ -166,7 +166,7 @@ fn describe(model: &BuiltinPlant, true_plant: &BuiltinPlant) -> String {
     let changes: Vec<String> = model
         .parameter_names()
         .iter()
-        .filter_map(|&n| {
+        .filter_map(|n| {
             let (a, b) = (model.parameter(n)?, true_plant.parameter(n)?);
             (a != b).then(|| format!("{n} {} → {}", short_number(a), short_number(b)))
         })

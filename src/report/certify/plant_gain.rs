@@ -239,7 +239,7 @@ pub fn of_family(
         .iter()
         .zip(&family.ranges)
         .filter(|(_, r)| r[0] != 0.0 || r[1] != 0.0)
-        .map(|(n, r)| (*n, *r))
+        .map(|(n, r)| (n.as_str(), *r))
         .collect();
     let value = |name: &str, change: f64| nominal.parameter(name).unwrap_or(0.0) * (1.0 + change);
     let member = |values: &[(&str, f64)]| {
