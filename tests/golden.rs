@@ -332,7 +332,7 @@ fn build_closed_loop(file: &str, g: &Value) -> ClosedLoopCase {
         m1_bound: None,
     };
     controller
-        .check(nx, nr)
+        .check_dims(nx, nr)
         .unwrap_or_else(|e| panic!("{file}: {e}"));
 
     let lc = get(g, "loss_config", file);

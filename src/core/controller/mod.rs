@@ -283,8 +283,20 @@ impl Controller {
         }
     }
 
-    /// Checks the parts that the variant needs against the plant's dimensions.
+    /// Checks the parts that the variant needs against the plant's dimensions, and the settings
+    /// the guarantees rest on (`check_settings`): what a checkpoint must pass to be used.
     pub fn check(&self, state_dim: usize, reference_dim: usize) -> Result<(), String> {
+        self.check_dims(state_dim, reference_dim)?;
+        match self.variant {
+            Variant::Base => Ok(()),
+            _ => self.check_settings(),
+        }
+    }
+
+    /// The structural half of `check`: the variant's parts exist and fit the plant's dimensions.
+    /// Settings outside the certified ranges (e.g. a contraction rate below 1) still compute;
+    /// the golden parity tests use this to reproduce reference files with any setting.
+    pub fn check_dims(&self, state_dim: usize, reference_dim: usize) -> Result<(), String> {
         match (self.variant, &self.ren, &self.mlp) {
             (Variant::Base, None, None) => return Ok(()),
             (Variant::Base, _, _) => return Err("the base controller has no parameters".into()),
@@ -300,7 +312,6 @@ impl Controller {
                 ));
             }
         }
-        self.check_settings()?;
         if let Some(ren) = &self.ren {
             ren.check_shapes()?;
             let d = ren.dims();
