@@ -926,3 +926,110 @@ fn tracking_is_kept_for_any_parameters_on_every_kind() {
         }
     }
 }
+
+/// Lockstep blocks (`core::lanes`): a batch runs in blocks of 8, 4, 2 and 1 rollouts side by
+/// side. Each rollout's forward pass must be the bits of the same rollout run alone, and a
+/// batch gradient the sum of the single-rollout gradients up to the order of the additions;
+/// on a mismatched plant (ŵ ≠ w) and with a saturated M1, for batch sizes that exercise every
+/// block width, at 1 and 3 threads.
+#[test]
+fn lockstep_blocks_equal_rollouts_run_alone() {
+    let plant = Robots::paper(2);
+    let mismatched = plant.with_physics(RobotPhysics {
+        mass: 1.15,
+        ..plant.physics()
+    });
+    let loss = corridor_loss();
+    let mut rng = Rng::seed_from_u64(11);
+    for (true_plant, bound) in [(&plant, None), (&mismatched, Some(0.05))] {
+        let mut ctrl = Controller::random(&spec(Variant::Rpb, 0.3), 8, 4, &mut rng);
+        ctrl.m1_bound = bound;
+        let compiled = ctrl.compile();
+        let cl = ClosedLoop {
+            plant: true_plant,
+            model: &plant,
+            controller: &compiled,
+            loss: &loss,
+        };
+        let horizon = 25;
+        for n in [1, 2, 3, 7, 8, 13, 15] {
+            let scenarios: Vec<Scenario> = (0..n).map(|_| busy_scenario(&mut rng, 2)).collect();
+            // Alone: one-lane simulations and gradients, summed in scenario order.
+            let alone: Vec<_> = scenarios
+                .iter()
+                .map(|sc| cl.simulate(sc, horizon, None))
+                .collect();
+            let mut want_terms = rpb::core::loss::LossTerms::default();
+            for s in &alone {
+                want_terms.add(&s.terms);
+            }
+            let want_loss = want_terms.scaled(1.0 / n as f64).total();
+            let mut sum = rpb::core::controller::ControllerGrads::zeros(&ctrl);
+            let mut g = rpb::core::controller::ControllerGrads::zeros(&ctrl);
+            let mut tape = rpb::core::rollout::Tape::new(true_plant, &compiled, horizon, true, 1);
+            for sc in &scenarios {
+                g.fill_zero();
+                let s = cl.gradient(sc, horizon, &mut tape, &mut g);
+                assert_eq!(
+                    s.terms.total().to_bits(),
+                    cl.simulate(sc, horizon, None).terms.total().to_bits()
+                );
+                sum.add(&g);
+            }
+            let want_grad: Vec<f64> = sum
+                .to_flat(&ctrl, &compiled)
+                .iter()
+                .map(|v| v / n as f64)
+                .collect();
+            for threads in [1, 3] {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                let (loss_only, bg) = pool.install(|| {
+                    (
+                        cl.batch_loss(&scenarios, horizon),
+                        cl.batch_gradient(&ctrl, &scenarios, horizon),
+                    )
+                });
+                // The forward pass: the same bits, with or without the gradient.
+                assert_eq!(
+                    loss_only.terms.total().to_bits(),
+                    want_loss.to_bits(),
+                    "n = {n}"
+                );
+                assert_eq!(
+                    bg.summary.terms.total().to_bits(),
+                    want_loss.to_bits(),
+                    "n = {n}"
+                );
+                let collisions: usize = alone.iter().map(|s| s.collisions).sum();
+                assert_eq!(bg.summary.collisions, collisions);
+                // The gradient: the same sum, added in another order.
+                let scale = want_grad.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                assert!(scale > 0.0);
+                for (i, (a, b)) in bg.grad.iter().zip(&want_grad).enumerate() {
+                    assert!(
+                        (a - b).abs() <= 1e-12 * scale,
+                        "n = {n}, parameter {i}: lockstep {a} vs alone {b}"
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn lockstep_block_widths_cover_the_batch_in_order() {
+    use rpb::core::rollout::block_widths;
+    for n in 0..40 {
+        let w = block_widths(n);
+        assert_eq!(w.iter().sum::<usize>(), n);
+        assert!(w.windows(2).all(|p| p[0] >= p[1]), "{w:?}");
+        assert!(w.iter().all(|x| matches!(x, 1 | 2 | 4 | 8)));
+        // Never two blocks of a width below 8 (they would be one wider block).
+        for small in [1, 2, 4] {
+            assert!(w.iter().filter(|&&x| x == small).count() <= 1, "{w:?}");
+        }
+    }
+}

@@ -19,6 +19,7 @@
 //! differentiable everywhere; [`LossConfig::violation`] is the largest excess over the box
 //! itself, for metrics.
 
+use crate::core::lanes::{lanes, lanes_mut};
 use serde::{Deserialize, Serialize};
 
 /// A Gaussian obstacle bump. `radius` is used only by the metrics (obstacle intrusions).
@@ -186,6 +187,14 @@ pub const COLLISION_EPS: f64 = 1e-3;
 /// Pairs closer than this (squared) are the same robot and not counted (reference code).
 pub const COLLISION_COUNT_FLOOR: f64 = 1e-4;
 
+/// Where [`LossConfig::step_lanes`] adds `scale` × its gradient, lane by lane.
+pub struct LossGradLanes<'a, const L: usize> {
+    pub pos: &'a mut [[f64; L]],
+    pub vel: &'a mut [[f64; L]],
+    pub delta: &'a mut [[f64; L]],
+    pub scale: f64,
+}
+
 /// Where [`LossConfig::step`] adds `scale` × its gradient.
 pub struct LossGrad<'a> {
     pub pos: &'a mut [f64],
@@ -264,112 +273,126 @@ impl LossConfig {
         r: &[f64],
         grad: Option<LossGrad<'_>>,
     ) -> LossTerms {
-        let mut terms = LossTerms::default();
+        let grad = grad.map(|g| LossGradLanes {
+            pos: lanes_mut(g.pos),
+            vel: lanes_mut(g.vel),
+            delta: lanes_mut(g.delta),
+            scale: g.scale,
+        });
+        let [terms] = self.step_lanes::<1>(lanes(pos), lanes(vel), lanes(delta), lanes(r), grad);
+        terms
+    }
+
+    /// [`Self::step`] for L rollouts in lockstep ([`crate::core::lanes`]: element-major,
+    /// lane-minor): lane q's terms and gradient are the bits of a one-lane step of it.
+    #[inline]
+    pub fn step_lanes<const L: usize>(
+        &self,
+        pos: &[[f64; L]],
+        vel: &[[f64; L]],
+        delta: &[[f64; L]],
+        r: &[[f64; L]],
+        grad: Option<LossGradLanes<'_, L>>,
+    ) -> [LossTerms; L] {
+        let mut terms = [LossTerms::default(); L];
         let q = self.q.unwrap_or(0.0);
         let qs = self.q_speed.unwrap_or(0.0);
         let au = self.alpha_u.unwrap_or(0.0);
-        let mut e2 = 0.0;
+        let (mut e2, mut v2, mut d2) = ([0.0; L], [0.0; L], [0.0; L]);
         for (p, rr) in pos.iter().zip(r) {
-            e2 += (rr - p) * (rr - p);
+            for l in 0..L {
+                e2[l] += (rr[l] - p[l]) * (rr[l] - p[l]);
+            }
         }
-        let v2: f64 = vel.iter().map(|v| v * v).sum();
-        let d2: f64 = delta.iter().map(|d| d * d).sum();
-        terms.tracking = q * e2;
-        terms.speed = qs * v2;
-        terms.control = au * d2;
+        for v in vel {
+            for l in 0..L {
+                v2[l] += v[l] * v[l];
+            }
+        }
+        for d in delta {
+            for l in 0..L {
+                d2[l] += d[l] * d[l];
+            }
+        }
+        for l in 0..L {
+            terms[l].tracking = q * e2[l];
+            terms[l].speed = qs * v2[l];
+            terms[l].control = au * d2[l];
+        }
         let agents = pos.len() / 2;
         let col_thresh = (self.min_dist + COLLISION_MARGIN).powi(2);
         let mut grad = grad;
         if let Some(g) = grad.as_mut() {
             let s = g.scale;
-            for i in 0..pos.len() {
-                g.pos[i] += s * 2.0 * q * (pos[i] - r[i]);
+            for (gp, (p, rr)) in g.pos.iter_mut().zip(pos.iter().zip(r)) {
+                for l in 0..L {
+                    gp[l] += s * 2.0 * q * (p[l] - rr[l]);
+                }
             }
-            for i in 0..vel.len() {
-                g.vel[i] += s * 2.0 * qs * vel[i];
+            for (gv, v) in g.vel.iter_mut().zip(vel) {
+                for l in 0..L {
+                    gv[l] += s * 2.0 * qs * v[l];
+                }
             }
-            for i in 0..delta.len() {
-                g.delta[i] += s * 2.0 * au * delta[i];
+            for (gd, d) in g.delta.iter_mut().zip(delta) {
+                for l in 0..L {
+                    gd[l] += s * 2.0 * au * d[l];
+                }
             }
         }
         if let Some(ac) = self.alpha_col {
             for i in 0..agents {
                 for j in i + 1..agents {
-                    let dx = pos[2 * i] - pos[2 * j];
-                    let dy = pos[2 * i + 1] - pos[2 * j + 1];
-                    let dd = dx * dx + dy * dy;
-                    if dd < col_thresh {
-                        let inv = 1.0 / (dd + COLLISION_EPS);
-                        terms.collision += ac * inv;
-                        if let Some(gr) = grad.as_mut() {
-                            // d/d(d²) of 1/(d² + ε) is −1/(d² + ε)²; d(d²)/dpᵢ = 2(pᵢ − pⱼ).
-                            let g = -gr.scale * ac * inv * inv * 2.0;
-                            let gp = &mut *gr.pos;
-                            gp[2 * i] += g * dx;
-                            gp[2 * i + 1] += g * dy;
-                            gp[2 * j] -= g * dx;
-                            gp[2 * j + 1] -= g * dy;
+                    for l in 0..L {
+                        let dx = pos[2 * i][l] - pos[2 * j][l];
+                        let dy = pos[2 * i + 1][l] - pos[2 * j + 1][l];
+                        let dd = dx * dx + dy * dy;
+                        if dd < col_thresh {
+                            let inv = 1.0 / (dd + COLLISION_EPS);
+                            terms[l].collision += ac * inv;
+                            if let Some(gr) = grad.as_mut() {
+                                // d/d(d²) of 1/(d² + ε) is −1/(d² + ε)²; d(d²)/dpᵢ = 2(pᵢ − pⱼ).
+                                let g = -gr.scale * ac * inv * inv * 2.0;
+                                gr.pos[2 * i][l] += g * dx;
+                                gr.pos[2 * i + 1][l] += g * dy;
+                                gr.pos[2 * j][l] -= g * dx;
+                                gr.pos[2 * j + 1][l] -= g * dy;
+                            }
                         }
                     }
                 }
             }
         }
         if let Some(ao) = self.alpha_obst {
-            // (obstacle, agent) pairs in chunks, lane by lane: offsets and covariances are
-            // gathered first, then every per-pair quantity (exponent, exp, normalisation,
-            // gradient factors) is one vectorised loop over the chunk — the padding lanes
-            // compute finite garbage from unit covariances and are ignored — and finally the
-            // sums run in pair order. The pairs are walked by an iterator: no division by the
-            // number of agents.
-            const CHUNK: usize = 8;
-            let mut pairs = self
-                .obstacles
-                .iter()
-                .flat_map(|ob| (0..agents).map(move |i| (ob, i)));
+            // (obstacle, agent) pairs in order; each pair is one vectorised loop over the
+            // lanes (the exponential included), with the covariance's reciprocals once per
+            // pair: divisions are the slowest vector operation here.
             let s = grad.as_ref().map_or(0.0, |g| g.scale);
-            loop {
-                let (mut dx, mut dy) = ([0.0; CHUNK], [0.0; CHUNK]);
-                let (mut c0, mut c1) = ([1.0; CHUNK], [1.0; CHUNK]);
-                let mut agent = [0; CHUNK];
-                let mut len = 0;
-                // The buffer first in the zip: when it is full, no pair is drawn and lost.
-                for (q, (ob, i)) in (0..CHUNK).zip(pairs.by_ref()) {
-                    dx[q] = pos[2 * i] - ob.center[0];
-                    dy[q] = pos[2 * i + 1] - ob.center[1];
-                    c0[q] = ob.cov[0];
-                    c1[q] = ob.cov[1];
-                    agent[q] = i;
-                    len += 1;
-                }
-                if len == 0 {
-                    break;
-                }
-                let mut dens = [0.0; CHUNK];
-                let (mut gx, mut gy) = ([0.0; CHUNK], [0.0; CHUNK]);
-                for q in 0..CHUNK {
-                    // Reciprocals once: divisions are the slowest vector operation here.
-                    let (i0, i1) = (1.0 / c0[q], 1.0 / c1[q]);
-                    let e = -0.5 * (dx[q] * dx[q] * i0 + dy[q] * dy[q] * i1);
-                    // N(p; c, diag(σ²)) = e^{…} / (2π √(σ²ₓ σ²ᵧ)).
-                    let inv_norm = (i0 * i1).sqrt() * (1.0 / std::f64::consts::TAU);
-                    dens[q] = crate::core::fastmath::exp(e) * inv_norm;
-                    // ∂/∂p of ao·N is −ao·N·(p − c)/σ².
-                    let g = s * ao * dens[q];
-                    gx[q] = g * dx[q] * i0;
-                    gy[q] = g * dy[q] * i1;
-                }
-                for q in 0..len {
-                    terms.obstacle += ao * dens[q];
-                }
-                if let Some(gr) = grad.as_mut() {
-                    for q in 0..len {
-                        let i = agent[q];
-                        gr.pos[2 * i] -= gx[q];
-                        gr.pos[2 * i + 1] -= gy[q];
+            for ob in &self.obstacles {
+                let (i0, i1) = (1.0 / ob.cov[0], 1.0 / ob.cov[1]);
+                // N(p; c, diag(σ²)) = e^{…} / (2π √(σ²ₓ σ²ᵧ)).
+                let inv_norm = (i0 * i1).sqrt() * (1.0 / std::f64::consts::TAU);
+                for i in 0..agents {
+                    let (mut dens, mut gx, mut gy) = ([0.0; L], [0.0; L], [0.0; L]);
+                    for l in 0..L {
+                        let dx = pos[2 * i][l] - ob.center[0];
+                        let dy = pos[2 * i + 1][l] - ob.center[1];
+                        let e = -0.5 * (dx * dx * i0 + dy * dy * i1);
+                        dens[l] = crate::core::fastmath::exp(e) * inv_norm;
+                        // ∂/∂p of ao·N is −ao·N·(p − c)/σ².
+                        let g = s * ao * dens[l];
+                        gx[l] = g * dx * i0;
+                        gy[l] = g * dy * i1;
                     }
-                }
-                if len < CHUNK {
-                    break;
+                    for l in 0..L {
+                        terms[l].obstacle += ao * dens[l];
+                    }
+                    if let Some(gr) = grad.as_mut() {
+                        for l in 0..L {
+                            gr.pos[2 * i][l] -= gx[l];
+                            gr.pos[2 * i + 1][l] -= gy[l];
+                        }
+                    }
                 }
             }
         }

@@ -15,9 +15,8 @@
 //! shrinks with it. The forward pass uses W_eff (computed once per parameter update), and
 //! [`Mlp::pull_back`] maps gradients with respect to W_eff to the raw parameters.
 
-use crate::core::linalg::{
-    Matrix, TapeView, add_col_sums, add_gt_a, axpy, copy_small, dot, gemv_cm_from, gemv_rm_t_set,
-};
+use crate::core::lanes::{self, Init, LaneView, gemv, lanes, lanes_mut};
+use crate::core::linalg::{Matrix, TapeView, add_col_sums, add_gt_a, axpy, dot};
 use crate::core::rng::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -322,15 +321,21 @@ impl CompiledMlp {
     /// the input on entry. On return it holds every layer's output, the last block being y.
     #[inline]
     pub fn forward(&self, acts: &mut [f64]) {
+        self.forward_lanes::<1>(lanes_mut(acts));
+    }
+
+    /// [`Self::forward`] for L rollouts in lockstep ([`crate::core::lanes`]).
+    #[inline]
+    pub fn forward_lanes<const L: usize>(&self, acts: &mut [[f64; L]]) {
         let n_layers = self.weight_cm.len();
         let mut off = 0;
         for k in 0..n_layers {
             let (w_in, w_out) = (self.widths[k], self.widths[k + 1]);
             let (prev, rest) = acts[off..].split_at_mut(w_in);
             let out = &mut rest[..w_out];
-            gemv_cm_from(out, &self.bias[k], &self.weight_cm[k], prev);
+            gemv(out, Init::Bias(&self.bias[k]), &self.weight_cm[k], prev);
             if k + 1 < n_layers {
-                self.activation.apply_slice(out);
+                self.activation.apply_slice(out.as_flattened_mut());
             }
             off += w_in;
         }
@@ -346,9 +351,21 @@ impl CompiledMlp {
     /// cotangents of every layer's pre-activation, layer by layer — record them for
     /// [`Self::accumulate`].
     pub fn backward(&self, acts: &[f64], gy: &[f64], g_in: &mut [f64], gz: &mut [f64]) {
+        self.backward_lanes::<1>(lanes(acts), lanes(gy), lanes_mut(g_in), lanes_mut(gz));
+    }
+
+    /// [`Self::backward`] for L rollouts in lockstep.
+    #[inline]
+    pub fn backward_lanes<const L: usize>(
+        &self,
+        acts: &[[f64; L]],
+        gy: &[[f64; L]],
+        g_in: &mut [[f64; L]],
+        gz: &mut [[f64; L]],
+    ) {
         let n_layers = self.weight_cm.len();
         let mut gz_off = gz.len() - gy.len();
-        copy_small(&mut gz[gz_off..], gy);
+        gz[gz_off..].copy_from_slice(gy);
         let mut act_off = acts.len() - self.output_dim();
         for k in (0..n_layers).rev() {
             let (w_in, w_out) = (self.widths[k], self.widths[k + 1]);
@@ -356,14 +373,16 @@ impl CompiledMlp {
             let (before, cur) = gz.split_at_mut(gz_off);
             let g_out = &cur[..w_out];
             if k == 0 {
-                gemv_rm_t_set(g_in, &self.weight_rm[0], g_out);
+                gemv(g_in, Init::Zero, &self.weight_rm[0], g_out);
                 break;
             }
             // The previous layer's pre-activation cotangent: Wᵀ g, through the activation.
             let gprev = &mut before[gz_off - w_in..];
-            gemv_rm_t_set(gprev, &self.weight_rm[k], g_out);
-            for (g, &a) in gprev.iter_mut().zip(&acts[act_off..act_off + w_in]) {
-                *g *= self.activation.slope_from_output(a);
+            gemv(gprev, Init::Zero, &self.weight_rm[k], g_out);
+            for (g, a) in gprev.iter_mut().zip(&acts[act_off..act_off + w_in]) {
+                for q in 0..L {
+                    g[q] *= self.activation.slope_from_output(a[q]);
+                }
             }
             gz_off -= w_in;
         }
@@ -378,6 +397,32 @@ impl CompiledMlp {
             let g = gz.cols(g_off, w_out);
             add_gt_a(layer.weight.as_mut_slice(), g, acts.cols(a_off, w_in));
             add_col_sums(&mut layer.bias, g);
+            a_off += w_in;
+            g_off += w_out;
+        }
+    }
+}
+
+impl CompiledMlp {
+    /// [`Self::accumulate`] over the L rollouts of a lockstep block (lane tapes).
+    pub fn accumulate_lanes<const L: usize>(
+        &self,
+        grads: &mut Mlp,
+        acts: LaneView<'_, L>,
+        gz: LaneView<'_, L>,
+    ) {
+        let (mut a_off, mut g_off) = (0, 0);
+        for (k, layer) in grads.layers.iter_mut().enumerate() {
+            let (w_in, w_out) = (self.widths[k], self.widths[k + 1]);
+            let g = gz.cols(g_off, w_out);
+            lanes::add_gt_a(
+                layer.weight.as_mut_slice(),
+                w_in,
+                0,
+                g,
+                acts.cols(a_off, w_in),
+            );
+            lanes::add_col_sums(&mut layer.bias, g);
             a_off += w_in;
             g_off += w_out;
         }

@@ -15,6 +15,7 @@
 pub mod controller;
 pub mod fastmath;
 pub mod gain;
+pub mod lanes;
 pub mod linalg;
 pub mod loss;
 pub mod lurie;

@@ -7,9 +7,10 @@
 //! searches of `rpb certify` use the same tape.
 
 use super::{ControllerGrads, Variant};
-use crate::core::linalg::{TapeView, copy_small, zero_small};
+use crate::core::lanes::{LaneView, lanes, lanes_mut};
+use crate::core::linalg::TapeView;
 use crate::core::mlp::CompiledMlp;
-use crate::core::ren::{CompiledRen, RenTape};
+use crate::core::ren::{CompiledRen, RenLaneTape, RenTape};
 
 /// The controller ready for time stepping.
 pub struct CompiledController {
@@ -23,34 +24,35 @@ pub struct CompiledController {
 /// One step's controller buffers (views into a tape or into single-step scratch): the REN
 /// step vector s = [ξ; ŵ; w], ξ⁺, the REN output y and the MLP activations (input [ŵ, r]
 /// first, output last).
-pub struct StepMut<'a> {
-    pub s: &'a mut [f64],
-    pub xi_next: &'a mut [f64],
-    pub y: &'a mut [f64],
-    pub acts: &'a mut [f64],
+pub struct StepMut<'a, const L: usize> {
+    pub s: &'a mut [[f64; L]],
+    pub xi_next: &'a mut [[f64; L]],
+    pub y: &'a mut [[f64; L]],
+    pub acts: &'a mut [[f64; L]],
 }
 
 /// Read-only view of what [`CompiledController::step`] recorded.
 #[derive(Clone, Copy)]
-pub struct StepRef<'a> {
-    pub s: &'a [f64],
-    pub xi_next: &'a [f64],
-    pub y: &'a [f64],
-    pub acts: &'a [f64],
+pub struct StepRef<'a, const L: usize> {
+    pub s: &'a [[f64; L]],
+    pub xi_next: &'a [[f64; L]],
+    pub y: &'a [[f64; L]],
+    pub acts: &'a [[f64; L]],
 }
 
 /// One step's recorded cotangents (views into a tape): of the REN output y, the total of
 /// the REN's next state ξ⁺, of the REN pre-activations, and of the MLP pre-activations.
-pub struct CotMut<'a> {
-    pub gy: &'a mut [f64],
-    pub g_xi: &'a mut [f64],
-    pub gz: &'a mut [f64],
-    pub mlp_gz: &'a mut [f64],
+pub struct CotMut<'a, const L: usize> {
+    pub gy: &'a mut [[f64; L]],
+    pub g_xi: &'a mut [[f64; L]],
+    pub gz: &'a mut [[f64; L]],
+    pub mlp_gz: &'a mut [[f64; L]],
 }
 
 /// Scratch for the controller's backward step; carries the cotangent of the REN state from
-/// one step to the previous one.
+/// one step to the previous one. Sized for `lanes` rollouts in lockstep.
 pub struct ControllerWork {
+    lanes: usize,
     g_xi: Vec<f64>,
     g_s: Vec<f64>,
     gm: Vec<f64>,
@@ -76,12 +78,23 @@ impl CompiledController {
     }
 
     pub fn new_work(&self, state_dim: usize, reference_dim: usize) -> ControllerWork {
+        self.new_work_lanes(state_dim, reference_dim, 1)
+    }
+
+    /// Scratch for a lockstep block of `lanes` rollouts.
+    pub fn new_work_lanes(
+        &self,
+        state_dim: usize,
+        reference_dim: usize,
+        lanes: usize,
+    ) -> ControllerWork {
         let (k, n, _, _) = self.step_sizes();
         ControllerWork {
-            g_xi: vec![0.0; n],
-            g_s: vec![0.0; k],
-            gm: vec![0.0; reference_dim],
-            g_in: vec![0.0; state_dim + reference_dim],
+            lanes,
+            g_xi: vec![0.0; n * lanes],
+            g_s: vec![0.0; k * lanes],
+            gm: vec![0.0; reference_dim * lanes],
+            g_in: vec![0.0; (state_dim + reference_dim) * lanes],
         }
     }
 
@@ -89,37 +102,58 @@ impl CompiledController {
     pub fn reset_work(&self, work: &mut ControllerWork) {
         work.g_xi.fill(0.0);
     }
+}
 
-    /// One step: given the REN state in `cur.s[..n]`, the reconstructed disturbance ŵ and the
-    /// reference r, fills the rest of `cur` and writes δ.
+impl ControllerWork {
+    /// Resets the cotangent of the REN state for a backward sweep of `lanes` rollouts.
+    pub fn reset(&mut self, lanes: usize) {
+        debug_assert_eq!(self.lanes, lanes);
+        self.g_xi.fill(0.0);
+    }
+}
+
+impl CompiledController {
+    /// One step of L rollouts in lockstep (lane q of every buffer is rollout q;
+    /// [`crate::core::lanes`]): given the REN state in `cur.s[..n]`, the reconstructed
+    /// disturbance ŵ and the reference r, fills the rest of `cur` and writes δ.
     #[inline]
-    pub fn step(&self, w_hat: &[f64], r: &[f64], cur: StepMut<'_>, delta: &mut [f64]) {
+    pub fn step<const L: usize>(
+        &self,
+        w_hat: &[[f64; L]],
+        r: &[[f64; L]],
+        cur: StepMut<'_, L>,
+        delta: &mut [[f64; L]],
+    ) {
         let a = self.amplification;
         match self.variant {
-            Variant::Base => delta.fill(0.0),
+            Variant::Base => delta.fill([0.0; L]),
             Variant::Bpb | Variant::Rpb => {
                 let ren = self.ren.as_ref().expect("REN present for rPB/bPB");
                 let n = ren.dims().state;
-                copy_small(&mut cur.s[n..n + w_hat.len()], w_hat);
-                ren.step(cur.s, cur.xi_next, cur.y);
+                cur.s[n..n + w_hat.len()].copy_from_slice(w_hat);
+                ren.step_lanes(cur.s, cur.xi_next, cur.y);
                 // The saturated output replaces y on the tape: its derivative 1 − (y/A)² is
                 // a function of it.
                 if let Some(bound) = self.m1_bound {
-                    for y in cur.y.iter_mut() {
+                    for y in cur.y.iter_mut().flatten() {
                         *y = bound * (*y / bound).tanh();
                     }
                 }
                 if let Some(mlp) = &self.mlp {
-                    copy_small(&mut cur.acts[..w_hat.len()], w_hat);
-                    copy_small(&mut cur.acts[w_hat.len()..w_hat.len() + r.len()], r);
-                    mlp.forward(cur.acts);
+                    cur.acts[..w_hat.len()].copy_from_slice(w_hat);
+                    cur.acts[w_hat.len()..w_hat.len() + r.len()].copy_from_slice(r);
+                    mlp.forward_lanes(cur.acts);
                     let m = &cur.acts[cur.acts.len() - delta.len()..];
-                    for ((d, &y), &mi) in delta.iter_mut().zip(cur.y.iter()).zip(m) {
-                        *d = a * y * mi;
+                    for ((d, y), mi) in delta.iter_mut().zip(cur.y.iter()).zip(m) {
+                        for q in 0..L {
+                            d[q] = a * y[q] * mi[q];
+                        }
                     }
                 } else {
-                    for (d, &y) in delta.iter_mut().zip(cur.y.iter()) {
-                        *d = a * y;
+                    for (d, y) in delta.iter_mut().zip(cur.y.iter()) {
+                        for q in 0..L {
+                            d[q] = a * y[q];
+                        }
                     }
                 }
             }
@@ -130,48 +164,61 @@ impl CompiledController {
     /// the next REN state), *adds* the cotangent of ŵ into `g_w_hat`, records this step's
     /// cotangents in `cot`, and leaves in `work` the cotangent of this step's REN state.
     #[inline]
-    pub fn step_vjp(
+    pub fn step_vjp<const L: usize>(
         &self,
-        rec: StepRef<'_>,
-        g_delta: &[f64],
-        g_w_hat: &mut [f64],
-        cot: CotMut<'_>,
+        rec: StepRef<'_, L>,
+        g_delta: &[[f64; L]],
+        g_w_hat: &mut [[f64; L]],
+        cot: CotMut<'_, L>,
         work: &mut ControllerWork,
     ) {
+        debug_assert_eq!(work.lanes, L);
         let a = self.amplification;
         let Some(ren) = &self.ren else { return };
         let nx = g_w_hat.len();
+        let g_s = lanes_mut::<L>(&mut work.g_s);
         match &self.mlp {
             Some(mlp) => {
                 let m = &rec.acts[rec.acts.len() - g_delta.len()..];
+                let gm = lanes_mut::<L>(&mut work.gm);
                 for i in 0..g_delta.len() {
-                    cot.gy[i] = a * g_delta[i] * m[i];
-                    work.gm[i] = a * g_delta[i] * rec.y[i];
+                    for q in 0..L {
+                        cot.gy[i][q] = a * g_delta[i][q] * m[i][q];
+                        gm[i][q] = a * g_delta[i][q] * rec.y[i][q];
+                    }
                 }
-                mlp.backward(rec.acts, &work.gm, &mut work.g_in, cot.mlp_gz);
-                for (g, &gi) in g_w_hat.iter_mut().zip(&work.g_in[..nx]) {
-                    *g += gi;
+                let g_in = lanes_mut::<L>(&mut work.g_in);
+                mlp.backward_lanes(rec.acts, gm, g_in, cot.mlp_gz);
+                for (g, gi) in g_w_hat.iter_mut().zip(&g_in[..nx]) {
+                    for q in 0..L {
+                        g[q] += gi[q];
+                    }
                 }
             }
             None => {
-                for (gy, &gd) in cot.gy.iter_mut().zip(g_delta) {
-                    *gy = a * gd;
+                for (gy, gd) in cot.gy.iter_mut().zip(g_delta) {
+                    for q in 0..L {
+                        gy[q] = a * gd[q];
+                    }
                 }
             }
         }
         if let Some(bound) = self.m1_bound {
-            for (g, &ys) in cot.gy.iter_mut().zip(rec.y) {
+            for (g, ys) in cot.gy.iter_mut().flatten().zip(rec.y.iter().flatten()) {
                 let t = ys / bound;
                 *g *= 1.0 - t * t;
             }
         }
-        copy_small(cot.g_xi, &work.g_xi);
-        ren.step_vjp(rec.s, cot.gy, cot.g_xi, cot.gz, &mut work.g_s);
+        let g_xi = lanes_mut::<L>(&mut work.g_xi);
+        cot.g_xi.copy_from_slice(g_xi);
+        ren.step_vjp_lanes(rec.s, cot.gy, cot.g_xi, cot.gz, g_s);
         let n = ren.dims().state;
-        for (g, &gi) in g_w_hat.iter_mut().zip(&work.g_s[n..n + nx]) {
-            *g += gi;
+        for (g, gi) in g_w_hat.iter_mut().zip(&g_s[n..n + nx]) {
+            for q in 0..L {
+                g[q] += gi[q];
+            }
         }
-        copy_small(&mut work.g_xi, &work.g_s[..n]);
+        g_xi.copy_from_slice(&g_s[..n]);
     }
 }
 
@@ -181,9 +228,13 @@ impl CompiledController {
 /// total, of the REN and of the MLP pre-activations), which [`Self::accumulate`] turns into
 /// parameter gradients. `slots` steps are kept, step t in slot t mod slots: the whole horizon
 /// for a gradient, two for a plain simulation (step t reads only step t − 1's ξ⁺).
+///
+/// A tape holds `lanes` rollouts in lockstep ([`crate::core::lanes`]): every element is
+/// `lanes` wide (element-major, lane-minor); with one lane it is the plain per-step layout.
 pub struct ControllerTape {
     slots: usize,
-    /// (s, ξ, y, acts) per step.
+    lanes: usize,
+    /// (s, ξ, y, acts) per step, in elements.
     sizes: (usize, usize, usize, usize),
     /// (REN pre-activations, MLP pre-activations) per step; empty without cotangents.
     cot_sizes: (usize, usize),
@@ -198,25 +249,29 @@ pub struct ControllerTape {
 }
 
 impl ControllerTape {
-    /// A tape of `slots` steps for `c`; with room for the cotangents if `backward`.
+    /// A tape of `slots` steps of one rollout for `c`; with room for the cotangents if
+    /// `backward`.
     pub fn new(c: &CompiledController, slots: usize, backward: bool) -> Self {
+        Self::new_lanes(c, slots, backward, 1)
+    }
+
+    /// A tape of `slots` steps of `lanes` rollouts in lockstep.
+    pub fn new_lanes(c: &CompiledController, slots: usize, backward: bool, lanes: usize) -> Self {
         let (k, n, p, a) = c.step_sizes();
         let (l, g) = c.cotangent_sizes();
+        let buf = |w: usize| vec![0.0; slots * w * lanes];
         let cot = |w: usize| {
-            if backward {
-                vec![0.0; slots * w]
-            } else {
-                Vec::new()
-            }
+            if backward { buf(w) } else { Vec::new() }
         };
         Self {
             slots,
+            lanes,
             sizes: (k, n, p, a),
             cot_sizes: (l, g),
-            s: vec![0.0; slots * k],
-            xi_next: vec![0.0; slots * n],
-            y: vec![0.0; slots * p],
-            acts: vec![0.0; slots * a],
+            s: buf(k),
+            xi_next: buf(n),
+            y: buf(p),
+            acts: buf(a),
             gy: cot(p),
             g_xi: cot(n),
             gz: cot(l),
@@ -224,20 +279,22 @@ impl ControllerTape {
         }
     }
 
-    /// Whether this tape can record `slots` steps of `c` (and their cotangents if `backward`).
-    pub fn fits(&self, c: &CompiledController, slots: usize, backward: bool) -> bool {
+    /// Whether this tape can record `slots` steps of `c` (and their cotangents if `backward`)
+    /// for `lanes` rollouts.
+    pub fn fits(&self, c: &CompiledController, slots: usize, backward: bool, lanes: usize) -> bool {
         self.sizes == c.step_sizes()
             && self.cot_sizes == c.cotangent_sizes()
+            && self.lanes == lanes
             && self.slots >= slots
-            && (!backward || self.gy.len() == self.slots * self.sizes.2)
+            && (!backward || self.gy.len() == self.slots * self.sizes.2 * self.lanes)
     }
 
     pub fn slots(&self) -> usize {
         self.slots
     }
 
-    /// Step t of `c`: the REN state carried over from step t − 1 (zero at t = 0), the
-    /// reconstructed disturbance ŵ and the reference r give δ.
+    /// Step t of `c` for one rollout (a one-lane tape): the REN state carried over from step
+    /// t − 1 (zero at t = 0), the reconstructed disturbance ŵ and the reference r give δ.
     #[inline]
     pub fn step(
         &mut self,
@@ -247,35 +304,44 @@ impl ControllerTape {
         r: &[f64],
         delta: &mut [f64],
     ) {
+        self.step_lanes::<1>(c, t, lanes(w_hat), lanes(r), lanes_mut(delta));
+    }
+
+    /// Step t of the tape's L rollouts in lockstep.
+    #[inline]
+    pub fn step_lanes<const L: usize>(
+        &mut self,
+        c: &CompiledController,
+        t: usize,
+        w_hat: &[[f64; L]],
+        r: &[[f64; L]],
+        delta: &mut [[f64; L]],
+    ) {
+        debug_assert_eq!(self.lanes, L);
         let (k, n, p, a) = self.sizes;
         let cur = t % self.slots;
+        let s = lanes_mut::<L>(&mut self.s);
+        let xi_next = lanes_mut::<L>(&mut self.xi_next);
         if n > 0 {
-            let (s_cur, xi_prev) = if t == 0 {
-                (&mut self.s[cur * k..(cur + 1) * k], None)
+            if t == 0 {
+                s[cur * k..cur * k + n].fill([0.0; L]);
             } else {
                 let prev = (t - 1) % self.slots;
-                (
-                    &mut self.s[cur * k..(cur + 1) * k],
-                    Some(&self.xi_next[prev * n..(prev + 1) * n]),
-                )
-            };
-            match xi_prev {
-                Some(xi) => copy_small(&mut s_cur[..n], xi),
-                None => zero_small(&mut s_cur[..n]),
+                s[cur * k..cur * k + n].copy_from_slice(&xi_next[prev * n..(prev + 1) * n]);
             }
         }
         let bufs = StepMut {
-            s: &mut self.s[cur * k..(cur + 1) * k],
-            xi_next: &mut self.xi_next[cur * n..(cur + 1) * n],
-            y: &mut self.y[cur * p..(cur + 1) * p],
-            acts: &mut self.acts[cur * a..(cur + 1) * a],
+            s: &mut s[cur * k..(cur + 1) * k],
+            xi_next: &mut xi_next[cur * n..(cur + 1) * n],
+            y: &mut lanes_mut::<L>(&mut self.y)[cur * p..(cur + 1) * p],
+            acts: &mut lanes_mut::<L>(&mut self.acts)[cur * a..(cur + 1) * a],
         };
         c.step(w_hat, r, bufs, delta);
     }
 
-    /// The VJP of step t (recorded in full: slots ≥ horizon): from the cotangent of δₜ (and,
-    /// in `work`, that of ξₜ₊₁) *adds* the cotangent of ŵₜ into `g_w_hat` and records this
-    /// step's cotangents.
+    /// The VJP of step t for one rollout (recorded in full: slots ≥ horizon): from the
+    /// cotangent of δₜ (and, in `work`, that of ξₜ₊₁) *adds* the cotangent of ŵₜ into
+    /// `g_w_hat` and records this step's cotangents.
     #[inline]
     pub fn step_vjp(
         &mut self,
@@ -285,30 +351,55 @@ impl ControllerTape {
         g_w_hat: &mut [f64],
         work: &mut ControllerWork,
     ) {
+        self.step_vjp_lanes::<1>(c, t, lanes(g_delta), lanes_mut(g_w_hat), work);
+    }
+
+    /// [`Self::step_vjp`] for the tape's L rollouts in lockstep.
+    #[inline]
+    pub fn step_vjp_lanes<const L: usize>(
+        &mut self,
+        c: &CompiledController,
+        t: usize,
+        g_delta: &[[f64; L]],
+        g_w_hat: &mut [[f64; L]],
+        work: &mut ControllerWork,
+    ) {
         debug_assert!(
             t < self.slots,
             "step_vjp needs the whole horizon on the tape"
         );
+        debug_assert_eq!(self.lanes, L);
         let (k, n, p, a) = self.sizes;
         let (l, g) = self.cot_sizes;
         let rec = StepRef {
-            s: &self.s[t * k..(t + 1) * k],
-            xi_next: &self.xi_next[t * n..(t + 1) * n],
-            y: &self.y[t * p..(t + 1) * p],
-            acts: &self.acts[t * a..(t + 1) * a],
+            s: &lanes::<L>(&self.s)[t * k..(t + 1) * k],
+            xi_next: &lanes::<L>(&self.xi_next)[t * n..(t + 1) * n],
+            y: &lanes::<L>(&self.y)[t * p..(t + 1) * p],
+            acts: &lanes::<L>(&self.acts)[t * a..(t + 1) * a],
         };
         let cot = CotMut {
-            gy: &mut self.gy[t * p..(t + 1) * p],
-            g_xi: &mut self.g_xi[t * n..(t + 1) * n],
-            gz: &mut self.gz[t * l..(t + 1) * l],
-            mlp_gz: &mut self.mlp_gz[t * g..(t + 1) * g],
+            gy: &mut lanes_mut::<L>(&mut self.gy)[t * p..(t + 1) * p],
+            g_xi: &mut lanes_mut::<L>(&mut self.g_xi)[t * n..(t + 1) * n],
+            gz: &mut lanes_mut::<L>(&mut self.gz)[t * l..(t + 1) * l],
+            mlp_gz: &mut lanes_mut::<L>(&mut self.mlp_gz)[t * g..(t + 1) * g],
         };
         c.step_vjp(rec, g_delta, g_w_hat, cot, work);
     }
 
-    /// Adds the parameter gradients of steps 0..`steps` (forward and backward recorded) into
-    /// `grads`: Σₜ over the horizon, as small matrix products.
+    /// Adds the parameter gradients of steps 0..`steps` (forward and backward recorded) of
+    /// every rollout on the tape into `grads`: Σₜ over the horizon (and the lanes), as small
+    /// matrix products — faer's for one rollout, the lane kernels for a lockstep block.
     pub fn accumulate(&self, c: &CompiledController, grads: &mut ControllerGrads, steps: usize) {
+        match self.lanes {
+            1 => self.accumulate_one(c, grads, steps),
+            2 => self.accumulate_lanes::<2>(c, grads, steps),
+            4 => self.accumulate_lanes::<4>(c, grads, steps),
+            8 => self.accumulate_lanes::<8>(c, grads, steps),
+            other => unreachable!("lockstep blocks are 1, 2, 4 or 8 wide, not {other}"),
+        }
+    }
+
+    fn accumulate_one(&self, c: &CompiledController, grads: &mut ControllerGrads, steps: usize) {
         let (k, n, p, a) = self.sizes;
         let (l, g) = self.cot_sizes;
         if let (Some(ren), Some(gr)) = (&c.ren, grads.ren.as_mut()) {
@@ -328,6 +419,38 @@ impl ControllerTape {
                 gm,
                 TapeView::full(&self.acts, steps, a),
                 TapeView::full(&self.mlp_gz, steps, g),
+            );
+        }
+    }
+
+    fn accumulate_lanes<const L: usize>(
+        &self,
+        c: &CompiledController,
+        grads: &mut ControllerGrads,
+        steps: usize,
+    ) {
+        let (k, n, p, a) = self.sizes;
+        let (l, g) = self.cot_sizes;
+        fn view<const L: usize>(v: &[f64], steps: usize, w: usize) -> LaneView<'_, L> {
+            LaneView::full(lanes::<L>(v), steps, w)
+        }
+        if let (Some(ren), Some(gr)) = (&c.ren, grads.ren.as_mut()) {
+            ren.accumulate_lanes(
+                gr,
+                &RenLaneTape {
+                    s: view::<L>(&self.s, steps, k),
+                    xi_next: view::<L>(&self.xi_next, steps, n),
+                    gy: view::<L>(&self.gy, steps, p),
+                    g_xi: view::<L>(&self.g_xi, steps, n),
+                    gz: view::<L>(&self.gz, steps, l),
+                },
+            );
+        }
+        if let (Some(mlp), Some(gm)) = (&c.mlp, grads.mlp.as_mut()) {
+            mlp.accumulate_lanes(
+                gm,
+                view::<L>(&self.acts, steps, a),
+                view::<L>(&self.mlp_gz, steps, g),
             );
         }
     }

@@ -4,7 +4,7 @@
 //! From the implicit matrices ([`ImplicitModel`]) E is solved once (LU) and the model keeps
 //! E⁻¹F, E⁻¹B1, E⁻¹B2 and Λ⁻¹C1, Λ⁻¹D11, Λ⁻¹D12, each as a column-major copy (forward) and a
 //! row-major copy (backward), so a step is three matrix–vector products and a row-by-row
-//! tanh. The backward pass:
+//! tanh — for one rollout, or for a lockstep block of them ([`CompiledRen::step_lanes`]). The backward pass:
 //! - [`CompiledRen::step_vjp`]: the vector–Jacobian product of one step (propagates
 //!   cotangents and records, per step, those of the pre-activations and of ξ⁺);
 //! - [`CompiledRen::accumulate`]: *adds* the gradients of the explicit matrices, Σₜ gₜ aₜᵀ
@@ -13,10 +13,8 @@
 //!   batch; each parametrization then maps them to its free parameters.
 
 use super::{ImplicitGrads, ImplicitModel, OutputConvention, RenDims};
-use crate::core::linalg::{
-    Matrix, TapeView, add_gt_a, add_gt_a_block, axpy, gemv_cm, gemv_cm_set, gemv_rm_t,
-    gemv_rm_t_set, zero_small,
-};
+use crate::core::lanes::{self, Init, LaneView, gemv, lanes, lanes_mut};
+use crate::core::linalg::{Matrix, TapeView, add_gt_a, add_gt_a_block, axpy};
 use faer::linalg::solvers::{PartialPivLu, Solve};
 
 /// The explicit REN, ready for time stepping. Vector layout of one step:
@@ -48,6 +46,15 @@ pub struct RenTape<'a> {
     pub gy: TapeView<'a>,
     pub g_xi: TapeView<'a>,
     pub gz: TapeView<'a>,
+}
+
+/// [`RenTape`] for a lockstep block.
+pub struct RenLaneTape<'a, const L: usize> {
+    pub s: LaneView<'a, L>,
+    pub xi_next: LaneView<'a, L>,
+    pub gy: LaneView<'a, L>,
+    pub g_xi: LaneView<'a, L>,
+    pub gz: LaneView<'a, L>,
 }
 
 /// Gradients of the explicit matrices (row-major, same blocks as [`CompiledRen`]).
@@ -158,6 +165,18 @@ impl CompiledRen {
     /// One step. `s` holds [ξ; u; ·] on entry; the w block is filled in. Writes ξ⁺ and y.
     #[inline]
     pub fn step(&self, s: &mut [f64], xi_next: &mut [f64], y: &mut [f64]) {
+        self.step_lanes::<1>(lanes_mut(s), lanes_mut(xi_next), lanes_mut(y));
+    }
+
+    /// [`Self::step`] for L rollouts in lockstep ([`crate::core::lanes`]): lane q of every
+    /// buffer is rollout q, and computes exactly what a one-lane step of it computes.
+    #[inline]
+    pub fn step_lanes<const L: usize>(
+        &self,
+        s: &mut [[f64; L]],
+        xi_next: &mut [[f64; L]],
+        y: &mut [[f64; L]],
+    ) {
         let RenDims {
             state: n,
             input: m,
@@ -168,22 +187,28 @@ impl CompiledRen {
         let (xu, w) = s.split_at_mut(n + m);
         // z = Λ⁻¹(C1 ξ + D12 u), then the triangular part: as soon as wⱼ is known it is added
         // into every later row (column j of D11), so consecutive tanh's are separated by a
-        // single multiply-add. Each zᵢ still sums its terms in the order j = 0, 1, …
-        gemv_cm_set(w, &self.pre_cm, xu);
+        // single multiply-add. Each zᵢ still sums its terms in the order j = 0, 1, … The
+        // branch-free tanh evaluates all lanes in one vector kernel.
+        gemv(w, Init::Zero, &self.pre_cm, xu);
         for j in 0..l {
-            let wj = crate::core::fastmath::tanh_split(w[j]);
+            let mut wj = w[j];
+            for v in wj.iter_mut() {
+                *v = crate::core::fastmath::tanh(*v);
+            }
             w[j] = wj;
             let col = &self.d11_cm[j * l + j + 1..(j + 1) * l];
-            for (wi, dij) in w[j + 1..].iter_mut().zip(col) {
-                *wi += dij * wj;
+            for (wi, &dij) in w[j + 1..].iter_mut().zip(col) {
+                for q in 0..L {
+                    wi[q] = dij.mul_add(wj[q], wi[q]);
+                }
             }
         }
-        gemv_cm_set(xi_next, &self.state_cm, s);
+        gemv(xi_next, Init::Zero, &self.state_cm, s);
         match self.convention {
-            OutputConvention::CurrentState => gemv_cm_set(y, &self.out_cm, s),
+            OutputConvention::CurrentState => gemv(y, Init::Zero, &self.out_cm, s),
             OutputConvention::UpdatedState => {
-                gemv_cm_set(y, &self.out_cm[..y.len() * n], xi_next);
-                gemv_cm(y, &self.out_cm[y.len() * n..], &s[n..]);
+                gemv(y, Init::Zero, &self.out_cm[..y.len() * n], xi_next);
+                gemv(y, Init::Add, &self.out_cm[y.len() * n..], &s[n..]);
             }
         }
     }
@@ -203,6 +228,25 @@ impl CompiledRen {
         gz: &mut [f64],
         g_s: &mut [f64],
     ) {
+        self.step_vjp_lanes::<1>(
+            lanes(s),
+            lanes(gy),
+            lanes_mut(g_xi_next),
+            lanes_mut(gz),
+            lanes_mut(g_s),
+        );
+    }
+
+    /// [`Self::step_vjp`] for L rollouts in lockstep.
+    #[inline]
+    pub fn step_vjp_lanes<const L: usize>(
+        &self,
+        s: &[[f64; L]],
+        gy: &[[f64; L]],
+        g_xi_next: &mut [[f64; L]],
+        gz: &mut [[f64; L]],
+        g_s: &mut [[f64; L]],
+    ) {
         let RenDims {
             state: n,
             input: m,
@@ -211,25 +255,34 @@ impl CompiledRen {
         } = self.dims;
         debug_assert_eq!(g_s.len(), n + m + l);
         // Output map: g_s' = [C2 D22 D21]ᵀ gy, where s' = s or [ξ⁺; u; w].
-        gemv_rm_t_set(g_s, &self.out_rm, gy);
+        gemv(g_s, Init::Zero, &self.out_rm, gy);
         if self.convention == OutputConvention::UpdatedState {
-            axpy(g_xi_next, 1.0, &g_s[..n]);
-            zero_small(&mut g_s[..n]);
+            for (g, gs) in g_xi_next.iter_mut().zip(&mut g_s[..n]) {
+                for q in 0..L {
+                    g[q] += gs[q];
+                }
+                *gs = [0.0; L];
+            }
         }
         // State update ξ⁺ = [A B2 B1] s.
-        gemv_rm_t(g_s, &self.state_rm, g_xi_next);
+        gemv(g_s, Init::Add, &self.state_rm, g_xi_next);
         // Equilibrium layer, back-substitution with (I − J Λ⁻¹D11)ᵀ, J = diag(1 − w²).
         let (g_xu, g_w) = g_s.split_at_mut(n + m);
         let w = &s[n + m..];
         for i in (0..l).rev() {
-            let gzi = g_w[i] * (1.0 - w[i] * w[i]);
+            let mut gzi = [0.0; L];
+            for q in 0..L {
+                gzi[q] = g_w[i][q] * (1.0 - w[i][q] * w[i][q]);
+            }
             gz[i] = gzi;
             let row = &self.d11[i * l..i * l + i];
-            for (gwj, dij) in g_w[..i].iter_mut().zip(row) {
-                *gwj += dij * gzi;
+            for (gwj, &dij) in g_w[..i].iter_mut().zip(row) {
+                for q in 0..L {
+                    gwj[q] = dij.mul_add(gzi[q], gwj[q]);
+                }
             }
         }
-        gemv_rm_t(g_xu, &self.pre_rm, gz);
+        gemv(g_xu, Init::Add, &self.pre_rm, gz);
     }
 
     /// Adds Σₜ of the explicit-matrix gradients over a recorded horizon: `s` (T × (n+in+l)),
@@ -255,6 +308,42 @@ impl CompiledRen {
         // D11 is strictly lower triangular: only those entries are parameters.
         let mut full = vec![0.0; l * l];
         add_gt_a(&mut full, tape.gz, tape.s.cols(n + m, l));
+        for i in 0..l {
+            for j in 0..i {
+                grads.d11[i * l + j] += full[i * l + j];
+            }
+        }
+    }
+
+    /// [`Self::accumulate`] over the L rollouts of a lockstep block (lane tapes; the same
+    /// layout per step as the one-rollout tape, each element L wide).
+    pub fn accumulate_lanes<const L: usize>(
+        &self,
+        grads: &mut RenGrads,
+        tape: &RenLaneTape<'_, L>,
+    ) {
+        let RenDims {
+            state: n,
+            input: m,
+            nl: l,
+            output: p,
+        } = self.dims;
+        let k = n + m + l;
+        match self.convention {
+            OutputConvention::CurrentState => {
+                lanes::add_gt_a(&mut grads.out, k, 0, tape.gy, tape.s);
+            }
+            OutputConvention::UpdatedState => {
+                lanes::add_gt_a(&mut grads.out, k, 0, tape.gy, tape.xi_next);
+                lanes::add_gt_a(&mut grads.out, k, n, tape.gy, tape.s.cols(n, m + l));
+            }
+        }
+        debug_assert_eq!(grads.out.len(), p * k);
+        lanes::add_gt_a(&mut grads.state, k, 0, tape.g_xi, tape.s);
+        lanes::add_gt_a(&mut grads.pre, n + m, 0, tape.gz, tape.s.cols(0, n + m));
+        // D11 is strictly lower triangular: only those entries are parameters.
+        let mut full = vec![0.0; l * l];
+        lanes::add_gt_a(&mut full, l, 0, tape.gz, tape.s.cols(n + m, l));
         for i in 0..l {
             for j in 0..i {
                 grads.d11[i * l + j] += full[i * l + j];

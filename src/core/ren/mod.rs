@@ -25,7 +25,7 @@ pub mod compiled;
 pub mod contractive;
 pub mod lipschitz;
 
-pub use compiled::{CompiledRen, RenGrads, RenTape};
+pub use compiled::{CompiledRen, RenGrads, RenLaneTape, RenTape};
 pub use contractive::{ContractiveParams, ContractiveRen};
 pub use lipschitz::{LipschitzParams, LipschitzRen};
 

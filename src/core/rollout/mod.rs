@@ -22,18 +22,23 @@
 //! controller, the model (step 2, whose dependence on the past is differentiated too — it is
 //! what makes the gradient exact under model mismatch) and the plant (step 1).
 //!
-//! Rollouts are independent: [`ClosedLoop::batch_gradient`] runs them in parallel with rayon,
-//! each with its own tape and gradient buffers (on the calling thread when rayon has only
-//! one), and sums the per-rollout gradients in scenario order, so the result is bit-identical
-//! whatever the number of threads.
+//! Rollouts are independent, and a batch runs them in lockstep blocks of 8 (then 4, 2, 1;
+//! [`block_widths`]): the plant and the loss step rollout by rollout, the controller steps
+//! all rollouts of a block at once with its weights loaded once per block
+//! ([`crate::core::lanes`]). A rollout's forward pass and cotangents are the same bits in any
+//! block; the weight-gradient sums of a block mix its lanes in a fixed order. Blocks run in
+//! parallel with rayon, each with its own tape and gradient buffers (on the calling thread
+//! when rayon has only one), and the block gradients are summed in block order, so the
+//! result is bit-identical whatever the number of threads.
 
 pub mod tape;
 
 pub use tape::{Tape, with_thread_tape};
 
 use crate::core::controller::{CompiledController, Controller, ControllerGrads};
+use crate::core::lanes::{lanes, lanes_mut};
 use crate::core::linalg::{copy_small, zero_small};
-use crate::core::loss::{LossConfig, LossGrad, LossTerms};
+use crate::core::loss::{LossConfig, LossGradLanes, LossTerms};
 use crate::core::plant::Plant;
 use rayon::prelude::*;
 
@@ -148,23 +153,46 @@ fn scatter_add(dst: &mut [f64], src: &[f64], idx: &[usize]) {
     }
 }
 
-/// Slot `prev` read-only and slot `cur` writable, of a buffer of `width`-long slots.
+/// `width` values at `prev` read-only and `width` at `cur` writable (non-overlapping).
 #[inline]
 fn prev_and_cur(buf: &mut [f64], width: usize, prev: usize, cur: usize) -> (&[f64], &mut [f64]) {
-    debug_assert_ne!(prev, cur);
+    debug_assert!(prev + width <= cur || cur + width <= prev);
     if prev < cur {
-        let (before, from_cur) = buf.split_at_mut(cur * width);
-        (
-            &before[prev * width..(prev + 1) * width],
-            &mut from_cur[..width],
-        )
+        let (before, from_cur) = buf.split_at_mut(cur);
+        (&before[prev..prev + width], &mut from_cur[..width])
     } else {
-        let (before, from_prev) = buf.split_at_mut(prev * width);
-        (
-            &from_prev[..width],
-            &mut before[cur * width..(cur + 1) * width],
-        )
+        let (before, from_prev) = buf.split_at_mut(prev);
+        (&from_prev[..width], &mut before[cur..cur + width])
     }
+}
+
+/// Lane q's `width` values out of a lane buffer (element-major, lane-minor) into `dst`.
+#[inline]
+fn from_lanes<const L: usize>(dst: &mut [f64], src: &[f64], q: usize) {
+    for (d, s) in dst.iter_mut().zip(src.chunks_exact(L)) {
+        *d = s[q];
+    }
+}
+
+/// `src` into lane q of a lane buffer.
+#[inline]
+fn to_lanes<const L: usize>(dst: &mut [f64], src: &[f64], q: usize) {
+    for (d, s) in dst.chunks_exact_mut(L).zip(src) {
+        d[q] = *s;
+    }
+}
+
+/// Widths of the lockstep blocks a batch of `n` rollouts runs in, in order: as many blocks of
+/// 8 as fit, then one of 4, 2, 1 each as needed. A function of `n` alone, so the sums over
+/// blocks do not depend on the number of threads.
+pub fn block_widths(n: usize) -> Vec<usize> {
+    let mut widths = vec![8; n / 8];
+    for w in [4, 2, 1] {
+        if (n % 8) & w != 0 {
+            widths.push(w);
+        }
+    }
+    widths
 }
 
 impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
@@ -174,41 +202,46 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         std::ptr::addr_eq(self.plant as *const P, self.model as *const M)
     }
 
-    /// Closed-loop step t (steps 1–4 of the module doc) on `tape`: reads slot t − 1 (zeros at
-    /// t = 0) and writes slot t: xₜ, vₜ, δₜ, the plant's record, the controller's records and
-    /// ŵₜ (in `tape.w_hat`). With `grad_scale`, also records scale × the loss gradient at t
-    /// with respect to (xₜ, δₜ). Returns the loss terms of step t and its collision count.
+    /// Closed-loop step t (steps 1–4 of the module doc) of a block of L rollouts in lockstep
+    /// (`scs[q]` is lane q) on `tape`: reads slot t − 1 (zeros at t = 0) and writes slot t:
+    /// xₜ, vₜ, δₜ, the plant's record, the controller's records and ŵₜ. The plant and the
+    /// loss run rollout by rollout, the controller on all lanes at once. With `grad_scale`,
+    /// also records scale × the loss gradient at t with respect to (xₜ, δₜ). Returns each
+    /// rollout's loss terms of step t and collision count.
     #[inline]
-    pub fn forward_step(
+    pub fn forward_step<const L: usize>(
         &self,
-        sc: &Scenario,
+        scs: &[&Scenario; L],
         t: usize,
         tape: &mut Tape,
         grad_scale: Option<f64>,
-    ) -> (LossTerms, usize) {
+    ) -> [(LossTerms, usize); L] {
+        debug_assert_eq!(tape.lanes, L);
         let plant = self.plant;
         let (nx, nv, nr, rl) = (tape.nx, tape.nv, tape.nr, tape.rec_len);
-        let cur = tape.slot(t);
-        let prev = tape.slot(t + tape.slots - 1);
-        let r = sc.reference_at(t);
-        {
+        for (q, sc) in scs.iter().enumerate() {
+            let r = sc.reference_at(t);
+            let (xo, vo, ro) = (tape.at(t, q, nx), tape.at(t, q, nv), tape.at(t, q, rl));
+            // Step t − 1's offsets (unused at t = 0).
+            let tp = t.max(1) - 1;
+            let (xpo, vpo, dpo) = (tape.at(tp, q, nx), tape.at(tp, q, nv), tape.at(tp, q, nr));
             let (xp, xt): (&[f64], &mut [f64]) = if t == 0 {
-                (&tape.zeros_x, &mut tape.x[cur * nx..(cur + 1) * nx])
+                (&tape.zeros_x, &mut tape.x[xo..xo + nx])
             } else {
-                prev_and_cur(&mut tape.x, nx, prev, cur)
+                prev_and_cur(&mut tape.x, nx, xpo, xo)
             };
             let (vp, vt): (&[f64], &mut [f64]) = if t == 0 {
-                (&tape.zeros_v, &mut tape.v[cur * nv..(cur + 1) * nv])
+                (&tape.zeros_v, &mut tape.v[vo..vo + nv])
             } else {
-                prev_and_cur(&mut tape.v, nv, prev, cur)
+                prev_and_cur(&mut tape.v, nv, vpo, vo)
             };
             let dp: &[f64] = if t == 0 {
                 &tape.zeros_r
             } else {
-                &tape.delta[prev * nr..(prev + 1) * nr]
+                &tape.delta[dpo..dpo + nr]
             };
             // 1. The true plant (keeping what its VJP would recompute).
-            let rec_t = &mut tape.plant_rec[cur * rl..(cur + 1) * rl];
+            let rec_t = &mut tape.plant_rec[ro..ro + rl];
             plant.step_recorded(xp, vp, dp, r, xt, vt, rec_t);
             // 2. The nominal model's prediction, fed the same reference.
             if self.model_is_plant() {
@@ -224,64 +257,86 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
                 }
             }
             for i in 0..nx {
-                tape.w_hat[i] = xt[i] - tape.model_x[i];
+                tape.w_hat_lanes[i * L + q] = xt[i] - tape.model_x[i];
             }
+            to_lanes::<L>(&mut tape.r_lanes, r, q);
         }
         // 3. δₜ = M(ŵₜ:₀, rₜ), the REN state carried over from step t − 1.
-        let dt = &mut tape.delta[cur * nr..(cur + 1) * nr];
-        tape.controller.step(self.controller, t, &tape.w_hat, r, dt);
+        tape.controller.step_lanes::<L>(
+            self.controller,
+            t,
+            lanes(&tape.w_hat_lanes),
+            lanes(&tape.r_lanes),
+            lanes_mut(&mut tape.delta_lanes),
+        );
         // 4. The loss at t (and its gradient with respect to (xₜ, δₜ)): on the outputs
-        //    yₜ = h(xₜ), the velocities and δₜ, plus the limits on xₜ.
-        let xt = &tape.x[cur * nx..(cur + 1) * nx];
-        plant.output(xt, &mut tape.pos);
-        gather(&mut tape.vel, xt, plant.velocities());
-        let terms = match grad_scale {
-            None => {
-                let mut terms = self.loss.step(&tape.pos, &tape.vel, dt, r, None);
-                if !self.loss.limits.is_empty() {
-                    terms.limit = self.loss.limits_step(xt, None);
-                }
-                terms
-            }
+        //    yₜ = h(xₜ), the velocities and δₜ, plus the limits on xₜ. The outputs and
+        //    velocities go into lanes, the loss runs on all lanes at once.
+        let (np, nvel) = (tape.np, tape.nvel);
+        for q in 0..L {
+            let (xo, d_o) = (tape.at(t, q, nx), tape.at(t, q, nr));
+            from_lanes::<L>(&mut tape.delta[d_o..d_o + nr], &tape.delta_lanes, q);
+            let xt = &tape.x[xo..xo + nx];
+            let pos = &mut tape.pos[q * np..(q + 1) * np];
+            plant.output(xt, pos);
+            to_lanes::<L>(&mut tape.pos_lanes, pos, q);
+            let vel = &mut tape.vel[q * nvel..(q + 1) * nvel];
+            gather(vel, xt, plant.velocities());
+            to_lanes::<L>(&mut tape.vel_lanes, vel, q);
+        }
+        let (pos_l, vel_l) = (lanes::<L>(&tape.pos_lanes), lanes::<L>(&tape.vel_lanes));
+        let (delta_l, r_l) = (lanes::<L>(&tape.delta_lanes), lanes::<L>(&tape.r_lanes));
+        let mut terms = match grad_scale {
+            None => self.loss.step_lanes::<L>(pos_l, vel_l, delta_l, r_l, None),
             Some(scale) => {
-                zero_small(&mut tape.gpos);
-                zero_small(&mut tape.gvel);
-                let gdt = &mut tape.gloss_delta[cur * nr..(cur + 1) * nr];
-                zero_small(gdt);
-                let mut terms = self.loss.step(
-                    &tape.pos,
-                    &tape.vel,
-                    dt,
-                    r,
-                    Some(LossGrad {
-                        pos: &mut tape.gpos,
-                        vel: &mut tape.gvel,
-                        delta: gdt,
+                tape.gpos_lanes.fill(0.0);
+                tape.gvel_lanes.fill(0.0);
+                tape.g_delta_lanes.fill(0.0);
+                self.loss.step_lanes::<L>(
+                    pos_l,
+                    vel_l,
+                    delta_l,
+                    r_l,
+                    Some(LossGradLanes {
+                        pos: lanes_mut(&mut tape.gpos_lanes),
+                        vel: lanes_mut(&mut tape.gvel_lanes),
+                        delta: lanes_mut(&mut tape.g_delta_lanes),
                         scale,
                     }),
-                );
-                let gxt = &mut tape.gloss_x[cur * nx..(cur + 1) * nx];
+                )
+            }
+        };
+        std::array::from_fn(|q| {
+            let (xo, d_o) = (tape.at(t, q, nx), tape.at(t, q, nr));
+            let xt = &tape.x[xo..xo + nx];
+            if let Some(scale) = grad_scale {
+                from_lanes::<L>(&mut tape.gloss_delta[d_o..d_o + nr], &tape.g_delta_lanes, q);
+                from_lanes::<L>(&mut tape.gpos, &tape.gpos_lanes, q);
+                from_lanes::<L>(&mut tape.gvel, &tape.gvel_lanes, q);
+                let gxt = &mut tape.gloss_x[xo..xo + nx];
                 zero_small(gxt);
                 plant.output_vjp(xt, &tape.gpos, gxt);
                 scatter_add(gxt, &tape.gvel, plant.velocities());
                 if !self.loss.limits.is_empty() {
-                    terms.limit = self.loss.limits_step(xt, Some((gxt, scale)));
+                    terms[q].limit = self.loss.limits_step(xt, Some((gxt, scale)));
                 }
-                terms
+            } else if !self.loss.limits.is_empty() {
+                terms[q].limit = self.loss.limits_step(xt, None);
             }
-        };
-        (terms, self.loss.collisions(&tape.pos))
+            let pos = &tape.pos[q * np..(q + 1) * np];
+            (terms[q], self.loss.collisions(pos))
+        })
     }
 
-    /// Simulates without a gradient. Returns the loss (mean over the horizon) and collision
-    /// count; fills `record` if given.
+    /// Simulates one rollout without a gradient. Returns the loss (mean over the horizon) and
+    /// collision count; fills `record` if given.
     pub fn simulate(
         &self,
         sc: &Scenario,
         horizon: usize,
         mut record: Option<&mut Trajectory>,
     ) -> RolloutSummary {
-        let mut tape = Tape::new(self.plant, self.controller, 2, false);
+        let mut tape = Tape::new(self.plant, self.controller, 2, false, 1);
         let (nx, nv, nr) = (tape.nx, tape.nv, tape.nr);
         if let Some(rec) = record.as_deref_mut() {
             *rec = Trajectory {
@@ -295,7 +350,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         let mut total = LossTerms::default();
         let mut collisions = 0;
         for t in 0..horizon {
-            let (terms, c) = self.forward_step(sc, t, &mut tape, None);
+            let [(terms, c)] = self.forward_step::<1>(&[sc], t, &mut tape, None);
             total.add(&terms);
             collisions += c;
             if let Some(rec) = record.as_deref_mut() {
@@ -305,7 +360,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
                 rec.delta
                     .extend_from_slice(&tape.delta[cur * nr..(cur + 1) * nr]);
                 rec.r.extend_from_slice(sc.reference_at(t));
-                rec.w_hat.extend_from_slice(&tape.w_hat);
+                rec.w_hat.extend_from_slice(&tape.w_hat_lanes);
                 rec.step_terms.push(terms);
             }
         }
@@ -315,8 +370,32 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         }
     }
 
+    /// Simulates a block of L rollouts in lockstep, without a gradient or a record: each
+    /// rollout's summary, the same bits as [`Self::simulate`] of it alone.
+    pub fn simulate_block<const L: usize>(
+        &self,
+        scs: &[&Scenario; L],
+        horizon: usize,
+    ) -> [RolloutSummary; L] {
+        let mut tape = Tape::new(self.plant, self.controller, 2, false, L);
+        let mut totals = [LossTerms::default(); L];
+        let mut collisions = [0; L];
+        for t in 0..horizon {
+            let step = self.forward_step::<L>(scs, t, &mut tape, None);
+            for (q, (terms, c)) in step.iter().enumerate() {
+                totals[q].add(terms);
+                collisions[q] += c;
+            }
+        }
+        std::array::from_fn(|q| RolloutSummary {
+            terms: totals[q].scaled(1.0 / horizon as f64),
+            collisions: collisions[q],
+        })
+    }
+
     /// Loss of one rollout and its gradient: the explicit-form gradients are *added* into
-    /// `grads` (not yet pulled back to the free parameters).
+    /// `grads` (not yet pulled back to the free parameters). `tape` is a one-lane tape
+    /// (resized if it does not fit).
     pub fn gradient(
         &self,
         sc: &Scenario,
@@ -324,103 +403,136 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         tape: &mut Tape,
         grads: &mut ControllerGrads,
     ) -> RolloutSummary {
+        let [s] = self.gradient_block::<1>(&[sc], horizon, tape, grads);
+        s
+    }
+
+    /// Losses of a block of L rollouts in lockstep and the gradient of their sum: the
+    /// explicit-form gradients are *added* into `grads`. `tape` is resized if it does not fit.
+    pub fn gradient_block<const L: usize>(
+        &self,
+        scs: &[&Scenario; L],
+        horizon: usize,
+        tape: &mut Tape,
+        grads: &mut ControllerGrads,
+    ) -> [RolloutSummary; L] {
         let plant = self.plant;
-        if !tape.fits(plant, self.controller, horizon, true) {
-            *tape = Tape::new(plant, self.controller, horizon, true);
+        if !tape.fits(plant, self.controller, horizon, true, L) {
+            *tape = Tape::new(plant, self.controller, horizon, true, L);
         }
         let scale = 1.0 / horizon as f64;
-        let mut total = LossTerms::default();
-        let mut collisions = 0;
+        let mut totals = [LossTerms::default(); L];
+        let mut collisions = [0; L];
         for t in 0..horizon {
-            let (terms, c) = self.forward_step(sc, t, tape, Some(scale));
-            total.add(&terms);
-            collisions += c;
+            let step = self.forward_step::<L>(scs, t, tape, Some(scale));
+            for (q, (terms, c)) in step.iter().enumerate() {
+                totals[q].add(terms);
+                collisions[q] += c;
+            }
         }
-        self.backward(sc, horizon, tape);
+        self.backward::<L>(scs, horizon, tape);
         tape.controller.accumulate(self.controller, grads, horizon);
-        RolloutSummary {
-            terms: total.scaled(scale),
-            collisions,
-        }
+        std::array::from_fn(|q| RolloutSummary {
+            terms: totals[q].scaled(scale),
+            collisions: collisions[q],
+        })
     }
 
     /// The backward sweep over a recorded horizon: carries the cotangents of (x, v, δ) and of
     /// the REN state from the last step to the first, through the loss, the controller, the
-    /// model and the plant, recording the controller's cotangents on the tape.
-    fn backward(&self, sc: &Scenario, horizon: usize, tape: &mut Tape) {
+    /// model and the plant, recording the controller's cotangents on the tape. The plant and
+    /// the model run rollout by rollout, the controller on all lanes at once.
+    fn backward<const L: usize>(&self, scs: &[&Scenario; L], horizon: usize, tape: &mut Tape) {
         let plant = self.plant;
         let (nx, nv, nr, rl) = (tape.nx, tape.nv, tape.nr, tape.rec_len);
         let same_model = self.model_is_plant();
-        self.controller.reset_work(&mut tape.work);
+        tape.work.reset(L);
         tape.gx.fill(0.0);
         tape.gv.fill(0.0);
         tape.gdelta.fill(0.0);
         for t in (0..horizon).rev() {
-            let r = sc.reference_at(t);
             // Loss at t.
-            for (g, &gl) in tape.gx.iter_mut().zip(&tape.gloss_x[t * nx..(t + 1) * nx]) {
-                *g += gl;
-            }
-            for (g, &gl) in tape
-                .gdelta
-                .iter_mut()
-                .zip(&tape.gloss_delta[t * nr..(t + 1) * nr])
-            {
-                *g += gl;
+            for q in 0..L {
+                let (xo, d_o) = (tape.at(t, q, nx), tape.at(t, q, nr));
+                let gx = &mut tape.gx[q * nx..(q + 1) * nx];
+                for (g, &gl) in gx.iter_mut().zip(&tape.gloss_x[xo..xo + nx]) {
+                    *g += gl;
+                }
+                let gd = &mut tape.gdelta[q * nr..(q + 1) * nr];
+                for (g, &gl) in gd.iter_mut().zip(&tape.gloss_delta[d_o..d_o + nr]) {
+                    *g += gl;
+                }
+                to_lanes::<L>(&mut tape.g_delta_lanes, gd, q);
             }
             // Controller: δₜ = M(ŵₜ, rₜ).
-            zero_small(&mut tape.g_w_hat);
-            tape.controller.step_vjp(
+            tape.g_w_hat_lanes.fill(0.0);
+            tape.controller.step_vjp_lanes::<L>(
                 self.controller,
                 t,
-                &tape.gdelta,
-                &mut tape.g_w_hat,
+                lanes(&tape.g_delta_lanes),
+                lanes_mut(&mut tape.g_w_hat_lanes),
                 &mut tape.work,
             );
             if t == 0 {
                 break;
             }
-            let xp = &tape.x[(t - 1) * nx..t * nx];
-            let vp = &tape.v[(t - 1) * nv..t * nv];
-            let dp = &tape.delta[(t - 1) * nr..t * nr];
-            let rec_t = &tape.plant_rec[t * rl..(t + 1) * rl];
             zero_small(&mut tape.gx_prev);
             zero_small(&mut tape.gv_prev);
             zero_small(&mut tape.gdelta_prev);
-            // With model == plant, ŵₜ = xₜ − f(prev) and xₜ = f(prev) + wₜ: the two paths
-            // through f cancel, so f's VJP takes only the other uses of xₜ (exact, by
-            // linearity). Otherwise xₜ is also used through ŵₜ = xₜ − f̂ₓ(prev), and the model
-            // term is pulled back after the plant step.
-            if !same_model {
-                for i in 0..nx {
-                    tape.gx[i] += tape.g_w_hat[i];
-                    tape.neg_g_w_hat[i] = -tape.g_w_hat[i];
+            for (q, sc) in scs.iter().enumerate() {
+                let r = sc.reference_at(t);
+                let (xo, vo, d_o, ro) = (
+                    tape.at(t - 1, q, nx),
+                    tape.at(t - 1, q, nv),
+                    tape.at(t - 1, q, nr),
+                    tape.at(t, q, rl),
+                );
+                let xp = &tape.x[xo..xo + nx];
+                let vp = &tape.v[vo..vo + nv];
+                let dp = &tape.delta[d_o..d_o + nr];
+                let rec_t = &tape.plant_rec[ro..ro + rl];
+                let gx = &mut tape.gx[q * nx..(q + 1) * nx];
+                // With model == plant, ŵₜ = xₜ − f(prev) and xₜ = f(prev) + wₜ: the two paths
+                // through f cancel, so f's VJP takes only the other uses of xₜ (exact, by
+                // linearity). Otherwise xₜ is also used through ŵₜ = xₜ − f̂ₓ(prev), and the
+                // model term is pulled back after the plant step.
+                if !same_model {
+                    from_lanes::<L>(&mut tape.g_w_hat, &tape.g_w_hat_lanes, q);
+                    for i in 0..nx {
+                        gx[i] += tape.g_w_hat[i];
+                        tape.neg_g_w_hat[i] = -tape.g_w_hat[i];
+                    }
                 }
-            }
-            plant.step_vjp_recorded(
-                xp,
-                vp,
-                dp,
-                r,
-                rec_t,
-                &tape.gx,
-                &tape.gv,
-                &mut tape.gx_prev,
-                &mut tape.gv_prev,
-                &mut tape.gdelta_prev,
-            );
-            if !same_model {
-                self.model.step_vjp(
+                let (gxp, gvp, gdp) = (
+                    &mut tape.gx_prev[q * nx..(q + 1) * nx],
+                    &mut tape.gv_prev[q * nv..(q + 1) * nv],
+                    &mut tape.gdelta_prev[q * nr..(q + 1) * nr],
+                );
+                plant.step_vjp_recorded(
                     xp,
                     vp,
                     dp,
                     r,
-                    &tape.neg_g_w_hat,
-                    &tape.zeros_v,
-                    &mut tape.gx_prev,
-                    &mut tape.gv_prev,
-                    &mut tape.gdelta_prev,
+                    rec_t,
+                    gx,
+                    &tape.gv[q * nv..(q + 1) * nv],
+                    gxp,
+                    gvp,
+                    gdp,
                 );
+                if !same_model {
+                    self.model.step_vjp(
+                        xp,
+                        vp,
+                        dp,
+                        r,
+                        &tape.neg_g_w_hat,
+                        &tape.zeros_v,
+                        gxp,
+                        gvp,
+                        gdp,
+                    );
+                }
             }
             std::mem::swap(&mut tape.gx, &mut tape.gx_prev);
             std::mem::swap(&mut tape.gv, &mut tape.gv_prev);
@@ -428,49 +540,81 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         }
     }
 
+    /// Runs the block of width `w` starting at scenario `start` on this thread's tape: each
+    /// rollout's summary (in order) and the block's gradient, added into `grads`.
+    fn run_block(
+        &self,
+        scenarios: &[Scenario],
+        start: usize,
+        w: usize,
+        horizon: usize,
+        grads: &mut ControllerGrads,
+        out: &mut Vec<RolloutSummary>,
+    ) {
+        fn refs<const L: usize>(s: &[Scenario]) -> [&Scenario; L] {
+            std::array::from_fn(|q| &s[q])
+        }
+        let s = &scenarios[start..start + w];
+        with_thread_tape(self.plant, self.controller, horizon, w, |tape| match w {
+            8 => out.extend(self.gradient_block::<8>(&refs(s), horizon, tape, grads)),
+            4 => out.extend(self.gradient_block::<4>(&refs(s), horizon, tape, grads)),
+            2 => out.extend(self.gradient_block::<2>(&refs(s), horizon, tape, grads)),
+            _ => out.extend(self.gradient_block::<1>(&refs(s), horizon, tape, grads)),
+        })
+    }
+
     /// Mean loss over a batch and its gradient with respect to the controller's free
-    /// parameters. Parallel over rollouts; bit-identical for any number of threads.
+    /// parameters. The batch runs in lockstep blocks ([`block_widths`]), in parallel over
+    /// blocks; each block's gradient is computed from zero and the blocks are summed in
+    /// order, so the result is bit-identical for any number of threads.
     pub fn batch_gradient(
         &self,
         controller: &Controller,
         scenarios: &[Scenario],
         horizon: usize,
     ) -> BatchGradient {
-        // Either way the per-rollout gradients are computed from zero and summed in scenario
-        // order, so both paths give the same bits.
+        let widths = block_widths(scenarios.len());
+        let starts: Vec<usize> = widths
+            .iter()
+            .scan(0, |acc, &w| {
+                let s = *acc;
+                *acc += w;
+                Some(s)
+            })
+            .collect();
         let mut total = ControllerGrads::zeros(controller);
-        let mut terms = LossTerms::default();
-        let mut collisions = 0;
-        if rayon::current_num_threads() <= 1 || scenarios.len() <= 1 {
+        let mut summaries = Vec::with_capacity(scenarios.len());
+        if rayon::current_num_threads() <= 1 || widths.len() <= 1 {
             // One thread: run here. Handing the batch to a one-thread pool from outside it
             // costs two thread wake-ups per call (~60 µs for a 5-rollout batch on the
-            // benchmark machine, more than a third of a rollout).
+            // benchmark machine).
             let mut g = ControllerGrads::zeros(controller);
-            with_thread_tape(self.plant, self.controller, horizon, |tape| {
-                for sc in scenarios {
-                    g.fill_zero();
-                    let s = self.gradient(sc, horizon, tape, &mut g);
-                    total.add(&g);
-                    terms.add(&s.terms);
-                    collisions += s.collisions;
-                }
-            });
+            for (&start, &w) in starts.iter().zip(&widths) {
+                g.fill_zero();
+                self.run_block(scenarios, start, w, horizon, &mut g, &mut summaries);
+                total.add(&g);
+            }
         } else {
-            let per_rollout: Vec<(RolloutSummary, ControllerGrads)> = scenarios
+            let per_block: Vec<(Vec<RolloutSummary>, ControllerGrads)> = starts
                 .par_iter()
-                .map(|sc| {
+                .zip(&widths)
+                .map(|(&start, &w)| {
                     let mut g = ControllerGrads::zeros(controller);
-                    let summary = with_thread_tape(self.plant, self.controller, horizon, |tape| {
-                        self.gradient(sc, horizon, tape, &mut g)
-                    });
-                    (summary, g)
+                    let mut out = Vec::with_capacity(w);
+                    self.run_block(scenarios, start, w, horizon, &mut g, &mut out);
+                    (out, g)
                 })
                 .collect();
-            for (s, g) in &per_rollout {
+            for (out, g) in &per_block {
                 total.add(g);
-                terms.add(&s.terms);
-                collisions += s.collisions;
+                summaries.extend_from_slice(out);
             }
+        }
+        let mut terms = LossTerms::default();
+        let mut collisions = 0;
+        for s in &summaries {
+            terms.add(&s.terms);
+            collisions += s.collisions;
         }
         let inv = 1.0 / scenarios.len().max(1) as f64;
         let mut grad = total.to_flat(controller, self.controller);
@@ -484,25 +628,57 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         }
     }
 
-    /// Mean loss and summed collisions over scenarios, in parallel (no gradient).
+    /// Simulates the block of width `w` starting at scenario `start`.
+    fn simulate_run(
+        &self,
+        scenarios: &[Scenario],
+        start: usize,
+        w: usize,
+        horizon: usize,
+    ) -> Vec<RolloutSummary> {
+        fn refs<const L: usize>(s: &[Scenario]) -> [&Scenario; L] {
+            std::array::from_fn(|q| &s[q])
+        }
+        let s = &scenarios[start..start + w];
+        match w {
+            8 => self.simulate_block::<8>(&refs(s), horizon).to_vec(),
+            4 => self.simulate_block::<4>(&refs(s), horizon).to_vec(),
+            2 => self.simulate_block::<2>(&refs(s), horizon).to_vec(),
+            _ => self.simulate_block::<1>(&refs(s), horizon).to_vec(),
+        }
+    }
+
+    /// Mean loss and summed collisions over scenarios, in lockstep blocks and in parallel
+    /// over blocks (no gradient). Each rollout's loss is the bits of [`Self::simulate`] of it
+    /// alone, summed in scenario order.
     pub fn batch_loss(&self, scenarios: &[Scenario], horizon: usize) -> RolloutSummary {
+        let widths = block_widths(scenarios.len());
+        let mut starts = Vec::with_capacity(widths.len());
+        let mut acc = 0;
+        for &w in &widths {
+            starts.push(acc);
+            acc += w;
+        }
+        let per: Vec<RolloutSummary> = if rayon::current_num_threads() <= 1 || widths.len() <= 1 {
+            // As in `batch_gradient`: no hand-over to a one-thread pool.
+            starts
+                .iter()
+                .zip(&widths)
+                .flat_map(|(&s, &w)| self.simulate_run(scenarios, s, w, horizon))
+                .collect()
+        } else {
+            let blocks: Vec<Vec<RolloutSummary>> = starts
+                .par_iter()
+                .zip(&widths)
+                .map(|(&s, &w)| self.simulate_run(scenarios, s, w, horizon))
+                .collect();
+            blocks.into_iter().flatten().collect()
+        };
         let mut terms = LossTerms::default();
         let mut collisions = 0;
-        let mut add = |s: &RolloutSummary| {
+        for s in &per {
             terms.add(&s.terms);
             collisions += s.collisions;
-        };
-        if rayon::current_num_threads() <= 1 || scenarios.len() <= 1 {
-            // As in `batch_gradient`: no hand-over to a one-thread pool.
-            for sc in scenarios {
-                add(&self.simulate(sc, horizon, None));
-            }
-        } else {
-            let per: Vec<RolloutSummary> = scenarios
-                .par_iter()
-                .map(|sc| self.simulate(sc, horizon, None))
-                .collect();
-            per.iter().for_each(add);
         }
         RolloutSummary {
             terms: terms.scaled(1.0 / scenarios.len().max(1) as f64),

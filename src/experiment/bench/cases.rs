@@ -84,7 +84,7 @@ pub fn forward_rollout(p: &Problem) -> impl FnMut() + '_ {
 /// One rollout with its gradient (explicit-form accumulation, no pull-back).
 pub fn gradient_rollout(p: &Problem) -> impl FnMut() + '_ {
     let compiled = p.controller.compile();
-    let mut tape = Tape::new(&p.plant, &compiled, p.horizon, true);
+    let mut tape = Tape::new(&p.plant, &compiled, p.horizon, true, 1);
     let mut grads = ControllerGrads::zeros(&p.controller);
     move || {
         let cl = ClosedLoop {
@@ -96,6 +96,44 @@ pub fn gradient_rollout(p: &Problem) -> impl FnMut() + '_ {
         grads.fill_zero();
         std::hint::black_box(cl.gradient(&p.scenarios[0], p.horizon, &mut tape, &mut grads));
     }
+}
+
+/// A lockstep block of 8 rollouts with their gradient (the kernels a training batch runs on).
+pub fn gradient_block8(p: &Problem) -> impl FnMut() + '_ {
+    let compiled = p.controller.compile();
+    let mut tape = Tape::new(&p.plant, &compiled, p.horizon, true, 8);
+    let mut grads = ControllerGrads::zeros(&p.controller);
+    let scs: [&Scenario; 8] = std::array::from_fn(|q| &p.scenarios[q % p.scenarios.len()]);
+    move || {
+        let cl = ClosedLoop {
+            plant: &p.plant,
+            model: &p.plant,
+            controller: &compiled,
+            loss: &p.loss,
+        };
+        grads.fill_zero();
+        std::hint::black_box(cl.gradient_block::<8>(&scs, p.horizon, &mut tape, &mut grads));
+    }
+}
+
+/// Floating-point operations of one rollout with its gradient, counted in the controller's
+/// products only: per step, every REN and MLP weight takes one multiply-add in the forward
+/// pass, one in the vector–Jacobian product and one in the gradient sum Σₜ gₜ aₜᵀ (the
+/// biases one addition). Activations, the plant, the loss and Adam are not counted, so a
+/// rate against this figure understates the work done.
+pub fn counted_flops(p: &Problem) -> f64 {
+    let c = p.controller.compile();
+    let mut macs = 0usize;
+    if let Some(ren) = &c.ren {
+        let d = ren.dims();
+        let (n, m, l, out) = (d.state, d.input, d.nl, d.output);
+        let k = n + m + l;
+        macs += l * (n + m) + l * (l - 1) / 2 + n * k + out * k;
+    }
+    if let Some(mlp) = &c.mlp {
+        macs += mlp.widths().windows(2).map(|w| w[0] * w[1]).sum::<usize>();
+    }
+    (3 * 2 * macs * p.horizon) as f64
 }
 
 /// A [`Trainer`] on the benchmark problem. A tiny learning rate keeps the problem the same

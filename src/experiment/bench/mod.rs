@@ -9,7 +9,10 @@ use crate::core::controller::{Controller, ControllerSpec, Variant};
 use crate::core::rng::Rng;
 use crate::experiment::config::Experiment;
 use crate::experiment::scenario::{SetKind, scenario_set};
-use cases::{Problem, forward_rollout, gradient_rollout, train_step, trainer, training_step};
+use cases::{
+    Problem, counted_flops, forward_rollout, gradient_block8, gradient_rollout, train_step,
+    trainer, training_step,
+};
 use std::time::Duration;
 use timing::{Timing, measure};
 
@@ -62,6 +65,32 @@ pub struct Row {
     pub timing: Timing,
     /// Rollouts per second where it applies.
     pub throughput: Option<f64>,
+    /// Counted GFLOP/s ([`cases::counted_flops`]) where the case computes gradients.
+    pub gflops: Option<f64>,
+}
+
+/// Two independent one-thread workers side by side, each running `reps` epochs on its own
+/// trainer: the throughput two threads could reach on this machine if nothing were shared
+/// but the hardware. Returns (seconds for both to finish, rollouts done).
+fn two_independent_workers(p: &Problem, batch: usize, reps: usize) -> (f64, usize) {
+    let start = std::time::Instant::now();
+    std::thread::scope(|scope| {
+        for _ in 0..2 {
+            scope.spawn(|| {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(1)
+                    .build()
+                    .expect("thread pool");
+                pool.install(|| {
+                    let mut epoch = one_epoch(p, batch);
+                    for _ in 0..reps {
+                        epoch();
+                    }
+                });
+            });
+        }
+    });
+    (start.elapsed().as_secs_f64(), 2 * reps * p.scenarios.len())
 }
 
 /// One epoch: training steps over all scenarios in chunks of `batch`.
@@ -84,12 +113,17 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
     let all_threads = rayon::current_num_threads();
     let (warm, sample, reps) = (Duration::from_millis(300), Duration::from_millis(100), 15);
     let mut rows = Vec::new();
+    let flops = counted_flops(p);
     let mut push = |case: String, threads: usize, timing: Timing, rollouts: Option<usize>| {
+        let grad = !case.starts_with("forward");
         rows.push(Row {
             case,
             threads,
             timing,
             throughput: rollouts.map(|n| n as f64 / timing.median),
+            gflops: rollouts
+                .filter(|_| grad)
+                .map(|n| n as f64 * flops / timing.median / 1e9),
         });
     };
     let t = one.install(|| measure(forward_rollout(p), warm, sample, reps));
@@ -105,6 +139,13 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
         1,
         t,
         Some(1),
+    );
+    let t = one.install(|| measure(gradient_block8(p), warm, sample, reps));
+    push(
+        format!("lockstep 8 + gradients (T = {})", p.horizon),
+        1,
+        t,
+        Some(8),
     );
     for b in [5usize, 64] {
         if b <= p.scenarios.len() {
@@ -147,6 +188,24 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
         t,
         Some(p.scenarios.len()),
     );
+    if all_threads >= 2 {
+        // The same epochs as two independent one-thread workers: the machine's own limit for
+        // two threads (vCPUs may share execution units).
+        let (secs, rollouts) = two_independent_workers(p, s.batch_size, epoch_reps);
+        let per = secs / (rollouts / p.scenarios.len()) as f64 * 2.0;
+        let timing = Timing {
+            median: per,
+            min: per,
+            max: per,
+            repeats: epoch_reps,
+        };
+        push(
+            "2 independent workers, an epoch each".to_string(),
+            2,
+            timing,
+            Some(2 * p.scenarios.len()),
+        );
+    }
     rows
 }
 
@@ -157,8 +216,8 @@ pub fn table(s: &Suite, rows: &[Row]) -> String {
         s.label
     );
     out.push_str(&format!(
-        "{:<40} {:>7} {:>12} {:>26} {:>14}\n",
-        "case", "threads", "median", "[min – max]", "rollouts/s"
+        "{:<42} {:>7} {:>12} {:>26} {:>12} {:>9}\n",
+        "case", "threads", "median", "[min – max]", "rollouts/s", "GFLOP/s"
     ));
     let unit = |x: f64| {
         if x < 1e-3 {
@@ -169,28 +228,56 @@ pub fn table(s: &Suite, rows: &[Row]) -> String {
     };
     for r in rows {
         out.push_str(&format!(
-            "{:<40} {:>7} {:>12} {:>26} {:>14}\n",
+            "{:<42} {:>7} {:>12} {:>26} {:>12} {:>9}\n",
             r.case,
             r.threads,
             unit(r.timing.median),
             format!("[{} – {}]", unit(r.timing.min), unit(r.timing.max)),
-            r.throughput.map_or(String::new(), |t| format!("{t:.0}"))
+            r.throughput.map_or(String::new(), |t| format!("{t:.0}")),
+            r.gflops.map_or(String::new(), |g| format!("{g:.1}"))
         ));
     }
-    if let [.., a, b] = rows
-        && let (Some(ta), Some(tb)) = (a.throughput, b.throughput)
+    let epoch = |threads: usize| {
+        rows.iter()
+            .find(|r| r.case.starts_with("epoch") && r.threads == threads)
+            .and_then(|r| r.throughput)
+    };
+    let limit = rows
+        .iter()
+        .find(|r| r.case.starts_with("2 independent"))
+        .and_then(|r| r.throughput);
+    if let Some(one) = epoch(1)
+        && let Some(t) = rows
+            .iter()
+            .rev()
+            .find(|r| r.case.starts_with("epoch") && r.threads > 1)
     {
+        let many = t.throughput.unwrap_or(0.0);
         out.push_str(&format!(
-            "epoch throughput, {} threads vs 1: {:.2}×\n",
-            b.threads,
-            tb / ta
+            "epoch throughput, {} threads vs 1: {:.2}×",
+            t.threads,
+            many / one
         ));
+        if let Some(lim) = limit {
+            out.push_str(&format!(
+                "; two independent 1-thread workers reach {:.2}× (this machine's limit), so the \
+                 epoch gets {:.0} % of it",
+                lim / one,
+                100.0 * (many / one) / (lim / one)
+            ));
+        }
+        out.push('\n');
     }
+    out.push_str(&format!(
+        "counted FLOPs per rollout with gradient: {:.3} M (the controller's multiply-adds: forward, \
+         VJP, gradient sums)\n",
+        counted_flops(&s.problem) / 1e6
+    ));
     out
 }
 
 /// The columns of bench.csv.
-pub const BENCH_COLUMNS: [&str; 7] = [
+pub const BENCH_COLUMNS: [&str; 8] = [
     "case",
     "threads",
     "median_s",
@@ -198,11 +285,14 @@ pub const BENCH_COLUMNS: [&str; 7] = [
     "max_s",
     "repeats",
     "rollouts_per_s",
+    "counted_gflop_per_s",
 ];
 
-/// Whether `bytes` are a bench.csv rpb wrote (so that it may replace them).
+/// Whether `bytes` are a bench.csv rpb wrote (so that it may replace them): today's header,
+/// or that of earlier versions (without the GFLOP/s column).
 pub fn is_bench_csv(bytes: &[u8]) -> bool {
     bytes.starts_with(BENCH_COLUMNS.join(",").as_bytes())
+        || bytes.starts_with(BENCH_COLUMNS[..7].join(",").as_bytes())
 }
 
 /// bench.csv: one row per case.
@@ -219,6 +309,7 @@ pub fn csv_bytes(rows: &[Row]) -> anyhow::Result<Vec<u8>> {
             num(r.timing.max),
             r.timing.repeats.to_string(),
             r.throughput.map_or(String::new(), num),
+            r.gflops.map_or(String::new(), num),
         ])?;
     }
     w.into_inner().map_err(|e| anyhow::anyhow!("csv: {e}"))
