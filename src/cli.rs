@@ -444,6 +444,8 @@ fn compare_cmd(a: CompareArgs) -> Result<()> {
             sweep_dir.get_or_insert_with(|| dir.to_path_buf());
             for (point, runs) in plan.points() {
                 let mut members = Vec::new();
+                // This sweep's experiment (not the first run's of the command line).
+                let mut sweep_name = None;
                 for run in runs {
                     let Some(best) = sweep::best_of(dir, run) else {
                         return Err(Error::input(
@@ -455,13 +457,12 @@ fn compare_cmd(a: CompareArgs) -> Result<()> {
                     if first_exp.is_none() {
                         first_exp = Some(checkpoint.experiment(&best)?);
                     }
+                    sweep_name.get_or_insert_with(|| checkpoint.experiment.clone());
                     checks.push((best, entries.len(), members.len()));
                     members.push((Some(run.seed), checkpoint.controller));
                 }
                 let name = if point.is_empty() {
-                    first_exp
-                        .as_ref()
-                        .map_or("sweep".to_string(), |e| e.name.clone())
+                    sweep_name.unwrap_or_else(|| "sweep".to_string())
                 } else {
                     point
                 };

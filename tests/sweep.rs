@@ -330,3 +330,21 @@ fn set_and_grid_keys_are_checked_like_config_keys() {
         );
     }
 }
+
+/// Two sweeps without a grid, of two experiments: each column is labelled by its own sweep's
+/// experiment (a regression: both were once labelled by the first one's, "quick" and
+/// "quick-2").
+#[test]
+fn compare_labels_each_sweep_by_its_own_experiment() {
+    let sb = Sandbox::new();
+    let a = sb.write("quick.toml", QUICK);
+    let b = sb.write(
+        "other.toml",
+        &QUICK.replacen("name = \"quick\"", "name = \"other\"", 1),
+    );
+    for (cfg, out) in [(&a, "sa"), (&b, "sb")] {
+        sb.ok(&["sweep", cfg.to_str().unwrap(), "--seeds", "1", "--out", out]);
+    }
+    let md = stdout(&sb.ok(&["compare", "sa", "sb", "--scenarios", "3", "--out", "cmp"]));
+    assert!(md.contains("| metric | base | quick | other |"), "{md}");
+}
