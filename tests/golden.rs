@@ -1,8 +1,11 @@
-//! Parity with the paper's PyTorch code: every `*.json` in `$RPB_GOLDEN_DIR` (default
-//! `../shared/golden` next to the project, or, where that folder does not exist, the copy of
-//! it in `tests/golden_paper`) is read and checked according to its `kind`, as described in
-//! that directory's README. Nothing here depends on the particular files: sizes,
-//! seeds, batch sizes, horizons, obstacle counts and optional sections come from each file.
+//! Parity with the paper's PyTorch code and with an independent implementation: every
+//! `*.json` in `$RPB_GOLDEN_DIR` if it is set, else in `../shared/golden` next to the project
+//! (or, where that folder does not exist, its copy in `tests/golden_paper`) and in
+//! `tests/golden_extra`, is read and checked according to its `kind`, as described in that
+//! directory's README. Nothing here depends on the particular files: sizes, seeds, batch sizes,
+//! horizons, obstacle counts and options come from each file, and every key the format defines
+//! must be present (`null` switches a loss term off): a missing key, an unknown variant or
+//! activation is an error, never a default.
 //!
 //! Tolerances (README): relative error 1e-9 for values, 1e-7 for gradients. The relative error
 //! of an array is measured element by element against max(|reference|, 1e-6 · ‖reference‖∞),
@@ -22,16 +25,21 @@ use std::path::{Path, PathBuf};
 const VALUE_TOL: f64 = 1e-9;
 const GRAD_TOL: f64 = 1e-7;
 
-fn golden_dir() -> PathBuf {
+/// The folders whose `*.json` files are checked: `$RPB_GOLDEN_DIR` alone if it is set, else
+/// the paper's files (`../shared/golden`, or where that folder does not exist the copy in
+/// `tests/golden_paper`) and the independent generator's `tests/golden_extra`.
+fn golden_dirs() -> Vec<PathBuf> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    match std::env::var_os("RPB_GOLDEN_DIR") {
-        Some(d) => PathBuf::from(d),
-        None if root.join("../shared/golden").is_dir() => root.join("../shared/golden"),
-        None => {
-            eprintln!("../shared/golden not found; using the copy in tests/golden_paper");
-            root.join("tests/golden_paper")
-        }
+    if let Some(d) = std::env::var_os("RPB_GOLDEN_DIR") {
+        return vec![PathBuf::from(d)];
     }
+    let paper = if root.join("../shared/golden").is_dir() {
+        root.join("../shared/golden")
+    } else {
+        eprintln!("../shared/golden not found; using the copy in tests/golden_paper");
+        root.join("tests/golden_paper")
+    };
+    vec![paper, root.join("tests/golden_extra")]
 }
 
 // ---------- JSON helpers ----------
@@ -46,8 +54,27 @@ fn num(v: &Value) -> f64 {
         .unwrap_or_else(|| panic!("expected a number, got {v}"))
 }
 
-fn opt_num(v: Option<&Value>) -> Option<f64> {
-    v.and_then(Value::as_f64)
+/// A key that must be present; `null` means "off" (None), anything else must be a number.
+fn nullable_num(v: &Value, key: &str, file: &str) -> Option<f64> {
+    match get(v, key, file) {
+        Value::Null => None,
+        x => Some(
+            x.as_f64()
+                .unwrap_or_else(|| panic!("{file}: `{key}` must be a number or null, got {x}")),
+        ),
+    }
+}
+
+fn boolean(v: &Value, key: &str, file: &str) -> bool {
+    get(v, key, file)
+        .as_bool()
+        .unwrap_or_else(|| panic!("{file}: `{key}` must be true or false"))
+}
+
+fn string<'a>(v: &'a Value, key: &str, file: &str) -> &'a str {
+    get(v, key, file)
+        .as_str()
+        .unwrap_or_else(|| panic!("{file}: `{key}` must be a string"))
 }
 
 fn flat(v: &Value) -> Vec<f64> {
@@ -267,17 +294,15 @@ struct ClosedLoopCase {
 fn build_closed_loop(file: &str, g: &Value) -> ClosedLoopCase {
     let pl = get(g, "plant", file);
     let agents = num(get(pl, "n_agents", file)) as usize;
-    let linear = pl.get("linear").and_then(Value::as_bool).unwrap_or(false);
+    // The linear plant of the reference code ignores b2 (the files write 0 there).
+    let linear = boolean(pl, "linear", file);
+    let b2 = num(get(pl, "b2", file));
     let phys = RobotPhysics {
         h: num(get(pl, "h", file)),
         mass: num(get(pl, "mass", file)),
         k: num(get(pl, "k", file)),
         b: num(get(pl, "b", file)),
-        b2: if linear {
-            0.0
-        } else {
-            opt_num(pl.get("b2")).unwrap_or(0.0)
-        },
+        b2: if linear { 0.0 } else { b2 },
     };
     let robots = Robots::new(
         agents,
@@ -287,10 +312,11 @@ fn build_closed_loop(file: &str, g: &Value) -> ClosedLoopCase {
     );
 
     let c = get(g, "controller", file);
-    let variant = match g.get("variant").and_then(Value::as_str) {
-        Some("bpb") => Variant::Bpb,
-        Some("base") => Variant::Base,
-        _ => Variant::Rpb,
+    let variant = match string(g, "variant", file) {
+        "rpb" => Variant::Rpb,
+        "bpb" => Variant::Bpb,
+        "base" => Variant::Base,
+        other => panic!("{file}: unknown variant `{other}` (expected rpb, bpb or base)"),
     };
     let init = get(g, "init_params", file);
     let (nx, nr) = (robots.state_dim(), robots.reference_dim());
@@ -310,17 +336,35 @@ fn build_closed_loop(file: &str, g: &Value) -> ClosedLoopCase {
             convention: OutputConvention::UpdatedState,
             params: ren_params(get(init, "ren", file), file),
         };
-        let uses_mlp = c
-            .get("uses_mlp")
-            .and_then(Value::as_bool)
-            .unwrap_or(variant == Variant::Rpb);
-        let mlp = (uses_mlp && variant == Variant::Rpb).then(|| Mlp {
-            activation: match c.get("mlp_activation").and_then(Value::as_str) {
-                Some("tanh") => Activation::Tanh,
-                _ => Activation::Sigmoid,
-            },
-            layers: mlp_layers(get(init, "mlp", file), file),
-            lipschitz: None,
+        let uses_mlp = boolean(c, "uses_mlp", file);
+        assert_eq!(
+            uses_mlp,
+            variant == Variant::Rpb,
+            "{file}: uses_mlp = {uses_mlp} for variant {variant}"
+        );
+        let activation = match string(c, "mlp_activation", file) {
+            "tanh" => Activation::Tanh,
+            "sigmoid" => Activation::Sigmoid,
+            other => panic!("{file}: unknown mlp_activation `{other}` (expected sigmoid or tanh)"),
+        };
+        let hidden: Vec<usize> = get(c, "mlp_hidden", file)
+            .as_array()
+            .unwrap_or_else(|| panic!("{file}: mlp_hidden must be a list"))
+            .iter()
+            .map(|w| num(w) as usize)
+            .collect();
+        let mlp = uses_mlp.then(|| {
+            let layers = mlp_layers(get(init, "mlp", file), file);
+            let widths: Vec<usize> = layers[..layers.len().saturating_sub(1)]
+                .iter()
+                .map(|l| l.weight.rows())
+                .collect();
+            assert_eq!(widths, hidden, "{file}: init_params.mlp against mlp_hidden");
+            Mlp {
+                activation,
+                layers,
+                lipschitz: None,
+            }
         });
         (Some(M1::Contractive(ren)), mlp)
     };
@@ -338,9 +382,13 @@ fn build_closed_loop(file: &str, g: &Value) -> ClosedLoopCase {
     let lc = get(g, "loss_config", file);
     let centers = get(lc, "obstacle_centers", file)
         .as_array()
-        .cloned()
-        .unwrap_or_default();
-    let covs_v = lc.get("obstacle_cov").cloned().unwrap_or(Value::Null);
+        .unwrap_or_else(|| panic!("{file}: obstacle_centers must be a list"))
+        .clone();
+    let covs_v = if centers.is_empty() {
+        Value::Null
+    } else {
+        get(lc, "obstacle_cov", file).clone()
+    };
     let cov_for = |i: usize| -> [f64; 2] {
         match &covs_v {
             // One covariance for all obstacles, or one per obstacle.
@@ -368,12 +416,12 @@ fn build_closed_loop(file: &str, g: &Value) -> ClosedLoopCase {
         })
         .collect();
     let loss = LossConfig {
-        q: opt_num(lc.get("Q")),
-        q_speed: opt_num(lc.get("Q_speed")),
-        alpha_u: opt_num(lc.get("alpha_u")),
-        alpha_col: opt_num(lc.get("alpha_col")),
-        min_dist: opt_num(lc.get("min_dist")).unwrap_or(0.0),
-        alpha_obst: opt_num(lc.get("alpha_obst")),
+        q: nullable_num(lc, "Q", file),
+        q_speed: nullable_num(lc, "Q_speed", file),
+        alpha_u: nullable_num(lc, "alpha_u", file),
+        alpha_col: nullable_num(lc, "alpha_col", file),
+        min_dist: num(get(lc, "min_dist", file)),
+        alpha_obst: nullable_num(lc, "alpha_obst", file),
         obstacles,
         planar_agents: true,
         limits: Vec::new(),
@@ -437,9 +485,12 @@ fn check_closed_loop(file: &str, g: &Value) {
     rep.close("u_log", &us, &flat(get(g, "u_log", file)), VALUE_TOL);
     rep.close("e_log", &es, &flat(get(g, "e_log", file)), VALUE_TOL);
     rep.close("v_log", &vs, &flat(get(g, "v_log", file)), VALUE_TOL);
-    if let Some(c) = g.get("collisions") {
-        rep.close("collisions", &[collisions as f64], &[num(c)], 0.0);
-    }
+    rep.close(
+        "collisions",
+        &[collisions as f64],
+        &[num(get(g, "collisions", file))],
+        0.0,
+    );
 
     // Loss and gradient.
     let bg = cl.batch_gradient(&case.controller, &case.scenarios, case.horizon);
@@ -462,15 +513,13 @@ fn check_closed_loop(file: &str, g: &Value) {
     // Adam steps on the same batch.
     if let Some(adam_v) = g.get("adam") {
         let lr = num(get(adam_v, "lr", file));
-        let betas = adam_v
-            .get("betas")
-            .map(vec1)
-            .unwrap_or_else(|| vec![0.9, 0.999]);
+        let betas = vec1(get(adam_v, "betas", file));
+        assert_eq!(betas.len(), 2, "{file}: adam.betas must be [beta1, beta2]");
         let cfg = AdamConfig {
             lr,
             beta1: betas[0],
             beta2: betas[1],
-            eps: opt_num(adam_v.get("eps")).unwrap_or(1e-8),
+            eps: num(get(adam_v, "eps", file)),
         };
         let steps = num(get(adam_v, "steps", file)) as usize;
         let mut ctrl = case.controller.clone();
@@ -498,18 +547,18 @@ fn check_closed_loop(file: &str, g: &Value) {
             loss: &case.loss,
         };
         let final_loss = cl.batch_loss(&case.scenarios, case.horizon).terms.total();
-        // Adam divides by √v: values after a few steps inherit the gradient's tolerance.
+        // Losses and parameters are values: they are checked at the value tolerance.
         rep.close(
             "adam.losses",
             &losses,
             &vec1(get(adam_v, "losses", file)),
-            GRAD_TOL,
+            VALUE_TOL,
         );
         rep.close(
             "adam.final_loss",
             &[final_loss],
             &[num(get(adam_v, "final_loss", file))],
-            GRAD_TOL,
+            VALUE_TOL,
         );
         compare_params(
             &mut rep,
@@ -517,7 +566,7 @@ fn check_closed_loop(file: &str, g: &Value) {
             &ctrl,
             get(adam_v, "final_params", file),
             file,
-            GRAD_TOL,
+            VALUE_TOL,
         );
     }
     rep.finish(file);
@@ -559,26 +608,29 @@ fn compare_params(
 
 #[test]
 fn golden_files_match_the_reference_implementation() {
-    let dir = golden_dir();
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap_or_else(|e| {
-            panic!(
-                "cannot read golden directory {}: {e} (set RPB_GOLDEN_DIR)",
-                dir.display()
-            )
-        })
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "json"))
-        .collect();
-    files.sort();
-    assert!(
-        !files.is_empty(),
-        "no *.json golden files in {}",
-        dir.display()
-    );
+    let mut files: Vec<PathBuf> = Vec::new();
+    for dir in golden_dirs() {
+        let mut here: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .unwrap_or_else(|e| {
+                panic!(
+                    "cannot read golden directory {}: {e} (set RPB_GOLDEN_DIR)",
+                    dir.display()
+                )
+            })
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "json"))
+            .collect();
+        assert!(
+            !here.is_empty(),
+            "no *.json golden files in {}",
+            dir.display()
+        );
+        here.sort();
+        files.extend(here);
+    }
     let mut failures = Vec::new();
     for path in &files {
-        let name = path.file_name().unwrap().to_string_lossy().to_string();
+        let name = path.display().to_string();
         let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{name}: {e}"));
         let g: Value =
             serde_json::from_str(&text).unwrap_or_else(|e| panic!("{name}: invalid JSON: {e}"));
