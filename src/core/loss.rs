@@ -480,12 +480,25 @@ mod tests {
             .collect();
         let pos: Vec<f64> = (0..6).map(|_| rng.normal()).collect();
         let p = &pos;
+        // N(p; c, diag(σ²)) written out here, not through Obstacle::density.
+        let gauss = |ob: &Obstacle, x: f64, y: f64| {
+            let (dx, dy) = (x - ob.center[0], y - ob.center[1]);
+            (-0.5 * (dx * dx / ob.cov[0] + dy * dy / ob.cov[1])).exp()
+                / (2.0 * std::f64::consts::PI * (ob.cov[0] * ob.cov[1]).sqrt())
+        };
         let want: f64 = cfg
             .obstacles
             .iter()
-            .flat_map(|ob| (0..3).map(move |i| ob.density(p[2 * i], p[2 * i + 1])))
+            .flat_map(|ob| (0..3).map(move |i| gauss(ob, p[2 * i], p[2 * i + 1])))
             .sum::<f64>()
             * cfg.alpha_obst.unwrap();
+        // And a literal: at the centre of a bump with σ² = 0.2, 1/(2π·0.2).
+        let ob = Obstacle {
+            center: [1.0, 2.0],
+            cov: [0.2, 0.2],
+            radius: 0.5,
+        };
+        assert!((ob.density(1.0, 2.0) - 0.795_774_715_459_476_8).abs() < 1e-15);
         let got = cfg.step(&pos, &[0.0; 6], &[0.0; 6], &pos, None).obstacle;
         assert!((got - want).abs() <= 1e-14 * want, "{got} vs {want}");
     }

@@ -117,6 +117,31 @@ mod tests {
         assert_eq!(q[0], 3.0);
     }
 
+    /// Step 2 with non-default betas and ε, where the bias corrections no longer cancel:
+    /// β1 = 0.8, β2 = 0.9, ε = 1e-3, g = 0.5 then −1.5, by hand:
+    /// m₁ = 0.1, v₁ = 0.025 (m̂ = 0.5, v̂ = 0.25); m₂ = 0.8·0.1 + 0.2·(−1.5) = −0.22,
+    /// v₂ = 0.9·0.025 + 0.1·2.25 = 0.2475, m̂₂ = −0.22/0.36, v̂₂ = 0.2475/0.19.
+    #[test]
+    fn matches_hand_computed_second_step_with_other_betas() {
+        let cfg = AdamConfig {
+            lr: 0.1,
+            beta1: 0.8,
+            beta2: 0.9,
+            eps: 1e-3,
+        };
+        let mut adam = Adam::new(cfg, 1);
+        let mut p = vec![1.0];
+        adam.update(&mut p, &[0.5], 0.1);
+        let p1 = 1.0 - 0.1 * 0.5 / (0.25f64.sqrt() + 1e-3);
+        assert!((p[0] - p1).abs() < 1e-15, "{} vs {p1}", p[0]);
+        adam.update(&mut p, &[-1.5], 0.1);
+        assert!((adam.m[0] - -0.22).abs() < 1e-15 && (adam.v[0] - 0.2475).abs() < 1e-15);
+        let p2 = p1 - 0.1 * (-0.22 / 0.36) / ((0.2475f64 / 0.19).sqrt() + 1e-3);
+        assert!((p[0] - p2).abs() < 1e-15, "{} vs {p2}", p[0]);
+        // 0.9536965516…, computed separately; without the bias corrections it would be 0.9813….
+        assert!((p[0] - 0.953_696_551_600_6).abs() < 1e-12, "{}", p[0]);
+    }
+
     #[test]
     fn minimises_a_quadratic() {
         let mut adam = Adam::new(

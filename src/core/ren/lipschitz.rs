@@ -642,28 +642,43 @@ mod tests {
         }
     }
 
+    /// The smallest fraction of γ the search must reach for every size and γ (best of 3).
+    /// (Measured: at least 0.91 γ on every case; with the output scaled by 0.1, 0.09 γ.)
+    const REACHED: f64 = 0.75;
+
     #[test]
     fn adversarial_gain_search_stays_below_gamma() {
         // Gradient ascent on ‖Δy‖/‖Δu‖ over input pairs: a far sharper probe than random
-        // pairs; it must still never exceed γ.
+        // pairs; it must still never exceed γ. It must also come close to γ (the bound is
+        // not vacuous: a map that outputs zero, or a γ scaled down, fails).
         let mut worst = 0.0f64;
+        let mut least_reached = f64::INFINITY;
         for (di, &dims) in DIMS.iter().enumerate() {
             for &gamma in &GAMMAS {
+                let mut reached = 0.0f64;
                 for seed in 0..3 {
                     let mut rng = Rng::seed_from_u64(7000 + 10 * di as u64 + seed);
                     let ren = LipschitzRen::random(dims, gamma, 1e-3, 1.0, &mut rng);
                     let est = empirical_gain(&Seq(ren.compile()), 40, 4, 150, &mut rng);
                     let ratio = est.ratio / gamma;
                     worst = worst.max(ratio);
+                    reached = reached.max(ratio);
                     assert!(
                         ratio <= 1.0 + 1e-9,
                         "{dims:?} γ={gamma}: gain {}",
                         est.ratio
                     );
                 }
+                least_reached = least_reached.min(reached);
+                assert!(
+                    reached >= REACHED,
+                    "{dims:?} γ={gamma}: the search reached only {reached:.4} γ"
+                );
             }
         }
-        eprintln!("worst adversarial gain / γ {worst:.6}");
+        eprintln!(
+            "worst adversarial gain / γ {worst:.6}; least best-of-3 gain / γ {least_reached:.6}"
+        );
     }
 
     #[test]

@@ -339,7 +339,7 @@ impl Experiment {
 mod tests {
     use super::*;
     use crate::core::controller::Variant;
-    use crate::core::plant::{RobotPhysics, Robots};
+    use crate::core::plant::RobotPhysics;
 
     fn parse(text: &str) -> Result<Experiment, ConfigError> {
         Experiment::from_str(text, "test.toml", "test")
@@ -358,7 +358,23 @@ mod tests {
         assert_eq!(robots.agents(), 2);
         assert_eq!(robots.physics(), RobotPhysics::PAPER);
         assert_eq!(e.controller, ControllerSpec::paper(Variant::Rpb));
-        assert_eq!(robots.k_p(), Robots::paper(2).k_p());
+        // The paper code's gains (its golden files), written out: agent 0's rows of K_p and K_i.
+        let (kp, ki) = (robots.k_p(), robots.k_i());
+        assert_eq!(
+            [kp[(0, 0)], kp[(0, 1)], kp[(0, 2)], kp[(0, 3)]],
+            [
+                21.305723190307617,
+                -0.052403524518013,
+                7.315156936645508,
+                -0.009350588545203209
+            ]
+        );
+        assert_eq!(
+            [ki[(0, 0)], ki[(0, 1)]],
+            [-0.9613757133483887, 0.0035580049734562635]
+        );
+        // Block diagonal: no coupling between the two robots.
+        assert_eq!((kp[(0, 4)], kp[(2, 0)], ki[(0, 2)]), (0.0, 0.0, 0.0));
         assert_eq!(e.data.eval_horizon, 400);
         // The resolved config parses back to the same experiment.
         let again = Experiment::from_str(&e.resolved_toml, "resolved.toml", "other").unwrap();
@@ -515,12 +531,83 @@ mod tests {
         );
     }
 
+    /// det(λI − A) by Gaussian elimination with partial pivoting (independent of faer).
+    fn det_shifted(a: &[Vec<f64>], lambda: f64) -> f64 {
+        let n = a.len();
+        let mut m: Vec<Vec<f64>> = (0..n)
+            .map(|i| {
+                (0..n)
+                    .map(|j| f64::from(u8::from(i == j)) * lambda - a[i][j])
+                    .collect()
+            })
+            .collect();
+        let mut det = 1.0;
+        for c in 0..n {
+            let p = (c..n)
+                .max_by(|&x, &y| m[x][c].abs().total_cmp(&m[y][c].abs()))
+                .unwrap();
+            if p != c {
+                m.swap(p, c);
+                det = -det;
+            }
+            det *= m[c][c];
+            if m[c][c] == 0.0 {
+                return 0.0;
+            }
+            for r in c + 1..n {
+                let f = m[r][c] / m[c][c];
+                for j in c..n {
+                    m[r][j] -= f * m[c][j];
+                }
+            }
+        }
+        det
+    }
+
+    /// The placed gains give the simulated loop exactly the requested poles: the closed
+    /// loop's matrix (the plant's own step on unit vectors, drag off so that it is linear) has
+    /// the characteristic polynomial Π (λ − p)², each axis's poles once per robot.
     #[test]
     fn poles_give_gains_and_bad_poles_are_rejected() {
-        let e =
-            parse("[base_controller]\npoles_x = [0.86, 0.82, 0.9]\npoles_y = [0.86, 0.82, 0.9]\n")
-                .unwrap();
-        assert!(e.plant.as_robots().unwrap().k_p()[(0, 0)] > 0.0);
+        use crate::core::plant::Plant;
+        let (px, py) = ([0.86, 0.82, 0.9], [0.7, 0.75, 0.95]);
+        let e = parse(&format!(
+            "[plant]\nb2 = 0.0\n[base_controller]\npoles_x = {px:?}\npoles_y = {py:?}\n"
+        ))
+        .unwrap();
+        let robots = e.plant.as_robots().unwrap();
+        let (nx, nv, nr) = (
+            robots.state_dim(),
+            robots.controller_dim(),
+            robots.reference_dim(),
+        );
+        let n = nx + nv;
+        let mut a = vec![vec![0.0; n]; n];
+        for j in 0..n {
+            let mut z = vec![0.0; n];
+            z[j] = 1.0;
+            let (mut x1, mut v1) = (vec![0.0; nx], vec![0.0; nv]);
+            let zeros = vec![0.0; nr];
+            robots.step(&z[..nx], &z[nx..], &zeros, &zeros, &mut x1, &mut v1);
+            for (i, y) in x1.iter().chain(&v1).enumerate() {
+                a[i][j] = *y;
+            }
+        }
+        assert_eq!(n, 12);
+        for k in 0..=16 {
+            let lambda = -1.5 + 0.2 * k as f64;
+            let want: f64 = px
+                .iter()
+                .chain(&py)
+                .map(|p: &f64| (lambda - p).powi(2))
+                .product();
+            let got = det_shifted(&a, lambda);
+            // The coefficients of Π (λ − p)² are at most those of (λ + 1)¹².
+            assert!(
+                (got - want).abs() <= 1e-11 * (1.0 + lambda.abs()).powi(12),
+                "det({lambda}·I − A) = {got:e}, Π(λ − p)² = {want:e}"
+            );
+        }
         let msg =
             refused("[base_controller]\npoles_x = [1.2, 0.8, 0.9]\npoles_y = [0.5, 0.5, 0.5]\n");
         assert!(msg.contains("base_controller.poles_x"), "{msg}");

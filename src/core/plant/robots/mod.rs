@@ -473,9 +473,19 @@ mod tests {
             [(-3.0 * h).exp(), (-4.0 * h).exp(), (-2.0 * h).exp()],
             PolePlacement::ReferenceCode,
         );
-        assert!((g.kp - 21.3057).abs() < 0.1, "{g:?}");
-        assert!((g.kq - 7.31516).abs() < 0.05, "{g:?}");
-        assert!((g.ki + 0.961376).abs() < 0.01, "{g:?}");
+        // Measured gaps to the reference code: 3.8e-3, 6.8e-4, 2.6e-4.
+        assert!((g.kp - 21.305723190307617).abs() < 5e-3, "{g:?}");
+        assert!((g.kq - 7.315156936645508).abs() < 1e-3, "{g:?}");
+        assert!((g.ki + 0.9613757133483887).abs() < 4e-4, "{g:?}");
+        // Ackermann's formula for the same system and poles, computed separately (Python,
+        // plain floats): k = e₃ᵀ C⁻¹ φ(A).
+        for (got, want) in [g.kp, g.kq, g.ki].iter().zip([
+            21.30191935753508,
+            7.314477049220013,
+            -0.961117724425455,
+        ]) {
+            assert!((got - want).abs() < 1e-9 * want.abs(), "{g:?}");
+        }
     }
 
     #[test]
