@@ -696,4 +696,62 @@ mod tests {
         }
         assert!(json.get("limit_violations").is_none());
     }
+
+    /// settled_fraction and mean_settling_time against a count by hand: a scenario settles at
+    /// the first step from which |r − y| stays within the tolerance to the end (an overshoot
+    /// that enters the band and leaves it again does not count), and only settled scenarios
+    /// enter the mean time.
+    #[test]
+    fn settling_is_counted_from_where_the_error_stays_within_the_tolerance() {
+        let plant = double_integrator();
+        let loss = LossConfig::quadratic(1.0, 0.0, 0.0);
+        let scenarios: Vec<Scenario> = [0.3, 1.0, 2.0, -1.5]
+            .iter()
+            .map(|&r| Scenario::constant(vec![0.0, 0.0], vec![r]))
+            .collect();
+        let tol = 0.02;
+        let settings = EvalSettings {
+            target_tolerance: tol,
+            time_step: 0.1,
+        };
+        let run = |eval_horizon: usize| {
+            evaluate_plant(
+                &plant,
+                &plant,
+                &Controller::base(),
+                &loss,
+                &scenarios,
+                10,
+                eval_horizon,
+                4,
+                &settings,
+            )
+        };
+        // By hand: the step from which the error stays within tol, and the first step in it.
+        let by_hand = |trs: &[Trajectory]| -> Vec<(Option<usize>, Option<usize>)> {
+            trs.iter()
+                .map(|tr| {
+                    let err = |t: usize| (tr.r_at(t)[0] - tr.x_at(t)[0]).abs();
+                    let stays = (0..tr.horizon).rev().take_while(|&t| err(t) <= tol).last();
+                    (stays, (0..tr.horizon).find(|&t| err(t) <= tol))
+                })
+                .collect()
+        };
+        // Over a long horizon every scenario settles; the loop overshoots into the band and
+        // out again in at least one of them.
+        let (_, long) = run(300);
+        let steps = by_hand(&long);
+        assert!(steps.iter().all(|s| s.0.is_some()), "{steps:?}");
+        assert!(steps.iter().any(|s| s.1 != s.0), "no overshoot: {steps:?}");
+        // Cut at the last settling step: that scenario is outside the band at its last step.
+        let last = steps.iter().filter_map(|s| s.0).max().unwrap();
+        let (m, trs) = run(last);
+        let steps = by_hand(&trs);
+        let settled: Vec<usize> = steps.iter().filter_map(|s| s.0).collect();
+        assert!(!settled.is_empty() && settled.len() < 4, "{steps:?}");
+        assert_eq!(m.settled_fraction, Some(settled.len() as f64 / 4.0));
+        let mean = settled.iter().map(|&t| t as f64 * 0.1).sum::<f64>() / settled.len() as f64;
+        let got = m.mean_settling_time.unwrap();
+        assert!((got - mean).abs() < 1e-12, "{got} vs {mean}");
+    }
 }

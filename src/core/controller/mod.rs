@@ -507,3 +507,6 @@ impl ControllerGrads {
         v
     }
 }
+
+#[cfg(test)]
+mod tests;

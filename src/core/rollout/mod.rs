@@ -510,3 +510,6 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -241,3 +241,6 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
 pub fn num(x: f64) -> String {
     format!("{x}")
 }
+
+#[cfg(test)]
+mod tests;
