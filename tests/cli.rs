@@ -142,31 +142,56 @@ fn train_eval_compare_end_to_end() {
     );
 }
 
+/// 1, 2 and 3 threads give the same run (curve, checkpoints) and the same evaluation
+/// (metrics and trajectories), bit for bit.
 #[test]
 fn thread_count_does_not_change_the_run() {
     let sb = Sandbox::new();
     let cfg = sb.write("quick.toml", &quick_with(10));
-    for (t, out) in [("1", "one"), ("2", "two")] {
+    for (t, out) in [("1", "one"), ("2", "two"), ("3", "three")] {
         let o = sb.rpb(&[
-            "train",
-            cfg.to_str().unwrap(),
             "--threads",
             t,
+            "train",
+            cfg.to_str().unwrap(),
             "--out",
             out,
             "--quiet",
         ]);
         assert_eq!(code(&o), 0, "{}", stderr(&o));
+        let o = sb.rpb(&[
+            "--threads",
+            t,
+            "eval",
+            "--checkpoint",
+            &format!("{out}/best.json"),
+            "--scenarios",
+            "7",
+            "--out",
+            &format!("ev_{out}"),
+        ]);
+        assert_eq!(code(&o), 0, "{}", stderr(&o));
     }
-    assert_eq!(
-        curve_without_time(&sb.read("one/loss_curve.csv")),
-        curve_without_time(&sb.read("two/loss_curve.csv"))
-    );
-    for f in ["checkpoint.json", "best.json"] {
+    for other in ["two", "three"] {
         assert_eq!(
-            checkpoint_without_time(&sb.path("one").join(f)),
-            checkpoint_without_time(&sb.path("two").join(f))
+            curve_without_time(&sb.read("one/loss_curve.csv")),
+            curve_without_time(&sb.read(&format!("{other}/loss_curve.csv"))),
+            "{other}"
         );
+        for f in ["checkpoint.json", "best.json"] {
+            assert_eq!(
+                checkpoint_without_time(&sb.path("one").join(f)),
+                checkpoint_without_time(&sb.path(other).join(f)),
+                "{other}/{f}"
+            );
+        }
+        for f in ["metrics.json", "metrics.csv", "trajectories.csv"] {
+            assert_eq!(
+                sb.read(&format!("ev_one/{f}")),
+                sb.read(&format!("ev_{other}/{f}")),
+                "{other}: {f}"
+            );
+        }
     }
 }
 
@@ -204,48 +229,90 @@ fn plant_family_training_is_reproducible() {
     assert!(sb.read("one/config.toml").contains("plant_family"));
 }
 
+/// Asserts that two run folders hold the same run: whole checkpoints and best.json (but for
+/// the wall-clock time) and the loss curve (but for its time column).
+fn assert_same_run(sb: &Sandbox, a: &str, b: &str) {
+    assert_eq!(
+        curve_without_time(&sb.read(&format!("{a}/loss_curve.csv"))),
+        curve_without_time(&sb.read(&format!("{b}/loss_curve.csv"))),
+        "{a} vs {b}: loss_curve.csv"
+    );
+    for f in ["checkpoint.json", "best.json"] {
+        assert_eq!(
+            checkpoint_without_time(&sb.path(a).join(f)),
+            checkpoint_without_time(&sb.path(b).join(f)),
+            "{a} vs {b}: {f}"
+        );
+    }
+}
+
+/// A run stopped by `--epochs` at an epoch that is not a multiple of `log_interval` (7, 13)
+/// or at one that is (10), or killed, and then resumed, equals the uninterrupted run:
+/// whole checkpoints, best.json and the curve.
 #[test]
 fn resumed_run_equals_uninterrupted_run() {
     let sb = Sandbox::new();
     let full = sb.write("full.toml", &quick_with(20));
-    let o = sb.rpb(&[
-        "train",
-        full.to_str().unwrap(),
-        "--out",
-        "straight",
-        "--quiet",
-    ]);
+    let train = |out: &str, extra: &[&str]| {
+        let mut a = vec!["train", full.to_str().unwrap(), "--out", out, "--quiet"];
+        a.extend_from_slice(extra);
+        let o = sb.rpb(&a);
+        assert_eq!(code(&o), 0, "{out} {extra:?}: {}", stderr(&o));
+    };
+    train("straight", &[]);
+    for stop in ["7", "10", "13"] {
+        let out = format!("split{stop}");
+        train(&out, &["--epochs", stop]);
+        let early = checkpoint_without_time(&sb.path(&out).join("checkpoint.json"));
+        assert_eq!(early["epoch"].to_string(), stop);
+        train(&out, &["--resume"]);
+        assert_same_run(&sb, "straight", &out);
+    }
+    let a = checkpoint_without_time(&sb.path("straight/checkpoint.json"));
+    assert_eq!(a["epoch"], 20);
+
+    // Killed (SIGKILL) part-way through a longer run, then resumed.
+    let long = sb.write("long.toml", &quick_with(300));
+    let o = sb.rpb(&["train", long.to_str().unwrap(), "--out", "long", "--quiet"]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
-    // "Interrupted" after 10 epochs, then resumed to 20.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_rpb"))
+        .args([
+            "train",
+            long.to_str().unwrap(),
+            "--out",
+            "killed",
+            "--quiet",
+        ])
+        .current_dir(sb.dir.path())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Kill once a few checkpoints exist (the curve has rows up to epoch 15 at least).
+    let curve = sb.path("killed/loss_curve.csv");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    while std::fs::read_to_string(&curve).map_or(0, |t| t.lines().count()) < 5 {
+        assert!(std::time::Instant::now() < deadline, "no progress");
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let at = checkpoint_without_time(&sb.path("killed/checkpoint.json"))["epoch"]
+        .as_u64()
+        .unwrap();
+    assert!(at < 300, "the run ended before it was killed (epoch {at})");
     let o = sb.rpb(&[
         "train",
-        full.to_str().unwrap(),
+        long.to_str().unwrap(),
         "--out",
-        "split",
-        "--epochs",
-        "10",
-        "--quiet",
-    ]);
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
-    let o = sb.rpb(&[
-        "train",
-        full.to_str().unwrap(),
-        "--out",
-        "split",
+        "killed",
         "--resume",
         "--quiet",
     ]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
-    assert_eq!(
-        curve_without_time(&sb.read("straight/loss_curve.csv")),
-        curve_without_time(&sb.read("split/loss_curve.csv"))
-    );
-    let a = checkpoint_without_time(&sb.path("straight/checkpoint.json"));
-    let b = checkpoint_without_time(&sb.path("split/checkpoint.json"));
-    assert_eq!(a["controller"], b["controller"]);
-    assert_eq!(a["adam"], b["adam"]);
-    assert_eq!(a["rng"], b["rng"]);
-    assert_eq!(a["epoch"], 20);
+    assert_same_run(&sb, "long", "killed");
+    eprintln!("killed at epoch {at} of 300, resumed: identical run");
+
     // A different config is refused on resume.
     let other = sb.write(
         "other.toml",
@@ -255,7 +322,7 @@ fn resumed_run_equals_uninterrupted_run() {
         "train",
         other.to_str().unwrap(),
         "--out",
-        "split",
+        "split10",
         "--resume",
     ]);
     assert_eq!(code(&o), 2);
@@ -452,42 +519,151 @@ fn an_existing_run_is_kept_unless_forced() {
     assert_refused(&o, "cannot resume");
 }
 
+/// The data rows of loss_curve.csv: (epoch, best flag).
+fn curve_epochs(text: &str) -> Vec<(u64, bool)> {
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    let best = header.iter().position(|c| *c == "best").unwrap();
+    text.lines()
+        .skip(1)
+        .map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            (cells[0].parse().unwrap(), cells[best] == "1")
+        })
+        .collect()
+}
+
+/// Every divergence branch of training that a config can reach stops with exit code 1 and
+/// says which checkpoint is left, and that checkpoint, best.json and the curve are those of
+/// the last good epoch. (The epoch-0 branch, which leaves nothing, is in tests/faults.rs.)
 #[test]
 fn divergence_stops_with_exit_1_and_keeps_the_last_good_checkpoint() {
     let sb = Sandbox::new();
-    // An absurd learning rate blows the parameters up within a few steps.
-    let cfg = sb.write(
-        "blow.toml",
-        &quick_with(20).replace("learning_rate = 2e-3", "learning_rate = 1e300"),
+    let epoch_of = |f: &str| {
+        checkpoint_without_time(&sb.path(f))["epoch"]
+            .as_u64()
+            .unwrap()
+    };
+    // An absurd learning rate: the first update is finite but huge, the next batch loss NaN.
+    // A plant family with absurd springs: the Adam update itself is not finite.
+    for (name, text, branch) in [
+        (
+            "lr",
+            quick_with(20).replace("learning_rate = 2e-3", "learning_rate = 1e300"),
+            "the batch loss is NaN",
+        ),
+        (
+            "family",
+            format!(
+                "{}\n[training.plant_family]\nk_change = [0, 3e5]\n",
+                quick_with(20)
+            ),
+            "the Adam update of ren.X (learning rate 2e-3) is not finite",
+        ),
+    ] {
+        let cfg = sb.write(&format!("{name}.toml"), &text);
+        let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--out", name, "--quiet"]);
+        assert_eq!(code(&o), 1, "{name}: {}", stderr(&o));
+        let err = stderr(&o);
+        assert!(
+            err.contains(&format!("training diverged in epoch 1: {branch}"))
+                && err.contains(&format!(
+                    "the last good checkpoint (epoch 0) is {name}/checkpoint.json"
+                )),
+            "{name}: {err}"
+        );
+        assert_eq!(epoch_of(&format!("{name}/checkpoint.json")), 0, "{name}");
+        assert_eq!(epoch_of(&format!("{name}/best.json")), 0, "{name}");
+        assert_eq!(
+            curve_epochs(&sb.read(&format!("{name}/loss_curve.csv"))),
+            vec![(0, true)],
+            "{name}"
+        );
+        let ck =
+            rpb::experiment::io::Checkpoint::load(&sb.path(&format!("{name}/checkpoint.json")))
+                .expect("last good checkpoint");
+        assert!(ck.controller.flat_params().iter().all(|x| x.is_finite()));
+        assert!(
+            sb.read(&format!("{name}/train.log"))
+                .contains("diverged in epoch 1")
+        );
+    }
+    // A divergence after several checkpoints: a run of 10 epochs whose checkpoint is then
+    // made to diverge (finite but huge parameters) and resumed. What was there is kept.
+    let cfg = sb.write("late.toml", &quick_with(20));
+    let o = sb.rpb(&[
+        "train",
+        cfg.to_str().unwrap(),
+        "--out",
+        "late",
+        "--epochs",
+        "10",
+        "--quiet",
+    ]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let mut ck: serde_json::Value = serde_json::from_str(&sb.read("late/checkpoint.json")).unwrap();
+    for m in ["D22", "B2"] {
+        for row in ck["controller"]["ren"]["params"][m].as_array_mut().unwrap() {
+            for x in row.as_array_mut().unwrap() {
+                *x = serde_json::json!(x.as_f64().unwrap() * 1e300);
+            }
+        }
+    }
+    sb.write("late/checkpoint.json", &ck.to_string());
+    let before = (
+        sb.read("late/checkpoint.json"),
+        sb.read("late/best.json"),
+        sb.read("late/loss_curve.csv"),
     );
-    let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--quiet"]);
+    let o = sb.rpb(&[
+        "train",
+        cfg.to_str().unwrap(),
+        "--out",
+        "late",
+        "--resume",
+        "--quiet",
+    ]);
     assert_eq!(code(&o), 1, "{}", stderr(&o));
     assert!(
-        stderr(&o).contains("training diverged in epoch"),
+        stderr(&o).contains("training diverged in epoch 11: the batch loss is")
+            && stderr(&o).contains("the last good checkpoint (epoch 10) is late/checkpoint.json"),
         "{}",
         stderr(&o)
     );
-    let ck = rpb::experiment::io::Checkpoint::load(&sb.path("results/quick/checkpoint.json"))
-        .expect("last good checkpoint");
-    assert!(ck.controller.flat_params().iter().all(|x| x.is_finite()));
+    let after = (
+        sb.read("late/checkpoint.json"),
+        sb.read("late/best.json"),
+        sb.read("late/loss_curve.csv"),
+    );
+    assert_eq!(before, after, "the run's files changed");
+    let epochs: Vec<u64> = curve_epochs(&after.2).iter().map(|e| e.0).collect();
+    assert_eq!(epochs, vec![0, 5, 10]);
 }
 
 #[test]
 fn shipped_configs_are_valid() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+    // Every *.toml under configs/, subfolders (configs/mountain_variants/) included.
     let mut n = 0;
-    for entry in std::fs::read_dir(&dir).unwrap() {
-        let path = entry.unwrap().path();
-        if path.extension().is_some_and(|e| e == "toml") {
-            rpb::experiment::io::read_config(&path, &Default::default())
-                .unwrap_or_else(|e| panic!("{e}"));
-            n += 1;
+    let mut variants = 0;
+    let mut folders = vec![dir.clone()];
+    while let Some(d) = folders.pop() {
+        for entry in std::fs::read_dir(&d).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                folders.push(path);
+            } else if path.extension().is_some_and(|e| e == "toml") {
+                rpb::experiment::io::read_config(&path, &Default::default())
+                    .unwrap_or_else(|e| panic!("{e}"));
+                n += 1;
+                variants += usize::from(path.parent() != Some(dir.as_path()));
+            }
         }
     }
     assert!(
         n >= 5,
         "configs/ should hold the example and the paper's experiments"
     );
+    assert!(variants >= 1, "configs/mountain_variants/ was not read");
     // The documented example is the defaults, apart from what it names explicitly.
     let ex =
         rpb::experiment::io::read_config(&dir.join("example.toml"), &Default::default()).unwrap();
@@ -496,6 +672,23 @@ fn shipped_configs_are_valid() {
     assert_eq!(ex.plant, dflt.plant);
     assert_eq!(ex.controller, dflt.controller);
     assert_eq!(ex.training, dflt.training);
+}
+
+/// The numbers of a robots trajectories.csv by (scenario, t, agent): px, py, vx, vy, ref_x,
+/// ref_y, delta_x, delta_y.
+fn trajectory_rows(text: &str) -> std::collections::HashMap<(usize, usize, usize), Vec<f64>> {
+    text.lines()
+        .skip(1)
+        .map(|l| {
+            let c: Vec<&str> = l.split(',').collect();
+            let key = (
+                c[0].parse().unwrap(),
+                c[1].parse().unwrap(),
+                c[3].parse().unwrap(),
+            );
+            (key, c[4..].iter().map(|v| v.parse().unwrap()).collect())
+        })
+        .collect()
 }
 
 #[test]
@@ -533,6 +726,61 @@ fn evaluation_on_a_mismatched_plant_reports_tracking_tails() {
     assert_ne!(
         mm["mean_loss"], nom["mean_loss"],
         "the true plant must differ from the model"
+    );
+    // The trajectories are those of the true plant driven by a controller that reconstructs
+    // ŵ with the *nominal* model: recomputed here (ŵ_t − w_t = f_true(x_{t−1}) −
+    // f_model(x_{t−1}) is checked on the rollout itself in src/core/rollout/tests.rs), they
+    // match trajectories.csv to its 8 digits, while a controller fed the true plant as its
+    // model (ŵ = w) is far off.
+    let csv = trajectory_rows(&sb.read("mm/trajectories.csv"));
+    let path = sb.path("results/quick/best.json");
+    let ck = rpb::experiment::io::Checkpoint::load(&path).unwrap();
+    let exp = ck.experiment(&path).unwrap();
+    let nominal = exp.plant.clone();
+    let truth = nominal
+        .with_parameters(&[("mass", 1.1), ("b2", 0.1 * (1.0 - 0.3))])
+        .unwrap();
+    let compiled = ck.controller.compile();
+    let mut data = exp.data.clone();
+    data.n_test = 5;
+    let set = rpb::experiment::scenario::scenario_set(
+        &data,
+        exp.seed,
+        rpb::experiment::scenario::SetKind::Test,
+    )
+    .unwrap();
+    let deviation = |model: &rpb::core::plant::BuiltinPlant| {
+        let cl = rpb::core::rollout::ClosedLoop {
+            plant: &truth,
+            model,
+            controller: &compiled,
+            loss: &exp.loss,
+        };
+        let (mut worst, mut rows) = (0.0f64, 0);
+        for (s, sc) in set.iter().enumerate() {
+            let mut tr = rpb::core::rollout::Trajectory::default();
+            cl.simulate(sc, exp.data.eval_horizon, Some(&mut tr));
+            for t in 0..tr.horizon {
+                for a in 0..2 {
+                    let row = &csv[&(s, t, a)];
+                    let x = &tr.x_at(t)[4 * a..4 * a + 4];
+                    let d = &tr.delta_at(t)[2 * a..2 * a + 2];
+                    for (got, want) in row[..4].iter().zip(x).chain(row[6..].iter().zip(d)) {
+                        worst = worst.max((got - want).abs() / (want.abs() + 1e-12));
+                    }
+                    rows += 1;
+                }
+            }
+        }
+        assert_eq!(rows, csv.len());
+        worst
+    };
+    let with_nominal = deviation(&nominal);
+    let with_truth = deviation(&truth);
+    assert!(with_nominal < 1e-6, "{with_nominal:e}");
+    assert!(
+        with_truth > 1e-3,
+        "a true-plant model should give other δ: {with_truth:e}"
     );
     // A small mismatch with a trained (small-gain) controller: tracking survives.
     assert!(mm["tail_tracking_error"].as_f64().unwrap() < 1e-3, "{mm}");
@@ -843,4 +1091,284 @@ fn bad_plants_of_the_new_kinds_are_explained_with_file_line_and_column() {
         &PENDULUM.replace("kind = \"pendulum\"", "kind = \"pendulum\"\nagents = 3"),
         &["plant.agents: is a key of kind robots, not of kind pendulum"],
     );
+}
+
+/// The rows of a two-column `metric,value` CSV that have a value (an undefined statistic
+/// has an empty cell).
+fn metric_rows(text: &str) -> Vec<(String, f64)> {
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("metric,value"));
+    lines
+        .filter_map(|l| {
+            let (k, v) = l.split_once(',').unwrap();
+            (!v.is_empty()).then(|| (k.to_string(), v.parse().unwrap()))
+        })
+        .collect()
+}
+
+/// What README.md promises of `eval` (--horizon, --trajectories, metrics.csv, obstacles.csv,
+/// settled_fraction), `compare` (compare.md, --mismatch), `plot` and `bench` through the
+/// command line, and exit code 1 on an I/O error.
+#[test]
+fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
+    let sb = Sandbox::new();
+    // A settling tolerance at which some of the scenarios settle within 70 steps.
+    let cfg = sb.write(
+        "quick.toml",
+        &quick_with(5).replace("horizon = 60\n", "horizon = 60\ntarget_tolerance = 0.03\n"),
+    );
+    let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--quiet"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let o = sb.rpb(&[
+        "eval",
+        "--checkpoint",
+        "results/quick",
+        "--scenarios",
+        "8",
+        "--horizon",
+        "70",
+        "--trajectories",
+        "8",
+        "--out",
+        "ev",
+    ]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let m: serde_json::Value = serde_json::from_str(&sb.read("ev/metrics.json")).unwrap();
+    assert_eq!(m["eval_horizon"], 70);
+    assert_eq!(m["scenarios"], 8);
+    // metrics.csv holds exactly metrics.json, key by key.
+    let json: std::collections::BTreeMap<String, f64> = m
+        .as_object()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_f64().unwrap()))
+        .collect();
+    let rows = metric_rows(&sb.read("ev/metrics.csv"));
+    assert_eq!(rows.len(), json.len(), "{rows:?}");
+    assert_eq!(
+        rows.into_iter()
+            .collect::<std::collections::BTreeMap<_, _>>(),
+        json
+    );
+    // trajectories.csv: 8 scenarios × 70 steps × 2 robots.
+    let traj = sb.read("ev/trajectories.csv");
+    assert_eq!(traj.lines().count(), 1 + 8 * 70 * 2);
+    // settled_fraction and mean_settling_time recomputed from the trajectories: a scenario is
+    // settled from the first step after which its largest robot-to-target distance stays
+    // within the tolerance.
+    let rows = trajectory_rows(&traj);
+    let (mut settled, mut time) = (0, 0.0);
+    for s in 0..8 {
+        let err = |t: usize| {
+            (0..2)
+                .map(|a| {
+                    let r = &rows[&(s, t, a)];
+                    ((r[0] - r[4]).powi(2) + (r[1] - r[5]).powi(2)).sqrt()
+                })
+                .fold(0.0, f64::max)
+        };
+        if let Some(first) = (0..70).rev().take_while(|&t| err(t) <= 0.03).last() {
+            settled += 1;
+            time += first as f64 * 0.05;
+        }
+    }
+    assert!(0 < settled && settled < 8, "{settled} of 8 settled");
+    assert_eq!(
+        m["settled_fraction"].as_f64().unwrap(),
+        settled as f64 / 8.0
+    );
+    let mean = m["mean_settling_time"].as_f64().unwrap();
+    assert!((mean - time / settled as f64).abs() < 1e-9, "{mean}");
+    // obstacles.csv: the config's four obstacles with the default covariance.
+    let obstacles = sb.read("ev/obstacles.csv");
+    let mut lines = obstacles.lines();
+    assert_eq!(lines.next(), Some("center_x,center_y,cov_x,cov_y,radius"));
+    let got: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    let centers = [-2.5, 2.5, -1.5, 1.5];
+    assert_eq!(got.len(), 4);
+    for (row, cx) in got.iter().zip(centers) {
+        assert_eq!(&row[..4], &[cx, 0.0, 0.2, 0.2]);
+        assert!(row[4] > 0.0 && row[4].is_finite());
+    }
+
+    // compare: compare.md is the table of the metrics files; --mismatch changes the plant.
+    for (out, extra) in [("cmp", None), ("cmp_mm", Some("b2=+30%"))] {
+        let mut args = vec!["compare", "results/quick", "--scenarios", "4", "--out", out];
+        if let Some(spec) = extra {
+            args.extend(["--mismatch", spec]);
+        }
+        let o = sb.rpb(&args);
+        assert_eq!(code(&o), 0, "{}", stderr(&o));
+        let md = sb.read(&format!("{out}/compare.md"));
+        assert!(stdout(&o).starts_with(md.trim_end()), "{}", stdout(&o));
+        assert!(md.contains("| metric | base | quick |"), "{md}");
+        let metrics = |who: &str| -> serde_json::Value {
+            serde_json::from_str(&sb.read(&format!("{out}/metrics_{who}.json"))).unwrap()
+        };
+        let (base, quick) = (metrics("base"), metrics("quick"));
+        for (label, key) in [
+            ("robot collisions", "robot_collisions"),
+            ("obstacle intrusions", "obstacle_intrusions"),
+        ] {
+            let line = format!("| {label} | {} | {} |", base[key], quick[key]);
+            assert!(md.contains(&line), "{line} not in\n{md}");
+        }
+        assert!(md.contains("4 scenarios"), "{md}");
+    }
+    let metrics = |f: &str| -> serde_json::Value { serde_json::from_str(&sb.read(f)).unwrap() };
+    for who in ["base", "quick"] {
+        let (a, b) = (
+            metrics(&format!("cmp/metrics_{who}.json")),
+            metrics(&format!("cmp_mm/metrics_{who}.json")),
+        );
+        assert_ne!(a["mean_loss"], b["mean_loss"], "{who}: --mismatch ignored");
+        assert!(b["tail_tracking_error"].is_f64(), "{b}");
+    }
+
+    // plot: SVG figures of the run and of the comparison.
+    for dir in ["results/quick", "cmp"] {
+        let o = sb.rpb(&["plot", dir]);
+        assert_eq!(code(&o), 0, "{dir}: {}", stderr(&o));
+        let svgs: Vec<PathBuf> = std::fs::read_dir(sb.path(dir))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|e| e == "svg"))
+            .collect();
+        assert!(!svgs.is_empty(), "{dir}: no SVG written");
+        for p in &svgs {
+            let text = std::fs::read_to_string(p).unwrap();
+            assert!(
+                text.contains("<svg") && text.trim_end().ends_with("</svg>"),
+                "{p:?}"
+            );
+        }
+    }
+    assert!(sb.path("results/quick/loss_curve.svg").is_file());
+
+    // bench: every case with a finite positive median.
+    let o = sb.rpb(&[
+        "--threads",
+        "1",
+        "bench",
+        cfg.to_str().unwrap(),
+        "--out",
+        "b",
+    ]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let bench = sb.read("b/bench.csv");
+    let mut lines = bench.lines();
+    assert_eq!(
+        lines.next(),
+        Some("case,threads,median_s,min_s,max_s,repeats,rollouts_per_s")
+    );
+    let cases: Vec<String> = lines.map(str::to_string).collect();
+    assert_eq!(cases.len(), 5, "{bench}");
+    for (case, want) in cases.iter().zip([
+        "forward rollout",
+        "rollout + gradient",
+        "\"training step, batch 5\"",
+        "\"epoch",
+        "\"epoch",
+    ]) {
+        assert!(case.starts_with(want), "{case}");
+        let median: f64 = case.rsplit(',').nth(4).unwrap().parse().unwrap();
+        assert!(median > 0.0 && median.is_finite(), "{case}");
+    }
+
+    // An I/O error (a folder that cannot be created) is exit code 1, not bad input.
+    let o = sb.rpb(&[
+        "eval",
+        "--checkpoint",
+        "results/quick",
+        "--scenarios",
+        "2",
+        "--out",
+        "/proc/rpb-cannot-write-here",
+    ]);
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    assert!(stderr(&o).contains("/proc/"), "{}", stderr(&o));
+}
+
+/// `nan` and `inf` in a config are refused with file:line:column, the offending line and a
+/// hint, like every other config error.
+#[test]
+fn non_finite_numbers_in_a_config_are_refused_with_the_line_and_a_hint() {
+    for (text, at) in [
+        ("[training]\nlearning_rate = nan\n", "bad.toml:2:17"),
+        ("[plant]\nmass = inf\n", "bad.toml:2:8"),
+        ("[loss]\nq = -inf\n", "bad.toml:2:5"),
+    ] {
+        let line = text.lines().nth(1).unwrap();
+        expect_config_error(text, &[at, line, "help:"]);
+    }
+    // Every error shows its line of the file and a help line.
+    expect_config_error(
+        "[data]\nhorizon = 0\n",
+        &["bad.toml:2:11", "horizon = 0", "help:"],
+    );
+}
+
+/// `Checkpoint::load` refuses what it cannot use: a non-finite parameter (`1e999` reads as
+/// infinity), an Adam state of the wrong length.
+#[test]
+fn checkpoints_with_non_finite_parameters_or_a_wrong_adam_length_are_refused() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", &quick_with(0));
+    let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--quiet"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let good: serde_json::Value =
+        serde_json::from_str(&sb.read("results/quick/checkpoint.json")).unwrap();
+    let load = |name: &str, v: &serde_json::Value| {
+        let p = sb.write(name, &v.to_string());
+        rpb::experiment::io::Checkpoint::load(&p)
+    };
+    assert!(load("good.json", &good).is_ok());
+    let text = good.to_string();
+    let first_x = "\"X\":[[";
+    let at = text.find(first_x).unwrap() + first_x.len();
+    let end = at + text[at..].find([',', ']']).unwrap();
+    let inf = format!("{}1e999{}", &text[..at], &text[end..]);
+    let p = sb.write("inf.json", &inf);
+    let e = rpb::experiment::io::Checkpoint::load(&p).unwrap_err();
+    assert_eq!(e.exit_code(), 2, "{e}");
+    let mut short = good.clone();
+    short["adam"]["m"].as_array_mut().unwrap().pop();
+    let e = load("short.json", &short).unwrap_err();
+    assert_eq!(e.exit_code(), 2);
+    assert!(e.to_string().contains("short.json"), "{e}");
+    let o = sb.rpb(&["eval", "--checkpoint", "short.json"]);
+    assert_refused(&o, "short.json");
+    let o = sb.rpb(&["eval", "--checkpoint", "inf.json"]);
+    assert_refused(&o, "inf.json");
+}
+
+/// `true_plant.train = true` trains against the true plant: another run than on the model
+/// (which a `[true_plant]` alone does not change), and not the run of a model that *is* that
+/// plant (the controller keeps the nominal model).
+#[test]
+fn true_plant_train_trains_against_the_true_plant() {
+    let sb = Sandbox::new();
+    let run = |name: &str, text: &str| {
+        let cfg = sb.write(&format!("{name}.toml"), text);
+        let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--out", name, "--quiet"]);
+        assert_eq!(code(&o), 0, "{name}: {}", stderr(&o));
+        checkpoint_without_time(&sb.path(name).join("checkpoint.json"))["controller"].clone()
+    };
+    let base = quick_with(5);
+    let nominal = run("nominal", &base);
+    let seen = run("seen", &format!("{base}\n[true_plant]\nmass = 1.5\n"));
+    let trained = run(
+        "trained",
+        &format!("{base}\n[true_plant]\nmass = 1.5\ntrain = true\n"),
+    );
+    let heavy = run("heavy", &format!("{base}\n[plant]\nmass = 1.5\n"));
+    assert_eq!(
+        nominal, seen,
+        "a true plant that is not trained on changes nothing"
+    );
+    assert_ne!(nominal, trained, "true_plant.train = true was ignored");
+    assert_ne!(heavy, trained, "the model must stay the nominal one");
+    assert!(sb.read("trained/config.toml").contains("train = true"));
 }
