@@ -686,3 +686,6 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests;
