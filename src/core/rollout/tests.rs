@@ -113,7 +113,7 @@ fn simulation_and_gradient_report_the_same_loss() {
             (s.terms.total() - mean).abs() <= 1e-12 * mean,
             "{s:?} vs {mean}"
         );
-        let mut tape = Tape::new(&plant, &compiled, horizon, true);
+        let mut tape = Tape::new(&plant, &compiled, horizon, true, 1);
         let mut g = ControllerGrads::zeros(&ctrl);
         let sg = cl.gradient(sc, horizon, &mut tape, &mut g);
         assert_eq!(sg.terms.total().to_bits(), s.terms.total().to_bits());
