@@ -1261,20 +1261,29 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
     let mut lines = bench.lines();
     assert_eq!(
         lines.next(),
-        Some("case,threads,median_s,min_s,max_s,repeats,rollouts_per_s")
+        Some("case,threads,median_s,min_s,max_s,repeats,rollouts_per_s,counted_gflop_per_s")
     );
     let cases: Vec<String> = lines.map(str::to_string).collect();
-    assert_eq!(cases.len(), 5, "{bench}");
+    assert_eq!(cases.len(), 6, "{bench}");
     for (case, want) in cases.iter().zip([
         "forward rollout",
         "rollout + gradient",
+        "lockstep 8 + gradients",
         "\"training step, batch 5\"",
         "\"epoch",
         "\"epoch",
     ]) {
         assert!(case.starts_with(want), "{case}");
-        let median: f64 = case.rsplit(',').nth(4).unwrap().parse().unwrap();
+        let median: f64 = case.rsplit(',').nth(5).unwrap().parse().unwrap();
         assert!(median > 0.0 && median.is_finite(), "{case}");
+        // A counted GFLOP/s figure for every case with gradients, none for the forward one.
+        let gflops = case.rsplit(',').next().unwrap();
+        if want == "forward rollout" {
+            assert_eq!(gflops, "", "{case}");
+        } else {
+            let g: f64 = gflops.parse().unwrap();
+            assert!(g > 0.0 && g.is_finite(), "{case}");
+        }
     }
 
     // An I/O error (a folder that cannot be created) is exit code 1, not bad input.
