@@ -113,7 +113,7 @@ impl Stats {
 
 /// Metrics shown in the table, in order, where the plant defines them (all are in
 /// compare.csv).
-const TABLE: [(&str, &str); 16] = [
+const TABLE: [(&str, &str); 18] = [
     ("mean_loss", "loss"),
     ("loss_obstacle", "obstacle term"),
     ("loss_collision", "collision term"),
@@ -130,6 +130,11 @@ const TABLE: [(&str, &str); 16] = [
     ("extended_tracking_error", "tracking error at end"),
     ("extended_max_abs_delta", "max ‖δ‖ at end"),
     ("mean_path_length", "path length"),
+    ("segment_settled_fraction", "segments settled"),
+    (
+        "mean_segment_settling_time",
+        "settling time per segment (s)",
+    ),
 ];
 
 /// Count metrics whose zero is a claim ("no collisions"): reported as k of n seeds.

@@ -19,6 +19,19 @@
 //! finite rollout, a single robot's distances, no settled scenario): absent from
 //! metrics.json, an empty cell in the CSVs.
 //!
+//! **Changing references** (waypoints): every tracking error is measured against the
+//! reference of its step, so the errors at the end of the extended horizon and over its last
+//! quarter, and `settled_fraction`/`mean_settling_time` (the error stays within the tolerance
+//! until the end), are measured after the last switch when it falls before them. A rollout
+//! whose reference changes also gets the per-segment metrics — a *segment* is a maximal run
+//! of steps with the same target of one robot (its error: its distance to that target), or,
+//! for other plants, with the same reference (the largest |rᵢ − yᵢ|): `reference_switches`
+//! (mean number of switches per rollout, of all robots), `mean_last_switch_time`,
+//! `segment_settled_fraction` (the share of segments, over robots and rollouts, in which the
+//! error comes within the tolerance and stays there until the segment ends) and
+//! `mean_segment_settling_time` (from the segment's start, over the settled segments). They
+//! are absent when no reference changes.
+//!
 //! [`evaluate_plant`] works for any [`Plant`] (a user's own); [`evaluate`] is its use by
 //! `rpb eval` and `rpb compare` on an experiment's built-in plant.
 
@@ -47,6 +60,9 @@ pub struct Metrics {
     pub planar: bool,
     #[serde(skip)]
     pub limits: bool,
+    /// Whether some rollout's reference changes (waypoints): the per-segment metrics.
+    #[serde(skip)]
+    pub switching: bool,
     /// Mean over scenarios of the training loss (mean over the horizon), and its terms.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mean_loss: Option<f64>,
@@ -115,6 +131,19 @@ pub struct Metrics {
     /// Mean over scenarios of the summed path length of the robots (training horizon).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mean_path_length: Option<f64>,
+    /// Changing references (see the module doc): mean number of reference switches per
+    /// rollout and mean time (s) of the last one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reference_switches: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean_last_switch_time: Option<f64>,
+    /// Share of the segments (over rollouts) in which the tracking error comes within the
+    /// tolerance and stays there until the segment ends.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub segment_settled_fraction: Option<f64>,
+    /// Mean time (s) from a segment's start to that point, over the settled segments.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean_segment_settling_time: Option<f64>,
 }
 
 impl Metrics {
@@ -123,8 +152,8 @@ impl Metrics {
     pub fn rows(&self) -> Vec<(&'static str, Option<f64>)> {
         let n = |v: usize| Some(v as f64);
         let count = |v: Option<usize>| v.map(|n| n as f64);
-        let (p, l) = (self.planar, self.limits);
-        let all: [(&'static str, bool, Option<f64>); 29] = [
+        let (p, l, w) = (self.planar, self.limits, self.switching);
+        let all: [(&'static str, bool, Option<f64>); 33] = [
             ("scenarios", true, n(self.scenarios)),
             ("non_finite_rollouts", true, n(self.non_finite_rollouts)),
             ("horizon", true, n(self.horizon)),
@@ -178,6 +207,14 @@ impl Metrics {
             ("settled_fraction", true, self.settled_fraction),
             ("mean_settling_time", true, self.mean_settling_time),
             ("mean_path_length", p, self.mean_path_length),
+            ("reference_switches", w, self.reference_switches),
+            ("mean_last_switch_time", w, self.mean_last_switch_time),
+            ("segment_settled_fraction", w, self.segment_settled_fraction),
+            (
+                "mean_segment_settling_time",
+                w,
+                self.mean_segment_settling_time,
+            ),
         ];
         all.into_iter()
             .filter(|(_, defined, _)| *defined)
@@ -213,6 +250,10 @@ struct ScenarioFacts {
     tail_delta: f64,
     settle_step: Option<usize>,
     path_length: f64,
+    /// Steps at which the reference changes, and per segment (between them) the steps from
+    /// its start to settling, if it settles.
+    switches: Vec<usize>,
+    segment_settling: Vec<Option<usize>>,
 }
 
 /// The tracking error at step t: the largest robot-to-target distance for planar agents,
@@ -316,6 +357,53 @@ fn facts<P: Plant>(
         }
     }
     f.settle_step = settle;
+    // Segments: per robot for planar agents (maximal runs of steps with the same target,
+    // its own distance to it), else of the whole reference and the largest |rᵢ − yᵢ|.
+    let channels: Vec<std::ops::Range<usize>> = if planar {
+        (0..agents).map(|a| 2 * a..2 * a + 2).collect()
+    } else {
+        vec![0..nr]
+    };
+    for ch in channels {
+        let switches: Vec<usize> = (1..tr.horizon)
+            .filter(|&t| tr.r_at(t)[ch.clone()] != tr.r_at(t - 1)[ch.clone()])
+            .collect();
+        if switches.is_empty() {
+            continue;
+        }
+        let mut err = |t: usize| {
+            plant.output(tr.x_at(t), &mut pos);
+            let r = tr.r_at(t);
+            ch.clone()
+                .map(|i| (r[i] - pos[i]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        };
+        let err_ch: Vec<f64> = if planar {
+            (0..tr.horizon).map(&mut err).collect()
+        } else {
+            (0..tr.horizon)
+                .map(|t| tracking_error(plant, planar, tr, t, &mut pos))
+                .collect()
+        };
+        let bounds: Vec<usize> = std::iter::once(0)
+            .chain(switches.iter().copied())
+            .chain(std::iter::once(tr.horizon))
+            .collect();
+        for b in bounds.windows(2) {
+            let mut settle = None;
+            for t in (b[0]..b[1]).rev() {
+                if err_ch[t] <= tol {
+                    settle = Some(t - b[0]);
+                } else {
+                    break;
+                }
+            }
+            f.segment_settling.push(settle);
+        }
+        f.switches.extend(switches);
+    }
+    f.switches.sort_unstable();
     f
 }
 
@@ -395,7 +483,16 @@ fn reduce(m: &mut Metrics, finite: &[&ScenarioFacts], time_step: f64) {
     let (mut final_err, mut ext_err) = (0.0, 0.0);
     let (mut max_final, mut max_ext, mut ext_delta, mut tail_err, mut tail_delta) =
         (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    let (mut switches, mut last_switch) = (0usize, 0.0);
+    let (mut segments, mut segments_settled, mut segment_time) = (0usize, 0usize, 0.0);
     for f in finite {
+        switches += f.switches.len();
+        last_switch += f.switches.last().map_or(0.0, |&s| s as f64 * time_step) / n;
+        segments += f.segment_settling.len();
+        for s in f.segment_settling.iter().flatten() {
+            segments_settled += 1;
+            segment_time += *s as f64 * time_step;
+        }
         terms.add(&f.terms);
         collisions += f.collisions;
         with_collision += usize::from(f.collisions > 0);
@@ -449,6 +546,14 @@ fn reduce(m: &mut Metrics, finite: &[&ScenarioFacts], time_step: f64) {
     m.tail_max_abs_delta = Some(tail_delta);
     m.settled_fraction = Some(settled as f64 / n);
     m.mean_settling_time = (settled > 0).then(|| settle_time / settled as f64);
+    m.switching = switches > 0;
+    if m.switching {
+        m.reference_switches = Some(switches as f64 / n);
+        m.mean_last_switch_time = Some(last_switch);
+        m.segment_settled_fraction = Some(segments_settled as f64 / segments as f64);
+        m.mean_segment_settling_time =
+            (segments_settled > 0).then(|| segment_time / segments_settled as f64);
+    }
 }
 
 /// Evaluates `controller` on `scenarios` on `plant` (the experiment's true plant, or its

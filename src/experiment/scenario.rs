@@ -3,7 +3,19 @@
 //! The training, validation and test sets each draw from their own stream
 //! (`Rng::derived(seed, "train" | "validation" | "test")`), so they never share draws and
 //! adding scenarios to one does not change the others.
+//!
+//! **Waypoints** ([`ReferenceSpec::Waypoints`]): each robot follows a sequence of targets,
+//! one segment after another. A scenario's reference is then a sequence rₜ (one entry per step
+//! up to the last switch, constant after it), which the rollout, the loss and the gradient
+//! take step by step: the reference never depends on the controller's parameters, so the
+//! gradient stays exact. Switching "after a target is reached" would make rₜ depend on the
+//! state, hence on θ, and the reference non-differentiable at the switch; instead the switch
+//! times are fixed per scenario by a *pre-rollout of the base controller alone* (δ = 0) on
+//! the nominal plant: agent a moves on to its next target at the step after its distance to
+//! the current one first falls below the tolerance. The trained controller then sees those
+//! same switch times (it may reach a target earlier or later than the base controller).
 
+use crate::core::plant::{BuiltinPlant, Plant};
 use crate::core::rng::Rng;
 use crate::core::rollout::Scenario;
 
@@ -23,6 +35,34 @@ pub enum ReferenceSpec {
     Value(Vec<f64>),
     /// Any plant: each component rᵢ uniform in [lowᵢ, highᵢ].
     Uniform { low: Vec<f64>, high: Vec<f64> },
+    /// Robots: a sequence of targets per agent (see the module doc).
+    Waypoints(Waypoints),
+}
+
+/// Robots: segment k's targets (drawn per scenario from a [`ReferenceSpec::Fixed`] or
+/// [`ReferenceSpec::Box`]) become agent a's reference at its k-th switch.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Waypoints {
+    /// One target spec per segment (at least one), each `Fixed` or `Box`.
+    pub segments: Vec<ReferenceSpec>,
+    pub switching: Switching,
+}
+
+/// When an agent moves on to its next target.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Switching {
+    /// Every agent switches to segment k at step `steps[k − 1]` (strictly increasing).
+    Steps(Vec<usize>),
+    /// Agent a switches to segment k a whole number of steps uniform in [low, high] after its
+    /// previous switch (step 0 for the first), drawn per scenario, agent and switch.
+    Random { low: usize, high: usize },
+    /// Agent a switches at the step after it comes within `tolerance` of its current target
+    /// in a pre-rollout of the base controller alone on `plant` (the nominal plant, set by
+    /// [`DataSpec::attach_plant`]) over the extended horizon.
+    Reached {
+        tolerance: f64,
+        plant: Option<Box<BuiltinPlant>>,
+    },
 }
 
 impl ReferenceSpec {
@@ -35,7 +75,14 @@ impl ReferenceSpec {
             ReferenceSpec::Box { x, y, .. } => m(&[x[0], x[1], y[0], y[1]]),
             ReferenceSpec::Value(v) => m(v),
             ReferenceSpec::Uniform { low, high } => m(low).max(m(high)),
+            ReferenceSpec::Waypoints(w) => w.segments.iter().map(Self::max_abs).fold(0.0, f64::max),
         }
+    }
+
+    /// Whether the reference changes during a rollout (waypoints with more than one
+    /// segment).
+    pub fn switches(&self) -> bool {
+        matches!(self, ReferenceSpec::Waypoints(w) if w.segments.len() > 1)
     }
 }
 
@@ -68,6 +115,22 @@ pub struct DataSpec {
     pub target_tolerance: f64,
     pub reference: ReferenceSpec,
     pub test_reference: Option<ReferenceSpec>,
+}
+
+impl DataSpec {
+    /// Gives "switch after reaching a target" waypoints the plant of their pre-rollout (the
+    /// experiment's nominal plant).
+    pub fn attach_plant(&mut self, plant: &BuiltinPlant) {
+        for r in std::iter::once(&mut self.reference).chain(self.test_reference.as_mut()) {
+            if let ReferenceSpec::Waypoints(Waypoints {
+                switching: Switching::Reached { plant: p, .. },
+                ..
+            }) = r
+            {
+                *p = Some(Box::new(plant.clone()));
+            }
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -148,27 +211,158 @@ pub fn sample(
                     })
                     .collect(),
             };
-            let r = match reference {
-                ReferenceSpec::Fixed(t) => t.iter().flatten().copied().collect(),
-                ReferenceSpec::Box { x, y, min_separation } => {
-                    let agents = match &data.initial {
-                        InitialSpec::Agents(p) => p.len(),
-                        InitialSpec::State { .. } => 1,
-                    };
-                    sample_separated(rng, *x, *y, *min_separation, agents, 1_000_000).ok_or_else(|| {
-                        format!("could not draw {agents} targets at least {min_separation} apart in the reference box")
-                    })?.into_iter().flatten().collect()
-                }
-                ReferenceSpec::Value(v) => v.clone(),
-                ReferenceSpec::Uniform { low, high } => low
-                    .iter()
-                    .zip(high)
-                    .map(|(&lo, &hi)| rng.uniform_in(lo, hi))
-                    .collect(),
+            let agents = match &data.initial {
+                InitialSpec::Agents(p) => p.len(),
+                InitialSpec::State { .. } => 1,
             };
+            if let ReferenceSpec::Waypoints(w) = reference {
+                let reference = waypoint_reference(data, w, &x0, agents, rng)?;
+                return Ok(Scenario {
+                    x0,
+                    reference,
+                    disturbances: Vec::new(),
+                });
+            }
+            let r = draw_reference(reference, agents, rng)?;
             Ok(Scenario::constant(x0, r))
         })
         .collect()
+}
+
+/// One draw of a constant reference (for waypoints: of one segment's targets).
+fn draw_reference(
+    reference: &ReferenceSpec,
+    agents: usize,
+    rng: &mut Rng,
+) -> Result<Vec<f64>, String> {
+    Ok(match reference {
+        ReferenceSpec::Fixed(t) => t.iter().flatten().copied().collect(),
+        ReferenceSpec::Box {
+            x,
+            y,
+            min_separation,
+        } => sample_separated(rng, *x, *y, *min_separation, agents, 1_000_000)
+            .ok_or_else(|| {
+                format!(
+                    "could not draw {agents} targets at least {min_separation} apart in the reference box"
+                )
+            })?
+            .into_iter()
+            .flatten()
+            .collect(),
+        ReferenceSpec::Value(v) => v.clone(),
+        ReferenceSpec::Uniform { low, high } => low
+            .iter()
+            .zip(high)
+            .map(|(&lo, &hi)| rng.uniform_in(lo, hi))
+            .collect(),
+        ReferenceSpec::Waypoints(_) => {
+            return Err("a waypoint segment cannot itself be waypoints".into());
+        }
+    })
+}
+
+/// The reference sequence of one waypoint scenario: rₜ for t up to the last switch (the
+/// rollout holds the last entry after it).
+fn waypoint_reference(
+    data: &DataSpec,
+    w: &Waypoints,
+    x0: &[f64],
+    agents: usize,
+    rng: &mut Rng,
+) -> Result<Vec<Vec<f64>>, String> {
+    let targets = w
+        .segments
+        .iter()
+        .map(|s| draw_reference(s, agents, rng))
+        .collect::<Result<Vec<_>, _>>()?;
+    let k = targets.len();
+    // switches[a][j]: the step from which agent a follows segment j + 1.
+    let switches: Vec<Vec<usize>> = match &w.switching {
+        Switching::Steps(steps) => vec![steps.clone(); agents],
+        Switching::Random { low, high } => (0..agents)
+            .map(|_| {
+                let mut t = 0;
+                (1..k)
+                    .map(|_| {
+                        t += low + rng.below(high - low + 1);
+                        t
+                    })
+                    .collect()
+            })
+            .collect(),
+        Switching::Reached { tolerance, plant } => {
+            let plant = plant.as_deref().ok_or(
+                "waypoints switching on reaching a target need the plant of their pre-rollout",
+            )?;
+            let horizon = data.eval_horizon.max(data.horizon);
+            return Ok(reached_reference(plant, x0, &targets, *tolerance, horizon));
+        }
+    };
+    let last = switches.iter().flatten().copied().max().unwrap_or(0);
+    Ok((0..=last)
+        .map(|t| {
+            segment_reference(&targets, |a| {
+                switches[a].iter().filter(|&&s| s <= t).count()
+            })
+        })
+        .collect())
+}
+
+/// The reference with agent a on segment `segment(a)`.
+fn segment_reference(targets: &[Vec<f64>], segment: impl Fn(usize) -> usize) -> Vec<f64> {
+    let agents = targets[0].len() / 2;
+    (0..agents)
+        .flat_map(|a| {
+            let t = &targets[segment(a)];
+            [t[2 * a], t[2 * a + 1]]
+        })
+        .collect()
+}
+
+/// The pre-rollout of the base controller alone (δ = 0, the rollout's step order with
+/// w₀ = x₀): agent a switches to its next target at the step after its position comes
+/// within `tolerance` of the current one. Returns rₜ up to the last switch.
+fn reached_reference(
+    plant: &BuiltinPlant,
+    x0: &[f64],
+    targets: &[Vec<f64>],
+    tolerance: f64,
+    horizon: usize,
+) -> Vec<Vec<f64>> {
+    let (nx, nv, nr) = (
+        plant.state_dim(),
+        plant.controller_dim(),
+        plant.reference_dim(),
+    );
+    let agents = nr / 2;
+    let (mut x, mut v) = (vec![0.0; nx], vec![0.0; nv]);
+    let (mut xn, mut vn) = (vec![0.0; nx], vec![0.0; nv]);
+    let (delta, mut y) = (vec![0.0; nr], vec![0.0; nr]);
+    let mut segment = vec![0usize; agents];
+    let mut refs: Vec<Vec<f64>> = Vec::new();
+    let mut last_change = 0;
+    for t in 0..horizon {
+        let r = segment_reference(targets, |a| segment[a]);
+        plant.step(&x, &v, &delta, &r, &mut xn, &mut vn);
+        if t == 0 {
+            xn.iter_mut().zip(x0).for_each(|(a, b)| *a += b);
+        }
+        std::mem::swap(&mut x, &mut xn);
+        std::mem::swap(&mut v, &mut vn);
+        plant.output(&x, &mut y);
+        for (a, s) in segment.iter_mut().enumerate() {
+            let d = (y[2 * a] - r[2 * a]).hypot(y[2 * a + 1] - r[2 * a + 1]);
+            if *s + 1 < targets.len() && d < tolerance {
+                *s += 1;
+                last_change = t + 1;
+            }
+        }
+        refs.push(r);
+    }
+    refs.push(segment_reference(targets, |a| segment[a]));
+    refs.truncate(last_change + 1);
+    refs
 }
 
 /// One of an experiment's scenario sets: the training set from the stream

@@ -11,6 +11,22 @@
 //! | `target_tolerance` | 0.1 | distance at which a robot counts as settled |
 //! | `reference.kind` | `"box"` (`"fixed"` if `targets` given) | `targets`, or `x`, `y`, `min_separation` |
 //!
+//!
+//! **Waypoints** (robots): `reference.kind = "waypoints"` gives each robot a sequence of
+//! targets, one `[[data.reference.segments]]` table per segment, each with the keys of a
+//! constant reference (`kind = "fixed"` with `targets`, `"box"` with `x`, `y`,
+//! `min_separation`) or `kind = "start"` (back to `initial_positions`). When a robot moves on
+//! to its next target:
+//!
+//! | key | | |
+//! |---|---|---|
+//! | `switch` | `"steps"` | every robot at the steps `switch_steps` (one per switch, increasing) |
+//! | | `"random"` | each robot `switch_range = [low, high]` steps (uniform) after its previous switch |
+//! | | `"reached"` | each robot at the step after it comes within `switch_tolerance` of its target in a pre-rollout of the base controller alone (the switch times are then fixed per scenario: see `experiment::scenario`) |
+//!
+//! `switch` defaults to the kind its keys imply (`switch_range`: random, `switch_tolerance`:
+//! reached, else steps).
+//!
 //! `test_reference` (same keys) draws the test set's references differently (e.g. an unseen
 //! target).
 //!
@@ -26,7 +42,9 @@
 use super::diagnostics::{Checker, S, dflt, pair};
 use super::plant::PlantShape;
 use crate::core::rng::Rng;
-use crate::experiment::scenario::{DataSpec, InitialSpec, ReferenceSpec, sample_separated};
+use crate::experiment::scenario::{
+    DataSpec, InitialSpec, ReferenceSpec, Switching, Waypoints, sample_separated,
+};
 use serde::{Deserialize, Serialize};
 
 /// The default seed of the validation and test sets: the paper code's seed, so that the
@@ -65,6 +83,12 @@ pub struct RawReference {
     pub value: S<Vec<f64>>,
     pub low: S<Vec<f64>>,
     pub high: S<Vec<f64>>,
+    /// Waypoints: one constant reference per segment, and when to switch.
+    pub segments: S<Vec<RawReference>>,
+    pub switch: S<String>,
+    pub switch_steps: S<Vec<usize>>,
+    pub switch_range: S<Vec<usize>>,
+    pub switch_tolerance: S<f64>,
 }
 
 impl RawData {
@@ -152,11 +176,21 @@ impl RawData {
                 velocities: plant.velocities.clone(),
             }
         };
-        let reference = reference_spec(checker, d.reference.as_ref(), "data.reference", plant);
+        let starts = match &initial {
+            InitialSpec::Agents(p) => p.clone(),
+            InitialSpec::State { .. } => Vec::new(),
+        };
+        let reference = reference_spec(
+            checker,
+            d.reference.as_ref(),
+            "data.reference",
+            plant,
+            &starts,
+        );
         let test_reference = d
             .test_reference
             .as_ref()
-            .map(|r| reference_spec(checker, Some(r), "data.test_reference", plant));
+            .map(|r| reference_spec(checker, Some(r), "data.test_reference", plant, &starts));
         DataSpec {
             horizon,
             eval_horizon,
@@ -261,6 +295,21 @@ impl RawData {
                     format!("data.{name}.min_separation"),
                     r.min_separation.as_ref().map(|s| s.span()),
                 ));
+                keys.push((
+                    format!("data.{name}.segments"),
+                    r.segments.as_ref().map(|s| s.span()),
+                ));
+                for (k, v) in [
+                    ("switch", r.switch.as_ref().map(|s| s.span())),
+                    ("switch_steps", r.switch_steps.as_ref().map(|s| s.span())),
+                    ("switch_range", r.switch_range.as_ref().map(|s| s.span())),
+                    (
+                        "switch_tolerance",
+                        r.switch_tolerance.as_ref().map(|s| s.span()),
+                    ),
+                ] {
+                    keys.push((format!("data.{name}.{k}"), v));
+                }
             }
         }
         for (key, span) in keys {
@@ -287,8 +336,29 @@ fn resolve_state_reference(r: &mut RawReference, p: usize) {
 }
 
 fn resolve_reference(r: &mut RawReference, agents: usize) {
-    let implied = if r.targets.is_some() { "fixed" } else { "box" };
+    let implied = if r.targets.is_some() {
+        "fixed"
+    } else if r.segments.is_some() {
+        "waypoints"
+    } else {
+        "box"
+    };
     dflt(&mut r.kind, implied.to_string());
+    if r.kind.as_ref().is_some_and(|k| k.get_ref() == "waypoints") {
+        let implied = if r.switch_range.is_some() {
+            "random"
+        } else if r.switch_tolerance.is_some() {
+            "reached"
+        } else {
+            "steps"
+        };
+        dflt(&mut r.switch, implied.to_string());
+        if let Some(segments) = r.segments.as_mut() {
+            for seg in segments.get_mut() {
+                resolve_reference(seg, agents);
+            }
+        }
+    }
     if r.kind.as_ref().is_some_and(|k| k.get_ref() == "box") {
         dflt(&mut r.x, vec![-2.0, 2.0]);
         dflt(&mut r.y, vec![2.0, 2.0]);
@@ -301,6 +371,7 @@ fn reference_spec(
     r: Option<&RawReference>,
     key: &str,
     plant: &PlantShape,
+    starts: &[[f64; 2]],
 ) -> ReferenceSpec {
     if !plant.is_robots() {
         return state_reference_spec(checker, r, key, plant.dims.map_or(0, |d| d.1));
@@ -311,7 +382,14 @@ fn reference_spec(
     let Some(kind) = checker.get(&r.kind, &format!("{key}.kind")).cloned() else {
         return fallback;
     };
+    // A segment of waypoints is itself a constant reference, or the starts.
+    let segment = key.ends_with(']');
+    if kind.get_ref() != "waypoints" {
+        refuse_waypoint_keys(checker, r, key);
+    }
     match kind.get_ref().as_str() {
+        "start" if segment => ReferenceSpec::Fixed(starts.to_vec()),
+        "waypoints" if !segment => waypoints_spec(checker, r, key, plant, starts),
         "fixed" => {
             let k = format!("{key}.targets");
             let Some(s) = checker.get(&r.targets, &k) else {
@@ -394,17 +472,203 @@ fn reference_spec(
             }
         }
         other => {
+            let (expected, help) = if segment {
+                (
+                    "\"fixed\", \"box\" or \"start\" (a segment of waypoints)",
+                    "\"fixed\" takes targets = [[x, y], …]; \"box\" takes x, y and min_separation; \"start\" returns to initial_positions",
+                )
+            } else {
+                (
+                    "\"fixed\", \"box\" or \"waypoints\"",
+                    "\"fixed\" takes targets = [[x, y], …]; \"box\" takes x, y and min_separation; \"waypoints\" takes [[…segments]] and switch",
+                )
+            };
             checker.push(
                 Some(kind.span()),
                 &format!("{key}.kind"),
-                format!("is {other:?}, expected \"fixed\" or \"box\""),
-                Some(
-                    "\"fixed\" takes targets = [[x, y], …]; \"box\" takes x, y and min_separation",
-                ),
+                format!("is {other:?}, expected {expected}"),
+                Some(help),
             );
             fallback
         }
     }
+}
+
+/// The keys of waypoints, given with another kind of reference.
+fn refuse_waypoint_keys(checker: &mut Checker, r: &RawReference, key: &str) {
+    let spans = [
+        ("segments", r.segments.as_ref().map(|s| s.span())),
+        ("switch", r.switch.as_ref().map(|s| s.span())),
+        ("switch_steps", r.switch_steps.as_ref().map(|s| s.span())),
+        ("switch_range", r.switch_range.as_ref().map(|s| s.span())),
+        (
+            "switch_tolerance",
+            r.switch_tolerance.as_ref().map(|s| s.span()),
+        ),
+    ];
+    for (name, span) in spans {
+        if let Some(span) = span {
+            checker.push(
+                Some(span),
+                &format!("{key}.{name}"),
+                "belongs to waypoints only",
+                Some(&format!(
+                    "set {key}.kind = \"waypoints\" (outside a segment), or remove `{name}`"
+                )),
+            );
+        }
+    }
+}
+
+/// `kind = "waypoints"`: the segments (each a constant reference or the starts) and the
+/// switching rule.
+fn waypoints_spec(
+    checker: &mut Checker,
+    r: &RawReference,
+    key: &str,
+    plant: &PlantShape,
+    starts: &[[f64; 2]],
+) -> ReferenceSpec {
+    let fallback = ReferenceSpec::Fixed(vec![[0.0; 2]; plant.agents]);
+    let kind_span = r.kind.as_ref().map(|s| s.span());
+    // The keys of a constant reference belong in the segments.
+    for (name, span) in [
+        ("targets", r.targets.as_ref().map(|s| s.span())),
+        ("x", r.x.as_ref().map(|s| s.span())),
+        ("y", r.y.as_ref().map(|s| s.span())),
+        (
+            "min_separation",
+            r.min_separation.as_ref().map(|s| s.span()),
+        ),
+    ] {
+        if let Some(span) = span {
+            checker.push(
+                Some(span),
+                &format!("{key}.{name}"),
+                "is a key of a segment, not of the waypoints",
+                Some(&format!(
+                    "move it into a [[{key}.segments]] table (one per target)"
+                )),
+            );
+        }
+    }
+    let Some(segs) = r.segments.as_ref() else {
+        checker.push(
+            kind_span,
+            &format!("{key}.segments"),
+            "missing: waypoints need at least one segment",
+            Some(&format!(
+                "add one [[{key}.segments]] table per target, e.g. kind = \"box\" with x, y, min_separation, or kind = \"start\""
+            )),
+        );
+        return fallback;
+    };
+    if segs.get_ref().is_empty() {
+        checker.push(
+            Some(segs.span()),
+            &format!("{key}.segments"),
+            "is empty: waypoints need at least one segment",
+            Some(&format!("add one [[{key}.segments]] table per target")),
+        );
+        return fallback;
+    }
+    let segments: Vec<ReferenceSpec> = segs
+        .get_ref()
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            reference_spec(
+                checker,
+                Some(s),
+                &format!("{key}.segments[{i}]"),
+                plant,
+                starts,
+            )
+        })
+        .collect();
+    let n_switches = segments.len() - 1;
+    let skey = format!("{key}.switch");
+    let Some(switch) = checker.get(&r.switch, &skey) else {
+        return fallback;
+    };
+    let switching = match switch.get_ref().as_str() {
+        "steps" => {
+            let k = format!("{key}.switch_steps");
+            let steps = match r.switch_steps.as_ref() {
+                Some(s) => {
+                    let v = s.get_ref();
+                    let increasing =
+                        v.first().is_none_or(|&f| f >= 1) && v.windows(2).all(|w| w[0] < w[1]);
+                    if v.len() != n_switches || !increasing {
+                        checker.push(
+                            Some(s.span()),
+                            &k,
+                            format!("is {v:?}, expected {n_switches} increasing steps ≥ 1 (one per switch between the {} segments)", segments.len()),
+                            Some("e.g. switch_steps = [60] for two segments"),
+                        );
+                    }
+                    v.clone()
+                }
+                None if n_switches == 0 => Vec::new(),
+                None => {
+                    checker.push(
+                        Some(switch.span()),
+                        &k,
+                        format!("missing: {n_switches} switch step(s) are needed"),
+                        Some("give switch_steps = [t₁, …], or switch = \"random\" with switch_range, or \"reached\" with switch_tolerance"),
+                    );
+                    Vec::new()
+                }
+            };
+            Switching::Steps(steps)
+        }
+        "random" => {
+            let k = format!("{key}.switch_range");
+            let Some(s) = checker.get_in(&r.switch_range, &k, switch.span()) else {
+                return fallback;
+            };
+            let v = s.get_ref();
+            if v.len() != 2 || v[0] < 1 || v[0] > v[1] {
+                checker.push(
+                    Some(s.span()),
+                    &k,
+                    format!("is {v:?}, expected [low, high] with 1 ≤ low ≤ high (steps after the previous switch)"),
+                    Some("e.g. switch_range = [40, 60]"),
+                );
+                return fallback;
+            }
+            Switching::Random {
+                low: v[0],
+                high: v[1],
+            }
+        }
+        "reached" => {
+            let k = format!("{key}.switch_tolerance");
+            if r.switch_tolerance.is_none() {
+                checker.get_in(&r.switch_tolerance, &k, switch.span());
+                return fallback;
+            }
+            let tolerance =
+                checker.float(&r.switch_tolerance, &k, |v| v > 0.0, "a positive distance");
+            Switching::Reached {
+                tolerance,
+                plant: None,
+            }
+        }
+        other => {
+            checker.push(
+                Some(switch.span()),
+                &skey,
+                format!("is {other:?}, expected \"steps\", \"random\" or \"reached\""),
+                Some("\"steps\" takes switch_steps; \"random\" switch_range; \"reached\" switch_tolerance"),
+            );
+            return fallback;
+        }
+    };
+    ReferenceSpec::Waypoints(Waypoints {
+        segments,
+        switching,
+    })
 }
 
 /// The reference of a plant other than the robots: `"fixed"` (`value`) or `"uniform"`

@@ -155,7 +155,7 @@ impl RawConfig {
             .clone()
             .unwrap_or_default()
             .validate(&mut checker, &shape);
-        let data = self
+        let mut data = self
             .data
             .clone()
             .unwrap_or_default()
@@ -186,6 +186,7 @@ impl RawConfig {
         let Some(plant) = plant else {
             return Err(checker.issues);
         };
+        data.attach_plant(&plant);
         if !checker.issues.is_empty() {
             return Err(checker.issues);
         }
