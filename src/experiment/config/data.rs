@@ -731,3 +731,169 @@ fn state_reference_spec(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::core::plant::Plant;
+    use crate::experiment::config::Experiment;
+    use crate::experiment::scenario::{ReferenceSpec, SetKind, Switching, Waypoints, scenario_set};
+
+    fn refused(text: &str) -> String {
+        Experiment::from_str(text, "test.toml", "test")
+            .unwrap_err()
+            .to_string()
+    }
+
+    const THERE_AND_BACK: &str = "[data]\ninitial_positions = [[-2.0, -2.0], [2.0, -2.0]]\ninitial_noise = 0.1\ntest = 20\n\n[data.reference]\nkind = \"waypoints\"\nswitch_steps = [30]\n\n[[data.reference.segments]]\nx = [-2.0, 2.0]\ny = [2.0, 2.0]\nmin_separation = 1.0\n\n[[data.reference.segments]]\nkind = \"start\"\n";
+
+    #[test]
+    fn waypoints_parse_into_segments_and_switch_at_the_given_steps() {
+        let exp = Experiment::from_str(THERE_AND_BACK, "test.toml", "test").unwrap();
+        let ReferenceSpec::Waypoints(Waypoints {
+            segments,
+            switching,
+        }) = &exp.data.reference
+        else {
+            panic!("{:?}", exp.data.reference)
+        };
+        assert_eq!(switching, &Switching::Steps(vec![30]));
+        assert!(matches!(segments[0], ReferenceSpec::Box { .. }));
+        assert_eq!(
+            segments[1],
+            ReferenceSpec::Fixed(vec![[-2.0, -2.0], [2.0, -2.0]])
+        );
+        // The resolved config reads back to the same experiment.
+        let again = Experiment::from_str(&exp.resolved_toml, "config.toml", "test").unwrap();
+        assert_eq!(again.data, exp.data);
+        for kind in [SetKind::Train, SetKind::Validation, SetKind::Test] {
+            for sc in scenario_set(&exp.data, exp.seed, kind).unwrap() {
+                assert_eq!(sc.reference.len(), 31);
+                let (first, back) = (sc.reference_at(29), sc.reference_at(30));
+                assert!(first.chunks(2).all(|p| p[1] == 2.0), "{first:?}");
+                assert_eq!(back, [-2.0, -2.0, 2.0, -2.0]);
+                assert_eq!(sc.reference_at(500), back);
+                assert!((first[0] - first[2]).hypot(first[1] - first[3]) >= 1.0);
+            }
+        }
+    }
+
+    #[test]
+    fn random_switch_times_are_per_robot_and_in_their_range() {
+        let text = THERE_AND_BACK.replace("switch_steps = [30]", "switch_range = [20, 40]");
+        let exp = Experiment::from_str(&text, "test.toml", "test").unwrap();
+        let set = scenario_set(&exp.data, exp.seed, SetKind::Test).unwrap();
+        let mut differ = false;
+        for sc in &set {
+            let switch = |a: usize| {
+                (1..sc.reference.len())
+                    .find(|&t| {
+                        sc.reference_at(t)[2 * a..2 * a + 2]
+                            != sc.reference_at(t - 1)[2 * a..2 * a + 2]
+                    })
+                    .unwrap()
+            };
+            let (s0, s1) = (switch(0), switch(1));
+            assert!(
+                (20..=40).contains(&s0) && (20..=40).contains(&s1),
+                "{s0} {s1}"
+            );
+            differ |= s0 != s1;
+        }
+        assert!(differ, "every robot switched at the same step");
+    }
+
+    #[test]
+    fn reaching_a_target_switches_at_the_step_after_the_base_controller_gets_there() {
+        let text = THERE_AND_BACK.replace("switch_steps = [30]", "switch_tolerance = 0.3");
+        let exp = Experiment::from_str(&text, "test.toml", "test").unwrap();
+        assert!(matches!(
+            &exp.data.reference,
+            ReferenceSpec::Waypoints(Waypoints {
+                switching: Switching::Reached { plant: Some(_), .. },
+                ..
+            })
+        ));
+        let set = scenario_set(&exp.data, exp.seed, SetKind::Test).unwrap();
+        let (plant, loss) = (&exp.plant, &exp.loss);
+        let compiled = crate::core::controller::Controller::base().compile();
+        let cl = crate::core::rollout::ClosedLoop {
+            plant,
+            model: plant,
+            controller: &compiled,
+            loss,
+        };
+        for sc in &set {
+            let mut tr = crate::core::rollout::Trajectory::default();
+            cl.simulate(sc, 400, Some(&mut tr));
+            let mut y = [0.0; 4];
+            for a in 0..2 {
+                let switch = (1..400)
+                    .find(|&t| {
+                        tr.r_at(t)[2 * a] != tr.r_at(t - 1)[2 * a]
+                            || tr.r_at(t)[2 * a + 1] != tr.r_at(t - 1)[2 * a + 1]
+                    })
+                    .expect("a robot never switched");
+                let reached = (0..400)
+                    .find(|&t| {
+                        plant.output(tr.x_at(t), &mut y);
+                        let r = tr.r_at(t);
+                        (y[2 * a] - r[2 * a]).hypot(y[2 * a + 1] - r[2 * a + 1]) < 0.3
+                    })
+                    .unwrap();
+                assert_eq!(switch, reached + 1, "robot {a}");
+            }
+        }
+    }
+
+    #[test]
+    fn bad_waypoints_are_refused_where_they_are_written() {
+        let msg = refused(&THERE_AND_BACK.replace("[30]", "[30, 40]"));
+        assert!(
+            msg.contains("test.toml:8:16: data.reference.switch_steps")
+                && msg.contains("expected 1 increasing steps"),
+            "{msg}"
+        );
+        let msg = refused(&THERE_AND_BACK.replace("switch_steps = [30]", "switch = \"random\""));
+        assert!(
+            msg.contains("data.reference.switch_range: missing"),
+            "{msg}"
+        );
+        let msg = refused(&THERE_AND_BACK.replace("switch_steps = [30]", "switch_range = [9, 3]"));
+        assert!(
+            msg.contains("test.toml:8:16") && msg.contains("1 ≤ low ≤ high"),
+            "{msg}"
+        );
+        let msg =
+            refused(&THERE_AND_BACK.replace("switch_steps = [30]", "switch_tolerance = -1.0"));
+        assert!(
+            msg.contains("data.reference.switch_tolerance: is -1"),
+            "{msg}"
+        );
+        let msg = refused(&THERE_AND_BACK.replace("kind = \"start\"", "kind = \"home\""));
+        assert!(
+            msg.contains("data.reference.segments[1].kind: is \"home\"")
+                && msg.contains("\"start\""),
+            "{msg}"
+        );
+        let msg = refused(&THERE_AND_BACK.replace("kind = \"start\"", "kind = \"waypoints\""));
+        assert!(msg.contains("data.reference.segments[1].kind"), "{msg}");
+        let msg = refused(&THERE_AND_BACK.replace("min_separation = 1.0", "min_separation = 9.0"));
+        assert!(
+            msg.contains("data.reference.segments[0].min_separation: 9 cannot be met"),
+            "{msg}"
+        );
+        let msg = refused("[data.reference]\nkind = \"box\"\nswitch_steps = [3]\n");
+        assert!(
+            msg.contains("test.toml:3:16: data.reference.switch_steps: belongs to waypoints only"),
+            "{msg}"
+        );
+        let msg = refused("[data.reference]\nkind = \"waypoints\"\nx = [0.0, 1.0]\n");
+        assert!(
+            msg.contains("data.reference.x: is a key of a segment")
+                && msg.contains("data.reference.segments: missing"),
+            "{msg}"
+        );
+        let msg = refused("[plant]\nkind = \"pendulum\"\n\n[data.reference]\nswitch_steps = [3]\n");
+        assert!(msg.contains("data.reference.switch_steps"), "{msg}");
+    }
+}

@@ -153,7 +153,8 @@ pub fn draw_obstacles(chart: &mut XyChart, obstacles: &[Obstacle]) -> Result<()>
     Ok(())
 }
 
-/// Each agent's path, then its start (●) and final target (★) on top.
+/// Each agent's path, then its start (●) and its targets (★: every target it was given,
+/// in order — one unless the reference changes during the rollout) on top.
 pub fn draw_paths(chart: &mut XyChart, scenario: &ScenarioPaths) -> Result<()> {
     for (i, agent) in scenario.agents.iter().enumerate() {
         let points = finite(agent.steps.iter().map(|s| s.position));
@@ -169,11 +170,20 @@ pub fn draw_paths(chart: &mut XyChart, scenario: &ScenarioPaths) -> Result<()> {
                 + Circle::new((0, 0), 5, color.filled())
                 + Circle::new((0, 0), 5, BLACK.stroke_width(1)),
         ))?;
-        chart.draw_series(std::iter::once(
-            EmptyElement::at(last.target)
+        let mut targets: Vec<(f64, f64)> = Vec::new();
+        for s in &agent.steps {
+            if targets.last() != Some(&s.target) {
+                targets.push(s.target);
+            }
+        }
+        if targets.last() != Some(&last.target) {
+            targets.push(last.target);
+        }
+        chart.draw_series(targets.into_iter().map(|t| {
+            EmptyElement::at(t)
                 + Polygon::new(star(9.0), color.filled())
-                + PathElement::new(closed(star(9.0)), BLACK.stroke_width(1)),
-        ))?;
+                + PathElement::new(closed(star(9.0)), BLACK.stroke_width(1))
+        }))?;
     }
     Ok(())
 }
