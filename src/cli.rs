@@ -733,7 +733,16 @@ fn certify_cmd(a: CertifyArgs) -> Result<()> {
     let refs: Vec<Vec<f64>> = scenario_set(&data, exp.seed, SetKind::Test)
         .map_err(|m| Error::input(m, "check the [data] section"))?
         .iter()
-        .map(|s| s.reference_at(0).to_vec())
+        .flat_map(|s| {
+            // Every target of waypoints, in order (one for a constant reference).
+            let mut v: Vec<Vec<f64>> = Vec::new();
+            for r in &s.reference {
+                if v.last() != Some(r) {
+                    v.push(r.clone());
+                }
+            }
+            v
+        })
         .collect();
     let r0 = refs
         .first()
@@ -793,7 +802,7 @@ fn certify_cmd(a: CertifyArgs) -> Result<()> {
         (None, Some(tp)) => Some(mismatch::of_plants(&exp.plant, tp, &r0, &search)),
         (None, None) => None,
     };
-    let cert = certify(
+    let mut cert = certify(
         &checkpoint.controller,
         &exp.plant,
         &refs,
@@ -801,6 +810,16 @@ fn certify_cmd(a: CertifyArgs) -> Result<()> {
         mismatch,
         search,
     );
+    if exp.data.reference.switches()
+        || exp
+            .data
+            .test_reference
+            .as_ref()
+            .is_some_and(|r| r.switches())
+    {
+        cert.notes
+            .push(crate::report::certify::CHANGING_REFERENCE_NOTE.into());
+    }
     let text = serde_json::to_string_pretty(&cert).map_err(anyhow::Error::from)?;
     write_own_file(&path, text.as_bytes(), "a certificate", is_certificate)?;
     emit(&format!(

@@ -348,6 +348,12 @@ pub struct Obstacle {
 /// The obstacles of `path`, or none if there is no such file (paths are then drawn alone).
 pub fn read_obstacles_if_any(path: &Path) -> Result<Vec<Obstacle>> {
     if path.is_file() {
+        // A run without obstacles writes the header alone.
+        let header_only =
+            std::fs::read_to_string(path).is_ok_and(|t| t.trim() == OBSTACLE_COLUMNS.join(","));
+        if header_only {
+            return Ok(Vec::new());
+        }
         read_obstacles(path)
     } else {
         Ok(Vec::new())

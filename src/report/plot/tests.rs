@@ -613,3 +613,48 @@ fn plants_other_than_the_robots_plot_their_outputs_states_and_limits() {
         "{err}"
     );
 }
+
+#[test]
+fn a_run_without_obstacles_is_plotted_with_every_target_of_its_robots() {
+    let dir = tempfile::tempdir().unwrap();
+    // The header alone: what a config without obstacles writes.
+    write(
+        dir.path(),
+        "obstacles.csv",
+        "center_x,center_y,cov_x,cov_y,radius\n",
+    );
+    // Two robots whose target changes halfway (waypoints).
+    let mut csv = String::from(TRAJECTORY_HEADER);
+    csv.push('\n');
+    for t in 0..20 {
+        for a in 0..2 {
+            let target = if t < 10 {
+                1.0 + a as f64
+            } else {
+                -3.0 - a as f64
+            };
+            csv.push_str(&format!(
+                "0,{t},{a},{},{},0,0,{target},{target},0,0\n",
+                0.1 * t as f64,
+                0.05 * t as f64
+            ));
+        }
+    }
+    write(dir.path(), "trajectories.csv", &csv);
+    let files = plot_path(dir.path(), None).unwrap();
+    let svg = read(&files[0]);
+    // Two stars per robot: a star is a 10-point polygon, drawn filled and outlined.
+    let stars = svg.matches("<polygon").count();
+    let starts_only = {
+        let mut single = csv.clone();
+        single = single
+            .lines()
+            .map(|l| l.replace(",-3,-3,", ",1,1,").replace(",-4,-4,", ",2,2,"))
+            .collect::<Vec<_>>()
+            .join("\n");
+        write(dir.path(), "trajectories.csv", &single);
+        let files = plot_path(dir.path(), None).unwrap();
+        read(&files[0]).matches("<polygon").count()
+    };
+    assert_eq!(stars, starts_only + 2, "{stars} vs {starts_only}");
+}
