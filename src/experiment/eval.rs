@@ -362,7 +362,7 @@ fn facts<P: Plant>(
     let channels: Vec<std::ops::Range<usize>> = if planar {
         (0..agents).map(|a| 2 * a..2 * a + 2).collect()
     } else {
-        vec![0..nr]
+        std::iter::once(0..nr).collect()
     };
     for ch in channels {
         let switches: Vec<usize> = (1..tr.horizon)
