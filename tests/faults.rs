@@ -467,10 +467,11 @@ fn non_finite_rollouts_are_errors_and_never_tracking() {
 #[test]
 fn divergence_stops_with_finite_checkpoints_and_says_what_is_left() {
     let sb = Sandbox::new();
-    // A learning rate that explodes the first update: no checkpoint beyond epoch 0.
+    // A learning rate that overflows the parameters in the first update: no checkpoint beyond
+    // epoch 0. (1e50 once did; with fused multiply-adds its gradients stay finite.)
     let cfg = sb.write(
         "lr.toml",
-        &QUICK.replace("learning_rate = 2e-3", "learning_rate = 1e50"),
+        &QUICK.replace("learning_rate = 2e-3", "learning_rate = 1e308"),
     );
     let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--out", "run", "--quiet"]);
     assert_eq!(code(&o), 1, "{}", stderr(&o));
