@@ -15,6 +15,10 @@
 #                                   # small gain) on perturbed plants, with `rpb certify`
 #   scripts/reproduce.sh kinds      # the linear and pendulum plants: base vs bPB vs rPB, three
 #                                   # training seeds each on one test set (about 3 minutes)
+#   scripts/reproduce.sh seeds      # the paper's claims over training seeds 1–5: corridor bPB
+#                                   # and rPB, the mountain range with the code's and with the
+#                                   # stronger collision settings, on fixed test sets
+#                                   # (results/seeds/; about 25 minutes on 2 cores)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 which="${1:-all}"
@@ -149,6 +153,28 @@ if [[ $which == mountain-variants ]]; then
     --out results/mountain_variants/diagonal_col1000_margin --trajectories 1 > /dev/null
   $rpb plot results/mountain_variants/diagonal_col1000_margin > /dev/null
   cat results/mountain_variants/summary.md
+fi
+
+if [[ $which == seeds ]]; then
+  out=results/seeds
+  mkdir -p $out
+  # A re-run skips complete runs and resumes partial ones.
+  for cfg in corridor corridor_bpb mountain mountain_variants/col1000_margin; do
+    name=$(basename $cfg); [[ $name == col1000_margin ]] && name=mountain_col1000_margin
+    $rpb sweep configs/$cfg.toml --seeds 1,2,3,4,5 --out $out/$name
+  done
+  for c in corridor_random_targets corridor; do
+    $rpb compare $out/corridor_bpb $out/corridor --config configs/$c.toml \
+      --out $out/compare_$c --trajectories 0 --force > /dev/null
+  done
+  $rpb compare $out/mountain $out/mountain_col1000_margin --config configs/mountain.toml \
+    --out $out/compare_mountain --trajectories 0 --force
+  # Theorem 2's premise: the paper's controller under a ±30 % mass mismatch, over 4000 steps.
+  for m in -30 +30; do
+    $rpb compare $out/mountain --config configs/mountain.toml --mismatch "mass=$m%" --horizon 4000 \
+      --out "$out/mismatch_mass$m" --trajectories 0 --force > /dev/null
+  done
+  echo "done; see results/seeds/compare_*/compare.md"; exit 0
 fi
 
 # The kinds' runs alone do not rewrite the record of the paper's runs (their times are in
