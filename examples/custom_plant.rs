@@ -174,7 +174,7 @@ fn main() -> anyhow::Result<()> {
         let dir = out.join(name);
         std::fs::create_dir_all(&dir)?;
         write_metrics(&dir, &m)?;
-        write_signal_rollouts(&dir, "", &cart, cart.h, &loss, &trs)?;
+        write_signal_rollouts(&dir, "", &cart, cart.h, &loss, &trs, 8)?;
     }
     println!("wrote {}/base and {}/rpb", out.display(), out.display());
     Ok(())

@@ -15,13 +15,16 @@
 #                                   # small gain) on perturbed plants, with `rpb certify`
 #   scripts/reproduce.sh kinds      # the linear and pendulum plants: base vs bPB vs rPB, three
 #                                   # training seeds each on one test set (about 3 minutes)
+#   scripts/reproduce.sh figures    # only the evaluations, comparisons and figures of the
+#                                   # committed runs (no training; a few minutes)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 which="${1:-all}"
 cargo build --release --locked
 rpb=./target/release/rpb
 mkdir -p results
-k=2   # scenarios per trajectory file (the plotted ones); keeps results/ small
+k=8   # scenarios per trajectory file (the ones the figures overlay)
+k2=5  # the same for the linear and pendulum plants (their extended horizon is 1200 steps)
 
 # Trains CONFIG unless its run folder already holds the complete run of the same config
 # (`--resume` then has nothing left to do; it refuses a different config).
@@ -33,13 +36,13 @@ if [[ $which == all || $which == corridor ]]; then
   $rpb train configs/corridor_bpb.toml --force --quiet
   $rpb train configs/corridor.toml --force --quiet
   for run in corridor_bpb corridor; do
-    $rpb eval --checkpoint results/$run --trajectories $k
+    $rpb eval $run --trajectories $k --precision 17 --force
   done
   # The unseen straight target (the paper's Fig. 3), then 500 random targets from P.
   $rpb compare corridor_bpb corridor --config configs/corridor.toml \
-    --out results/corridor_compare_straight --trajectories $k
+    --out results/corridor_compare_straight --trajectories $k --precision 17 --force
   $rpb compare corridor_bpb corridor --config configs/corridor_random_targets.toml \
-    --out results/corridor_compare_random --trajectories $k
+    --out results/corridor_compare_random --trajectories $k --precision 17 --force
   for d in corridor corridor_bpb corridor_compare_straight corridor_compare_random; do
     $rpb plot results/$d > /dev/null
   done
@@ -47,11 +50,11 @@ fi
 
 if [[ $which == all || $which == mountain ]]; then
   $rpb train configs/mountain.toml --force --quiet
-  $rpb eval --checkpoint results/mountain --trajectories $k
-  $rpb compare mountain --config configs/mountain.toml --out results/mountain_compare --trajectories $k
+  $rpb eval mountain --trajectories $k --precision 17 --force
+  $rpb compare mountain --config configs/mountain.toml --out results/mountain_compare --trajectories $k --precision 17 --force
   # The two scenarios the paper illustrates (Fig. 4): diagonal and straight targets.
   for v in diagonal straight; do
-    $rpb compare mountain --config configs/mountain_$v.toml --out results/mountain_compare_$v --trajectories 1
+    $rpb compare mountain --config configs/mountain_$v.toml --out results/mountain_compare_$v --trajectories $k --precision 17 --force
   done
   for d in mountain mountain_compare mountain_compare_diagonal mountain_compare_straight; do
     $rpb plot results/$d > /dev/null
@@ -65,21 +68,21 @@ if [[ $which == all || $which == kinds ]]; then
     for run in $kind ${kind}_bpb; do
       # Seed 1 is the config's own: the main run, evaluated and plotted.
       $rpb train configs/$run.toml --force --quiet
-      $rpb eval --checkpoint results/$run --trajectories 1
+      $rpb eval $run --trajectories $k2 --precision 17 --force
       for s in 2 3; do
         $rpb train configs/$run.toml --seed $s --out "$seeds/${run}_s$s" --force --quiet
       done
     done
     # Every run on the test set of configs/$kind.toml (its seed is fixed, whatever the
     # training seed was).
-    $rpb compare ${kind}_bpb $kind --config configs/$kind.toml --out results/${kind}_compare --trajectories 1
+    $rpb compare ${kind}_bpb $kind --config configs/$kind.toml --out results/${kind}_compare --trajectories $k2 --precision 17 --force
     $rpb compare results/$kind "$seeds/${kind}_s2" "$seeds/${kind}_s3" \
       results/${kind}_bpb "$seeds/${kind}_bpb_s2" "$seeds/${kind}_bpb_s3" \
       --config configs/$kind.toml --out "$seeds/compare" --trajectories 0 > /dev/null
     python3 scripts/summarise_seeds.py "$seeds/compare/compare.csv" > "$seeds/summary.md"
     # The set-point where the base controller overshoots most, for the figures.
     near=$([[ $kind == linear ]] && echo near_wall || echo near_limit)
-    $rpb compare ${kind}_bpb $kind --config configs/${kind}_$near.toml --out results/${kind}_compare_$near --trajectories 1
+    $rpb compare ${kind}_bpb $kind --config configs/${kind}_$near.toml --out results/${kind}_compare_$near --trajectories $k2 --precision 17 --force
     for d in $kind ${kind}_bpb ${kind}_compare ${kind}_compare_$near; do
       $rpb plot results/$d > /dev/null
     done
@@ -146,9 +149,39 @@ if [[ $which == mountain-variants ]]; then
   python3 scripts/summarise_variants.py results/mountain_variants > results/mountain_variants/summary.md
   # The variant that reaches the claim, on the paper's crossing scenario, next to the original.
   $rpb compare mountain results/mountain_variants/col1000_margin --config configs/mountain_diagonal.toml \
-    --out results/mountain_variants/diagonal_col1000_margin --trajectories 1 > /dev/null
+    --out results/mountain_variants/diagonal_col1000_margin --trajectories $k --precision 17 --force > /dev/null
   $rpb plot results/mountain_variants/diagonal_col1000_margin > /dev/null
   cat results/mountain_variants/summary.md
+fi
+
+if [[ $which == figures ]]; then
+  for run in corridor_bpb corridor mountain linear linear_bpb pendulum pendulum_bpb; do
+    n=$([[ $run == corridor* || $run == mountain ]] && echo $k || echo $k2)
+    $rpb eval $run --trajectories $n --precision 17 --force > /dev/null
+    $rpb plot results/$run > /dev/null
+  done
+  $rpb compare corridor_bpb corridor --config configs/corridor.toml \
+    --out results/corridor_compare_straight --trajectories $k --precision 17 --force > /dev/null
+  $rpb compare corridor_bpb corridor --config configs/corridor_random_targets.toml \
+    --out results/corridor_compare_random --trajectories $k --precision 17 --force > /dev/null
+  $rpb compare mountain --config configs/mountain.toml --out results/mountain_compare --trajectories $k --precision 17 --force > /dev/null
+  for v in diagonal straight; do
+    $rpb compare mountain --config configs/mountain_$v.toml --out results/mountain_compare_$v --trajectories $k --precision 17 --force > /dev/null
+  done
+  for kind in linear pendulum; do
+    near=$([[ $kind == linear ]] && echo near_wall || echo near_limit)
+    $rpb compare ${kind}_bpb $kind --config configs/$kind.toml --out results/${kind}_compare --trajectories $k2 --precision 17 --force > /dev/null
+    $rpb compare ${kind}_bpb $kind --config configs/${kind}_$near.toml --out results/${kind}_compare_$near --trajectories $k2 --precision 17 --force > /dev/null
+  done
+  $rpb compare mountain results/mountain_variants/col1000_margin --config configs/mountain_diagonal.toml \
+    --out results/mountain_variants/diagonal_col1000_margin --trajectories $k --precision 17 --force > /dev/null
+  for d in corridor_compare_straight corridor_compare_random mountain_compare mountain_compare_diagonal \
+    mountain_compare_straight linear_compare linear_compare_near_wall pendulum_compare \
+    pendulum_compare_near_limit mountain_variants/diagonal_col1000_margin; do
+    $rpb plot results/$d > /dev/null
+  done
+  echo "done; see results/README.md"
+  exit 0
 fi
 
 # The kinds' runs alone do not rewrite the record of the paper's runs (their times are in

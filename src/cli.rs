@@ -11,7 +11,7 @@ use crate::experiment::config::overrides::Set;
 use crate::experiment::error::{Error, Result};
 use crate::experiment::eval::{TestSetup, evaluate, summary, with_mismatch};
 use crate::experiment::io::run_dir::{OutputKind, resolve_checkpoint, resolve_run};
-use crate::experiment::io::schema::{write_metrics, write_rollouts};
+use crate::experiment::io::schema::{write_metrics, write_rollouts, write_scenarios};
 use crate::experiment::io::{
     Checkpoint, OutputDir, check_own_file, read_config, write_atomic, write_json, write_own_file,
 };
@@ -33,7 +33,7 @@ use std::process::ExitCode;
     version,
     about = "Reference-tracking Performance Boosting: train neural-network controllers that keep a base controller's tracking while improving its transients",
     long_about = "Reference-tracking Performance Boosting (rPB).\n\nA base controller already makes the plant track references; rPB adds an offset to the reference, produced by a contractive REN times a bounded MLP of the disturbance reconstructed by an internal model. Tracking is kept for any parameter values; training (backpropagation through time, Adam) only shapes the transient.\n\nExit codes: 0 success, 1 the run failed (e.g. training diverged), 2 bad usage, config, checkpoint or input.",
-    after_help = "Examples:\n  rpb train configs/quick.toml\n  rpb eval --checkpoint results/quick\n  rpb compare corridor_bpb corridor --config configs/corridor.toml\n  rpb bench"
+    after_help = "Examples:\n  rpb train configs/quick.toml\n  rpb eval quick\n  rpb export quick\n  rpb compare corridor_bpb corridor --config configs/corridor.toml\n  rpb bench"
 )]
 pub struct Cli {
     /// Worker threads for parallel rollouts (default: all cores). Results do not depend on it.
@@ -66,6 +66,10 @@ pub enum Command {
     /// Draw SVG figures (trajectories, loss curves, δ over time) from a run, eval or compare
     /// folder, or a CSV file.
     Plot(PlotArgs),
+    /// Write a trained controller as named float64 tensors for PyTorch (safetensors, or
+    /// JSON): the paper code's state_dict keys where it can express the controller
+    /// (scripts/rpb_torch.py loads either; docs/FORMATS.md describes both).
+    Export(ExportArgs),
 }
 
 /// `rpb train`.
@@ -102,9 +106,17 @@ pub struct TrainArgs {
 /// `rpb eval`.
 #[derive(Args, Debug)]
 pub struct EvalArgs {
-    /// A checkpoint file, or a run folder (its best.json is used).
+    /// The run: a name under results/, a run folder (its best.json is used) or a checkpoint
+    /// file.
+    #[arg(
+        value_name = "RUN",
+        required_unless_present = "checkpoint",
+        conflicts_with = "checkpoint"
+    )]
+    pub run: Option<String>,
+    /// The same as RUN (kept for older scripts).
     #[arg(long, value_name = "PATH")]
-    pub checkpoint: PathBuf,
+    pub checkpoint: Option<PathBuf>,
     /// Take the scenarios (test set, horizon, obstacles) from this config instead of the
     /// checkpoint's own.
     #[arg(long, value_name = "CONFIG")]
@@ -123,7 +135,8 @@ pub struct EvalArgs {
 /// `rpb compare`.
 #[derive(Args, Debug)]
 pub struct CompareArgs {
-    /// Runs: names under results/, run folders, or checkpoint files.
+    /// Runs: names under results/, run folders, checkpoint files, sweep folders, or `rpb` /
+    /// `bpb` (the run of that variant under results/ trained last).
     #[arg(required = true, value_name = "RUN")]
     pub runs: Vec<String>,
     /// Take the scenarios from this config (default: the first run's config).
@@ -182,7 +195,9 @@ pub struct BenchArgs {
 /// `rpb certify`.
 #[derive(Args, Debug)]
 pub struct CertifyArgs {
-    /// A checkpoint file, or a run folder (its best.json is used).
+    /// The run: a name under results/, a run folder (its best.json is used) or a checkpoint
+    /// file.
+    #[arg(value_name = "RUN")]
     pub checkpoint: PathBuf,
     /// α_Δ: a bound on the incremental ℓ2 gain of the model mismatch, to check Theorem 2
     /// (the true plant is then unknown: α(Fˣ) is the model's, or the plant family's).
@@ -220,6 +235,31 @@ pub struct PlotArgs {
     /// Output folder (default: next to the input).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// The scenarios to overlay, e.g. `0,3,7` (default: every one in the file, at most 25).
+    #[arg(long, value_name = "IDS", value_delimiter = ',')]
+    pub scenarios: Vec<u64>,
+    /// A legend label instead of the method's name (base, bPB, rPB), e.g.
+    /// `--label corridor="rPB, corridor"` (the controller's label in compare.csv; `=TEXT` alone
+    /// for a single run's figures). Repeatable.
+    #[arg(long = "label", value_name = "NAME=TEXT")]
+    pub labels: Vec<String>,
+}
+
+/// `rpb export`.
+#[derive(Args, Debug)]
+pub struct ExportArgs {
+    /// The run: a name under results/, a run folder (its best.json is used) or a checkpoint
+    /// file.
+    #[arg(value_name = "RUN_OR_CHECKPOINT")]
+    pub run: String,
+    /// Where to write (default: controller.safetensors, or controller.json, in the run
+    /// folder).
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    /// `safetensors` (default; `.json` in --out means json) or `json` (the same tensors and
+    /// metadata, readable with no library).
+    #[arg(long, value_name = "FORMAT", value_parser = ["safetensors", "json"])]
+    pub format: Option<String>,
 }
 
 /// The test scenarios of `eval` and `compare`.
@@ -235,6 +275,10 @@ pub struct TestArgs {
     /// How many scenarios to write to each trajectory file.
     #[arg(long, value_name = "K", default_value_t = 10)]
     pub trajectories: usize,
+    /// Significant digits of the trajectory files, 1 to 17 (17: the exact values; metrics
+    /// and scenarios.csv always have full precision).
+    #[arg(long, value_name = "DIGITS", default_value_t = 8, value_parser = clap::value_parser!(u8).range(1..=17))]
+    pub precision: u8,
     /// Run on a true plant that differs from the controllers' model, e.g.
     /// `mass=+10%,b2=-30%` or `mass=1.3` (robots: mass, k, b, b2; pendulum: mass, length,
     /// b, g; linear: entries of A and B, `A[1][0]=+20%`).
@@ -321,6 +365,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Bench(a) => bench_cmd(a),
         Command::Certify(a) => certify_cmd(a),
         Command::Plot(a) => plot_cmd(a),
+        Command::Export(a) => export_cmd(a),
     })
 }
 
@@ -363,7 +408,11 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
 }
 
 fn eval_cmd(a: EvalArgs) -> Result<()> {
-    let (ckpt_path, run_dir) = resolve_checkpoint(&a.checkpoint)?;
+    let (ckpt_path, run_dir) = match (&a.run, &a.checkpoint) {
+        (Some(run), _) => resolve_run(run)?,
+        (None, Some(path)) => resolve_checkpoint(path)?,
+        (None, None) => unreachable!("clap requires RUN or --checkpoint"),
+    };
     let checkpoint = Checkpoint::load(&ckpt_path)?;
     let exp = match &a.config {
         Some(c) => read_config(c, &Overrides::default())?,
@@ -391,7 +440,15 @@ fn eval_cmd(a: EvalArgs) -> Result<()> {
         a.test.trajectories,
     );
     write_metrics(dir.path(), &m)?;
-    write_rollouts(dir.path(), "", &plant, &exp.loss, &trs)?;
+    write_scenarios(&dir.file("scenarios.csv"), &set)?;
+    write_rollouts(
+        dir.path(),
+        "",
+        &plant,
+        &exp.loss,
+        &trs,
+        usize::from(a.test.precision),
+    )?;
     let path = dir.commit()?;
     emit(&format!(
         "{} ({} controller, epoch {}) on {} test scenarios of {}:\n",
@@ -515,6 +572,7 @@ fn compare_cmd(a: CompareArgs) -> Result<()> {
     let md = cmp.markdown(&format!("{} — {} test scenarios", exp.name, set.len()));
     write_atomic(&dir.file("compare.md"), md.as_bytes())?;
     cmp.write_csv(&dir.file("compare.csv"))?;
+    write_scenarios(&dir.file("scenarios.csv"), &set)?;
     if cmp.has_seeds() {
         cmp.write_seed_csvs(dir.path())?;
     }
@@ -525,6 +583,7 @@ fn compare_cmd(a: CompareArgs) -> Result<()> {
             &plant,
             &exp.loss,
             &g.trajectories,
+            usize::from(a.test.precision),
         )?;
         if let [(_, m)] = g.members.as_slice() {
             write_json(&dir.file(&format!("metrics_{}.json", g.label)), m)?;
@@ -722,7 +781,7 @@ fn certify_cmd(a: CertifyArgs) -> Result<()> {
             "use at most a few hundred restarts and a few thousand steps",
         ));
     }
-    let (ckpt_path, run_dir) = resolve_checkpoint(&a.checkpoint)?;
+    let (ckpt_path, run_dir) = resolve_run(&a.checkpoint.to_string_lossy())?;
     let checkpoint = Checkpoint::load(&ckpt_path)?;
     let exp = checkpoint.experiment(&ckpt_path)?;
     checkpoint.check_fits(&exp, &ckpt_path)?;
@@ -841,18 +900,97 @@ fn prepare_file_output(path: &Path, what: &str, is_ours: impl Fn(&[u8]) -> bool)
     check_own_file(path, what, is_ours)
 }
 
+fn export_cmd(a: ExportArgs) -> Result<()> {
+    use crate::experiment::io::export::{Export, is_export};
+    let (ckpt_path, run_dir) = resolve_run(&a.run)?;
+    let checkpoint = Checkpoint::load(&ckpt_path)?;
+    let exp = checkpoint.experiment(&ckpt_path)?;
+    checkpoint.check_fits(&exp, &ckpt_path)?;
+    let json = match (a.format.as_deref(), &a.out) {
+        (Some(f), _) => f == "json",
+        (None, Some(out)) => out.extension().is_some_and(|e| e == "json"),
+        (None, None) => false,
+    };
+    let path = a.out.clone().unwrap_or_else(|| {
+        run_dir.join(if json {
+            "controller.json"
+        } else {
+            "controller.safetensors"
+        })
+    });
+    prepare_file_output(&path, "an export", is_export)?;
+    let export = Export::new(&checkpoint.controller, &exp.plant)
+        .with_meta("experiment", checkpoint.experiment.clone())
+        .with_meta("epoch", checkpoint.epoch.to_string())
+        .with_meta(
+            "checkpoint",
+            ckpt_path
+                .file_name()
+                .map_or(String::new(), |n| n.to_string_lossy().into_owned()),
+        );
+    if json {
+        export.write_json(&path)
+    } else {
+        export.write_safetensors(&path)
+    }
+    .map_err(Error::from)?;
+    let m = &export.metadata;
+    emit(&format!(
+        "{} ({} of {}, epoch {}): {} tensors, float64, {} names\n",
+        ckpt_path.display(),
+        checkpoint.controller.variant,
+        exp.name,
+        checkpoint.epoch,
+        export.tensors.len(),
+        m["naming"]
+    ))?;
+    if m["paper_compatible"] == "true" {
+        emit(
+            "loads with strict=True into the paper code's PerfBoostController (drop the plant.* keys)\n",
+        )?;
+    } else {
+        emit(&format!(
+            "not loadable into the paper code's PerfBoostController: {}\n",
+            m["paper_incompatible"]
+        ))?;
+    }
+    emit(&format!(
+        "wrote {}; replay it with: python3 scripts/rpb_torch.py {}\n",
+        path.display(),
+        path.display()
+    ))?;
+    Ok(())
+}
+
 fn plot_cmd(a: PlotArgs) -> Result<()> {
+    let labels = a
+        .labels
+        .iter()
+        .map(|l| {
+            l.split_once('=')
+                .map(|(k, v)| (k.trim().to_string(), v.to_string()))
+                .ok_or_else(|| {
+                    Error::input(
+                        format!("--label {l}: expected NAME=TEXT"),
+                        "e.g. --label corridor=rPB",
+                    )
+                })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let options = crate::report::plot::PlotOptions {
+        out_dir: a.out.clone(),
+        scenarios: a.scenarios.clone(),
+        labels,
+    };
     // Bad input (exit 2) or a failure to draw or write (exit 1), see plot::plot_with.
     let written =
-        crate::report::plot::plot_path(&a.path, a.out.as_deref()).map_err(
-            |e| match Error::from(e) {
-                Error::Input { what, .. } => Error::input(
-                    what,
-                    "pass a run, eval or compare folder, or a CSV written by rpb",
-                ),
-                other => other,
-            },
-        )?;
+        crate::report::plot::plot_with(&a.path, &options).map_err(|e| match Error::from(e) {
+            Error::Input { what, .. } => Error::input(
+                what,
+                "pass a run, eval or compare folder, or a CSV written by rpb",
+            ),
+            other => other,
+        })?;
     for w in written {
         emit(&format!("wrote {}\n", w.display()))?;
     }

@@ -100,15 +100,27 @@ fn train_eval_compare_end_to_end() {
     let curve = sb.read("results/quick/loss_curve.csv");
     assert_eq!(
         curve.lines().count(),
-        1 + 5,
-        "header + epochs 0, 5, 10, 15, 20:\n{curve}"
+        1 + 21,
+        "header + epochs 0 to 20:\n{curve}"
     );
-    // Training lowered the validation loss.
-    let vals: Vec<f64> = curve
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').nth(2).unwrap().parse().unwrap())
+    // Every epoch has its training loss; the validation loss is at epochs 0, 5, 10, 15, 20.
+    let cells = |k: usize| -> Vec<String> {
+        curve
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(k).unwrap().to_string())
+            .collect()
+    };
+    assert!(cells(1).iter().all(|c| c.parse::<f64>().is_ok()));
+    let validated: Vec<usize> = cells(2)
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| !c.is_empty())
+        .map(|(e, _)| e)
         .collect();
+    assert_eq!(validated, [0, 5, 10, 15, 20]);
+    // Training lowered the validation loss.
+    let vals: Vec<f64> = cells(2).iter().filter_map(|c| c.parse().ok()).collect();
     assert!(vals.last().unwrap() < &vals[0], "{vals:?}");
 
     let o = sb.rpb(&["eval", "--checkpoint", "results/quick"]);
@@ -135,11 +147,58 @@ fn train_eval_compare_end_to_end() {
     let md = stdout(&o);
     assert!(md.contains("| metric | base | quick |"), "{md}");
     let csv = sb.read("cmp/compare.csv");
-    assert!(csv.lines().nth(1).unwrap().starts_with("base,8,"), "{csv}");
+    assert!(csv.starts_with("controller,variant,scenarios,"), "{csv}");
+    assert!(
+        csv.lines().nth(1).unwrap().starts_with("base,base,8,"),
+        "{csv}"
+    );
+    assert!(
+        csv.lines().nth(2).unwrap().starts_with("quick,rpb,8,"),
+        "{csv}"
+    );
     assert!(
         sb.path("cmp/trajectories_base.csv").exists()
             && sb.path("cmp/trajectories_quick.csv").exists()
     );
+}
+
+/// The grammar of the other commands: eval takes the run as a positional argument (like
+/// compare, certify and export); `rpb`/`bpb` name the run of that variant trained last; a
+/// resumed run that replaces best.json removes what was made from the old one.
+#[test]
+fn positional_runs_variant_aliases_and_stale_outputs() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", QUICK);
+    let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--quiet", "--epochs", "5"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let o = sb.rpb(&["eval", "quick", "--scenarios", "3"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(sb.path("results/quick/eval/scenarios.csv").exists());
+    let o = sb.rpb(&["eval", "rpb", "--scenarios", "3", "--out", "by_variant"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("the rpb run under results/ trained last is results/quick"),
+        "{}",
+        stderr(&o)
+    );
+    let o = sb.rpb(&["eval", "bpb"]);
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("no run under results/ has variant bpb"),
+        "{}",
+        stderr(&o)
+    );
+    let o = sb.rpb(&["export", "quick"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    // Resuming to more epochs improves the validation loss: best.json is replaced.
+    let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--quiet", "--resume"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let log = sb.read("results/quick/train.log");
+    assert!(log.contains("it evaluated the previous best.json"), "{log}");
+    assert!(log.contains("removed controller.safetensors"), "{log}");
+    assert!(!sb.path("results/quick/eval").exists());
+    assert!(!sb.path("results/quick/controller.safetensors").exists());
+    assert!(sb.path("results/quick/best.json").exists());
 }
 
 #[test]
@@ -809,11 +868,12 @@ fn linear_and_pendulum_plants_train_evaluate_compare_certify_and_plot() {
         );
         let o = sb.rpb(&["plot", "cmp"]);
         assert_eq!(code(&o), 0, "{name}: {}", stderr(&o));
-        assert!(sb.path("cmp/compare_s0.svg").is_file());
+        assert!(sb.path("cmp/compare.svg").is_file() && sb.path("cmp/delta.svg").is_file());
         let o = sb.rpb(&["plot", &run]);
         assert_eq!(code(&o), 0, "{name}: {}", stderr(&o));
-        assert!(sb.path(&format!("{run}/states_s0.svg")).is_file());
-        assert!(sb.path(&format!("{run}/outputs_s0.svg")).is_file());
+        for f in ["states.svg", "outputs.svg", "delta.svg"] {
+            assert!(sb.path(&format!("{run}/{f}")).is_file(), "{f}");
+        }
         let o = sb.rpb(&["certify", &run, "--horizon", "10", "--restarts", "1"]);
         assert_eq!(code(&o), 0, "{name}: {}", stderr(&o));
     }

@@ -230,7 +230,7 @@ fn compare_aggregates_a_sweep_over_seeds_on_one_test_set() {
     assert!((cells[6] - (mean + half)).abs() <= 1e-4 * half, "{row}");
     // The figures of the comparison still draw, labelled by grid point.
     sb.ok(&["plot", "sw/compare"]);
-    assert!(sb.path("sw/compare/compare_s0.svg").is_file());
+    assert!(sb.path("sw/compare/compare.svg").is_file());
 }
 
 #[test]

@@ -7,12 +7,16 @@
 //! Student's t), written long-format to `aggregate.csv` (one row per controller and metric)
 //! and `per_seed.csv`, and shown as mean ± std with "k of n seeds" for the count metrics.
 
-use crate::core::controller::Controller;
+use crate::core::controller::{Controller, Variant};
 use crate::core::plant::BuiltinPlant;
 use crate::core::rollout::{Scenario, Trajectory};
 use crate::experiment::config::Experiment;
 use crate::experiment::eval::{Metrics, evaluate};
-use crate::experiment::io::{num, schema::COMPARE_KEY, write_csv};
+use crate::experiment::io::{
+    num,
+    schema::{COMPARE_KEY, COMPARE_VARIANT},
+    write_csv,
+};
 use std::path::Path;
 
 /// One controller (or one grid point's seeds) to compare, with its label.
@@ -48,6 +52,8 @@ impl Entry {
 /// The evaluation of one entry: the metrics of each member, the trajectories of the first.
 pub struct Group {
     pub label: String,
+    /// The method: base, bPB or rPB (that of the first member).
+    pub variant: Variant,
     pub members: Vec<(Option<u64>, Metrics)>,
     pub trajectories: Vec<Trajectory>,
 }
@@ -129,7 +135,7 @@ const TABLE: [(&str, &str); 16] = [
     ("final_tracking_error", "tracking error at T"),
     ("extended_tracking_error", "tracking error at end"),
     ("extended_max_abs_delta", "max ‖δ‖ at end"),
-    ("mean_path_length", "path length"),
+    ("mean_path_length", "path length, all robots [m]"),
 ];
 
 /// Count metrics whose zero is a claim ("no collisions"): reported as k of n seeds.
@@ -177,6 +183,7 @@ pub fn compare(
             }
             Group {
                 label: e.label,
+                variant: e.members.first().map_or(Variant::Base, |(_, c)| c.variant),
                 members,
                 trajectories,
             }
@@ -185,18 +192,47 @@ pub fn compare(
     Comparison { groups }
 }
 
-/// Numbers in tables: integers as such, four significant digits otherwise (scientific below
-/// 10⁻³ and from 10⁶).
+/// Metrics that count events or scenarios: shown as integers (a mean over seeds that is
+/// not one has four significant digits like every other number).
+const COUNTS: [&str; 10] = [
+    "scenarios",
+    "non_finite_rollouts",
+    "horizon",
+    "eval_horizon",
+    "robot_collisions",
+    "rollouts_with_collision",
+    "obstacle_intrusions",
+    "rollouts_with_intrusion",
+    "limit_violations",
+    "rollouts_with_violation",
+];
+
+/// A number in a table: four significant digits, in scientific notation below 10⁻³ and from
+/// 10⁴ (`0.01235`, `12.29`, `1167`, `1.235e4`, `8.100e-9`); 0 as `0`.
 pub fn fmt(v: f64) -> String {
     let a = v.abs();
-    if v.fract() == 0.0 && a < 1e12 {
-        return format!("{v:.0}");
+    if a == 0.0 {
+        return "0".into();
     }
-    if a != 0.0 && !(1e-3..1e6).contains(&a) {
+    if !a.is_finite() || !(1e-3..1e4).contains(&a) {
         return format!("{v:.3e}");
     }
     let digits = (3 - a.log10().floor() as i32).clamp(0, 6) as usize;
-    format!("{v:.digits$}")
+    let s = format!("{v:.digits$}");
+    // Rounding up to the next power of ten (9999.7 → "10000") leaves five digits.
+    if s.trim_start_matches('-').len() > 4 && !s.contains('.') {
+        return format!("{v:.3e}");
+    }
+    s
+}
+
+/// A metric's value in a table: counts as integers, everything else by [`fmt`].
+pub fn fmt_metric(metric: &str, v: f64) -> String {
+    if COUNTS.contains(&metric) && v.fract() == 0.0 && v.abs() < 1e15 {
+        format!("{v:.0}")
+    } else {
+        fmt(v)
+    }
 }
 
 impl Comparison {
@@ -238,8 +274,8 @@ impl Comparison {
             for g in &self.groups {
                 let cell = match g.stats(key) {
                     None => "–".to_string(),
-                    Some(st) if st.n == 1 => fmt(st.mean),
-                    Some(st) => format!("{} ± {}", fmt(st.mean), fmt(st.std)),
+                    Some(st) if st.n == 1 => fmt_metric(key, st.mean),
+                    Some(st) => format!("{} ± {}", fmt_metric(key, st.mean), fmt(st.std)),
                 };
                 s.push_str(&format!(" {cell} |"));
             }
@@ -281,19 +317,20 @@ impl Comparison {
         s
     }
 
-    /// compare.csv: one row per controller, every metric as a column (the mean over seeds).
+    /// compare.csv: one row per controller — its label, its variant (base, bpb, rpb) — and
+    /// every metric as a column (the mean over seeds).
     pub fn write_csv(&self, path: &Path) -> anyhow::Result<()> {
         let Some((_, first)) = self.groups.first().and_then(|g| g.members.first()) else {
             return Ok(());
         };
         let names: Vec<&str> = first.rows().iter().map(|(k, _)| *k).collect();
-        let mut header = vec![COMPARE_KEY];
+        let mut header = vec![COMPARE_KEY, COMPARE_VARIANT];
         header.extend(&names);
         let rows: Vec<Vec<String>> = self
             .groups
             .iter()
             .map(|g| {
-                let mut r = vec![g.label.clone()];
+                let mut r = vec![g.label.clone(), g.variant.name().to_string()];
                 r.extend(
                     names
                         .iter()
@@ -390,12 +427,19 @@ mod tests {
 
     #[test]
     fn numbers_have_four_significant_digits() {
-        assert_eq!(fmt(3.0), "3");
+        assert_eq!(fmt(3.0), "3.000");
         assert_eq!(fmt(1167.1588), "1167");
         assert_eq!(fmt(12.2895), "12.29");
         assert_eq!(fmt(0.012345), "0.01235");
         assert_eq!(fmt(8.1e-9), "8.100e-9");
-        assert_eq!(fmt(2.5e7), "25000000");
-        assert_eq!(fmt(2.5e7 + 0.5), "2.500e7");
+        assert_eq!(fmt(2.5e7), "2.500e7");
+        assert_eq!(fmt(12345.6), "1.235e4");
+        assert_eq!(fmt(9999.7), "1.000e4");
+        assert_eq!(fmt(-0.5), "-0.5000");
+        assert_eq!(fmt(0.0), "0");
+        // Counts stay integers; a mean count over seeds does not.
+        assert_eq!(fmt_metric("robot_collisions", 2671.0), "2671");
+        assert_eq!(fmt_metric("robot_collisions", 2.5), "2.500");
+        assert_eq!(fmt_metric("mean_path_length", 10.0), "10.00");
     }
 }

@@ -36,6 +36,9 @@ use serde::Serialize;
 /// not defined for this plant or loss, or without data (see the module doc).
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct Metrics {
+    /// The controller's variant (`rpb`, `bpb`, `base`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub variant: Option<String>,
     pub scenarios: usize,
     /// Rollouts with a non-finite state, offset or loss: excluded from every statistic.
     pub non_finite_rollouts: usize,
@@ -364,6 +367,7 @@ pub fn evaluate_plant<P: Plant, M: Plant>(
     let planar = loss.planar_agents;
     let limits = !loss.limits.is_empty();
     let mut m = Metrics {
+        variant: Some(controller.variant.name().to_string()),
         scenarios: scenarios.len(),
         horizon,
         eval_horizon,

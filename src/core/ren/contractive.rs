@@ -98,6 +98,9 @@ pub struct ContractiveRen {
     pub posdef_tol: f64,
     /// ρ in E = ½(H11 + ρ P + Y − Yᵀ) (the reference code's `contraction_rate_lb`).
     pub contraction_rate_lb: f64,
+    /// Serialised as `output`, the config's key (checkpoints of version 2 and before wrote
+    /// `convention`).
+    #[serde(rename = "output", alias = "convention")]
     pub convention: OutputConvention,
     pub params: ContractiveParams,
 }

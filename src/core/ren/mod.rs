@@ -33,11 +33,19 @@ use crate::core::linalg::Matrix;
 use serde::{Deserialize, Serialize};
 
 /// Sizes of a REN: input u, output y, internal state ξ (n) and equilibrium layer w (l).
+///
+/// Serialised (checkpoints) under the names of the config and of `rpb export`: `ren_in`,
+/// `ren_out`, `ren_state`, `ren_nl`; checkpoints of version 2 and before, which wrote
+/// `input`, `output`, `state`, `nl`, are read too.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RenDims {
+    #[serde(rename = "ren_in", alias = "input")]
     pub input: usize,
+    #[serde(rename = "ren_out", alias = "output")]
     pub output: usize,
+    #[serde(rename = "ren_state", alias = "state")]
     pub state: usize,
+    #[serde(rename = "ren_nl", alias = "nl")]
     pub nl: usize,
 }
 

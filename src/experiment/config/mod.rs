@@ -124,9 +124,10 @@ impl RawConfig {
         }
     }
 
-    /// The resolved config as TOML text (what `config.toml` in a run folder holds).
+    /// The resolved config as TOML text (what `config.toml` in a run folder holds), compact
+    /// ([`compact_toml`]).
     pub fn to_toml(&self) -> String {
-        toml::to_string_pretty(self).expect("a config always serialises")
+        compact_toml(&toml::to_string(self).expect("a config always serialises"))
     }
 
     /// Every section checked, every problem collected, in file order (problems without a
@@ -335,6 +336,40 @@ impl Experiment {
     }
 }
 
+/// `text` (TOML) with every array of numbers or strings on one line, `[15, 20, 14]`, and
+/// every array of arrays (a matrix) one row per line.
+pub fn compact_toml(text: &str) -> String {
+    fn array(a: &mut toml_edit::Array) {
+        a.fmt();
+        if a.iter().any(|v| v.is_array()) {
+            for v in a.iter_mut() {
+                if let toml_edit::Value::Array(row) = v {
+                    row.fmt();
+                }
+                v.decor_mut().set_prefix("\n    ");
+            }
+            a.set_trailing_comma(true);
+            a.set_trailing("\n");
+        }
+    }
+    fn table(t: &mut dyn toml_edit::TableLike) {
+        for (_, item) in t.iter_mut() {
+            match item {
+                toml_edit::Item::Value(toml_edit::Value::Array(a)) => array(a),
+                toml_edit::Item::Value(toml_edit::Value::InlineTable(t)) => table(t),
+                toml_edit::Item::Table(t) => table(t),
+                toml_edit::Item::ArrayOfTables(ts) => ts.iter_mut().for_each(|t| table(t)),
+                _ => {}
+            }
+        }
+    }
+    let Ok(mut doc) = text.parse::<toml_edit::DocumentMut>() else {
+        return text.to_string();
+    };
+    table(doc.as_table_mut());
+    doc.to_string()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -348,6 +383,22 @@ mod tests {
     /// The error message of a config that must be refused.
     fn refused(text: &str) -> String {
         parse(text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn the_resolved_config_is_compact() {
+        let e = parse("").unwrap();
+        let t = &e.resolved_toml;
+        for line in [
+            "mlp_hidden = [15, 20, 14]\n",
+            "initial_positions = [\n    [-2.0, -2.0],\n    [2.0, -2.0],\n]\n",
+            "k_p = [\n    [21.305723190307617, -0.052403524518013, 7.315156936645508, -0.009350588545203209],\n",
+            "alpha_u = 0.00025\n",
+        ] {
+            assert!(t.contains(line), "{line:?} in\n{t}");
+        }
+        // A short array never spans lines.
+        assert!(!t.contains("[\n    15"), "{t}");
     }
 
     #[test]

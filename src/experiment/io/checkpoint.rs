@@ -14,9 +14,14 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 pub const CHECKPOINT_FORMAT: &str = "rpb-checkpoint";
-/// Version 2: `controller.ren` is tagged with its parametrization (`"kind"`). Version 1 files
-/// (a bare contractive REN) are converted on load.
-pub const CHECKPOINT_VERSION: u32 = 2;
+/// Version 3: the REN's sizes and output convention under the config's names
+/// (`dims.ren_in`, `ren_out`, `ren_state`, `ren_nl`; `output`). Version 2 (`dims.input`,
+/// `output`, `state`, `nl`; `convention`) and version 1 (a bare contractive REN, before
+/// `controller.ren` was tagged with its `"kind"`) are read too. docs/FORMATS.md describes
+/// every field.
+pub const CHECKPOINT_VERSION: u32 = 3;
+/// The oldest version [`Checkpoint::load`] reads.
+pub const OLDEST_CHECKPOINT_VERSION: u32 = 1;
 
 /// A training checkpoint (also the format of `best.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -99,14 +104,19 @@ impl Checkpoint {
         if value.get("version").and_then(|v| v.as_u64()) == Some(1) {
             upgrade_v1(&mut value);
         }
-        if let Some(v) = value.get("version").and_then(|v| v.as_u64())
-            && v != u64::from(CHECKPOINT_VERSION)
-        {
-            return Err(Error::checkpoint(
-                path,
-                format!("has format version {v}; this rpb reads version {CHECKPOINT_VERSION}"),
-                "use the rpb version that wrote it, or retrain",
-            ));
+        if let Some(v) = value.get("version").and_then(|v| v.as_u64()) {
+            if !(u64::from(OLDEST_CHECKPOINT_VERSION)..=u64::from(CHECKPOINT_VERSION)).contains(&v)
+            {
+                return Err(Error::checkpoint(
+                    path,
+                    format!(
+                        "has format version {v}; this rpb reads versions {OLDEST_CHECKPOINT_VERSION} to {CHECKPOINT_VERSION}"
+                    ),
+                    "use the rpb version that wrote it, or retrain",
+                ));
+            }
+            // Versions 1 and 2 differ from 3 only in names the deserialiser also accepts.
+            value["version"] = CHECKPOINT_VERSION.into();
         }
         let ck: Checkpoint = serde_json::from_value(value).map_err(|e| {
             Error::checkpoint(
@@ -155,7 +165,7 @@ fn upgrade_v1(value: &mut serde_json::Value) {
     {
         ren.entry("kind").or_insert_with(|| "contractive".into());
     }
-    value["version"] = CHECKPOINT_VERSION.into();
+    value["version"] = 2.into();
 }
 
 impl Checkpoint {
@@ -226,5 +236,30 @@ mod tests {
         );
         let e = Checkpoint::load(&tmp.path().join("missing.json")).unwrap_err();
         assert_eq!(e.exit_code(), 2);
+    }
+
+    #[test]
+    fn version_2_checkpoints_are_read_and_rewritten_under_the_config_names() {
+        // A committed result of rpb before the names were aligned.
+        let old = Path::new(env!("CARGO_MANIFEST_DIR")).join("results/corridor/best.json");
+        let text = std::fs::read_to_string(&old).unwrap();
+        assert!(text.contains("\"version\":2") && text.contains("\"convention\":"));
+        let ck = Checkpoint::load(&old).unwrap();
+        assert_eq!(ck.version, CHECKPOINT_VERSION);
+        let dims = ck.controller.ren.as_ref().unwrap().dims();
+        assert_eq!((dims.input, dims.output, dims.state, dims.nl), (8, 4, 8, 8));
+        let tmp = tempfile::tempdir().unwrap();
+        let new = tmp.path().join("best.json");
+        ck.save(&new).unwrap();
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&new).unwrap()).unwrap();
+        let ren = &v["controller"]["ren"];
+        assert_eq!(
+            ren["dims"],
+            serde_json::json!({"ren_in": 8, "ren_out": 4, "ren_state": 8, "ren_nl": 8})
+        );
+        assert_eq!(ren["output"], "updated_state");
+        assert!(ren.get("convention").is_none());
+        assert_eq!(Checkpoint::load(&new).unwrap(), ck);
     }
 }

@@ -6,8 +6,10 @@
 //! - [`run_dir::OutputDir`] never replaces a good folder with a half-written one.
 //! - [`checkpoint::Checkpoint`] is self-describing and checked on load.
 //! - [`schema`] holds the layout of every CSV rpb writes, for its writers and its readers.
+//! - [`export`] writes a controller as named tensors for PyTorch (safetensors or JSON).
 
 pub mod checkpoint;
+pub mod export;
 pub mod run_dir;
 pub mod schema;
 
@@ -237,7 +239,63 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
     write_atomic(path, text.as_bytes())
 }
 
-/// Formats a float for CSV: shortest representation that round-trips.
+/// The `format` field of certificate.json.
+pub const CERTIFICATE_FORMAT: &str = "rpb-certificate";
+
+/// Whether `bytes` are a certificate rpb wrote (so that it may replace them): marked with
+/// [`CERTIFICATE_FORMAT`], or of the layout earlier versions wrote without the mark (with
+/// every one of their fields `variant`, `m_gain_estimate`, `plant_gain_is_estimate`,
+/// `mismatch_gain_is_estimate`, `theorem2_holds`).
+pub fn is_certificate(bytes: &[u8]) -> bool {
+    let Ok(serde_json::Value::Object(v)) = serde_json::from_slice::<serde_json::Value>(bytes)
+    else {
+        return false;
+    };
+    match v.get("format") {
+        Some(f) => f.as_str() == Some(CERTIFICATE_FORMAT),
+        None => [
+            "variant",
+            "m_gain_estimate",
+            "plant_gain_is_estimate",
+            "mismatch_gain_is_estimate",
+            "theorem2_holds",
+        ]
+        .iter()
+        .all(|k| v.contains_key(*k)),
+    }
+}
+
+/// Formats a float for CSV and TOML: the shortest representation that round-trips, in
+/// scientific notation when tiny or huge (|x| < 10⁻⁴ or ≥ 10¹⁶: `1e-20`, not twenty zeros).
 pub fn num(x: f64) -> String {
-    format!("{x}")
+    let a = x.abs();
+    if a != 0.0 && a.is_finite() && !(1e-4..1e16).contains(&a) {
+        format!("{x:e}")
+    } else {
+        format!("{x}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::num;
+
+    #[test]
+    fn numbers_round_trip_and_tiny_ones_are_scientific() {
+        for (x, s) in [
+            (0.0, "0"),
+            (1.5, "1.5"),
+            (-0.0001, "-0.0001"),
+            (2.5e-5, "2.5e-5"),
+            (1e-20, "1e-20"),
+            (123456.0, "123456"),
+            (2e16, "2e16"),
+            (f64::NAN, "NaN"),
+        ] {
+            assert_eq!(num(x), s);
+        }
+        for x in [1.0 / 3.0, 7.123456789e-9, -4.2e200, 5e-324] {
+            assert_eq!(num(x).parse::<f64>().unwrap(), x);
+        }
+    }
 }

@@ -195,9 +195,13 @@ fn legacy_key_file(dir: &Path, kind: OutputKind) -> bool {
             .ok()
             .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
             .is_some_and(|v| {
-                ["scenarios", "horizon", "eval_horizon", "robot_collisions"]
+                // The robots' metrics have collisions; every plant's have the rollout count.
+                ["scenarios", "horizon", "eval_horizon"]
                     .iter()
                     .all(|k| v.get(k).is_some())
+                    && ["robot_collisions", "non_finite_rollouts", "mean_loss"]
+                        .iter()
+                        .any(|k| v.get(k).is_some())
             }),
         OutputKind::Comparison => {
             dir.join("compare.md").is_file()
@@ -406,6 +410,16 @@ fn remove_own(dir: &Path, kind: OutputKind) -> Result<()> {
         }
     }
     remove_marker_last(dir)
+}
+
+/// Deletes `dir` if it is rpb's own output of `kind` and holds nothing rpb did not write;
+/// otherwise leaves it and says why (`Ok(Some(why))`).
+pub fn remove_output(dir: &Path, kind: OutputKind) -> Result<Option<String>> {
+    if let Some(why) = foreign_reason(dir, kind) {
+        return Ok(Some(why));
+    }
+    remove_marker_last(dir)?;
+    Ok(None)
 }
 
 fn remove_marker_last(dir: &Path) -> Result<()> {
@@ -798,7 +812,10 @@ fn repair_if_free(path: &Path) -> Result<bool> {
     Ok(any)
 }
 
-/// A RUN argument of `compare`: a checkpoint, a folder, or a name under results/.
+/// A RUN argument of `eval`, `compare`, `certify` and `export`: a checkpoint, a folder, a
+/// name under results/, or a variant — `rpb`, `bpb` or `base` — for the run of that variant
+/// under results/ trained last (its best.json or checkpoint.json written last), with a note
+/// saying which.
 pub fn resolve_run(run: &str) -> Result<(PathBuf, PathBuf)> {
     let p = Path::new(run);
     if p.exists() {
@@ -808,10 +825,59 @@ pub fn resolve_run(run: &str) -> Result<(PathBuf, PathBuf)> {
     if under.exists() {
         return resolve_checkpoint(&under);
     }
+    if let Some(dir) = latest_of_variant(Path::new("results"), run) {
+        crate::experiment::io::note(&format!(
+            "{run}: the {run} run under results/ trained last is {}",
+            dir.display()
+        ));
+        return resolve_checkpoint(&dir);
+    }
+    let hint = if matches!(run, "rpb" | "bpb" | "base") {
+        format!("no run under results/ has variant {run}: train one, or pass a run folder")
+    } else {
+        "train it first (`rpb train CONFIG`), or pass the path of its run folder".to_string()
+    };
     Err(Error::input(
         format!("no run {run:?}: it is neither a file, a folder, nor results/{run}"),
-        "train it first (`rpb train CONFIG`), or pass the path of its run folder",
+        hint,
     ))
+}
+
+/// The run folder directly under `results` whose controller has `variant` (`rpb`, `bpb`,
+/// `base`) and whose checkpoint was written last.
+pub fn latest_of_variant(results: &Path, variant: &str) -> Option<PathBuf> {
+    if !matches!(variant, "rpb" | "bpb" | "base") {
+        return None;
+    }
+    let mut latest: Option<(std::time::SystemTime, PathBuf)> = None;
+    for entry in std::fs::read_dir(results).ok()?.flatten() {
+        let dir = entry.path();
+        let Some(ck) = ["best.json", "checkpoint.json"]
+            .iter()
+            .map(|n| dir.join(n))
+            .find(|p| p.is_file())
+        else {
+            continue;
+        };
+        let Ok(text) = std::fs::read_to_string(&ck) else {
+            continue;
+        };
+        let is = serde_json::from_str::<serde_json::Value>(&text).is_ok_and(|v| {
+            v.get("format").and_then(|f| f.as_str()) == Some(super::CHECKPOINT_FORMAT)
+                && v.pointer("/controller/variant").and_then(|f| f.as_str()) == Some(variant)
+        });
+        let Ok(when) = std::fs::metadata(&ck).and_then(|m| m.modified()) else {
+            continue;
+        };
+        if is
+            && latest
+                .as_ref()
+                .is_none_or(|(t, d)| when > *t || (when == *t && dir > *d))
+        {
+            latest = Some((when, dir));
+        }
+    }
+    latest.map(|(_, d)| d)
 }
 
 #[cfg(test)]
@@ -827,6 +893,40 @@ mod tests {
             .collect();
         v.sort();
         v
+    }
+
+    #[test]
+    fn a_variant_names_the_run_of_that_variant_trained_last() {
+        let tmp = tempfile::tempdir().unwrap();
+        let results = tmp.path();
+        let write = |run: &str, variant: &str| {
+            std::fs::create_dir_all(results.join(run)).unwrap();
+            std::fs::write(
+                results.join(run).join("best.json"),
+                format!("{{\"format\": \"rpb-checkpoint\", \"controller\": {{\"variant\": \"{variant}\"}}}}"),
+            )
+            .unwrap();
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        };
+        write("corridor_bpb", "bpb");
+        write("corridor", "rpb");
+        write("mountain", "rpb");
+        std::fs::create_dir_all(results.join("notes")).unwrap();
+        std::fs::write(
+            results.join("notes/best.json"),
+            "{\"controller\": {\"variant\": \"bpb\"}}",
+        )
+        .unwrap();
+        assert_eq!(
+            latest_of_variant(results, "rpb"),
+            Some(results.join("mountain"))
+        );
+        assert_eq!(
+            latest_of_variant(results, "bpb"),
+            Some(results.join("corridor_bpb"))
+        );
+        assert_eq!(latest_of_variant(results, "base"), None);
+        assert_eq!(latest_of_variant(results, "corridor"), None);
     }
 
     #[test]

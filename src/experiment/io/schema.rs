@@ -6,21 +6,28 @@
 //! | `trajectories*.csv` (robots) | [`TRAJECTORY_COLUMNS`]: long format, one row per scenario, step and agent |
 //! | `trajectories*.csv` (other plants) | [`OUTPUT_TRAJECTORY_COLUMNS`]: long format, one row per scenario, step and output channel |
 //! | `states*.csv` (other plants) | [`STATE_COLUMNS`]: long format, one row per scenario, step and state component |
+//! | `scenarios.csv` | [`SCENARIO_COLUMNS`]: every test scenario's initial state, references and disturbances, 17 significant digits |
 //! | `limits.csv` | [`LIMIT_COLUMNS`]: the soft box constraints on states (written when there are some) |
 //! | `obstacles.csv` | [`OBSTACLE_COLUMNS`] |
 //! | `loss_curve.csv` | [`loss_curve_columns`] (the robots': [`LOSS_CURVE_COLUMNS`]): one row per logged epoch |
 //! | `metrics.csv` | `metric,value` (the metrics the plant defines) |
-//! | `compare.csv` | `controller`, then one column per metric |
+//! | `compare.csv` | `controller`, `variant`, then one column per metric |
 
 use super::{num, write_csv};
 use crate::core::loss::LossConfig;
 use crate::core::plant::{BuiltinPlant, Plant};
-use crate::core::rollout::Trajectory;
+use crate::core::rollout::{Scenario, Trajectory};
 use crate::experiment::eval::Metrics;
 use std::path::Path;
 
 /// `trajectories.csv`: `t` is the step index, `time` = t·h in seconds; positions `px, py`,
 /// velocities `vx, vy`, the reference and the offset δ of each agent.
+///
+/// Row t holds xₜ, rₜ, δₜ of the closed loop of [`crate::core::rollout`]: x₋₁ = 0, v₋₁ = 0,
+/// δ₋₁ = 0 and (xₜ, vₜ) = f(xₜ₋₁, vₜ₋₁, δₜ₋₁, rₜ) + (wₜ, 0) with w₀ = x₀, so row t = 0 is
+/// **not** the initial state x₀ but x₀ + f(0, 0, 0, r₀): the positions of x₀ (a step moves
+/// them by h·velocity = 0) and the velocities of x₀ plus the first push of the integrator
+/// (h/m · K_i r₀ for the robots). δ₀ is the controller's first output.
 pub const TRAJECTORY_COLUMNS: [&str; 12] = [
     "scenario", "t", "time", "agent", "px", "py", "vx", "vy", "ref_x", "ref_y", "delta_x",
     "delta_y",
@@ -33,6 +40,18 @@ pub const OUTPUT_TRAJECTORY_COLUMNS: [&str; 7] =
 
 /// `states.csv`: per scenario, step and state component, its value.
 pub const STATE_COLUMNS: [&str; 5] = ["scenario", "t", "time", "state", "value"];
+
+/// `scenarios.csv`: one row per scenario, signal, step and component, long format.
+/// `signal` is `x0` (the initial state, `t` = 0), `reference` (entry k of the scenario's
+/// references, `t` = k: rₜ = reference[min(t, last)]) or `disturbance` (wₜ for `t` ≥ 1;
+/// zero after the last one); `value` has 17 significant digits, so it reads back exactly.
+pub const SCENARIO_COLUMNS: [&str; 5] = ["scenario", "signal", "t", "component", "value"];
+
+/// Significant digits of the trajectory CSVs unless `--precision` says otherwise (they are
+/// for plotting; metrics keep full precision).
+pub const DEFAULT_DIGITS: usize = 8;
+/// Significant digits that read back the exact f64 (`--precision 17`).
+pub const FULL_DIGITS: usize = 17;
 
 /// `limits.csv`: one soft box constraint per row (an empty cell: no bound on that side).
 pub const LIMIT_COLUMNS: [&str; 3] = ["state", "min", "max"];
@@ -80,6 +99,9 @@ pub const METRIC_COLUMNS: [&str; 2] = ["metric", "value"];
 
 /// The first column of `compare.csv`.
 pub const COMPARE_KEY: &str = "controller";
+/// The second column of `compare.csv`: the controller's variant (`base`, `bpb`, `rpb`), which
+/// `rpb plot` shows as base, bPB, rPB.
+pub const COMPARE_VARIANT: &str = "variant";
 
 /// The comment that marks an SVG as drawn by `rpb plot`.
 pub const SVG_MARK: &str = "<!-- written by rpb plot -->";
@@ -125,23 +147,26 @@ fn stream_csv(
     })
 }
 
-/// Trajectory values with 8 significant digits.
-fn num8(v: f64) -> String {
-    format!("{v:.7e}")
+/// A value with `digits` significant digits (1 to 17), in scientific notation.
+pub fn sig(v: f64, digits: usize) -> String {
+    let d = digits.clamp(1, FULL_DIGITS) - 1;
+    format!("{v:.d$e}")
 }
 
-/// Writes trajectories in long format with 8 significant digits (they are for plotting;
-/// metrics keep full precision): one row per scenario, step and robot for the robots
-/// ([`TRAJECTORY_COLUMNS`]), else one per scenario, step and output channel
-/// ([`write_output_trajectories`]).
+/// Writes trajectories in long format with `digits` significant digits
+/// ([`DEFAULT_DIGITS`] for plotting, [`FULL_DIGITS`] to read the exact values back): one row
+/// per scenario, step and robot for the robots ([`TRAJECTORY_COLUMNS`]), else one per
+/// scenario, step and output channel ([`write_output_trajectories`]).
 pub fn write_trajectories(
     path: &Path,
     plant: &BuiltinPlant,
     trs: &[Trajectory],
+    digits: usize,
 ) -> anyhow::Result<()> {
     let Some(robots) = plant.as_robots() else {
-        return write_output_trajectories(path, plant, plant.time_step(), trs);
+        return write_output_trajectories(path, plant, plant.time_step(), trs, digits);
     };
+    let cell = |v: f64| sig(v, digits);
     let agents = robots.agents();
     let h = plant.time_step();
     stream_csv(path, &TRAJECTORY_COLUMNS, |row| {
@@ -155,14 +180,14 @@ pub fn write_trajectories(
                         t.to_string(),
                         time.clone(),
                         a.to_string(),
-                        num8(x[4 * a]),
-                        num8(x[4 * a + 1]),
-                        num8(x[4 * a + 2]),
-                        num8(x[4 * a + 3]),
-                        num8(r[2 * a]),
-                        num8(r[2 * a + 1]),
-                        num8(d[2 * a]),
-                        num8(d[2 * a + 1]),
+                        cell(x[4 * a]),
+                        cell(x[4 * a + 1]),
+                        cell(x[4 * a + 2]),
+                        cell(x[4 * a + 3]),
+                        cell(r[2 * a]),
+                        cell(r[2 * a + 1]),
+                        cell(d[2 * a]),
+                        cell(d[2 * a + 1]),
                     ])?;
                 }
             }
@@ -182,7 +207,9 @@ pub fn write_output_trajectories<P: Plant>(
     plant: &P,
     h: f64,
     trs: &[Trajectory],
+    digits: usize,
 ) -> anyhow::Result<()> {
+    let cell = |v: f64| sig(v, digits);
     let nr = plant.reference_dim();
     let mut y = vec![0.0; nr];
     stream_csv(path, &OUTPUT_TRAJECTORY_COLUMNS, |row| {
@@ -197,9 +224,9 @@ pub fn write_output_trajectories<P: Plant>(
                         t.to_string(),
                         time.clone(),
                         i.to_string(),
-                        num8(y[i]),
-                        num8(r[i]),
-                        num8(d[i]),
+                        cell(y[i]),
+                        cell(r[i]),
+                        cell(d[i]),
                     ])?;
                 }
             }
@@ -208,8 +235,10 @@ pub fn write_output_trajectories<P: Plant>(
     })
 }
 
-/// Writes every state component of the trajectories ([`STATE_COLUMNS`]).
-pub fn write_states(path: &Path, h: f64, trs: &[Trajectory]) -> anyhow::Result<()> {
+/// Writes every state component of the trajectories ([`STATE_COLUMNS`]) with `digits`
+/// significant digits.
+pub fn write_states(path: &Path, h: f64, trs: &[Trajectory], digits: usize) -> anyhow::Result<()> {
+    let cell = |v: f64| sig(v, digits);
     stream_csv(path, &STATE_COLUMNS, |row| {
         for (s, tr) in trs.iter().enumerate() {
             for t in 0..tr.horizon {
@@ -220,7 +249,7 @@ pub fn write_states(path: &Path, h: f64, trs: &[Trajectory]) -> anyhow::Result<(
                         t.to_string(),
                         time.clone(),
                         i.to_string(),
-                        num8(*x),
+                        cell(*x),
                     ])?;
                 }
             }
@@ -240,20 +269,112 @@ pub fn write_limits(path: &Path, loss: &LossConfig) -> anyhow::Result<()> {
     write_csv(path, &LIMIT_COLUMNS, &rows)
 }
 
+/// Writes `scenarios.csv` ([`SCENARIO_COLUMNS`]): every scenario, at full precision.
+pub fn write_scenarios(path: &Path, scenarios: &[Scenario]) -> anyhow::Result<()> {
+    let full = |v: f64| sig(v, FULL_DIGITS);
+    stream_csv(path, &SCENARIO_COLUMNS, |row| {
+        for (s, sc) in scenarios.iter().enumerate() {
+            let mut put = |signal: &str, t: usize, values: &[f64]| {
+                for (i, v) in values.iter().enumerate() {
+                    row(&[
+                        s.to_string(),
+                        signal.to_string(),
+                        t.to_string(),
+                        i.to_string(),
+                        full(*v),
+                    ])?;
+                }
+                Ok::<(), csv::Error>(())
+            };
+            put("x0", 0, &sc.x0)?;
+            for (k, r) in sc.reference.iter().enumerate() {
+                put("reference", k, r)?;
+            }
+            for (k, w) in sc.disturbances.iter().enumerate() {
+                put("disturbance", k + 1, w)?;
+            }
+        }
+        Ok(())
+    })
+}
+
+/// Reads `scenarios.csv` back ([`write_scenarios`]).
+pub fn read_scenarios(path: &Path) -> anyhow::Result<Vec<Scenario>> {
+    use anyhow::Context;
+    let mut r =
+        csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let header = r.headers()?.clone();
+    if header.iter().ne(SCENARIO_COLUMNS) {
+        anyhow::bail!("{} is not a scenarios.csv of rpb's", path.display());
+    }
+    let mut out: Vec<Scenario> = Vec::new();
+    for rec in r.records() {
+        let rec = rec?;
+        let field = |i: usize| rec.get(i).unwrap_or("");
+        let int = |i: usize| -> anyhow::Result<usize> {
+            field(i)
+                .parse()
+                .with_context(|| format!("{}: {:?} is not a count", path.display(), field(i)))
+        };
+        let (s, t, c) = (int(0)?, int(2)?, int(3)?);
+        let v: f64 = field(4)
+            .parse()
+            .with_context(|| format!("{}: {:?} is not a number", path.display(), field(4)))?;
+        if s == out.len() {
+            out.push(Scenario {
+                x0: Vec::new(),
+                reference: Vec::new(),
+                disturbances: Vec::new(),
+            });
+        }
+        let sc = out
+            .get_mut(s)
+            .with_context(|| format!("{}: scenario {s} out of order", path.display()))?;
+        let list = match field(1) {
+            "x0" => {
+                if c != sc.x0.len() {
+                    anyhow::bail!("{}: scenario {s}: x0 out of order", path.display());
+                }
+                sc.x0.push(v);
+                continue;
+            }
+            "reference" => (&mut sc.reference, t),
+            "disturbance" if t >= 1 => (&mut sc.disturbances, t - 1),
+            other => anyhow::bail!("{}: unknown signal {other:?} at step {t}", path.display()),
+        };
+        let (rows, k) = list;
+        if k == rows.len() {
+            rows.push(Vec::new());
+        }
+        match rows.get_mut(k) {
+            Some(row) if c == row.len() => row.push(v),
+            _ => anyhow::bail!("{}: scenario {s}: step {t} out of order", path.display()),
+        }
+    }
+    Ok(out)
+}
+
 /// What `rpb eval` writes of the trajectories of a plant into `dir`: `trajectories.csv` and
-/// `obstacles.csv` for the robots, [`write_signal_rollouts`] for other plants; `suffix`
-/// (e.g. `_rpb`) names the files of one controller of a comparison.
+/// `obstacles.csv` for the robots, [`write_signal_rollouts`] for other plants, with `digits`
+/// significant digits; `suffix` (e.g. `_rpb`) names the files of one controller of a
+/// comparison.
 pub fn write_rollouts(
     dir: &Path,
     suffix: &str,
     plant: &BuiltinPlant,
     loss: &LossConfig,
     trs: &[Trajectory],
+    digits: usize,
 ) -> anyhow::Result<()> {
     if plant.as_robots().is_none() {
-        return write_signal_rollouts(dir, suffix, plant, plant.time_step(), loss, trs);
+        return write_signal_rollouts(dir, suffix, plant, plant.time_step(), loss, trs, digits);
     }
-    write_trajectories(&dir.join(format!("trajectories{suffix}.csv")), plant, trs)?;
+    write_trajectories(
+        &dir.join(format!("trajectories{suffix}.csv")),
+        plant,
+        trs,
+        digits,
+    )?;
     write_obstacles(&dir.join("obstacles.csv"), loss)?;
     if !loss.limits.is_empty() {
         write_limits(&dir.join("limits.csv"), loss)?;
@@ -264,7 +385,8 @@ pub fn write_rollouts(
 /// The trajectories of any plant (a user's own too) into `dir`, as `rpb plot` reads them:
 /// `trajectories{suffix}.csv` (outputs, references, offsets per channel),
 /// `states{suffix}.csv`, and `limits.csv` when the loss has limits; `h` is the duration of a
-/// step in seconds.
+/// step in seconds, `digits` the significant digits ([`DEFAULT_DIGITS`]).
+#[allow(clippy::too_many_arguments)]
 pub fn write_signal_rollouts<P: Plant>(
     dir: &Path,
     suffix: &str,
@@ -272,14 +394,16 @@ pub fn write_signal_rollouts<P: Plant>(
     h: f64,
     loss: &LossConfig,
     trs: &[Trajectory],
+    digits: usize,
 ) -> anyhow::Result<()> {
     write_output_trajectories(
         &dir.join(format!("trajectories{suffix}.csv")),
         plant,
         h,
         trs,
+        digits,
     )?;
-    write_states(&dir.join(format!("states{suffix}.csv")), h, trs)?;
+    write_states(&dir.join(format!("states{suffix}.csv")), h, trs, digits)?;
     if !loss.limits.is_empty() {
         write_limits(&dir.join("limits.csv"), loss)?;
     }
@@ -315,6 +439,40 @@ pub fn write_metrics(dir: &Path, m: &Metrics) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn scenarios_read_back_exactly() {
+        let tmp = tempfile::tempdir().unwrap();
+        let p = tmp.path().join("scenarios.csv");
+        let sc = vec![
+            Scenario::constant(
+                vec![0.1, -2.0 / 3.0, 1e-300, 7.0],
+                vec![std::f64::consts::PI, -1.0],
+            ),
+            Scenario {
+                x0: vec![1.0 / 3.0],
+                reference: vec![vec![0.5], vec![-0.25]],
+                disturbances: vec![vec![1e-17], vec![-3.5]],
+            },
+        ];
+        write_scenarios(&p, &sc).unwrap();
+        assert_eq!(read_scenarios(&p).unwrap(), sc);
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert!(
+            text.starts_with("scenario,signal,t,component,value\n0,x0,0,0,1.0000000000000001e-1\n"),
+            "{text}"
+        );
+        assert!(
+            text.contains("\n1,disturbance,2,0,-3.5000000000000000e0\n"),
+            "{text}"
+        );
+        assert_eq!(sig(2.0 / 3.0, 8), "6.6666667e-1");
+        assert_eq!(sig(-1234.5, 3), "-1.23e3");
+        assert_eq!(
+            (2.0f64 / 3.0).to_string(),
+            sig(2.0 / 3.0, 17).parse::<f64>().unwrap().to_string()
+        );
+    }
 
     #[test]
     fn the_robots_loss_curve_keeps_its_columns() {

@@ -33,7 +33,7 @@ use crate::experiment::io::run_dir::OutputKind;
 use crate::experiment::io::schema::loss_curve_columns;
 use crate::experiment::io::write_atomic;
 use crate::experiment::scenario::{SetKind, scenario_set};
-use observe::{Reporter, append_curve, curve_row, truncate_curve};
+use observe::{Reporter, append_curve, curve_row, train_row, truncate_curve};
 use state::State;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -115,6 +115,65 @@ pub fn train(exp: &Experiment, opts: &TrainOptions) -> Result<TrainReport> {
     }
 }
 
+/// What a resumed run removes from its folder when it replaces best.json: the outputs made
+/// from the older one — `eval/` (if it is an evaluation of rpb's alone), `certificate.json`,
+/// the exports `controller.safetensors` and `controller.json`, and the figures rpb drew
+/// there — each only if rpb wrote it. Returns one line per removal (or per output left
+/// because it is not rpb's alone).
+pub fn remove_stale_outputs(run: &std::path::Path) -> Result<Vec<String>> {
+    use crate::experiment::io::export::is_export;
+    use crate::experiment::io::is_certificate;
+    use crate::experiment::io::run_dir::remove_output;
+    use crate::experiment::io::schema::is_rpb_svg;
+    let mut lines = Vec::new();
+    let eval = run.join("eval");
+    if eval.is_dir() {
+        match remove_output(&eval, OutputKind::Evaluation)? {
+            None => lines.push(format!(
+                "removed {}: it evaluated the previous best.json",
+                eval.display()
+            )),
+            Some(why) => lines.push(format!(
+                "note: {} evaluated the previous best.json but was left ({why})",
+                eval.display()
+            )),
+        }
+    }
+    let Ok(entries) = std::fs::read_dir(run) else {
+        return Ok(lines);
+    };
+    let mut names: Vec<String> = entries
+        .flatten()
+        .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    let mut removed = Vec::new();
+    for name in names {
+        let ours: fn(&[u8]) -> bool = match name.as_str() {
+            "certificate.json" => is_certificate,
+            "controller.safetensors" | "controller.json" => is_export,
+            n if n.ends_with(".svg") => is_rpb_svg,
+            _ => continue,
+        };
+        let path = run.join(&name);
+        if std::fs::read(&path).is_ok_and(|b| ours(&b)) {
+            std::fs::remove_file(&path).map_err(|e| {
+                Error::Run(anyhow::anyhow!("cannot remove {}: {e}", path.display()))
+            })?;
+            removed.push(name);
+        }
+    }
+    if !removed.is_empty() {
+        lines.push(format!(
+            "removed {} from {}: made from the previous best.json",
+            removed.join(", "),
+            run.display()
+        ));
+    }
+    Ok(lines)
+}
+
 /// The run folder: the existing one (`--resume`), or a new one, staged until it is
 /// resumable (and, replacing an old run with `--force`, until it is complete).
 fn open_run_folder(opts: &TrainOptions) -> Result<OutputDir> {
@@ -156,6 +215,8 @@ struct Run<'a> {
     reporter: Reporter,
     /// The epoch of the last checkpoint written.
     saved: Option<usize>,
+    /// Whether the outputs made from an older best.json (a resumed run's) are gone.
+    stale_removed: bool,
     started: Instant,
     /// Wall time of the run before this process (resumed runs).
     wall0: f64,
@@ -188,6 +249,7 @@ impl<'a> Run<'a> {
             curve_header: loss_curve_columns(&exp.loss.term_names()),
             reporter,
             saved: None,
+            stale_removed: !opts.resume,
             started: Instant::now(),
             wall0: 0.0,
         })
@@ -201,6 +263,15 @@ impl<'a> Run<'a> {
             let train_terms = self.epoch(&mut state)?;
             if self.logs(state.epoch) {
                 self.log_epoch(&mut state, &train_terms)?;
+            } else {
+                // Every epoch has its training loss in the curve; validation and checkpoints
+                // only at the log epochs.
+                let lr = self.exp.training.schedule().at(state.epoch);
+                append_curve(
+                    &self.curve(),
+                    &self.curve_header,
+                    &train_row(&self.terms, state.epoch, &train_terms, lr, self.wall()),
+                )?;
             }
         }
         Ok(state)
@@ -221,11 +292,11 @@ impl<'a> Run<'a> {
         let epochs = exp.training.epochs;
         let mut state = if self.resume {
             let state = State::resume(exp, self.out.path())?;
-            // Rows beyond the checkpoint (a crash after the row), and a row of an epoch this
-            // schedule does not log (the last epoch of a shorter run), are not the
-            // uninterrupted run's.
+            // Rows beyond the checkpoint (a crash after the row) are not the uninterrupted
+            // run's, nor is the validation of an epoch this schedule does not log (the last
+            // epoch of a shorter run): it keeps its training loss only.
             truncate_curve(&self.curve(), &self.curve_header, |e| {
-                e <= state.epoch && self.logs(e)
+                (e <= state.epoch).then(|| self.logs(e))
             })?;
             self.saved = Some(state.epoch);
             state
@@ -388,6 +459,12 @@ impl<'a> Run<'a> {
 
     /// checkpoint.json, and best.json when `best`.
     fn save(&mut self, state: &State, best: bool) -> Result<()> {
+        if best && !self.stale_removed {
+            for line in remove_stale_outputs(self.out.path())? {
+                self.reporter.line(&line)?;
+            }
+            self.stale_removed = true;
+        }
         if best {
             state
                 .checkpoint(self.exp, true)

@@ -1,6 +1,7 @@
 //! What a training run reports as it goes: `train.log` and the progress bar
-//! ([`Reporter`]), and `loss_curve.csv` ([`append_curve`], one row per logged epoch, flushed
-//! at once so that a killed run keeps its curve). The progress bar is drawn only when stderr
+//! ([`Reporter`]), and `loss_curve.csv` ([`append_curve`], one row per epoch — the validation
+//! cells filled at the log epochs only — flushed at once so that a killed run keeps its
+//! curve). The progress bar is drawn only when stderr
 //! is a terminal.
 
 use crate::core::loss::LossTerms;
@@ -89,13 +90,14 @@ pub fn append_curve(path: &Path, header: &[String], row: &[String]) -> anyhow::R
     Ok(())
 }
 
-/// Keeps the rows of `loss_curve.csv` (whose columns are `columns`) whose epoch passes
-/// `keep` (on resume: those of the checkpoint and before). A damaged curve is bad input
-/// (exit 2), not a failure.
+/// Keeps the rows of `loss_curve.csv` (whose columns are `columns`) for which `keep` of their
+/// epoch is `Some` (on resume: those of the checkpoint and before): as they are for
+/// `Some(true)`, with the validation cells emptied and `best` = 0 for `Some(false)` (an epoch
+/// that is not validated). A damaged curve is bad input (exit 2), not a failure.
 pub fn truncate_curve(
     path: &Path,
     columns: &[String],
-    keep: impl Fn(usize) -> bool,
+    keep: impl Fn(usize) -> Option<bool>,
 ) -> anyhow::Result<()> {
     if !path.exists() {
         return Ok(());
@@ -119,12 +121,41 @@ pub fn truncate_curve(
             .get(0)
             .and_then(|v| v.parse().ok())
             .ok_or_else(|| damaged(format!("line {line}: no epoch")))?;
-        if keep(e) {
-            rows.push(rec.iter().map(str::to_string).collect::<Vec<_>>());
+        match keep(e) {
+            None => {}
+            Some(true) => rows.push(rec.iter().map(str::to_string).collect::<Vec<_>>()),
+            Some(false) => rows.push(
+                rec.iter()
+                    .zip(columns)
+                    .map(|(v, c)| match c.as_str() {
+                        c if c.starts_with("val_") => String::new(),
+                        "best" => "0".to_string(),
+                        _ => v.to_string(),
+                    })
+                    .collect(),
+            ),
         }
     }
     let header: Vec<&str> = header.iter().collect();
     write_csv(path, &header, &rows)
+}
+
+/// The row of an epoch that is not validated: its training loss and terms, empty validation
+/// cells, `best` = 0.
+pub fn train_row(
+    terms: &[&str],
+    epoch: usize,
+    train: &LossTerms,
+    lr: f64,
+    wall: f64,
+) -> Vec<String> {
+    let mut row = vec![epoch.to_string(), num(train.total()), String::new()];
+    row.extend(train.values_of(terms).into_iter().map(num));
+    row.extend(terms.iter().map(|_| String::new()));
+    row.push("0".to_string());
+    row.push(num(lr));
+    row.push(format!("{wall:.3}"));
+    row
 }
 
 /// One row of `loss_curve.csv` with the loss terms called `terms`

@@ -118,31 +118,9 @@ pub struct Certificate {
     pub notes: Vec<String>,
 }
 
-/// The `format` field of certificate.json.
-pub const CERTIFICATE_FORMAT: &str = "rpb-certificate";
-
-/// Whether `bytes` are a certificate rpb wrote (so that it may replace them): marked with
-/// [`CERTIFICATE_FORMAT`], or of the layout earlier versions wrote without the mark (with
-/// every one of their fields `variant`, `m_gain_estimate`, `plant_gain_is_estimate`,
-/// `mismatch_gain_is_estimate`, `theorem2_holds`).
-pub fn is_certificate(bytes: &[u8]) -> bool {
-    let Ok(serde_json::Value::Object(v)) = serde_json::from_slice::<serde_json::Value>(bytes)
-    else {
-        return false;
-    };
-    match v.get("format") {
-        Some(f) => f.as_str() == Some(CERTIFICATE_FORMAT),
-        None => [
-            "variant",
-            "m_gain_estimate",
-            "plant_gain_is_estimate",
-            "mismatch_gain_is_estimate",
-            "theorem2_holds",
-        ]
-        .iter()
-        .all(|k| v.contains_key(*k)),
-    }
-}
+/// The `format` field of certificate.json, and what recognises one (in the io layer, which
+/// knows every file rpb writes).
+pub use crate::experiment::io::{CERTIFICATE_FORMAT, is_certificate};
 
 /// Settings of the empirical searches.
 #[derive(Clone, Copy, Debug)]

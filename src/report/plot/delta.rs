@@ -1,141 +1,207 @@
-//! The offset δ and the distance to the target against time, one figure per scenario.
+//! The decay of the offset and of the tracking error: ‖δₜ‖ and the tracking error against
+//! time on log axes (an ℓp signal decays as a straight line or faster), every plotted
+//! scenario of every controller overlaid, one colour per controller.
+//!
+//! The tracking error is the metrics' (`rpb eval`): the largest robot-to-target distance for
+//! the robots, else the largest |rᵢ − yᵢ|. Values ≤ 0 (an offset that is exactly 0, as the base
+//! controller's) cannot be drawn on a log axis; such a controller is named in the panel
+//! instead.
 
-use super::read::{ScenarioPaths, Step};
+use super::read::{ScenarioPaths, SignalScenario};
 use super::style::*;
 use anyhow::Result;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use std::path::Path;
 
-pub fn draw_delta_figure(file: &Path, title: &str, scenario: &ScenarioPaths) -> Result<()> {
+/// One scenario's decay: times and, per step, ‖δ‖ and the tracking error.
+#[derive(Clone, Debug, Default)]
+pub struct Decay {
+    pub time: Vec<f64>,
+    pub delta: Vec<f64>,
+    pub error: Vec<f64>,
+}
+
+impl Decay {
+    /// From the robots' trajectories (δ of every robot, distance of the farthest one).
+    pub fn of_paths(s: &ScenarioPaths) -> Decay {
+        let steps = s.agents.iter().map(|a| a.steps.len()).max().unwrap_or(0);
+        let seconds = s.in_seconds();
+        let mut d = Decay::default();
+        for k in 0..steps {
+            let (mut sq, mut err, mut t) = (0.0f64, 0.0f64, f64::NAN);
+            for a in &s.agents {
+                let Some(st) = a.steps.get(k) else { continue };
+                t = if seconds { st.time } else { st.t };
+                sq += st.delta.0 * st.delta.0 + st.delta.1 * st.delta.1;
+                err = err.max((st.position.0 - st.target.0).hypot(st.position.1 - st.target.1));
+            }
+            d.time.push(t);
+            d.delta.push(sq.sqrt());
+            d.error.push(err);
+        }
+        d
+    }
+
+    /// From the outputs of another plant (output, reference, δ per channel).
+    pub fn of_signals(s: &SignalScenario) -> Decay {
+        let steps = s.signals.iter().map(Vec::len).max().unwrap_or(0);
+        let mut d = Decay::default();
+        for k in 0..steps {
+            let (mut sq, mut err, mut t) = (0.0f64, 0.0f64, f64::NAN);
+            for ch in &s.signals {
+                let Some(st) = ch.get(k) else { continue };
+                t = if st.time.is_finite() { st.time } else { st.t };
+                sq += st.values[2] * st.values[2];
+                err = err.max((st.values[1] - st.values[0]).abs());
+            }
+            d.time.push(t);
+            d.delta.push(sq.sqrt());
+            d.error.push(err);
+        }
+        d
+    }
+}
+
+/// One controller of the figure: its legend label, colour and scenarios.
+pub struct DecayRun {
+    pub label: String,
+    pub color: RGBColor,
+    pub scenarios: Vec<Decay>,
+}
+
+/// `unit`: the unit of positions and offsets (`m` for the robots), or empty.
+pub fn draw_decay_figure(
+    file: &Path,
+    title: &str,
+    runs: &[DecayRun],
+    seconds: bool,
+    unit: &str,
+) -> Result<()> {
     let mut svg = String::new();
     let drawn = (|| -> Result<()> {
-        let canvas = titled_canvas(&mut svg, (900, 700), title)?;
+        let canvas = titled_canvas(&mut svg, (900, 720), title)?;
         let (_, height) = canvas.dim_in_pixel();
         let (top, bottom) = canvas.split_vertically(height / 2);
-        draw_delta_panel(&top, scenario)?;
-        draw_error_panel(&bottom, scenario)?;
+        let u = if unit.is_empty() {
+            String::new()
+        } else {
+            format!(" [{unit}]")
+        };
+        draw_log_panel(&top, runs, seconds, &format!("offset ‖δ‖{u}"), |d| {
+            &d.delta
+        })?;
+        draw_log_panel(&bottom, runs, seconds, &format!("tracking error{u}"), |d| {
+            &d.error
+        })?;
         finish(&canvas)
     })();
     drawn.map_err(|e| draw_error(file, e))?;
     write_svg(file, svg)
 }
 
-/// A step's position on the time axis: seconds when the file has them, else the step index.
-fn step_time(scenario: &ScenarioPaths, s: &Step) -> f64 {
-    if scenario.in_seconds() { s.time } else { s.t }
-}
-
-pub fn time_range(scenario: &ScenarioPaths) -> (f64, f64) {
-    let last = scenario
-        .agents
-        .iter()
-        .filter_map(|a| a.steps.last())
-        .map(|s| step_time(scenario, s))
-        .fold(0.0, f64::max);
-    (0.0, if last > 0.0 { last } else { 1.0 })
-}
-
-pub fn time_chart<'a>(area: &Area<'a>, x: (f64, f64), y: (f64, f64)) -> Result<XyChart<'a>> {
-    Ok(ChartBuilder::on(area)
-        .margin(14)
-        .x_label_area_size(40)
-        .y_label_area_size(64)
-        .build_cartesian_2d(x.0..x.1, y.0..y.1)?)
-}
-
-pub fn draw_time_mesh(chart: &mut XyChart, scenario: &ScenarioPaths, y_desc: &str) -> Result<()> {
-    let x_desc = if scenario.in_seconds() {
-        "time [s]"
-    } else {
-        "step"
-    };
-    draw_mesh(chart, x_desc, y_desc)
-}
-
-pub fn draw_series_labels(chart: &mut XyChart) -> Result<()> {
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE)
-        .border_style(RGBColor(160, 160, 160))
-        .label_font(text_style(14.0))
-        .draw()?;
-    Ok(())
-}
-
-/// δx (solid) and δy (dashed) of each agent.
-pub fn draw_delta_panel(area: &Area, scenario: &ScenarioPaths) -> Result<()> {
-    let deltas = scenario
-        .agents
-        .iter()
-        .flat_map(|a| a.steps.iter())
-        .flat_map(|s| [s.delta.0, s.delta.1, 0.0]);
-    let mut chart = time_chart(area, time_range(scenario), value_range(deltas, 0.08))?;
-    draw_time_mesh(&mut chart, scenario, "offset δ")?;
-    for (i, agent) in scenario.agents.iter().enumerate() {
-        let color = agent_color(i);
-        let at = |s: &Step, v: f64| (step_time(scenario, s), v);
-        let xs = finite(agent.steps.iter().map(|s| at(s, s.delta.0)));
-        let ys = finite(agent.steps.iter().map(|s| at(s, s.delta.1)));
-        chart
-            .draw_series(LineSeries::new(xs, color.stroke_width(2)))?
-            .label(format!("robot {} δx", i + 1))
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(2))
-            });
-        chart
-            .draw_series(DashedLineSeries::new(ys, 7, 4, color.stroke_width(2)))?
-            .label(format!("robot {} δy", i + 1))
-            .legend(move |(x, y)| {
-                EmptyElement::at((x, y))
-                    + PathElement::new(vec![(0, 0), (9, 0)], color.stroke_width(2))
-                    + PathElement::new(vec![(13, 0), (22, 0)], color.stroke_width(2))
-            });
+/// The log range of the positive values: whole decades, at most 16 of them below the
+/// largest (the resolution of f64 relative to it).
+pub fn log_range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
+    let (lo, hi) = values
+        .filter(|v| plottable(*v) && *v > 0.0)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+    if lo > hi {
+        return None;
     }
-    let all_zero = scenario
-        .agents
+    let top = hi.log10().ceil();
+    let bottom = lo.log10().floor().max(top - 16.0);
+    let bottom = if bottom >= top { top - 1.0 } else { bottom };
+    Some((10f64.powf(bottom), 10f64.powf(top)))
+}
+
+fn draw_log_panel(
+    area: &Area,
+    runs: &[DecayRun],
+    seconds: bool,
+    y_desc: &str,
+    values: impl Fn(&Decay) -> &Vec<f64>,
+) -> Result<()> {
+    let t_end = runs
         .iter()
-        .flat_map(|a| a.steps.iter())
-        .all(|s| s.delta == (0.0, 0.0));
-    if all_zero {
-        let (t0, t1) = time_range(scenario);
-        let style = text_style(16.0).pos(Pos::new(HPos::Center, VPos::Bottom));
+        .flat_map(|r| r.scenarios.iter())
+        .filter_map(|d| {
+            d.time
+                .iter()
+                .copied()
+                .filter(|t| t.is_finite())
+                .reduce(f64::max)
+        })
+        .fold(0.0, f64::max);
+    let x = (0.0, if t_end > 0.0 { t_end } else { 1.0 });
+    let all = runs
+        .iter()
+        .flat_map(|r| r.scenarios.iter())
+        .flat_map(|d| values(d).iter().copied());
+    let Some((lo, hi)) = log_range(all) else {
+        let style = text_style(16.0).pos(Pos::new(HPos::Center, VPos::Center));
+        let (w, h) = area.dim_in_pixel();
+        area.draw(&Text::new(
+            format!("{y_desc}: 0 throughout for every controller"),
+            ((w / 2) as i32, (h / 2) as i32),
+            style,
+        ))?;
+        return Ok(());
+    };
+    let mut chart = chart_builder(area, 76).build_cartesian_2d(x.0..x.1, (lo..hi).log_scale())?;
+    chart
+        .configure_mesh()
+        .x_label_formatter(&|v| format_tick(*v))
+        .y_label_formatter(&|v| format!("{v:.0e}"))
+        .x_desc(if seconds { "time [s]" } else { "step" })
+        .y_desc(y_desc)
+        .bold_line_style(GRID_COLOR.stroke_width(pxu(1)))
+        .light_line_style(TRANSPARENT)
+        .axis_style(BLACK.mix(0.7).stroke_width(pxu(1)))
+        .set_all_tick_mark_size(px(4))
+        .label_style(text_style(14.0))
+        .axis_desc_style(text_style(16.0))
+        .draw()?;
+    let mut silent = Vec::new();
+    for run in runs {
+        let color = run.color;
+        let mut labelled = false;
+        for d in &run.scenarios {
+            let points: Vec<(f64, f64)> = d
+                .time
+                .iter()
+                .zip(values(d))
+                .filter(|(t, v)| t.is_finite() && plottable(**v) && **v >= lo)
+                .map(|(t, v)| (*t, *v))
+                .collect();
+            if points.is_empty() {
+                continue;
+            }
+            let series = chart.draw_series(LineSeries::new(
+                points,
+                color.mix(0.55).stroke_width(pxu(1)),
+            ))?;
+            if !labelled {
+                series.label(run.label.clone()).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + px(22), y)], color.stroke_width(pxu(3)))
+                });
+                labelled = true;
+            }
+        }
+        if !labelled {
+            silent.push(run.label.clone());
+        }
+    }
+    if !silent.is_empty() {
+        let style = text_style(14.0).pos(Pos::new(HPos::Left, VPos::Bottom));
         let note = Text::new(
-            "δ = 0 throughout (no offset)",
-            ((t0 + t1) / 2.0, 0.1),
+            format!("{}: 0 throughout (not on a log axis)", silent.join(", ")),
+            (x.0 + 0.02 * (x.1 - x.0), lo * (hi / lo).powf(0.04)),
             style,
         );
         chart.draw_series(std::iter::once(note))?;
     }
-    draw_series_labels(&mut chart)
-}
-
-/// |e| = ‖p − target‖ of each agent.
-pub fn draw_error_panel(area: &Area, scenario: &ScenarioPaths) -> Result<()> {
-    let distance = |s: &Step| (s.position.0 - s.target.0).hypot(s.position.1 - s.target.1);
-    let all = scenario
-        .agents
-        .iter()
-        .flat_map(|a| a.steps.iter())
-        .map(distance);
-    let (_, top) = value_range(all.chain([0.0]), 0.05);
-    let mut chart = time_chart(area, time_range(scenario), (0.0, top))?;
-    draw_time_mesh(&mut chart, scenario, "distance to target |e|")?;
-    for (i, agent) in scenario.agents.iter().enumerate() {
-        let color = agent_color(i);
-        let points: Vec<(f64, f64)> = agent
-            .steps
-            .iter()
-            .map(|s| (step_time(scenario, s), distance(s)))
-            .filter(|p| plottable(p.1))
-            .collect();
-        chart
-            .draw_series(LineSeries::new(points, color.stroke_width(2)))?
-            .label(format!("robot {} |e|", i + 1))
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(2))
-            });
-    }
-    draw_series_labels(&mut chart)
+    draw_series_legend(&mut chart)
 }

@@ -1,6 +1,7 @@
 //! Trajectories over the obstacle field: one panel per controller (or a single panel),
-//! each robot's path with its start and target, the obstacles as discs of their radius inside
-//! the 2σ disc of their Gaussian bump, equal axis scaling.
+//! every plotted scenario overlaid — each robot's path with its start and target —, the
+//! obstacles as discs of their radius inside the 2σ disc of their Gaussian bump, equal axis
+//! scaling, positions in metres.
 
 use super::read::{Obstacle, ScenarioPaths};
 use super::style::*;
@@ -13,11 +14,11 @@ use std::path::Path;
 pub const PANEL_SIZE: u32 = 480;
 pub const LEGEND_WIDTH: u32 = 200;
 
-/// One panel of a field figure: a caption (may be empty) and the scenario drawn on it
-/// (`None`: the obstacles only).
+/// One panel of a field figure: a caption (may be empty) and the scenarios overlaid on it
+/// (none: the obstacles only).
 pub struct FieldPanel<'a> {
     pub caption: String,
-    pub scenario: Option<&'a ScenarioPaths>,
+    pub scenarios: Vec<&'a ScenarioPaths>,
 }
 
 /// Trajectory panels side by side, all on the same axes, with one legend on the right.
@@ -37,10 +38,11 @@ pub fn draw_field_figure(
         n * PANEL_SIZE + LEGEND_WIDTH,
         PANEL_SIZE + caption_height + 40,
     );
+    let size_px = (pxu(n * PANEL_SIZE), pxu(size.1));
     let mut svg = String::new();
     let drawn = (|| -> Result<()> {
         let canvas = titled_canvas(&mut svg, size, title)?;
-        let (plots, legend) = canvas.split_horizontally(n * PANEL_SIZE);
+        let (plots, legend) = canvas.split_horizontally(size_px.0);
         let bounds = field_bounds(panels, obstacles);
         for (area, panel) in plots.split_evenly((1, n as usize)).iter().zip(panels) {
             draw_field_panel(area, panel, obstacles, bounds)?;
@@ -61,7 +63,7 @@ pub fn field_bounds(panels: &[FieldPanel], obstacles: &[Obstacle]) -> Bounds {
     }
     let steps = panels
         .iter()
-        .filter_map(|p| p.scenario)
+        .flat_map(|p| p.scenarios.iter())
         .flat_map(|s| s.agents.iter())
         .flat_map(|a| a.steps.iter());
     for step in steps {
@@ -74,7 +76,7 @@ pub fn field_bounds(panels: &[FieldPanel], obstacles: &[Obstacle]) -> Bounds {
 pub fn field_legend(panels: &[FieldPanel], with_obstacles: bool) -> Vec<(Mark, String)> {
     let agents = panels
         .iter()
-        .filter_map(|p| p.scenario)
+        .flat_map(|p| p.scenarios.iter())
         .map(|s| s.agents.len())
         .max()
         .unwrap_or(0);
@@ -110,22 +112,17 @@ pub fn draw_field_panel(
     let area = if panel.caption.is_empty() {
         area.clone()
     } else {
-        area.titled(&panel.caption, text_style(19.0))?
+        area.titled(&panel.caption, text_style(18.0))?
     };
-    let mut builder = ChartBuilder::on(&area);
-    builder
-        .margin(14)
-        .x_label_area_size(40)
-        .y_label_area_size(48);
+    let mut builder = chart_builder(&area, 52);
     // A chart built only to learn the plotting area's size in pixels (it draws nothing).
     let probe = builder.build_cartesian_2d(0.0..1.0, 0.0..1.0)?;
     let b = bounds.fit_aspect(probe.plotting_area().dim_in_pixel());
     let mut chart = builder.build_cartesian_2d(b.x.0..b.x.1, b.y.0..b.y.1)?;
-    draw_mesh(&mut chart, "x", "y")?;
+    draw_mesh(&mut chart, "x [m]", "y [m]")?;
     draw_obstacles(&mut chart, obstacles)?;
-    match panel.scenario {
-        Some(scenario) => draw_paths(&mut chart, scenario),
-        None if !panel.caption.is_empty() => {
+    match panel.scenarios.as_slice() {
+        [] if !panel.caption.is_empty() => {
             let centre = ((b.x.0 + b.x.1) / 2.0, (b.y.0 + b.y.1) / 2.0);
             let style = text_style(16.0).pos(Pos::new(HPos::Center, VPos::Center));
             chart.draw_series(std::iter::once(Text::new(
@@ -135,7 +132,7 @@ pub fn draw_field_panel(
             )))?;
             Ok(())
         }
-        None => Ok(()),
+        scenarios => draw_paths(&mut chart, scenarios),
     }
 }
 
@@ -153,27 +150,36 @@ pub fn draw_obstacles(chart: &mut XyChart, obstacles: &[Obstacle]) -> Result<()>
     Ok(())
 }
 
-/// Each agent's path, then its start (●) and final target (★) on top.
-pub fn draw_paths(chart: &mut XyChart, scenario: &ScenarioPaths) -> Result<()> {
-    for (i, agent) in scenario.agents.iter().enumerate() {
-        let points = finite(agent.steps.iter().map(|s| s.position));
-        chart.draw_series(LineSeries::new(points, agent_color(i).stroke_width(2)))?;
+/// Each agent's path in every scenario (translucent when there are several), then the
+/// starts (●) and final targets (★) on top.
+pub fn draw_paths(chart: &mut XyChart, scenarios: &[&ScenarioPaths]) -> Result<()> {
+    let many = scenarios.len() > 1;
+    let (alpha, width) = if many { (0.6, 1) } else { (1.0, 2) };
+    for scenario in scenarios {
+        for (i, agent) in scenario.agents.iter().enumerate() {
+            let points = finite(agent.steps.iter().map(|s| s.position));
+            let style = agent_color(i).mix(alpha).stroke_width(pxu(width));
+            chart.draw_series(LineSeries::new(points, style))?;
+        }
     }
-    for (i, agent) in scenario.agents.iter().enumerate() {
-        let color = agent_color(i);
-        let (Some(first), Some(last)) = (agent.steps.first(), agent.steps.last()) else {
-            continue;
-        };
-        chart.draw_series(std::iter::once(
-            EmptyElement::at(first.position)
-                + Circle::new((0, 0), 5, color.filled())
-                + Circle::new((0, 0), 5, BLACK.stroke_width(1)),
-        ))?;
-        chart.draw_series(std::iter::once(
-            EmptyElement::at(last.target)
-                + Polygon::new(star(9.0), color.filled())
-                + PathElement::new(closed(star(9.0)), BLACK.stroke_width(1)),
-        ))?;
+    let (dot, star_size) = if many { (3, 6.0) } else { (5, 9.0) };
+    for scenario in scenarios {
+        for (i, agent) in scenario.agents.iter().enumerate() {
+            let color = agent_color(i);
+            let (Some(first), Some(last)) = (agent.steps.first(), agent.steps.last()) else {
+                continue;
+            };
+            chart.draw_series(std::iter::once(
+                EmptyElement::at(first.position)
+                    + Circle::new((0, 0), px(dot), color.filled())
+                    + Circle::new((0, 0), px(dot), BLACK.stroke_width(pxu(1))),
+            ))?;
+            chart.draw_series(std::iter::once(
+                EmptyElement::at(last.target)
+                    + Polygon::new(star(star_size), color.filled())
+                    + PathElement::new(closed(star(star_size)), BLACK.stroke_width(pxu(1))),
+            ))?;
+        }
     }
     Ok(())
 }

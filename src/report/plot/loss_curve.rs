@@ -1,5 +1,6 @@
-//! Train and validation loss per epoch with the best epoch marked (log scale when the values
-//! span more than two decades).
+//! Train loss per epoch and validation loss at the log epochs, with the best epoch marked,
+//! on a log axis fitted to the values (a linear one for a loss within a decade, or not
+//! positive).
 
 use super::read::LossCurve;
 use super::style::*;
@@ -10,7 +11,9 @@ use std::path::Path;
 pub const TRAIN_COLOR: RGBColor = RGBColor(31, 119, 180);
 pub const VAL_COLOR: RGBColor = RGBColor(214, 39, 40);
 
-/// True when the positive values span more than two decades (and none is ≤ 0).
+/// True when every finite value is positive and they span more than a decade: a loss
+/// decays geometrically, which a log axis shows (within a decade a fitted linear axis reads
+/// better, and has ticks).
 pub fn wants_log_scale(values: &[f64]) -> bool {
     let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
     let (lo, hi) = finite
@@ -18,7 +21,7 @@ pub fn wants_log_scale(values: &[f64]) -> bool {
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
             (lo.min(v), hi.max(v))
         });
-    !finite.is_empty() && lo > 0.0 && hi / lo > 100.0
+    !finite.is_empty() && lo > 0.0 && hi > 10.0 * lo
 }
 
 /// More decades than this on a log axis are drawn as log₁₀ of the loss on a linear axis (a
@@ -65,22 +68,18 @@ fn draw_curve(file: &Path, curve: &LossCurve, scale: Scale) -> Result<()> {
     let drawn = (|| -> Result<()> {
         let log = scale == Scale::Log;
         let (title, y_desc) = match scale {
-            Scale::Log => ("loss per epoch (log scale)", "loss"),
-            Scale::Linear => ("loss per epoch", "loss"),
+            Scale::Log => ("training and validation loss", "loss (log scale)"),
+            Scale::Linear => ("training and validation loss", "loss"),
             Scale::Log10Values => (
                 "loss per epoch (log₁₀ of the loss: it spans too many decades for a log axis)",
                 "log₁₀ loss",
             ),
         };
         let canvas = titled_canvas(&mut svg, (900, 560), title)?;
-        let mut builder = ChartBuilder::on(&canvas);
-        builder
-            .margin(16)
-            .x_label_area_size(40)
-            .y_label_area_size(80);
+        let mut builder = chart_builder(&canvas, 80);
         if log {
             let finite = values.iter().copied().filter(|v| v.is_finite());
-            let (lo, hi) = value_range(finite.map(f64::log10), 0.05);
+            let (lo, hi) = value_range(finite.map(f64::log10), 0.04);
             let y = (10f64.powf(lo)..10f64.powf(hi)).log_scale();
             let mut chart = builder.build_cartesian_2d(x.0..x.1, y)?;
             draw_mesh(&mut chart, "epoch", y_desc)?;
@@ -116,10 +115,10 @@ where
         (&curve.val, VAL_COLOR, "validation"),
     ] {
         chart
-            .draw_series(LineSeries::new(series(values), color.stroke_width(2)))?
+            .draw_series(LineSeries::new(series(values), color.stroke_width(pxu(2))))?
             .label(name)
             .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(2))
+                PathElement::new(vec![(x, y), (x + px(22), y)], color.stroke_width(pxu(2)))
             });
     }
     if let Some((epoch, val)) = curve.best_point() {
@@ -130,25 +129,18 @@ where
         let line = vec![(epoch, y0), (epoch, y1)];
         chart.draw_series(DashedLineSeries::new(
             line,
-            6,
-            5,
-            BLACK.mix(0.5).stroke_width(1),
+            px(6),
+            px(5),
+            BLACK.mix(0.5).stroke_width(pxu(1)),
         ))?;
         chart
             .draw_series(std::iter::once(Circle::new(
                 (epoch, val),
-                6,
+                px(5),
                 BLACK.filled(),
             )))?
             .label(format!("best: epoch {epoch}, val {}", format_value(val)))
-            .legend(|(x, y)| Circle::new((x + 11, y), 5, BLACK.filled()));
+            .legend(|(x, y)| Circle::new((x + px(11), y), px(5), BLACK.filled()));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE)
-        .border_style(RGBColor(160, 160, 160))
-        .label_font(text_style(15.0))
-        .draw()?;
-    Ok(())
+    draw_series_legend(chart)
 }

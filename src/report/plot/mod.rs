@@ -3,27 +3,29 @@
 //!
 //! [`plot_path`] takes a run folder, an eval folder, a compare folder or a single CSV file,
 //! decides what it is from the files present (a single CSV: from its header, else its name),
-//! and writes:
-//! - for every trajectories CSV (`trajectories.csv`, `trajectories_<label>.csv`): one figure per
-//!   plotted scenario with both robots' paths over the obstacle field (start ●, target ★,
-//!   obstacles as discs of their `radius` inside a lighter 2σ disc of the Gaussian bump, equal
-//!   axis scaling), named `trajectories[_<label>]_s<id>.svg`, and, for the first plotted
-//!   scenario, the offset δ and the distance to target |e| against time,
-//!   `delta[_<label>]_s<id>.svg`;
-//! - for `loss_curve.csv`: train and validation loss against epoch with the best epoch
-//!   marked (log scale when the values span more than two decades), `loss_curve.svg`;
-//! - for a compare folder: one figure per plotted scenario with one panel per controller in
-//!   the order of `compare.csv`, all on the same axes, `compare_s<id>.svg`, plus the δ figure
-//!   of each controller;
+//! and writes, every figure overlaying the plotted scenarios (by default every scenario of
+//! the file, at most [`DEFAULT_SCENARIOS`]):
+//! - for a trajectories CSV of the robots (`trajectories.csv`, `trajectories_<label>.csv`): the
+//!   robots' paths over the obstacle field (start ●, target ★, obstacles as discs of their
+//!   `radius` inside a lighter 2σ disc of the Gaussian bump, equal axis scaling, metres),
+//!   `trajectories[_<label>].svg`, and the decay of ‖δ‖ and of the tracking error on log axes
+//!   against time, `delta[_<label>].svg`;
+//! - for `loss_curve.csv`: the training loss of every epoch and the validation loss of the
+//!   log epochs, the best epoch marked, on a log axis, `loss_curve.svg`;
+//! - for a compare folder: one panel per controller in the order of `compare.csv`, all on the
+//!   same axes, `compare.svg`, and every controller's decay of ‖δ‖ and of the tracking error in
+//!   one figure, `delta.svg`;
 //! - for a lone `obstacles.csv`: the obstacle field, `obstacles.svg`;
 //! - for plants other than the robots, whose trajectories CSV has one row per output channel:
-//!   per plotted scenario the outputs with their references and the offset δ,
-//!   `outputs[_<label>]_s<id>.svg`, and, when `states[_<label>].csv` is next to it, the states
-//!   with the limits of `limits.csv`, `states[_<label>]_s<id>.svg`; for a compare folder, all
-//!   controllers' outputs and limited states on the same axes, `compare_s<id>.svg`.
+//!   the outputs with their references and the offset δ, `outputs[_<label>].svg`, the states
+//!   with the limits of `limits.csv` when `states[_<label>].csv` is next to it,
+//!   `states[_<label>].svg`, and the decay figure; for a compare folder, all controllers'
+//!   outputs and limited states on the same axes, `compare.svg`, and `delta.svg`.
 //!
-//! By default the first [`DEFAULT_SCENARIOS`] scenarios present are plotted. Errors name the
-//! file and, for a bad cell, its line and column.
+//! Controllers are named by their method — base, bPB, rPB (from `compare.csv`'s `variant`
+//! column, or an evaluation's `metrics.json`), with the run's name added where two share one —
+//! or by [`PlotOptions::labels`]. Time axes are in seconds (the CSVs' `time` column, t·h of the
+//! run's own step h). Errors name the file and, for a bad cell, its line and column.
 
 mod delta;
 mod field;
@@ -35,7 +37,7 @@ mod style;
 
 use crate::experiment::error::BadInput;
 use anyhow::{Result, anyhow, bail, ensure};
-use delta::draw_delta_figure;
+use delta::{Decay, DecayRun, draw_decay_figure};
 use field::{FieldPanel, draw_field_figure};
 use loss_curve::draw_loss_figure;
 use read::{
@@ -46,8 +48,9 @@ use read::{SignalScenario, read_limits_if_any, read_outputs, read_states};
 use signals::{SignalRun, draw_compare_signals, draw_outputs_figure, draw_states_figure};
 use std::path::{Path, PathBuf};
 
-/// How many scenarios are plotted when none are asked for.
-pub const DEFAULT_SCENARIOS: usize = 4;
+/// How many scenarios are overlaid when none are asked for (at most; a trajectories file
+/// holds `--trajectories` of them, 10 by default).
+pub const DEFAULT_SCENARIOS: usize = 25;
 
 /// What to plot beyond the input path.
 #[derive(Clone, Debug, Default)]
@@ -56,8 +59,10 @@ pub struct PlotOptions {
     /// input file.
     pub out_dir: Option<PathBuf>,
     /// Scenario ids to plot, in this order; empty: the first [`DEFAULT_SCENARIOS`] present.
-    /// The δ figure is drawn for the first of them.
     pub scenarios: Vec<u64>,
+    /// Legend labels instead of the method names: (controller label of compare.csv, or
+    /// `trajectories_<label>.csv`'s label, text).
+    pub labels: Vec<(String, String)>,
 }
 
 /// Plots a run folder, eval folder, compare folder or single CSV file into `out_dir`
@@ -96,6 +101,7 @@ fn plot_inner(input: &Path, options: &PlotOptions) -> Result<Vec<PathBuf>> {
     let job = Job {
         out,
         scenarios: &options.scenarios,
+        labels: &options.labels,
     };
     ensure!(
         input.exists(),
@@ -120,16 +126,75 @@ fn plot_inner(input: &Path, options: &PlotOptions) -> Result<Vec<PathBuf>> {
     }
 }
 
-/// Where figures go and which scenarios they show.
+/// Where figures go, which scenarios they show, and the labels asked for.
 struct Job<'a> {
     out: &'a Path,
     scenarios: &'a [u64],
+    labels: &'a [(String, String)],
 }
 
 impl Job<'_> {
     fn file(&self, name: &str) -> PathBuf {
         self.out.join(name)
     }
+
+    /// The label asked for the controller called `name`, if any.
+    fn label_for(&self, name: &str) -> Option<String> {
+        self.labels
+            .iter()
+            .find(|(k, _)| k == name)
+            .map(|(_, v)| v.clone())
+    }
+}
+
+/// base, bPB, rPB for a checkpoint's variant (`base`, `bpb`, `rpb`).
+pub fn method_name(variant: &str) -> Option<&'static str> {
+    match variant {
+        "base" => Some("base"),
+        "bpb" => Some("bPB"),
+        "rpb" => Some("rPB"),
+        _ => None,
+    }
+}
+
+/// The legend label of each controller of a comparison: the label asked for, else its
+/// method (from its variant, or guessed from a label of an older comparison: `base`, a
+/// label with `bpb`), with the controller's own label added where methods repeat.
+fn method_labels(
+    job: &Job,
+    labels: &[String],
+    variants: &[Option<String>],
+) -> Vec<(String, String)> {
+    let methods: Vec<Option<&str>> = labels
+        .iter()
+        .zip(variants.iter().chain(std::iter::repeat(&None)))
+        .map(|(l, v)| {
+            v.as_deref().and_then(method_name).or_else(|| {
+                if l == "base" {
+                    Some("base")
+                } else if l.contains("bpb") {
+                    Some("bPB")
+                } else {
+                    None
+                }
+            })
+        })
+        .collect();
+    labels
+        .iter()
+        .zip(&methods)
+        .map(|(l, m)| {
+            let shown = match (job.label_for(l), m) {
+                (Some(asked), _) => asked,
+                (None, Some(m)) if methods.iter().filter(|o| *o == &Some(*m)).count() == 1 => {
+                    m.to_string()
+                }
+                (None, Some(m)) => format!("{m} ({l})"),
+                (None, None) => l.clone(),
+            };
+            (shown, m.unwrap_or("").to_string())
+        })
+        .collect()
 }
 
 /// The kinds of CSV `rpb` writes, told apart by their header.
@@ -279,6 +344,7 @@ fn plot_sweep(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
         let sub = Job {
             out: &compare,
             scenarios: job.scenarios,
+            labels: job.labels,
         };
         written.extend(plot_folder(&compare, &sub)?);
     }
@@ -293,33 +359,77 @@ fn trajectory_label(path: &Path) -> Option<String> {
     (!label.is_empty()).then(|| label.to_owned())
 }
 
+/// The legend label and method of a single trajectories file: the label asked for, else
+/// the method of the evaluation's metrics.json, else the file's label.
+fn file_method(path: &Path, job: &Job) -> (String, String) {
+    let label = trajectory_label(path);
+    let metrics = match &label {
+        Some(l) => path.with_file_name(format!("metrics_{l}.json")),
+        None => path.with_file_name("metrics.json"),
+    };
+    let method = read::read_metrics_variant(&metrics)
+        .as_deref()
+        .and_then(method_name)
+        .map(str::to_string);
+    let shown = label
+        .as_deref()
+        .and_then(|l| job.label_for(l))
+        .or_else(|| job.label_for(""))
+        .or_else(|| method.clone())
+        .or_else(|| label.clone())
+        .unwrap_or_default();
+    (shown, method.unwrap_or_default())
+}
+
+fn scenario_count(n: usize) -> String {
+    if n == 1 {
+        "1 test scenario".into()
+    } else {
+        format!("{n} test scenarios")
+    }
+}
+
 fn plot_trajectory_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     let label = trajectory_label(path);
+    let (shown, method) = file_method(path, job);
     let obstacles = read_obstacles_if_any(&path.with_file_name("obstacles.csv"))?;
     let all = read_trajectories(path)?;
     let selected = select_scenarios(&all, job.scenarios, path)?;
     let suffix = label.as_deref().map_or(String::new(), |l| format!("_{l}"));
-    let prefix = label.as_deref().map_or(String::new(), |l| format!("{l}: "));
+    let prefix = if shown.is_empty() {
+        String::new()
+    } else {
+        format!("{shown}: ")
+    };
     let mut written = Vec::new();
-    for scenario in &selected {
-        let file = job.file(&format!("trajectories{suffix}_s{}.svg", scenario.id));
-        let title = format!("{prefix}closed-loop trajectories, scenario {}", scenario.id);
-        let panel = FieldPanel {
-            caption: String::new(),
-            scenario: Some(scenario),
-        };
-        draw_field_figure(&file, &title, &[panel], &obstacles)?;
-        written.push(file);
-    }
-    if let Some(first) = selected.first() {
-        let file = job.file(&format!("delta{suffix}_s{}.svg", first.id));
-        let title = format!(
-            "{prefix}offset δ and distance to target, scenario {}",
-            first.id
-        );
-        draw_delta_figure(&file, &title, first)?;
-        written.push(file);
-    }
+    let file = job.file(&format!("trajectories{suffix}.svg"));
+    let title = format!(
+        "{prefix}closed-loop trajectories, {}",
+        scenario_count(selected.len())
+    );
+    let panel = FieldPanel {
+        caption: String::new(),
+        scenarios: selected.clone(),
+    };
+    draw_field_figure(&file, &title, &[panel], &obstacles)?;
+    written.push(file);
+    let file = job.file(&format!("delta{suffix}.svg"));
+    let run = DecayRun {
+        label: if shown.is_empty() {
+            "controller".into()
+        } else {
+            shown.clone()
+        },
+        color: style::method_color(&method, 0),
+        scenarios: selected.iter().map(|s| Decay::of_paths(s)).collect(),
+    };
+    let seconds = selected.iter().all(|s| s.in_seconds());
+    let title = format!(
+        "{prefix}decay of the offset and of the tracking error, {}",
+        scenario_count(selected.len())
+    );
+    draw_decay_figure(&file, &title, &[run], seconds, "m")?;
+    written.push(file);
     Ok(written)
 }
 
@@ -338,12 +448,16 @@ fn states_path(trajectories: &Path) -> PathBuf {
     trajectories.with_file_name(format!("states{rest}"))
 }
 
-/// The outputs figure of every plotted scenario, and its states figure when the states
-/// were written.
+/// The outputs, states (when written) and decay figures of the plotted scenarios.
 fn plot_output_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     let label = trajectory_label(path);
+    let (shown, method) = file_method(path, job);
     let suffix = label.as_deref().map_or(String::new(), |l| format!("_{l}"));
-    let prefix = label.as_deref().map_or(String::new(), |l| format!("{l}: "));
+    let prefix = if shown.is_empty() {
+        String::new()
+    } else {
+        format!("{shown}: ")
+    };
     let all = read_outputs(path)?;
     let selected = select_by_id(&all, |s| s.id, job.scenarios, path)?;
     let states_file = states_path(path);
@@ -353,19 +467,50 @@ fn plot_output_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
         Vec::new()
     };
     let limits = read_limits_if_any(&path.with_file_name("limits.csv"))?;
+    let count = scenario_count(selected.len());
     let mut written = Vec::new();
-    for scenario in &selected {
-        let file = job.file(&format!("outputs{suffix}_s{}.svg", scenario.id));
-        let title = format!("{prefix}outputs and offset δ, scenario {}", scenario.id);
-        draw_outputs_figure(&file, &title, scenario)?;
+    let file = job.file(&format!("outputs{suffix}.svg"));
+    draw_outputs_figure(
+        &file,
+        &format!("{prefix}outputs and offset δ, {count}"),
+        &selected,
+    )?;
+    written.push(file);
+    let shown_states: Vec<&SignalScenario> = selected
+        .iter()
+        .filter_map(|sc| states.iter().find(|s| s.id == sc.id))
+        .collect();
+    if !shown_states.is_empty() {
+        let file = job.file(&format!("states{suffix}.svg"));
+        draw_states_figure(
+            &file,
+            &format!("{prefix}states, {count}"),
+            &shown_states,
+            &limits,
+        )?;
         written.push(file);
-        if let Some(st) = states.iter().find(|s| s.id == scenario.id) {
-            let file = job.file(&format!("states{suffix}_s{}.svg", scenario.id));
-            let title = format!("{prefix}states, scenario {}", scenario.id);
-            draw_states_figure(&file, &title, st, &limits)?;
-            written.push(file);
-        }
     }
+    let file = job.file(&format!("delta{suffix}.svg"));
+    let run = DecayRun {
+        label: if shown.is_empty() {
+            "controller".into()
+        } else {
+            shown.clone()
+        },
+        color: style::method_color(&method, 0),
+        scenarios: selected.iter().map(|s| Decay::of_signals(s)).collect(),
+    };
+    let seconds = selected
+        .iter()
+        .all(|s| s.signals.iter().flatten().all(|st| st.time.is_finite()));
+    draw_decay_figure(
+        &file,
+        &format!("{prefix}decay of the offset and of the tracking error, {count}"),
+        &[run],
+        seconds,
+        "",
+    )?;
+    written.push(file);
     Ok(written)
 }
 
@@ -376,25 +521,24 @@ fn plot_state_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
         .unwrap_or("states");
     let all = read_states(path)?;
     let limits = read_limits_if_any(&path.with_file_name("limits.csv"))?;
-    let mut written = Vec::new();
-    for scenario in select_by_id(&all, |s| s.id, job.scenarios, path)? {
-        let file = job.file(&format!("{stem}_s{}.svg", scenario.id));
-        draw_states_figure(
-            &file,
-            &format!("states, scenario {}", scenario.id),
-            scenario,
-            &limits,
-        )?;
-        written.push(file);
-    }
-    Ok(written)
+    let selected = select_by_id(&all, |s| s.id, job.scenarios, path)?;
+    let file = job.file(&format!("{stem}.svg"));
+    draw_states_figure(
+        &file,
+        &format!("states, {}", scenario_count(selected.len())),
+        &selected,
+        &limits,
+    )?;
+    Ok(vec![file])
 }
 
 /// A compare folder of a plant other than the robots: every controller's outputs and
-/// limited states per plotted scenario, and each controller's outputs figure for the first.
+/// limited states, and the decay figure.
 fn plot_signal_compare(dir: &Path, labels: Vec<String>, job: &Job) -> Result<Vec<PathBuf>> {
-    let mut runs: Vec<(String, PathBuf, Vec<SignalScenario>, Vec<SignalScenario>)> = Vec::new();
-    for label in labels {
+    let variants = read::read_variants(&dir.join("compare.csv"))?;
+    let names = method_labels(job, &labels, &variants);
+    let mut runs: Vec<(PathBuf, Vec<SignalScenario>, Vec<SignalScenario>)> = Vec::new();
+    for label in &labels {
         let path = dir.join(format!("trajectories_{label}.csv"));
         let outputs = read_outputs(&path)?;
         let states_file = states_path(&path);
@@ -403,46 +547,60 @@ fn plot_signal_compare(dir: &Path, labels: Vec<String>, job: &Job) -> Result<Vec
         } else {
             Vec::new()
         };
-        runs.push((label, path, outputs, states));
+        runs.push((path, outputs, states));
     }
     let limits = read_limits_if_any(&dir.join("limits.csv"))?;
-    let ids: Vec<u64> = select_by_id(&runs[0].2, |s| s.id, job.scenarios, &runs[0].1)?
+    let ids: Vec<u64> = select_by_id(&runs[0].1, |s| s.id, job.scenarios, &runs[0].0)?
         .iter()
         .map(|s| s.id)
         .collect();
-    let names: Vec<&str> = runs.iter().map(|r| r.0.as_str()).collect();
-    let mut written = Vec::new();
-    for &id in &ids {
-        let shown: Vec<SignalRun> = runs
-            .iter()
-            .filter_map(|(label, _, outputs, states)| {
-                Some(SignalRun {
-                    label,
-                    outputs: outputs.iter().find(|s| s.id == id)?,
-                    states: states.iter().find(|s| s.id == id),
-                })
-            })
-            .collect();
-        let file = job.file(&format!("compare_s{id}.svg"));
-        draw_compare_signals(
-            &file,
-            &format!("scenario {id}: {}", names.join(" vs ")),
-            &shown,
-            &limits,
-        )?;
-        written.push(file);
-    }
-    if let Some(&first) = ids.first() {
-        for (label, _, outputs, _) in &runs {
-            if let Some(scenario) = outputs.iter().find(|s| s.id == first) {
-                let file = job.file(&format!("outputs_{label}_s{first}.svg"));
-                let title = format!("{label}: outputs and offset δ, scenario {first}");
-                draw_outputs_figure(&file, &title, scenario)?;
-                written.push(file);
-            }
-        }
-    }
-    Ok(written)
+    let shown: Vec<SignalRun> = runs
+        .iter()
+        .zip(&names)
+        .enumerate()
+        .map(|(k, ((_, outputs, states), (name, method)))| SignalRun {
+            label: name.clone(),
+            color: style::method_color(method, k),
+            outputs: ids
+                .iter()
+                .filter_map(|id| outputs.iter().find(|s| s.id == *id))
+                .collect(),
+            states: ids
+                .iter()
+                .filter_map(|id| states.iter().find(|s| s.id == *id))
+                .collect(),
+        })
+        .collect();
+    let all: Vec<&str> = names.iter().map(|(n, _)| n.as_str()).collect();
+    let count = scenario_count(ids.len());
+    let file = job.file("compare.svg");
+    draw_compare_signals(
+        &file,
+        &format!("{}, {count}", all.join(" vs ")),
+        &shown,
+        &limits,
+    )?;
+    let decay: Vec<DecayRun> = shown
+        .iter()
+        .map(|r| DecayRun {
+            label: r.label.clone(),
+            color: r.color,
+            scenarios: r.outputs.iter().map(|s| Decay::of_signals(s)).collect(),
+        })
+        .collect();
+    let seconds = shown
+        .iter()
+        .flat_map(|r| r.outputs.iter())
+        .all(|s| s.signals.iter().flatten().all(|st| st.time.is_finite()));
+    let delta = job.file("delta.svg");
+    draw_decay_figure(
+        &delta,
+        &format!("decay of the offset and of the tracking error, {count}"),
+        &decay,
+        seconds,
+        "",
+    )?;
+    Ok(vec![file, delta])
 }
 
 fn plot_loss_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
@@ -457,7 +615,7 @@ fn plot_obstacle_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     let file = job.file("obstacles.svg");
     let panel = FieldPanel {
         caption: String::new(),
-        scenario: None,
+        scenarios: Vec::new(),
     };
     draw_field_figure(&file, "obstacle field", &[panel], &obstacles)?;
     Ok(vec![file])
@@ -465,7 +623,6 @@ fn plot_obstacle_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
 
 /// One controller of a compare folder: its label and its trajectories.
 struct Run {
-    label: String,
     path: PathBuf,
     scenarios: Vec<ScenarioPaths>,
 }
@@ -490,11 +647,7 @@ fn read_runs(dir: &Path) -> Result<Vec<Run>> {
                 path.display()
             );
             let scenarios = read_trajectories(&path)?;
-            Ok(Run {
-                label,
-                path,
-                scenarios,
-            })
+            Ok(Run { path, scenarios })
         })
         .collect()
 }
@@ -505,40 +658,58 @@ fn plot_compare(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     if first.is_file() && is_output_file(&first)? {
         return plot_signal_compare(dir, labels, job);
     }
+    let variants = read::read_variants(&dir.join("compare.csv"))?;
+    let names = method_labels(job, &labels, &variants);
     let runs = read_runs(dir)?;
     let obstacles = read_obstacles_if_any(&dir.join("obstacles.csv"))?;
     let ids: Vec<u64> = select_scenarios(&runs[0].scenarios, job.scenarios, &runs[0].path)?
         .iter()
         .map(|s| s.id)
         .collect();
-    let labels: Vec<&str> = runs.iter().map(|r| r.label.as_str()).collect();
-    let mut written = Vec::new();
-    for &id in &ids {
-        let panels: Vec<FieldPanel> = runs
-            .iter()
-            .map(|run| FieldPanel {
-                caption: run.label.clone(),
-                scenario: run.scenario(id),
-            })
-            .collect();
-        let file = job.file(&format!("compare_s{id}.svg"));
-        let title = format!("scenario {id}: {}", labels.join(" vs "));
-        draw_field_figure(&file, &title, &panels, &obstacles)?;
-        written.push(file);
-    }
-    // The δ of every controller, for the first plotted scenario.
-    let first = ids.first().copied();
-    for run in &runs {
-        let Some(scenario) = first.and_then(|id| run.scenario(id)) else {
-            continue;
-        };
-        let (label, id) = (&run.label, scenario.id);
-        let file = job.file(&format!("delta_{label}_s{id}.svg"));
-        let title = format!("{label}: offset δ and distance to target, scenario {id}");
-        draw_delta_figure(&file, &title, scenario)?;
-        written.push(file);
-    }
-    Ok(written)
+    let count = scenario_count(ids.len());
+    let panels: Vec<FieldPanel> = runs
+        .iter()
+        .zip(&names)
+        .map(|(run, (name, _))| FieldPanel {
+            caption: name.clone(),
+            scenarios: ids.iter().filter_map(|id| run.scenario(*id)).collect(),
+        })
+        .collect();
+    let all: Vec<&str> = names.iter().map(|(n, _)| n.as_str()).collect();
+    let file = job.file("compare.svg");
+    draw_field_figure(
+        &file,
+        &format!("{}, {count}", all.join(" vs ")),
+        &panels,
+        &obstacles,
+    )?;
+    let decay: Vec<DecayRun> = runs
+        .iter()
+        .zip(&names)
+        .enumerate()
+        .map(|(k, (run, (name, method)))| DecayRun {
+            label: name.clone(),
+            color: style::method_color(method, k),
+            scenarios: ids
+                .iter()
+                .filter_map(|id| run.scenario(*id))
+                .map(Decay::of_paths)
+                .collect(),
+        })
+        .collect();
+    let seconds = runs
+        .iter()
+        .flat_map(|r| r.scenarios.iter())
+        .all(|s| s.in_seconds());
+    let delta = job.file("delta.svg");
+    draw_decay_figure(
+        &delta,
+        &format!("decay of the offset and of the tracking error, {count}"),
+        &decay,
+        seconds,
+        "m",
+    )?;
+    Ok(vec![file, delta])
 }
 
 fn select_scenarios<'a>(

@@ -457,6 +457,27 @@ pub fn read_controllers(path: &Path) -> Result<Vec<String>> {
     Ok(labels)
 }
 
+/// The `variant` column of compare.csv (`None` per row where it is absent: an older
+/// comparison), in the order of [`read_controllers`].
+pub fn read_variants(path: &Path) -> Result<Vec<Option<String>>> {
+    let mut reader = csv_reader(path)?;
+    let header = header_of(&mut reader, path)?;
+    let column = header.iter().position(|h| h == "variant");
+    let mut out = Vec::new();
+    for record in reader.records() {
+        let record = record.with_context(|| format!("{}: malformed CSV", path.display()))?;
+        out.push(column.and_then(|c| record.get(c)).map(str::to_owned));
+    }
+    Ok(out)
+}
+
+/// The `variant` of an evaluation's metrics.json, if it has one.
+pub fn read_metrics_variant(path: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    v.get("variant")?.as_str().map(str::to_owned)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -55,11 +55,7 @@ pub fn draw_sweep_losses(file: &Path, curves: &SweepCurves) -> Result<()> {
     let mut svg = String::new();
     let drawn = (|| -> Result<()> {
         let canvas = titled_canvas(&mut svg, (1000, 600), &title)?;
-        let mut builder = ChartBuilder::on(&canvas);
-        builder
-            .margin(16)
-            .x_label_area_size(40)
-            .y_label_area_size(80);
+        let mut builder = chart_builder(&canvas, 80);
         if log {
             let (lo, hi) = value_range(values.iter().map(|v| v.log10()), 0.05);
             let y = (10f64.powf(lo)..10f64.powf(hi)).log_scale();
@@ -92,24 +88,17 @@ where
                 .filter(|(_, v)| plottable(**v))
                 .map(|(&e, &v)| (e, v))
                 .collect();
-            chart.draw_series(LineSeries::new(pts, color.mix(0.35).stroke_width(1)))?;
+            chart.draw_series(LineSeries::new(pts, color.mix(0.35).stroke_width(pxu(1))))?;
         }
         let name = if label.is_empty() { "all seeds" } else { label };
         chart
-            .draw_series(LineSeries::new(mean_curve(cs), color.stroke_width(3)))?
+            .draw_series(LineSeries::new(mean_curve(cs), color.stroke_width(pxu(3))))?
             .label(format!("{name} (mean of {} seeds)", cs.len()))
             .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(3))
+                PathElement::new(vec![(x, y), (x + px(22), y)], color.stroke_width(pxu(3)))
             });
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE)
-        .border_style(RGBColor(160, 160, 160))
-        .label_font(text_style(14.0))
-        .draw()?;
-    Ok(())
+    draw_series_legend(chart)
 }
 
 /// `per_seed.csv`: (controller, seed, metric, value) rows.
@@ -178,9 +167,9 @@ pub fn draw_spread(file: &Path, rows: &[(String, String, String, f64)]) -> Resul
             let y = value_range(values.iter().map(|(_, v)| *v).chain([0.0]), 0.08);
             let mut chart = ChartBuilder::on(area)
                 .caption(name, text_style(18.0))
-                .margin(14)
-                .x_label_area_size(44)
-                .y_label_area_size(70)
+                .margin(px(14))
+                .x_label_area_size(pxu(44))
+                .y_label_area_size(pxu(70))
                 .build_cartesian_2d(-0.5..(n as f64 - 0.5), y.0..y.1)?;
             chart
                 .configure_mesh()
@@ -194,8 +183,10 @@ pub fn draw_spread(file: &Path, rows: &[(String, String, String, f64)]) -> Resul
                     }
                 })
                 .y_label_formatter(&|v| format_tick(*v))
-                .bold_line_style(GRID_COLOR)
+                .bold_line_style(GRID_COLOR.stroke_width(pxu(1)))
                 .light_line_style(TRANSPARENT)
+                .axis_style(BLACK.mix(0.7).stroke_width(pxu(1)))
+                .set_all_tick_mark_size(px(4))
                 .label_style(text_style(13.0))
                 .draw()?;
             for (k, _) in labels.iter().enumerate() {
@@ -212,13 +203,13 @@ pub fn draw_spread(file: &Path, rows: &[(String, String, String, f64)]) -> Resul
                     } else {
                         0.0
                     };
-                    Circle::new((k as f64 + jitter, v), 5, color.filled())
+                    Circle::new((k as f64 + jitter, v), px(5), color.filled())
                 }))?;
                 if m > 0 {
                     let mean = vals.iter().sum::<f64>() / m as f64;
                     chart.draw_series(std::iter::once(PathElement::new(
                         vec![(k as f64 - 0.3, mean), (k as f64 + 0.3, mean)],
-                        BLACK.stroke_width(2),
+                        BLACK.stroke_width(pxu(2)),
                     )))?;
                 }
             }

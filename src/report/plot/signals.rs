@@ -19,12 +19,32 @@ const LIMIT_COLOR: RGBColor = RGBColor(200, 30, 30);
 /// At most this many states get a panel of their own.
 const MAX_STATE_PANELS: usize = 4;
 
-/// One line of a panel.
+/// One line of a panel; only the first line of a legend entry has a label.
 struct Series {
-    label: String,
+    label: Option<String>,
     color: RGBColor,
     dashed: bool,
+    /// Thin and translucent: one of many overlaid scenarios.
+    thin: bool,
     points: Vec<(f64, f64)>,
+}
+
+impl Series {
+    fn new(
+        label: Option<String>,
+        color: RGBColor,
+        dashed: bool,
+        thin: bool,
+        points: Vec<(f64, f64)>,
+    ) -> Self {
+        Series {
+            label,
+            color,
+            dashed,
+            thin,
+            points,
+        }
+    }
 }
 
 /// Time axis of a signal: seconds when the file has them, else the step index.
@@ -94,12 +114,8 @@ fn draw_panel(
         .iter()
         .flat_map(|s| s.points.iter().filter(|p| p.0 <= t_end).map(|p| p.1))
         .chain(limits.iter().copied());
-    let y = value_range(values, 0.08);
-    let mut chart = ChartBuilder::on(area)
-        .margin(14)
-        .x_label_area_size(40)
-        .y_label_area_size(64)
-        .build_cartesian_2d(x.0..x.1, y.0..y.1)?;
+    let y = value_range(values, 0.06);
+    let mut chart = chart_builder(area, 70).build_cartesian_2d(x.0..x.1, y.0..y.1)?;
     let (x_span, y_span) = (x.1 - x.0, y.1 - y.0);
     chart
         .configure_mesh()
@@ -107,8 +123,10 @@ fn draw_panel(
         .y_label_formatter(&|v| tick(*v, y_span))
         .x_desc(if seconds { "time [s]" } else { "step" })
         .y_desc(y_desc)
-        .bold_line_style(GRID_COLOR)
+        .bold_line_style(GRID_COLOR.stroke_width(pxu(1)))
         .light_line_style(TRANSPARENT)
+        .axis_style(BLACK.mix(0.7).stroke_width(pxu(1)))
+        .set_all_tick_mark_size(px(4))
         .label_style(text_style(14.0))
         .axis_desc_style(text_style(16.0))
         .draw()?;
@@ -116,42 +134,49 @@ fn draw_panel(
         chart
             .draw_series(DashedLineSeries::new(
                 [(x.0, l), (x.1, l)],
-                9,
-                5,
-                LIMIT_COLOR.stroke_width(2),
+                px(9),
+                px(5),
+                LIMIT_COLOR.stroke_width(pxu(2)),
             ))?
             .label(format!("limit {}", format_value(l)))
-            .legend(move |(px, py)| {
-                PathElement::new(vec![(px, py), (px + 22, py)], LIMIT_COLOR.stroke_width(2))
+            .legend(move |(px_, py)| {
+                PathElement::new(
+                    vec![(px_, py), (px_ + px(22), py)],
+                    LIMIT_COLOR.stroke_width(pxu(2)),
+                )
             });
     }
     for s in series {
-        let style = s.color.stroke_width(2);
+        let (alpha, width) = if s.thin { (0.55, 1) } else { (1.0, 2) };
+        let style = s.color.mix(alpha).stroke_width(pxu(width));
         let points: Vec<(f64, f64)> = s.points.iter().copied().filter(|p| p.0 <= t_end).collect();
         let color = s.color;
-        if s.dashed {
-            chart
-                .draw_series(DashedLineSeries::new(points, 7, 4, style))?
-                .label(s.label.clone())
-                .legend(move |(px, py)| {
-                    EmptyElement::at((px, py))
-                        + PathElement::new(vec![(0, 0), (9, 0)], color.stroke_width(2))
-                        + PathElement::new(vec![(13, 0), (22, 0)], color.stroke_width(2))
-                });
+        let drawn = if s.dashed {
+            chart.draw_series(DashedLineSeries::new(points, px(7), px(4), style))?
         } else {
-            chart
-                .draw_series(LineSeries::new(points, style))?
-                .label(s.label.clone())
-                .legend(move |(px, py)| {
-                    PathElement::new(vec![(px, py), (px + 22, py)], color.stroke_width(2))
-                });
+            chart.draw_series(LineSeries::new(points, style))?
+        };
+        if let Some(label) = &s.label {
+            let dashed = s.dashed;
+            drawn.label(label.clone()).legend(move |(x, y)| {
+                let seg = |a: i32, b: i32| {
+                    PathElement::new(vec![(x + a, y), (x + b, y)], color.stroke_width(pxu(2)))
+                };
+                if dashed {
+                    EmptyElement::at((0, 0)) + seg(0, px(9)) + seg(px(13), px(22))
+                } else {
+                    EmptyElement::at((0, 0)) + seg(0, px(22)) + seg(0, 0)
+                }
+            });
         }
     }
     chart
         .configure_series_labels()
         .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE)
-        .border_style(RGBColor(160, 160, 160))
+        .margin(px(8))
+        .legend_area_size(px(28))
+        .background_style(WHITE.mix(0.9))
+        .border_style(RGBColor(160, 160, 160).stroke_width(pxu(1)))
         .label_font(text_style(14.0))
         .draw()?;
     Ok(())
@@ -185,68 +210,90 @@ fn shown_states(count: usize, limits: &[Limit]) -> Vec<usize> {
     shown
 }
 
-/// Outputs yᵢ (solid) with their references rᵢ (dashed), and the offsets δᵢ, of one
-/// scenario.
-pub fn draw_outputs_figure(file: &Path, title: &str, scenario: &SignalScenario) -> Result<()> {
+/// Outputs yᵢ (solid, one colour per channel) with their references (dashed, black), and
+/// the offsets δᵢ, of every plotted scenario overlaid.
+pub fn draw_outputs_figure(file: &Path, title: &str, scenarios: &[&SignalScenario]) -> Result<()> {
+    let thin = scenarios.len() > 1;
     let mut outputs = Vec::new();
     let mut offsets = Vec::new();
-    for (i, steps) in scenario.signals.iter().enumerate() {
-        let color = agent_color(i);
-        outputs.push(Series {
-            label: format!("y{i}"),
-            color,
-            dashed: false,
-            points: series_of(steps, 0),
-        });
-        outputs.push(Series {
-            label: format!("r{i}"),
-            color,
-            dashed: true,
-            points: series_of(steps, 1),
-        });
-        offsets.push(Series {
-            label: format!("δ{i}"),
-            color,
-            dashed: false,
-            points: series_of(steps, 2),
-        });
+    let mut refs = Vec::new();
+    for (k, scenario) in scenarios.iter().enumerate() {
+        for (i, steps) in scenario.signals.iter().enumerate() {
+            let color = agent_color(i);
+            let first = k == 0;
+            outputs.push(Series::new(
+                first.then(|| format!("output y{i}")),
+                color,
+                false,
+                thin,
+                series_of(steps, 0),
+            ));
+            refs.push(Series::new(
+                (first && i == 0).then(|| "reference".to_string()),
+                BLACK,
+                true,
+                thin,
+                series_of(steps, 1),
+            ));
+            offsets.push(Series::new(
+                first.then(|| format!("δ{i}")),
+                color,
+                false,
+                thin,
+                series_of(steps, 2),
+            ));
+        }
     }
+    outputs.extend(refs);
     let panels = [
         Panel {
-            y_desc: "output y, reference r".into(),
+            y_desc: "output y and reference r".into(),
             series: outputs,
             limits: Vec::new(),
         },
         Panel {
-            y_desc: "offset δ".into(),
+            y_desc: "offset δ (units of y)".into(),
             series: offsets,
             limits: Vec::new(),
         },
     ];
-    draw_panels(file, title, 340, in_seconds(scenario), &panels)
+    let seconds = scenarios.first().is_some_and(|s| in_seconds(s));
+    draw_panels(file, title, 320, seconds, &panels)
 }
 
-/// The states of one scenario, one panel each (the limited ones first), with their limits.
+/// The states of every plotted scenario, one panel each (the limited ones first), with their
+/// limits.
 pub fn draw_states_figure(
     file: &Path,
     title: &str,
-    scenario: &SignalScenario,
+    scenarios: &[&SignalScenario],
     limits: &[Limit],
 ) -> Result<()> {
-    let panels: Vec<Panel> = shown_states(scenario.signals.len(), limits)
+    let count = scenarios.iter().map(|s| s.signals.len()).max().unwrap_or(0);
+    let thin = scenarios.len() > 1;
+    let panels: Vec<Panel> = shown_states(count, limits)
         .into_iter()
         .map(|i| Panel {
             y_desc: format!("state x{i}"),
-            series: vec![Series {
-                label: format!("x{i}"),
-                color: agent_color(i),
-                dashed: false,
-                points: series_of(&scenario.signals[i], 0),
-            }],
+            series: scenarios
+                .iter()
+                .filter_map(|s| s.signals.get(i))
+                .enumerate()
+                .map(|(k, steps)| {
+                    Series::new(
+                        (k == 0).then(|| format!("x{i}")),
+                        agent_color(i),
+                        false,
+                        thin,
+                        series_of(steps, 0),
+                    )
+                })
+                .collect(),
             limits: limit_lines(limits, i),
         })
         .collect();
-    draw_panels(file, title, 260, in_seconds(scenario), &panels)
+    let seconds = scenarios.first().is_some_and(|s| in_seconds(s));
+    draw_panels(file, title, 250, seconds, &panels)
 }
 
 /// One panel of a stacked figure.
@@ -289,16 +336,18 @@ fn draw_panels(
     write_svg(file, svg)
 }
 
-/// One controller of a comparison: its label, its outputs and (if written) its states in
-/// the plotted scenario.
+/// One controller of a comparison: its legend label, colour, and the outputs and (if
+/// written) states of the plotted scenarios.
 pub struct SignalRun<'a> {
-    pub label: &'a str,
-    pub outputs: &'a SignalScenario,
-    pub states: Option<&'a SignalScenario>,
+    pub label: String,
+    pub color: RGBColor,
+    pub outputs: Vec<&'a SignalScenario>,
+    pub states: Vec<&'a SignalScenario>,
 }
 
-/// Every controller's outputs (one colour each, the reference dashed in black) and its
-/// limited states (or the first two states) with their limits, on shared axes.
+/// Every controller's outputs (one colour each; the references dashed in black) and its
+/// limited states (or the first two states) with their limits, every plotted scenario
+/// overlaid, on shared axes.
 pub fn draw_compare_signals(
     file: &Path,
     title: &str,
@@ -307,13 +356,13 @@ pub fn draw_compare_signals(
 ) -> Result<()> {
     let channels = runs
         .iter()
-        .map(|r| r.outputs.signals.len())
+        .flat_map(|r| r.outputs.iter().map(|s| s.signals.len()))
         .max()
         .unwrap_or(0)
         .min(MAX_STATE_PANELS);
     let state_count = runs
         .iter()
-        .filter_map(|r| r.states.map(|s| s.signals.len()))
+        .flat_map(|r| r.states.iter().map(|s| s.signals.len()))
         .max()
         .unwrap_or(0);
     let states: Vec<usize> = if limits.is_empty() {
@@ -324,25 +373,34 @@ pub fn draw_compare_signals(
             .filter(|i| limits.iter().any(|l| l.state == *i))
             .collect()
     };
+    let thin = runs.iter().any(|r| r.outputs.len() > 1);
     let mut panels = Vec::new();
     for ch in 0..channels {
         let mut series = Vec::new();
-        if let Some(steps) = runs.first().and_then(|r| r.outputs.signals.get(ch)) {
-            series.push(Series {
-                label: "reference".into(),
-                color: BLACK,
-                dashed: true,
-                points: series_of(steps, 1),
-            });
+        for run in runs {
+            for (k, s) in run.outputs.iter().enumerate() {
+                if let Some(steps) = s.signals.get(ch) {
+                    series.push(Series::new(
+                        (k == 0).then(|| run.label.clone()),
+                        run.color,
+                        false,
+                        thin,
+                        series_of(steps, 0),
+                    ));
+                }
+            }
         }
-        for (k, run) in runs.iter().enumerate() {
-            if let Some(steps) = run.outputs.signals.get(ch) {
-                series.push(Series {
-                    label: run.label.to_string(),
-                    color: agent_color(k),
-                    dashed: false,
-                    points: series_of(steps, 0),
-                });
+        if let Some(first) = runs.first() {
+            for (k, s) in first.outputs.iter().enumerate() {
+                if let Some(steps) = s.signals.get(ch) {
+                    series.push(Series::new(
+                        (k == 0).then(|| "reference".to_string()),
+                        BLACK,
+                        true,
+                        thin,
+                        series_of(steps, 1),
+                    ));
+                }
             }
         }
         panels.push(Panel {
@@ -352,25 +410,29 @@ pub fn draw_compare_signals(
         });
     }
     for &i in &states {
-        let series = runs
-            .iter()
-            .enumerate()
-            .filter_map(|(k, run)| {
-                let steps = run.states?.signals.get(i)?;
-                Some(Series {
-                    label: run.label.to_string(),
-                    color: agent_color(k),
-                    dashed: false,
-                    points: series_of(steps, 0),
-                })
-            })
-            .collect();
+        let mut series = Vec::new();
+        for run in runs {
+            for (k, s) in run.states.iter().enumerate() {
+                if let Some(steps) = s.signals.get(i) {
+                    series.push(Series::new(
+                        (k == 0).then(|| run.label.clone()),
+                        run.color,
+                        false,
+                        thin,
+                        series_of(steps, 0),
+                    ));
+                }
+            }
+        }
         panels.push(Panel {
             y_desc: format!("state x{i}"),
             series,
             limits: limit_lines(limits, i),
         });
     }
-    let seconds = runs.first().is_some_and(|r| in_seconds(r.outputs));
+    let seconds = runs
+        .first()
+        .and_then(|r| r.outputs.first())
+        .is_some_and(|s| in_seconds(s));
     draw_panels(file, title, 300, seconds, &panels)
 }

@@ -21,6 +21,32 @@ pub const OBSTACLE_COLOR: RGBColor = RGBColor(80, 80, 80);
 pub const GRID_COLOR: RGBColor = RGBColor(228, 228, 228);
 pub const FONT: &str = "sans-serif";
 
+/// Figures are drawn at `SCALE` × their nominal size and the SVG declares the nominal size
+/// (its viewBox the drawn one): plotters writes integer coordinates, so lines get a quarter
+/// of a pixel's resolution instead of whole pixels (no stepped curves). Every pixel constant
+/// of the figures is nominal and goes through [`px`] / [`pxu`].
+pub const SCALE: u32 = 4;
+
+/// A nominal length in pixels at the drawing scale.
+pub fn px(v: i32) -> i32 {
+    v * SCALE as i32
+}
+
+/// [`px`] for sizes and widths.
+pub fn pxu(v: u32) -> u32 {
+    v * SCALE
+}
+
+/// Method colours: base grey, bPB red, rPB blue (then the palette).
+pub fn method_color(method: &str, k: usize) -> RGBColor {
+    match method {
+        "base" => RGBColor(110, 110, 110),
+        "bPB" => RGBColor(214, 39, 40),
+        "rPB" => RGBColor(31, 119, 180),
+        _ => AGENT_COLORS[(k + 2) % AGENT_COLORS.len()],
+    }
+}
+
 pub type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
 pub type Chart<'a, Y> = ChartContext<'a, SVGBackend<'a>, Cartesian2d<RangedCoordf64, Y>>;
 pub type XyChart<'a> = Chart<'a, RangedCoordf64>;
@@ -29,15 +55,35 @@ pub fn agent_color(agent: usize) -> RGBColor {
     AGENT_COLORS[agent % AGENT_COLORS.len()]
 }
 
+/// Text of nominal size `size` pixels.
 pub fn text_style(size: f64) -> TextStyle<'static> {
-    TextStyle::from((FONT, size).into_font())
+    TextStyle::from((FONT, size * SCALE as f64).into_font())
 }
 
-/// A white SVG canvas with a title; returns the area below the title.
+/// A white SVG canvas of nominal size `size` with a title; returns the area below the title.
 pub fn titled_canvas<'a>(svg: &'a mut String, size: (u32, u32), title: &str) -> Result<Area<'a>> {
-    let root = SVGBackend::with_string(svg, size).into_drawing_area();
+    let root = SVGBackend::with_string(svg, (pxu(size.0), pxu(size.1))).into_drawing_area();
     root.fill(&WHITE)?;
-    Ok(root.titled(title, text_style(22.0))?)
+    Ok(root.titled(title, text_style(20.0))?)
+}
+
+/// The SVG's declared size made nominal (its viewBox keeps the drawn size, see [`SCALE`]).
+fn nominal_size(svg: &mut String) {
+    let Some(end) = svg.find('>') else { return };
+    let head = &svg[..end];
+    let attr = |name: &str| -> Option<(usize, usize, u32)> {
+        let start = head.find(&format!(" {name}=\""))? + name.len() + 3;
+        let len = head[start..].find('"')?;
+        Some((start, start + len, head[start..start + len].parse().ok()?))
+    };
+    let (Some(w), Some(h)) = (attr("width"), attr("height")) else {
+        return;
+    };
+    // The later attribute first, so that the earlier one's offsets stay valid.
+    let (first, second) = if w.0 < h.0 { (w, h) } else { (h, w) };
+    for (a, b, v) in [second, first] {
+        svg.replace_range(a..b, &(v / SCALE).to_string());
+    }
 }
 
 pub fn finish(area: &Area) -> Result<()> {
@@ -63,6 +109,7 @@ pub fn draw_error(file: &Path, e: anyhow::Error) -> anyhow::Error {
 /// Writes an SVG atomically, marked as rpb's; an existing file of that name is replaced only
 /// if it is one of rpb's figures.
 pub fn write_svg(file: &Path, mut svg: String) -> Result<()> {
+    nominal_size(&mut svg);
     if let Ok(current) = std::fs::read(file)
         && !crate::experiment::io::schema::is_rpb_svg(&current)
     {
@@ -164,8 +211,10 @@ pub fn plottable(v: f64) -> bool {
     v.is_finite() && v.abs() <= 1e300
 }
 
-/// Vertices of a five-pointed star of outer radius `size` pixels, centred on (0, 0).
+/// Vertices of a five-pointed star of nominal outer radius `size` pixels, centred on (0, 0),
+/// in drawn pixels.
 pub fn star(size: f64) -> Vec<(i32, i32)> {
+    let size = size * SCALE as f64;
     (0..10)
         .map(|k| {
             let r = if k % 2 == 0 { size } else { 0.45 * size };
@@ -197,25 +246,29 @@ pub enum Mark {
     Disc(RGBAColor),
 }
 
+/// Draws a legend symbol centred at (x, y), in drawn pixels.
 pub fn draw_mark(area: &Area, mark: Mark, (x, y): (i32, i32)) -> Result<()> {
     match mark {
         Mark::Line(color) => {
             area.draw(&PathElement::new(
-                vec![(x - 12, y), (x + 12, y)],
-                color.stroke_width(3),
+                vec![(x - px(12), y), (x + px(12), y)],
+                color.stroke_width(pxu(3)),
             ))?;
         }
         Mark::Dot(color) => {
-            area.draw(&Circle::new((x, y), 5, color.filled()))?;
-            area.draw(&Circle::new((x, y), 5, BLACK.stroke_width(1)))?;
+            area.draw(&Circle::new((x, y), px(5), color.filled()))?;
+            area.draw(&Circle::new((x, y), px(5), BLACK.stroke_width(pxu(1))))?;
         }
         Mark::Star(color) => {
             let points: Vec<(i32, i32)> = star(8.0).iter().map(|p| (x + p.0, y + p.1)).collect();
             area.draw(&Polygon::new(points.clone(), color.filled()))?;
-            area.draw(&PathElement::new(closed(points), BLACK.stroke_width(1)))?;
+            area.draw(&PathElement::new(
+                closed(points),
+                BLACK.stroke_width(pxu(1)),
+            ))?;
         }
         Mark::Disc(color) => {
-            area.draw(&Circle::new((x, y), 9, color.filled()))?;
+            area.draw(&Circle::new((x, y), px(9), color.filled()))?;
         }
     }
     Ok(())
@@ -232,9 +285,9 @@ pub fn closed<T: Copy>(mut points: Vec<T>) -> Vec<T> {
 pub fn draw_legend(area: &Area, entries: &[(Mark, String)]) -> Result<()> {
     let style = text_style(15.0).pos(Pos::new(HPos::Left, VPos::Center));
     for (i, (mark, label)) in entries.iter().enumerate() {
-        let y = 60 + 26 * i as i32;
-        draw_mark(area, *mark, (20, y))?;
-        area.draw(&Text::new(label.clone(), (40, y), style.clone()))?;
+        let y = px(60 + 26 * i as i32);
+        draw_mark(area, *mark, (px(20), y))?;
+        area.draw(&Text::new(label.clone(), (px(40), y), style.clone()))?;
     }
     Ok(())
 }
@@ -250,10 +303,41 @@ where
         .y_label_formatter(&|v| format_tick(*v))
         .x_desc(x_desc)
         .y_desc(y_desc)
-        .bold_line_style(GRID_COLOR)
+        .bold_line_style(GRID_COLOR.stroke_width(pxu(1)))
         .light_line_style(TRANSPARENT)
+        .axis_style(BLACK.mix(0.7).stroke_width(pxu(1)))
+        .set_all_tick_mark_size(px(4))
         .label_style(text_style(14.0))
         .axis_desc_style(text_style(16.0))
+        .draw()?;
+    Ok(())
+}
+
+/// A chart's frame: light grid, ticks, descriptions, at the drawing scale (log axes too).
+pub fn chart_builder<'a, 'b>(
+    area: &'a Area<'b>,
+    y_label: u32,
+) -> ChartBuilder<'a, 'b, SVGBackend<'b>> {
+    let mut b = ChartBuilder::on(area);
+    b.margin(px(14))
+        .x_label_area_size(pxu(44))
+        .y_label_area_size(pxu(y_label));
+    b
+}
+
+/// The series-label box (legend) of a chart, upper right.
+pub fn draw_series_legend<Y>(chart: &mut Chart<Y>) -> Result<()>
+where
+    Y: Ranged<ValueType = f64>,
+{
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .margin(px(8))
+        .legend_area_size(px(28))
+        .background_style(WHITE.mix(0.9))
+        .border_style(RGBColor(160, 160, 160).stroke_width(pxu(1)))
+        .label_font(text_style(14.0))
         .draw()?;
     Ok(())
 }

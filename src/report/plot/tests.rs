@@ -101,7 +101,7 @@ fn error_text(result: Result<Vec<PathBuf>>) -> String {
 }
 
 #[test]
-fn eval_folder_gives_first_four_scenarios_and_a_delta_figure() {
+fn eval_folder_overlays_its_scenarios_and_draws_their_decay() {
     let dir = tempfile::tempdir().unwrap();
     write(
         dir.path(),
@@ -109,50 +109,52 @@ fn eval_folder_gives_first_four_scenarios_and_a_delta_figure() {
         &trajectories(&[0, 1, 2, 3, 4, 5], 30, 0.5),
     );
     write(dir.path(), "obstacles.csv", OBSTACLES);
-    let files = plot_path(dir.path(), None).unwrap();
-    assert_eq!(
-        names(&files),
-        [
-            "trajectories_s0.svg",
-            "trajectories_s1.svg",
-            "trajectories_s2.svg",
-            "trajectories_s3.svg",
-            "delta_s0.svg"
-        ]
+    write(
+        dir.path(),
+        "metrics.json",
+        "{\"variant\": \"rpb\", \"scenarios\": 6}",
     );
+    let files = plot_path(dir.path(), None).unwrap();
+    assert_eq!(names(&files), ["trajectories.svg", "delta.svg"]);
     for file in &files {
         assert_eq!(file.parent(), Some(dir.path()));
     }
-    let svg = read(&files[2]);
+    let svg = read(&files[0]);
     assert!(svg.starts_with("<svg"));
-    assert!(svg.contains("closed-loop trajectories, scenario 2"));
+    // Drawn at 4 × and declared at the nominal size: quarter-pixel coordinates.
+    assert!(
+        svg.starts_with("<svg width=\"680\" height=\"520\" viewBox=\"0 0 2720 2080\""),
+        "{}",
+        &svg[..120]
+    );
+    assert!(svg.contains("rPB: closed-loop trajectories, 6 test scenarios"));
     for label in [
         "robot 1",
         "robot 2",
         "start",
         "target",
         "obstacle (radius)",
-        ">\nx\n<",
+        ">\nx [m]\n<",
+        ">\ny [m]\n<",
     ] {
         assert!(svg.contains(label), "missing {label:?}");
     }
     // Robot 1 blue, robot 2 orange.
     assert!(svg.contains("#1F77B4") && svg.contains("#FF7F0E"));
-    // 2 obstacles × (2σ halo + radius disc) + 2 target stars + the legend's star.
-    assert_eq!(count(&svg, "<polygon"), 7);
-    // 2 starts (fill + outline) + legend: start (2) and the two obstacle discs.
-    assert_eq!(count(&svg, "<circle"), 8);
-    let delta = read(&files[4]);
+    // 2 obstacles × (2σ halo + radius disc) + 6 × 2 target stars + the legend's star.
+    assert_eq!(count(&svg, "<polygon"), 4 + 12 + 1);
+    // 6 × 2 starts (fill + outline) + legend: start (2) and the two obstacle discs.
+    assert_eq!(count(&svg, "<circle"), 24 + 4);
+    let delta = read(&files[1]);
     for label in [
-        "offset δ",
-        "robot 1 δx",
-        "robot 2 δy",
-        "robot 1 |e|",
+        "offset ‖δ‖ [m]",
+        "tracking error [m]",
         "time [s]",
+        "rPB",
+        "1e-1",
     ] {
         assert!(delta.contains(label), "missing {label:?}");
     }
-    assert!(!delta.contains("δ = 0 throughout"));
     // The time axis ends at the last step's time (h = 0.1 s, 30 steps: 2.9 s).
     assert!(delta.contains(">\n2.5\n<"), "a tick at 2.5 s");
 }
@@ -189,16 +191,16 @@ fn run_folder_gives_log_scale_loss_curve_and_eval_figures() {
     let files = plot_path(dir.path(), Some(&out)).unwrap();
     assert_eq!(
         names(&files),
-        ["loss_curve.svg", "trajectories_s7.svg", "delta_s7.svg"]
+        ["loss_curve.svg", "trajectories.svg", "delta.svg"]
     );
     assert!(files.iter().all(|f| f.starts_with(&out) && f.is_file()));
     let svg = read(&files[0]);
     for label in [
-        "loss per epoch (log scale)",
+        "training and validation loss",
+        "loss (log scale)",
         "train",
         "validation",
         "epoch",
-        "loss",
     ] {
         assert!(svg.contains(label), "missing {label:?}");
     }
@@ -209,18 +211,36 @@ fn run_folder_gives_log_scale_loss_curve_and_eval_figures() {
         "decade tick labels on the log axis"
     );
     // The base controller's δ is identically zero: said so on the figure.
-    assert!(read(&files[2]).contains("δ = 0 throughout"));
+    assert!(read(&files[2]).contains("0 throughout"));
 }
 
 #[test]
-fn loss_within_two_decades_stays_linear() {
+fn a_positive_loss_is_on_a_log_axis_and_the_rest_on_a_linear_one() {
     let dir = tempfile::tempdir().unwrap();
     let path = write(dir.path(), "loss_curve.csv", &loss_curve(10, 20.0, &[0, 4]));
     let files = plot_path(&path, None).unwrap();
     assert_eq!(names(&files), ["loss_curve.svg"]);
     let svg = read(&files[0]);
-    assert!(svg.contains("loss per epoch") && !svg.contains("log scale"));
+    assert!(svg.contains("loss (log scale)"));
     assert!(svg.contains("best: epoch 4"));
+    // Epochs without a validation (empty cells) keep their training loss.
+    let mut text = loss_curve(10, 20.0, &[0]);
+    text = text.replacen("\n3,", "\n3,", 1);
+    let lines: Vec<String> = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            if i > 0 && i % 2 == 0 {
+                let mut c: Vec<&str> = l.split(',').collect();
+                c[2] = "";
+                c.join(",")
+            } else {
+                l.to_string()
+            }
+        })
+        .collect();
+    let path = write(dir.path(), "loss_curve.csv", &(lines.join("\n") + "\n"));
+    assert_eq!(names(&plot_path(&path, None).unwrap()), ["loss_curve.svg"]);
 }
 
 #[test]
@@ -229,41 +249,55 @@ fn compare_folder_gives_one_panel_per_controller_in_compare_order() {
     write(
         dir.path(),
         "compare.csv",
-        "controller,loss\nbase,3\nrpb,1\nbpb,2\n",
+        "controller,variant,loss\nbase,base,3\ncorridor,rpb,1\ncorridor_bpb,bpb,2\n",
     );
     write(dir.path(), "compare.md", "");
     write(dir.path(), "obstacles.csv", OBSTACLES);
-    for (label, scale) in [("base", 0.0), ("rpb", 0.5)] {
+    for (label, scale) in [("base", 0.0), ("corridor", 0.5)] {
         let name = format!("trajectories_{label}.csv");
         write(dir.path(), &name, &trajectories(&[0, 1], 20, scale));
     }
-    // bpb lacks scenario 1: its panel says so.
+    // corridor_bpb lacks scenario 1: its panel shows one.
     write(
         dir.path(),
-        "trajectories_bpb.csv",
+        "trajectories_corridor_bpb.csv",
         &trajectories(&[0], 20, 1.0),
     );
     let files = plot_path(dir.path(), None).unwrap();
-    assert_eq!(
-        names(&files),
-        [
-            "compare_s0.svg",
-            "compare_s1.svg",
-            "delta_base_s0.svg",
-            "delta_rpb_s0.svg",
-            "delta_bpb_s0.svg"
-        ]
+    assert_eq!(names(&files), ["compare.svg", "delta.svg"]);
+    let svg = read(&files[0]);
+    assert!(
+        svg.contains("base vs rPB vs bPB, 2 test scenarios"),
+        "{svg:.600}"
     );
-    let svg = read(&files[1]);
-    assert!(svg.contains("scenario 1: base vs rpb vs bpb"));
     let at = |label: &str| svg.find(&format!(">\n{label}\n<")).unwrap();
-    assert!(at("base") < at("rpb") && at("rpb") < at("bpb"));
-    // Three panels of 2 obstacles × 2 discs, stars in two of them, the legend's star.
-    assert_eq!(count(&svg, "<polygon"), 3 * 4 + 2 * 2 + 1);
-    assert!(svg.contains("no data") && !read(&files[0]).contains("no data"));
+    assert!(at("base") < at("rPB") && at("rPB") < at("bPB"));
+    // Three panels of 2 obstacles × 2 discs, 2 + 2 + 1 scenarios' two stars, the legend's.
+    assert_eq!(count(&svg, "<polygon"), 3 * 4 + 5 * 2 + 1);
+    let delta = read(&files[1]);
+    assert!(delta.contains("rPB") && delta.contains("bPB"));
+    assert!(
+        delta.contains("base: 0 throughout"),
+        "the base controller has δ = 0"
+    );
     // Passing compare.csv itself plots the same folder.
     let again = plot_path(&dir.path().join("compare.csv"), None).unwrap();
     assert_eq!(names(&again), names(&files));
+    // Labels asked for replace the methods' names; an older compare.csv without variants
+    // gets them from its labels.
+    let options = PlotOptions {
+        labels: vec![("corridor".into(), "rPB, corridor".into())],
+        ..PlotOptions::default()
+    };
+    plot_with(dir.path(), &options).unwrap();
+    assert!(read(&files[0]).contains("base vs rPB, corridor vs bPB"));
+    write(
+        dir.path(),
+        "compare.csv",
+        "controller,loss\nbase,3\ncorridor,1\ncorridor_bpb,2\n",
+    );
+    plot_path(dir.path(), None).unwrap();
+    assert!(read(&files[0]).contains("base vs corridor vs bPB"));
 }
 
 #[test]
@@ -281,17 +315,11 @@ fn single_csv_files_are_dispatched_on_their_header() {
         &trajectories(&[3], 12, 0.2),
     );
     let files = plot_path(&rpb, Some(&out)).unwrap();
-    assert_eq!(
-        names(&files),
-        ["trajectories_rpb_s3.svg", "delta_rpb_s3.svg"]
-    );
-    assert!(read(&files[0]).contains("rpb: closed-loop trajectories, scenario 3"));
+    assert_eq!(names(&files), ["trajectories_rpb.svg", "delta_rpb.svg"]);
+    assert!(read(&files[0]).contains("rpb: closed-loop trajectories, 1 test scenario"));
     let odd = write(dir.path(), "mine.csv", &trajectories(&[0], 5, 0.0));
     let files = plot_path(&odd, Some(&out)).unwrap();
-    assert_eq!(
-        names(&files),
-        ["trajectories_mine_s0.svg", "delta_mine_s0.svg"]
-    );
+    assert_eq!(names(&files), ["trajectories_mine.svg", "delta_mine.svg"]);
 }
 
 #[test]
@@ -303,19 +331,18 @@ fn chosen_scenarios_are_plotted_in_order_and_unknown_ones_rejected() {
         &trajectories(&[0, 2, 5], 8, 0.1),
     );
     let options = PlotOptions {
-        out_dir: None,
         scenarios: vec![5, 2],
+        ..PlotOptions::default()
     };
     let files = plot_with(dir.path(), &options).unwrap();
-    assert_eq!(
-        names(&files),
-        ["trajectories_s5.svg", "trajectories_s2.svg", "delta_s5.svg"]
-    );
+    assert_eq!(names(&files), ["trajectories.svg", "delta.svg"]);
+    let svg = read(&files[0]);
+    assert!(svg.contains("2 test scenarios"));
     // Without obstacles.csv the paths are still drawn, and no obstacle legend entry.
-    assert!(!read(&files[0]).contains("obstacle (radius)"));
+    assert!(!svg.contains("obstacle (radius)"));
     let options = PlotOptions {
-        out_dir: None,
         scenarios: vec![9],
+        ..PlotOptions::default()
     };
     let message = error_text(plot_with(dir.path(), &options));
     assert!(message.contains("trajectories.csv") && message.contains("no scenario 9"));
@@ -472,10 +499,10 @@ fn rollout_of_the_library_plots() {
     write(dir.path(), "trajectories.csv", &csv);
     write(dir.path(), "obstacles.csv", &obstacles);
     let files = plot_path(dir.path(), None).unwrap();
-    assert_eq!(files.len(), 3);
+    assert_eq!(files.len(), 2);
     let svg = read(&files[0]);
-    // 4 obstacles × 2 discs, 2 targets, the legend's star.
-    assert_eq!(count(&svg, "<polygon"), 11);
+    // 4 obstacles × 2 discs, 2 targets per scenario, the legend's star.
+    assert_eq!(count(&svg, "<polygon"), 8 + 2 * p.scenarios.len() + 1);
 }
 
 #[test]
@@ -494,7 +521,8 @@ fn equal_aspect_gives_one_scale_on_both_axes() {
 #[test]
 fn log_scale_and_tick_text() {
     assert!(wants_log_scale(&[0.5, 1.0, 60.0]));
-    assert!(!wants_log_scale(&[0.5, 1.0, 40.0]));
+    assert!(wants_log_scale(&[0.5, 1.0, 5.1]));
+    assert!(!wants_log_scale(&[0.5, 1.0, 4.9]));
     assert!(!wants_log_scale(&[0.0, 1.0, 1e6]));
     assert!(!wants_log_scale(&[f64::NAN]));
     assert_eq!(format_tick(3.0), "3");
@@ -545,13 +573,13 @@ fn plants_other_than_the_robots_plot_their_outputs_states_and_limits() {
     let cmp = dir.path().join("cmp");
     std::fs::create_dir_all(&eval).unwrap();
     std::fs::create_dir_all(&cmp).unwrap();
-    let mut rows = String::from("controller,mean_loss\n");
+    let mut rows = String::from("controller,variant,mean_loss\n");
     for (label, c) in [("base", Controller::base()), ("rpb", rpb)] {
         let (m, trs) = evaluate_plant(&plant, &plant, &c, &loss, &set, 100, 200, 2, &settings);
-        write_rollouts(&cmp, &format!("_{label}"), &plant, &loss, &trs).unwrap();
-        writeln!(rows, "{label},{}", m.mean_loss.unwrap()).unwrap();
+        write_rollouts(&cmp, &format!("_{label}"), &plant, &loss, &trs, 8).unwrap();
+        writeln!(rows, "{label},{label},{}", m.mean_loss.unwrap()).unwrap();
         if label == "rpb" {
-            write_signal_rollouts(&eval, "", &plant, 0.01, &loss, &trs).unwrap();
+            write_signal_rollouts(&eval, "", &plant, 0.01, &loss, &trs, 8).unwrap();
         }
     }
     write(&cmp, "compare.csv", &rows);
@@ -565,37 +593,22 @@ fn plants_other_than_the_robots_plot_their_outputs_states_and_limits() {
         "state,min,max\n0,-0.6,1.1\n"
     );
     let files = plot_path(dir.path(), None).unwrap();
-    assert_eq!(
-        names(&files),
-        [
-            "outputs_s0.svg",
-            "states_s0.svg",
-            "outputs_s1.svg",
-            "states_s1.svg"
-        ]
-    );
-    let states = read(&dir.path().join("states_s0.svg"));
+    assert_eq!(names(&files), ["outputs.svg", "states.svg", "delta.svg"]);
+    let states = read(&dir.path().join("states.svg"));
     assert!(
         states.contains("limit 1.100") && states.contains("limit -0.600"),
         "the limits are drawn"
     );
-    let outputs = read(&dir.path().join("outputs_s0.svg"));
-    assert!(outputs.contains("δ1") && outputs.contains("r0"));
+    assert!(states.contains("2 test scenarios"));
+    let outputs = read(&dir.path().join("outputs.svg"));
+    assert!(outputs.contains("δ1") && outputs.contains("reference"));
     let files = plot_path(&cmp, None).unwrap();
-    assert_eq!(
-        names(&files),
-        [
-            "compare_s0.svg",
-            "compare_s1.svg",
-            "outputs_base_s0.svg",
-            "outputs_rpb_s0.svg"
-        ]
-    );
-    let svg = read(&cmp.join("compare_s0.svg"));
-    assert!(svg.contains("base") && svg.contains("rpb") && svg.contains("limit 1.100"));
+    assert_eq!(names(&files), ["compare.svg", "delta.svg"]);
+    let svg = read(&cmp.join("compare.svg"));
+    assert!(svg.contains("base vs rPB") && svg.contains("limit 1.100"));
     // Single files: the states CSV alone is plotted, limits alone are refused clearly.
     let files = plot_path(&eval.join("states.csv"), Some(&dir.path().join("single"))).unwrap();
-    assert_eq!(names(&files), ["states_s0.svg", "states_s1.svg"]);
+    assert_eq!(names(&files), ["states.svg"]);
     let err = error_text(plot_path(&eval.join("limits.csv"), None));
     assert!(
         err.contains("limits are drawn with the states they bound"),

@@ -33,7 +33,9 @@ fn robot_configs_resolve_to_the_toml_of_before_plant_kinds() {
         let e = Experiment::from_str(&text, "c.toml", name).unwrap();
         let before =
             std::fs::read_to_string(root.join(format!("tests/resolved/{name}.toml"))).unwrap();
-        assert_eq!(e.resolved_toml, before, "{name}");
+        // The same keys and values (config.toml is written more compactly since).
+        let value = |t: &str| t.parse::<toml::Table>().unwrap();
+        assert_eq!(value(&e.resolved_toml), value(&before), "{name}");
     }
 }
 
