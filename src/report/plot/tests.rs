@@ -224,8 +224,7 @@ fn a_positive_loss_is_on_a_log_axis_and_the_rest_on_a_linear_one() {
     assert!(svg.contains("loss (log scale)"));
     assert!(svg.contains("best: epoch 4"));
     // Epochs without a validation (empty cells) keep their training loss.
-    let mut text = loss_curve(10, 20.0, &[0]);
-    text = text.replacen("\n3,", "\n3,", 1);
+    let text = loss_curve(10, 20.0, &[0]);
     let lines: Vec<String> = text
         .lines()
         .enumerate()
