@@ -105,10 +105,7 @@ impl From<anyhow::Error> for Error {
     /// A failure while running (exit 1), unless it is bad input met on the way: an output
     /// path that is not a regular file, or a file that cannot be read as what it should be.
     fn from(e: anyhow::Error) -> Self {
-        if e.downcast_ref::<crate::experiment::io::NotAFile>()
-            .is_some()
-            || e.downcast_ref::<BadInput>().is_some()
-        {
+        if e.downcast_ref::<NotAFile>().is_some() || e.downcast_ref::<BadInput>().is_some() {
             return Error::Input {
                 what: format!("{e:#}"),
                 help: Some("check the path and the file's content".into()),
@@ -138,3 +135,19 @@ impl From<std::io::Error> for Error {
 }
 
 pub type Result<T> = std::result::Result<T, Error>;
+
+/// An output path that exists but is not a regular file: rpb does not replace it.
+#[derive(Debug)]
+pub struct NotAFile(pub std::path::PathBuf);
+
+impl std::fmt::Display for NotAFile {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} exists and is not a regular file (a folder, device or link): rpb writes only regular files",
+            self.0.display()
+        )
+    }
+}
+
+impl std::error::Error for NotAFile {}

@@ -17,6 +17,7 @@ pub use checkpoint::{CHECKPOINT_FORMAT, CHECKPOINT_VERSION, Checkpoint};
 pub use run_dir::OutputDir;
 
 use crate::experiment::config::{Experiment, Overrides};
+pub use crate::experiment::error::NotAFile;
 use crate::experiment::error::{Error, Result};
 use anyhow::Context;
 use serde::Serialize;
@@ -130,22 +131,6 @@ pub fn sync_dir(dir: &Path) -> anyhow::Result<()> {
         .and_then(|d| d.sync_all())
         .with_context(|| format!("cannot flush folder {}", dir.display()))
 }
-
-/// An output path that exists but is not a regular file: rpb does not replace it.
-#[derive(Debug)]
-pub struct NotAFile(pub std::path::PathBuf);
-
-impl std::fmt::Display for NotAFile {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "{} exists and is not a regular file (a folder, device or link): rpb writes only regular files",
-            self.0.display()
-        )
-    }
-}
-
-impl std::error::Error for NotAFile {}
 
 /// Writes `bytes` to `path` (atomically) only if `path` is absent or a file rpb wrote, as
 /// told by `is_ours` on its current content; `what` names the file in the refusal.
