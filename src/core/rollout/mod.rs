@@ -540,26 +540,21 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         }
     }
 
-    /// Runs the block of width `w` starting at scenario `start` on this thread's tape: each
-    /// rollout's summary (in order) and the block's gradient, added into `grads`.
+    /// Runs one lockstep block on this thread's tape: each rollout's summary (in order) and
+    /// the block's gradient, added into `grads`.
     fn run_block(
         &self,
-        scenarios: &[Scenario],
-        start: usize,
-        w: usize,
+        block: &[Scenario],
         horizon: usize,
         grads: &mut ControllerGrads,
         out: &mut Vec<RolloutSummary>,
     ) {
-        fn refs<const L: usize>(s: &[Scenario]) -> [&Scenario; L] {
-            std::array::from_fn(|q| &s[q])
-        }
-        let s = &scenarios[start..start + w];
+        let w = block.len();
         with_thread_tape(self.plant, self.controller, horizon, w, |tape| match w {
-            8 => out.extend(self.gradient_block::<8>(&refs(s), horizon, tape, grads)),
-            4 => out.extend(self.gradient_block::<4>(&refs(s), horizon, tape, grads)),
-            2 => out.extend(self.gradient_block::<2>(&refs(s), horizon, tape, grads)),
-            _ => out.extend(self.gradient_block::<1>(&refs(s), horizon, tape, grads)),
+            8 => out.extend(self.gradient_block::<8>(&refs(block), horizon, tape, grads)),
+            4 => out.extend(self.gradient_block::<4>(&refs(block), horizon, tape, grads)),
+            2 => out.extend(self.gradient_block::<2>(&refs(block), horizon, tape, grads)),
+            _ => out.extend(self.gradient_block::<1>(&refs(block), horizon, tape, grads)),
         })
     }
 
@@ -573,35 +568,26 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         scenarios: &[Scenario],
         horizon: usize,
     ) -> BatchGradient {
-        let widths = block_widths(scenarios.len());
-        let starts: Vec<usize> = widths
-            .iter()
-            .scan(0, |acc, &w| {
-                let s = *acc;
-                *acc += w;
-                Some(s)
-            })
-            .collect();
+        let blocks = blocks(scenarios);
         let mut total = ControllerGrads::zeros(controller);
         let mut summaries = Vec::with_capacity(scenarios.len());
-        if rayon::current_num_threads() <= 1 || widths.len() <= 1 {
+        if rayon::current_num_threads() <= 1 || blocks.len() <= 1 {
             // One thread: run here. Handing the batch to a one-thread pool from outside it
             // costs two thread wake-ups per call (~60 µs for a 5-rollout batch on the
             // benchmark machine).
             let mut g = ControllerGrads::zeros(controller);
-            for (&start, &w) in starts.iter().zip(&widths) {
+            for block in &blocks {
                 g.fill_zero();
-                self.run_block(scenarios, start, w, horizon, &mut g, &mut summaries);
+                self.run_block(block, horizon, &mut g, &mut summaries);
                 total.add(&g);
             }
         } else {
-            let per_block: Vec<(Vec<RolloutSummary>, ControllerGrads)> = starts
+            let per_block: Vec<(Vec<RolloutSummary>, ControllerGrads)> = blocks
                 .par_iter()
-                .zip(&widths)
-                .map(|(&start, &w)| {
+                .map(|block| {
                     let mut g = ControllerGrads::zeros(controller);
-                    let mut out = Vec::with_capacity(w);
-                    self.run_block(scenarios, start, w, horizon, &mut g, &mut out);
+                    let mut out = Vec::with_capacity(block.len());
+                    self.run_block(block, horizon, &mut g, &mut out);
                     (out, g)
                 })
                 .collect();
@@ -610,41 +596,22 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
                 summaries.extend_from_slice(out);
             }
         }
-        let mut terms = LossTerms::default();
-        let mut collisions = 0;
-        for s in &summaries {
-            terms.add(&s.terms);
-            collisions += s.collisions;
-        }
         let inv = 1.0 / scenarios.len().max(1) as f64;
         let mut grad = total.to_flat(controller, self.controller);
         grad.iter_mut().for_each(|g| *g *= inv);
         BatchGradient {
-            summary: RolloutSummary {
-                terms: terms.scaled(inv),
-                collisions,
-            },
+            summary: mean_summary(&summaries),
             grad,
         }
     }
 
-    /// Simulates the block of width `w` starting at scenario `start`.
-    fn simulate_run(
-        &self,
-        scenarios: &[Scenario],
-        start: usize,
-        w: usize,
-        horizon: usize,
-    ) -> Vec<RolloutSummary> {
-        fn refs<const L: usize>(s: &[Scenario]) -> [&Scenario; L] {
-            std::array::from_fn(|q| &s[q])
-        }
-        let s = &scenarios[start..start + w];
-        match w {
-            8 => self.simulate_block::<8>(&refs(s), horizon).to_vec(),
-            4 => self.simulate_block::<4>(&refs(s), horizon).to_vec(),
-            2 => self.simulate_block::<2>(&refs(s), horizon).to_vec(),
-            _ => self.simulate_block::<1>(&refs(s), horizon).to_vec(),
+    /// Simulates one lockstep block.
+    fn simulate_run(&self, block: &[Scenario], horizon: usize) -> Vec<RolloutSummary> {
+        match block.len() {
+            8 => self.simulate_block::<8>(&refs(block), horizon).to_vec(),
+            4 => self.simulate_block::<4>(&refs(block), horizon).to_vec(),
+            2 => self.simulate_block::<2>(&refs(block), horizon).to_vec(),
+            _ => self.simulate_block::<1>(&refs(block), horizon).to_vec(),
         }
     }
 
@@ -652,38 +619,53 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
     /// over blocks (no gradient). Each rollout's loss is the bits of [`Self::simulate`] of it
     /// alone, summed in scenario order.
     pub fn batch_loss(&self, scenarios: &[Scenario], horizon: usize) -> RolloutSummary {
-        let widths = block_widths(scenarios.len());
-        let mut starts = Vec::with_capacity(widths.len());
-        let mut acc = 0;
-        for &w in &widths {
-            starts.push(acc);
-            acc += w;
-        }
-        let per: Vec<RolloutSummary> = if rayon::current_num_threads() <= 1 || widths.len() <= 1 {
+        let blocks = blocks(scenarios);
+        let per: Vec<RolloutSummary> = if rayon::current_num_threads() <= 1 || blocks.len() <= 1 {
             // As in `batch_gradient`: no hand-over to a one-thread pool.
-            starts
+            blocks
                 .iter()
-                .zip(&widths)
-                .flat_map(|(&s, &w)| self.simulate_run(scenarios, s, w, horizon))
+                .flat_map(|block| self.simulate_run(block, horizon))
                 .collect()
         } else {
-            let blocks: Vec<Vec<RolloutSummary>> = starts
+            let per_block: Vec<Vec<RolloutSummary>> = blocks
                 .par_iter()
-                .zip(&widths)
-                .map(|(&s, &w)| self.simulate_run(scenarios, s, w, horizon))
+                .map(|block| self.simulate_run(block, horizon))
                 .collect();
-            blocks.into_iter().flatten().collect()
+            per_block.into_iter().flatten().collect()
         };
-        let mut terms = LossTerms::default();
-        let mut collisions = 0;
-        for s in &per {
-            terms.add(&s.terms);
-            collisions += s.collisions;
-        }
-        RolloutSummary {
-            terms: terms.scaled(1.0 / scenarios.len().max(1) as f64),
-            collisions,
-        }
+        mean_summary(&per)
+    }
+}
+
+/// A batch cut into its lockstep blocks ([`block_widths`]), in order.
+fn blocks(scenarios: &[Scenario]) -> Vec<&[Scenario]> {
+    let mut rest = scenarios;
+    block_widths(scenarios.len())
+        .into_iter()
+        .map(|w| {
+            let (block, tail) = rest.split_at(w);
+            rest = tail;
+            block
+        })
+        .collect()
+}
+
+/// The block's scenarios as the array a lockstep function takes (`block.len() == L`).
+fn refs<const L: usize>(block: &[Scenario]) -> [&Scenario; L] {
+    std::array::from_fn(|q| &block[q])
+}
+
+/// Mean loss terms (in scenario order) and summed collisions of a batch's rollouts.
+fn mean_summary(per_rollout: &[RolloutSummary]) -> RolloutSummary {
+    let mut terms = LossTerms::default();
+    let mut collisions = 0;
+    for s in per_rollout {
+        terms.add(&s.terms);
+        collisions += s.collisions;
+    }
+    RolloutSummary {
+        terms: terms.scaled(1.0 / per_rollout.len().max(1) as f64),
+        collisions,
     }
 }
 
