@@ -104,12 +104,14 @@ impl StateLimit {
     /// The excess the penalty weighs: beyond the box shrunk by the margin.
     #[inline]
     pub fn penalised_excess(&self, x: &[f64]) -> f64 {
+        self.penalised_excess_of(x[self.state])
+    }
+
+    /// [`Self::penalised_excess`] of the value `v` of the limited state.
+    #[inline]
+    fn penalised_excess_of(&self, v: f64) -> f64 {
         let m = self.margin;
-        Self::outside(
-            x[self.state],
-            self.min.map(|lo| lo + m),
-            self.max.map(|hi| hi - m),
-        )
+        Self::outside(v, self.min.map(|lo| lo + m), self.max.map(|hi| hi - m))
     }
 }
 
@@ -239,14 +241,29 @@ impl LossConfig {
     /// with respect to x into it.
     #[inline]
     pub fn limits_step(&self, x: &[f64], grad: Option<(&mut [f64], f64)>) -> f64 {
-        let mut total = 0.0;
+        let grad = grad.map(|(g, s)| (lanes_mut(g), s));
+        let [total] = self.limits_step_lanes::<1>(lanes(x), grad);
+        total
+    }
+
+    /// [`Self::limits_step`] for L rollouts in lockstep: lane q's penalty and gradient are
+    /// the bits of a one-lane call.
+    #[inline]
+    pub fn limits_step_lanes<const L: usize>(
+        &self,
+        x: &[[f64; L]],
+        grad: Option<(&mut [[f64; L]], f64)>,
+    ) -> [f64; L] {
+        let mut total = [0.0; L];
         let mut grad = grad;
         for lim in &self.limits {
-            let e = lim.penalised_excess(x);
-            if e != 0.0 {
-                total += lim.weight * e * e;
-                if let Some((g, scale)) = grad.as_mut() {
-                    g[lim.state] += *scale * 2.0 * lim.weight * e;
+            for q in 0..L {
+                let e = lim.penalised_excess_of(x[lim.state][q]);
+                if e != 0.0 {
+                    total[q] += lim.weight * e * e;
+                    if let Some((g, scale)) = grad.as_mut() {
+                        g[lim.state][q] += *scale * 2.0 * lim.weight * e;
+                    }
                 }
             }
         }
@@ -401,18 +418,26 @@ impl LossConfig {
 
     /// Number of agent pairs at this step with 10⁻⁴ < d² < min_dist² (the paper code's count).
     pub fn collisions(&self, pos: &[f64]) -> usize {
+        let [n] = self.collisions_lanes::<1>(lanes(pos));
+        n
+    }
+
+    /// [`Self::collisions`] of L rollouts in lockstep.
+    pub fn collisions_lanes<const L: usize>(&self, pos: &[[f64; L]]) -> [usize; L] {
+        let mut n = [0; L];
         if !self.planar_agents {
-            return 0;
+            return n;
         }
         let agents = pos.len() / 2;
         let md2 = self.min_dist * self.min_dist;
-        let mut n = 0;
         for i in 0..agents {
             for j in i + 1..agents {
-                let dd =
-                    (pos[2 * i] - pos[2 * j]).powi(2) + (pos[2 * i + 1] - pos[2 * j + 1]).powi(2);
-                if COLLISION_COUNT_FLOOR < dd && dd < md2 {
-                    n += 1;
+                for q in 0..L {
+                    let dd = (pos[2 * i][q] - pos[2 * j][q]).powi(2)
+                        + (pos[2 * i + 1][q] - pos[2 * j + 1][q]).powi(2);
+                    if COLLISION_COUNT_FLOOR < dd && dd < md2 {
+                        n[q] += 1;
+                    }
                 }
             }
         }

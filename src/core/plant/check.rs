@@ -5,10 +5,13 @@
 //! [`Plant::step`] must equal the central difference of ⟨ḡx⁺, x⁺⟩ + ⟨ḡv⁺, v⁺⟩ with respect
 //! to every component of x, v and δ, and must *add* into its buffers; the VJP of
 //! [`Plant::output`] likewise; [`Plant::step_recorded`] must give the step's values and
-//! [`Plant::step_vjp_recorded`] the VJP's. The first disagreement is returned with what it
+//! [`Plant::step_vjp_recorded`] the VJP's, and the lockstep forms ([`Plant::step_lanes`] and
+//! its companions) every lane's bits of the per-rollout methods. The first disagreement is returned with what it
 //! concerns, so that a wrong partial derivative can be found.
 
 use super::Plant;
+use super::lanes::get_lane;
+use crate::core::lanes::Lane;
 use crate::core::linalg::dot;
 use crate::core::rng::Rng;
 use std::fmt;
@@ -192,11 +195,92 @@ pub fn check_vjp<P: Plant>(plant: &P, settings: &VjpCheck) -> Result<VjpReport, 
                 ));
             }
         }
+        // The lockstep forms give each lane the bits of the per-rollout methods.
+        if let Err((what, lockstep, alone)) = check_lanes(plant, [&x, &v, &d, &r], [&cx, &cv, &cy])
+        {
+            return Err(mismatch(what, lockstep, alone));
+        }
     }
     Ok(VjpReport {
         worst_relative_error: worst,
         compared,
     })
+}
+
+/// Runs the lockstep forms on 4 lanes (lane q at the point scaled by 1 + q/4) and compares
+/// every lane, bit for bit, with the per-rollout methods: the first difference as (what,
+/// lockstep value, per-rollout value).
+fn check_lanes<P: Plant>(
+    plant: &P,
+    point: [&[f64]; 4],
+    cot: [&[f64]; 3],
+) -> Result<(), (String, f64, f64)> {
+    const L: usize = 4;
+    let (nx, nv, nr, nrec) = (
+        plant.state_dim(),
+        plant.controller_dim(),
+        plant.reference_dim(),
+        plant.record_len(),
+    );
+    let spread = |v: &[f64]| -> Vec<Lane<L>> {
+        v.iter()
+            .map(|&a| std::array::from_fn(|q| a * (1.0 + q as f64 / 4.0)))
+            .collect()
+    };
+    let fill = |n: usize, a: f64| vec![[a; L]; n];
+    let [x, v, d, r] = point.map(spread);
+    let [cx, cv, cy] = cot.map(spread);
+    let (mut xn, mut vn, mut rec) = (fill(nx, 0.0), fill(nv, 0.0), fill(nrec, 0.0));
+    plant.step_lanes(&x, &v, &d, &r, &mut xn, &mut vn, &mut rec);
+    let (mut gx, mut gv, mut gd) = (fill(nx, 0.5), fill(nv, -0.25), fill(nr, 0.125));
+    plant.step_vjp_lanes(&x, &v, &d, &r, &rec, &cx, &cv, &mut gx, &mut gv, &mut gd);
+    let mut y = fill(nr, 0.0);
+    plant.output_lanes(&x, &mut y);
+    let mut gxo = fill(nx, 0.5);
+    plant.output_vjp_lanes(&x, &cy, &mut gxo);
+    let lane = |src: &[Lane<L>], q: usize| {
+        let mut out = vec![0.0; src.len()];
+        get_lane(&mut out, src, q);
+        out
+    };
+    for q in 0..L {
+        let [xq, vq, dq, rq, cxq, cvq, cyq] = [&x, &v, &d, &r, &cx, &cv, &cy].map(|a| lane(a, q));
+        let (mut xn1, mut vn1, mut rec1) = (vec![0.0; nx], vec![0.0; nv], vec![0.0; nrec]);
+        plant.step_recorded(&xq, &vq, &dq, &rq, &mut xn1, &mut vn1, &mut rec1);
+        let (mut gx1, mut gv1, mut gd1) = (vec![0.5; nx], vec![-0.25; nv], vec![0.125; nr]);
+        plant.step_vjp_recorded(
+            &xq, &vq, &dq, &rq, &rec1, &cxq, &cvq, &mut gx1, &mut gv1, &mut gd1,
+        );
+        let mut y1 = vec![0.0; nr];
+        plant.output(&xq, &mut y1);
+        let mut gxo1 = vec![0.5; nx];
+        plant.output_vjp(&xq, &cyq, &mut gxo1);
+        let pairs: [(&str, &[Lane<L>], &[f64]); 8] = [
+            ("step_lanes (x⁺)", &xn, &xn1),
+            ("step_lanes (v⁺)", &vn, &vn1),
+            ("step_lanes (record)", &rec, &rec1),
+            ("step_vjp_lanes (x)", &gx, &gx1),
+            ("step_vjp_lanes (v)", &gv, &gv1),
+            ("step_vjp_lanes (δ)", &gd, &gd1),
+            ("output_lanes", &y, &y1),
+            ("output_vjp_lanes", &gxo, &gxo1),
+        ];
+        for (what, lockstep, alone) in pairs {
+            for (i, (a, b)) in lane(lockstep, q).iter().zip(alone).enumerate() {
+                if a.to_bits() != b.to_bits() {
+                    return Err((
+                        format!(
+                            "{what}: lane {q} of 4 differs from the per-rollout method in \
+                             component {i}"
+                        ),
+                        *a,
+                        *b,
+                    ));
+                }
+            }
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -259,10 +343,70 @@ mod tests {
         assert!(e.what.starts_with("step_vjp: d⟨ḡ, (x⁺, v⁺)⟩/dx[0]"), "{e}");
     }
 
+    /// [`Lag`] with a lockstep step that is one ulp off in lane 2.
+    struct OffLane(Lag);
+
+    impl Plant for OffLane {
+        fn state_dim(&self) -> usize {
+            1
+        }
+        fn controller_dim(&self) -> usize {
+            1
+        }
+        fn reference_dim(&self) -> usize {
+            1
+        }
+        fn tracked(&self) -> &[usize] {
+            &[0]
+        }
+        fn velocities(&self) -> &[usize] {
+            &[]
+        }
+        fn step(&self, x: &[f64], v: &[f64], d: &[f64], r: &[f64], xn: &mut [f64], vn: &mut [f64]) {
+            self.0.step(x, v, d, r, xn, vn);
+        }
+        fn step_vjp(
+            &self,
+            x: &[f64],
+            v: &[f64],
+            d: &[f64],
+            r: &[f64],
+            gxn: &[f64],
+            gvn: &[f64],
+            gx: &mut [f64],
+            gv: &mut [f64],
+            gd: &mut [f64],
+        ) {
+            self.0.step_vjp(x, v, d, r, gxn, gvn, gx, gv, gd);
+        }
+        fn step_lanes<const L: usize>(
+            &self,
+            x: &[Lane<L>],
+            v: &[Lane<L>],
+            d: &[Lane<L>],
+            r: &[Lane<L>],
+            xn: &mut [Lane<L>],
+            vn: &mut [Lane<L>],
+            rec: &mut [Lane<L>],
+        ) {
+            super::super::lanes::step_per_lane(self, x, v, d, r, xn, vn, rec);
+            if L > 2 {
+                xn[0][2] = f64::from_bits(xn[0][2].to_bits() + 1);
+            }
+        }
+    }
+
+    #[test]
+    fn a_lockstep_form_that_differs_from_the_plant_by_one_ulp_is_named() {
+        let e = check_vjp(&OffLane(Lag { wrong: false }), &VjpCheck::default()).unwrap_err();
+        assert!(e.what.starts_with("step_lanes (x⁺): lane 2 of 4"), "{e}");
+    }
+
     #[test]
     fn the_built_in_plants_pass() {
         for plant in [
             BuiltinPlant::Robots(Robots::paper(2)),
+            BuiltinPlant::Robots(Robots::paper(3)),
             BuiltinPlant::Pendulum(Pendulums::with_default_gains(2).unwrap()),
         ] {
             let r = check_vjp(&plant, &VjpCheck::default()).unwrap();

@@ -28,6 +28,11 @@
 //!   [`check::check_vjp`] before training.
 //! - **purity**: `step` depends only on its arguments (no interior state), so that rollouts
 //!   can run in parallel and give the same bits on any number of threads.
+//! - **lockstep (optional)**: a batch runs its rollouts in blocks of up to 8 side by side
+//!   ([`Plant::step_lanes`] and its companions, [`lanes`]). By default these call the methods
+//!   above lane by lane; a plant may override them with code that works on all lanes at once
+//!   (the built-in robots do), giving each lane the bits of the per-rollout methods —
+//!   [`check::check_vjp`] compares them bit for bit.
 //!
 //! The plants rpb ships are the variants of [`BuiltinPlant`], each in its own folder:
 //! - [`robots`]: the paper's N point-mass robots with an integral controller;
@@ -42,11 +47,14 @@
 pub mod check;
 pub mod error;
 pub mod family;
+pub mod lanes;
 pub mod linear;
 pub mod pendulum;
 pub mod robots;
 
 pub use error::{PlantError, PlantErrorKind};
+
+use crate::core::lanes::Lane;
 pub use family::{Domain, PlantFamily};
 pub use linear::LinearPlant;
 pub use pendulum::{LinkGains, PendulumPhysics, Pendulums};
@@ -148,6 +156,67 @@ pub trait Plant: Send + Sync {
     ) {
         let _ = record;
         self.step_vjp(x, v, delta, r, gx_next, gv_next, gx, gv, gdelta);
+    }
+
+    // The lockstep form ([`lanes`]): L rollouts side by side, each argument a slice of lane
+    // vectors (element i of every rollout is one `[f64; L]`). Optional: by default each runs
+    // the per-rollout method above lane by lane. Lane q must give exactly the bits of the
+    // per-rollout call on lane q's values.
+
+    /// [`Plant::step_recorded`] for L rollouts in lockstep.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn step_lanes<const L: usize>(
+        &self,
+        x: &[Lane<L>],
+        v: &[Lane<L>],
+        delta: &[Lane<L>],
+        r: &[Lane<L>],
+        x_next: &mut [Lane<L>],
+        v_next: &mut [Lane<L>],
+        record: &mut [Lane<L>],
+    ) where
+        Self: Sized,
+    {
+        lanes::step_per_lane(self, x, v, delta, r, x_next, v_next, record);
+    }
+    /// [`Plant::step_vjp_recorded`] for L rollouts in lockstep (adds, like it).
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn step_vjp_lanes<const L: usize>(
+        &self,
+        x: &[Lane<L>],
+        v: &[Lane<L>],
+        delta: &[Lane<L>],
+        r: &[Lane<L>],
+        record: &[Lane<L>],
+        gx_next: &[Lane<L>],
+        gv_next: &[Lane<L>],
+        gx: &mut [Lane<L>],
+        gv: &mut [Lane<L>],
+        gdelta: &mut [Lane<L>],
+    ) where
+        Self: Sized,
+    {
+        lanes::step_vjp_per_lane(
+            self, x, v, delta, r, record, gx_next, gv_next, gx, gv, gdelta,
+        );
+    }
+    /// [`Plant::output`] for L rollouts in lockstep.
+    #[inline]
+    fn output_lanes<const L: usize>(&self, x: &[Lane<L>], y: &mut [Lane<L>])
+    where
+        Self: Sized,
+    {
+        lanes::output_per_lane(self, x, y);
+    }
+    /// [`Plant::output_vjp`] for L rollouts in lockstep (adds, like it).
+    #[inline]
+    fn output_vjp_lanes<const L: usize>(&self, x: &[Lane<L>], gy: &[Lane<L>], gx: &mut [Lane<L>])
+    where
+        Self: Sized,
+    {
+        lanes::output_vjp_per_lane(self, x, gy, gx);
     }
 }
 
@@ -305,5 +374,42 @@ impl Plant for BuiltinPlant {
         gdelta: &mut [f64],
     ) {
         dispatch!(self, p => p.step_vjp_recorded(x, v, delta, r, record, gx_next, gv_next, gx, gv, gdelta))
+    }
+    #[inline]
+    fn step_lanes<const L: usize>(
+        &self,
+        x: &[Lane<L>],
+        v: &[Lane<L>],
+        delta: &[Lane<L>],
+        r: &[Lane<L>],
+        x_next: &mut [Lane<L>],
+        v_next: &mut [Lane<L>],
+        record: &mut [Lane<L>],
+    ) {
+        dispatch!(self, p => p.step_lanes(x, v, delta, r, x_next, v_next, record))
+    }
+    #[inline]
+    fn step_vjp_lanes<const L: usize>(
+        &self,
+        x: &[Lane<L>],
+        v: &[Lane<L>],
+        delta: &[Lane<L>],
+        r: &[Lane<L>],
+        record: &[Lane<L>],
+        gx_next: &[Lane<L>],
+        gv_next: &[Lane<L>],
+        gx: &mut [Lane<L>],
+        gv: &mut [Lane<L>],
+        gdelta: &mut [Lane<L>],
+    ) {
+        dispatch!(self, p => p.step_vjp_lanes(x, v, delta, r, record, gx_next, gv_next, gx, gv, gdelta))
+    }
+    #[inline]
+    fn output_lanes<const L: usize>(&self, x: &[Lane<L>], y: &mut [Lane<L>]) {
+        dispatch!(self, p => p.output_lanes(x, y))
+    }
+    #[inline]
+    fn output_vjp_lanes<const L: usize>(&self, x: &[Lane<L>], gy: &[Lane<L>], gx: &mut [Lane<L>]) {
+        dispatch!(self, p => p.output_vjp_lanes(x, gy, gx))
     }
 }

@@ -36,10 +36,10 @@ pub mod tape;
 pub use tape::{Tape, with_thread_tape};
 
 use crate::core::controller::{CompiledController, Controller, ControllerGrads};
-use crate::core::lanes::{lanes, lanes_mut};
-use crate::core::linalg::{copy_small, zero_small};
+use crate::core::lanes::{Lane, lanes, lanes_mut};
 use crate::core::loss::{LossConfig, LossGradLanes, LossTerms};
 use crate::core::plant::Plant;
+use crate::core::plant::lanes::set_lane;
 use rayon::prelude::*;
 
 /// One closed-loop experiment: initial state, reference and disturbances.
@@ -139,23 +139,9 @@ pub struct ClosedLoop<'a, P: Plant, M: Plant> {
     pub loss: &'a LossConfig,
 }
 
-#[inline]
-fn gather(dst: &mut [f64], src: &[f64], idx: &[usize]) {
-    for (d, &i) in dst.iter_mut().zip(idx) {
-        *d = src[i];
-    }
-}
-
-#[inline]
-fn scatter_add(dst: &mut [f64], src: &[f64], idx: &[usize]) {
-    for (s, &i) in src.iter().zip(idx) {
-        dst[i] += *s;
-    }
-}
-
 /// `width` values at `prev` read-only and `width` at `cur` writable (non-overlapping).
 #[inline]
-fn prev_and_cur(buf: &mut [f64], width: usize, prev: usize, cur: usize) -> (&[f64], &mut [f64]) {
+fn prev_and_cur<T>(buf: &mut [T], width: usize, prev: usize, cur: usize) -> (&[T], &mut [T]) {
     debug_assert!(prev + width <= cur || cur + width <= prev);
     if prev < cur {
         let (before, from_cur) = buf.split_at_mut(cur);
@@ -166,19 +152,14 @@ fn prev_and_cur(buf: &mut [f64], width: usize, prev: usize, cur: usize) -> (&[f6
     }
 }
 
-/// Lane q's `width` values out of a lane buffer (element-major, lane-minor) into `dst`.
+/// `acc[i] += src[off + i]` lane by lane for the `width` lane vectors of one step.
 #[inline]
-fn from_lanes<const L: usize>(dst: &mut [f64], src: &[f64], q: usize) {
-    for (d, s) in dst.iter_mut().zip(src.chunks_exact(L)) {
-        *d = s[q];
-    }
-}
-
-/// `src` into lane q of a lane buffer.
-#[inline]
-fn to_lanes<const L: usize>(dst: &mut [f64], src: &[f64], q: usize) {
-    for (d, s) in dst.chunks_exact_mut(L).zip(src) {
-        d[q] = *s;
+fn add_lanes<const L: usize>(acc: &mut [f64], src: &[f64], off: usize, width: usize) {
+    let src = &lanes::<L>(src)[off..off + width];
+    for (a, s) in lanes_mut::<L>(acc).iter_mut().zip(src) {
+        for q in 0..L {
+            a[q] += s[q];
+        }
     }
 }
 
@@ -204,10 +185,10 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
 
     /// Closed-loop step t (steps 1–4 of the module doc) of a block of L rollouts in lockstep
     /// (`scs[q]` is lane q) on `tape`: reads slot t − 1 (zeros at t = 0) and writes slot t:
-    /// xₜ, vₜ, δₜ, the plant's record, the controller's records and ŵₜ. The plant and the
-    /// loss run rollout by rollout, the controller on all lanes at once. With `grad_scale`,
-    /// also records scale × the loss gradient at t with respect to (xₜ, δₜ). Returns each
-    /// rollout's loss terms of step t and collision count.
+    /// rₜ, xₜ, vₜ, δₜ, the plant's (and the model's) record, the controller's records and ŵₜ.
+    /// Plant, controller and loss run on all lanes at once. With `grad_scale`, also records
+    /// scale × the loss gradient at t with respect to (xₜ, δₜ). Returns each rollout's loss
+    /// terms of step t and collision count.
     #[inline]
     pub fn forward_step<const L: usize>(
         &self,
@@ -218,114 +199,123 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
     ) -> [(LossTerms, usize); L] {
         debug_assert_eq!(tape.lanes, L);
         let plant = self.plant;
-        let (nx, nv, nr, rl) = (tape.nx, tape.nv, tape.nr, tape.rec_len);
+        let (nx, nv, nr, rl, ml) = (tape.nx, tape.nv, tape.nr, tape.rec_len, tape.model_rec_len);
+        // Lane-vector offsets of slots t and t − 1 (the latter unused at t = 0).
+        let (c, p) = (tape.slot(t), tape.slot(t.max(1) - 1));
+        let r_all = lanes_mut::<L>(&mut tape.r);
+        let rt = &mut r_all[c * nr..(c + 1) * nr];
         for (q, sc) in scs.iter().enumerate() {
-            let r = sc.reference_at(t);
-            let (xo, vo, ro) = (tape.at(t, q, nx), tape.at(t, q, nv), tape.at(t, q, rl));
-            // Step t − 1's offsets (unused at t = 0).
-            let tp = t.max(1) - 1;
-            let (xpo, vpo, dpo) = (tape.at(tp, q, nx), tape.at(tp, q, nv), tape.at(tp, q, nr));
-            let (xp, xt): (&[f64], &mut [f64]) = if t == 0 {
-                (&tape.zeros_x, &mut tape.x[xo..xo + nx])
+            set_lane(rt, sc.reference_at(t), q);
+        }
+        let rt = &lanes::<L>(&tape.r)[c * nr..(c + 1) * nr];
+        {
+            let x_all = lanes_mut::<L>(&mut tape.x);
+            let (xp, xt): (&[Lane<L>], &mut [Lane<L>]) = if t == 0 {
+                (lanes(&tape.zeros_x), &mut x_all[c * nx..(c + 1) * nx])
             } else {
-                prev_and_cur(&mut tape.x, nx, xpo, xo)
+                prev_and_cur(x_all, nx, p * nx, c * nx)
             };
-            let (vp, vt): (&[f64], &mut [f64]) = if t == 0 {
-                (&tape.zeros_v, &mut tape.v[vo..vo + nv])
+            let v_all = lanes_mut::<L>(&mut tape.v);
+            let (vp, vt): (&[Lane<L>], &mut [Lane<L>]) = if t == 0 {
+                (lanes(&tape.zeros_v), &mut v_all[c * nv..(c + 1) * nv])
             } else {
-                prev_and_cur(&mut tape.v, nv, vpo, vo)
+                prev_and_cur(v_all, nv, p * nv, c * nv)
             };
-            let dp: &[f64] = if t == 0 {
-                &tape.zeros_r
+            let dp: &[Lane<L>] = if t == 0 {
+                lanes(&tape.zeros_r)
             } else {
-                &tape.delta[dpo..dpo + nr]
+                &lanes(&tape.delta)[p * nr..(p + 1) * nr]
             };
             // 1. The true plant (keeping what its VJP would recompute).
-            let rec_t = &mut tape.plant_rec[ro..ro + rl];
-            plant.step_recorded(xp, vp, dp, r, xt, vt, rec_t);
+            let rec = &mut lanes_mut::<L>(&mut tape.plant_rec)[c * rl..(c + 1) * rl];
+            plant.step_lanes(xp, vp, dp, rt, xt, vt, rec);
             // 2. The nominal model's prediction, fed the same reference.
+            let model_x = lanes_mut::<L>(&mut tape.model_x);
             if self.model_is_plant() {
                 // f̂(prev) = f(prev): keep it before the disturbance is added.
-                copy_small(&mut tape.model_x, xt);
+                model_x.copy_from_slice(xt);
             } else {
+                let mrec = &mut lanes_mut::<L>(&mut tape.model_rec)[c * ml..(c + 1) * ml];
+                let model_v = lanes_mut::<L>(&mut tape.model_v);
                 self.model
-                    .step(xp, vp, dp, r, &mut tape.model_x, &mut tape.model_v);
+                    .step_lanes(xp, vp, dp, rt, model_x, model_v, mrec);
             }
-            if let Some(w) = sc.disturbance_at(t) {
-                for (xi, wi) in xt.iter_mut().zip(w) {
-                    *xi += wi;
+            for (q, sc) in scs.iter().enumerate() {
+                if let Some(w) = sc.disturbance_at(t) {
+                    for (xi, wi) in xt.iter_mut().zip(w) {
+                        xi[q] += wi;
+                    }
                 }
             }
-            for i in 0..nx {
-                tape.w_hat_lanes[i * L + q] = xt[i] - tape.model_x[i];
+            let w_hat = lanes_mut::<L>(&mut tape.w_hat);
+            for ((w, x), m) in w_hat.iter_mut().zip(xt.iter()).zip(model_x.iter()) {
+                for q in 0..L {
+                    w[q] = x[q] - m[q];
+                }
             }
-            to_lanes::<L>(&mut tape.r_lanes, r, q);
         }
         // 3. δₜ = M(ŵₜ:₀, rₜ), the REN state carried over from step t − 1.
-        tape.controller.step_lanes::<L>(
-            self.controller,
-            t,
-            lanes(&tape.w_hat_lanes),
-            lanes(&tape.r_lanes),
-            lanes_mut(&mut tape.delta_lanes),
-        );
+        let dt = &mut lanes_mut::<L>(&mut tape.delta)[c * nr..(c + 1) * nr];
+        tape.controller
+            .step_lanes::<L>(self.controller, t, lanes(&tape.w_hat), rt, dt);
         // 4. The loss at t (and its gradient with respect to (xₜ, δₜ)): on the outputs
-        //    yₜ = h(xₜ), the velocities and δₜ, plus the limits on xₜ. The outputs and
-        //    velocities go into lanes, the loss runs on all lanes at once.
-        let (np, nvel) = (tape.np, tape.nvel);
-        for q in 0..L {
-            let (xo, d_o) = (tape.at(t, q, nx), tape.at(t, q, nr));
-            from_lanes::<L>(&mut tape.delta[d_o..d_o + nr], &tape.delta_lanes, q);
-            let xt = &tape.x[xo..xo + nx];
-            let pos = &mut tape.pos[q * np..(q + 1) * np];
-            plant.output(xt, pos);
-            to_lanes::<L>(&mut tape.pos_lanes, pos, q);
-            let vel = &mut tape.vel[q * nvel..(q + 1) * nvel];
-            gather(vel, xt, plant.velocities());
-            to_lanes::<L>(&mut tape.vel_lanes, vel, q);
+        //    yₜ = h(xₜ), the velocities and δₜ, plus the limits on xₜ.
+        let xt = &lanes::<L>(&tape.x)[c * nx..(c + 1) * nx];
+        let dt = &lanes::<L>(&tape.delta)[c * nr..(c + 1) * nr];
+        let pos = lanes_mut::<L>(&mut tape.pos);
+        plant.output_lanes(xt, pos);
+        let vel = lanes_mut::<L>(&mut tape.vel);
+        for (v, &i) in vel.iter_mut().zip(plant.velocities()) {
+            *v = xt[i];
         }
-        let (pos_l, vel_l) = (lanes::<L>(&tape.pos_lanes), lanes::<L>(&tape.vel_lanes));
-        let (delta_l, r_l) = (lanes::<L>(&tape.delta_lanes), lanes::<L>(&tape.r_lanes));
-        let mut terms = match grad_scale {
-            None => self.loss.step_lanes::<L>(pos_l, vel_l, delta_l, r_l, None),
+        let (pos, vel) = (lanes::<L>(&tape.pos), lanes::<L>(&tape.vel));
+        let terms = match grad_scale {
+            None => {
+                let mut terms = self.loss.step_lanes::<L>(pos, vel, dt, rt, None);
+                if !self.loss.limits.is_empty() {
+                    let lim = self.loss.limits_step_lanes::<L>(xt, None);
+                    for q in 0..L {
+                        terms[q].limit = lim[q];
+                    }
+                }
+                terms
+            }
             Some(scale) => {
-                tape.gpos_lanes.fill(0.0);
-                tape.gvel_lanes.fill(0.0);
-                tape.g_delta_lanes.fill(0.0);
-                self.loss.step_lanes::<L>(
-                    pos_l,
-                    vel_l,
-                    delta_l,
-                    r_l,
+                tape.gpos.fill(0.0);
+                tape.gvel.fill(0.0);
+                let gdt = &mut lanes_mut::<L>(&mut tape.gloss_delta)[c * nr..(c + 1) * nr];
+                gdt.fill([0.0; L]);
+                let mut terms = self.loss.step_lanes::<L>(
+                    pos,
+                    vel,
+                    dt,
+                    rt,
                     Some(LossGradLanes {
-                        pos: lanes_mut(&mut tape.gpos_lanes),
-                        vel: lanes_mut(&mut tape.gvel_lanes),
-                        delta: lanes_mut(&mut tape.g_delta_lanes),
+                        pos: lanes_mut(&mut tape.gpos),
+                        vel: lanes_mut(&mut tape.gvel),
+                        delta: gdt,
                         scale,
                     }),
-                )
+                );
+                let gxt = &mut lanes_mut::<L>(&mut tape.gloss_x)[c * nx..(c + 1) * nx];
+                gxt.fill([0.0; L]);
+                plant.output_vjp_lanes(xt, lanes(&tape.gpos), gxt);
+                for (g, &i) in lanes::<L>(&tape.gvel).iter().zip(plant.velocities()) {
+                    for q in 0..L {
+                        gxt[i][q] += g[q];
+                    }
+                }
+                if !self.loss.limits.is_empty() {
+                    let lim = self.loss.limits_step_lanes::<L>(xt, Some((gxt, scale)));
+                    for q in 0..L {
+                        terms[q].limit = lim[q];
+                    }
+                }
+                terms
             }
         };
-        std::array::from_fn(|q| {
-            let (xo, d_o) = (tape.at(t, q, nx), tape.at(t, q, nr));
-            let xt = &tape.x[xo..xo + nx];
-            if let Some(scale) = grad_scale {
-                from_lanes::<L>(&mut tape.gloss_delta[d_o..d_o + nr], &tape.g_delta_lanes, q);
-                from_lanes::<L>(&mut tape.gpos, &tape.gpos_lanes, q);
-                from_lanes::<L>(&mut tape.gvel, &tape.gvel_lanes, q);
-                let gxt = &mut tape.gloss_x[xo..xo + nx];
-                zero_small(gxt);
-                plant.output_vjp(xt, &tape.gpos, gxt);
-                scatter_add(gxt, &tape.gvel, plant.velocities());
-                if !self.loss.limits.is_empty() {
-                    terms[q].limit = self.loss.limits_step(xt, Some((gxt, scale)));
-                }
-            } else if !self.loss.limits.is_empty() {
-                terms[q].limit = self.loss.limits_step(xt, None);
-            }
-            let pos = &tape.pos[q * np..(q + 1) * np];
-            (terms[q], self.loss.collisions(pos))
-        })
+        let collisions = self.loss.collisions_lanes::<L>(pos);
+        std::array::from_fn(|q| (terms[q], collisions[q]))
     }
 
     /// Simulates one rollout without a gradient. Returns the loss (mean over the horizon) and
@@ -337,6 +327,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         mut record: Option<&mut Trajectory>,
     ) -> RolloutSummary {
         let mut tape = Tape::new(self.plant, self.controller, 2, false, 1);
+        tape.fit_model(self.model.record_len());
         let (nx, nv, nr) = (tape.nx, tape.nv, tape.nr);
         if let Some(rec) = record.as_deref_mut() {
             *rec = Trajectory {
@@ -360,7 +351,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
                 rec.delta
                     .extend_from_slice(&tape.delta[cur * nr..(cur + 1) * nr]);
                 rec.r.extend_from_slice(sc.reference_at(t));
-                rec.w_hat.extend_from_slice(&tape.w_hat_lanes);
+                rec.w_hat.extend_from_slice(&tape.w_hat);
                 rec.step_terms.push(terms);
             }
         }
@@ -378,6 +369,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         horizon: usize,
     ) -> [RolloutSummary; L] {
         let mut tape = Tape::new(self.plant, self.controller, 2, false, L);
+        tape.fit_model(self.model.record_len());
         let mut totals = [LossTerms::default(); L];
         let mut collisions = [0; L];
         for t in 0..horizon {
@@ -420,6 +412,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         if !tape.fits(plant, self.controller, horizon, true, L) {
             *tape = Tape::new(plant, self.controller, horizon, true, L);
         }
+        tape.fit_model(self.model.record_len());
         let scale = 1.0 / horizon as f64;
         let mut totals = [LossTerms::default(); L];
         let mut collisions = [0; L];
@@ -430,7 +423,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
                 collisions[q] += c;
             }
         }
-        self.backward::<L>(scs, horizon, tape);
+        self.backward::<L>(horizon, tape);
         tape.controller.accumulate(self.controller, grads, horizon);
         std::array::from_fn(|q| RolloutSummary {
             terms: totals[q].scaled(scale),
@@ -440,99 +433,76 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
 
     /// The backward sweep over a recorded horizon: carries the cotangents of (x, v, δ) and of
     /// the REN state from the last step to the first, through the loss, the controller, the
-    /// model and the plant, recording the controller's cotangents on the tape. The plant and
-    /// the model run rollout by rollout, the controller on all lanes at once.
-    fn backward<const L: usize>(&self, scs: &[&Scenario; L], horizon: usize, tape: &mut Tape) {
+    /// model and the plant, recording the controller's cotangents on the tape; on all lanes
+    /// at once.
+    fn backward<const L: usize>(&self, horizon: usize, tape: &mut Tape) {
         let plant = self.plant;
-        let (nx, nv, nr, rl) = (tape.nx, tape.nv, tape.nr, tape.rec_len);
+        let (nx, nv, nr, rl, ml) = (tape.nx, tape.nv, tape.nr, tape.rec_len, tape.model_rec_len);
         let same_model = self.model_is_plant();
         tape.work.reset(L);
         tape.gx.fill(0.0);
         tape.gv.fill(0.0);
         tape.gdelta.fill(0.0);
         for t in (0..horizon).rev() {
+            let c = tape.slot(t);
             // Loss at t.
-            for q in 0..L {
-                let (xo, d_o) = (tape.at(t, q, nx), tape.at(t, q, nr));
-                let gx = &mut tape.gx[q * nx..(q + 1) * nx];
-                for (g, &gl) in gx.iter_mut().zip(&tape.gloss_x[xo..xo + nx]) {
-                    *g += gl;
-                }
-                let gd = &mut tape.gdelta[q * nr..(q + 1) * nr];
-                for (g, &gl) in gd.iter_mut().zip(&tape.gloss_delta[d_o..d_o + nr]) {
-                    *g += gl;
-                }
-                to_lanes::<L>(&mut tape.g_delta_lanes, gd, q);
-            }
+            add_lanes::<L>(&mut tape.gx, &tape.gloss_x, c * nx, nx);
+            add_lanes::<L>(&mut tape.gdelta, &tape.gloss_delta, c * nr, nr);
             // Controller: δₜ = M(ŵₜ, rₜ).
-            tape.g_w_hat_lanes.fill(0.0);
+            tape.g_w_hat.fill(0.0);
             tape.controller.step_vjp_lanes::<L>(
                 self.controller,
                 t,
-                lanes(&tape.g_delta_lanes),
-                lanes_mut(&mut tape.g_w_hat_lanes),
+                lanes(&tape.gdelta),
+                lanes_mut(&mut tape.g_w_hat),
                 &mut tape.work,
             );
             if t == 0 {
                 break;
             }
-            zero_small(&mut tape.gx_prev);
-            zero_small(&mut tape.gv_prev);
-            zero_small(&mut tape.gdelta_prev);
-            for (q, sc) in scs.iter().enumerate() {
-                let r = sc.reference_at(t);
-                let (xo, vo, d_o, ro) = (
-                    tape.at(t - 1, q, nx),
-                    tape.at(t - 1, q, nv),
-                    tape.at(t - 1, q, nr),
-                    tape.at(t, q, rl),
-                );
-                let xp = &tape.x[xo..xo + nx];
-                let vp = &tape.v[vo..vo + nv];
-                let dp = &tape.delta[d_o..d_o + nr];
-                let rec_t = &tape.plant_rec[ro..ro + rl];
-                let gx = &mut tape.gx[q * nx..(q + 1) * nx];
-                // With model == plant, ŵₜ = xₜ − f(prev) and xₜ = f(prev) + wₜ: the two paths
-                // through f cancel, so f's VJP takes only the other uses of xₜ (exact, by
-                // linearity). Otherwise xₜ is also used through ŵₜ = xₜ − f̂ₓ(prev), and the
-                // model term is pulled back after the plant step.
-                if !same_model {
-                    from_lanes::<L>(&mut tape.g_w_hat, &tape.g_w_hat_lanes, q);
-                    for i in 0..nx {
-                        gx[i] += tape.g_w_hat[i];
-                        tape.neg_g_w_hat[i] = -tape.g_w_hat[i];
+            tape.gx_prev.fill(0.0);
+            tape.gv_prev.fill(0.0);
+            tape.gdelta_prev.fill(0.0);
+            let p = tape.slot(t - 1);
+            let xp = &lanes::<L>(&tape.x)[p * nx..(p + 1) * nx];
+            let vp = &lanes::<L>(&tape.v)[p * nv..(p + 1) * nv];
+            let dp = &lanes::<L>(&tape.delta)[p * nr..(p + 1) * nr];
+            let rt = &lanes::<L>(&tape.r)[c * nr..(c + 1) * nr];
+            let rec = &lanes::<L>(&tape.plant_rec)[c * rl..(c + 1) * rl];
+            let gx = lanes_mut::<L>(&mut tape.gx);
+            // With model == plant, ŵₜ = xₜ − f(prev) and xₜ = f(prev) + wₜ: the two paths
+            // through f cancel, so f's VJP takes only the other uses of xₜ (exact, by
+            // linearity). Otherwise xₜ is also used through ŵₜ = xₜ − f̂ₓ(prev), and the model
+            // term is pulled back after the plant step.
+            if !same_model {
+                let neg = lanes_mut::<L>(&mut tape.neg_g_w_hat);
+                for ((g, n), gw) in gx.iter_mut().zip(neg).zip(lanes::<L>(&tape.g_w_hat)) {
+                    for q in 0..L {
+                        g[q] += gw[q];
+                        n[q] = -gw[q];
                     }
                 }
-                let (gxp, gvp, gdp) = (
-                    &mut tape.gx_prev[q * nx..(q + 1) * nx],
-                    &mut tape.gv_prev[q * nv..(q + 1) * nv],
-                    &mut tape.gdelta_prev[q * nr..(q + 1) * nr],
-                );
-                plant.step_vjp_recorded(
+            }
+            let (gxp, gvp, gdp) = (
+                lanes_mut::<L>(&mut tape.gx_prev),
+                lanes_mut::<L>(&mut tape.gv_prev),
+                lanes_mut::<L>(&mut tape.gdelta_prev),
+            );
+            plant.step_vjp_lanes(xp, vp, dp, rt, rec, gx, lanes(&tape.gv), gxp, gvp, gdp);
+            if !same_model {
+                let mrec = &lanes::<L>(&tape.model_rec)[c * ml..(c + 1) * ml];
+                self.model.step_vjp_lanes(
                     xp,
                     vp,
                     dp,
-                    r,
-                    rec_t,
-                    gx,
-                    &tape.gv[q * nv..(q + 1) * nv],
+                    rt,
+                    mrec,
+                    lanes(&tape.neg_g_w_hat),
+                    lanes(&tape.zeros_v),
                     gxp,
                     gvp,
                     gdp,
                 );
-                if !same_model {
-                    self.model.step_vjp(
-                        xp,
-                        vp,
-                        dp,
-                        r,
-                        &tape.neg_g_w_hat,
-                        &tape.zeros_v,
-                        gxp,
-                        gvp,
-                        gdp,
-                    );
-                }
             }
             std::mem::swap(&mut tape.gx, &mut tape.gx_prev);
             std::mem::swap(&mut tape.gv, &mut tape.gv_prev);

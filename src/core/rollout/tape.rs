@@ -3,18 +3,19 @@
 //! and block width is reused across blocks ([`with_thread_tape`]); a block overwrites
 //! everything it reads.
 //!
-//! The plant side keeps each rollout's vectors contiguous (slot, then lane, then element: the
-//! [`Plant`] trait works on one rollout's slices); the controller side is structure of arrays
-//! ([`crate::core::lanes`]), and each step moves ŵ, r and δ between the two layouts.
+//! Every buffer is structure of arrays ([`crate::core::lanes`]): element i of the block's L
+//! rollouts is one lane vector, so the plant ([`Plant::step_lanes`]), the controller and the
+//! loss all run on the same layout. With one lane it is the plain per-step layout.
 
 use crate::core::controller::{CompiledController, ControllerTape, ControllerWork};
 use crate::core::plant::Plant;
 
 /// The memory of a block of `lanes` rollouts. Step t of the plant state x, the base
-/// controller's state v, the offset δ, the plant's own record ([`Plant::record_len`]) and the
-/// controller's records live in slot t mod `slots`: a rollout with its gradient keeps every
-/// step (slots ≥ horizon), a plain simulation only the last two (step t reads step t − 1
-/// alone). Plant-side buffers hold lane q of slot c at `(c · lanes + q) · width`.
+/// controller's state v, the offset δ, the reference r, the plant's and the model's records
+/// ([`Plant::record_len`]) and the controller's records live in slot t mod `slots`: a rollout
+/// with its gradient keeps every step (slots ≥ horizon), a plain simulation only the last two
+/// (step t reads step t − 1 alone). A buffer of `width` elements per step holds element i of
+/// slot c in lane vector `c · width + i`.
 pub struct Tape {
     pub(super) slots: usize,
     pub(super) lanes: usize,
@@ -22,36 +23,30 @@ pub struct Tape {
     pub(super) nv: usize,
     pub(super) nr: usize,
     pub(super) rec_len: usize,
+    pub(super) model_rec_len: usize,
     pub(super) x: Vec<f64>,
     pub(super) v: Vec<f64>,
     pub(super) delta: Vec<f64>,
+    pub(super) r: Vec<f64>,
     pub(super) plant_rec: Vec<f64>,
+    pub(super) model_rec: Vec<f64>,
     pub(super) controller: ControllerTape,
     /// Loss gradient of each step with respect to xₜ and δₜ (recorded in the forward pass:
     /// it depends on nothing later); empty for a simulation.
     pub(super) gloss_x: Vec<f64>,
     pub(super) gloss_delta: Vec<f64>,
     pub(super) work: ControllerWork,
-    // Scratch of one step.
+    // Scratch of one step, `lanes` wide.
     pub(super) zeros_x: Vec<f64>,
     pub(super) zeros_v: Vec<f64>,
     pub(super) zeros_r: Vec<f64>,
     pub(super) model_x: Vec<f64>,
     pub(super) model_v: Vec<f64>,
-    /// ŵ, r and δ of the block in lanes (structure of arrays), for the controller.
-    pub(super) w_hat_lanes: Vec<f64>,
-    pub(super) r_lanes: Vec<f64>,
-    pub(super) delta_lanes: Vec<f64>,
-    /// Sizes of the tracked outputs and of the velocities.
-    pub(super) np: usize,
+    pub(super) w_hat: Vec<f64>,
+    /// The number of velocities.
     pub(super) nvel: usize,
-    /// Each lane's outputs and velocities (lane-major), and the same in lanes for the loss,
-    /// with the loss's gradients.
+    /// The outputs and velocities of step t for the loss, and the loss's gradients.
     pub(super) pos: Vec<f64>,
-    pub(super) pos_lanes: Vec<f64>,
-    pub(super) vel_lanes: Vec<f64>,
-    pub(super) gpos_lanes: Vec<f64>,
-    pub(super) gvel_lanes: Vec<f64>,
     pub(super) vel: Vec<f64>,
     pub(super) gpos: Vec<f64>,
     pub(super) gvel: Vec<f64>,
@@ -64,8 +59,6 @@ pub struct Tape {
     pub(super) gdelta_prev: Vec<f64>,
     pub(super) g_w_hat: Vec<f64>,
     pub(super) neg_g_w_hat: Vec<f64>,
-    pub(super) g_w_hat_lanes: Vec<f64>,
-    pub(super) g_delta_lanes: Vec<f64>,
 }
 
 impl Tape {
@@ -91,8 +84,9 @@ impl Tape {
                 Vec::new()
             }
         };
-        let per_lane = |w: usize| vec![0.0; lanes * w];
-        let (nt, nvel) = (plant.reference_dim(), plant.velocities().len());
+        let steps = |w: usize| vec![0.0; slots * lanes * w];
+        let one = |w: usize| vec![0.0; lanes * w];
+        let nvel = plant.velocities().len();
         Self {
             slots,
             lanes,
@@ -100,42 +94,36 @@ impl Tape {
             nv,
             nr,
             rec_len,
-            x: vec![0.0; slots * lanes * nx],
-            v: vec![0.0; slots * lanes * nv],
-            delta: vec![0.0; slots * lanes * nr],
-            plant_rec: vec![0.0; slots * lanes * rec_len],
+            model_rec_len: rec_len,
+            x: steps(nx),
+            v: steps(nv),
+            delta: steps(nr),
+            r: steps(nr),
+            plant_rec: steps(rec_len),
+            model_rec: steps(rec_len),
             controller: ControllerTape::new_lanes(controller, slots, backward, lanes),
             gloss_x: grad(nx),
             gloss_delta: grad(nr),
             work: controller.new_work_lanes(nx, nr, lanes),
-            zeros_x: vec![0.0; nx],
-            zeros_v: vec![0.0; nv],
-            zeros_r: vec![0.0; nr],
-            model_x: vec![0.0; nx],
-            model_v: vec![0.0; nv],
-            w_hat_lanes: per_lane(nx),
-            r_lanes: per_lane(nr),
-            delta_lanes: per_lane(nr),
-            np: nt,
+            zeros_x: one(nx),
+            zeros_v: one(nv),
+            zeros_r: one(nr),
+            model_x: one(nx),
+            model_v: one(nv),
+            w_hat: one(nx),
             nvel,
-            pos: per_lane(nt),
-            pos_lanes: per_lane(nt),
-            vel_lanes: per_lane(nvel),
-            gpos_lanes: per_lane(nt),
-            gvel_lanes: per_lane(nvel),
-            vel: per_lane(nvel),
-            gpos: vec![0.0; nt],
-            gvel: vec![0.0; nvel],
-            gx: per_lane(nx),
-            gv: per_lane(nv),
-            gdelta: per_lane(nr),
-            gx_prev: per_lane(nx),
-            gv_prev: per_lane(nv),
-            gdelta_prev: per_lane(nr),
-            g_w_hat: vec![0.0; nx],
-            neg_g_w_hat: vec![0.0; nx],
-            g_w_hat_lanes: per_lane(nx),
-            g_delta_lanes: per_lane(nr),
+            pos: one(nr),
+            vel: one(nvel),
+            gpos: one(nr),
+            gvel: one(nvel),
+            gx: one(nx),
+            gv: one(nv),
+            gdelta: one(nr),
+            gx_prev: one(nx),
+            gv_prev: one(nv),
+            gdelta_prev: one(nr),
+            g_w_hat: one(nx),
+            neg_g_w_hat: one(nx),
         }
     }
 
@@ -154,23 +142,24 @@ impl Tape {
             && self.nv == plant.controller_dim()
             && self.nr == plant.reference_dim()
             && self.rec_len == plant.record_len()
-            && self.np == plant.reference_dim()
             && self.nvel == plant.velocities().len()
             && self.slots >= slots
             && self.controller.fits(controller, slots, backward, lanes)
             && (!backward || self.gloss_x.len() == self.slots * self.lanes * self.nx)
     }
 
+    /// Makes room for a nominal model whose record has `len` values per step.
+    pub(super) fn fit_model(&mut self, len: usize) {
+        if self.model_rec_len != len {
+            self.model_rec_len = len;
+            self.model_rec = vec![0.0; self.slots * self.lanes * len];
+        }
+    }
+
     /// Step t's slot index.
     #[inline]
     pub(super) fn slot(&self, t: usize) -> usize {
         t % self.slots
-    }
-
-    /// Where lane q of step t's slot starts in a plant-side buffer of `width` per rollout.
-    #[inline]
-    pub(super) fn at(&self, t: usize, q: usize, width: usize) -> usize {
-        (self.slot(t) * self.lanes + q) * width
     }
 }
 

@@ -12,7 +12,10 @@ pub mod poles;
 pub use poles::{AxisGains, PolePlacement, place_axis};
 
 use super::Plant;
-use crate::core::linalg::{Matrix, copy_small, gemv_cm, gemv_rm_t};
+use super::lanes::{output_tracked, output_vjp_tracked};
+use crate::core::fastmath::tanh;
+use crate::core::lanes::{Init, Lane, gemv, lanes, lanes_mut};
+use crate::core::linalg::Matrix;
 use serde::{Deserialize, Serialize};
 
 /// Physical constants of one robot (all agents share them).
@@ -193,8 +196,8 @@ impl Robots {
     }
 }
 
-// Fixed-size scratch for F and the updated integrator: N ≤ MAX_AGENTS avoids allocation in
-// the hot path. Larger teams fall back to a heap buffer.
+// Fixed-size scratch for F and its cotangents: N ≤ MAX_AGENTS avoids allocation in the hot
+// path. Larger teams fall back to a heap buffer.
 const MAX_AGENTS: usize = 16;
 
 impl Plant for Robots {
@@ -228,23 +231,45 @@ impl Plant for Robots {
         x_next: &mut [f64],
         v_next: &mut [f64],
     ) {
-        self.step_impl(x, v, delta, r, x_next, v_next, None);
+        with_lanes(2 * self.agents, |rec: &mut [Lane<1>]| {
+            self.step_lanes::<1>(
+                lanes(x),
+                lanes(v),
+                lanes(delta),
+                lanes(r),
+                lanes_mut(x_next),
+                lanes_mut(v_next),
+                rec,
+            )
+        });
     }
 
     #[inline]
     fn step_vjp(
         &self,
         x: &[f64],
-        v: &[f64],
-        delta: &[f64],
-        r: &[f64],
+        _v: &[f64],
+        _delta: &[f64],
+        _r: &[f64],
         gx_next: &[f64],
         gv_next: &[f64],
         gx: &mut [f64],
         gv: &mut [f64],
         gdelta: &mut [f64],
     ) {
-        self.step_vjp_impl(x, v, delta, r, None, gx_next, gv_next, gx, gv, gdelta);
+        with_lanes(2 * self.agents, |rec: &mut [Lane<1>]| {
+            for (i, th) in rec.iter_mut().enumerate() {
+                *th = [tanh(x[4 * (i / 2) + i % 2 + 2])];
+            }
+            self.step_vjp_impl::<1>(
+                rec,
+                lanes(gx_next),
+                lanes(gv_next),
+                lanes_mut(gx),
+                lanes_mut(gv),
+                lanes_mut(gdelta),
+            )
+        });
     }
 
     /// tanh(q) of every axis: the drag term's, reused by the VJP (its derivative 1 − tanh²).
@@ -263,16 +288,24 @@ impl Plant for Robots {
         v_next: &mut [f64],
         record: &mut [f64],
     ) {
-        self.step_impl(x, v, delta, r, x_next, v_next, Some(record));
+        self.step_lanes::<1>(
+            lanes(x),
+            lanes(v),
+            lanes(delta),
+            lanes(r),
+            lanes_mut(x_next),
+            lanes_mut(v_next),
+            lanes_mut(record),
+        );
     }
 
     #[inline]
     fn step_vjp_recorded(
         &self,
-        x: &[f64],
-        v: &[f64],
-        delta: &[f64],
-        r: &[f64],
+        _x: &[f64],
+        _v: &[f64],
+        _delta: &[f64],
+        _r: &[f64],
         record: &[f64],
         gx_next: &[f64],
         gv_next: &[f64],
@@ -280,117 +313,152 @@ impl Plant for Robots {
         gv: &mut [f64],
         gdelta: &mut [f64],
     ) {
-        self.step_vjp_impl(
-            x,
-            v,
-            delta,
-            r,
-            Some(record),
-            gx_next,
-            gv_next,
-            gx,
-            gv,
-            gdelta,
+        self.step_vjp_impl::<1>(
+            lanes(record),
+            lanes(gx_next),
+            lanes(gv_next),
+            lanes_mut(gx),
+            lanes_mut(gv),
+            lanes_mut(gdelta),
         );
+    }
+
+    #[inline]
+    fn step_lanes<const L: usize>(
+        &self,
+        x: &[Lane<L>],
+        v: &[Lane<L>],
+        delta: &[Lane<L>],
+        r: &[Lane<L>],
+        x_next: &mut [Lane<L>],
+        v_next: &mut [Lane<L>],
+        record: &mut [Lane<L>],
+    ) {
+        self.step_impl(x, v, delta, r, x_next, v_next, record);
+    }
+
+    #[inline]
+    fn step_vjp_lanes<const L: usize>(
+        &self,
+        _x: &[Lane<L>],
+        _v: &[Lane<L>],
+        _delta: &[Lane<L>],
+        _r: &[Lane<L>],
+        record: &[Lane<L>],
+        gx_next: &[Lane<L>],
+        gv_next: &[Lane<L>],
+        gx: &mut [Lane<L>],
+        gv: &mut [Lane<L>],
+        gdelta: &mut [Lane<L>],
+    ) {
+        self.step_vjp_impl(record, gx_next, gv_next, gx, gv, gdelta);
+    }
+
+    #[inline]
+    fn output_lanes<const L: usize>(&self, x: &[Lane<L>], y: &mut [Lane<L>]) {
+        output_tracked(&self.tracked, x, y);
+    }
+
+    #[inline]
+    fn output_vjp_lanes<const L: usize>(&self, _x: &[Lane<L>], gy: &[Lane<L>], gx: &mut [Lane<L>]) {
+        output_vjp_tracked(&self.tracked, gy, gx);
     }
 }
 
 impl Robots {
-    /// [`Plant::step`]; writes tanh(q) per axis into `tanh_q` if given.
+    /// [`Plant::step_lanes`]: L rollouts side by side; writes tanh(q) per axis into
+    /// `tanh_q`. The per-rollout step is its one-lane case.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn step_impl(
+    fn step_impl<const L: usize>(
         &self,
-        x: &[f64],
-        v: &[f64],
-        delta: &[f64],
-        r: &[f64],
-        x_next: &mut [f64],
-        v_next: &mut [f64],
-        mut tanh_q: Option<&mut [f64]>,
+        x: &[Lane<L>],
+        v: &[Lane<L>],
+        delta: &[Lane<L>],
+        r: &[Lane<L>],
+        x_next: &mut [Lane<L>],
+        v_next: &mut [Lane<L>],
+        tanh_q: &mut [Lane<L>],
     ) {
         let nr = 2 * self.agents;
         let RobotPhysics { h, mass, k, b, b2 } = self.phys;
         // v⁺ = v + (r + δ − p)
         for i in 0..nr {
-            let p = x[4 * (i / 2) + i % 2];
-            v_next[i] = v[i] + (r[i] + delta[i] - p);
-        }
-        let mut stack = [0.0; 2 * MAX_AGENTS];
-        let mut heap = Vec::new();
-        let force: &mut [f64] = if nr <= stack.len() {
-            &mut stack[..nr]
-        } else {
-            heap.resize(nr, 0.0);
-            &mut heap
-        };
-        // F = −K_p x − K_i v⁺
-        gemv_cm(force, &self.kp_cm, x);
-        gemv_cm(force, &self.ki_cm, v_next);
-        for i in 0..nr {
-            let base = 4 * (i / 2) + i % 2;
-            let (p, q) = (x[base], x[base + 2]);
-            let th = crate::core::fastmath::tanh_split(q);
-            if let Some(rec) = tanh_q.as_deref_mut() {
-                rec[i] = th;
+            let p = &x[4 * (i / 2) + i % 2];
+            for q in 0..L {
+                v_next[i][q] = v[i][q] + (r[i][q] + delta[i][q] - p[q]);
             }
-            x_next[base] = p + h * q;
-            x_next[base + 2] =
-                q + h * (-k / mass * p - b / mass * q) - h * b2 / mass * th - h / mass * force[i];
         }
+        with_lanes(nr, |force: &mut [Lane<L>]| {
+            // F = −K_p x − K_i v⁺ (the sign is carried by the gains)
+            gemv(force, Init::Zero, &self.kp_cm, x);
+            gemv(force, Init::Add, &self.ki_cm, v_next);
+            for i in 0..nr {
+                let base = 4 * (i / 2) + i % 2;
+                for l in 0..L {
+                    let (p, q) = (x[base][l], x[base + 2][l]);
+                    let th = tanh(q);
+                    tanh_q[i][l] = th;
+                    x_next[base][l] = p + h * q;
+                    x_next[base + 2][l] = q + h * (-k / mass * p - b / mass * q)
+                        - h * b2 / mass * th
+                        - h / mass * force[i][l];
+                }
+            }
+        });
     }
 
-    /// [`Plant::step_vjp`]; takes tanh(q) per axis from `tanh_q` if given (as left by
-    /// [`Self::step_impl`] at the same x, so the result is the same).
+    /// [`Plant::step_vjp_lanes`], given tanh(q) per axis as [`Self::step_impl`] left it.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn step_vjp_impl(
+    fn step_vjp_impl<const L: usize>(
         &self,
-        x: &[f64],
-        _v: &[f64],
-        _delta: &[f64],
-        _r: &[f64],
-        tanh_q: Option<&[f64]>,
-        gx_next: &[f64],
-        gv_next: &[f64],
-        gx: &mut [f64],
-        gv: &mut [f64],
-        gdelta: &mut [f64],
+        tanh_q: &[Lane<L>],
+        gx_next: &[Lane<L>],
+        gv_next: &[Lane<L>],
+        gx: &mut [Lane<L>],
+        gv: &mut [Lane<L>],
+        gdelta: &mut [Lane<L>],
     ) {
         let nr = 2 * self.agents;
         let RobotPhysics { h, mass, k, b, b2 } = self.phys;
-        let mut stack = [0.0; 4 * MAX_AGENTS];
-        let mut heap = Vec::new();
-        let buf: &mut [f64] = if 2 * nr <= stack.len() {
-            &mut stack[..2 * nr]
-        } else {
-            heap.resize(2 * nr, 0.0);
-            &mut heap
-        };
-        let (g_force, gv_total) = buf.split_at_mut(nr);
-        // x⁺ depends on F through −h/m F (the sign of F = −K… is carried by the gains).
-        for i in 0..nr {
-            let base = 4 * (i / 2) + i % 2;
-            g_force[i] = -h / mass * gx_next[base + 2];
-        }
-        // F = K_p x + K_i v⁺ up to the sign folded above: gx += K_pᵀ gF, gv⁺ += K_iᵀ gF.
-        copy_small(gv_total, gv_next);
-        gemv_rm_t(gv_total, &self.ki_rm, g_force);
-        gemv_rm_t(gx, &self.kp_rm, g_force);
-        for i in 0..nr {
-            let base = 4 * (i / 2) + i % 2;
-            let q = x[base + 2];
-            let (gp_next, gq_next) = (gx_next[base], gx_next[base + 2]);
-            let th = match tanh_q {
-                Some(rec) => rec[i],
-                None => crate::core::fastmath::tanh_split(q),
-            };
-            gx[base] += gp_next - h * k / mass * gq_next - gv_total[i];
-            gx[base + 2] +=
-                h * gp_next + gq_next * (1.0 - h * b / mass - h * b2 / mass * (1.0 - th * th));
-            gv[i] += gv_total[i];
-            gdelta[i] += gv_total[i];
-        }
+        with_lanes(2 * nr, |buf: &mut [Lane<L>]| {
+            let (g_force, gv_total) = buf.split_at_mut(nr);
+            // x⁺ depends on F through −h/m F (the sign of F = −K… is carried by the gains).
+            for i in 0..nr {
+                let base = 4 * (i / 2) + i % 2;
+                for q in 0..L {
+                    g_force[i][q] = -h / mass * gx_next[base + 2][q];
+                }
+            }
+            // F = K_p x + K_i v⁺ up to the sign folded above: gx += K_pᵀ gF, gv⁺ += K_iᵀ gF.
+            gv_total.copy_from_slice(gv_next);
+            gemv(gv_total, Init::Add, &self.ki_rm, g_force);
+            gemv(gx, Init::Add, &self.kp_rm, g_force);
+            for i in 0..nr {
+                let base = 4 * (i / 2) + i % 2;
+                for q in 0..L {
+                    let (gp_next, gq_next) = (gx_next[base][q], gx_next[base + 2][q]);
+                    let th = tanh_q[i][q];
+                    gx[base][q] += gp_next - h * k / mass * gq_next - gv_total[i][q];
+                    gx[base + 2][q] += h * gp_next
+                        + gq_next * (1.0 - h * b / mass - h * b2 / mass * (1.0 - th * th));
+                    gv[i][q] += gv_total[i][q];
+                    gdelta[i][q] += gv_total[i][q];
+                }
+            }
+        });
+    }
+}
+
+/// Runs `f` on `n` zeroed lane vectors: on the stack for up to [`MAX_AGENTS`] agents' worth.
+#[inline(always)]
+fn with_lanes<const L: usize, R>(n: usize, f: impl FnOnce(&mut [Lane<L>]) -> R) -> R {
+    if n <= 4 * MAX_AGENTS {
+        let mut stack = [[0.0; L]; 4 * MAX_AGENTS];
+        f(&mut stack[..n])
+    } else {
+        f(&mut vec![[0.0; L]; n])
     }
 }
 
