@@ -162,12 +162,19 @@ fn map_slice(v: &mut [f64], f8: fn(&mut [f64; 8]), f4: fn(&mut [f64; 4])) {
     }
 }
 
+#[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+mod avx512;
+
 macro_rules! block_kernels {
     ($name8:ident, $name4:ident, $f:ident) => {
         // Not inlined: a separate small function keeps LLVM from vectorising across blocks
         // (with shuffles and spills) instead of within one.
         #[inline(never)]
         fn $name8(a: &mut [f64; 8]) {
+            // With AVX-512: one 512-bit kernel, the same bits (see `avx512`).
+            #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+            avx512::$name8(a);
+            #[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
             a.iter_mut().for_each(|z| *z = $f(*z));
         }
         #[inline(never)]
@@ -269,15 +276,42 @@ mod tests {
     #[test]
     fn slices_give_the_scalar_values() {
         let mut rng = Rng::seed_from_u64(5);
+        // Every kernel's edge cases: both clamps, NaN, ±0, ±∞, tiny and huge magnitudes.
+        let special = [
+            f64::NAN,
+            0.0,
+            -0.0,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            800.0,
+            -800.0,
+            709.5,
+            -708.5,
+            1e-300,
+            -1e-300,
+            19.1,
+            -19.1,
+            1e300,
+        ];
         for len in 0..30 {
-            let x: Vec<f64> = (0..len).map(|_| 4.0 * rng.normal()).collect();
+            let x: Vec<f64> = (0..len)
+                .map(|i| {
+                    if rng.uniform_in(0.0, 1.0) < 0.3 {
+                        special[i % special.len()]
+                    } else {
+                        4.0 * rng.normal()
+                    }
+                })
+                .collect();
             let mut s = x.clone();
             sigmoid_slice(&mut s);
             let mut t = x.clone();
             tanh_slice(&mut t);
+            // The same bits, or NaN for NaN (a NaN's sign and payload are not specified).
+            let same = |a: f64, b: f64| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
             for i in 0..len {
-                assert_eq!(s[i].to_bits(), sigmoid(x[i]).to_bits());
-                assert_eq!(t[i].to_bits(), tanh(x[i]).to_bits());
+                assert!(same(s[i], sigmoid(x[i])), "sigmoid({}): {}", x[i], s[i]);
+                assert!(same(t[i], tanh(x[i])), "tanh({}): {}", x[i], t[i]);
             }
         }
     }

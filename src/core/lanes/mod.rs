@@ -14,6 +14,9 @@
 //! (tested bit for bit). Only the parameter-gradient sums Σₜ gₜ aₜᵀ ([`add_gt_a`]) mix the
 //! lanes of a block, in a fixed order.
 
+#[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+mod avx512;
+
 /// L values of one element, one per rollout of a block.
 pub type Lane<const L: usize> = [f64; L];
 
@@ -57,6 +60,14 @@ pub fn gemv<const L: usize>(y: &mut [[f64; L]], init: Init<'_>, a_cm: &[f64], x:
     debug_assert_eq!(a_cm.len(), rows * x.len());
     if let Init::Bias(b) = init {
         debug_assert_eq!(b.len(), rows);
+    }
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+    if L == 8 {
+        let (y8, x8) = (
+            y.as_flattened_mut().as_chunks_mut::<8>().0,
+            x.as_flattened().as_chunks::<8>().0,
+        );
+        return avx512::gemv(y8, init, a_cm, x8);
     }
     if L == 1 {
         macro_rules! fixed {
@@ -163,6 +174,18 @@ impl<'a, const L: usize> LaneView<'a, L> {
         }
     }
 
+    /// This view with its lane count spelled out (`L == 8`).
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+    fn as_lanes8(self) -> LaneView<'a, 8> {
+        LaneView {
+            data: self.data.as_flattened().as_chunks::<8>().0,
+            steps: self.steps,
+            stride: self.stride,
+            offset: self.offset,
+            width: self.width,
+        }
+    }
+
     /// Columns `offset .. offset + width` of this view.
     pub fn cols(self, offset: usize, width: usize) -> Self {
         debug_assert!(self.offset + offset + width <= self.stride || self.steps == 0);
@@ -195,6 +218,10 @@ pub fn add_gt_a<const L: usize>(
     debug_assert_eq!(g.steps, a.steps);
     let (r, w) = (g.width, a.width);
     debug_assert!(r == 0 || w == 0 || (r - 1) * ldc + col0 + w <= c.len());
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+    if L == 8 {
+        return avx512::add_gt_a(c, ldc, col0, g.as_lanes8(), a.as_lanes8());
+    }
     let mut put = |i: usize, j: usize, lanes: &[f64; L]| {
         let mut s = lanes[0];
         for &v in &lanes[1..] {
@@ -344,35 +371,58 @@ mod tests {
         }
     }
 
+    /// The weight-gradient sums of L lanes for every tile shape and edge (r, w = 1 .. 9):
+    /// each entry the bits of "over t in order per lane (fused multiply-adds), then the lanes
+    /// in order", whatever kernel (and register tile) computes it.
+    fn gradient_sums_in_the_documented_order<const L: usize>(rng: &mut Rng) {
+        let (steps, k) = (6, 12);
+        for r in 1..=9 {
+            for w in 1..=9 {
+                let g = random(steps * r * L, rng);
+                let a = random(steps * k * L, rng);
+                let ldc = w + 2;
+                let mut c = random(r * ldc, rng);
+                let mut want = c.clone();
+                // a's columns 3..3+w, into C's columns 1..1+w.
+                let av = LaneView::full(lanes::<L>(&a), steps, k).cols(3, w);
+                add_gt_a::<L>(&mut c, ldc, 1, LaneView::full(lanes(&g), steps, r), av);
+                for i in 0..r {
+                    for j in 0..w {
+                        let mut acc = [0.0; L];
+                        for t in 0..steps {
+                            for q in 0..L {
+                                let (gv, aval) =
+                                    (g[(t * r + i) * L + q], a[(t * k + 3 + j) * L + q]);
+                                acc[q] = gv.mul_add(aval, acc[q]);
+                            }
+                        }
+                        let mut s = acc[0];
+                        for &v in &acc[1..] {
+                            s += v;
+                        }
+                        want[i * ldc + 1 + j] += s;
+                    }
+                }
+                for (got, want) in c.iter().zip(&want) {
+                    assert_eq!(
+                        got.to_bits(),
+                        want.to_bits(),
+                        "L {L}, {r} × {w}: {got} vs {want}"
+                    );
+                }
+            }
+        }
+    }
+
     #[test]
     fn gradient_sums_match_the_naive_sums() {
         let mut rng = Rng::seed_from_u64(8);
-        let (steps, r, w, k) = (6, 7, 5, 9);
+        gradient_sums_in_the_documented_order::<1>(&mut rng);
+        gradient_sums_in_the_documented_order::<2>(&mut rng);
+        gradient_sums_in_the_documented_order::<4>(&mut rng);
+        gradient_sums_in_the_documented_order::<8>(&mut rng);
+        let (steps, r) = (6, 7);
         let g = random(steps * r * 4, &mut rng);
-        let a = random(steps * k * 4, &mut rng);
-        let ldc = w + 2;
-        let mut c = random(r * ldc, &mut rng);
-        let mut want = c.clone();
-        // a's columns 3..3+w, into C's columns 1..1+w.
-        let av = LaneView::full(lanes::<4>(&a), steps, k).cols(3, w);
-        add_gt_a::<4>(&mut c, ldc, 1, LaneView::full(lanes(&g), steps, r), av);
-        for i in 0..r {
-            for j in 0..w {
-                let mut s = 0.0;
-                for t in 0..steps {
-                    for q in 0..4 {
-                        s += g[(t * r + i) * 4 + q] * a[(t * k + 3 + j) * 4 + q];
-                    }
-                }
-                want[i * ldc + 1 + j] += s;
-            }
-        }
-        for (got, want) in c.iter().zip(&want) {
-            assert!(
-                (got - want).abs() <= 1e-13 * want.abs().max(1.0),
-                "{got} vs {want}"
-            );
-        }
         let mut sums = vec![0.5; r];
         add_col_sums::<4>(&mut sums, LaneView::full(lanes(&g), steps, r));
         for (i, s) in sums.iter().enumerate() {
