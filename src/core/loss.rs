@@ -385,24 +385,31 @@ impl LossConfig {
             // lanes (the exponential included), with the covariance's reciprocals once per
             // pair: divisions are the slowest vector operation here.
             let s = grad.as_ref().map_or(0.0, |g| g.scale);
+            // Summed here and stored once: a lane vector, not a field of L structs.
+            let mut total = [0.0; L];
             for ob in &self.obstacles {
                 let (i0, i1) = (1.0 / ob.cov[0], 1.0 / ob.cov[1]);
                 // N(p; c, diag(σ²)) = e^{…} / (2π √(σ²ₓ σ²ᵧ)).
                 let inv_norm = (i0 * i1).sqrt() * (1.0 / std::f64::consts::TAU);
                 for i in 0..agents {
                     let (mut dens, mut gx, mut gy) = ([0.0; L], [0.0; L], [0.0; L]);
+                    let (mut dx, mut dy) = ([0.0; L], [0.0; L]);
                     for l in 0..L {
-                        let dx = pos[2 * i][l] - ob.center[0];
-                        let dy = pos[2 * i + 1][l] - ob.center[1];
-                        let e = -0.5 * (dx * dx * i0 + dy * dy * i1);
-                        dens[l] = crate::core::fastmath::exp(e) * inv_norm;
+                        dx[l] = pos[2 * i][l] - ob.center[0];
+                        dy[l] = pos[2 * i + 1][l] - ob.center[1];
+                        dens[l] = -0.5 * (dx[l] * dx[l] * i0 + dy[l] * dy[l] * i1);
+                    }
+                    crate::core::fastmath::exp_lanes(&mut dens);
+                    for l in 0..L {
+                        let (dx, dy) = (dx[l], dy[l]);
+                        dens[l] *= inv_norm;
                         // ∂/∂p of ao·N is −ao·N·(p − c)/σ².
                         let g = s * ao * dens[l];
                         gx[l] = g * dx * i0;
                         gy[l] = g * dy * i1;
                     }
                     for l in 0..L {
-                        terms[l].obstacle += ao * dens[l];
+                        total[l] += ao * dens[l];
                     }
                     if let Some(gr) = grad.as_mut() {
                         for l in 0..L {
@@ -411,6 +418,9 @@ impl LossConfig {
                         }
                     }
                 }
+            }
+            for l in 0..L {
+                terms[l].obstacle = total[l];
             }
         }
         terms

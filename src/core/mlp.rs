@@ -327,17 +327,30 @@ impl CompiledMlp {
     /// [`Self::forward`] for L rollouts in lockstep ([`crate::core::lanes`]).
     #[inline]
     pub fn forward_lanes<const L: usize>(&self, acts: &mut [[f64; L]]) {
-        let n_layers = self.weight_cm.len();
-        let mut off = 0;
-        for k in 0..n_layers {
-            let (w_in, w_out) = (self.widths[k], self.widths[k + 1]);
-            let (prev, rest) = acts[off..].split_at_mut(w_in);
-            let out = &mut rest[..w_out];
+        for piece in 0..self.forward_pieces() {
+            self.forward_piece(acts, piece);
+        }
+    }
+
+    /// The forward pass in order is pieces 0, 1, …: each layer's product, then (but for the
+    /// output layer) its activation.
+    pub fn forward_pieces(&self) -> usize {
+        2 * self.weight_cm.len() - 1
+    }
+
+    /// Piece `piece` of the forward pass ([`Self::forward_pieces`]), on the activations of
+    /// the pieces before it.
+    #[inline]
+    pub fn forward_piece<const L: usize>(&self, acts: &mut [[f64; L]], piece: usize) {
+        let k = piece / 2;
+        let off: usize = self.widths[..k].iter().sum();
+        let (w_in, w_out) = (self.widths[k], self.widths[k + 1]);
+        let (prev, rest) = acts[off..].split_at_mut(w_in);
+        let out = &mut rest[..w_out];
+        if piece.is_multiple_of(2) {
             gemv(out, Init::Bias(&self.bias[k]), &self.weight_cm[k], prev);
-            if k + 1 < n_layers {
-                self.activation.apply_slice(out.as_flattened_mut());
-            }
-            off += w_in;
+        } else {
+            self.activation.apply_slice(out.as_flattened_mut());
         }
     }
 

@@ -131,7 +131,30 @@ impl CompiledController {
                 let ren = self.ren.as_ref().expect("REN present for rPB/bPB");
                 let n = ren.dims().state;
                 cur.s[n..n + w_hat.len()].copy_from_slice(w_hat);
-                ren.step_lanes(cur.s, cur.xi_next, cur.y);
+                // M1 and M2 are independent until their product: M2's pieces go between
+                // the links of M1's tanh chain, so that the processor works on them while it
+                // waits for each tanh (the same operations, so the same bits).
+                ren.chain_start(cur.s);
+                let mlp_pieces = match &self.mlp {
+                    Some(mlp) => {
+                        cur.acts[..w_hat.len()].copy_from_slice(w_hat);
+                        cur.acts[w_hat.len()..w_hat.len() + r.len()].copy_from_slice(r);
+                        mlp.forward_pieces()
+                    }
+                    None => 0,
+                };
+                let links = ren.dims().nl;
+                for j in 0..links.max(mlp_pieces) {
+                    if j < links {
+                        ren.chain_link(cur.s, j);
+                    }
+                    if let Some(mlp) = &self.mlp
+                        && j < mlp_pieces
+                    {
+                        mlp.forward_piece(cur.acts, j);
+                    }
+                }
+                ren.chain_end(cur.s, cur.xi_next, cur.y);
                 // The saturated output replaces y on the tape: its derivative 1 − (y/A)² is
                 // a function of it.
                 if let Some(bound) = self.m1_bound {
@@ -139,10 +162,7 @@ impl CompiledController {
                         *y = bound * (*y / bound).tanh();
                     }
                 }
-                if let Some(mlp) = &self.mlp {
-                    cur.acts[..w_hat.len()].copy_from_slice(w_hat);
-                    cur.acts[w_hat.len()..w_hat.len() + r.len()].copy_from_slice(r);
-                    mlp.forward_lanes(cur.acts);
+                if self.mlp.is_some() {
                     let m = &cur.acts[cur.acts.len() - delta.len()..];
                     for ((d, y), mi) in delta.iter_mut().zip(cur.y.iter()).zip(m) {
                         for q in 0..L {

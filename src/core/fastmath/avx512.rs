@@ -1,4 +1,4 @@
-//! [`super::sigmoid`] and [`super::tanh`] on 8 values at once in 512-bit registers: the same
+//! [`super::exp`], [`super::sigmoid`] and [`super::tanh`] on 8 values at once in 512-bit registers: the same
 //! operations in the same order as the scalar kernel (fused multiply-adds where it has
 //! `mul_add`, the same clamps, the same integer arithmetic on the exponent), so every value
 //! is the scalar function's bits. One 8-value block is a single chain of vector
@@ -63,6 +63,15 @@ fn exp_parts(x: __m512d) -> (__m512d, __m512d) {
             _mm512_set1_epi64(1023),
         )));
         (scale, q)
+    }
+}
+
+/// [`super::exp`] of each of 8 values.
+#[inline(always)]
+pub fn exp8(a: &mut [f64; 8]) {
+    unsafe {
+        let (s, q) = exp_parts(_mm512_loadu_pd(a.as_ptr()));
+        _mm512_storeu_pd(a.as_mut_ptr(), fma(s, q, s));
     }
 }
 

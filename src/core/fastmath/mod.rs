@@ -191,6 +191,19 @@ pub fn sigmoid_slice(v: &mut [f64]) {
     map_slice(v, sigmoid8, sigmoid4);
 }
 
+/// `v ← eᵛ` for the L lanes of one element ([`crate::core::lanes`]); the same values as
+/// [`exp`]. Eight lanes are one block kernel.
+#[inline(always)]
+pub fn exp_lanes<const L: usize>(v: &mut [f64; L]) {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+    if L == 8 {
+        let v8: &mut [f64; 8] = v.as_mut_slice().try_into().expect("8 lanes");
+        avx512::exp8(v8);
+        return;
+    }
+    v.iter_mut().for_each(|z| *z = exp(*z));
+}
+
 /// `v ← tanh v` elementwise; the same values as [`tanh`].
 pub fn tanh_slice(v: &mut [f64]) {
     map_slice(v, tanh8, tanh4);
@@ -307,6 +320,16 @@ mod tests {
             sigmoid_slice(&mut s);
             let mut t = x.clone();
             tanh_slice(&mut t);
+            for chunk in x.chunks_exact(8) {
+                let mut e: [f64; 8] = chunk.try_into().unwrap();
+                exp_lanes(&mut e);
+                for (got, &xi) in e.iter().zip(chunk) {
+                    assert!(
+                        got.to_bits() == exp(xi).to_bits() || (got.is_nan() && xi.is_nan()),
+                        "exp({xi}): {got}"
+                    );
+                }
+            }
             // The same bits, or NaN for NaN (a NaN's sign and payload are not specified).
             let same = |a: f64, b: f64| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
             for i in 0..len {

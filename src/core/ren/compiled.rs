@@ -170,6 +170,11 @@ impl CompiledRen {
 
     /// [`Self::step`] for L rollouts in lockstep ([`crate::core::lanes`]): lane q of every
     /// buffer is rollout q, and computes exactly what a one-lane step of it computes.
+    ///
+    /// The step is [`Self::chain_start`], then [`Self::chain_link`] for j = 0 .. l (the
+    /// equilibrium's chain of dependent tanh's), then [`Self::chain_end`]: a caller with other
+    /// independent work (the controller's MLP) may put it between the links, where the
+    /// processor runs it during the chain's latency.
     #[inline]
     pub fn step_lanes<const L: usize>(
         &self,
@@ -177,6 +182,16 @@ impl CompiledRen {
         xi_next: &mut [[f64; L]],
         y: &mut [[f64; L]],
     ) {
+        self.chain_start(s);
+        for j in 0..self.dims.nl {
+            self.chain_link(s, j);
+        }
+        self.chain_end(s, xi_next, y);
+    }
+
+    /// The pre-activations z = Λ⁻¹(C1 ξ + D12 u) into the w block of s = [ξ; u; w].
+    #[inline]
+    pub fn chain_start<const L: usize>(&self, s: &mut [[f64; L]]) {
         let RenDims {
             state: n,
             input: m,
@@ -185,24 +200,44 @@ impl CompiledRen {
         } = self.dims;
         debug_assert_eq!(s.len(), n + m + l);
         let (xu, w) = s.split_at_mut(n + m);
-        // z = Λ⁻¹(C1 ξ + D12 u), then the triangular part: as soon as wⱼ is known it is added
-        // into every later row (column j of D11), so consecutive tanh's are separated by a
-        // single multiply-add. Each zᵢ still sums its terms in the order j = 0, 1, … The
-        // branch-free tanh evaluates all lanes in one vector kernel.
         gemv(w, Init::Zero, &self.pre_cm, xu);
-        for j in 0..l {
-            let mut wj = w[j];
-            for v in wj.iter_mut() {
-                *v = crate::core::fastmath::tanh(*v);
-            }
-            w[j] = wj;
-            let col = &self.d11_cm[j * l + j + 1..(j + 1) * l];
-            for (wi, &dij) in w[j + 1..].iter_mut().zip(col) {
-                for q in 0..L {
-                    wi[q] = dij.mul_add(wj[q], wi[q]);
-                }
+    }
+
+    /// Link j of the triangular part: wⱼ = tanh(zⱼ + Σᵢ<ⱼ dⱼᵢ wᵢ), then, as soon as wⱼ is
+    /// known, it is added into every later row (column j of D11), so consecutive tanh's are
+    /// separated by a single multiply-add. Each zᵢ still sums its terms in the order
+    /// j = 0, 1, … The branch-free tanh evaluates all lanes in one vector kernel.
+    #[inline]
+    pub fn chain_link<const L: usize>(&self, s: &mut [[f64; L]], j: usize) {
+        let RenDims {
+            state: n,
+            input: m,
+            nl: l,
+            ..
+        } = self.dims;
+        let w = &mut s[n + m..];
+        let mut wj = w[j];
+        for v in wj.iter_mut() {
+            *v = crate::core::fastmath::tanh(*v);
+        }
+        w[j] = wj;
+        let col = &self.d11_cm[j * l + j + 1..(j + 1) * l];
+        for (wi, &dij) in w[j + 1..].iter_mut().zip(col) {
+            for q in 0..L {
+                wi[q] = dij.mul_add(wj[q], wi[q]);
             }
         }
+    }
+
+    /// ξ⁺ and y from the completed s.
+    #[inline]
+    pub fn chain_end<const L: usize>(
+        &self,
+        s: &[[f64; L]],
+        xi_next: &mut [[f64; L]],
+        y: &mut [[f64; L]],
+    ) {
+        let n = self.dims.state;
         gemv(xi_next, Init::Zero, &self.state_cm, s);
         match self.convention {
             OutputConvention::CurrentState => gemv(y, Init::Zero, &self.out_cm, s),

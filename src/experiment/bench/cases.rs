@@ -98,13 +98,17 @@ pub fn gradient_rollout(p: &Problem) -> impl FnMut() + '_ {
     }
 }
 
-/// A lockstep block of 8 rollouts with their gradient (the kernels a training batch runs on).
+/// A lockstep block of 8 rollouts with their gradient (the kernels a training batch runs on),
+/// each call on the next 8 scenarios, as an epoch's blocks are.
 pub fn gradient_block8(p: &Problem) -> impl FnMut() + '_ {
     let compiled = p.controller.compile();
     let mut tape = Tape::new(&p.plant, &compiled, p.horizon, true, 8);
     let mut grads = ControllerGrads::zeros(&p.controller);
-    let scs: [&Scenario; 8] = std::array::from_fn(|q| &p.scenarios[q % p.scenarios.len()]);
+    let mut call = 0usize;
     move || {
+        call += 1;
+        let scs: [&Scenario; 8] =
+            std::array::from_fn(|q| &p.scenarios[(call * 8 + q) % p.scenarios.len()]);
         let cl = ClosedLoop {
             plant: &p.plant,
             model: &p.plant,

@@ -13,7 +13,7 @@ pub use poles::{AxisGains, PolePlacement, place_axis};
 
 use super::Plant;
 use super::lanes::{output_tracked, output_vjp_tracked};
-use crate::core::fastmath::tanh;
+use crate::core::fastmath::{tanh, tanh_slice};
 use crate::core::lanes::{Init, Lane, gemv, lanes, lanes_mut};
 use crate::core::linalg::Matrix;
 use serde::{Deserialize, Serialize};
@@ -393,12 +393,16 @@ impl Robots {
             // F = −K_p x − K_i v⁺ (the sign is carried by the gains)
             gemv(force, Init::Zero, &self.kp_cm, x);
             gemv(force, Init::Add, &self.ki_cm, v_next);
+            // tanh(q) of every axis and lane at once, in block kernels.
+            for (i, th) in tanh_q.iter_mut().enumerate() {
+                *th = x[4 * (i / 2) + i % 2 + 2];
+            }
+            tanh_slice(tanh_q.as_flattened_mut());
             for i in 0..nr {
                 let base = 4 * (i / 2) + i % 2;
+                let th = tanh_q[i];
                 for l in 0..L {
-                    let (p, q) = (x[base][l], x[base + 2][l]);
-                    let th = tanh(q);
-                    tanh_q[i][l] = th;
+                    let (p, q, th) = (x[base][l], x[base + 2][l], th[l]);
                     x_next[base][l] = p + h * q;
                     x_next[base + 2][l] = q + h * (-k / mass * p - b / mass * q)
                         - h * b2 / mass * th
@@ -451,10 +455,14 @@ impl Robots {
     }
 }
 
-/// Runs `f` on `n` zeroed lane vectors: on the stack for up to [`MAX_AGENTS`] agents' worth.
+/// Runs `f` on `n` zeroed lane vectors: on the stack for up to [`MAX_AGENTS`] agents' worth
+/// (a small buffer for the paper's two robots, whose zeroing is part of every step).
 #[inline(always)]
 fn with_lanes<const L: usize, R>(n: usize, f: impl FnOnce(&mut [Lane<L>]) -> R) -> R {
-    if n <= 4 * MAX_AGENTS {
+    if n <= 8 {
+        let mut stack = [[0.0; L]; 8];
+        f(&mut stack[..n])
+    } else if n <= 4 * MAX_AGENTS {
         let mut stack = [[0.0; L]; 4 * MAX_AGENTS];
         f(&mut stack[..n])
     } else {
