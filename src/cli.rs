@@ -725,7 +725,9 @@ fn sweep_cmd(a: SweepArgs) -> Result<()> {
 }
 
 fn bench_cmd(a: BenchArgs) -> Result<()> {
-    use crate::experiment::bench::{Suite, csv_bytes, is_bench_csv, run_all, table};
+    use crate::experiment::bench::{
+        Suite, csv_bytes, epochs_summary, is_bench_csv, run_all, run_epochs, table, table_rows,
+    };
     let suite = match &a.config {
         Some(c) => Suite::from_experiment(&read_config(c, &Overrides::default())?)
             .map_err(|e| Error::input(e, "check the [data] section"))?,
@@ -734,8 +736,17 @@ fn bench_cmd(a: BenchArgs) -> Result<()> {
     let dir = a.out.unwrap_or_else(|| PathBuf::from("."));
     let path = dir.join("bench.csv");
     prepare_file_output(&path, "a bench.csv", is_bench_csv)?;
-    let rows = run_all(&suite);
+    let mut rows = run_all(&suite);
     emit(&table(&suite, &rows))?;
+    if a.config.is_none() {
+        // The paper's larger experiment, end to end the slowest config: its epoch time.
+        let mountain = Suite::mountain();
+        let label = "mountain config";
+        let more = run_epochs(&mountain, label);
+        emit(&table_rows(&more))?;
+        emit(&epochs_summary(&mountain, label, &more))?;
+        rows.extend(more);
+    }
     std::fs::create_dir_all(&dir).map_err(|e| {
         Error::input(
             format!("cannot create {}: {e}", dir.display()),

@@ -21,7 +21,12 @@ pub struct Suite {
     pub problem: Problem,
     pub batch_size: usize,
     pub label: String,
+    /// The config's number of epochs (for the training-time estimate of a config's epoch).
+    pub epochs: usize,
 }
+
+/// `configs/mountain.toml`, built into rpb: `rpb bench` times its epoch too.
+pub const MOUNTAIN_TOML: &str = include_str!("../../../configs/mountain.toml");
 
 impl Suite {
     /// The paper's sizes (REN n = l = 8, MLP 12→15→20→14→4, T = 100) on 256 corridor
@@ -31,7 +36,20 @@ impl Suite {
             problem: Problem::paper(Variant::Rpb, 100, 256, 1),
             batch_size: 64,
             label: "paper sizes".into(),
+            epochs: 1,
         }
+    }
+
+    /// The mountain range config (the paper's second experiment: 2000 training rollouts,
+    /// batch 50, 600 epochs), as built into rpb.
+    pub fn mountain() -> Self {
+        let exp = Experiment::from_str(
+            MOUNTAIN_TOML,
+            "configs/mountain.toml (built in)",
+            "mountain",
+        )
+        .expect("the built-in mountain config is valid");
+        Self::from_experiment(&exp).expect("the built-in mountain config has a training set")
     }
 
     /// A config's plant, loss, controller architecture, horizon, training set and batch size.
@@ -54,6 +72,7 @@ impl Suite {
             },
             batch_size: exp.training.batch_size,
             label: exp.name.clone(),
+            epochs: exp.training.epochs,
         })
     }
 }
@@ -101,6 +120,60 @@ fn one_epoch(p: &Problem, batch: usize) -> impl FnMut() + '_ {
             train_step(&mut t, p, chunk);
         }
     }
+}
+
+/// An epoch's case name, with a prefix naming the config when it is not the suite's own.
+fn epoch_case(s: &Suite, prefix: &str) -> String {
+    format!(
+        "{prefix}epoch: {} rollouts, batch {}",
+        s.problem.scenarios.len(),
+        s.batch_size
+    )
+}
+
+/// Median epoch times over `reps` epochs on one thread, then on all threads (the current
+/// rayon pool).
+fn epoch_timings(s: &Suite, reps: usize, one: &rayon::ThreadPool) -> Vec<(usize, Timing)> {
+    let epoch = || one_epoch(&s.problem, s.batch_size);
+    let t1 = one.install(|| measure(epoch(), Duration::ZERO, Duration::ZERO, reps));
+    let tn = measure(epoch(), Duration::ZERO, Duration::ZERO, reps);
+    vec![(1, t1), (rayon::current_num_threads(), tn)]
+}
+
+/// The epoch of another config (`rpb bench` without a config adds the built-in mountain
+/// range): its rows at one and at all threads, named `"{label} epoch: …"`.
+pub fn run_epochs(s: &Suite, label: &str) -> Vec<Row> {
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("thread pool");
+    let flops = counted_flops(&s.problem);
+    let n = s.problem.scenarios.len();
+    epoch_timings(s, 3, &one)
+        .into_iter()
+        .map(|(threads, timing)| Row {
+            case: epoch_case(s, &format!("{label} ")),
+            threads,
+            throughput: Some(n as f64 / timing.median),
+            gflops: Some(n as f64 * flops / timing.median / 1e9),
+            timing,
+        })
+        .collect()
+}
+
+/// What the epoch rows of [`run_epochs`] say about training the whole config: its epochs at
+/// the all-threads median (an estimate: the epochs alone, no validation or checkpoints).
+pub fn epochs_summary(s: &Suite, label: &str, rows: &[Row]) -> String {
+    let Some(r) = rows.iter().rev().find(|r| r.case.starts_with(label)) else {
+        return String::new();
+    };
+    format!(
+        "{label}: {} epochs at the {}-thread median ≈ {:.1} s of training (an estimate: \
+         epochs only, without validation and checkpoints)\n",
+        s.epochs,
+        r.threads,
+        s.epochs as f64 * r.timing.median
+    )
 }
 
 /// Runs every case: single-thread latencies, then epoch throughput at 1 and at all threads.
@@ -154,40 +227,9 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
         }
     }
     let epoch_reps = 5;
-    let t = one.install(|| {
-        measure(
-            one_epoch(p, s.batch_size),
-            Duration::ZERO,
-            Duration::ZERO,
-            epoch_reps,
-        )
-    });
-    push(
-        format!(
-            "epoch: {} rollouts, batch {}",
-            p.scenarios.len(),
-            s.batch_size
-        ),
-        1,
-        t,
-        Some(p.scenarios.len()),
-    );
-    let t = measure(
-        one_epoch(p, s.batch_size),
-        Duration::ZERO,
-        Duration::ZERO,
-        epoch_reps,
-    );
-    push(
-        format!(
-            "epoch: {} rollouts, batch {}",
-            p.scenarios.len(),
-            s.batch_size
-        ),
-        all_threads,
-        t,
-        Some(p.scenarios.len()),
-    );
+    for (threads, timing) in epoch_timings(s, epoch_reps, &one) {
+        push(epoch_case(s, ""), threads, timing, Some(p.scenarios.len()));
+    }
     if all_threads >= 2 {
         // The same epochs as two independent one-thread workers: the machine's own limit for
         // two threads (vCPUs may share execution units).
@@ -209,16 +251,8 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
     rows
 }
 
-/// The report as an aligned text table, with the parallel speed-up.
-pub fn table(s: &Suite, rows: &[Row]) -> String {
-    let mut out = format!(
-        "rpb bench — {} (median of repeats; min–max in brackets)\n",
-        s.label
-    );
-    out.push_str(&format!(
-        "{:<42} {:>7} {:>12} {:>26} {:>12} {:>9}\n",
-        "case", "threads", "median", "[min – max]", "rollouts/s", "GFLOP/s"
-    ));
+/// The rows of [`table`] alone, aligned with its header.
+pub fn table_rows(rows: &[Row]) -> String {
     let unit = |x: f64| {
         if x < 1e-3 {
             format!("{:.1} µs", x * 1e6)
@@ -226,9 +260,10 @@ pub fn table(s: &Suite, rows: &[Row]) -> String {
             format!("{:.2} ms", x * 1e3)
         }
     };
+    let mut out = String::new();
     for r in rows {
         out.push_str(&format!(
-            "{:<42} {:>7} {:>12} {:>26} {:>12} {:>9}\n",
+            "{:<48} {:>7} {:>12} {:>26} {:>12} {:>9}\n",
             r.case,
             r.threads,
             unit(r.timing.median),
@@ -237,6 +272,20 @@ pub fn table(s: &Suite, rows: &[Row]) -> String {
             r.gflops.map_or(String::new(), |g| format!("{g:.1}"))
         ));
     }
+    out
+}
+
+/// The report as an aligned text table, with the parallel speed-up.
+pub fn table(s: &Suite, rows: &[Row]) -> String {
+    let mut out = format!(
+        "rpb bench — {} (median of repeats; min–max in brackets)\n",
+        s.label
+    );
+    out.push_str(&format!(
+        "{:<48} {:>7} {:>12} {:>26} {:>12} {:>9}\n",
+        "case", "threads", "median", "[min – max]", "rollouts/s", "GFLOP/s"
+    ));
+    out.push_str(&table_rows(rows));
     let epoch = |threads: usize| {
         rows.iter()
             .find(|r| r.case.starts_with("epoch") && r.threads == threads)
@@ -313,4 +362,39 @@ pub fn csv_bytes(rows: &[Row]) -> anyhow::Result<Vec<u8>> {
         ])?;
     }
     w.into_inner().map_err(|e| anyhow::anyhow!("csv: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The built-in mountain config is the paper's second experiment at its sizes, and the
+    /// training-time estimate is its epochs times the all-threads epoch median.
+    #[test]
+    fn the_mountain_epoch_is_the_configs_and_its_estimate_counts_every_epoch() {
+        let m = Suite::mountain();
+        assert_eq!(m.problem.scenarios.len(), 2000);
+        assert_eq!((m.batch_size, m.epochs, m.problem.horizon), (50, 600, 100));
+        assert_eq!(m.label, "mountain");
+        let row = |threads, median| Row {
+            case: "mountain config epoch: 2000 rollouts, batch 50".into(),
+            threads,
+            timing: Timing {
+                median,
+                min: median,
+                max: median,
+                repeats: 3,
+            },
+            throughput: None,
+            gflops: None,
+        };
+        let rows = [row(1, 0.2), row(2, 0.125)];
+        let s = epochs_summary(&m, "mountain config", &rows);
+        assert!(
+            s.starts_with("mountain config: 600 epochs at the 2-thread median ≈ 75.0 s"),
+            "{s}"
+        );
+        assert!(s.contains("an estimate"), "{s}");
+        assert_eq!(epochs_summary(&m, "corridor", &rows), "");
+    }
 }
