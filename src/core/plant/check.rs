@@ -288,9 +288,11 @@ mod tests {
     use super::*;
     use crate::core::plant::{BuiltinPlant, Pendulums, Robots};
 
-    /// x⁺ = x + h(−x + u) with u = −x − v⁺, tracked x; `wrong` flips a sign in the VJP.
+    /// x⁺ = x + h(−x + u) with u = −x − v⁺, tracked x; `wrong` flips a sign in the VJP,
+    /// `off_lane` puts lane 2 of the lockstep step one ulp off.
     struct Lag {
         wrong: bool,
+        off_lane: bool,
     }
 
     impl Plant for Lag {
@@ -332,53 +334,6 @@ mod tests {
             gv[0] += g_vn;
             gd[0] += g_vn;
         }
-    }
-
-    #[test]
-    fn a_correct_vjp_passes_and_a_wrong_one_is_named() {
-        let report = check_vjp(&Lag { wrong: false }, &VjpCheck::default()).unwrap();
-        assert!(report.worst_relative_error < 1e-8, "{report:?}");
-        assert_eq!(report.compared, 5 * (3 + 1));
-        let e = check_vjp(&Lag { wrong: true }, &VjpCheck::default()).unwrap_err();
-        assert!(e.what.starts_with("step_vjp: d⟨ḡ, (x⁺, v⁺)⟩/dx[0]"), "{e}");
-    }
-
-    /// [`Lag`] with a lockstep step that is one ulp off in lane 2.
-    struct OffLane(Lag);
-
-    impl Plant for OffLane {
-        fn state_dim(&self) -> usize {
-            1
-        }
-        fn controller_dim(&self) -> usize {
-            1
-        }
-        fn reference_dim(&self) -> usize {
-            1
-        }
-        fn tracked(&self) -> &[usize] {
-            &[0]
-        }
-        fn velocities(&self) -> &[usize] {
-            &[]
-        }
-        fn step(&self, x: &[f64], v: &[f64], d: &[f64], r: &[f64], xn: &mut [f64], vn: &mut [f64]) {
-            self.0.step(x, v, d, r, xn, vn);
-        }
-        fn step_vjp(
-            &self,
-            x: &[f64],
-            v: &[f64],
-            d: &[f64],
-            r: &[f64],
-            gxn: &[f64],
-            gvn: &[f64],
-            gx: &mut [f64],
-            gv: &mut [f64],
-            gd: &mut [f64],
-        ) {
-            self.0.step_vjp(x, v, d, r, gxn, gvn, gx, gv, gd);
-        }
         fn step_lanes<const L: usize>(
             &self,
             x: &[Lane<L>],
@@ -390,15 +345,45 @@ mod tests {
             rec: &mut [Lane<L>],
         ) {
             super::super::lanes::step_per_lane(self, x, v, d, r, xn, vn, rec);
-            if L > 2 {
+            if self.off_lane && L > 2 {
                 xn[0][2] = f64::from_bits(xn[0][2].to_bits() + 1);
             }
         }
     }
 
     #[test]
+    fn a_correct_vjp_passes_and_a_wrong_one_is_named() {
+        let report = check_vjp(
+            &Lag {
+                wrong: false,
+                off_lane: false,
+            },
+            &VjpCheck::default(),
+        )
+        .unwrap();
+        assert!(report.worst_relative_error < 1e-8, "{report:?}");
+        assert_eq!(report.compared, 5 * (3 + 1));
+        let e = check_vjp(
+            &Lag {
+                wrong: true,
+                off_lane: false,
+            },
+            &VjpCheck::default(),
+        )
+        .unwrap_err();
+        assert!(e.what.starts_with("step_vjp: d⟨ḡ, (x⁺, v⁺)⟩/dx[0]"), "{e}");
+    }
+
+    #[test]
     fn a_lockstep_form_that_differs_from_the_plant_by_one_ulp_is_named() {
-        let e = check_vjp(&OffLane(Lag { wrong: false }), &VjpCheck::default()).unwrap_err();
+        let e = check_vjp(
+            &Lag {
+                wrong: false,
+                off_lane: true,
+            },
+            &VjpCheck::default(),
+        )
+        .unwrap_err();
         assert!(e.what.starts_with("step_lanes (x⁺): lane 2 of 4"), "{e}");
     }
 

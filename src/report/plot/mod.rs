@@ -396,11 +396,7 @@ fn plot_trajectory_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     let all = read_trajectories(path)?;
     let selected = select_scenarios(&all, job.scenarios, path)?;
     let suffix = label.as_deref().map_or(String::new(), |l| format!("_{l}"));
-    let prefix = if shown.is_empty() {
-        String::new()
-    } else {
-        format!("{shown}: ")
-    };
+    let prefix = title_prefix(&shown);
     let mut written = Vec::new();
     let file = job.file(&format!("trajectories{suffix}.svg"));
     let title = format!(
@@ -413,24 +409,51 @@ fn plot_trajectory_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     };
     draw_field_figure(&file, &title, &[panel], &obstacles)?;
     written.push(file);
+    let seconds = selected.iter().all(|s| s.in_seconds());
+    let decays = selected.iter().map(|s| Decay::of_paths(s)).collect();
+    written.push(decay_figure(
+        job, &suffix, &shown, &method, decays, seconds, "m",
+    )?);
+    Ok(written)
+}
+
+/// `delta{suffix}.svg`: the decay figure of one file's plotted scenarios, named as the
+/// file's other figures.
+fn decay_figure(
+    job: &Job,
+    suffix: &str,
+    shown: &str,
+    method: &str,
+    scenarios: Vec<Decay>,
+    seconds: bool,
+    unit: &str,
+) -> Result<PathBuf> {
     let file = job.file(&format!("delta{suffix}.svg"));
+    let title = format!(
+        "{}decay of the offset and of the tracking error, {}",
+        title_prefix(shown),
+        scenario_count(scenarios.len())
+    );
     let run = DecayRun {
         label: if shown.is_empty() {
             "controller".into()
         } else {
-            shown.clone()
+            shown.to_string()
         },
-        color: style::method_color(&method, 0),
-        scenarios: selected.iter().map(|s| Decay::of_paths(s)).collect(),
+        color: style::method_color(method, 0),
+        scenarios,
     };
-    let seconds = selected.iter().all(|s| s.in_seconds());
-    let title = format!(
-        "{prefix}decay of the offset and of the tracking error, {}",
-        scenario_count(selected.len())
-    );
-    draw_decay_figure(&file, &title, &[run], seconds, "m")?;
-    written.push(file);
-    Ok(written)
+    draw_decay_figure(&file, &title, &[run], seconds, unit)?;
+    Ok(file)
+}
+
+/// "NAME: " before a figure's title, or nothing without a name.
+fn title_prefix(shown: &str) -> String {
+    if shown.is_empty() {
+        String::new()
+    } else {
+        format!("{shown}: ")
+    }
 }
 
 /// Whether a trajectories CSV is of a plant other than the robots (one row per channel).
@@ -453,11 +476,7 @@ fn plot_output_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     let label = trajectory_label(path);
     let (shown, method) = file_method(path, job);
     let suffix = label.as_deref().map_or(String::new(), |l| format!("_{l}"));
-    let prefix = if shown.is_empty() {
-        String::new()
-    } else {
-        format!("{shown}: ")
-    };
+    let prefix = title_prefix(&shown);
     let all = read_outputs(path)?;
     let selected = select_by_id(&all, |s| s.id, job.scenarios, path)?;
     let states_file = states_path(path);
@@ -490,27 +509,13 @@ fn plot_output_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
         )?;
         written.push(file);
     }
-    let file = job.file(&format!("delta{suffix}.svg"));
-    let run = DecayRun {
-        label: if shown.is_empty() {
-            "controller".into()
-        } else {
-            shown.clone()
-        },
-        color: style::method_color(&method, 0),
-        scenarios: selected.iter().map(|s| Decay::of_signals(s)).collect(),
-    };
     let seconds = selected
         .iter()
         .all(|s| s.signals.iter().flatten().all(|st| st.time.is_finite()));
-    draw_decay_figure(
-        &file,
-        &format!("{prefix}decay of the offset and of the tracking error, {count}"),
-        &[run],
-        seconds,
-        "",
-    )?;
-    written.push(file);
+    let decays = selected.iter().map(|s| Decay::of_signals(s)).collect();
+    written.push(decay_figure(
+        job, &suffix, &shown, &method, decays, seconds, "",
+    )?);
     Ok(written)
 }
 
