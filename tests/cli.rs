@@ -1328,12 +1328,14 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
         Some("case,threads,median_s,min_s,max_s,repeats,rollouts_per_s,counted_gflop_per_s")
     );
     let cases: Vec<String> = lines.map(str::to_string).collect();
-    assert_eq!(cases.len(), 6, "{bench}");
+    assert_eq!(cases.len(), 7, "{bench}");
+    assert!(cases[6].contains("a disturbance every step"), "{bench}");
     for (case, want) in cases.iter().zip([
         "forward rollout",
         "rollout + gradient",
         "lockstep 8 + gradients",
         "\"training step, batch 5\"",
+        "\"epoch",
         "\"epoch",
         "\"epoch",
     ]) {

@@ -58,6 +58,23 @@ fn busy_scenario(rng: &mut Rng, agents: usize) -> Scenario {
     }
 }
 
+/// [`busy_scenario`] with its reference switch and its disturbance moved to steps that depend
+/// on `k`: in a lockstep block of such scenarios, M2's input repeats in some lanes and not in
+/// others (the shared M2 evaluations of `ControllerTape` run lane by lane).
+fn staggered_scenario(rng: &mut Rng, agents: usize, k: usize) -> Scenario {
+    let mut sc = busy_scenario(rng, agents);
+    let switch = 2 + k % 7;
+    let (r1, r2) = (sc.reference[0].clone(), sc.reference[6].clone());
+    sc.reference = vec![r1; switch];
+    sc.reference.push(r2);
+    let kick = sc.disturbances[2].clone();
+    sc.disturbances = vec![vec![0.0; 4 * agents]; 10];
+    if !k.is_multiple_of(3) {
+        sc.disturbances[k % 10] = kick;
+    }
+    sc
+}
+
 fn spec(variant: Variant, std: f64) -> ControllerSpec {
     ControllerSpec {
         ren_init_std: std,
@@ -931,7 +948,8 @@ fn tracking_is_kept_for_any_parameters_on_every_kind() {
 /// side. Each rollout's forward pass must be the bits of the same rollout run alone, and a
 /// batch gradient the sum of the single-rollout gradients up to the order of the additions;
 /// on a mismatched plant (ŵ ≠ w) and with a saturated M1, for batch sizes that exercise every
-/// block width, at 1 and 3 threads.
+/// block width, at 1 and 3 threads; the scenarios' references switch and their disturbances
+/// come at different steps, so that M2's input repeats in some lanes of a block only.
 #[test]
 fn lockstep_blocks_equal_rollouts_run_alone() {
     let plant = Robots::paper(2);
@@ -953,7 +971,12 @@ fn lockstep_blocks_equal_rollouts_run_alone() {
         };
         let horizon = 25;
         for n in [1, 2, 3, 7, 8, 13, 15] {
-            let scenarios: Vec<Scenario> = (0..n).map(|_| busy_scenario(&mut rng, 2)).collect();
+            let scenarios: Vec<Scenario> = (0..n)
+                .map(|k| match k % 2 {
+                    0 => busy_scenario(&mut rng, 2),
+                    _ => staggered_scenario(&mut rng, 2, k),
+                })
+                .collect();
             // Alone: one-lane simulations and gradients, summed in scenario order.
             let alone: Vec<_> = scenarios
                 .iter()

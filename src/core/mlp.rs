@@ -364,16 +364,17 @@ impl CompiledMlp {
     /// cotangents of every layer's pre-activation, layer by layer — record them for
     /// [`Self::accumulate`].
     pub fn backward(&self, acts: &[f64], gy: &[f64], g_in: &mut [f64], gz: &mut [f64]) {
-        self.backward_lanes::<1>(lanes(acts), lanes(gy), lanes_mut(g_in), lanes_mut(gz));
+        self.backward_lanes::<1>(lanes(acts), lanes(gy), Some(lanes_mut(g_in)), lanes_mut(gz));
     }
 
-    /// [`Self::backward`] for L rollouts in lockstep.
+    /// [`Self::backward`] for L rollouts in lockstep; without `g_in` the input cotangent (the
+    /// first layer's transposed product) is not computed.
     #[inline]
     pub fn backward_lanes<const L: usize>(
         &self,
         acts: &[[f64; L]],
         gy: &[[f64; L]],
-        g_in: &mut [[f64; L]],
+        g_in: Option<&mut [[f64; L]]>,
         gz: &mut [[f64; L]],
     ) {
         let n_layers = self.weight_cm.len();
@@ -386,7 +387,9 @@ impl CompiledMlp {
             let (before, cur) = gz.split_at_mut(gz_off);
             let g_out = &cur[..w_out];
             if k == 0 {
-                gemv(g_in, Init::Zero, &self.weight_rm[0], g_out);
+                if let Some(g_in) = g_in {
+                    gemv(g_in, Init::Zero, &self.weight_rm[0], g_out);
+                }
                 break;
             }
             // The previous layer's pre-activation cotangent: Wᵀ g, through the activation.

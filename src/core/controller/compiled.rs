@@ -57,6 +57,11 @@ pub struct ControllerWork {
     g_s: Vec<f64>,
     gm: Vec<f64>,
     g_in: Vec<f64>,
+    /// Per lane, the M2 output cotangents of the later steps of a run of repeated M2 inputs,
+    /// summed until the step that evaluated M2 for the run ([`ControllerTape`]); the lanes
+    /// with a sum pending.
+    m2_run: Vec<f64>,
+    m2_pending: u8,
 }
 
 impl CompiledController {
@@ -95,27 +100,52 @@ impl CompiledController {
             g_s: vec![0.0; k * lanes],
             gm: vec![0.0; reference_dim * lanes],
             g_in: vec![0.0; (state_dim + reference_dim) * lanes],
+            m2_run: vec![0.0; reference_dim * lanes],
+            m2_pending: 0,
         }
     }
 
     /// Resets the cotangent of the REN state (start of a backward sweep).
     pub fn reset_work(&self, work: &mut ControllerWork) {
-        work.g_xi.fill(0.0);
+        work.reset(work.lanes);
     }
 }
 
 impl ControllerWork {
-    /// Resets the cotangent of the REN state for a backward sweep of `lanes` rollouts.
+    /// Resets the cotangent of the REN state (and the pending M2 sums) for a backward sweep
+    /// of `lanes` rollouts.
     pub fn reset(&mut self, lanes: usize) {
         debug_assert_eq!(self.lanes, lanes);
         self.g_xi.fill(0.0);
+        self.m2_run.fill(0.0);
+        self.m2_pending = 0;
     }
+}
+
+/// The lanes (bit q for lane q) in which `a` and `b` hold the same bits in every element.
+#[inline]
+fn equal_lanes<const L: usize>(a: &[[f64; L]], b: &[[f64; L]]) -> u8 {
+    let mut differ = 0u8;
+    for (x, y) in a.iter().zip(b) {
+        for q in 0..L {
+            differ |= u8::from(x[q].to_bits() != y[q].to_bits()) << q;
+        }
+    }
+    all_lanes::<L>() & !differ
+}
+
+/// Every lane of an L-wide block (L ≤ 8).
+#[inline]
+const fn all_lanes<const L: usize>() -> u8 {
+    ((1u16 << L) - 1) as u8
 }
 
 impl CompiledController {
     /// One step of L rollouts in lockstep (lane q of every buffer is rollout q;
     /// [`crate::core::lanes`]): given the REN state in `cur.s[..n]`, the reconstructed
-    /// disturbance ŵ and the reference r, fills the rest of `cur` and writes δ.
+    /// disturbance ŵ and the reference r, fills the rest of `cur` and writes δ. Unless
+    /// `m2_fresh`, `cur.acts` already holds M2's evaluation at this (ŵ, r) in every lane, and
+    /// M2 is not evaluated again.
     #[inline]
     pub fn step<const L: usize>(
         &self,
@@ -123,6 +153,7 @@ impl CompiledController {
         r: &[[f64; L]],
         cur: StepMut<'_, L>,
         delta: &mut [[f64; L]],
+        m2_fresh: bool,
     ) {
         let a = self.amplification;
         match self.variant {
@@ -136,12 +167,12 @@ impl CompiledController {
                 // waits for each tanh (the same operations, so the same bits).
                 ren.chain_start(cur.s);
                 let mlp_pieces = match &self.mlp {
-                    Some(mlp) => {
+                    Some(mlp) if m2_fresh => {
                         cur.acts[..w_hat.len()].copy_from_slice(w_hat);
                         cur.acts[w_hat.len()..w_hat.len() + r.len()].copy_from_slice(r);
                         mlp.forward_pieces()
                     }
-                    None => 0,
+                    _ => 0,
                 };
                 let links = ren.dims().nl;
                 for j in 0..links.max(mlp_pieces) {
@@ -181,21 +212,30 @@ impl CompiledController {
     }
 
     /// Vector–Jacobian product of one step: from the cotangent of δ (and, in `work`, that of
-    /// the next REN state), *adds* the cotangent of ŵ into `g_w_hat`, records this step's
-    /// cotangents in `cot`, and leaves in `work` the cotangent of this step's REN state.
+    /// the next REN state), *adds* the cotangent of ŵ into `g_w_hat` (if given), records this
+    /// step's cotangents in `cot`, and leaves in `work` the cotangent of this step's REN
+    /// state.
+    ///
+    /// `m2_repeat` are the lanes whose M2 input is the previous step's (always none unless
+    /// the tape shares M2's evaluations, [`ControllerTape`]; then there is no `g_w_hat`):
+    /// their M2 output cotangent is added to the lane's pending sum instead of being pulled
+    /// back through M2 here, and the first step of the run pulls back its own plus the sum —
+    /// M2's pull-back is linear in the cotangent and its Jacobian the same along the run. With
+    /// every lane repeating, M2's pull-back is skipped (`cot.mlp_gz` is then not written).
     #[inline]
     pub fn step_vjp<const L: usize>(
         &self,
         rec: StepRef<'_, L>,
         g_delta: &[[f64; L]],
-        g_w_hat: &mut [[f64; L]],
+        mut g_w_hat: Option<&mut [[f64; L]]>,
         cot: CotMut<'_, L>,
         work: &mut ControllerWork,
+        m2_repeat: u8,
     ) {
         debug_assert_eq!(work.lanes, L);
+        debug_assert!(m2_repeat == 0 || g_w_hat.is_none());
         let a = self.amplification;
         let Some(ren) = &self.ren else { return };
-        let nx = g_w_hat.len();
         let g_s = lanes_mut::<L>(&mut work.g_s);
         match &self.mlp {
             Some(mlp) => {
@@ -207,11 +247,37 @@ impl CompiledController {
                         gm[i][q] = a * g_delta[i][q] * rec.y[i][q];
                     }
                 }
-                let g_in = lanes_mut::<L>(&mut work.g_in);
-                mlp.backward_lanes(rec.acts, gm, g_in, cot.mlp_gz);
-                for (g, gi) in g_w_hat.iter_mut().zip(&g_in[..nx]) {
+                if m2_repeat | work.m2_pending != 0 {
+                    let run = lanes_mut::<L>(&mut work.m2_run);
                     for q in 0..L {
-                        g[q] += gi[q];
+                        let bit = 1u8 << q;
+                        if m2_repeat & bit != 0 {
+                            for (s, g) in run.iter_mut().zip(gm.iter_mut()) {
+                                s[q] += g[q];
+                                g[q] = 0.0;
+                            }
+                            work.m2_pending |= bit;
+                        } else if work.m2_pending & bit != 0 {
+                            for (s, g) in run.iter_mut().zip(gm.iter_mut()) {
+                                g[q] += s[q];
+                                s[q] = 0.0;
+                            }
+                            work.m2_pending &= !bit;
+                        }
+                    }
+                }
+                if m2_repeat != all_lanes::<L>() {
+                    match g_w_hat.as_deref_mut() {
+                        Some(g_w_hat) => {
+                            let g_in = lanes_mut::<L>(&mut work.g_in);
+                            mlp.backward_lanes(rec.acts, gm, Some(&mut *g_in), cot.mlp_gz);
+                            for (g, gi) in g_w_hat.iter_mut().zip(g_in.iter()) {
+                                for q in 0..L {
+                                    g[q] += gi[q];
+                                }
+                            }
+                        }
+                        None => mlp.backward_lanes(rec.acts, gm, None, cot.mlp_gz),
                     }
                 }
             }
@@ -233,9 +299,12 @@ impl CompiledController {
         cot.g_xi.copy_from_slice(g_xi);
         ren.step_vjp_lanes(rec.s, cot.gy, cot.g_xi, cot.gz, g_s);
         let n = ren.dims().state;
-        for (g, gi) in g_w_hat.iter_mut().zip(&g_s[n..n + nx]) {
-            for q in 0..L {
-                g[q] += gi[q];
+        if let Some(g_w_hat) = g_w_hat {
+            let nx = g_w_hat.len();
+            for (g, gi) in g_w_hat.iter_mut().zip(&g_s[n..n + nx]) {
+                for q in 0..L {
+                    g[q] += gi[q];
+                }
             }
         }
         g_xi.copy_from_slice(&g_s[..n]);
@@ -251,6 +320,16 @@ impl CompiledController {
 ///
 /// A tape holds `lanes` rollouts in lockstep ([`crate::core::lanes`]): every element is
 /// `lanes` wide (element-major, lane-minor); with one lane it is the plain per-step layout.
+///
+/// M2's evaluations can be shared ([`Self::share_m2`]): M2 is a function of its input
+/// (ŵₜ, rₜ) alone, and without model mismatch or disturbances after x₀ its input repeats
+/// step after step (ŵₜ = 0 for t ≥ 1 exactly, r constant or piecewise constant). A step whose
+/// input has the bits of the previous step's in every lane then uses that step's M2 record
+/// instead of evaluating M2 again (the same bits as evaluating it), and the backward sweep
+/// pulls M2's output cotangents of a run of repeats back once, at the run's first step
+/// ([`CompiledController::step_vjp`]); the parameter gradients sum over M2's records, not
+/// over the steps. That needs no cotangent of ŵ from M2: it is for a simulation and for a
+/// closed loop whose model is the plant (ŵ is data then).
 pub struct ControllerTape {
     slots: usize,
     lanes: usize,
@@ -266,6 +345,12 @@ pub struct ControllerTape {
     g_xi: Vec<f64>,
     gz: Vec<f64>,
     mlp_gz: Vec<f64>,
+    /// Whether M2's evaluations are shared between steps with the same input.
+    share_m2: bool,
+    /// Per step slot: the M2 record (acts, mlp_gz) the step uses, and the lanes whose M2
+    /// input is the previous step's (all of them: the record is the previous step's).
+    m2_record: Vec<usize>,
+    m2_repeat: Vec<u8>,
 }
 
 impl ControllerTape {
@@ -296,6 +381,24 @@ impl ControllerTape {
             g_xi: cot(n),
             gz: cot(l),
             mlp_gz: cot(g),
+            share_m2: !backward,
+            m2_record: (0..slots).collect(),
+            m2_repeat: vec![0; slots],
+        }
+    }
+
+    /// Shares M2's evaluations between steps with the same M2 input (see the type's notes);
+    /// on by default for a tape without a backward sweep. The caller of
+    /// [`Self::step_vjp_lanes`] then takes no cotangent of ŵ.
+    pub fn share_m2(&mut self, on: bool) {
+        self.share_m2 = on;
+    }
+
+    /// How many M2 records the first `steps` steps use (`steps` without sharing).
+    pub fn m2_records(&self, steps: usize) -> usize {
+        match steps {
+            0 => 0,
+            _ => self.m2_record[(steps - 1) % self.slots] + 1,
         }
     }
 
@@ -350,13 +453,31 @@ impl ControllerTape {
                 s[cur * k..cur * k + n].copy_from_slice(&xi_next[prev * n..(prev + 1) * n]);
             }
         }
+        let acts = lanes_mut::<L>(&mut self.acts);
+        let (record, repeat) = if !self.share_m2 || a == 0 {
+            (cur, 0)
+        } else if t == 0 {
+            (0, 0)
+        } else {
+            let before = self.m2_record[(t - 1) % self.slots];
+            let input = &acts[before * a..before * a + w_hat.len() + r.len()];
+            let (w_before, r_before) = input.split_at(w_hat.len());
+            let same = equal_lanes(w_before, w_hat) & equal_lanes(r_before, r);
+            if same == all_lanes::<L>() {
+                (before, same)
+            } else {
+                ((before + 1) % self.slots, same)
+            }
+        };
+        self.m2_record[cur] = record;
+        self.m2_repeat[cur] = repeat;
         let bufs = StepMut {
             s: &mut s[cur * k..(cur + 1) * k],
             xi_next: &mut xi_next[cur * n..(cur + 1) * n],
             y: &mut lanes_mut::<L>(&mut self.y)[cur * p..(cur + 1) * p],
-            acts: &mut lanes_mut::<L>(&mut self.acts)[cur * a..(cur + 1) * a],
+            acts: &mut acts[record * a..(record + 1) * a],
         };
-        c.step(w_hat, r, bufs, delta);
+        c.step(w_hat, r, bufs, delta, repeat != all_lanes::<L>());
     }
 
     /// The VJP of step t for one rollout (recorded in full: slots ≥ horizon): from the
@@ -371,7 +492,7 @@ impl ControllerTape {
         g_w_hat: &mut [f64],
         work: &mut ControllerWork,
     ) {
-        self.step_vjp_lanes::<1>(c, t, lanes(g_delta), lanes_mut(g_w_hat), work);
+        self.step_vjp_lanes::<1>(c, t, lanes(g_delta), Some(lanes_mut(g_w_hat)), work);
     }
 
     /// [`Self::step_vjp`] for the tape's L rollouts in lockstep.
@@ -381,7 +502,7 @@ impl ControllerTape {
         c: &CompiledController,
         t: usize,
         g_delta: &[[f64; L]],
-        g_w_hat: &mut [[f64; L]],
+        g_w_hat: Option<&mut [[f64; L]]>,
         work: &mut ControllerWork,
     ) {
         debug_assert!(
@@ -389,21 +510,26 @@ impl ControllerTape {
             "step_vjp needs the whole horizon on the tape"
         );
         debug_assert_eq!(self.lanes, L);
+        assert!(
+            !(self.share_m2 && g_w_hat.is_some()),
+            "a tape that shares M2's evaluations has no cotangent of ŵ"
+        );
         let (k, n, p, a) = self.sizes;
         let (l, g) = self.cot_sizes;
+        let m = self.m2_record[t];
         let rec = StepRef {
             s: &lanes::<L>(&self.s)[t * k..(t + 1) * k],
             xi_next: &lanes::<L>(&self.xi_next)[t * n..(t + 1) * n],
             y: &lanes::<L>(&self.y)[t * p..(t + 1) * p],
-            acts: &lanes::<L>(&self.acts)[t * a..(t + 1) * a],
+            acts: &lanes::<L>(&self.acts)[m * a..(m + 1) * a],
         };
         let cot = CotMut {
             gy: &mut lanes_mut::<L>(&mut self.gy)[t * p..(t + 1) * p],
             g_xi: &mut lanes_mut::<L>(&mut self.g_xi)[t * n..(t + 1) * n],
             gz: &mut lanes_mut::<L>(&mut self.gz)[t * l..(t + 1) * l],
-            mlp_gz: &mut lanes_mut::<L>(&mut self.mlp_gz)[t * g..(t + 1) * g],
+            mlp_gz: &mut lanes_mut::<L>(&mut self.mlp_gz)[m * g..(m + 1) * g],
         };
-        c.step_vjp(rec, g_delta, g_w_hat, cot, work);
+        c.step_vjp(rec, g_delta, g_w_hat, cot, work, self.m2_repeat[t]);
     }
 
     /// Adds the parameter gradients of steps 0..`steps` (forward and backward recorded) of
@@ -435,10 +561,11 @@ impl ControllerTape {
             );
         }
         if let (Some(mlp), Some(gm)) = (&c.mlp, grads.mlp.as_mut()) {
+            let records = self.m2_records(steps);
             mlp.accumulate(
                 gm,
-                TapeView::full(&self.acts, steps, a),
-                TapeView::full(&self.mlp_gz, steps, g),
+                TapeView::full(&self.acts, records, a),
+                TapeView::full(&self.mlp_gz, records, g),
             );
         }
     }
@@ -467,10 +594,11 @@ impl ControllerTape {
             );
         }
         if let (Some(mlp), Some(gm)) = (&c.mlp, grads.mlp.as_mut()) {
+            let records = self.m2_records(steps);
             mlp.accumulate_lanes(
                 gm,
-                view::<L>(&self.acts, steps, a),
-                view::<L>(&self.mlp_gz, steps, g),
+                view::<L>(&self.acts, records, a),
+                view::<L>(&self.mlp_gz, records, g),
             );
         }
     }

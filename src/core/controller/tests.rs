@@ -78,3 +78,101 @@ fn delta_depends_on_the_reference_only_for_rpb() {
     let base = deltas(&Controller::base(), r1);
     assert!(base.iter().all(|&x| x == 0.0));
 }
+
+/// The M2 input (ŵₜ, rₜ) of lane q at step t, for 4 lanes whose inputs repeat in different
+/// runs: every lane has ŵ = 0 after t = 0 and a constant r, except lane 1's r switches at
+/// t = 5, lane 2 has a disturbance at t = 9, lane 3 at t = 3. All four repeat at t = 2, 6,
+/// 7, 8, 11, 12, 13; some but not all at t = 1, 3, 4, 5, 9, 10.
+fn m2_inputs(t: usize, q: usize, rng: &mut Rng) -> (Vec<f64>, Vec<f64>) {
+    let mut w = vec![0.0; 8];
+    if t == 0 || (q == 2 && t == 9) || (q == 3 && t == 3) {
+        w = (0..8).map(|_| rng.normal()).collect();
+    }
+    let base = [0.5 + q as f64, -1.0, 2.0, 0.25 * q as f64];
+    let r = if q == 1 && t >= 5 {
+        vec![-base[0], 1.5, 0.0, 3.0]
+    } else {
+        base.to_vec()
+    };
+    (w, r)
+}
+
+/// `steps` controller steps of 4 lanes on one tape and the backward sweep from random δ
+/// cotangents: each step's δ (lane-major) and the parameter gradients.
+fn run_tape(c: &Controller, share: bool, steps: usize) -> (Vec<f64>, Vec<f64>, usize) {
+    const L: usize = 4;
+    let compiled = c.compile();
+    let mut tape = ControllerTape::new_lanes(&compiled, steps, true, L);
+    tape.share_m2(share);
+    let mut rng = Rng::seed_from_u64(77);
+    let mut deltas = Vec::new();
+    for t in 0..steps {
+        let (mut w, mut r) = (vec![[0.0; L]; 8], vec![[0.0; L]; 4]);
+        for q in 0..L {
+            let (wq, rq) = m2_inputs(t, q, &mut rng);
+            wq.iter().zip(&mut w).for_each(|(v, l)| l[q] = *v);
+            rq.iter().zip(&mut r).for_each(|(v, l)| l[q] = *v);
+        }
+        let mut d = vec![[0.0; L]; 4];
+        tape.step_lanes::<L>(&compiled, t, &w, &r, &mut d);
+        deltas.extend(d.iter().flatten());
+    }
+    let mut work = compiled.new_work_lanes(8, 4, L);
+    work.reset(L);
+    let gd: Vec<Vec<[f64; L]>> = (0..steps)
+        .map(|_| {
+            (0..4)
+                .map(|_| std::array::from_fn(|_| rng.normal()))
+                .collect()
+        })
+        .collect();
+    let mut g_w_hat = vec![[0.0; L]; 8];
+    for t in (0..steps).rev() {
+        let g = (!share).then_some(&mut g_w_hat[..]);
+        tape.step_vjp_lanes::<L>(&compiled, t, &gd[t], g, &mut work);
+    }
+    let mut grads = ControllerGrads::zeros(c);
+    tape.accumulate(&compiled, &mut grads, steps);
+    (deltas, grads.to_flat(c, &compiled), tape.m2_records(steps))
+}
+
+/// Sharing M2's evaluations between steps with a repeated input (all lanes, and some lanes
+/// only) gives δ with the same bits and the same parameter gradient up to the order of the
+/// additions; and it does share: 7 of 14 steps evaluate M2.
+#[test]
+fn shared_m2_evaluations_give_the_same_deltas_and_gradients() {
+    for (i, spec) in specs().iter().enumerate() {
+        if spec.variant != Variant::Rpb {
+            continue;
+        }
+        let c = Controller::random(spec, 8, 4, &mut Rng::seed_from_u64(30 + i as u64));
+        let steps = 14;
+        let (d_plain, g_plain, records_plain) = run_tape(&c, false, steps);
+        let (d_shared, g_shared, records_shared) = run_tape(&c, true, steps);
+        assert_eq!(records_plain, steps);
+        assert_eq!(records_shared, 7, "steps that evaluate M2");
+        assert!(
+            d_plain
+                .iter()
+                .zip(&d_shared)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        );
+        let scale = g_plain.iter().fold(0.0f64, |m, g| m.max(g.abs()));
+        assert!(scale > 0.0);
+        // M2's block of the gradient is where the sums differ.
+        let m2_start = c.ren.as_ref().map_or(0, M1::num_params);
+        let mut worst = 0.0f64;
+        for (k, (a, b)) in g_plain.iter().zip(&g_shared).enumerate() {
+            let err = (a - b).abs() / scale;
+            worst = worst.max(err);
+            assert!(err <= 1e-13, "parameter {k}: {a} vs {b}");
+            if k < m2_start {
+                assert_eq!(a.to_bits(), b.to_bits(), "REN parameter {k}");
+            }
+        }
+        assert!(
+            worst > 0.0,
+            "the sums were not reordered: the shared path did not run"
+        );
+    }
+}

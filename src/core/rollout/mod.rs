@@ -30,6 +30,12 @@
 //! parallel with rayon, each with its own tape and gradient buffers (on the calling thread
 //! when rayon has only one), and the block gradients are summed in block order, so the
 //! result is bit-identical whatever the number of threads.
+//!
+//! Without model mismatch ŵ = w exactly, which is zero after x₀ unless a scenario has
+//! disturbances: M2's input (ŵₜ, rₜ) then repeats while the reference holds, and the
+//! controller tape shares one M2 evaluation among the steps of such a run (forward: the same
+//! bits; backward: the run's output cotangents pulled back once — see
+//! [`crate::core::controller::ControllerTape`]). Under mismatch every step evaluates M2.
 
 pub mod tape;
 
@@ -413,6 +419,9 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
             *tape = Tape::new(plant, self.controller, horizon, true, L);
         }
         tape.fit_model(self.model.record_len());
+        // With the model the plant, the backward sweep needs no cotangent of ŵ (ŵ = w is
+        // data), so M2's evaluations can be shared between steps with the same input.
+        tape.controller.share_m2(self.model_is_plant());
         let scale = 1.0 / horizon as f64;
         let mut totals = [LossTerms::default(); L];
         let mut collisions = [0; L];
@@ -448,13 +457,18 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
             // Loss at t.
             add_lanes::<L>(&mut tape.gx, &tape.gloss_x, c * nx, nx);
             add_lanes::<L>(&mut tape.gdelta, &tape.gloss_delta, c * nr, nr);
-            // Controller: δₜ = M(ŵₜ, rₜ).
-            tape.g_w_hat.fill(0.0);
+            // Controller: δₜ = M(ŵₜ, rₜ); the cotangent of ŵₜ only under model mismatch.
+            let g_w_hat = if same_model {
+                None
+            } else {
+                tape.g_w_hat.fill(0.0);
+                Some(lanes_mut::<L>(&mut tape.g_w_hat))
+            };
             tape.controller.step_vjp_lanes::<L>(
                 self.controller,
                 t,
                 lanes(&tape.gdelta),
-                lanes_mut(&mut tape.g_w_hat),
+                g_w_hat,
                 &mut tape.work,
             );
             if t == 0 {

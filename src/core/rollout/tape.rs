@@ -156,6 +156,12 @@ impl Tape {
         }
     }
 
+    /// How many of the first `steps` steps of the last block run on this tape evaluated M2
+    /// (the others shared the step before's evaluation, [`ControllerTape`]).
+    pub fn m2_evaluations(&self, steps: usize) -> usize {
+        self.controller.m2_records(steps)
+    }
+
     /// Step t's slot index.
     #[inline]
     pub(super) fn slot(&self, t: usize) -> usize {

@@ -65,6 +65,27 @@ impl Problem {
             horizon,
         }
     }
+
+    /// This problem with a disturbance of standard deviation `std` on every state component
+    /// at every step: M2's input then changes at every step, and M2 is evaluated at every
+    /// step (no shared evaluations).
+    pub fn with_disturbances(&self, std: f64, seed: u64) -> Self {
+        let mut rng = Rng::seed_from_u64(seed);
+        let mut scenarios = self.scenarios.clone();
+        for sc in &mut scenarios {
+            let nx = sc.x0.len();
+            sc.disturbances = (1..self.horizon)
+                .map(|_| (0..nx).map(|_| std * rng.normal()).collect())
+                .collect();
+        }
+        Self {
+            plant: self.plant.clone(),
+            loss: self.loss.clone(),
+            controller: self.controller.clone(),
+            scenarios,
+            horizon: self.horizon,
+        }
+    }
 }
 
 /// One forward rollout (no tape).
@@ -121,23 +142,53 @@ pub fn gradient_block8(p: &Problem) -> impl FnMut() + '_ {
 }
 
 /// Floating-point operations of one rollout with its gradient, counted in the controller's
-/// products only: per step, every REN and MLP weight takes one multiply-add in the forward
-/// pass, one in the vector–Jacobian product and one in the gradient sum Σₜ gₜ aₜᵀ (the
-/// biases one addition). Activations, the plant, the loss and Adam are not counted, so a
-/// rate against this figure understates the work done.
+/// products only, as they are computed: every REN weight takes one multiply-add per step in
+/// the forward pass, one in the vector–Jacobian product and one in the gradient sum
+/// Σₜ gₜ aₜᵀ; every MLP weight the same per *evaluation* of M2 (a step whose M2 input repeats
+/// the step before's shares its evaluation, [`crate::core::controller::ControllerTape`];
+/// counted by running the first scenarios), where the model is the plant the input layer's
+/// transposed product is not needed. Activations, the plant, the loss and Adam are not
+/// counted, so a rate against this figure understates the work done.
 pub fn counted_flops(p: &Problem) -> f64 {
     let c = p.controller.compile();
-    let mut macs = 0usize;
+    let mut ren_macs = 0usize;
     if let Some(ren) = &c.ren {
         let d = ren.dims();
         let (n, m, l, out) = (d.state, d.input, d.nl, d.output);
         let k = n + m + l;
-        macs += l * (n + m) + l * (l - 1) / 2 + n * k + out * k;
+        ren_macs += l * (n + m) + l * (l - 1) / 2 + n * k + out * k;
     }
+    let mut flops = (3 * 2 * ren_macs * p.horizon) as f64;
     if let Some(mlp) = &c.mlp {
-        macs += mlp.widths().windows(2).map(|w| w[0] * w[1]).sum::<usize>();
+        let w = mlp.widths();
+        let macs: usize = w.windows(2).map(|w| w[0] * w[1]).sum();
+        let per_evaluation = 2 * (3 * macs - w[0] * w[1]);
+        flops += per_evaluation as f64 * m2_evaluations(p);
     }
-    (3 * 2 * macs * p.horizon) as f64
+    flops
+}
+
+/// The mean number of M2 evaluations of a rollout with its gradient over the first (up to 8)
+/// scenarios, each run alone.
+pub fn m2_evaluations(p: &Problem) -> f64 {
+    let compiled = p.controller.compile();
+    let cl = ClosedLoop {
+        plant: &p.plant,
+        model: &p.plant,
+        controller: &compiled,
+        loss: &p.loss,
+    };
+    let mut tape = Tape::new(&p.plant, &compiled, p.horizon, true, 1);
+    let mut grads = ControllerGrads::zeros(&p.controller);
+    let first = &p.scenarios[..p.scenarios.len().min(8)];
+    let total: usize = first
+        .iter()
+        .map(|sc| {
+            cl.gradient(sc, p.horizon, &mut tape, &mut grads);
+            tape.m2_evaluations(p.horizon)
+        })
+        .sum();
+    total as f64 / first.len().max(1) as f64
 }
 
 /// A [`Trainer`] on the benchmark problem. A tiny learning rate keeps the problem the same

@@ -248,6 +248,25 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
             Some(2 * p.scenarios.len()),
         );
     }
+    // The same epoch with a disturbance at every step: M2's input never repeats, so every
+    // step evaluates it (what the lockstep kernels alone give).
+    let disturbed = p.with_disturbances(0.01, 2);
+    let t = one.install(|| {
+        measure(
+            one_epoch(&disturbed, s.batch_size),
+            Duration::ZERO,
+            Duration::ZERO,
+            epoch_reps,
+        )
+    });
+    let n = disturbed.scenarios.len();
+    rows.push(Row {
+        case: format!("{}, a disturbance every step", epoch_case(s, "")),
+        threads: 1,
+        throughput: Some(n as f64 / t.median),
+        gflops: Some(n as f64 * counted_flops(&disturbed) / t.median / 1e9),
+        timing: t,
+    });
     rows
 }
 
@@ -263,7 +282,7 @@ pub fn table_rows(rows: &[Row]) -> String {
     let mut out = String::new();
     for r in rows {
         out.push_str(&format!(
-            "{:<48} {:>7} {:>12} {:>26} {:>12} {:>9}\n",
+            "{:<56} {:>7} {:>12} {:>26} {:>12} {:>9}\n",
             r.case,
             r.threads,
             unit(r.timing.median),
@@ -282,7 +301,7 @@ pub fn table(s: &Suite, rows: &[Row]) -> String {
         s.label
     );
     out.push_str(&format!(
-        "{:<48} {:>7} {:>12} {:>26} {:>12} {:>9}\n",
+        "{:<56} {:>7} {:>12} {:>26} {:>12} {:>9}\n",
         "case", "threads", "median", "[min – max]", "rollouts/s", "GFLOP/s"
     ));
     out.push_str(&table_rows(rows));
