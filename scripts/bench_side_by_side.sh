@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # Before/after throughput of rpb builds measured side by side: `rpb bench --threads 1` of
 # each build in turn, ROUNDS times (builds alternate, so a change of the machine's speed
-# during the sitting hits every build alike), written as one long-format CSV and summarised
-# as the median epoch throughput per build and the median over rounds of each build's ratio
-# to the first one.
+# during the sitting hits every build alike), written as one long-format CSV (every epoch
+# case of the one-thread bench) and summarised per build and case: the median throughput
+# and the median over rounds of its ratio to the first build's first epoch case.
 #
 #   scripts/bench_side_by_side.sh OUT.csv ROUNDS NAME=BINARY [NAME=BINARY ...] [-- CONFIG]
 #
@@ -47,17 +47,27 @@ python3 - "$out" <<'EOF'
 import csv, statistics as st, sys
 rows = list(csv.DictReader(open(sys.argv[1])))
 builds = list(dict.fromkeys(r["build"] for r in rows))
+cases = list(dict.fromkeys(r["case"] for r in rows))
+# per[build][case][round]: the round's best one-thread throughput of that case.
 per = {b: {} for b in builds}
 for r in rows:
-    per[r["build"]].setdefault(r["round"], []).append(float(r["rollouts_per_s"]))
+    d = per[r["build"]].setdefault(r["case"], {})
+    d[r["round"]] = max(d.get(r["round"], 0.0), float(r["rollouts_per_s"]))
 base = builds[0]
-print(f"one-thread epoch throughput, {len(per[base])} alternating rounds (rollouts/s)")
+base_case = next(iter(per[base]))
+print(f"one-thread epoch throughput, {len(per[base][base_case])} alternating rounds"
+      f" (rollouts/s); ratios against {base}'s '{base_case}' in the same round")
 for b in builds:
-    xs = [x for v in per[b].values() for x in v]
-    line = f"  {b:>8}: median {st.median(xs):8.0f}  [min {min(xs):.0f} – max {max(xs):.0f}]"
-    if b != base:
-        ratios = [max(per[b][k]) / max(per[base][k]) for k in per[b]]
-        line += (f"  {st.median(ratios):.2f}× {base} (median over rounds of the round's"
-                 f" best; range {min(ratios):.2f}–{max(ratios):.2f})")
-    print(line)
+    for c in cases:
+        if c not in per[b]:
+            continue
+        xs = list(per[b][c].values())
+        line = f"  {b:>8} {c}: median {st.median(xs):.0f} [min {min(xs):.0f} – max {max(xs):.0f}]"
+        if (b, c) != (base, base_case):
+            ratios = [v / per[base][base_case][k] for k, v in per[b][c].items()
+                      if k in per[base][base_case]]
+            q = st.quantiles(ratios, n=4) if len(ratios) > 1 else [ratios[0]] * 3
+            line += (f"\n           {st.median(ratios):.2f}× (median over rounds; quartiles"
+                     f" {q[0]:.2f}–{q[2]:.2f}, range {min(ratios):.2f}–{max(ratios):.2f})")
+        print(line)
 EOF
