@@ -1042,6 +1042,54 @@ fn lockstep_blocks_equal_rollouts_run_alone() {
     }
 }
 
+/// The closed loop with the model the plant itself (M2's evaluations shared, no cotangent of
+/// ŵ) against the same loop with the model an equal copy (a different object: every step
+/// evaluates M2 and the backward sweep carries ŵ's cotangent through the model): the same
+/// loss bits and the same gradient up to rounding, for block sizes with every width and
+/// horizons from 1, on scenarios whose M2 inputs repeat in some lanes only.
+#[test]
+fn shared_m2_evaluations_give_the_gradient_of_the_full_backward_sweep() {
+    let plant = Robots::paper(2);
+    let copy = plant.clone();
+    let loss = corridor_loss();
+    let mut rng = Rng::seed_from_u64(12);
+    let ctrl = Controller::random(&spec(Variant::Rpb, 0.3), 8, 4, &mut rng);
+    let compiled = ctrl.compile();
+    let shared = ClosedLoop {
+        plant: &plant,
+        model: &plant,
+        controller: &compiled,
+        loss: &loss,
+    };
+    let full = ClosedLoop {
+        model: &copy,
+        ..shared
+    };
+    for horizon in [1, 2, 9, 25] {
+        for n in [1, 3, 8, 11] {
+            let scenarios: Vec<Scenario> =
+                (0..n).map(|k| staggered_scenario(&mut rng, 2, k)).collect();
+            let (a, b) = (
+                shared.batch_gradient(&ctrl, &scenarios, horizon),
+                full.batch_gradient(&ctrl, &scenarios, horizon),
+            );
+            assert_eq!(
+                a.summary.terms.total().to_bits(),
+                b.summary.terms.total().to_bits(),
+                "T = {horizon}, n = {n}"
+            );
+            let scale = b.grad.iter().fold(0.0f64, |m, g| m.max(g.abs()));
+            assert!(scale > 0.0);
+            for (i, (x, y)) in a.grad.iter().zip(&b.grad).enumerate() {
+                assert!(
+                    (x - y).abs() <= 1e-10 * scale,
+                    "T = {horizon}, n = {n}, parameter {i}: shared {x} vs full {y}"
+                );
+            }
+        }
+    }
+}
+
 #[test]
 fn lockstep_block_widths_cover_the_batch_in_order() {
     use rpb::core::rollout::block_widths;

@@ -394,7 +394,8 @@ impl ControllerTape {
         self.share_m2 = on;
     }
 
-    /// How many M2 records the first `steps` steps use (`steps` without sharing).
+    /// How many M2 records the first `steps` steps use: on a tape that keeps every step
+    /// (slots ≥ steps), `steps` without sharing; on a ring of fewer slots at most the slots.
     pub fn m2_records(&self, steps: usize) -> usize {
         match steps {
             0 => 0,

@@ -79,10 +79,12 @@ fn delta_depends_on_the_reference_only_for_rpb() {
     assert!(base.iter().all(|&x| x == 0.0));
 }
 
-/// The M2 input (ŵₜ, rₜ) of lane q at step t, for 4 lanes whose inputs repeat in different
-/// runs: every lane has ŵ = 0 after t = 0 and a constant r, except lane 1's r switches at
-/// t = 5, lane 2 has a disturbance at t = 9, lane 3 at t = 3. All four repeat at t = 2, 6,
-/// 7, 8, 11, 12, 13; some but not all at t = 1, 3, 4, 5, 9, 10.
+/// The M2 input (ŵₜ, rₜ) of lane q at step t, lanes whose inputs repeat in different runs:
+/// every lane has ŵ = 0 after t = 0 and a constant r, except lane 1's r switches at t = 5,
+/// lane 2 has a disturbance at t = 9, lane 3 at t = 3 (lanes from 4 on are like lane 0 with
+/// another r). With 4 lanes, all repeat at t = 2, 6, 7, 8, 11, 12, 13; some but not all at
+/// t = 3, 4, 5, 9, 10 (lane 3's ŵ returns to 0 at t = 4, lane 2's at t = 10); none at t = 0
+/// and 1 (ŵ₀ = x₀, then ŵ₁ = 0).
 fn m2_inputs(t: usize, q: usize, rng: &mut Rng) -> (Vec<f64>, Vec<f64>) {
     let mut w = vec![0.0; 8];
     if t == 0 || (q == 2 && t == 9) || (q == 3 && t == 3) {
@@ -97,12 +99,23 @@ fn m2_inputs(t: usize, q: usize, rng: &mut Rng) -> (Vec<f64>, Vec<f64>) {
     (w, r)
 }
 
-/// `steps` controller steps of 4 lanes on one tape and the backward sweep from random δ
-/// cotangents: each step's δ (lane-major) and the parameter gradients.
-fn run_tape(c: &Controller, share: bool, steps: usize) -> (Vec<f64>, Vec<f64>, usize) {
-    const L: usize = 4;
+/// Whether lane q's M2 input at step t differs from step t − 1's ([`m2_inputs`]).
+fn m2_input_changes(t: usize, q: usize) -> bool {
+    t <= 1
+        || (q == 1 && t == 5)
+        || (q == 2 && (t == 9 || t == 10))
+        || (q == 3 && (t == 3 || t == 4))
+}
+
+/// `steps` controller steps of L lanes on `tape` and the backward sweep from random δ
+/// cotangents: each step's δ (lane-major), the parameter gradients and the M2 records used.
+fn run_tape<const L: usize>(
+    c: &Controller,
+    tape: &mut ControllerTape,
+    share: bool,
+    steps: usize,
+) -> (Vec<f64>, Vec<f64>, usize) {
     let compiled = c.compile();
-    let mut tape = ControllerTape::new_lanes(&compiled, steps, true, L);
     tape.share_m2(share);
     let mut rng = Rng::seed_from_u64(77);
     let mut deltas = Vec::new();
@@ -126,7 +139,7 @@ fn run_tape(c: &Controller, share: bool, steps: usize) -> (Vec<f64>, Vec<f64>, u
                 .collect()
         })
         .collect();
-    let mut g_w_hat = vec![[0.0; L]; 8];
+    let mut g_w_hat = [[0.0; L]; 8];
     for t in (0..steps).rev() {
         let g = (!share).then_some(&mut g_w_hat[..]);
         tape.step_vjp_lanes::<L>(&compiled, t, &gd[t], g, &mut work);
@@ -138,7 +151,50 @@ fn run_tape(c: &Controller, share: bool, steps: usize) -> (Vec<f64>, Vec<f64>, u
 
 /// Sharing M2's evaluations between steps with a repeated input (all lanes, and some lanes
 /// only) gives δ with the same bits and the same parameter gradient up to the order of the
-/// additions; and it does share: 7 of 14 steps evaluate M2.
+/// additions, on a tape that holds another run's records (longer than this one), switched
+/// between sharing and not; and it does share: with 4 lanes 7 of 14 steps evaluate M2.
+fn shared_m2_matches_unshared<const L: usize>(c: &Controller, steps: usize) {
+    let compiled = c.compile();
+    let mut tape = ControllerTape::new_lanes(&compiled, 2 * steps, true, L);
+    // A longer run first, so that the tape holds stale records past this run's.
+    run_tape::<L>(c, &mut tape, false, 2 * steps);
+    let (d_plain, g_plain, records_plain) = run_tape::<L>(c, &mut tape, false, steps);
+    let (d_shared, g_shared, records_shared) = run_tape::<L>(c, &mut tape, true, steps);
+    let (d_again, g_again, _) = run_tape::<L>(c, &mut tape, false, steps);
+    let want = (0..steps)
+        .filter(|&t| (0..L).any(|q| m2_input_changes(t, q)))
+        .count();
+    assert_eq!(records_plain, steps);
+    assert_eq!(
+        records_shared, want,
+        "L = {L}, {steps} steps: steps that evaluate M2"
+    );
+    if L == 4 && steps == 14 {
+        assert_eq!(want, 7);
+    }
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&d_plain), bits(&d_shared), "L = {L}: δ");
+    assert_eq!(bits(&d_plain), bits(&d_again), "L = {L}: δ after sharing");
+    assert_eq!(
+        bits(&g_plain),
+        bits(&g_again),
+        "L = {L}: gradient after sharing"
+    );
+    let scale = g_plain.iter().fold(0.0f64, |m, g| m.max(g.abs()));
+    assert!(scale > 0.0);
+    // M2's block of the gradient is where the sums differ.
+    let m2_start = c.ren.as_ref().map_or(0, M1::num_params);
+    for (k, (a, b)) in g_plain.iter().zip(&g_shared).enumerate() {
+        assert!(
+            (a - b).abs() <= 1e-13 * scale,
+            "L = {L}, parameter {k}: {a} vs {b}"
+        );
+        if k < m2_start {
+            assert_eq!(a.to_bits(), b.to_bits(), "L = {L}, REN parameter {k}");
+        }
+    }
+}
+
 #[test]
 fn shared_m2_evaluations_give_the_same_deltas_and_gradients() {
     for (i, spec) in specs().iter().enumerate() {
@@ -146,33 +202,11 @@ fn shared_m2_evaluations_give_the_same_deltas_and_gradients() {
             continue;
         }
         let c = Controller::random(spec, 8, 4, &mut Rng::seed_from_u64(30 + i as u64));
-        let steps = 14;
-        let (d_plain, g_plain, records_plain) = run_tape(&c, false, steps);
-        let (d_shared, g_shared, records_shared) = run_tape(&c, true, steps);
-        assert_eq!(records_plain, steps);
-        assert_eq!(records_shared, 7, "steps that evaluate M2");
-        assert!(
-            d_plain
-                .iter()
-                .zip(&d_shared)
-                .all(|(a, b)| a.to_bits() == b.to_bits())
-        );
-        let scale = g_plain.iter().fold(0.0f64, |m, g| m.max(g.abs()));
-        assert!(scale > 0.0);
-        // M2's block of the gradient is where the sums differ.
-        let m2_start = c.ren.as_ref().map_or(0, M1::num_params);
-        let mut worst = 0.0f64;
-        for (k, (a, b)) in g_plain.iter().zip(&g_shared).enumerate() {
-            let err = (a - b).abs() / scale;
-            worst = worst.max(err);
-            assert!(err <= 1e-13, "parameter {k}: {a} vs {b}");
-            if k < m2_start {
-                assert_eq!(a.to_bits(), b.to_bits(), "REN parameter {k}");
-            }
+        for steps in [1, 2, 6, 14] {
+            shared_m2_matches_unshared::<1>(&c, steps);
+            shared_m2_matches_unshared::<2>(&c, steps);
+            shared_m2_matches_unshared::<4>(&c, steps);
+            shared_m2_matches_unshared::<8>(&c, steps);
         }
-        assert!(
-            worst > 0.0,
-            "the sums were not reordered: the shared path did not run"
-        );
     }
 }

@@ -10,7 +10,8 @@
 //!   4. ℓₜ = loss(h(xₜ), xₜ, δₜ, rₜ), on the tracked outputs yₜ = h(xₜ)
 //!      ([`Plant::output`]), the state and the offset.
 //!
-//! With no model mismatch ŵ = w exactly, and the loop is "open": δ depends only on (w, r).
+//! With no model mismatch ŵ = (f + w) − f = w (to rounding; exactly 0 where w = 0), and the
+//! loop is "open": δ depends only on (w, r).
 //!
 //! Steps 1–4 are one function ([`ClosedLoop::forward_step`]), used by the simulation (which
 //! keeps the last two steps on its [`Tape`] and optionally a [`Trajectory`]) and by the
@@ -31,11 +32,14 @@
 //! when rayon has only one), and the block gradients are summed in block order, so the
 //! result is bit-identical whatever the number of threads.
 //!
-//! Without model mismatch ŵ = w exactly, which is zero after x₀ unless a scenario has
-//! disturbances: M2's input (ŵₜ, rₜ) then repeats while the reference holds, and the
-//! controller tape shares one M2 evaluation among the steps of such a run (forward: the same
-//! bits; backward: the run's output cotangents pulled back once — see
-//! [`crate::core::controller::ControllerTape`]). Under mismatch every step evaluates M2.
+//! Without model mismatch ŵₜ = (f + wₜ) − f is exactly 0 wherever wₜ = 0, i.e. after x₀
+//! unless a scenario has disturbances: M2's input (ŵₜ, rₜ) then repeats while the reference
+//! holds, and the controller tape shares one M2 evaluation among the steps of such a run
+//! (forward: the same bits; backward: the run's output cotangents pulled back once — see
+//! [`crate::core::controller::ControllerTape`]). A simulation shares whatever the model (only
+//! the bits of each step's input decide); a gradient only when the model is the plant
+//! itself (the same object), since otherwise the backward sweep needs ŵ's cotangent from M2
+//! at every step.
 
 pub mod tape;
 

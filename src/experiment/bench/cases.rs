@@ -142,11 +142,13 @@ pub fn gradient_block8(p: &Problem) -> impl FnMut() + '_ {
 }
 
 /// Floating-point operations of one rollout with its gradient, counted in the controller's
-/// products only, as they are computed: every REN weight takes one multiply-add per step in
-/// the forward pass, one in the vector–Jacobian product and one in the gradient sum
-/// Σₜ gₜ aₜᵀ; every MLP weight the same per *evaluation* of M2 (a step whose M2 input repeats
-/// the step before's shares its evaluation, [`crate::core::controller::ControllerTape`];
-/// counted by running the first scenarios), where the model is the plant the input layer's
+/// products only: every REN weight takes one multiply-add per step in the forward pass, one
+/// in the vector–Jacobian product and one in the gradient sum Σₜ gₜ aₜᵀ; every MLP weight
+/// the same per *evaluation* of M2 (a step whose M2 input repeats the step before's shares
+/// its evaluation, [`crate::core::controller::ControllerTape`]), counted on the first
+/// scenarios run alone — in a lockstep block a step where only some lanes repeat evaluates
+/// M2 for all, so for scenarios whose references switch at different steps the count is
+/// low; exact for constant references. The model is the plant, so the input layer's
 /// transposed product is not needed. Activations, the plant, the loss and Adam are not
 /// counted, so a rate against this figure understates the work done.
 pub fn counted_flops(p: &Problem) -> f64 {
