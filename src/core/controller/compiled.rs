@@ -267,17 +267,15 @@ impl CompiledController {
                     }
                 }
                 if m2_repeat != all_lanes::<L>() {
-                    match g_w_hat.as_deref_mut() {
-                        Some(g_w_hat) => {
-                            let g_in = lanes_mut::<L>(&mut work.g_in);
-                            mlp.backward_lanes(rec.acts, gm, Some(&mut *g_in), cot.mlp_gz);
-                            for (g, gi) in g_w_hat.iter_mut().zip(g_in.iter()) {
-                                for q in 0..L {
-                                    g[q] += gi[q];
-                                }
+                    let g_in = lanes_mut::<L>(&mut work.g_in);
+                    let want_in = g_w_hat.is_some();
+                    mlp.backward_lanes(rec.acts, gm, want_in.then_some(&mut *g_in), cot.mlp_gz);
+                    if let Some(g_w_hat) = g_w_hat.as_deref_mut() {
+                        for (g, gi) in g_w_hat.iter_mut().zip(g_in.iter()) {
+                            for q in 0..L {
+                                g[q] += gi[q];
                             }
                         }
-                        None => mlp.backward_lanes(rec.acts, gm, None, cot.mlp_gz),
                     }
                 }
             }

@@ -2,7 +2,9 @@
 //! rollout with its gradient, or one training step on it (the same [`Trainer`] step that
 //! `rpb train` runs).
 
-use crate::core::controller::{Controller, ControllerGrads, ControllerSpec, Variant};
+use crate::core::controller::{
+    CompiledController, Controller, ControllerGrads, ControllerSpec, Variant,
+};
 use crate::core::loss::LossConfig;
 use crate::core::optim::AdamConfig;
 use crate::core::plant::{BuiltinPlant, Robots};
@@ -66,6 +68,20 @@ impl Problem {
         }
     }
 
+    /// The closed loop of this problem under `compiled`, the plant its own model (no
+    /// mismatch).
+    pub fn closed_loop<'a>(
+        &'a self,
+        compiled: &'a CompiledController,
+    ) -> ClosedLoop<'a, BuiltinPlant, BuiltinPlant> {
+        ClosedLoop {
+            plant: &self.plant,
+            model: &self.plant,
+            controller: compiled,
+            loss: &self.loss,
+        }
+    }
+
     /// This problem with a disturbance of standard deviation `std` on every state component
     /// at every step: M2's input then changes at every step, and M2 is evaluated at every
     /// step (no shared evaluations).
@@ -92,12 +108,7 @@ impl Problem {
 pub fn forward_rollout(p: &Problem) -> impl FnMut() + '_ {
     let compiled = p.controller.compile();
     move || {
-        let cl = ClosedLoop {
-            plant: &p.plant,
-            model: &p.plant,
-            controller: &compiled,
-            loss: &p.loss,
-        };
+        let cl = p.closed_loop(&compiled);
         std::hint::black_box(cl.simulate(&p.scenarios[0], p.horizon, None));
     }
 }
@@ -108,12 +119,7 @@ pub fn gradient_rollout(p: &Problem) -> impl FnMut() + '_ {
     let mut tape = Tape::new(&p.plant, &compiled, p.horizon, true, 1);
     let mut grads = ControllerGrads::zeros(&p.controller);
     move || {
-        let cl = ClosedLoop {
-            plant: &p.plant,
-            model: &p.plant,
-            controller: &compiled,
-            loss: &p.loss,
-        };
+        let cl = p.closed_loop(&compiled);
         grads.fill_zero();
         std::hint::black_box(cl.gradient(&p.scenarios[0], p.horizon, &mut tape, &mut grads));
     }
@@ -130,12 +136,7 @@ pub fn gradient_block8(p: &Problem) -> impl FnMut() + '_ {
         call += 1;
         let scs: [&Scenario; 8] =
             std::array::from_fn(|q| &p.scenarios[(call * 8 + q) % p.scenarios.len()]);
-        let cl = ClosedLoop {
-            plant: &p.plant,
-            model: &p.plant,
-            controller: &compiled,
-            loss: &p.loss,
-        };
+        let cl = p.closed_loop(&compiled);
         grads.fill_zero();
         std::hint::black_box(cl.gradient_block::<8>(&scs, p.horizon, &mut tape, &mut grads));
     }
@@ -165,22 +166,16 @@ pub fn counted_flops(p: &Problem) -> f64 {
         let w = mlp.widths();
         let macs: usize = w.windows(2).map(|w| w[0] * w[1]).sum();
         let per_evaluation = 2 * (3 * macs - w[0] * w[1]);
-        flops += per_evaluation as f64 * m2_evaluations(p);
+        flops += per_evaluation as f64 * m2_evaluations(p, &c);
     }
     flops
 }
 
 /// The mean number of M2 evaluations of a rollout with its gradient over the first (up to 8)
 /// scenarios, each run alone.
-pub fn m2_evaluations(p: &Problem) -> f64 {
-    let compiled = p.controller.compile();
-    let cl = ClosedLoop {
-        plant: &p.plant,
-        model: &p.plant,
-        controller: &compiled,
-        loss: &p.loss,
-    };
-    let mut tape = Tape::new(&p.plant, &compiled, p.horizon, true, 1);
+pub fn m2_evaluations(p: &Problem, compiled: &CompiledController) -> f64 {
+    let cl = p.closed_loop(compiled);
+    let mut tape = Tape::new(&p.plant, compiled, p.horizon, true, 1);
     let mut grads = ControllerGrads::zeros(&p.controller);
     let first = &p.scenarios[..p.scenarios.len().min(8)];
     let total: usize = first
