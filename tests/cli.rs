@@ -2,6 +2,9 @@
 //! train → eval → compare, the error messages and exit codes of bad input, thread-count
 //! independence, resume = uninterrupted run, checkpoint round trip, divergence handling.
 
+mod common;
+
+use common::{Sandbox, code, stderr, stdout};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -9,57 +12,10 @@ const QUICK: &str = include_str!("../configs/quick.toml");
 const LINEAR: &str = include_str!("../configs/linear.toml");
 const PENDULUM: &str = include_str!("../configs/pendulum.toml");
 
-struct Sandbox {
-    dir: tempfile::TempDir,
-}
-
-impl Sandbox {
-    fn new() -> Self {
-        Self {
-            dir: tempfile::tempdir().expect("temp dir"),
-        }
-    }
-
-    fn path(&self, rel: &str) -> PathBuf {
-        self.dir.path().join(rel)
-    }
-
-    fn write(&self, rel: &str, text: &str) -> PathBuf {
-        let p = self.path(rel);
-        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
-        std::fs::write(&p, text).unwrap();
-        p
-    }
-
-    fn read(&self, rel: &str) -> String {
-        std::fs::read_to_string(self.path(rel)).unwrap_or_else(|e| panic!("{rel}: {e}"))
-    }
-
-    fn rpb(&self, args: &[&str]) -> Output {
-        Command::new(env!("CARGO_BIN_EXE_rpb"))
-            .args(args)
-            .current_dir(self.dir.path())
-            .output()
-            .expect("run rpb")
-    }
-}
-
-fn code(o: &Output) -> i32 {
-    o.status.code().unwrap_or(-1)
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).to_string()
-}
-
 /// The command was refused as bad input (exit code 2) with a message containing `needle`.
 fn assert_refused(o: &Output, needle: &str) {
     assert_eq!(code(o), 2, "{}", stderr(o));
     assert!(stderr(o).contains(needle), "{}", stderr(o));
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).to_string()
 }
 
 /// The quick config with `[training] epochs` replaced.
@@ -342,7 +298,7 @@ fn resumed_run_equals_uninterrupted_run() {
             "killed",
             "--quiet",
         ])
-        .current_dir(sb.dir.path())
+        .current_dir(sb.root())
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()

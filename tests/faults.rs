@@ -4,6 +4,9 @@
 //! afterwards: rpb deletes or replaces only what it wrote, a run killed at any instant
 //! leaves nothing or a complete run, and a non-finite number is an error, never a metric.
 
+mod common;
+
+use common::{Sandbox, code, stderr};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -14,54 +17,6 @@ const QUICK: &str = include_str!("../configs/quick.toml");
 /// The quick config with more epochs, so that a kill can land anywhere in a run.
 fn long_quick() -> String {
     QUICK.replace("epochs = 20", "epochs = 120")
-}
-
-struct Sandbox {
-    dir: tempfile::TempDir,
-}
-
-impl Sandbox {
-    fn new() -> Self {
-        Self {
-            dir: tempfile::tempdir().expect("temp dir"),
-        }
-    }
-
-    fn path(&self, rel: &str) -> PathBuf {
-        self.dir.path().join(rel)
-    }
-
-    fn write(&self, rel: &str, text: &str) -> PathBuf {
-        let p = self.path(rel);
-        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
-        std::fs::write(&p, text).unwrap();
-        p
-    }
-
-    fn command(&self, args: &[&str]) -> Command {
-        let mut c = Command::new(env!("CARGO_BIN_EXE_rpb"));
-        c.args(args).current_dir(self.dir.path());
-        c
-    }
-
-    fn rpb(&self, args: &[&str]) -> Output {
-        self.command(args).output().expect("run rpb")
-    }
-
-    /// A user's folder: files and a subfolder.
-    fn user_folder(&self, rel: &str) -> PathBuf {
-        self.write(&format!("{rel}/notes.txt"), "my notes\n");
-        self.write(&format!("{rel}/data/raw.csv"), "a,b\n1,2\n");
-        self.path(rel)
-    }
-}
-
-fn code(o: &Output) -> i32 {
-    o.status.code().unwrap_or(-1)
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
 /// Exit code 2, `needle` in the message, no panic.
@@ -198,7 +153,7 @@ fn a_run_killed_at_any_instant_leaves_nothing_or_a_complete_resumable_run() {
             curve(&sb.path("reference/loss_curve.csv")),
             "curve after a kill at {delay:?}"
         );
-        let left = hidden(sb.dir.path());
+        let left = hidden(sb.root());
         assert!(left.is_empty(), "left behind after {delay:?}: {left:?}");
     }
     eprintln!("kills: {absent} before the run existed, {resumed} resumed, {complete} already done");
@@ -256,11 +211,7 @@ fn a_forced_replacement_killed_at_any_instant_keeps_the_old_run_or_the_new_one()
                 "the old run, whole, after a kill at {delay:?}"
             );
         }
-        assert!(
-            hidden(sb.dir.path()).is_empty(),
-            "{:?}",
-            hidden(sb.dir.path())
-        );
+        assert!(hidden(sb.root()).is_empty(), "{:?}", hidden(sb.root()));
     }
     // Not killed, the replacement happens.
     let o = sb.rpb(&[
@@ -283,7 +234,7 @@ fn folders_and_files_that_are_not_rpbs_are_never_replaced() {
     sb.write("mydata.old/keep.txt", "mine\n");
     sb.write("run.staging/keep.txt", "mine\n");
     sb.write("results/other/notes.md", "mine\n");
-    let before = snapshot(sb.dir.path());
+    let before = snapshot(sb.root());
     for args in [
         vec!["train", cfg, "--out", "mydata", "--force"],
         vec!["train", cfg, "--out", "plain.txt", "--force"],
@@ -300,7 +251,7 @@ fn folders_and_files_that_are_not_rpbs_are_never_replaced() {
         assert_eq!(code(&o), 2, "{args:?}: {}", stderr(&o));
         assert!(!stderr(&o).contains("panicked"), "{args:?}: {}", stderr(&o));
     }
-    assert_eq!(snapshot(sb.dir.path()), before, "a user's file changed");
+    assert_eq!(snapshot(sb.root()), before, "a user's file changed");
     // A user's file put into an rpb run makes it no longer rpb's alone.
     sb.write("run/mine.txt", "mine\n");
     let o = sb.rpb(&["train", cfg, "--out", "run", "--force", "--quiet"]);
@@ -516,7 +467,7 @@ fn divergence_stops_with_finite_checkpoints_and_says_what_is_left() {
         "{}",
         stderr(&o)
     );
-    assert!(!sb.path("nan").exists() && hidden(sb.dir.path()).is_empty());
+    assert!(!sb.path("nan").exists() && hidden(sb.root()).is_empty());
     // A diverging --force replacement leaves the old run as it was.
     let good = sb.write("good.toml", QUICK);
     let o = sb.rpb(&["train", good.to_str().unwrap(), "--out", "keep", "--quiet"]);
@@ -533,7 +484,7 @@ fn divergence_stops_with_finite_checkpoints_and_says_what_is_left() {
     assert_eq!(code(&o), 1, "{}", stderr(&o));
     assert!(stderr(&o).contains("was left as it was"), "{}", stderr(&o));
     assert_eq!(snapshot(&sb.path("keep")), before);
-    assert!(hidden(sb.dir.path()).is_empty());
+    assert!(hidden(sb.root()).is_empty());
 }
 
 #[test]
@@ -551,12 +502,12 @@ fn names_from_checkpoints_never_leave_the_output_folder() {
         );
         assert_ne!(evil, text);
         sb.write("evil/best.json", &evil);
-        let before = snapshot(sb.dir.path());
+        let before = snapshot(sb.root());
         let o = sb.rpb(&["compare", "evil", "--out", "cmp"]);
         assert_refused(&o, "cannot name a file");
-        assert_eq!(snapshot(sb.dir.path()), before, "{name}");
+        assert_eq!(snapshot(sb.root()), before, "{name}");
     }
-    let outside = sb.dir.path().parent().unwrap().join("outside");
+    let outside = sb.root().parent().unwrap().join("outside");
     assert!(!outside.exists());
 }
 
@@ -604,7 +555,7 @@ fn damaged_inputs_are_bad_input_and_stay_as_they_were() {
     sb.write("binary.csv", "\u{0}\u{1}\u{2}\u{fffd}garbage");
     sb.write("config.toml", QUICK);
     sb.user_folder("notarun");
-    let before = snapshot(sb.dir.path());
+    let before = snapshot(sb.root());
     for target in [
         "empty.csv",
         "ragged.csv",
@@ -616,7 +567,7 @@ fn damaged_inputs_are_bad_input_and_stay_as_they_were() {
         let o = sb.rpb(&["plot", target, "--out", "figs"]);
         assert_eq!(code(&o), 2, "{target}: {}", stderr(&o));
     }
-    let mut after = snapshot(sb.dir.path());
+    let mut after = snapshot(sb.root());
     after.retain(|p, _| !p.starts_with("figs"));
     assert_eq!(after, before);
     // A loss curve damaged before --resume.
@@ -678,7 +629,7 @@ fn hostile_review_cases_stay_fixed() {
     let copy = |from: &str, to: &str| {
         let st = Command::new("cp")
             .args(["-r", from, to])
-            .current_dir(sb.dir.path())
+            .current_dir(sb.root())
             .status()
             .unwrap();
         assert!(st.success());

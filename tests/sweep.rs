@@ -2,60 +2,12 @@
 //! a half-done sweep resumes to the same runs, `compare` aggregates over seeds on one test
 //! set, `--set` and `--grid` keys are checked like config keys.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
+
+use common::{Sandbox, stdout};
+use std::path::Path;
 
 const QUICK: &str = include_str!("../configs/quick.toml");
-
-struct Sandbox {
-    dir: tempfile::TempDir,
-}
-
-impl Sandbox {
-    fn new() -> Self {
-        Self {
-            dir: tempfile::tempdir().expect("temp dir"),
-        }
-    }
-
-    fn path(&self, rel: &str) -> PathBuf {
-        self.dir.path().join(rel)
-    }
-
-    fn write(&self, rel: &str, text: &str) -> PathBuf {
-        let p = self.path(rel);
-        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
-        std::fs::write(&p, text).unwrap();
-        p
-    }
-
-    fn read(&self, rel: &str) -> String {
-        std::fs::read_to_string(self.path(rel)).unwrap_or_else(|e| panic!("{rel}: {e}"))
-    }
-
-    fn rpb(&self, args: &[&str]) -> Output {
-        Command::new(env!("CARGO_BIN_EXE_rpb"))
-            .args(args)
-            .current_dir(self.dir.path())
-            .output()
-            .expect("run rpb")
-    }
-
-    fn ok(&self, args: &[&str]) -> Output {
-        let o = self.rpb(args);
-        assert_eq!(
-            o.status.code(),
-            Some(0),
-            "{args:?}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-        o
-    }
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
 
 /// A checkpoint's JSON without its wall-clock field.
 fn checkpoint(path: &Path) -> serde_json::Value {
