@@ -159,8 +159,3 @@ pub fn evaluation(
     );
     b
 }
-
-/// The memory of this machine (MemTotal), or a conservative 8 GiB if it cannot be read.
-pub fn machine_memory() -> u128 {
-    crate::experiment::io::machine_memory().unwrap_or(8 << 30)
-}

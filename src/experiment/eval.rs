@@ -672,10 +672,7 @@ impl TestSetup {
             keep,
             rayon::current_num_threads(),
         )
-        .check(
-            crate::experiment::budget::machine_memory(),
-            "the evaluation",
-        )?;
+        .check(crate::experiment::io::memory_limit(), "the evaluation")?;
         let set = scenario_set(&data, exp.seed, SetKind::Test)
             .map_err(|m| Error::input(m, "check [data.test_reference] / [data.reference]"))?;
         let plant = exp.true_plant().clone();

@@ -5,7 +5,8 @@
 //! seeded scenario sets; [`train`] runs the training loop around one Adam step; [`eval`] and
 //! [`compare`] roll trained controllers out on the test set and reduce the trajectories to
 //! metrics; [`bench`] times the training step; [`budget`] refuses what would not fit in memory; [`io`] owns the filesystem (run folders,
-//! checkpoints, CSV layouts); [`error`] is the error type with its exit codes.
+//! checkpoints, CSV layouts); [`error`] is the error type with its exit codes; [`text`] formats numbers and
+//! messages.
 
 pub mod bench;
 pub mod budget;
@@ -16,4 +17,5 @@ pub mod eval;
 pub mod io;
 pub mod scenario;
 pub mod sweep;
+pub mod text;
 pub mod train;

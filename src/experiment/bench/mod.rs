@@ -365,7 +365,7 @@ pub fn is_bench_csv(bytes: &[u8]) -> bool {
 
 /// bench.csv: one row per case.
 pub fn csv_bytes(rows: &[Row]) -> anyhow::Result<Vec<u8>> {
-    use crate::experiment::io::num;
+    use crate::experiment::text::num;
     let mut w = csv::Writer::from_writer(Vec::new());
     w.write_record(BENCH_COLUMNS)?;
     for r in rows {

@@ -1,20 +1,37 @@
 //! Everything that touches the filesystem: run folders, checkpoints, configs, CSV and JSON
 //! outputs.
 //!
+//! - [`layout`] names every file and folder rpb writes, one table per output kind (the
+//!   writers, the readers and the ownership check take their names from it).
 //! - Every file is written atomically (a temporary file in the same folder, then a rename), so
 //!   a crash never leaves a half-written checkpoint or metrics file ([`write_atomic`]).
-//! - [`run_dir::OutputDir`] never replaces a good folder with a half-written one.
+//! - [`staging::OutputDir`] never replaces a good folder with a half-written one (the
+//!   staging, lock and commit protocol); [`ownership`] decides what is rpb's to replace or
+//!   delete; [`resolve`] turns a RUN argument into a checkpoint.
 //! - [`checkpoint::Checkpoint`] is self-describing and checked on load.
-//! - [`schema`] holds the layout of every CSV rpb writes, for its writers and its readers.
-//! - [`export`] writes a controller as named tensors for PyTorch (safetensors or JSON).
+//! - [`schema`] holds the layout of every CSV rpb writes, for its writers and its readers;
+//!   [`run_files`] appends to and cuts back a run's `loss_curve.csv` and appends to its
+//!   `train.log`.
+//! - [`machine_memory`] reads what this process may allocate (for [`crate::experiment::budget`]).
 
 pub mod checkpoint;
 pub mod export;
+pub mod layout;
+pub mod ownership;
+pub mod resolve;
 pub mod run_dir;
+pub mod run_files;
 pub mod schema;
+pub mod staging;
 
 pub use checkpoint::{CHECKPOINT_FORMAT, CHECKPOINT_VERSION, Checkpoint};
-pub use run_dir::OutputDir;
+pub use layout::OutputKind;
+pub use ownership::{CERTIFICATE_FORMAT, EXPORT_FORMAT, is_certificate, is_export};
+pub use staging::OutputDir;
+// Helpers that are not filesystem work, at their old paths for code not yet moved to
+// `crate::experiment::text`.
+#[doc(hidden)]
+pub use crate::experiment::text::{note, num, progress};
 
 use crate::experiment::config::{Experiment, Overrides};
 pub use crate::experiment::error::NotAFile;
@@ -58,7 +75,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
     static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let tmp = dir.join(format!(".{name}.tmp-{}-{n}", std::process::id()));
+    let tmp = layout::tmp_file(dir, name, &n.to_string());
     let written = (|| -> anyhow::Result<()> {
         let mut f = std::fs::File::create(&tmp)
             .with_context(|| format!("cannot write {}", tmp.display()))?;
@@ -106,16 +123,10 @@ pub fn machine_memory() -> Option<u128> {
         .min()
 }
 
-/// A note on stderr (a failure to write it is not an error of the command).
-pub fn note(line: &str) {
-    use std::io::Write;
-    let _ = writeln!(std::io::stderr(), "note: {line}");
-}
-
-/// A progress line on stderr (a failure to write it is not an error of the command).
-pub fn progress(line: &str) {
-    use std::io::Write;
-    let _ = writeln!(std::io::stderr(), "{line}");
+/// [`machine_memory`], or a conservative 8 GiB if it cannot be read: the limit that
+/// [`crate::experiment::budget::Budget::check`] takes.
+pub fn memory_limit() -> u128 {
+    machine_memory().unwrap_or(8 << 30)
 }
 
 /// The folder a path is in (`.` for a bare name).
@@ -186,7 +197,7 @@ pub fn write_atomic_with(
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
     static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let tmp = dir.join(format!(".{name}.tmp-{}-s{n}", std::process::id()));
+    let tmp = layout::tmp_file(dir, name, &format!("s{n}"));
     let written = (|| -> anyhow::Result<()> {
         let file = std::fs::File::create(&tmp)
             .with_context(|| format!("cannot write {}", tmp.display()))?;
@@ -222,43 +233,6 @@ pub fn write_csv(path: &Path, header: &[&str], rows: &[Vec<String>]) -> anyhow::
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(value)?;
     write_atomic(path, text.as_bytes())
-}
-
-/// The `format` field of certificate.json.
-pub const CERTIFICATE_FORMAT: &str = "rpb-certificate";
-
-/// Whether `bytes` are a certificate rpb wrote (so that it may replace them): marked with
-/// [`CERTIFICATE_FORMAT`], or of the layout earlier versions wrote without the mark (with
-/// every one of their fields `variant`, `m_gain_estimate`, `plant_gain_is_estimate`,
-/// `mismatch_gain_is_estimate`, `theorem2_holds`).
-pub fn is_certificate(bytes: &[u8]) -> bool {
-    let Ok(serde_json::Value::Object(v)) = serde_json::from_slice::<serde_json::Value>(bytes)
-    else {
-        return false;
-    };
-    match v.get("format") {
-        Some(f) => f.as_str() == Some(CERTIFICATE_FORMAT),
-        None => [
-            "variant",
-            "m_gain_estimate",
-            "plant_gain_is_estimate",
-            "mismatch_gain_is_estimate",
-            "theorem2_holds",
-        ]
-        .iter()
-        .all(|k| v.contains_key(*k)),
-    }
-}
-
-/// Formats a float for CSV and TOML: the shortest representation that round-trips, in
-/// scientific notation when tiny or huge (|x| < 10⁻⁴ or ≥ 10¹⁶: `1e-20`, not twenty zeros).
-pub fn num(x: f64) -> String {
-    let a = x.abs();
-    if a != 0.0 && a.is_finite() && !(1e-4..1e16).contains(&a) {
-        format!("{x:e}")
-    } else {
-        format!("{x}")
-    }
 }
 
 #[cfg(test)]

@@ -13,11 +13,13 @@
 //! | `metrics.csv` | `metric,value` (the metrics the plant defines) |
 //! | `compare.csv` | `controller`, `variant`, then one column per metric |
 
-use super::{num, write_csv};
+use super::layout::{evaluation, with_suffix};
+use super::write_csv;
 use crate::core::loss::LossConfig;
 use crate::core::plant::{BuiltinPlant, Plant};
 use crate::core::rollout::{Scenario, Trajectory};
 use crate::experiment::eval::Metrics;
+use crate::experiment::text::num;
 use std::path::Path;
 
 /// `trajectories.csv`: `t` is the step index, `time` = t·h in seconds; positions `px, py`,
@@ -370,14 +372,14 @@ pub fn write_rollouts(
         return write_signal_rollouts(dir, suffix, plant, plant.time_step(), loss, trs, digits);
     }
     write_trajectories(
-        &dir.join(format!("trajectories{suffix}.csv")),
+        &dir.join(with_suffix(evaluation::TRAJECTORIES, suffix)),
         plant,
         trs,
         digits,
     )?;
-    write_obstacles(&dir.join("obstacles.csv"), loss)?;
+    write_obstacles(&dir.join(evaluation::OBSTACLES), loss)?;
     if !loss.limits.is_empty() {
-        write_limits(&dir.join("limits.csv"), loss)?;
+        write_limits(&dir.join(evaluation::LIMITS), loss)?;
     }
     Ok(())
 }
@@ -397,15 +399,20 @@ pub fn write_signal_rollouts<P: Plant>(
     digits: usize,
 ) -> anyhow::Result<()> {
     write_output_trajectories(
-        &dir.join(format!("trajectories{suffix}.csv")),
+        &dir.join(with_suffix(evaluation::TRAJECTORIES, suffix)),
         plant,
         h,
         trs,
         digits,
     )?;
-    write_states(&dir.join(format!("states{suffix}.csv")), h, trs, digits)?;
+    write_states(
+        &dir.join(with_suffix(evaluation::STATES, suffix)),
+        h,
+        trs,
+        digits,
+    )?;
     if !loss.limits.is_empty() {
-        write_limits(&dir.join("limits.csv"), loss)?;
+        write_limits(&dir.join(evaluation::LIMITS), loss)?;
     }
     Ok(())
 }
@@ -427,13 +434,13 @@ pub fn write_obstacles(path: &Path, loss: &LossConfig) -> anyhow::Result<()> {
 
 /// Writes `metrics.json` and `metrics.csv` (metric,value) into `dir`.
 pub fn write_metrics(dir: &Path, m: &Metrics) -> anyhow::Result<()> {
-    super::write_json(&dir.join("metrics.json"), m)?;
+    super::write_json(&dir.join(evaluation::METRICS_JSON), m)?;
     let rows: Vec<Vec<String>> = m
         .rows()
         .iter()
         .map(|(k, v)| vec![k.to_string(), v.map_or(String::new(), num)])
         .collect();
-    write_csv(&dir.join("metrics.csv"), &METRIC_COLUMNS, &rows)
+    write_csv(&dir.join(evaluation::METRICS_CSV), &METRIC_COLUMNS, &rows)
 }
 
 #[cfg(test)]

@@ -60,22 +60,3 @@ fn write_atomic_refuses_folders_and_links() {
     );
     assert_eq!(std::fs::read(&target).unwrap(), b"mine");
 }
-
-#[test]
-fn numbers_round_trip_and_tiny_ones_are_scientific() {
-    for (x, s) in [
-        (0.0, "0"),
-        (1.5, "1.5"),
-        (-0.0001, "-0.0001"),
-        (2.5e-5, "2.5e-5"),
-        (1e-20, "1e-20"),
-        (123456.0, "123456"),
-        (2e16, "2e16"),
-        (f64::NAN, "NaN"),
-    ] {
-        assert_eq!(num(x), s);
-    }
-    for x in [1.0 / 3.0, 7.123456789e-9, -4.2e200, 5e-324] {
-        assert_eq!(num(x).parse::<f64>().unwrap(), x);
-    }
-}

@@ -28,12 +28,13 @@ use crate::core::rollout::{ClosedLoop, Scenario};
 use crate::experiment::budget;
 use crate::experiment::config::Experiment;
 use crate::experiment::error::{Error, Result};
-use crate::experiment::io::OutputDir;
-use crate::experiment::io::run_dir::OutputKind;
+use crate::experiment::io::layout::run;
+use crate::experiment::io::ownership::remove_stale_outputs;
+use crate::experiment::io::run_files::{append_curve, truncate_curve};
 use crate::experiment::io::schema::loss_curve_columns;
-use crate::experiment::io::write_atomic;
+use crate::experiment::io::{OutputDir, OutputKind, memory_limit, write_atomic};
 use crate::experiment::scenario::{SetKind, scenario_set};
-use observe::{Reporter, append_curve, curve_row, train_row, truncate_curve};
+use observe::{Reporter, curve_row, train_row};
 use state::State;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -61,8 +62,7 @@ pub struct TrainReport {
 /// start (fresh or resumed), then epochs of Adam steps with a validation, a curve row and
 /// checkpoints at every log epoch, then commit the folder.
 pub fn train(exp: &Experiment, opts: &TrainOptions) -> Result<TrainReport> {
-    budget::training(exp, rayon::current_num_threads())
-        .check(budget::machine_memory(), "training")?;
+    budget::training(exp, rayon::current_num_threads()).check(memory_limit(), "training")?;
     let out = open_run_folder(opts)?;
     let mut run = Run::new(exp, opts, out)?;
     let result = run.run();
@@ -91,7 +91,7 @@ pub fn train(exp: &Experiment, opts: &TrainOptions) -> Result<TrainReport> {
             // What is left: a run folder of its own keeps its last good checkpoint (it is
             // resumable); a run that was to replace another is discarded, the other kept.
             let kept = if out.path() == out.target() {
-                saved.map(|e| (out.file("checkpoint.json").display().to_string(), e))
+                saved.map(|e| (out.file(run::CHECKPOINT).display().to_string(), e))
             } else {
                 None
             };
@@ -115,65 +115,6 @@ pub fn train(exp: &Experiment, opts: &TrainOptions) -> Result<TrainReport> {
     }
 }
 
-/// What a resumed run removes from its folder when it replaces best.json: the outputs made
-/// from the older one — `eval/` (if it is an evaluation of rpb's alone), `certificate.json`,
-/// the exports `controller.safetensors` and `controller.json`, and the figures rpb drew
-/// there — each only if rpb wrote it. Returns one line per removal (or per output left
-/// because it is not rpb's alone).
-pub fn remove_stale_outputs(run: &std::path::Path) -> Result<Vec<String>> {
-    use crate::experiment::io::export::is_export;
-    use crate::experiment::io::is_certificate;
-    use crate::experiment::io::run_dir::remove_output;
-    use crate::experiment::io::schema::is_rpb_svg;
-    let mut lines = Vec::new();
-    let eval = run.join("eval");
-    if eval.is_dir() {
-        match remove_output(&eval, OutputKind::Evaluation)? {
-            None => lines.push(format!(
-                "removed {}: it evaluated the previous best.json",
-                eval.display()
-            )),
-            Some(why) => lines.push(format!(
-                "note: {} evaluated the previous best.json but was left ({why})",
-                eval.display()
-            )),
-        }
-    }
-    let Ok(entries) = std::fs::read_dir(run) else {
-        return Ok(lines);
-    };
-    let mut names: Vec<String> = entries
-        .flatten()
-        .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .collect();
-    names.sort();
-    let mut removed = Vec::new();
-    for name in names {
-        let ours: fn(&[u8]) -> bool = match name.as_str() {
-            "certificate.json" => is_certificate,
-            "controller.safetensors" | "controller.json" => is_export,
-            n if n.ends_with(".svg") => is_rpb_svg,
-            _ => continue,
-        };
-        let path = run.join(&name);
-        if std::fs::read(&path).is_ok_and(|b| ours(&b)) {
-            std::fs::remove_file(&path).map_err(|e| {
-                Error::Run(anyhow::anyhow!("cannot remove {}: {e}", path.display()))
-            })?;
-            removed.push(name);
-        }
-    }
-    if !removed.is_empty() {
-        lines.push(format!(
-            "removed {} from {}: made from the previous best.json",
-            removed.join(", "),
-            run.display()
-        ));
-    }
-    Ok(lines)
-}
-
 /// The run folder: the existing one (`--resume`), or a new one, staged until it is
 /// resumable (and, replacing an old run with `--force`, until it is complete).
 fn open_run_folder(opts: &TrainOptions) -> Result<OutputDir> {
@@ -187,7 +128,7 @@ fn open_run_folder(opts: &TrainOptions) -> Result<OutputDir> {
         ),
         e => e,
     })?;
-    let ck = opts.out.join("checkpoint.json");
+    let ck = opts.out.join(run::CHECKPOINT);
     if !ck.exists() {
         return Err(Error::input(
             format!("cannot resume: {} does not exist", ck.display()),
@@ -236,7 +177,7 @@ impl<'a> Run<'a> {
         };
         let train_set = set(SetKind::Train)?;
         let val_set = set(SetKind::Validation)?;
-        let reporter = Reporter::new(&out.file("train.log"), exp.training.epochs, opts.quiet)?;
+        let reporter = Reporter::new(&out.file(run::LOG), exp.training.epochs, opts.quiet)?;
         Ok(Run {
             exp,
             resume: opts.resume,
@@ -278,7 +219,7 @@ impl<'a> Run<'a> {
     }
 
     fn curve(&self) -> PathBuf {
-        self.out.file("loss_curve.csv")
+        self.out.file(run::LOSS_CURVE)
     }
 
     fn wall(&self) -> f64 {
@@ -303,7 +244,7 @@ impl<'a> Run<'a> {
         } else {
             State::fresh(exp)
         };
-        write_atomic(&self.out.file("config.toml"), exp.resolved_toml.as_bytes())?;
+        write_atomic(&self.out.file(run::CONFIG), exp.resolved_toml.as_bytes())?;
         self.wall0 = state.wall;
         self.started = Instant::now();
         self.reporter.start_at(state.epoch);
@@ -468,11 +409,11 @@ impl<'a> Run<'a> {
         if best {
             state
                 .checkpoint(self.exp, true)
-                .save(&self.out.file("best.json"))?;
+                .save(&self.out.file(run::BEST))?;
         }
         state
             .checkpoint(self.exp, false)
-            .save(&self.out.file("checkpoint.json"))?;
+            .save(&self.out.file(run::CHECKPOINT))?;
         self.saved = Some(state.epoch);
         Ok(())
     }

@@ -5,15 +5,14 @@
 //! is a terminal.
 
 use crate::core::loss::LossTerms;
-use crate::experiment::error::BadInput;
-use crate::experiment::io::{num, write_csv};
-use anyhow::Context;
-use std::io::{IsTerminal, Write};
+use crate::experiment::io::run_files::TrainLog;
+use crate::experiment::text::num;
+use std::io::IsTerminal;
 use std::path::Path;
 
 /// Prints to stderr (unless quiet), appends to `train.log`, and drives the progress bar.
 pub struct Reporter {
-    log: std::fs::File,
+    log: TrainLog,
     bar: Option<indicatif::ProgressBar>,
     quiet: bool,
 }
@@ -22,11 +21,7 @@ impl Reporter {
     /// Appends to `log_path`; draws a progress bar of `epochs` unless `quiet` or stderr is not
     /// a terminal.
     pub fn new(log_path: &Path, epochs: usize, quiet: bool) -> anyhow::Result<Self> {
-        let log = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(log_path)
-            .with_context(|| format!("cannot open {}", log_path.display()))?;
+        let log = TrainLog::open(log_path)?;
         let bar = (!quiet && std::io::stderr().is_terminal()).then(|| {
             let b = indicatif::ProgressBar::new(epochs as u64);
             b.set_style(
@@ -49,10 +44,10 @@ impl Reporter {
 
     /// A line in train.log and on stderr.
     pub fn line(&mut self, msg: &str) -> anyhow::Result<()> {
-        writeln!(self.log, "{msg}").context("cannot write train.log")?;
+        self.log.line(msg)?;
         match &self.bar {
             Some(b) => b.println(msg),
-            None if !self.quiet => crate::experiment::io::progress(msg),
+            None if !self.quiet => crate::experiment::text::progress(msg),
             None => {}
         }
         Ok(())
@@ -70,74 +65,6 @@ impl Reporter {
             b.finish_and_clear();
         }
     }
-}
-
-/// Appends one row to `loss_curve.csv` (creating it with its header), flushed immediately
-/// so that a killed run keeps its curve.
-pub fn append_curve(path: &Path, header: &[String], row: &[String]) -> anyhow::Result<()> {
-    let new = !path.exists();
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(path)
-        .with_context(|| format!("cannot open {}", path.display()))?;
-    let mut w = csv::Writer::from_writer(file);
-    if new {
-        w.write_record(header)?;
-    }
-    w.write_record(row)?;
-    w.flush()?;
-    Ok(())
-}
-
-/// Keeps the rows of `loss_curve.csv` (whose columns are `columns`) for which `keep` of their
-/// epoch is `Some` (on resume: those of the checkpoint and before): as they are for
-/// `Some(true)`, with the validation cells emptied and `best` = 0 for `Some(false)` (an epoch
-/// that is not validated). A damaged curve is bad input (exit 2), not a failure.
-pub fn truncate_curve(
-    path: &Path,
-    columns: &[String],
-    keep: impl Fn(usize) -> Option<bool>,
-) -> anyhow::Result<()> {
-    if !path.exists() {
-        return Ok(());
-    }
-    let damaged = |why: String| {
-        anyhow::Error::new(BadInput(format!(
-            "{} is damaged ({why}); the run cannot be resumed exactly",
-            path.display()
-        )))
-    };
-    let mut r = csv::Reader::from_path(path).map_err(|e| damaged(e.to_string()))?;
-    let header = r.headers().map_err(|e| damaged(e.to_string()))?.clone();
-    if header.iter().ne(columns.iter().map(String::as_str)) {
-        return Err(damaged("its header is not rpb's".into()));
-    }
-    let mut rows = Vec::new();
-    for rec in r.records() {
-        let rec = rec.map_err(|e| damaged(e.to_string()))?;
-        let line = rec.position().map_or(0, |p| p.line());
-        let e: usize = rec
-            .get(0)
-            .and_then(|v| v.parse().ok())
-            .ok_or_else(|| damaged(format!("line {line}: no epoch")))?;
-        match keep(e) {
-            None => {}
-            Some(true) => rows.push(rec.iter().map(str::to_string).collect::<Vec<_>>()),
-            Some(false) => rows.push(
-                rec.iter()
-                    .zip(columns)
-                    .map(|(v, c)| match c.as_str() {
-                        c if c.starts_with("val_") => String::new(),
-                        "best" => "0".to_string(),
-                        _ => v.to_string(),
-                    })
-                    .collect(),
-            ),
-        }
-    }
-    let header: Vec<&str> = header.iter().collect();
-    write_csv(path, &header, &rows)
 }
 
 /// The row of an epoch that is not validated: its training loss and terms, empty validation

@@ -8,6 +8,7 @@ use crate::core::rng::Rng;
 use crate::experiment::config::Experiment;
 use crate::experiment::error::{Error, Result};
 use crate::experiment::io::checkpoint::check_fits;
+use crate::experiment::io::layout::run;
 use crate::experiment::io::{CHECKPOINT_FORMAT, CHECKPOINT_VERSION, Checkpoint};
 use std::path::Path;
 
@@ -51,7 +52,7 @@ impl State {
     /// checking that `exp` is the config the run was trained with (only the number of epochs
     /// may differ).
     pub fn resume(exp: &Experiment, dir: &Path) -> Result<State> {
-        let ck_path = dir.join("checkpoint.json");
+        let ck_path = dir.join(run::CHECKPOINT);
         let ck = Checkpoint::load(&ck_path)?;
         let stored = ck.experiment(&ck_path)?;
         if !stored.same_except_epochs(exp) {
@@ -62,7 +63,7 @@ impl State {
                 ),
                 format!(
                     "resume with the same config (only training.epochs may change); the run's config is {}",
-                    dir.join("config.toml").display()
+                    dir.join(run::CONFIG).display()
                 ),
             ));
         }
@@ -78,7 +79,7 @@ impl State {
                 "pass --epochs at least as large as the run's, or start a new run",
             ));
         }
-        let best = Checkpoint::load(&dir.join("best.json"))?;
+        let best = Checkpoint::load(&dir.join(run::BEST))?;
         Ok(State {
             epoch: ck.epoch,
             trainer: Trainer::new(ck.controller, ck.adam),

@@ -1,0 +1,101 @@
+//! The files a training run appends to as it goes: `loss_curve.csv` ([`append_curve`], one
+//! row per epoch, flushed at once so that a killed run keeps its curve; [`truncate_curve`]
+//! cuts it back to the checkpoint on resume) and `train.log` ([`TrainLog`]). What goes into
+//! them is decided by the training observers (`crate::experiment::train::observe`).
+
+use super::write_csv;
+use crate::experiment::error::BadInput;
+use anyhow::Context;
+use std::io::Write;
+use std::path::Path;
+
+/// `train.log`, opened for appending.
+pub struct TrainLog {
+    file: std::fs::File,
+}
+
+impl TrainLog {
+    /// Opens `path` for appending (creating it).
+    pub fn open(path: &Path) -> anyhow::Result<Self> {
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .with_context(|| format!("cannot open {}", path.display()))?;
+        Ok(Self { file })
+    }
+
+    /// Appends one line.
+    pub fn line(&mut self, msg: &str) -> anyhow::Result<()> {
+        writeln!(self.file, "{msg}")
+            .with_context(|| format!("cannot write {}", super::layout::run::LOG))
+    }
+}
+
+/// Appends one row to `loss_curve.csv` (creating it with its header), flushed immediately
+/// so that a killed run keeps its curve.
+pub fn append_curve(path: &Path, header: &[String], row: &[String]) -> anyhow::Result<()> {
+    let new = !path.exists();
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .with_context(|| format!("cannot open {}", path.display()))?;
+    let mut w = csv::Writer::from_writer(file);
+    if new {
+        w.write_record(header)?;
+    }
+    w.write_record(row)?;
+    w.flush()?;
+    Ok(())
+}
+
+/// Keeps the rows of `loss_curve.csv` (whose columns are `columns`) for which `keep` of their
+/// epoch is `Some` (on resume: those of the checkpoint and before): as they are for
+/// `Some(true)`, with the validation cells emptied and `best` = 0 for `Some(false)` (an epoch
+/// that is not validated). A damaged curve is bad input (exit 2), not a failure.
+pub fn truncate_curve(
+    path: &Path,
+    columns: &[String],
+    keep: impl Fn(usize) -> Option<bool>,
+) -> anyhow::Result<()> {
+    if !path.exists() {
+        return Ok(());
+    }
+    let damaged = |why: String| {
+        anyhow::Error::new(BadInput(format!(
+            "{} is damaged ({why}); the run cannot be resumed exactly",
+            path.display()
+        )))
+    };
+    let mut r = csv::Reader::from_path(path).map_err(|e| damaged(e.to_string()))?;
+    let header = r.headers().map_err(|e| damaged(e.to_string()))?.clone();
+    if header.iter().ne(columns.iter().map(String::as_str)) {
+        return Err(damaged("its header is not rpb's".into()));
+    }
+    let mut rows = Vec::new();
+    for rec in r.records() {
+        let rec = rec.map_err(|e| damaged(e.to_string()))?;
+        let line = rec.position().map_or(0, |p| p.line());
+        let e: usize = rec
+            .get(0)
+            .and_then(|v| v.parse().ok())
+            .ok_or_else(|| damaged(format!("line {line}: no epoch")))?;
+        match keep(e) {
+            None => {}
+            Some(true) => rows.push(rec.iter().map(str::to_string).collect::<Vec<_>>()),
+            Some(false) => rows.push(
+                rec.iter()
+                    .zip(columns)
+                    .map(|(v, c)| match c.as_str() {
+                        c if c.starts_with("val_") => String::new(),
+                        "best" => "0".to_string(),
+                        _ => v.to_string(),
+                    })
+                    .collect(),
+            ),
+        }
+    }
+    let header: Vec<&str> = header.iter().collect();
+    write_csv(path, &header, &rows)
+}

@@ -1,0 +1,524 @@
+//! The staging protocol: how rpb writes an output folder so that a run killed at any
+//! instant leaves either nothing or a complete result, and one rpb at a time writes it.
+//!
+//! - One rpb at a time writes a folder: it holds an exclusive lock on `.<name>.rpb-lock` next
+//!   to it for as long as it writes ([`WriteLock`]; the operating system drops it when the
+//!   process dies, so a killed rpb never leaves a stale lock).
+//! - New results are written into a hidden staging folder next to the target,
+//!   `.<name>.rpb-staging-<pid>-<nanos>`, and moved into place when complete
+//!   ([`OutputDir::commit`]) — or, for a new training run, as soon as it is resumable
+//!   ([`OutputDir::publish_if_new`]). Replacing an old folder (`--force`) seals the staging
+//!   folder, moves the old one aside to `.<name>.rpb-old-<pid>-<nanos>`, moves the new one in
+//!   and deletes the old one (its marker last); every step is flushed to disk.
+//! - What an interrupted rpb left is repaired, under the lock, by the next command that
+//!   writes the folder ([`repair`]): a sealed staging folder is moved into place (if the
+//!   target is still rpb's), an unsealed one is deleted, an orphaned old folder is restored
+//!   if the target is missing and deleted otherwise. Hidden folders of these names that rpb
+//!   did not write are left alone.
+//!
+//! What may be replaced is decided by [`super::ownership`]; the names are
+//! [`super::layout`]'s.
+
+use super::layout::{OLD, OutputKind, SEALED, STAGING, aside_sibling, hidden_sibling, lock_file};
+use super::ownership::{
+    foreign_reason, own_siblings, read_marker, remove_marker_last, remove_own, write_marker,
+};
+use super::{parent_of, sync_dir};
+use crate::experiment::error::{Error, Result};
+use anyhow::Context;
+use std::fs::File;
+use std::path::{Component, Path, PathBuf};
+
+/// `path` without a trailing `/` (which would follow a link) and without `.` components;
+/// refused when it names no folder (`..`, empty).
+pub fn clean_path(path: &Path) -> Result<PathBuf> {
+    let mut out = PathBuf::new();
+    for c in path.components() {
+        match c {
+            Component::CurDir => {}
+            other => out.push(other.as_os_str()),
+        }
+    }
+    let last = out.components().next_back();
+    match last {
+        Some(Component::Normal(_)) => Ok(out),
+        _ => Err(Error::input(
+            format!(
+                "{:?} does not name a folder rpb can create",
+                path.display().to_string()
+            ),
+            "pass a path that ends in a folder name, e.g. --out results/run1",
+        )),
+    }
+}
+
+fn rename(from: &Path, to: &Path) -> Result<()> {
+    std::fs::rename(from, to)
+        .with_context(|| format!("cannot move {} to {}", from.display(), to.display()))?;
+    sync_dir(parent_of(to))?;
+    Ok(())
+}
+
+/// The exclusive write lock of `target`, on `.<name>.rpb-lock` next to it.
+pub struct WriteLock {
+    _file: File,
+}
+
+impl WriteLock {
+    /// Takes the lock, or says which folder another rpb is writing.
+    pub fn take(target: &Path) -> Result<WriteLock> {
+        match Self::try_take(target)? {
+            Some(lock) => Ok(lock),
+            None => Err(Error::input(
+                format!("another rpb is writing {} right now", target.display()),
+                "wait for it to finish, or choose another --out",
+            )),
+        }
+    }
+
+    /// The lock if no other process holds it.
+    pub fn try_take(target: &Path) -> Result<Option<WriteLock>> {
+        let path = lock_file(target);
+        if let Ok(meta) = std::fs::symlink_metadata(&path)
+            && !meta.is_file()
+        {
+            return Err(Error::input(
+                format!("{} is not a regular file", path.display()),
+                "remove it (rpb keeps its write lock there)",
+            ));
+        }
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .with_context(|| format!("cannot open {}", path.display()))?;
+        match file.try_lock() {
+            Ok(()) => Ok(Some(WriteLock { _file: file })),
+            Err(std::fs::TryLockError::WouldBlock) => Ok(None),
+            Err(std::fs::TryLockError::Error(e)) => Err(Error::Run(
+                anyhow::Error::from(e).context(format!("cannot lock {}", path.display())),
+            )),
+        }
+    }
+}
+
+/// Repairs what an interrupted rpb left next to `target` (the caller holds its lock): a
+/// sealed staging folder (complete results whose swap was interrupted) is moved into place
+/// if `target` is absent or still rpb's alone, an unsealed one (a run killed before it was
+/// complete) is deleted, an orphaned old folder is restored if `target` is missing and
+/// deleted otherwise. Returns what was done, one line each.
+pub(super) fn repair(target: &Path, kind: OutputKind, _lock: &WriteLock) -> Result<Vec<String>> {
+    let mut done = Vec::new();
+    let siblings = own_siblings(target);
+    let sealed = siblings
+        .iter()
+        .find(|(p, what)| *what == STAGING && p.join(SEALED).is_file());
+    if let Some((staging, _)) = sealed {
+        let kind = read_marker(staging).map_or(kind, |m| m.kind);
+        let exists = std::fs::symlink_metadata(target).is_ok();
+        if exists && foreign_reason(target, kind).is_some() {
+            done.push(format!(
+                "the complete results of an interrupted replacement are in {}: {} was not replaced ({})",
+                staging.display(),
+                target.display(),
+                foreign_reason(target, kind).unwrap_or_default()
+            ));
+        } else {
+            if exists {
+                rename(target, &hidden_sibling(target, OLD))?;
+            }
+            rename(staging, target)?;
+            std::fs::remove_file(target.join(SEALED)).ok();
+            done.push(format!(
+                "completed an interrupted replacement of {}",
+                target.display()
+            ));
+        }
+    }
+    for (path, what) in own_siblings(target) {
+        if what == STAGING && path.join(SEALED).is_file() {
+            continue;
+        }
+        let kind = read_marker(&path).map_or(kind, |m| m.kind);
+        if what == OLD && std::fs::symlink_metadata(target).is_err() {
+            rename(&path, target)?;
+            done.push(format!(
+                "restored {} from an interrupted replacement",
+                target.display()
+            ));
+            continue;
+        }
+        match remove_own(&path, kind) {
+            Ok(()) => done.push(format!(
+                "removed {} (left by an interrupted rpb)",
+                path.display()
+            )),
+            Err(e) => done.push(format!("{e}")),
+        }
+    }
+    Ok(done)
+}
+
+/// An output folder being written: new results go to a hidden staging folder and are moved
+/// into place when complete; a resumed run is written in place. Holds the folder's write
+/// lock until it is dropped.
+pub struct OutputDir {
+    target: PathBuf,
+    /// Where files are written now.
+    current: PathBuf,
+    kind: OutputKind,
+    /// Whether an old folder at `target` is to be replaced on commit (`--force`).
+    replacing: bool,
+    _lock: WriteLock,
+}
+
+impl OutputDir {
+    /// Prepares `target` for new results of `kind`: refused if it exists, unless `force`
+    /// and it is rpb's own output of the same kind (then it is replaced on commit and kept
+    /// until then).
+    pub fn create(target: &Path, force: bool, kind: OutputKind) -> Result<OutputDir> {
+        let target = clean_path(target)?;
+        let parent = parent_of(&target);
+        check_parent(parent)?;
+        // A folder that is not rpb's is refused before anything is written next to it.
+        if std::fs::symlink_metadata(&target).is_ok()
+            && let Some(why) = foreign_reason(&target, kind)
+        {
+            return Err(Error::input(
+                format!(
+                    "{} {why}: it is not {} of rpb's alone, so rpb will not replace it",
+                    target.display(),
+                    kind.article()
+                ),
+                "choose another --out (rpb never deletes what it did not write)",
+            ));
+        }
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("cannot create {}", parent.display()))?;
+        let lock = WriteLock::take(&target)?;
+        report_repairs(repair(&target, kind, &lock)?);
+        let exists = std::fs::symlink_metadata(&target).is_ok();
+        if exists {
+            if let Some(why) = foreign_reason(&target, kind) {
+                return Err(Error::input(
+                    format!(
+                        "{} {why}: it is not {} of rpb's alone, so rpb will not replace it",
+                        target.display(),
+                        kind.article()
+                    ),
+                    "choose another --out (rpb never deletes what it did not write)",
+                ));
+            }
+            if !force {
+                return Err(Error::input(
+                    format!(
+                        "{} already exists and holds {}",
+                        target.display(),
+                        kind.article()
+                    ),
+                    "pass --force to replace it (it is kept until the new results are complete), or choose another --out",
+                ));
+            }
+        }
+        let staging = hidden_sibling(&target, STAGING);
+        std::fs::create_dir(&staging)
+            .with_context(|| format!("cannot create {}", staging.display()))?;
+        write_marker(&staging, kind)?;
+        Ok(OutputDir {
+            target,
+            current: staging,
+            kind,
+            replacing: exists,
+            _lock: lock,
+        })
+    }
+
+    /// An existing rpb output of `kind`, written in place (`--resume`).
+    pub fn existing(target: &Path, kind: OutputKind) -> Result<OutputDir> {
+        let target = clean_path(target)?;
+        if std::fs::symlink_metadata(&target).is_ok()
+            && let Some(why) = foreign_reason(&target, kind)
+        {
+            return Err(Error::input(
+                format!("{} {why}", target.display()),
+                format!("pass {} written by rpb", kind.article()),
+            ));
+        }
+        let lock = WriteLock::take(&target)?;
+        report_repairs(repair(&target, kind, &lock)?);
+        if let Some(why) = foreign_reason(&target, kind) {
+            return Err(Error::input(
+                format!("{} {why}", target.display()),
+                format!("pass {} written by rpb", kind.article()),
+            ));
+        }
+        if read_marker(&target).is_none() {
+            write_marker(&target, kind)?;
+        }
+        Ok(OutputDir {
+            current: target.clone(),
+            target,
+            kind,
+            replacing: false,
+            _lock: lock,
+        })
+    }
+
+    /// Where files are being written now.
+    pub fn path(&self) -> &Path {
+        &self.current
+    }
+
+    pub fn file(&self, name: &str) -> PathBuf {
+        self.current.join(name)
+    }
+
+    /// The folder the results are for.
+    pub fn target(&self) -> &Path {
+        &self.target
+    }
+
+    /// Moves a new folder (one that replaces nothing) into place now, to be written in place
+    /// from here on: a training run once it is resumable.
+    pub fn publish_if_new(&mut self) -> Result<()> {
+        if self.replacing || self.current == self.target {
+            return Ok(());
+        }
+        sync_dir(&self.current)?;
+        rename(&self.current, &self.target)?;
+        self.current = self.target.clone();
+        Ok(())
+    }
+
+    /// Moves the complete results into place (replacing the old folder, if any).
+    pub fn commit(self) -> Result<PathBuf> {
+        if self.current == self.target {
+            return Ok(self.target.clone());
+        }
+        if self.replacing
+            && let Some(why) = foreign_reason(&self.target, self.kind)
+        {
+            // Files the user put in meanwhile make it no longer rpb's alone: the new results
+            // go next to it, under a visible name.
+            let aside = aside_sibling(&self.target);
+            rename(&self.current, &aside)?;
+            return Err(Error::input(
+                format!(
+                    "{} {why}, so it was not replaced; the new results are in {}",
+                    self.target.display(),
+                    aside.display()
+                ),
+                "move your files out of it, or use the new folder",
+            ));
+        }
+        std::fs::write(self.current.join(SEALED), b"")
+            .with_context(|| format!("cannot write {}", self.current.display()))?;
+        sync_dir(&self.current)?;
+        let old = self.replacing.then(|| hidden_sibling(&self.target, OLD));
+        if let Some(old) = &old {
+            rename(&self.target, old)?;
+        }
+        rename(&self.current, &self.target)?;
+        std::fs::remove_file(self.target.join(SEALED)).ok();
+        if let Some(old) = &old {
+            remove_own(old, self.kind)?;
+        }
+        Ok(self.target.clone())
+    }
+
+    /// Abandons the staged results (the target stays as it was).
+    pub fn discard(self) {
+        if self.current != self.target && read_marker(&self.current).is_some() {
+            let _ = remove_marker_last(&self.current);
+        }
+    }
+}
+
+/// An output path's folder must be creatable: no existing ancestor may be a file or a
+/// link to one.
+fn check_parent(parent: &Path) -> Result<()> {
+    let mut p = Some(parent);
+    while let Some(dir) = p {
+        if dir.as_os_str().is_empty() {
+            break;
+        }
+        if let Ok(meta) = std::fs::metadata(dir) {
+            if meta.is_dir() {
+                return Ok(());
+            }
+            return Err(Error::input(
+                format!(
+                    "{} is not a folder, so nothing can be created in it",
+                    dir.display()
+                ),
+                "choose an output path whose folders exist or can be created",
+            ));
+        }
+        p = dir.parent();
+    }
+    Ok(())
+}
+
+fn report_repairs(lines: Vec<String>) {
+    for l in lines {
+        crate::experiment::text::note(&l);
+    }
+}
+
+/// Repairs a run folder that is read (its lock free: no rpb is writing it). Returns whether
+/// anything was done.
+pub(super) fn repair_if_free(path: &Path) -> Result<bool> {
+    let Ok(path) = clean_path(path) else {
+        return Ok(false);
+    };
+    if !parent_of(&path).is_dir() || own_siblings(&path).is_empty() {
+        return Ok(false);
+    }
+    // A folder the user may not write (read-only results) is read as it is.
+    let Ok(Some(lock)) = WriteLock::try_take(&path) else {
+        return Ok(false);
+    };
+    let done = repair(&path, OutputKind::Run, &lock)?;
+    let any = !done.is_empty();
+    report_repairs(done);
+    Ok(any)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiment::io::layout::MARKER;
+
+    /// The entries of `dir`, without rpb's lock files.
+    fn listing(dir: &Path) -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| !n.ends_with(".rpb-lock"))
+            .collect();
+        v.sort();
+        v
+    }
+
+    #[test]
+    fn output_dir_refuses_then_replaces_only_when_committed() {
+        let tmp = tempfile::tempdir().unwrap();
+        let target = tmp.path().join("run");
+        let d = OutputDir::create(&target, false, OutputKind::Evaluation).unwrap();
+        std::fs::write(d.file("metrics.json"), "good").unwrap();
+        // Staged: the target does not exist before the commit.
+        assert!(!target.exists());
+        d.commit().unwrap();
+        let err = OutputDir::create(&target, false, OutputKind::Evaluation)
+            .err()
+            .unwrap();
+        assert_eq!(err.exit_code(), 2);
+        assert!(err.to_string().contains("--force"));
+        let d = OutputDir::create(&target, true, OutputKind::Evaluation).unwrap();
+        std::fs::write(d.file("metrics.json"), "new").unwrap();
+        // Before commit the old result is intact.
+        assert_eq!(
+            std::fs::read_to_string(target.join("metrics.json")).unwrap(),
+            "good"
+        );
+        d.commit().unwrap();
+        assert_eq!(
+            std::fs::read_to_string(target.join("metrics.json")).unwrap(),
+            "new"
+        );
+        // Nothing else is left next to it.
+        assert_eq!(listing(tmp.path()), ["run"]);
+        assert_eq!(listing(&target), [MARKER, "metrics.json"]);
+    }
+
+    #[test]
+    fn foreign_folders_are_never_replaced() {
+        let tmp = tempfile::tempdir().unwrap();
+        // A user's folder, and an rpb evaluation with a file of the user's in it.
+        let mine = tmp.path().join("mine");
+        std::fs::create_dir(&mine).unwrap();
+        std::fs::write(mine.join("notes.txt"), "mine").unwrap();
+        let err = OutputDir::create(&mine, true, OutputKind::Evaluation)
+            .err()
+            .unwrap();
+        assert_eq!(err.exit_code(), 2);
+        assert!(err.to_string().contains("will not replace"), "{err}");
+        let eval = tmp.path().join("eval");
+        let d = OutputDir::create(&eval, false, OutputKind::Evaluation).unwrap();
+        d.commit().unwrap();
+        std::fs::write(eval.join("notes.txt"), "mine").unwrap();
+        let err = OutputDir::create(&eval, true, OutputKind::Evaluation)
+            .err()
+            .unwrap();
+        assert!(err.to_string().contains("\"notes.txt\""), "{err}");
+        // Another kind of rpb output.
+        std::fs::remove_file(eval.join("notes.txt")).unwrap();
+        let err = OutputDir::create(&eval, true, OutputKind::Comparison)
+            .err()
+            .unwrap();
+        assert!(err.to_string().contains("an evaluation"), "{err}");
+        // A regular file.
+        let file = tmp.path().join("file");
+        std::fs::write(&file, "x").unwrap();
+        let err = OutputDir::create(&file, true, OutputKind::Run)
+            .err()
+            .unwrap();
+        assert!(err.to_string().contains("is not a folder"), "{err}");
+        assert_eq!(std::fs::read_to_string(&file).unwrap(), "x");
+        assert_eq!(
+            std::fs::read_to_string(mine.join("notes.txt")).unwrap(),
+            "mine"
+        );
+    }
+
+    #[test]
+    fn interrupted_swaps_are_repaired() {
+        let tmp = tempfile::tempdir().unwrap();
+        let target = tmp.path().join("out");
+        let make = |content: &str| {
+            let d = OutputDir::create(&target, true, OutputKind::Evaluation).unwrap();
+            std::fs::write(d.file("metrics.json"), content).unwrap();
+            d
+        };
+        make("old").commit().unwrap();
+        // Killed between the two renames: the target is aside, the new one sealed.
+        let d = make("new");
+        std::fs::write(d.path().join(SEALED), "").unwrap();
+        std::fs::rename(&target, hidden_sibling(&target, "old")).unwrap();
+        drop(d);
+        assert!(!target.exists());
+        let lock = WriteLock::take(&target).unwrap();
+        let done = repair(&target, OutputKind::Evaluation, &lock).unwrap();
+        drop(lock);
+        assert_eq!(done.len(), 2, "completed, old one removed: {done:?}");
+        assert_eq!(
+            std::fs::read_to_string(target.join("metrics.json")).unwrap(),
+            "new"
+        );
+        // Killed while the new results were written: the old folder stays, the staging goes.
+        let d = make("half");
+        drop(d);
+        assert_eq!(listing(tmp.path()).len(), 2);
+        let lock = WriteLock::take(&target).unwrap();
+        repair(&target, OutputKind::Evaluation, &lock).unwrap();
+        drop(lock);
+        assert_eq!(listing(tmp.path()), ["out"]);
+        assert_eq!(
+            std::fs::read_to_string(target.join("metrics.json")).unwrap(),
+            "new"
+        );
+        // Killed after moving the old folder aside, before the new one was sealed: restored.
+        let d = make("lost");
+        std::fs::rename(&target, hidden_sibling(&target, "old")).unwrap();
+        drop(d);
+        let lock = WriteLock::take(&target).unwrap();
+        repair(&target, OutputKind::Evaluation, &lock).unwrap();
+        drop(lock);
+        assert_eq!(
+            std::fs::read_to_string(target.join("metrics.json")).unwrap(),
+            "new"
+        );
+        assert_eq!(listing(tmp.path()), ["out"]);
+    }
+}
