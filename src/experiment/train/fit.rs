@@ -1,12 +1,14 @@
-//! Training in memory, for library users with their own plant: the same Adam step as
-//! `rpb train` ([`Trainer::step`]) over a training set, without run folders, validation or
-//! checkpoints. Generic over [`Plant`], so a plant defined outside the crate trains as the
+//! Training in memory, for library users with their own plant: the executor of `rpb train`
+//! ([`super::executor`], the same Adam step) over a training set, with no observers, no
+//! validation and no checkpoints (no files). Generic over [`Plant`], so a plant defined outside the crate trains as the
 //! built-in ones do.
 
+use super::executor::{Executor, Problem, Start, Termination, Visit};
+use super::state::State;
 use super::step::{Divergence, Trainer};
 use crate::core::controller::Controller;
 use crate::core::loss::{LossConfig, LossTerms};
-use crate::core::optim::AdamConfig;
+use crate::core::optim::{AdamConfig, LrSchedule};
 use crate::core::plant::Plant;
 use crate::core::rng::Rng;
 use crate::core::rollout::Scenario;
@@ -51,23 +53,48 @@ pub fn fit<P: Plant, M: Plant>(
     horizon: usize,
     options: &FitOptions,
 ) -> Result<(Controller, Vec<LossTerms>), Divergence> {
-    let mut trainer = Trainer::fresh(controller, options.adam);
-    let mut rng = Rng::derived(options.seed, "fit/shuffle");
-    let mut order: Vec<usize> = (0..train_set.len()).collect();
-    let mut curve = Vec::with_capacity(options.epochs);
-    let mut batch = Vec::with_capacity(options.batch_size);
-    for _ in 0..options.epochs {
-        rng.shuffle(&mut order);
-        let mut terms = LossTerms::default();
-        for chunk in order.chunks(options.batch_size.max(1)) {
-            batch.clear();
-            batch.extend(chunk.iter().map(|&i| train_set[i].clone()));
-            let summary = trainer.step(plant, model, loss, &batch, horizon, options.adam.lr)?;
-            terms.add(&summary.terms.scaled(chunk.len() as f64));
-        }
-        curve.push(terms.scaled(1.0 / train_set.len().max(1) as f64));
+    let mut state = State {
+        epoch: 0,
+        best_controller: controller.clone(),
+        trainer: Trainer::fresh(controller, options.adam),
+        rng: Rng::derived(options.seed, "fit/shuffle"),
+        best_val: f64::INFINITY,
+        best_epoch: 0,
+        wall: 0.0,
+    };
+    let problem = Problem {
+        plant,
+        model,
+        loss,
+        train_set,
+        validation: None,
+        horizon,
+        batch_size: options.batch_size,
+        epochs: options.epochs,
+        log_interval: 1,
+        schedule: LrSchedule {
+            initial: options.adam.lr,
+            final_lr: None,
+            epochs: options.epochs,
+        },
+        visit: Visit::Reshuffled,
+        family: None,
+    };
+    let mut executor = Executor {
+        problem: &problem,
+        observers: Vec::new(),
+        checkpoints: None,
+    };
+    // With no observers and no checkpoint writer nothing can fail but the training itself.
+    let outcome = executor
+        .run(&mut state, Start::Fresh)
+        .map_err(|e| Divergence {
+            what: e.to_string(),
+        })?;
+    match outcome.termination {
+        Termination::EpochsDone => Ok((state.trainer.controller, outcome.train_curve)),
+        Termination::Diverged { what, .. } => Err(Divergence { what }),
     }
-    Ok((trainer.controller, curve))
 }
 
 #[cfg(test)]

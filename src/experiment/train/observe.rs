@@ -1,69 +1,126 @@
-//! What a training run reports as it goes: `train.log` and the progress bar
-//! ([`Reporter`]), and `loss_curve.csv` ([`append_curve`], one row per epoch — the validation
-//! cells filled at the log epochs only — flushed at once so that a killed run keeps its
-//! curve). The progress bar is drawn only when stderr
-//! is a terminal.
+//! The observers of `rpb train` ([`super::executor::Observe`]): the log ([`Log`]: lines in
+//! `train.log` and on stderr, at epoch 0 and the log epochs), the progress bar ([`Progress`],
+//! every epoch; [`super::bar`]) and the loss curve ([`LossCurve`]: one row of
+//! `loss_curve.csv` per epoch — the validation cells filled at the log epochs only — flushed
+//! at once so that a killed run keeps its curve). The files are written through
+//! [`crate::experiment::io::run_files`].
 
+use super::bar::Bar;
+use super::executor::{EpochReport, Observe, Schedule};
 use crate::core::loss::LossTerms;
-use crate::experiment::io::run_files::TrainLog;
+use crate::experiment::error::Result;
+use crate::experiment::io::run_files::{TrainLog, append_curve};
 use crate::experiment::text::num;
-use std::io::IsTerminal;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-/// Prints to stderr (unless quiet), appends to `train.log`, and drives the progress bar.
-pub struct Reporter {
-    log: TrainLog,
-    bar: Option<indicatif::ProgressBar>,
+/// `train.log` and stderr (unless quiet; through the progress bar when there is one).
+pub struct Log {
+    file: TrainLog,
+    bar: Bar,
     quiet: bool,
 }
 
-impl Reporter {
-    /// Appends to `log_path`; draws a progress bar of `epochs` unless `quiet` or stderr is not
-    /// a terminal.
-    pub fn new(log_path: &Path, epochs: usize, quiet: bool) -> anyhow::Result<Self> {
-        let log = TrainLog::open(log_path)?;
-        let bar = (!quiet && std::io::stderr().is_terminal()).then(|| {
-            let b = indicatif::ProgressBar::new(epochs as u64);
-            b.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "{bar:30} {pos}/{len} epochs  {msg}  [{elapsed_precise} < {eta}]",
-                )
-                .expect("valid template"),
-            );
-            b
-        });
-        Ok(Self { log, bar, quiet })
-    }
-
-    /// The bar starts at `epoch` (a resumed run).
-    pub fn start_at(&self, epoch: usize) {
-        if let Some(b) = &self.bar {
-            b.set_position(epoch as u64);
-        }
+impl Log {
+    /// Appends to `path`.
+    pub fn open(path: &Path, bar: Bar, quiet: bool) -> anyhow::Result<Self> {
+        Ok(Self {
+            file: TrainLog::open(path)?,
+            bar,
+            quiet,
+        })
     }
 
     /// A line in train.log and on stderr.
     pub fn line(&mut self, msg: &str) -> anyhow::Result<()> {
-        self.log.line(msg)?;
-        match &self.bar {
-            Some(b) => b.println(msg),
-            None if !self.quiet => crate::experiment::text::progress(msg),
-            None => {}
+        self.file.line(msg)?;
+        if self.bar.is_drawn() {
+            self.bar.println(msg);
+        } else if !self.quiet {
+            crate::experiment::text::progress(msg);
         }
         Ok(())
     }
+}
 
-    pub fn epoch(&self, epoch: usize, loss: f64, best: f64) {
-        if let Some(b) = &self.bar {
-            b.set_position(epoch as u64);
-            b.set_message(format!("loss {loss:.4e}  best val {best:.4e}"));
-        }
+impl Observe for Log {
+    fn schedule(&self) -> Schedule {
+        Schedule::Validated
     }
 
-    pub fn finish(&self) {
-        if let Some(b) = &self.bar {
-            b.finish_and_clear();
+    fn observe(&mut self, r: &EpochReport<'_>) -> Result<()> {
+        let Some(val) = r.validation else {
+            return Ok(());
+        };
+        let (epoch, epochs) = (r.epoch, r.epochs);
+        let line = if epoch == 0 {
+            format!(
+                "epoch 0/{epochs}  train {:.6e}  val {:.6e} (best)",
+                r.train.total(),
+                val.total()
+            )
+        } else {
+            format!(
+                "epoch {epoch}/{epochs}  train {:.6e}  val {:.6e}{}  lr {:.2e}  {:.1} s",
+                r.train.total(),
+                val.total(),
+                if r.best { " (best)" } else { "" },
+                r.lr,
+                r.wall
+            )
+        };
+        Ok(self.line(&line)?)
+    }
+
+    fn message(&mut self, line: &str) -> Result<()> {
+        Ok(self.line(line)?)
+    }
+}
+
+/// The progress bar: the epoch, its training loss and the best validation loss.
+pub struct Progress {
+    pub bar: Bar,
+}
+
+impl Observe for Progress {
+    fn schedule(&self) -> Schedule {
+        Schedule::EveryEpoch
+    }
+
+    fn observe(&mut self, r: &EpochReport<'_>) -> Result<()> {
+        if r.epoch > 0 {
+            self.bar.set(
+                r.epoch,
+                Some(format!(
+                    "loss {:.4e}  best val {:.4e}",
+                    r.train.total(),
+                    r.best_val
+                )),
+            );
         }
+        Ok(())
+    }
+}
+
+/// `loss_curve.csv`: a row per epoch.
+pub struct LossCurve {
+    pub path: PathBuf,
+    /// The columns ([`crate::experiment::io::schema::loss_curve_columns`]).
+    pub header: Vec<String>,
+    /// The loss terms the curve logs.
+    pub terms: Vec<&'static str>,
+}
+
+impl Observe for LossCurve {
+    fn schedule(&self) -> Schedule {
+        Schedule::EveryEpoch
+    }
+
+    fn observe(&mut self, r: &EpochReport<'_>) -> Result<()> {
+        let row = match r.validation {
+            Some(val) => curve_row(&self.terms, r.epoch, r.train, val, r.best, r.lr, r.wall),
+            None => train_row(&self.terms, r.epoch, r.train, r.lr, r.wall),
+        };
+        Ok(append_curve(&self.path, &self.header, &row)?)
     }
 }
 
