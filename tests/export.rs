@@ -9,7 +9,7 @@
 //! numpy there these tests print why and do nothing. Torch: `$RPB_TORCH_PYTHON`, else the
 //! same Python if it imports torch (CI installs no torch: it is too big).
 
-use rpb::experiment::io::export::{Export, read_export};
+use rpb::report::export::{Export, read_export};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 

@@ -15,6 +15,8 @@
 //! - [`machine_memory`] reads what this process may allocate (for [`crate::experiment::budget`]).
 
 pub mod checkpoint;
+/// The old path of [`crate::report::export`].
+#[doc(hidden)]
 pub mod export;
 pub mod layout;
 pub mod ownership;

@@ -1,0 +1,84 @@
+//! The `.safetensors` format of an export: every tensor as F64 (little endian), the
+//! metadata as the header's `__metadata__`.
+
+use super::{Export, NamedTensor};
+use crate::experiment::io::write_atomic;
+use anyhow::{Context, bail};
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+/// The bytes of a `.safetensors` file: every tensor as F64 (little endian), the metadata as
+/// the header's `__metadata__`. The format orders tensors by name; their order here is kept
+/// in the `tensors` metadata key when it comes from [`metadata`].
+pub fn safetensors_bytes(
+    tensors: &[NamedTensor],
+    metadata: &BTreeMap<String, String>,
+) -> anyhow::Result<Vec<u8>> {
+    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
+        .iter()
+        .map(|t| (t.name.clone(), t.le_bytes(), t.shape.clone()))
+        .collect();
+    let mut seen = std::collections::BTreeSet::new();
+    for (name, _, _) in &bytes {
+        if !seen.insert(name.as_str()) {
+            bail!("tensor {name} appears twice");
+        }
+    }
+    let views = bytes
+        .iter()
+        .map(|(name, data, shape)| {
+            safetensors::tensor::TensorView::new(safetensors::Dtype::F64, shape.clone(), data)
+                .map(|v| (name.clone(), v))
+                .map_err(|e| anyhow::anyhow!("tensor {name}: {e}"))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let meta: HashMap<String, String> = metadata.clone().into_iter().collect();
+    safetensors::serialize(views, Some(meta)).context("cannot serialise the safetensors file")
+}
+
+/// Writes `tensors` and `metadata` as a `.safetensors` file (atomically).
+pub fn write_safetensors(
+    path: &Path,
+    tensors: &[NamedTensor],
+    metadata: &BTreeMap<String, String>,
+) -> anyhow::Result<()> {
+    write_atomic(path, &safetensors_bytes(tensors, metadata)?)
+}
+
+/// Reads a `.safetensors` file of F64 tensors back (tensors in file order: by name).
+pub fn read_safetensors(path: &Path) -> anyhow::Result<Export> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let st = safetensors::SafeTensors::deserialize(&bytes)
+        .map_err(|e| anyhow::anyhow!("{} is not a safetensors file: {e}", path.display()))?;
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let metadata: BTreeMap<String, String> = header
+        .metadata()
+        .clone()
+        .unwrap_or_default()
+        .into_iter()
+        .collect();
+    let mut tensors = Vec::new();
+    for name in header.offset_keys() {
+        let view = st
+            .tensor(&name)
+            .map_err(|e| anyhow::anyhow!("{}: tensor {name}: {e}", path.display()))?;
+        if view.dtype() != safetensors::Dtype::F64 {
+            bail!("tensor {name} is {:?}, expected F64", view.dtype());
+        }
+        let data = view
+            .data()
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+            .collect();
+        tensors.push(NamedTensor::new(name, view.shape().to_vec(), data));
+    }
+    Ok(Export {
+        format: metadata
+            .get("format")
+            .cloned()
+            .unwrap_or_else(|| "unknown".into()),
+        metadata,
+        tensors,
+    })
+}

@@ -1,0 +1,213 @@
+//! Unit tests of the export: the paper's names and shapes, rpb's names and the reasons, both
+//! formats round trip bit for bit, bad content refused.
+
+use super::*;
+use crate::core::controller::Variant;
+use crate::core::controller::{ControllerSpec, M1Kind};
+use crate::core::mlp::Activation;
+use crate::core::plant::Robots;
+use crate::core::rng::Rng;
+
+fn robots(agents: usize) -> BuiltinPlant {
+    BuiltinPlant::Robots(Robots::paper(agents))
+}
+
+fn controller(spec: &ControllerSpec, agents: usize, seed: u64) -> Controller {
+    Controller::random(spec, 4 * agents, 2 * agents, &mut Rng::seed_from_u64(seed))
+}
+
+fn names(ts: &[NamedTensor]) -> Vec<String> {
+    ts.iter().map(|t| t.name.clone()).collect()
+}
+
+fn shapes(ts: &[NamedTensor]) -> BTreeMap<String, Vec<usize>> {
+    ts.iter()
+        .map(|t| (t.name.clone(), t.shape.clone()))
+        .collect()
+}
+
+#[test]
+fn paper_controller_has_the_paper_state_dict_keys_and_shapes() {
+    let c = controller(&ControllerSpec::paper(Variant::Rpb), 2, 1);
+    let ts = controller_tensors(&c);
+    let want = [
+        "c_ren.X",
+        "c_ren.Y",
+        "c_ren.B2",
+        "c_ren.C2",
+        "c_ren.D21",
+        "c_ren.D22",
+        "c_ren.D12",
+        "c_ren.init_x",
+        "c_ren.eye_mask_H",
+        "c_ren.eye_mask_w",
+        "MLP.mlp.0.weight",
+        "MLP.mlp.0.bias",
+        "MLP.mlp.2.weight",
+        "MLP.mlp.2.bias",
+        "MLP.mlp.4.weight",
+        "MLP.mlp.4.bias",
+        "MLP.mlp.6.weight",
+        "MLP.mlp.6.bias",
+    ];
+    assert_eq!(names(&ts), want);
+    let s = shapes(&ts);
+    // n = l = 8, in = 8, out = 4; MLP 12 → 15 → 20 → 14 → 4.
+    assert_eq!(s["c_ren.X"], [24, 24]);
+    assert_eq!(s["c_ren.Y"], [8, 8]);
+    assert_eq!(s["c_ren.B2"], [8, 8]);
+    assert_eq!(s["c_ren.C2"], [4, 8]);
+    assert_eq!(s["c_ren.D21"], [4, 8]);
+    assert_eq!(s["c_ren.D22"], [4, 8]);
+    assert_eq!(s["c_ren.D12"], [8, 8]);
+    assert_eq!(s["c_ren.init_x"], [1, 1, 8]);
+    assert_eq!(s["c_ren.eye_mask_H"], [24, 24]);
+    assert_eq!(s["c_ren.eye_mask_w"], [8, 8]);
+    assert_eq!(s["MLP.mlp.0.weight"], [15, 12]);
+    assert_eq!(s["MLP.mlp.0.bias"], [15]);
+    assert_eq!(s["MLP.mlp.2.weight"], [20, 15]);
+    assert_eq!(s["MLP.mlp.4.weight"], [14, 20]);
+    assert_eq!(s["MLP.mlp.6.weight"], [4, 14]);
+    assert_eq!(s["MLP.mlp.6.bias"], [4]);
+    // The values are rpb's, in PyTorch's (out, in) layout.
+    let mlp = c.mlp.as_ref().unwrap();
+    let w0 = &ts[10];
+    assert_eq!(w0.data, mlp.layers[0].weight.as_slice());
+    assert_eq!(w0.data[12], mlp.layers[0].weight[(1, 0)]);
+    let m = metadata(&c, &robots(2));
+    assert_eq!(m["naming"], "paper");
+    assert_eq!(m["paper_compatible"], "true");
+    assert_eq!(m["paper_incompatible"], "");
+    assert_eq!(m["amplification"], "20");
+    assert_eq!(m["output"], "updated_state");
+    assert_eq!(m["mlp_widths"], "12,15,20,14,4");
+    assert_eq!(m["h"], "0.05");
+    assert_eq!(m["b2"], "0.1");
+}
+
+#[test]
+fn other_controllers_use_rpb_names_and_say_why() {
+    let mut spec = ControllerSpec::paper(Variant::Rpb);
+    spec.m1 = M1Kind::Lipschitz;
+    spec.gamma = 0.7;
+    spec.m1_bound = Some(2.0);
+    spec.m2_lipschitz = Some(3.0);
+    let c = controller(&spec, 2, 2);
+    let ts = controller_tensors(&c);
+    let want = [
+        "m1.X",
+        "m1.Y",
+        "m1.X3",
+        "m1.Y3",
+        "m1.Z3",
+        "m1.B2",
+        "m1.C2",
+        "m1.D21",
+        "m1.D12",
+        "m1.gamma",
+        "m1.bound",
+        "m2.lipschitz",
+        "m2.0.weight",
+        "m2.0.bias",
+        "m2.1.weight",
+        "m2.1.bias",
+        "m2.2.weight",
+        "m2.2.bias",
+        "m2.3.weight",
+        "m2.3.bias",
+    ];
+    assert_eq!(names(&ts), want);
+    let s = shapes(&ts);
+    // in = 8, out = 4: d = 4, Z3 is |8 − 4| × 4.
+    assert_eq!(s["m1.X3"], [4, 4]);
+    assert_eq!(s["m1.Z3"], [4, 4]);
+    assert_eq!(s["m1.gamma"], Vec::<usize>::new());
+    assert_eq!(ts[9].data, [0.7]);
+    let m = metadata(&c, &robots(2));
+    assert_eq!(m["naming"], "rpb");
+    assert_eq!(m["paper_compatible"], "false");
+    assert!(m["paper_incompatible"].contains("Lipschitz (γ-) REN"));
+    assert!(m["paper_incompatible"].contains("m1_bound"));
+    assert!(m["paper_incompatible"].contains("m2_lipschitz"));
+    assert_eq!(m["gamma"], "0.7");
+    assert_eq!(m["output"], "current_state");
+
+    // A tanh MLP alone is enough for rpb names; other widths only for incompatibility.
+    let mut spec = ControllerSpec::paper(Variant::Rpb);
+    spec.mlp_activation = Activation::Tanh;
+    let c = controller(&spec, 2, 3);
+    assert!(!uses_paper_names(&c));
+    assert_eq!(controller_tensors(&c)[0].name, "m1.X");
+    let c = controller(&ControllerSpec::paper(Variant::Rpb), 3, 3);
+    assert!(uses_paper_names(&c));
+    assert!(paper_incompatibilities(&c, &robots(3))[0].contains("widths"));
+    // bPB: the paper's names for its REN, but no paper module to load into.
+    let c = controller(&ControllerSpec::paper(Variant::Bpb), 2, 4);
+    assert_eq!(controller_tensors(&c).len(), 10);
+    assert_eq!(metadata(&c, &robots(2))["paper_compatible"], "false");
+    // The base controller: only the plant.
+    let e = Export::new(&Controller::base(), &robots(2));
+    assert_eq!(names(&e.tensors), ["plant.K_p", "plant.K_i"]);
+    assert_eq!(e.metadata["m1"], "none");
+}
+
+#[test]
+fn safetensors_and_json_round_trip_bit_for_bit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut spec = ControllerSpec::paper(Variant::Rpb);
+    spec.m1 = M1Kind::Lipschitz;
+    for (k, c) in [
+        controller(&ControllerSpec::paper(Variant::Rpb), 2, 5),
+        controller(&spec, 3, 6),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let plant = robots(c.ren.as_ref().unwrap().dims().input / 4);
+        let e = Export::new(&c, &plant).with_meta("experiment", "unit");
+        let st = tmp.path().join(format!("c{k}.safetensors"));
+        let js = tmp.path().join(format!("c{k}.json"));
+        e.write_safetensors(&st).unwrap();
+        e.write_json(&js).unwrap();
+        for back in [read_safetensors(&st).unwrap(), read_json(&js).unwrap()] {
+            assert_eq!(back.metadata, e.metadata);
+            assert_eq!(back.tensors.len(), e.tensors.len());
+            for t in &e.tensors {
+                let b = back.tensor(&t.name).unwrap_or_else(|| panic!("{}", t.name));
+                assert_eq!(b.shape, t.shape, "{}", t.name);
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&b.data), bits(&t.data), "{}", t.name);
+            }
+        }
+        // The metadata's tensor list keeps the state_dict order the file does not.
+        assert_eq!(e.metadata["tensors"], names(&e.tensors).join(","));
+    }
+    // The raw file is what the format says: 8-byte header length, JSON, F64 data.
+    let bytes = std::fs::read(tmp.path().join("c0.safetensors")).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    assert_eq!(header["c_ren.X"]["dtype"], "F64");
+    assert_eq!(header["c_ren.X"]["shape"], serde_json::json!([24, 24]));
+    assert_eq!(header["__metadata__"]["format"], EXPORT_FORMAT);
+    // Both formats are recognised as rpb's, nothing else is.
+    assert!(is_export(&bytes));
+    assert!(is_export(
+        &std::fs::read(tmp.path().join("c0.json")).unwrap()
+    ));
+    assert!(!is_export(b"{\"format\": \"other\"}"));
+    assert!(!is_export(b"hello"));
+    assert!(!is_export(&bytes[..20]));
+    let back = read_export(&tmp.path().join("c1.json")).unwrap();
+    assert_eq!(back.metadata["m1"], "lipschitz");
+}
+
+#[test]
+fn refuses_duplicates_and_non_finite_json() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = NamedTensor::scalar("a", 1.0);
+    let err = write_safetensors(&tmp.path().join("d"), &[t.clone(), t], &BTreeMap::new());
+    assert!(err.unwrap_err().to_string().contains("twice"));
+    let bad = NamedTensor::scalar("a", f64::NAN);
+    let err = write_json(&tmp.path().join("n.json"), &[bad], &BTreeMap::new());
+    assert!(err.unwrap_err().to_string().contains("non-finite"));
+}
