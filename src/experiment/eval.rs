@@ -45,183 +45,177 @@ use crate::experiment::scenario::{SetKind, scenario_set};
 use rayon::prelude::*;
 use serde::Serialize;
 
-/// What `rpb eval` reports (`metrics.json`, `metrics.csv`, and the summary table). `None`:
-/// not defined for this plant or loss, or without data (see the module doc).
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
-pub struct Metrics {
-    /// The controller's variant (`rpb`, `bpb`, `base`).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub variant: Option<String>,
-    pub scenarios: usize,
-    /// Rollouts with a non-finite state, offset or loss: excluded from every statistic.
-    pub non_finite_rollouts: usize,
-    pub horizon: usize,
-    pub eval_horizon: usize,
-    /// Whether the plant has planar agents (collisions, obstacles, distances, paths) and the
-    /// loss has state limits: which metrics exist at all.
-    #[serde(skip)]
-    pub planar: bool,
-    #[serde(skip)]
-    pub limits: bool,
-    /// Whether some rollout's reference changes (waypoints): the per-segment metrics.
-    #[serde(skip)]
-    pub switching: bool,
-    /// Mean over scenarios of the training loss (mean over the horizon), and its terms.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub mean_loss: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub loss_tracking: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub loss_speed: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub loss_control: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub loss_collision: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub loss_obstacle: Option<f64>,
-    /// The soft box constraints' penalty.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub loss_limit: Option<f64>,
-    /// (scenario, step, pair) with 10⁻⁴ < d² < min_dist² — the paper code's count.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub robot_collisions: Option<usize>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub rollouts_with_collision: Option<usize>,
-    /// (scenario, step, robot) with the robot inside some obstacle's radius.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub obstacle_intrusions: Option<usize>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub rollouts_with_intrusion: Option<usize>,
-    /// (scenario, step) with some state outside its limits.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub limit_violations: Option<usize>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub rollouts_with_violation: Option<usize>,
-    /// The largest excess of a state over its limit, over scenarios and steps.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub max_limit_violation: Option<f64>,
-    /// Smallest distance between two robots over all scenarios and steps (absent: one robot).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub min_robot_distance: Option<f64>,
-    /// Mean over scenarios of the tracking error at the last training step (the largest
-    /// robot-to-target distance, or the largest |rᵢ − yᵢ|).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub final_tracking_error: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub max_final_tracking_error: Option<f64>,
-    /// Mean over scenarios of the tracking error at the end of the extended horizon, and its
-    /// maximum over scenarios.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub extended_tracking_error: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub max_extended_tracking_error: Option<f64>,
-    /// Largest |δ| at the end of the extended horizon, over scenarios.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub extended_max_abs_delta: Option<f64>,
-    /// Largest tracking error and largest |δ| over the last quarter of the extended
-    /// horizon, over scenarios: whether tracking survived (e.g. under model mismatch).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub tail_tracking_error: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub tail_max_abs_delta: Option<f64>,
-    /// Fraction of scenarios whose tracking error ends within the tolerance and stays there
-    /// until the end of the extended horizon.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub settled_fraction: Option<f64>,
-    /// Mean time (seconds) from which that holds, over the settled scenarios.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub mean_settling_time: Option<f64>,
-    /// Mean over scenarios of the summed path length of the robots (training horizon).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub mean_path_length: Option<f64>,
-    /// Changing references (see the module doc): mean number of reference switches per
-    /// rollout and mean time (s) of the last one.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub reference_switches: Option<f64>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub mean_last_switch_time: Option<f64>,
-    /// Share of the segments (over rollouts) in which the tracking error comes within the
-    /// tolerance and stays there until the segment ends.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub segment_settled_fraction: Option<f64>,
-    /// Mean time (s) from a segment's start to that point, over the settled segments.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub mean_segment_settling_time: Option<f64>,
+/// Which plants and losses define a metric.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Defined {
+    /// Every plant and loss.
+    Always,
+    /// Plants with planar agents (the robots): collisions, obstacles, distances, paths.
+    Planar,
+    /// Losses with state limits.
+    Limits,
+    /// Evaluations in which some rollout's reference changes (waypoints).
+    Switching,
+}
+
+/// One metric of [`METRICS`]: its name (the key of metrics.json, the row of metrics.csv and
+/// of the summary), what it is, its unit, where it is defined and its value.
+#[derive(Clone, Copy, Debug)]
+pub struct Metric {
+    pub name: &'static str,
+    pub description: &'static str,
+    /// "" for counts and dimensionless numbers.
+    pub unit: &'static str,
+    pub defined: Defined,
+    /// The value (`None`: no data, e.g. every rollout diverged).
+    pub get: fn(&Metrics) -> Option<f64>,
+}
+
+/// A field of [`Metrics`] as a metric's value.
+pub trait MetricValue {
+    fn value(&self) -> Option<f64>;
+    /// Whether metrics.json leaves it out (a statistic without data, or not defined).
+    fn is_absent(&self) -> bool {
+        self.value().is_none()
+    }
+}
+
+impl MetricValue for usize {
+    fn value(&self) -> Option<f64> {
+        Some(*self as f64)
+    }
+}
+
+impl MetricValue for Option<usize> {
+    fn value(&self) -> Option<f64> {
+        self.map(|n| n as f64)
+    }
+}
+
+impl MetricValue for Option<f64> {
+    fn value(&self) -> Option<f64> {
+        *self
+    }
+}
+
+/// Defines [`Metrics`] (one field per metric, serialised in this order as metrics.json) and
+/// [`METRICS`] (the same metrics as a table) from one list: name, type, where defined, unit,
+/// description.
+macro_rules! metrics {
+    ($( $name:ident : $ty:ty, $defined:ident, $unit:literal, $description:literal; )*) => {
+        /// What `rpb eval` reports (`metrics.json`, `metrics.csv`, and the summary table).
+        /// `None`: not defined for this plant or loss, or without data (see the module doc).
+        #[derive(Clone, Debug, Default, PartialEq, Serialize)]
+        pub struct Metrics {
+            /// The controller's variant (`rpb`, `bpb`, `base`).
+            #[serde(skip_serializing_if = "Option::is_none")]
+            pub variant: Option<String>,
+            /// Whether the plant has planar agents (collisions, obstacles, distances, paths)
+            /// and the loss has state limits: which metrics exist at all.
+            #[serde(skip)]
+            pub planar: bool,
+            #[serde(skip)]
+            pub limits: bool,
+            /// Whether some rollout's reference changes (waypoints): the per-segment metrics.
+            #[serde(skip)]
+            pub switching: bool,
+            $(
+                #[doc = $description]
+                #[serde(skip_serializing_if = "MetricValue::is_absent")]
+                pub $name: $ty,
+            )*
+        }
+
+        /// Every metric, in the order of metrics.json, metrics.csv and the summary.
+        pub const METRICS: &[Metric] = &[
+            $(
+                Metric {
+                    name: stringify!($name),
+                    description: $description,
+                    unit: $unit,
+                    defined: Defined::$defined,
+                    get: |m: &Metrics| MetricValue::value(&m.$name),
+                },
+            )*
+        ];
+    };
+}
+
+metrics! {
+    scenarios: usize, Always, "", "Test scenarios evaluated.";
+    non_finite_rollouts: usize, Always, "",
+        "Rollouts with a non-finite state, offset or loss: excluded from every statistic.";
+    horizon: usize, Always, "steps", "The training horizon T.";
+    eval_horizon: usize, Always, "steps", "The simulated (extended) horizon T_e ≥ T.";
+    mean_loss: Option<f64>, Always, "",
+        "Mean over scenarios of the training loss (mean over the horizon).";
+    loss_tracking: Option<f64>, Always, "", "The tracking term of the mean loss.";
+    loss_speed: Option<f64>, Always, "", "The speed term of the mean loss.";
+    loss_control: Option<f64>, Always, "", "The control-effort term of the mean loss.";
+    loss_collision: Option<f64>, Planar, "", "The collision term of the mean loss.";
+    loss_obstacle: Option<f64>, Planar, "", "The obstacle term of the mean loss.";
+    loss_limit: Option<f64>, Limits, "", "The soft box constraints' penalty.";
+    robot_collisions: Option<usize>, Planar, "",
+        "(scenario, step, pair) with 10⁻⁴ < d² < min_dist² — the paper code's count.";
+    rollouts_with_collision: Option<usize>, Planar, "", "Scenarios with a collision.";
+    obstacle_intrusions: Option<usize>, Planar, "",
+        "(scenario, step, robot) with the robot inside some obstacle's radius.";
+    rollouts_with_intrusion: Option<usize>, Planar, "", "Scenarios with an intrusion.";
+    limit_violations: Option<usize>, Limits, "",
+        "(scenario, step) with some state outside its limits.";
+    rollouts_with_violation: Option<usize>, Limits, "", "Scenarios with a violation.";
+    max_limit_violation: Option<f64>, Limits, "state units",
+        "The largest excess of a state over its limit, over scenarios and steps.";
+    min_robot_distance: Option<f64>, Planar, "m",
+        "Smallest distance between two robots over all scenarios and steps (absent: one robot).";
+    final_tracking_error: Option<f64>, Always, "output units",
+        "Mean over scenarios of the tracking error at the last training step (the largest robot-to-target distance, or the largest |rᵢ − yᵢ|).";
+    max_final_tracking_error: Option<f64>, Always, "output units",
+        "Its maximum over scenarios.";
+    extended_tracking_error: Option<f64>, Always, "output units",
+        "Mean over scenarios of the tracking error at the end of the extended horizon.";
+    max_extended_tracking_error: Option<f64>, Always, "output units",
+        "Its maximum over scenarios.";
+    extended_max_abs_delta: Option<f64>, Always, "output units",
+        "Largest |δ| at the end of the extended horizon, over scenarios.";
+    tail_tracking_error: Option<f64>, Always, "output units",
+        "Largest tracking error over the last quarter of the extended horizon, over scenarios: whether tracking survived (e.g. under model mismatch).";
+    tail_max_abs_delta: Option<f64>, Always, "output units",
+        "Largest |δ| over the last quarter of the extended horizon, over scenarios.";
+    settled_fraction: Option<f64>, Always, "",
+        "Fraction of scenarios whose tracking error ends within the tolerance and stays there until the end of the extended horizon.";
+    mean_settling_time: Option<f64>, Always, "s",
+        "Mean time from which that holds, over the settled scenarios.";
+    mean_path_length: Option<f64>, Planar, "m",
+        "Mean over scenarios of the summed path length of the robots (training horizon).";
+    reference_switches: Option<f64>, Switching, "",
+        "Changing references (see the module doc): mean number of reference switches per rollout.";
+    mean_last_switch_time: Option<f64>, Switching, "s",
+        "Mean time of the last reference switch.";
+    segment_settled_fraction: Option<f64>, Switching, "",
+        "Share of the segments (over rollouts) in which the tracking error comes within the tolerance and stays there until the segment ends.";
+    mean_segment_settling_time: Option<f64>, Switching, "s",
+        "Mean time from a segment's start to that point, over the settled segments.";
 }
 
 impl Metrics {
-    /// (name, value) of the metrics this plant and loss define, in a fixed order, for CSV
-    /// and tables; a `None` value has no data (e.g. every rollout diverged).
+    /// Whether this plant and loss define metrics of `defined`.
+    pub fn defines(&self, defined: Defined) -> bool {
+        match defined {
+            Defined::Always => true,
+            Defined::Planar => self.planar,
+            Defined::Limits => self.limits,
+            Defined::Switching => self.switching,
+        }
+    }
+
+    /// (name, value) of the metrics this plant and loss define, in [`METRICS`]'s order, for
+    /// CSV and tables; a `None` value has no data (e.g. every rollout diverged).
     pub fn rows(&self) -> Vec<(&'static str, Option<f64>)> {
-        let n = |v: usize| Some(v as f64);
-        let count = |v: Option<usize>| v.map(|n| n as f64);
-        let (p, l, w) = (self.planar, self.limits, self.switching);
-        let all: [(&'static str, bool, Option<f64>); 33] = [
-            ("scenarios", true, n(self.scenarios)),
-            ("non_finite_rollouts", true, n(self.non_finite_rollouts)),
-            ("horizon", true, n(self.horizon)),
-            ("eval_horizon", true, n(self.eval_horizon)),
-            ("mean_loss", true, self.mean_loss),
-            ("loss_tracking", true, self.loss_tracking),
-            ("loss_speed", true, self.loss_speed),
-            ("loss_control", true, self.loss_control),
-            ("loss_collision", p, self.loss_collision),
-            ("loss_obstacle", p, self.loss_obstacle),
-            ("loss_limit", l, self.loss_limit),
-            ("robot_collisions", p, count(self.robot_collisions)),
-            (
-                "rollouts_with_collision",
-                p,
-                count(self.rollouts_with_collision),
-            ),
-            ("obstacle_intrusions", p, count(self.obstacle_intrusions)),
-            (
-                "rollouts_with_intrusion",
-                p,
-                count(self.rollouts_with_intrusion),
-            ),
-            ("limit_violations", l, count(self.limit_violations)),
-            (
-                "rollouts_with_violation",
-                l,
-                count(self.rollouts_with_violation),
-            ),
-            ("max_limit_violation", l, self.max_limit_violation),
-            ("min_robot_distance", p, self.min_robot_distance),
-            ("final_tracking_error", true, self.final_tracking_error),
-            (
-                "max_final_tracking_error",
-                true,
-                self.max_final_tracking_error,
-            ),
-            (
-                "extended_tracking_error",
-                true,
-                self.extended_tracking_error,
-            ),
-            (
-                "max_extended_tracking_error",
-                true,
-                self.max_extended_tracking_error,
-            ),
-            ("extended_max_abs_delta", true, self.extended_max_abs_delta),
-            ("tail_tracking_error", true, self.tail_tracking_error),
-            ("tail_max_abs_delta", true, self.tail_max_abs_delta),
-            ("settled_fraction", true, self.settled_fraction),
-            ("mean_settling_time", true, self.mean_settling_time),
-            ("mean_path_length", p, self.mean_path_length),
-            ("reference_switches", w, self.reference_switches),
-            ("mean_last_switch_time", w, self.mean_last_switch_time),
-            ("segment_settled_fraction", w, self.segment_settled_fraction),
-            (
-                "mean_segment_settling_time",
-                w,
-                self.mean_segment_settling_time,
-            ),
-        ];
-        all.into_iter()
-            .filter(|(_, defined, _)| *defined)
-            .map(|(k, _, v)| (k, v))
+        METRICS
+            .iter()
+            .filter(|m| self.defines(m.defined))
+            .map(|m| (m.name, (m.get)(self)))
             .collect()
     }
 
@@ -688,6 +682,67 @@ impl TestSetup {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The metric table of docs/FORMATS.md: the names in the first cell of each row.
+    fn documented_metrics() -> Vec<String> {
+        let formats = include_str!("../../docs/FORMATS.md");
+        let section = formats
+            .split("## `metrics.json` and `metrics.csv`")
+            .nth(1)
+            .expect("the metrics section")
+            .split("\n## ")
+            .next()
+            .unwrap();
+        section
+            .lines()
+            .filter_map(|l| l.strip_prefix("| `"))
+            .flat_map(|l| {
+                let cell = l.split(" |").next().unwrap_or("");
+                cell.split(", ")
+                    .map(|n| n.trim_matches('`').to_string())
+                    .collect::<Vec<_>>()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn every_metric_is_documented_once_in_formats_md() {
+        let documented = documented_metrics();
+        let names: Vec<&str> = METRICS.iter().map(|m| m.name).collect();
+        for name in &names {
+            assert_eq!(
+                documented.iter().filter(|d| d == name).count(),
+                1,
+                "{name} in docs/FORMATS.md"
+            );
+        }
+        for d in &documented {
+            assert!(
+                d == "variant" || names.contains(&d.as_str()),
+                "docs/FORMATS.md documents {d}, which is no metric"
+            );
+        }
+        assert_eq!(names.len(), 33);
+    }
+
+    #[test]
+    fn metrics_json_has_the_table_order_and_leaves_out_what_is_absent() {
+        let m = Metrics {
+            variant: Some("rpb".into()),
+            scenarios: 3,
+            mean_loss: Some(0.5),
+            robot_collisions: Some(2),
+            ..Default::default()
+        };
+        let json = serde_json::to_string(&m).unwrap();
+        assert_eq!(
+            json,
+            r#"{"variant":"rpb","scenarios":3,"non_finite_rollouts":0,"horizon":0,"eval_horizon":0,"mean_loss":0.5,"robot_collisions":2}"#
+        );
+        // Not planar: the collision count is not a row.
+        let rows: Vec<&str> = m.rows().iter().map(|(k, _)| *k).collect();
+        assert!(!rows.contains(&"robot_collisions") && rows.contains(&"mean_loss"));
+    }
     use crate::core::linalg::Matrix;
     use crate::core::loss::StateLimit;
     use crate::core::plant::LinearPlant;

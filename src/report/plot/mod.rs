@@ -36,6 +36,9 @@ mod signals;
 mod style;
 
 use crate::experiment::error::BadInput;
+use crate::experiment::io::layout::{
+    comparison, evaluation, figures, is_suffixed, labelled, run, sweep, with_suffix,
+};
 use anyhow::{Result, anyhow, bail, ensure};
 use delta::{Decay, DecayRun, draw_decay_figure};
 use field::{FieldPanel, draw_field_figure};
@@ -261,25 +264,23 @@ fn plot_csv(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
 fn kind_from_name(path: &Path) -> Option<CsvKind> {
     let name = path.file_name()?.to_str()?;
     match name {
-        "loss_curve.csv" => Some(CsvKind::LossCurve),
-        "obstacles.csv" => Some(CsvKind::Obstacles),
-        "compare.csv" => Some(CsvKind::Compare),
-        "limits.csv" => Some(CsvKind::Limits),
-        _ if name.starts_with("states") && name.ends_with(".csv") => Some(CsvKind::States),
-        _ if name.starts_with("trajectories") && name.ends_with(".csv") => {
-            Some(CsvKind::Trajectories)
-        }
+        run::LOSS_CURVE => Some(CsvKind::LossCurve),
+        evaluation::OBSTACLES => Some(CsvKind::Obstacles),
+        comparison::TABLE_CSV => Some(CsvKind::Compare),
+        evaluation::LIMITS => Some(CsvKind::Limits),
+        _ if is_suffixed(name, evaluation::STATES) => Some(CsvKind::States),
+        _ if is_suffixed(name, evaluation::TRAJECTORIES) => Some(CsvKind::Trajectories),
         _ => None,
     }
 }
 
 fn plot_folder(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
-    if dir.join("compare.csv").is_file() {
+    if dir.join(comparison::TABLE_CSV).is_file() {
         let mut written = plot_compare(dir, job)?;
-        let per_seed = dir.join("per_seed.csv");
+        let per_seed = dir.join(comparison::PER_SEED);
         if per_seed.is_file() {
             let rows = seeds::read_per_seed(&per_seed)?;
-            let file = job.file("spread.svg");
+            let file = job.file(figures::SPREAD);
             seeds::draw_spread(&file, &rows)?;
             written.push(file);
         }
@@ -289,13 +290,13 @@ fn plot_folder(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
         return plot_sweep(dir, job);
     }
     let mut written = Vec::new();
-    let loss = dir.join("loss_curve.csv");
+    let loss = dir.join(run::LOSS_CURVE);
     if loss.is_file() {
         written.extend(plot_loss_file(&loss, job)?);
     }
     for trajectories in [
-        dir.join("trajectories.csv"),
-        dir.join("eval").join("trajectories.csv"),
+        dir.join(evaluation::TRAJECTORIES),
+        dir.join(run::EVAL_DIR).join(evaluation::TRAJECTORIES),
     ] {
         if trajectories.is_file() {
             if is_output_file(&trajectories)? {
@@ -322,7 +323,7 @@ fn plot_sweep(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     for (point, runs) in plan.points() {
         let mut cs = Vec::new();
         for run in runs {
-            let path = dir.join(&run.dir).join("loss_curve.csv");
+            let path = dir.join(&run.dir).join(run::LOSS_CURVE);
             if path.is_file() {
                 cs.push((run.seed, read_loss_curve(&path)?));
             }
@@ -336,11 +337,11 @@ fn plot_sweep(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
         "{}: no run of the sweep has a loss curve yet",
         dir.display()
     );
-    let file = job.file("loss_curves.svg");
+    let file = job.file(figures::LOSS_CURVES);
     seeds::draw_sweep_losses(&file, &curves)?;
     let mut written = vec![file];
-    let compare = dir.join("compare");
-    if compare.join("compare.csv").is_file() {
+    let compare = dir.join(sweep::COMPARE_DIR);
+    if compare.join(comparison::TABLE_CSV).is_file() {
         let sub = Job {
             out: &compare,
             scenarios: job.scenarios,
@@ -364,8 +365,8 @@ fn trajectory_label(path: &Path) -> Option<String> {
 fn file_method(path: &Path, job: &Job) -> (String, String) {
     let label = trajectory_label(path);
     let metrics = match &label {
-        Some(l) => path.with_file_name(format!("metrics_{l}.json")),
-        None => path.with_file_name("metrics.json"),
+        Some(l) => path.with_file_name(labelled(evaluation::METRICS_JSON, l)),
+        None => path.with_file_name(evaluation::METRICS_JSON),
     };
     let method = read::read_metrics_variant(&metrics)
         .as_deref()
@@ -392,13 +393,13 @@ fn scenario_count(n: usize) -> String {
 fn plot_trajectory_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     let label = trajectory_label(path);
     let (shown, method) = file_method(path, job);
-    let obstacles = read_obstacles_if_any(&path.with_file_name("obstacles.csv"))?;
+    let obstacles = read_obstacles_if_any(&path.with_file_name(evaluation::OBSTACLES))?;
     let all = read_trajectories(path)?;
     let selected = select_scenarios(&all, job.scenarios, path)?;
     let suffix = label.as_deref().map_or(String::new(), |l| format!("_{l}"));
     let prefix = title_prefix(&shown);
     let mut written = Vec::new();
-    let file = job.file(&format!("trajectories{suffix}.svg"));
+    let file = job.file(&with_suffix(figures::TRAJECTORIES, &suffix));
     let title = format!(
         "{prefix}closed-loop trajectories, {}",
         scenario_count(selected.len())
@@ -428,7 +429,7 @@ fn decay_figure(
     seconds: bool,
     unit: &str,
 ) -> Result<PathBuf> {
-    let file = job.file(&format!("delta{suffix}.svg"));
+    let file = job.file(&with_suffix(figures::DELTA, suffix));
     let title = format!(
         "{}decay of the offset and of the tracking error, {}",
         title_prefix(shown),
@@ -466,7 +467,7 @@ fn states_path(trajectories: &Path) -> PathBuf {
     let name = trajectories
         .file_name()
         .and_then(|n| n.to_str())
-        .unwrap_or("trajectories.csv");
+        .unwrap_or(evaluation::TRAJECTORIES);
     let rest = name.strip_prefix("trajectories").unwrap_or(name);
     trajectories.with_file_name(format!("states{rest}"))
 }
@@ -485,10 +486,10 @@ fn plot_output_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     } else {
         Vec::new()
     };
-    let limits = read_limits_if_any(&path.with_file_name("limits.csv"))?;
+    let limits = read_limits_if_any(&path.with_file_name(evaluation::LIMITS))?;
     let count = scenario_count(selected.len());
     let mut written = Vec::new();
-    let file = job.file(&format!("outputs{suffix}.svg"));
+    let file = job.file(&with_suffix(figures::OUTPUTS, &suffix));
     draw_outputs_figure(
         &file,
         &format!("{prefix}outputs and offset δ, {count}"),
@@ -500,7 +501,7 @@ fn plot_output_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
         .filter_map(|sc| states.iter().find(|s| s.id == sc.id))
         .collect();
     if !shown_states.is_empty() {
-        let file = job.file(&format!("states{suffix}.svg"));
+        let file = job.file(&with_suffix(figures::STATES, &suffix));
         draw_states_figure(
             &file,
             &format!("{prefix}states, {count}"),
@@ -525,9 +526,9 @@ fn plot_state_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
         .and_then(|s| s.to_str())
         .unwrap_or("states");
     let all = read_states(path)?;
-    let limits = read_limits_if_any(&path.with_file_name("limits.csv"))?;
+    let limits = read_limits_if_any(&path.with_file_name(evaluation::LIMITS))?;
     let selected = select_by_id(&all, |s| s.id, job.scenarios, path)?;
-    let file = job.file(&format!("{stem}.svg"));
+    let file = job.file(&figures::of_stem(stem));
     draw_states_figure(
         &file,
         &format!("states, {}", scenario_count(selected.len())),
@@ -540,11 +541,11 @@ fn plot_state_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
 /// A compare folder of a plant other than the robots: every controller's outputs and
 /// limited states, and the decay figure.
 fn plot_signal_compare(dir: &Path, labels: Vec<String>, job: &Job) -> Result<Vec<PathBuf>> {
-    let variants = read::read_variants(&dir.join("compare.csv"))?;
+    let variants = read::read_variants(&dir.join(comparison::TABLE_CSV))?;
     let names = method_labels(job, &labels, &variants);
     let mut runs: Vec<(PathBuf, Vec<SignalScenario>, Vec<SignalScenario>)> = Vec::new();
     for label in &labels {
-        let path = dir.join(format!("trajectories_{label}.csv"));
+        let path = dir.join(labelled(evaluation::TRAJECTORIES, label));
         let outputs = read_outputs(&path)?;
         let states_file = states_path(&path);
         let states = if states_file.is_file() {
@@ -554,7 +555,7 @@ fn plot_signal_compare(dir: &Path, labels: Vec<String>, job: &Job) -> Result<Vec
         };
         runs.push((path, outputs, states));
     }
-    let limits = read_limits_if_any(&dir.join("limits.csv"))?;
+    let limits = read_limits_if_any(&dir.join(evaluation::LIMITS))?;
     let ids: Vec<u64> = select_by_id(&runs[0].1, |s| s.id, job.scenarios, &runs[0].0)?
         .iter()
         .map(|s| s.id)
@@ -578,7 +579,7 @@ fn plot_signal_compare(dir: &Path, labels: Vec<String>, job: &Job) -> Result<Vec
         .collect();
     let all: Vec<&str> = names.iter().map(|(n, _)| n.as_str()).collect();
     let count = scenario_count(ids.len());
-    let file = job.file("compare.svg");
+    let file = job.file(figures::COMPARE);
     draw_compare_signals(
         &file,
         &format!("{}, {count}", all.join(" vs ")),
@@ -597,7 +598,7 @@ fn plot_signal_compare(dir: &Path, labels: Vec<String>, job: &Job) -> Result<Vec
         .iter()
         .flat_map(|r| r.outputs.iter())
         .all(|s| s.signals.iter().flatten().all(|st| st.time.is_finite()));
-    let delta = job.file("delta.svg");
+    let delta = job.file(figures::DELTA);
     draw_decay_figure(
         &delta,
         &format!("decay of the offset and of the tracking error, {count}"),
@@ -610,14 +611,14 @@ fn plot_signal_compare(dir: &Path, labels: Vec<String>, job: &Job) -> Result<Vec
 
 fn plot_loss_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     let curve = read_loss_curve(path)?;
-    let file = job.file("loss_curve.svg");
+    let file = job.file(figures::LOSS_CURVE);
     draw_loss_figure(&file, &curve)?;
     Ok(vec![file])
 }
 
 fn plot_obstacle_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     let obstacles = read_obstacles(path)?;
-    let file = job.file("obstacles.svg");
+    let file = job.file(figures::OBSTACLES);
     let panel = FieldPanel {
         caption: String::new(),
         scenarios: Vec::new(),
@@ -640,11 +641,11 @@ impl Run {
 
 /// The controllers of compare.csv, in its order, each with `trajectories_<label>.csv`.
 fn read_runs(dir: &Path) -> Result<Vec<Run>> {
-    let labels = read_controllers(&dir.join("compare.csv"))?;
+    let labels = read_controllers(&dir.join(comparison::TABLE_CSV))?;
     labels
         .into_iter()
         .map(|label| {
-            let path = dir.join(format!("trajectories_{label}.csv"));
+            let path = dir.join(labelled(evaluation::TRAJECTORIES, label.as_str()));
             ensure!(
                 path.is_file(),
                 "{}: controller `{label}` is listed in compare.csv but {} is missing",
@@ -658,15 +659,15 @@ fn read_runs(dir: &Path) -> Result<Vec<Run>> {
 }
 
 fn plot_compare(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
-    let labels = read_controllers(&dir.join("compare.csv"))?;
-    let first = dir.join(format!("trajectories_{}.csv", labels[0]));
+    let labels = read_controllers(&dir.join(comparison::TABLE_CSV))?;
+    let first = dir.join(labelled(evaluation::TRAJECTORIES, &labels[0]));
     if first.is_file() && is_output_file(&first)? {
         return plot_signal_compare(dir, labels, job);
     }
-    let variants = read::read_variants(&dir.join("compare.csv"))?;
+    let variants = read::read_variants(&dir.join(comparison::TABLE_CSV))?;
     let names = method_labels(job, &labels, &variants);
     let runs = read_runs(dir)?;
-    let obstacles = read_obstacles_if_any(&dir.join("obstacles.csv"))?;
+    let obstacles = read_obstacles_if_any(&dir.join(evaluation::OBSTACLES))?;
     let ids: Vec<u64> = select_scenarios(&runs[0].scenarios, job.scenarios, &runs[0].path)?
         .iter()
         .map(|s| s.id)
@@ -681,7 +682,7 @@ fn plot_compare(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
         })
         .collect();
     let all: Vec<&str> = names.iter().map(|(n, _)| n.as_str()).collect();
-    let file = job.file("compare.svg");
+    let file = job.file(figures::COMPARE);
     draw_field_figure(
         &file,
         &format!("{}, {count}", all.join(" vs ")),
@@ -706,7 +707,7 @@ fn plot_compare(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
         .iter()
         .flat_map(|r| r.scenarios.iter())
         .all(|s| s.in_seconds());
-    let delta = job.file("delta.svg");
+    let delta = job.file(figures::DELTA);
     draw_decay_figure(
         &delta,
         &format!("decay of the offset and of the tracking error, {count}"),
