@@ -276,6 +276,8 @@ fn tracking_error<P: Plant>(
     }
 }
 
+/// What one rollout contributes to the metrics: its facts over the training horizon, its
+/// tracking at the end and in the tail of the extended horizon, and its reference segments.
 fn facts<P: Plant>(
     plant: &P,
     loss: &LossConfig,
@@ -283,9 +285,6 @@ fn facts<P: Plant>(
     horizon: usize,
     tol: f64,
 ) -> ScenarioFacts {
-    let planar = loss.planar_agents;
-    let nr = plant.reference_dim();
-    let agents = if planar { nr / 2 } else { 0 };
     let t_train = horizon.min(tr.horizon);
     let mut f = ScenarioFacts {
         min_dist: f64::INFINITY,
@@ -297,6 +296,25 @@ fn facts<P: Plant>(
     if !f.finite {
         return f;
     }
+    training_horizon_facts(&mut f, plant, loss, tr, t_train);
+    tracking_facts(&mut f, plant, loss.planar_agents, tr, t_train, tol);
+    segment_facts(&mut f, plant, loss.planar_agents, tr, tol);
+    f.switches.sort_unstable();
+    f
+}
+
+/// Over the first `t_train` steps: the mean loss terms, the limit violations, and for planar
+/// agents the collisions, obstacle intrusions, robot distances and path lengths.
+fn training_horizon_facts<P: Plant>(
+    f: &mut ScenarioFacts,
+    plant: &P,
+    loss: &LossConfig,
+    tr: &Trajectory,
+    t_train: usize,
+) {
+    let planar = loss.planar_agents;
+    let nr = plant.reference_dim();
+    let agents = if planar { nr / 2 } else { 0 };
     let mut pos = vec![0.0; nr];
     let mut prev: Option<Vec<f64>> = None;
     for t in 0..t_train {
@@ -334,6 +352,20 @@ fn facts<P: Plant>(
         prev = Some(pos.clone());
     }
     f.terms = f.terms.scaled(1.0 / t_train.max(1) as f64);
+}
+
+/// The tracking error at the last training step and at the end of the extended horizon,
+/// the largest error and |δ| over its last quarter, and the step from which the error stays
+/// within `tol`.
+fn tracking_facts<P: Plant>(
+    f: &mut ScenarioFacts,
+    plant: &P,
+    planar: bool,
+    tr: &Trajectory,
+    t_train: usize,
+    tol: f64,
+) {
+    let mut pos = vec![0.0; plant.reference_dim()];
     let mut err = |t: usize| tracking_error(plant, planar, tr, t, &mut pos);
     f.final_err = err(t_train - 1);
     let last = tr.horizon - 1;
@@ -354,6 +386,20 @@ fn facts<P: Plant>(
         }
     }
     f.settle_step = settle;
+}
+
+/// The reference's segments (see the module doc): the switches and, per segment, the steps
+/// from its start to settling within `tol`.
+fn segment_facts<P: Plant>(
+    f: &mut ScenarioFacts,
+    plant: &P,
+    planar: bool,
+    tr: &Trajectory,
+    tol: f64,
+) {
+    let nr = plant.reference_dim();
+    let agents = if planar { nr / 2 } else { 0 };
+    let mut pos = vec![0.0; nr];
     // Segments: per robot for planar agents (maximal runs of steps with the same target,
     // its own distance to it), else of the whole reference and the largest |rᵢ − yᵢ|.
     let channels: Vec<std::ops::Range<usize>> = if planar {
@@ -400,8 +446,6 @@ fn facts<P: Plant>(
         }
         f.switches.extend(switches);
     }
-    f.switches.sort_unstable();
-    f
 }
 
 /// How [`evaluate_plant`] measures: the settling tolerance on the tracking error and the
