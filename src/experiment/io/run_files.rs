@@ -1,4 +1,4 @@
-//! The files a training run appends to as it goes: `loss_curve.csv` ([`append_curve`], one
+//! The files a training run appends to as it goes: `loss_curve.csv` ([`CurveFile`], one
 //! row per epoch, flushed at once so that a killed run keeps its curve; [`truncate_curve`]
 //! cuts it back to the checkpoint on resume) and `train.log` ([`TrainLog`]). What goes into
 //! them is decided by the training observers (`crate::experiment::train::observe`).
@@ -32,22 +32,36 @@ impl TrainLog {
     }
 }
 
-/// Appends one row to `loss_curve.csv` (creating it with its header), flushed immediately
-/// so that a killed run keeps its curve.
-pub fn append_curve(path: &Path, header: &[String], row: &[String]) -> anyhow::Result<()> {
-    let new = !path.exists();
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(path)
-        .with_context(|| format!("cannot open {}", path.display()))?;
-    let mut w = csv::Writer::from_writer(file);
-    if new {
-        w.write_record(header)?;
+/// `loss_curve.csv`, opened for appending: one row per epoch, each flushed at once so that a
+/// killed run keeps its curve. The file stays open, so rows land in it wherever its folder
+/// is moved (a new run's staging folder is moved into place while it trains).
+pub struct CurveFile {
+    writer: csv::Writer<std::fs::File>,
+}
+
+impl CurveFile {
+    /// Opens `path` for appending, creating it with its `header` if it does not exist.
+    pub fn open(path: &Path, header: &[String]) -> anyhow::Result<Self> {
+        let new = !path.exists();
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .with_context(|| format!("cannot open {}", path.display()))?;
+        let mut writer = csv::Writer::from_writer(file);
+        if new {
+            writer.write_record(header)?;
+            writer.flush()?;
+        }
+        Ok(Self { writer })
     }
-    w.write_record(row)?;
-    w.flush()?;
-    Ok(())
+
+    /// Appends one row, flushed.
+    pub fn append(&mut self, row: &[String]) -> anyhow::Result<()> {
+        self.writer.write_record(row)?;
+        self.writer.flush()?;
+        Ok(())
+    }
 }
 
 /// Keeps the rows of `loss_curve.csv` (whose columns are `columns`) for which `keep` of their

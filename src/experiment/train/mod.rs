@@ -180,12 +180,13 @@ fn run_epochs(
             .as_ref()
             .map(|d| d as &(dyn Fn(usize, usize) -> BuiltinPlant + Sync)),
     };
-    let mut curve = LossCurve {
-        path: folder.out.file(run::LOSS_CURVE),
-        header: loss_curve_columns(&exp.loss.term_names()),
-        terms: exp.loss.term_names(),
-    };
-    let mut state = start(exp, resume, &problem, folder, &curve, log)?;
+    let header = loss_curve_columns(&exp.loss.term_names());
+    let mut state = start(exp, resume, &problem, folder, &header, log)?;
+    let mut curve = LossCurve::open(
+        &folder.out.file(run::LOSS_CURVE),
+        &header,
+        exp.loss.term_names(),
+    )?;
     bar.set(state.epoch, None);
     let mut progress = Progress { bar: bar.clone() };
     let mut executor = Executor {
@@ -211,7 +212,7 @@ fn start(
     resume: bool,
     problem: &Problem<'_, BuiltinPlant, BuiltinPlant>,
     folder: &mut RunFolder<'_>,
-    curve: &LossCurve,
+    curve_header: &[String],
     log: &mut Log,
 ) -> Result<State> {
     let epochs = exp.training.epochs;
@@ -220,7 +221,7 @@ fn start(
         // Rows beyond the checkpoint (a crash after the row) are not the uninterrupted
         // run's, nor is the validation of an epoch this schedule does not log (the last
         // epoch of a shorter run): it keeps its training loss only.
-        truncate_curve(&curve.path, &curve.header, |e| {
+        truncate_curve(&folder.out.file(run::LOSS_CURVE), curve_header, |e| {
             (e <= state.epoch).then(|| problem.logs(e))
         })?;
         folder.saved = Some(state.epoch);

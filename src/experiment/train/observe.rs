@@ -9,9 +9,9 @@ use super::bar::Bar;
 use super::executor::{EpochReport, Observe, Schedule};
 use crate::core::loss::LossTerms;
 use crate::experiment::error::Result;
-use crate::experiment::io::run_files::{TrainLog, append_curve};
+use crate::experiment::io::run_files::{CurveFile, TrainLog};
 use crate::experiment::text::num;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// `train.log` and stderr (unless quiet; through the progress bar when there is one).
 pub struct Log {
@@ -103,11 +103,20 @@ impl Observe for Progress {
 
 /// `loss_curve.csv`: a row per epoch.
 pub struct LossCurve {
-    pub path: PathBuf,
-    /// The columns ([`crate::experiment::io::schema::loss_curve_columns`]).
-    pub header: Vec<String>,
+    file: CurveFile,
     /// The loss terms the curve logs.
-    pub terms: Vec<&'static str>,
+    terms: Vec<&'static str>,
+}
+
+impl LossCurve {
+    /// Appends to `path`, whose columns are `header`
+    /// ([`crate::experiment::io::schema::loss_curve_columns`] of `terms`).
+    pub fn open(path: &Path, header: &[String], terms: Vec<&'static str>) -> anyhow::Result<Self> {
+        Ok(Self {
+            file: CurveFile::open(path, header)?,
+            terms,
+        })
+    }
 }
 
 impl Observe for LossCurve {
@@ -120,7 +129,7 @@ impl Observe for LossCurve {
             Some(val) => curve_row(&self.terms, r.epoch, r.train, val, r.best, r.lr, r.wall),
             None => train_row(&self.terms, r.epoch, r.train, r.lr, r.wall),
         };
-        Ok(append_curve(&self.path, &self.header, &row)?)
+        Ok(self.file.append(&row)?)
     }
 }
 
