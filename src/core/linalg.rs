@@ -490,11 +490,65 @@ pub fn norm2(x: &[f64]) -> f64 {
     dot(x, x).sqrt()
 }
 
+/// y = M x.
+pub fn mat_vec(m: &Matrix, x: &[f64]) -> Vec<f64> {
+    debug_assert_eq!(m.cols(), x.len());
+    (0..m.rows()).map(|i| dot(m.row(i), x)).collect()
+}
+
+/// The Frobenius norm ‖M‖_F = (Σᵢⱼ mᵢⱼ²)^½.
+pub fn frobenius(m: &Matrix) -> f64 {
+    norm2(m.as_slice())
+}
+
+/// The symmetric part ½(M + Mᵀ) of a square matrix (the diagonal is kept as it is, which
+/// ½(mᵢᵢ + mᵢᵢ) equals but for an overflow).
+pub fn symmetrised(m: &Matrix) -> Matrix {
+    debug_assert_eq!(m.rows(), m.cols(), "a square matrix");
+    Matrix::from_fn(m.rows(), m.cols(), |i, j| {
+        if i == j {
+            m[(i, i)]
+        } else {
+            0.5 * (m[(i, j)] + m[(j, i)])
+        }
+    })
+}
+
+/// The blocks side by side, [B₁ B₂ …]: each has `rows` rows.
+pub fn hcat(rows: usize, blocks: &[&Matrix]) -> Matrix {
+    let cols = blocks.iter().map(|b| b.cols()).sum();
+    let mut m = Matrix::zeros(rows, cols);
+    let mut c0 = 0;
+    for b in blocks {
+        m.add_block(0, c0, b);
+        c0 += b.cols();
+    }
+    m
+}
+
+/// Spectral radius of a square matrix, and an eigenvalue of that modulus (the first found;
+/// a NaN modulus wins, so that a failed computation is never mistaken for a small radius).
+/// 0 for an empty matrix.
+pub fn spectral_radius(m: &Matrix) -> Result<(f64, faer::c64), faer::linalg::evd::EvdError> {
+    let zero = faer::c64::new(0.0, 0.0);
+    if m.rows() == 0 {
+        return Ok((0.0, zero));
+    }
+    let ev = m.to_faer().eigenvalues()?;
+    Ok(ev.iter().fold((0.0, zero), |(r, w), &z| {
+        if z.norm() > r || z.norm().is_nan() {
+            (z.norm(), z)
+        } else {
+            (r, w)
+        }
+    }))
+}
+
 /// Smallest eigenvalue of the symmetric part ½(M + Mᵀ) (faer's self-adjoint eigensolver);
 /// NaN if the solver fails.
 pub fn min_eigenvalue(m: &Matrix) -> f64 {
-    let sym = Matrix::from_fn(m.rows(), m.cols(), |i, j| 0.5 * (m[(i, j)] + m[(j, i)]));
-    sym.to_faer()
+    symmetrised(m)
+        .to_faer()
         .self_adjoint_eigenvalues(faer::Side::Lower)
         .ok()
         .and_then(|v| v.first().copied())

@@ -67,6 +67,15 @@ pub struct Layer {
     pub bias: Vec<f64>,
 }
 
+impl Layer {
+    /// ‖θ‖ of the layer's parameters θ = [W | b]: (‖W‖_F² + ‖b‖²)^½. Not
+    /// [`crate::core::linalg::frobenius`] of a matrix: it takes the bias too, summed apart,
+    /// which is what a trained Lipschitz MLP's scaling was computed with.
+    pub fn parameter_norm(&self) -> f64 {
+        (dot(self.weight.as_slice(), self.weight.as_slice()) + dot(&self.bias, &self.bias)).sqrt()
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Mlp {
     pub activation: Activation,
@@ -178,7 +187,7 @@ impl Mlp {
             .map(|l| match radius {
                 None => 1.0,
                 Some(c) => {
-                    let norm = frobenius(l);
+                    let norm = l.parameter_norm();
                     if norm > c { c / norm } else { 1.0 }
                 }
             })
@@ -208,7 +217,7 @@ impl Mlp {
             return out;
         };
         for (l, gl) in self.layers.iter().zip(out.layers.iter_mut()) {
-            let norm = frobenius(l);
+            let norm = l.parameter_norm();
             if norm <= c {
                 continue;
             }
@@ -284,11 +293,6 @@ impl Mlp {
             })
             .reduce(f64::max)
     }
-}
-
-/// ‖[W | b]‖_F of a layer.
-fn frobenius(l: &Layer) -> f64 {
-    (dot(l.weight.as_slice(), l.weight.as_slice()) + dot(&l.bias, &l.bias)).sqrt()
 }
 
 /// The MLP in hot-path layout: weights column-major (forward) and row-major (backward).
@@ -472,7 +476,7 @@ mod tests {
             m.lipschitz = lipschitz;
             if lipschitz.is_some() {
                 let c = m.layer_radius().unwrap();
-                assert!(m.layers.iter().all(|l| frobenius(l) > 1.5 * c));
+                assert!(m.layers.iter().all(|l| l.parameter_norm() > 1.5 * c));
             }
             let x: Vec<f64> = (0..5).map(|_| rng.normal()).collect();
             let c: Vec<f64> = (0..3).map(|_| rng.normal()).collect();
@@ -540,9 +544,13 @@ mod tests {
                 m.lipschitz = Some(lipschitz);
                 let e = m.effective();
                 let c = m.layer_radius().unwrap();
-                assert!(e.layers.iter().all(|l| frobenius(l) <= c * (1.0 + 1e-12)));
+                assert!(
+                    e.layers
+                        .iter()
+                        .all(|l| l.parameter_norm() <= c * (1.0 + 1e-12))
+                );
                 // Product of spectral norms (≤ Frobenius) times slopes is at most L.
-                let bound: f64 = e.layers.iter().map(frobenius).product::<f64>()
+                let bound: f64 = e.layers.iter().map(Layer::parameter_norm).product::<f64>()
                     * act.sup_slope().powi(e.layers.len() as i32 - 1);
                 assert!(bound <= lipschitz * (1.0 + 1e-12), "{bound} > {lipschitz}");
                 let b = m.output_bound().unwrap();

@@ -43,3 +43,14 @@ impl fmt::Display for PlantError {
 }
 
 impl std::error::Error for PlantError {}
+
+/// A failed eigenvalue computation in a plant's design or check (e.g.
+/// [`crate::core::linalg::spectral_radius`]).
+impl From<faer::linalg::evd::EvdError> for PlantError {
+    fn from(e: faer::linalg::evd::EvdError) -> Self {
+        PlantError::new(
+            PlantErrorKind::Design,
+            format!("the eigenvalue solver did not converge ({e:?})"),
+        )
+    }
+}

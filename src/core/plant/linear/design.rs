@@ -1,10 +1,11 @@
 //! The linear algebra of designing and checking a linear plant's integral base controller:
-//! the augmented model, the closed-loop matrix as simulated, its spectral radius, the
+//! the augmented model, the closed-loop matrix as simulated (its spectral radius is
+//! [`crate::core::linalg::spectral_radius`]'s), the
 //! trackability rank test, the discrete algebraic Riccati equation (LQR) and Ackermann's
 //! formula (pole placement for one input). See [`super`] for the conventions.
 
 use super::{check_finite, err};
-use crate::core::linalg::Matrix;
+use crate::core::linalg::{Matrix, frobenius, spectral_radius, symmetrised};
 use crate::core::plant::error::{PlantError, PlantErrorKind};
 use faer::c64;
 use faer::linalg::solvers::Solve;
@@ -123,39 +124,8 @@ pub fn closed_loop_matrix(a: &Matrix, b: &Matrix, c: &Matrix, k: &Matrix, k_i: &
     })
 }
 
-/// Spectral radius of a square matrix and an eigenvalue of that modulus (faer's eigenvalues).
-pub fn spectral_radius(m: &Matrix) -> Result<(f64, c64), PlantError> {
-    let ev = m.to_faer().eigenvalues().map_err(|e| {
-        err(
-            PlantErrorKind::Design,
-            format!("the eigenvalue solver did not converge ({e:?})"),
-        )
-    })?;
-    Ok(ev.iter().fold((0.0, c64::new(0.0, 0.0)), |(r, w), &z| {
-        if z.norm() > r || z.norm().is_nan() {
-            (z.norm(), z)
-        } else {
-            (r, w)
-        }
-    }))
-}
-
-pub(super) fn fro(m: &Matrix) -> f64 {
-    m.as_slice().iter().map(|x| x * x).sum::<f64>().sqrt()
-}
-
 pub(super) fn lin(a: &Matrix, sa: f64, b: &Matrix, sb: f64) -> Matrix {
     Matrix::from_fn(a.rows(), a.cols(), |i, j| sa * a[(i, j)] + sb * b[(i, j)])
-}
-
-fn symmetrize(m: &mut Matrix) {
-    for i in 0..m.rows() {
-        for j in 0..i {
-            let s = 0.5 * (m[(i, j)] + m[(j, i)]);
-            m[(i, j)] = s;
-            m[(j, i)] = s;
-        }
-    }
 }
 
 /// `lu⁻¹ · rhs` for a factorisation of a square matrix.
@@ -191,7 +161,7 @@ pub fn dare_residual(a: &Matrix, b: &Matrix, q: &Matrix, r: &Matrix, x: &Matrix)
     let res = Matrix::from_fn(x.rows(), x.cols(), |i, j| {
         atxa[(i, j)] - x[(i, j)] - term[(i, j)] + q[(i, j)]
     });
-    fro(&res) / fro(x).max(fro(q)).max(f64::MIN_POSITIVE)
+    frobenius(&res) / frobenius(x).max(frobenius(q)).max(f64::MIN_POSITIVE)
 }
 
 /// Accepted relative DARE residual.
@@ -268,7 +238,7 @@ pub fn solve_dare(
     let bt = b.transpose();
     let r_inv_bt = Matrix::from_faer(r_llt.solve(bt.to_faer()).as_ref());
     let mut g = b.matmul(&r_inv_bt);
-    symmetrize(&mut g);
+    g = symmetrised(&g);
     let mut ak = a.clone();
     let mut h = q.clone();
     let eye = Matrix::identity(nn);
@@ -283,12 +253,12 @@ pub fn solve_dare(
         let akt = ak.transpose();
         let mut h_next = lin(&h, 1.0, &akt.matmul(&h).matmul(&s1), 1.0);
         let mut g_next = lin(&g, 1.0, &ak.matmul(&s2).matmul(&akt), 1.0);
-        symmetrize(&mut h_next);
-        symmetrize(&mut g_next);
+        h_next = symmetrised(&h_next);
+        g_next = symmetrised(&g_next);
         let a_next = ak.matmul(&s1);
-        let change = fro(&lin(&h_next, 1.0, &h, -1.0));
-        let size = fro(&h_next);
-        if !size.is_finite() || !fro(&g_next).is_finite() || !fro(&a_next).is_finite() {
+        let change = frobenius(&lin(&h_next, 1.0, &h, -1.0));
+        let size = frobenius(&h_next);
+        if !size.is_finite() || !frobenius(&g_next).is_finite() || !frobenius(&a_next).is_finite() {
             return Err(err(
                 PlantErrorKind::Design,
                 "the DARE iteration diverged: is the augmented pair (A_aug, B_aug) stabilisable \
@@ -298,7 +268,7 @@ pub fn solve_dare(
         h = h_next;
         g = g_next;
         ak = a_next;
-        if change <= 1e-15 * size || fro(&ak) <= 1e-300 {
+        if change <= 1e-15 * size || frobenius(&ak) <= 1e-300 {
             break;
         }
     }

@@ -38,10 +38,10 @@ mod tests;
 
 use super::Plant;
 use super::error::{PlantError, PlantErrorKind};
-use crate::core::linalg::{Matrix, gemv_cm, gemv_cm_set, gemv_rm_t};
+use crate::core::linalg::{Matrix, gemv_cm, gemv_cm_set, gemv_rm_t, spectral_radius};
 use design::{
     DareSolution, ackermann, augmented_model, check_trackable, closed_loop_matrix,
-    gains_from_augmented, solve_dare, spectral_radius,
+    gains_from_augmented, solve_dare,
 };
 use faer::c64;
 

@@ -2,6 +2,7 @@
 
 use super::design::*;
 use super::*;
+use crate::core::linalg::frobenius;
 use crate::core::plant::Robots;
 use crate::core::rng::Rng;
 
@@ -249,10 +250,10 @@ fn lqr_solves_the_dare_and_is_the_simulated_loop() {
         // The loop as simulated is A_aug − B_aug · gain.
         let jac = simulated_jacobian(&plant);
         let want = lin(&a_aug, 1.0, &b_aug.matmul(&sol.gain), -1.0);
-        let diff = fro(&lin(&jac, 1.0, &want, -1.0)) / fro(&want);
+        let diff = frobenius(&lin(&jac, 1.0, &want, -1.0)) / frobenius(&want);
         assert!(diff < 1e-13, "{name}: simulated loop differs by {diff}");
         assert_eq!(plant.closed_loop().shape(), jac.shape());
-        let diff = fro(&lin(&plant.closed_loop(), 1.0, &jac, -1.0)) / fro(&jac);
+        let diff = frobenius(&lin(&plant.closed_loop(), 1.0, &jac, -1.0)) / frobenius(&jac);
         assert!(diff < 1e-13, "{name}: closed_loop() differs by {diff}");
     }
 }
@@ -291,7 +292,7 @@ fn dare_solution_is_the_limit_of_the_riccati_recursion() {
             atxa[(i, j)] - atxb[(i, 0)] * bxa[(0, j)] / s + q[(i, j)]
         });
     }
-    let diff = fro(&lin(&x, 1.0, &sol.x, -1.0)) / fro(&sol.x);
+    let diff = frobenius(&lin(&x, 1.0, &sol.x, -1.0)) / frobenius(&sol.x);
     assert!(diff < 1e-9, "value iteration differs by {diff}");
     assert!(sol.residual < 1e-10, "{}", sol.residual);
 }

@@ -41,8 +41,8 @@ mod tests;
 
 use super::Plant;
 use super::error::{PlantError, PlantErrorKind};
-use super::linear::design::{ackermann, closed_loop_matrix, spectral_radius};
-use crate::core::linalg::Matrix;
+use super::linear::design::{ackermann, closed_loop_matrix};
+use crate::core::linalg::{Matrix, spectral_radius};
 use faer::c64;
 
 /// Physical constants of one link (all links share them).

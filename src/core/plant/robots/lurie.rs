@@ -1,4 +1,4 @@
-//! The robots' plant map Fˣ: (δ, w) ↦ x as a Lur'e system ([`crate::core::lurie`]): linear
+//! The robots' plant map Fˣ: (δ, w) ↦ x as a Lur'e system ([`LurieSystem`]): linear
 //! dynamics with the drag b2·tanh(q) as 2N scalar nonlinearities slope-restricted in [0, 1],
 //! so that `rpb certify` can bound its incremental ℓ2 gain by an LMI.
 //!
@@ -6,8 +6,8 @@
 //! ([`crate::core::fastmath::tanh_split`]).
 
 use super::Robots;
-use crate::core::linalg::Matrix;
-use crate::core::lurie::{LurieSystem, hcat};
+use crate::core::linalg::{Matrix, hcat};
+use crate::core::lurie::LurieSystem;
 
 impl Robots {
     /// This plant's map Fˣ as a Lur'e system (see [`plant_map`]).

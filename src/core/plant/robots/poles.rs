@@ -3,7 +3,7 @@
 //! requested poles, or the paper code's design model.
 
 use super::RobotPhysics;
-use crate::core::linalg::Matrix;
+use crate::core::linalg::{Matrix, mat_vec};
 use serde::{Deserialize, Serialize};
 
 /// Which model the desired poles refer to.
@@ -52,7 +52,7 @@ pub fn place_axis(phys: &RobotPhysics, poles: [f64; 3], placement: PolePlacement
     // Controllability matrix [B, AB, A²B].
     let ab = mat_vec(&a, &bvec);
     let aab = mat_vec(&a, &ab);
-    let ctrb = Matrix::from_fn(3, 3, |i, j| [bvec, ab, aab][j][i]);
+    let ctrb = Matrix::from_fn(3, 3, |i, j| [&bvec[..], &ab, &aab][j][i]);
     // φ(A) = (A − λ1 I)(A − λ2 I)(A − λ3 I).
     let mut phi = Matrix::identity(3);
     for &lam in &poles {
@@ -82,14 +82,6 @@ pub fn place_axis(phys: &RobotPhysics, poles: [f64; 3], placement: PolePlacement
             ki: design[2],
         },
     }
-}
-
-fn mat_vec(a: &Matrix, x: &[f64; 3]) -> [f64; 3] {
-    let mut y = [0.0; 3];
-    for (i, yi) in y.iter_mut().enumerate() {
-        *yi = (0..3).map(|j| a[(i, j)] * x[j]).sum();
-    }
-    y
 }
 
 fn solve3(a: &Matrix, rhs: [f64; 3]) -> [f64; 3] {
