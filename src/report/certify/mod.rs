@@ -23,16 +23,18 @@ pub mod maps;
 pub mod mismatch;
 pub mod plant_gain;
 pub mod quantity;
+pub mod request;
 
 pub use mismatch::MismatchGain;
 pub use plant_gain::{PlantGain, Scope, SolverReport};
 pub use quantity::{Kind, Quantity};
+pub use request::{Request, certify_run, test_references};
 
 use crate::core::controller::{Controller, M1, Variant};
 use crate::core::gain::empirical_gain;
 use crate::core::plant::Plant;
 use crate::core::rng::Rng;
-use bounds::{LmiCheck, LmiStatus, any_parameter_output_bound, lmi_check, mlp_bounds};
+use bounds::{LmiCheck, LmiStatus, MlpBounds, any_parameter_output_bound, lmi_check, mlp_bounds};
 use maps::ControllerMap;
 use serde::Serialize;
 
@@ -163,107 +165,16 @@ pub fn certify<P: Plant>(
 ) -> Certificate {
     let mut notes = Vec::new();
     let a = controller.amplification.abs();
-    let (m1_kind, lmi, gamma) = match &controller.ren {
-        Some(M1::Contractive(r)) => {
-            let (l, ev) = r.lmi();
-            (Some("contractive"), Some(lmi_check(&l, ev)), None)
-        }
-        Some(M1::Lipschitz(r)) => {
-            let (l, ev) = r.lmi();
-            (Some("lipschitz"), Some(lmi_check(&l, ev)), Some(r.gamma))
-        }
-        None => (None, None, None),
-    };
-    if let Some(c) = lmi
-        && c.status == LmiStatus::WithinRounding
-    {
-        notes.push(format!(
-            "the REN's LMI is positive definite by construction, but its smallest eigenvalue relative to ‖L‖ ({:.3e}) is within the rounding floor {:.3e}: f64 cannot tell it from singular",
-            c.relative_min_eigenvalue, c.relative_rounding_floor
-        ));
-    }
-    let m1_gain = match (m1_kind, lmi, gamma) {
-        (None, _, _) => Quantity::not_available("no M1 (the base controller alone)"),
-        (Some("contractive"), _, _) => Quantity::not_available(
-            "a contractive REN certifies contraction (hence ℓp-stability), not an incremental gain: use controller.m1 = \"lipschitz\" for Theorem 2",
-        ),
-        (_, Some(c), _) if c.status == LmiStatus::Fails => Quantity::not_available(format!(
-            "the γ-IQC LMI check failed (λ_min/‖L‖ = {:.3e}): γ is not certified",
-            c.relative_min_eigenvalue
-        )),
-        (_, _, Some(g)) => Quantity::bound(
-            g,
-            "γ of the γ-REN: its direct parametrization makes the γ-IQC LMI hold for any parameters (checked numerically, see lmi)",
-        ),
-        _ => Quantity::not_available("no certified gain of M1"),
-    };
-    let m1_bound = match controller.m1_bound {
-        Some(bound) => Quantity::bound(
-            bound,
-            "M1's output is saturated as A·tanh(y/A): |M1| < A for any parameters, and 1-Lipschitz",
-        ),
-        None => Quantity::not_available("M1 is not saturated (no controller.m1_bound)"),
-    };
-    let state_dim = model.state_dim();
-    let m2 = controller
-        .mlp
-        .as_ref()
-        .and_then(|mlp| mlp_bounds(mlp, state_dim));
-    let no_mlp = || Quantity::not_available("no bounded MLP M2");
-    let m2_bound = m2.map_or_else(no_mlp, |b| {
-        Quantity::bound(
-            b.output_max,
-            "max_i Σ_j |W_L,ij|·sup|σ| + |b_L,i| of the trained parameters",
-        )
-    });
-    let m2_lipschitz = m2.map_or_else(no_mlp, |b| {
-        Quantity::bound(
-            b.lipschitz_first,
-            format!(
-                "‖W₁[:, ŵ]‖₂ · Π_k ‖W_k‖₂ · (sup σ')^(layers − 1) over the {} ŵ columns of the first layer, r held: Theorem 2 compares trajectories with the same reference",
-                b.first_inputs
-            ),
-        )
-    });
-    let m2_lipschitz_all_inputs = m2.map_or_else(no_mlp, |b| {
-        Quantity::bound(
-            b.lipschitz,
-            "Π_k ‖W_k‖₂ · (sup σ')^(layers − 1), in the whole input [ŵ, r]",
-        )
-    });
-    let m_gain = match controller.variant {
-        Variant::Base => Quantity::exact(0.0, "δ = 0"),
-        Variant::Bpb => match m1_gain.value {
-            Some(g) => Quantity::bound(a * g, "a·γ"),
-            None => Quantity::not_available(m1_gain.how.clone()),
-        },
-        Variant::Rpb => match (m1_gain.value, controller.m1_bound, m2) {
-            (Some(g), Some(bound_a), Some(b)) => Quantity::bound(
-                a * (b.output_max * g + bound_a * b.lipschitz_first),
-                "a·(B·γ + A·L2), L2 in ŵ: δ₁ − δ₂ = a((M1₁ − M1₂) ⊙ M2₁ + M1₂ ⊙ (M2₁ − M2₂)) with |M2| ≤ B, |M1| ≤ A",
-            ),
-            (Some(_), None, _) => Quantity::not_available(
-                "M1 is not bounded (no controller.m1_bound), so the product M1 ⊙ M2 has no certified gain",
-            ),
-            (None, _, _) => Quantity::not_available(m1_gain.how.clone()),
-            (Some(_), Some(_), None) => no_mlp(),
-        },
-    };
-    let m_gain_any_parameters = any_parameter_gain(controller, &m1_gain, a);
+    let m1 = m1_quantities(controller, &mut notes);
+    let m2 = m2_quantities(controller, model.state_dim());
+    let m_gain = m_gain(controller, &m1.gain, &m2, a);
+    let m_gain_any_parameters = any_parameter_gain(controller, &m1.gain, a);
     let m_gain_estimate = estimate_m(controller, model, references, &search);
     let plant = plant_gain;
-    for (name, bound, est) in [
+    notes.extend(bounds_below_estimates(&[
         ("α(M)", &m_gain, &m_gain_estimate),
         ("α(Fˣ)", &plant.gain, &plant.estimate),
-    ] {
-        if let (true, Some(b), Some(e)) = (bound.kind == Kind::Bound, bound.value, est.value)
-            && b < e * (1.0 - 1e-9)
-        {
-            notes.push(format!(
-                "{name}: the bound {b} is below the estimate {e}, which an input pair reaches: one of them is wrong"
-            ));
-        }
-    }
+    ]));
     let t2 = theorem2(&m_gain, &plant, mismatch.as_ref(), &notes);
     if t2.verdict != Verdict::NotApplicable || t2.limit.value.is_some() {
         notes.push(
@@ -274,13 +185,13 @@ pub fn certify<P: Plant>(
         format: CERTIFICATE_FORMAT,
         version: 2,
         variant: controller.variant.to_string(),
-        m1_kind: m1_kind.map(str::to_string),
-        lmi,
-        m1_gain,
-        m1_bound,
-        m2_bound,
-        m2_lipschitz,
-        m2_lipschitz_all_inputs,
+        m1_kind: m1.kind.map(str::to_string),
+        lmi: m1.lmi,
+        m1_gain: m1.gain,
+        m1_bound: m1.bound,
+        m2_bound: m2.bound,
+        m2_lipschitz: m2.lipschitz,
+        m2_lipschitz_all_inputs: m2.lipschitz_all_inputs,
         m_gain,
         m_gain_any_parameters,
         m_gain_estimate,
@@ -302,6 +213,150 @@ pub fn certify<P: Plant>(
         theorem2_reason: t2.reason,
         notes,
     }
+}
+
+/// What the certificate says of M1: its kind, its parametrization's LMI, its gain and its
+/// output bound.
+struct M1Quantities {
+    kind: Option<&'static str>,
+    lmi: Option<LmiCheck>,
+    gain: Quantity,
+    bound: Quantity,
+}
+
+/// M1's quantities; an LMI within its rounding floor adds a note.
+fn m1_quantities(controller: &Controller, notes: &mut Vec<String>) -> M1Quantities {
+    let (kind, lmi, gamma) = match &controller.ren {
+        Some(M1::Contractive(r)) => {
+            let (l, ev) = r.lmi();
+            (Some("contractive"), Some(lmi_check(&l, ev)), None)
+        }
+        Some(M1::Lipschitz(r)) => {
+            let (l, ev) = r.lmi();
+            (Some("lipschitz"), Some(lmi_check(&l, ev)), Some(r.gamma))
+        }
+        None => (None, None, None),
+    };
+    if let Some(c) = lmi
+        && c.status == LmiStatus::WithinRounding
+    {
+        notes.push(format!(
+            "the REN's LMI is positive definite by construction, but its smallest eigenvalue relative to ‖L‖ ({:.3e}) is within the rounding floor {:.3e}: f64 cannot tell it from singular",
+            c.relative_min_eigenvalue, c.relative_rounding_floor
+        ));
+    }
+    let gain = match (kind, lmi, gamma) {
+        (None, _, _) => Quantity::not_available("no M1 (the base controller alone)"),
+        (Some("contractive"), _, _) => Quantity::not_available(
+            "a contractive REN certifies contraction (hence ℓp-stability), not an incremental gain: use controller.m1 = \"lipschitz\" for Theorem 2",
+        ),
+        (_, Some(c), _) if c.status == LmiStatus::Fails => Quantity::not_available(format!(
+            "the γ-IQC LMI check failed (λ_min/‖L‖ = {:.3e}): γ is not certified",
+            c.relative_min_eigenvalue
+        )),
+        (_, _, Some(g)) => Quantity::bound(
+            g,
+            "γ of the γ-REN: its direct parametrization makes the γ-IQC LMI hold for any parameters (checked numerically, see lmi)",
+        ),
+        _ => Quantity::not_available("no certified gain of M1"),
+    };
+    let bound = match controller.m1_bound {
+        Some(bound) => Quantity::bound(
+            bound,
+            "M1's output is saturated as A·tanh(y/A): |M1| < A for any parameters, and 1-Lipschitz",
+        ),
+        None => Quantity::not_available("M1 is not saturated (no controller.m1_bound)"),
+    };
+    M1Quantities {
+        kind,
+        lmi,
+        gain,
+        bound,
+    }
+}
+
+/// What the certificate says of the MLP M2: its bounds, and the quantities made of them.
+struct M2Quantities {
+    bounds: Option<MlpBounds>,
+    /// |M2|∞ ≤ B.
+    bound: Quantity,
+    /// L2, in ŵ (the reference held).
+    lipschitz: Quantity,
+    /// In the whole input [ŵ, r].
+    lipschitz_all_inputs: Quantity,
+}
+
+fn m2_quantities(controller: &Controller, state_dim: usize) -> M2Quantities {
+    let m2 = controller
+        .mlp
+        .as_ref()
+        .and_then(|mlp| mlp_bounds(mlp, state_dim));
+    let no_mlp = || Quantity::not_available("no bounded MLP M2");
+    let bound = m2.map_or_else(no_mlp, |b| {
+        Quantity::bound(
+            b.output_max,
+            "max_i Σ_j |W_L,ij|·sup|σ| + |b_L,i| of the trained parameters",
+        )
+    });
+    let lipschitz = m2.map_or_else(no_mlp, |b| {
+        Quantity::bound(
+            b.lipschitz_first,
+            format!(
+                "‖W₁[:, ŵ]‖₂ · Π_k ‖W_k‖₂ · (sup σ')^(layers − 1) over the {} ŵ columns of the first layer, r held: Theorem 2 compares trajectories with the same reference",
+                b.first_inputs
+            ),
+        )
+    });
+    let lipschitz_all_inputs = m2.map_or_else(no_mlp, |b| {
+        Quantity::bound(
+            b.lipschitz,
+            "Π_k ‖W_k‖₂ · (sup σ')^(layers − 1), in the whole input [ŵ, r]",
+        )
+    });
+    M2Quantities {
+        bounds: m2,
+        bound,
+        lipschitz,
+        lipschitz_all_inputs,
+    }
+}
+
+/// α(M) of the trained parameters: 0 (base), a·γ (bPB), a·(B·γ + A·L2) (rPB).
+fn m_gain(controller: &Controller, m1_gain: &Quantity, m2: &M2Quantities, a: f64) -> Quantity {
+    match controller.variant {
+        Variant::Base => Quantity::exact(0.0, "δ = 0"),
+        Variant::Bpb => match m1_gain.value {
+            Some(g) => Quantity::bound(a * g, "a·γ"),
+            None => Quantity::not_available(m1_gain.how.clone()),
+        },
+        Variant::Rpb => match (m1_gain.value, controller.m1_bound, m2.bounds) {
+            (Some(g), Some(bound_a), Some(b)) => Quantity::bound(
+                a * (b.output_max * g + bound_a * b.lipschitz_first),
+                "a·(B·γ + A·L2), L2 in ŵ: δ₁ − δ₂ = a((M1₁ − M1₂) ⊙ M2₁ + M1₂ ⊙ (M2₁ − M2₂)) with |M2| ≤ B, |M1| ≤ A",
+            ),
+            (Some(_), None, _) => Quantity::not_available(
+                "M1 is not bounded (no controller.m1_bound), so the product M1 ⊙ M2 has no certified gain",
+            ),
+            (None, _, _) => Quantity::not_available(m1_gain.how.clone()),
+            (Some(_), Some(_), None) => Quantity::not_available("no bounded MLP M2"),
+        },
+    }
+}
+
+/// A note for every bound below its estimate (which an input pair reaches): one of them is
+/// wrong.
+fn bounds_below_estimates(pairs: &[(&str, &Quantity, &Quantity)]) -> Vec<String> {
+    let mut notes = Vec::new();
+    for &(name, bound, est) in pairs {
+        if let (true, Some(b), Some(e)) = (bound.kind == Kind::Bound, bound.value, est.value)
+            && b < e * (1.0 - 1e-9)
+        {
+            notes.push(format!(
+                "{name}: the bound {b} is below the estimate {e}, which an input pair reaches: one of them is wrong"
+            ));
+        }
+    }
+    notes
 }
 
 /// α(M) for any parameters: a·γ for bPB with a γ-REN; a·(B·γ + A·L) for rPB with a γ-REN
@@ -405,46 +460,63 @@ fn theorem2(
         verdict: Verdict::NotApplicable,
         reason,
     };
+    let (mm, limit, estimated) = match theorem2_limit(plant, mismatch, notes) {
+        Ok(found) => found,
+        Err((limit, reason)) => return not_applicable(limit, reason),
+    };
+    if let Some(why) = &mm.inapplicable {
+        return not_applicable(limit, format!("Theorem 2's proof does not apply: {why}"));
+    }
+    let Some(am) = m_gain.value.filter(|_| m_gain.is_bound()) else {
+        return not_applicable(limit, format!("no certified α(M): {}", m_gain.how));
+    };
+    let Some(lim) = limit.value else {
+        return not_applicable(limit, "the limit is not finite".into());
+    };
+    let (verdict, reason) = verdict(am, lim, &estimated);
+    Theorem2 {
+        limit,
+        margin: Some(lim - am),
+        verdict,
+        reason,
+    }
+}
+
+/// The limit α_Δ⁻¹ (α(Fˣ) + 1)⁻¹ of Theorem 2, with the mismatch it is of and what in it is
+/// not a bound (empty: every input is a bound); `Err` (the limit as reported, and why) when
+/// it cannot be formed.
+fn theorem2_limit<'a>(
+    plant: &PlantGain,
+    mismatch: Option<&'a MismatchGain>,
+    notes: &[String],
+) -> Result<(&'a MismatchGain, Quantity, Vec<String>), (Quantity, String)> {
     let Some(mm) = mismatch else {
-        return not_applicable(
+        return Err((
             Quantity::not_available("no mismatch given"),
             "no model mismatch given: pass --mismatch SPEC (a true plant) or --mismatch-gain α_Δ"
                 .into(),
-        );
+        ));
     };
     let Some(ad) = mm.gain.value else {
-        return not_applicable(
+        return Err((
             Quantity::not_available("α_Δ is not available"),
             format!("α_Δ is not available: {}", mm.gain.how),
-        );
+        ));
     };
     if ad == 0.0 {
-        return not_applicable(
+        return Err((
             Quantity::not_available("unbounded: α_Δ = 0"),
             "α_Δ = 0: the true plant acts as the model, so Theorem 1 (tracking for any parameters) applies without Theorem 2".into(),
-        );
+        ));
     }
     let Some(af) = plant.gain.value else {
-        return not_applicable(
+        return Err((
             Quantity::not_available("α(Fˣ) is not available"),
             format!("α(Fˣ) is not available: {}", plant.gain.how),
-        );
+        ));
     };
     let limit_value = 1.0 / (ad * (af + 1.0));
-    let mut estimated = Vec::new();
-    if !mm.gain.is_bound() {
-        estimated.push(format!("α_Δ is {}", mm.gain.kind.label()));
-    }
-    if !plant.gain.is_bound() {
-        estimated.push(format!("α(Fˣ) is {}", plant.gain.kind.label()));
-    } else if plant.scope == Scope::Model {
-        estimated.push(
-            "α(Fˣ) is certified for the model, not for the true plant (unknown: pass --mismatch SPEC or --plant-gain)".into(),
-        );
-    }
-    if notes.iter().any(|n| n.contains("one of them is wrong")) {
-        estimated.push("a bound is below its estimate".into());
-    }
+    let estimated = estimated_inputs(&mm.gain, plant, notes);
     let limit = if estimated.is_empty() {
         Quantity::bound(
             limit_value,
@@ -459,17 +531,32 @@ fn theorem2(
             ),
         )
     };
-    if let Some(why) = &mm.inapplicable {
-        return not_applicable(limit, format!("Theorem 2's proof does not apply: {why}"));
+    Ok((mm, limit, estimated))
+}
+
+/// What makes the limit other than a bound of the true plant's: an estimated α_Δ or α(Fˣ),
+/// an α(Fˣ) of the model only, a bound below its estimate.
+fn estimated_inputs(mismatch_gain: &Quantity, plant: &PlantGain, notes: &[String]) -> Vec<String> {
+    let mut estimated = Vec::new();
+    if !mismatch_gain.is_bound() {
+        estimated.push(format!("α_Δ is {}", mismatch_gain.kind.label()));
     }
-    let Some(am) = m_gain.value.filter(|_| m_gain.is_bound()) else {
-        return not_applicable(limit, format!("no certified α(M): {}", m_gain.how));
-    };
-    let Some(lim) = limit.value else {
-        return not_applicable(limit, "the limit is not finite".into());
-    };
-    let margin = lim - am;
-    let (verdict, reason) = if am >= lim {
+    if !plant.gain.is_bound() {
+        estimated.push(format!("α(Fˣ) is {}", plant.gain.kind.label()));
+    } else if plant.scope == Scope::Model {
+        estimated.push(
+            "α(Fˣ) is certified for the model, not for the true plant (unknown: pass --mismatch SPEC or --plant-gain)".into(),
+        );
+    }
+    if notes.iter().any(|n| n.contains("one of them is wrong")) {
+        estimated.push("a bound is below its estimate".into());
+    }
+    estimated
+}
+
+/// The verdict on α(M) ≤ `am` against the limit `lim`, and why.
+fn verdict(am: f64, lim: f64, estimated: &[String]) -> (Verdict, String) {
+    if am >= lim {
         (
             Verdict::Fails,
             format!(
@@ -491,12 +578,6 @@ fn theorem2(
                 estimated.join("; ")
             ),
         )
-    };
-    Theorem2 {
-        limit,
-        margin: Some(margin),
-        verdict,
-        reason,
     }
 }
 
