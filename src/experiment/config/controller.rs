@@ -77,38 +77,8 @@ impl RawController {
         let variant = checker
             .get(&c.variant, "controller.variant")
             .map_or(Variant::Rpb, |s| *s.get_ref());
-        let rho_s = checker
-            .get(&c.contraction_rate_lb, "controller.contraction_rate_lb")
-            .cloned();
-        let rho = rho_s.as_ref().map_or(1.0, |s| *s.get_ref());
-        if let Some(s) = &rho_s
-            && (!rho.is_finite() || rho < 1.0)
-        {
-            checker.push(
-                Some(s.span()),
-                "controller.contraction_rate_lb",
-                format!("is {rho}, expected ≥ 1"),
-                Some("the direct parametrization guarantees contraction (hence ℓp-stability and tracking) only for ρ ≥ 1"),
-            );
-        }
-        let mlp_hidden = checker.get(&c.mlp_hidden, "controller.mlp_hidden").cloned();
-        let hidden = mlp_hidden
-            .as_ref()
-            .map(|s| s.get_ref().clone())
-            .unwrap_or_default();
-        if let Some(s) = &mlp_hidden {
-            if hidden.is_empty() && variant == Variant::Rpb {
-                checker.push(Some(s.span()), "controller.mlp_hidden", "is empty, expected at least one hidden layer", Some("M2 must be bounded: its output layer is linear, so it needs a squashing hidden layer, e.g. [15, 20, 14]"));
-            }
-            if hidden.contains(&0) {
-                checker.push(
-                    Some(s.span()),
-                    "controller.mlp_hidden",
-                    format!("{hidden:?} has a zero-width layer"),
-                    Some("every hidden layer needs at least one unit"),
-                );
-            }
-        }
+        let rho = c.contraction_rate(checker);
+        let hidden = c.hidden_widths(checker, variant);
         let m1_bound = checker.optional_positive(
             &c.m1_bound,
             "controller.m1_bound",
@@ -129,38 +99,7 @@ impl RawController {
                 Some("remove it, or set controller.variant = \"rpb\""),
             );
         }
-        let m1 = checker
-            .get(&c.m1, "controller.m1")
-            .map_or(M1Kind::Contractive, |s| *s.get_ref());
-        let gamma = match (&c.gamma, m1) {
-            (Some(_), M1Kind::Lipschitz) => checker.float(
-                &c.gamma,
-                "controller.gamma",
-                |x| x > 0.0,
-                "a positive gain bound γ",
-            ),
-            (Some(g), M1Kind::Contractive) => {
-                checker.push(
-                    Some(g.span()),
-                    "controller.gamma",
-                    "is set but controller.m1 is \"contractive\"",
-                    Some("set controller.m1 = \"lipschitz\" for a γ-REN, or remove gamma"),
-                );
-                1.0
-            }
-            (None, _) => 1.0,
-        };
-        if m1 == M1Kind::Lipschitz
-            && let Some(o) = &c.output
-            && *o.get_ref() != OutputConvention::CurrentState
-        {
-            checker.push(
-                Some(o.span()),
-                "controller.output",
-                "must be \"current_state\" for a Lipschitz M1",
-                Some("the γ bound of the parametrization holds for y = C2 ξ + D21 w + D22 u"),
-            );
-        }
+        let (m1, gamma) = c.m1_kind_and_gamma(checker);
         ControllerSpec {
             m1,
             gamma,
@@ -202,5 +141,88 @@ impl RawController {
                 "a standard deviation ≥ 0",
             ),
         }
+    }
+
+    /// ρ ≥ 1 (`contraction_rate_lb`): the REN is contractive only then.
+    fn contraction_rate(&self, checker: &mut Checker) -> f64 {
+        let rho_s = checker
+            .get(&self.contraction_rate_lb, "controller.contraction_rate_lb")
+            .cloned();
+        let rho = rho_s.as_ref().map_or(1.0, |s| *s.get_ref());
+        if let Some(s) = &rho_s
+            && (!rho.is_finite() || rho < 1.0)
+        {
+            checker.push(
+                Some(s.span()),
+                "controller.contraction_rate_lb",
+                format!("is {rho}, expected ≥ 1"),
+                Some("the direct parametrization guarantees contraction (hence ℓp-stability and tracking) only for ρ ≥ 1"),
+            );
+        }
+        rho
+    }
+
+    /// M2's hidden widths: no zero width, and at least one layer for rPB (M2 bounded).
+    fn hidden_widths(&self, checker: &mut Checker, variant: Variant) -> Vec<usize> {
+        let mlp_hidden = checker
+            .get(&self.mlp_hidden, "controller.mlp_hidden")
+            .cloned();
+        let hidden = mlp_hidden
+            .as_ref()
+            .map(|s| s.get_ref().clone())
+            .unwrap_or_default();
+        if let Some(s) = &mlp_hidden {
+            if hidden.is_empty() && variant == Variant::Rpb {
+                checker.push(Some(s.span()), "controller.mlp_hidden", "is empty, expected at least one hidden layer", Some("M2 must be bounded: its output layer is linear, so it needs a squashing hidden layer, e.g. [15, 20, 14]"));
+            }
+            if hidden.contains(&0) {
+                checker.push(
+                    Some(s.span()),
+                    "controller.mlp_hidden",
+                    format!("{hidden:?} has a zero-width layer"),
+                    Some("every hidden layer needs at least one unit"),
+                );
+            }
+        }
+        hidden
+    }
+
+    /// M1's kind and, for a Lipschitz (γ-) REN, γ > 0 (1 otherwise); a γ-REN needs the
+    /// standard output convention.
+    fn m1_kind_and_gamma(&self, checker: &mut Checker) -> (M1Kind, f64) {
+        let c = self;
+        let m1 = checker
+            .get(&c.m1, "controller.m1")
+            .map_or(M1Kind::Contractive, |s| *s.get_ref());
+        let gamma = match (&c.gamma, m1) {
+            (Some(_), M1Kind::Lipschitz) => checker.float(
+                &c.gamma,
+                "controller.gamma",
+                |x| x > 0.0,
+                "a positive gain bound γ",
+            ),
+            (Some(g), M1Kind::Contractive) => {
+                checker.push(
+                    Some(g.span()),
+                    "controller.gamma",
+                    "is set but controller.m1 is \"contractive\"",
+                    Some("set controller.m1 = \"lipschitz\" for a γ-REN, or remove gamma"),
+                );
+                1.0
+            }
+            (None, _) => 1.0,
+        };
+        if m1 == M1Kind::Lipschitz
+            && let Some(o) = &c.output
+            && *o.get_ref() != OutputConvention::CurrentState
+        {
+            checker.push(
+                Some(o.span()),
+                "controller.output",
+                "must be \"current_state\" for a Lipschitz M1",
+                Some("the γ bound of the parametrization holds for y = C2 ξ + D21 w + D22 u"),
+            );
+        }
+        (m1, gamma)
     }
 }

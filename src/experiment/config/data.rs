@@ -390,108 +390,126 @@ fn reference_spec(
     match kind.get_ref().as_str() {
         "start" if segment => ReferenceSpec::Fixed(starts.to_vec()),
         "waypoints" if !segment => waypoints_spec(checker, r, key, plant, starts),
-        "fixed" => {
-            let k = format!("{key}.targets");
-            let Some(s) = checker.get(&r.targets, &k) else {
-                return fallback;
-            };
-            let v: Vec<Option<[f64; 2]>> = s.get_ref().iter().map(|p| pair(p)).collect();
-            if v.len() != agents
-                || v.iter()
-                    .any(|p| p.is_none_or(|p| !p.iter().all(|x| x.is_finite())))
-            {
-                checker.push(
-                    Some(s.span()),
-                    &k,
-                    format!(
-                        "has {} entries, expected {agents} pairs [x, y] (one target per agent)",
-                        v.len()
-                    ),
-                    Some("e.g. targets = [[2.0, 2.0], [-2.0, 2.0]] for two robots"),
-                );
-                return fallback;
-            }
-            ReferenceSpec::Fixed(v.into_iter().flatten().collect())
-        }
-        "box" => {
-            let mut interval = |v: &S<Vec<f64>>, name: &str| -> [f64; 2] {
-                let k = format!("{key}.{name}");
-                match checker.get(v, &k) {
-                    Some(s) => match pair(s.get_ref())
-                        .filter(|p| p[0].is_finite() && p[1].is_finite() && p[0] <= p[1])
-                    {
-                        Some(p) => p,
-                        None => {
-                            checker.push(
-                                Some(s.span()),
-                                &k,
-                                format!(
-                                    "is {:?}, expected [low, high] with low ≤ high",
-                                    s.get_ref()
-                                ),
-                                Some("e.g. x = [-2.0, 2.0]; a point is [v, v]"),
-                            );
-                            [0.0; 2]
-                        }
-                    },
-                    None => [0.0; 2],
-                }
-            };
-            let x = interval(&r.x, "x");
-            let y = interval(&r.y, "y");
-            let k = format!("{key}.min_separation");
-            let min_separation =
-                checker.float(&r.min_separation, &k, |v| v >= 0.0, "a distance ≥ 0");
-            if agents >= 2 && min_separation.is_finite() && min_separation > 0.0 {
-                // The farthest two points of a box are its diagonal; more agents need more
-                // room, checked by trying to draw a configuration.
-                let diag = ((x[1] - x[0]).powi(2) + (y[1] - y[0]).powi(2)).sqrt();
-                let feasible = diag >= min_separation
-                    && sample_separated(
-                        &mut Rng::seed_from_u64(0),
-                        x,
-                        y,
-                        min_separation,
-                        agents,
-                        20_000,
-                    )
-                    .is_some();
-                if !feasible {
-                    checker.push(
-                        r.min_separation.as_ref().map(|s| s.span()),
-                        &k,
-                        format!("{min_separation} cannot be met by {agents} targets in the box x ∈ [{}, {}], y ∈ [{}, {}] (diagonal {diag:.3})", x[0], x[1], y[0], y[1]),
-                        Some("enlarge the box or lower min_separation"),
-                    );
-                }
-            }
-            ReferenceSpec::Box {
-                x,
-                y,
-                min_separation,
-            }
-        }
+        "fixed" => fixed_targets(checker, r, key, agents).map_or(fallback, ReferenceSpec::Fixed),
+        "box" => box_spec(checker, r, key, agents),
         other => {
-            let (expected, help) = if segment {
-                (
-                    "\"fixed\", \"box\" or \"start\" (a segment of waypoints)",
-                    "\"fixed\" takes targets = [[x, y], …]; \"box\" takes x, y and min_separation; \"start\" returns to initial_positions",
-                )
-            } else {
-                (
-                    "\"fixed\", \"box\" or \"waypoints\"",
-                    "\"fixed\" takes targets = [[x, y], …]; \"box\" takes x, y and min_separation; \"waypoints\" takes [[…segments]] and switch",
-                )
-            };
-            checker.push(
-                Some(kind.span()),
-                &format!("{key}.kind"),
-                format!("is {other:?}, expected {expected}"),
-                Some(help),
-            );
+            refuse_kind(checker, &kind, key, other, segment);
             fallback
         }
     }
+}
+
+/// `kind = "fixed"`: one finite target [x, y] per agent.
+fn fixed_targets(
+    checker: &mut Checker,
+    r: &RawReference,
+    key: &str,
+    agents: usize,
+) -> Option<Vec<[f64; 2]>> {
+    let k = format!("{key}.targets");
+    let s = checker.get(&r.targets, &k)?;
+    let v: Vec<Option<[f64; 2]>> = s.get_ref().iter().map(|p| pair(p)).collect();
+    if v.len() != agents
+        || v.iter()
+            .any(|p| p.is_none_or(|p| !p.iter().all(|x| x.is_finite())))
+    {
+        checker.push(
+            Some(s.span()),
+            &k,
+            format!(
+                "has {} entries, expected {agents} pairs [x, y] (one target per agent)",
+                v.len()
+            ),
+            Some("e.g. targets = [[2.0, 2.0], [-2.0, 2.0]] for two robots"),
+        );
+        return None;
+    }
+    Some(v.into_iter().flatten().collect())
+}
+
+/// `kind = "box"`: targets drawn in x × y, at least `min_separation` apart (checked to be
+/// possible by drawing one configuration).
+fn box_spec(checker: &mut Checker, r: &RawReference, key: &str, agents: usize) -> ReferenceSpec {
+    let x = interval(checker, &r.x, &format!("{key}.x"));
+    let y = interval(checker, &r.y, &format!("{key}.y"));
+    let k = format!("{key}.min_separation");
+    let min_separation = checker.float(&r.min_separation, &k, |v| v >= 0.0, "a distance ≥ 0");
+    if agents >= 2 && min_separation.is_finite() && min_separation > 0.0 {
+        // The farthest two points of a box are its diagonal; more agents need more
+        // room, checked by trying to draw a configuration.
+        let diag = ((x[1] - x[0]).powi(2) + (y[1] - y[0]).powi(2)).sqrt();
+        let feasible = diag >= min_separation
+            && sample_separated(
+                &mut Rng::seed_from_u64(0),
+                x,
+                y,
+                min_separation,
+                agents,
+                20_000,
+            )
+            .is_some();
+        if !feasible {
+            checker.push(
+                r.min_separation.as_ref().map(|s| s.span()),
+                &k,
+                format!("{min_separation} cannot be met by {agents} targets in the box x ∈ [{}, {}], y ∈ [{}, {}] (diagonal {diag:.3})", x[0], x[1], y[0], y[1]),
+                Some("enlarge the box or lower min_separation"),
+            );
+        }
+    }
+    ReferenceSpec::Box {
+        x,
+        y,
+        min_separation,
+    }
+}
+
+/// An interval [low, high] of a box side (`k` its key), low ≤ high.
+fn interval(checker: &mut Checker, v: &S<Vec<f64>>, k: &str) -> [f64; 2] {
+    match checker.get(v, k) {
+        Some(s) => match pair(s.get_ref())
+            .filter(|p| p[0].is_finite() && p[1].is_finite() && p[0] <= p[1])
+        {
+            Some(p) => p,
+            None => {
+                checker.push(
+                    Some(s.span()),
+                    k,
+                    format!("is {:?}, expected [low, high] with low ≤ high", s.get_ref()),
+                    Some("e.g. x = [-2.0, 2.0]; a point is [v, v]"),
+                );
+                [0.0; 2]
+            }
+        },
+        None => [0.0; 2],
+    }
+}
+
+/// An unknown `kind` of a reference (or of a segment of waypoints).
+fn refuse_kind(
+    checker: &mut Checker,
+    kind: &toml::Spanned<String>,
+    key: &str,
+    other: &str,
+    segment: bool,
+) {
+    let (expected, help) = if segment {
+        (
+            "\"fixed\", \"box\" or \"start\" (a segment of waypoints)",
+            "\"fixed\" takes targets = [[x, y], …]; \"box\" takes x, y and min_separation; \"start\" returns to initial_positions",
+        )
+    } else {
+        (
+            "\"fixed\", \"box\" or \"waypoints\"",
+            "\"fixed\" takes targets = [[x, y], …]; \"box\" takes x, y and min_separation; \"waypoints\" takes [[…segments]] and switch",
+        )
+    };
+    checker.push(
+        Some(kind.span()),
+        &format!("{key}.kind"),
+        format!("is {other:?}, expected {expected}"),
+        Some(help),
+    );
 }
 
 /// The keys of waypoints, given with another kind of reference.
@@ -530,8 +548,21 @@ fn waypoints_spec(
     starts: &[[f64; 2]],
 ) -> ReferenceSpec {
     let fallback = ReferenceSpec::Fixed(vec![[0.0; 2]; plant.agents]);
-    let kind_span = r.kind.as_ref().map(|s| s.span());
-    // The keys of a constant reference belong in the segments.
+    refuse_segment_keys(checker, r, key);
+    let Some(segments) = segment_specs(checker, r, key, plant, starts) else {
+        return fallback;
+    };
+    match switching(checker, r, key, segments.len()) {
+        Some(switching) => ReferenceSpec::Waypoints(Waypoints {
+            segments,
+            switching,
+        }),
+        None => fallback,
+    }
+}
+
+/// The keys of a constant reference, given to the waypoints: they belong in the segments.
+fn refuse_segment_keys(checker: &mut Checker, r: &RawReference, key: &str) {
     for (name, span) in [
         ("targets", r.targets.as_ref().map(|s| s.span())),
         ("x", r.x.as_ref().map(|s| s.span())),
@@ -552,16 +583,26 @@ fn waypoints_spec(
             );
         }
     }
+}
+
+/// The segments of waypoints, at least one, each checked as a reference of its own.
+fn segment_specs(
+    checker: &mut Checker,
+    r: &RawReference,
+    key: &str,
+    plant: &PlantShape,
+    starts: &[[f64; 2]],
+) -> Option<Vec<ReferenceSpec>> {
     let Some(segs) = r.segments.as_ref() else {
         checker.push(
-            kind_span,
+            r.kind.as_ref().map(|s| s.span()),
             &format!("{key}.segments"),
             "missing: waypoints need at least one segment",
             Some(&format!(
                 "add one [[{key}.segments]] table per target, e.g. kind = \"box\" with x, y, min_separation, or kind = \"start\""
             )),
         );
-        return fallback;
+        return None;
     };
     if segs.get_ref().is_empty() {
         checker.push(
@@ -570,63 +611,42 @@ fn waypoints_spec(
             "is empty: waypoints need at least one segment",
             Some(&format!("add one [[{key}.segments]] table per target")),
         );
-        return fallback;
+        return None;
     }
-    let segments: Vec<ReferenceSpec> = segs
-        .get_ref()
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            reference_spec(
-                checker,
-                Some(s),
-                &format!("{key}.segments[{i}]"),
-                plant,
-                starts,
-            )
-        })
-        .collect();
-    let n_switches = segments.len() - 1;
+    Some(
+        segs.get_ref()
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                reference_spec(
+                    checker,
+                    Some(s),
+                    &format!("{key}.segments[{i}]"),
+                    plant,
+                    starts,
+                )
+            })
+            .collect(),
+    )
+}
+
+/// The rule that switches between `segments` segments: `"steps"` (`switch_steps`),
+/// `"random"` (`switch_range`) or `"reached"` (`switch_tolerance`).
+fn switching(
+    checker: &mut Checker,
+    r: &RawReference,
+    key: &str,
+    segments: usize,
+) -> Option<Switching> {
     let skey = format!("{key}.switch");
-    let Some(switch) = checker.get(&r.switch, &skey) else {
-        return fallback;
-    };
-    let switching = match switch.get_ref().as_str() {
-        "steps" => {
-            let k = format!("{key}.switch_steps");
-            let steps = match r.switch_steps.as_ref() {
-                Some(s) => {
-                    let v = s.get_ref();
-                    let increasing =
-                        v.first().is_none_or(|&f| f >= 1) && v.windows(2).all(|w| w[0] < w[1]);
-                    if v.len() != n_switches || !increasing {
-                        checker.push(
-                            Some(s.span()),
-                            &k,
-                            format!("is {v:?}, expected {n_switches} increasing steps ≥ 1 (one per switch between the {} segments)", segments.len()),
-                            Some("e.g. switch_steps = [60] for two segments"),
-                        );
-                    }
-                    v.clone()
-                }
-                None if n_switches == 0 => Vec::new(),
-                None => {
-                    checker.push(
-                        Some(switch.span()),
-                        &k,
-                        format!("missing: {n_switches} switch step(s) are needed"),
-                        Some("give switch_steps = [t₁, …], or switch = \"random\" with switch_range, or \"reached\" with switch_tolerance"),
-                    );
-                    Vec::new()
-                }
-            };
-            Switching::Steps(steps)
-        }
+    let switch = checker.get(&r.switch, &skey)?;
+    match switch.get_ref().as_str() {
+        "steps" => Some(Switching::Steps(switch_steps(
+            checker, r, key, switch, segments,
+        ))),
         "random" => {
             let k = format!("{key}.switch_range");
-            let Some(s) = checker.get_in(&r.switch_range, &k, switch.span()) else {
-                return fallback;
-            };
+            let s = checker.get_in(&r.switch_range, &k, switch.span())?;
             let v = s.get_ref();
             if v.len() != 2 || v[0] < 1 || v[0] > v[1] {
                 checker.push(
@@ -635,25 +655,25 @@ fn waypoints_spec(
                     format!("is {v:?}, expected [low, high] with 1 ≤ low ≤ high (steps after the previous switch)"),
                     Some("e.g. switch_range = [40, 60]"),
                 );
-                return fallback;
+                return None;
             }
-            Switching::Random {
+            Some(Switching::Random {
                 low: v[0],
                 high: v[1],
-            }
+            })
         }
         "reached" => {
             let k = format!("{key}.switch_tolerance");
             if r.switch_tolerance.is_none() {
                 checker.get_in(&r.switch_tolerance, &k, switch.span());
-                return fallback;
+                return None;
             }
             let tolerance =
                 checker.float(&r.switch_tolerance, &k, |v| v > 0.0, "a positive distance");
-            Switching::Reached {
+            Some(Switching::Reached {
                 tolerance,
                 plant: None,
-            }
+            })
         }
         other => {
             checker.push(
@@ -662,13 +682,46 @@ fn waypoints_spec(
                 format!("is {other:?}, expected \"steps\", \"random\" or \"reached\""),
                 Some("\"steps\" takes switch_steps; \"random\" switch_range; \"reached\" switch_tolerance"),
             );
-            return fallback;
+            None
         }
-    };
-    ReferenceSpec::Waypoints(Waypoints {
-        segments,
-        switching,
-    })
+    }
+}
+
+/// `switch = "steps"`: one step per switch, increasing, from 1.
+fn switch_steps(
+    checker: &mut Checker,
+    r: &RawReference,
+    key: &str,
+    switch: &toml::Spanned<String>,
+    segments: usize,
+) -> Vec<usize> {
+    let n_switches = segments - 1;
+    let k = format!("{key}.switch_steps");
+    match r.switch_steps.as_ref() {
+        Some(s) => {
+            let v = s.get_ref();
+            let increasing = v.first().is_none_or(|&f| f >= 1) && v.windows(2).all(|w| w[0] < w[1]);
+            if v.len() != n_switches || !increasing {
+                checker.push(
+                    Some(s.span()),
+                    &k,
+                    format!("is {v:?}, expected {n_switches} increasing steps ≥ 1 (one per switch between the {segments} segments)"),
+                    Some("e.g. switch_steps = [60] for two segments"),
+                );
+            }
+            v.clone()
+        }
+        None if n_switches == 0 => Vec::new(),
+        None => {
+            checker.push(
+                Some(switch.span()),
+                &k,
+                format!("missing: {n_switches} switch step(s) are needed"),
+                Some("give switch_steps = [t₁, …], or switch = \"random\" with switch_range, or \"reached\" with switch_tolerance"),
+            );
+            Vec::new()
+        }
+    }
 }
 
 /// The reference of a plant other than the robots: `"fixed"` (`value`) or `"uniform"`

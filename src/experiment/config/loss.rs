@@ -92,109 +92,16 @@ impl RawLoss {
     pub(super) fn validate(&self, checker: &mut Checker, plant: &PlantShape) -> LossConfig {
         let l = self;
         if !plant.is_robots() {
-            let first_obstacle = l.obstacles.iter().flatten().map(|o| o.span()).next();
-            for (key, sp) in [
-                ("alpha_col", l.alpha_col.as_ref().map(|s| s.span())),
-                ("min_dist", l.min_dist.as_ref().map(|s| s.span())),
-                ("alpha_obst", l.alpha_obst.as_ref().map(|s| s.span())),
-                ("obstacles", first_obstacle),
-            ] {
-                if let Some(sp) = sp {
-                    checker.push(
-                        Some(sp),
-                        &format!("loss.{key}"),
-                        format!(
-                            "is a key of kind robots, not of kind {}: collisions and obstacles need planar agents",
-                            plant.kind
-                        ),
-                        Some("express a transient goal of this plant as soft box constraints on its states: [[loss.limits]] state = …, max = …"),
-                    );
-                }
-            }
+            refuse_robot_keys(l, checker, plant);
         }
         let state_dim = plant.dims.map(|d| d.0);
-        let mut limits = Vec::new();
-        for (i, table) in l.limits.iter().flatten().enumerate() {
-            let lim = table.get_ref();
-            let key = |k: &str| format!("loss.limits[{i}].{k}");
-            let state = match checker.get_in(&lim.state, &key("state"), table.span()) {
-                Some(s) => {
-                    let j = *s.get_ref();
-                    if let Some(n) = state_dim
-                        && j >= n
-                    {
-                        checker.push(
-                            Some(s.span()),
-                            &key("state"),
-                            format!("is {j}, expected a state index below n = {n}"),
-                            Some("states are numbered from 0 in the plant's order"),
-                        );
-                    }
-                    j
-                }
-                None => 0,
-            };
-            let bound = |checker: &mut Checker, v: &S<f64>, name: &str| {
-                let s = v.as_ref()?;
-                let x = *s.get_ref();
-                if !x.is_finite() {
-                    checker.push(
-                        Some(s.span()),
-                        &key(name),
-                        format!("is {x}, expected a finite bound"),
-                        None,
-                    );
-                }
-                Some(x)
-            };
-            let min = bound(checker, &lim.min, "min");
-            let max = bound(checker, &lim.max, "max");
-            match (min, max) {
-                (None, None) => checker.push(
-                    Some(table.span()),
-                    &format!("loss.limits[{i}]"),
-                    "has neither min nor max",
-                    Some("give min, max or both"),
-                ),
-                (Some(lo), Some(hi)) if lo > hi => checker.push(
-                    lim.min.as_ref().map(|s| s.span()),
-                    &key("min"),
-                    format!("is {lo}, above max = {hi}"),
-                    None,
-                ),
-                _ => {}
-            }
-            let weight = checker.float(
-                &lim.weight,
-                &key("weight"),
-                |x| x > 0.0,
-                "a positive weight",
-            );
-            let margin = checker.float(
-                &lim.margin,
-                &key("margin"),
-                |x| x >= 0.0,
-                "a margin ≥ 0 (how far inside the box the penalty starts)",
-            );
-            if let (Some(lo), Some(hi)) = (min, max)
-                && margin.is_finite()
-                && lo + margin > hi - margin
-            {
-                checker.push(
-                    lim.margin.as_ref().map(|s| s.span()),
-                    &key("margin"),
-                    format!("is {margin}, more than half the box [{lo}, {hi}]"),
-                    None,
-                );
-            }
-            limits.push(StateLimit {
-                state,
-                min,
-                max,
-                weight,
-                margin,
-            });
-        }
+        let limits = l
+            .limits
+            .iter()
+            .flatten()
+            .enumerate()
+            .map(|(i, table)| state_limit(checker, i, table, state_dim))
+            .collect();
         if !plant.is_robots() {
             return LossConfig {
                 limits,
@@ -205,79 +112,201 @@ impl RawLoss {
                 )
             };
         }
-        let weight = |checker: &mut Checker, v: &S<f64>, key: &str| {
-            let w = checker.float(
-                v,
-                key,
-                |x| x >= 0.0,
-                "a weight ≥ 0 (0 switches the term off)",
-            );
-            (w > 0.0).then_some(w)
-        };
-        let mut obstacles = Vec::new();
-        for (i, table) in l.obstacles.clone().unwrap_or_default().iter().enumerate() {
-            let ob = table.get_ref();
-            let key = |k: &str| format!("loss.obstacles[{i}].{k}");
-            let center = match checker.get_in(&ob.center, &key("center"), table.span()) {
-                Some(s) => match pair(s.get_ref()).filter(|c| c.iter().all(|v| v.is_finite())) {
-                    Some(c) => c,
-                    None => {
-                        checker.push(
-                            Some(s.span()),
-                            &key("center"),
-                            format!("is {:?}, expected [x, y]", s.get_ref()),
-                            Some("e.g. center = [1.5, 0.0]"),
-                        );
-                        [0.0; 2]
-                    }
-                },
-                None => [0.0; 2],
-            };
-            let cov = match ob.cov.as_ref() {
-                Some(s) => {
-                    match pair(s.get_ref()).filter(|c| c.iter().all(|v| v.is_finite() && *v > 0.0))
-                    {
-                        Some(c) => c,
-                        None => {
-                            checker.push(
-                                Some(s.span()),
-                                &key("cov"),
-                                format!(
-                                    "is {:?}, expected [σ²x, σ²y] with both variances > 0",
-                                    s.get_ref()
-                                ),
-                                Some("the obstacle is a Gaussian bump with diagonal covariance"),
-                            );
-                            [1.0; 2]
-                        }
-                    }
-                }
-                None => [1.0; 2],
-            };
-            let radius = checker.float(&ob.radius, &key("radius"), |x| x >= 0.0, "a radius ≥ 0");
-            obstacles.push(Obstacle {
-                center,
-                cov,
-                radius,
-            });
-        }
+        let obstacles = l
+            .obstacles
+            .clone()
+            .unwrap_or_default()
+            .iter()
+            .enumerate()
+            .map(|(i, table)| obstacle(checker, i, table))
+            .collect();
         LossConfig {
-            q: weight(checker, &l.q, "loss.q"),
-            q_speed: weight(checker, &l.q_speed, "loss.q_speed"),
-            alpha_u: weight(checker, &l.alpha_u, "loss.alpha_u"),
-            alpha_col: weight(checker, &l.alpha_col, "loss.alpha_col"),
+            q: optional_weight(checker, &l.q, "loss.q"),
+            q_speed: optional_weight(checker, &l.q_speed, "loss.q_speed"),
+            alpha_u: optional_weight(checker, &l.alpha_u, "loss.alpha_u"),
+            alpha_col: optional_weight(checker, &l.alpha_col, "loss.alpha_col"),
             min_dist: checker.float(
                 &l.min_dist,
                 "loss.min_dist",
                 |x| x > 0.0,
                 "a positive distance",
             ),
-            alpha_obst: weight(checker, &l.alpha_obst, "loss.alpha_obst"),
+            alpha_obst: optional_weight(checker, &l.alpha_obst, "loss.alpha_obst"),
             obstacles,
             planar_agents: true,
             limits,
         }
     }
+}
+
+/// The collision and obstacle keys, given for a plant other than the robots: each an error.
+fn refuse_robot_keys(l: &RawLoss, checker: &mut Checker, plant: &PlantShape) {
+    let first_obstacle = l.obstacles.iter().flatten().map(|o| o.span()).next();
+    for (key, sp) in [
+        ("alpha_col", l.alpha_col.as_ref().map(|s| s.span())),
+        ("min_dist", l.min_dist.as_ref().map(|s| s.span())),
+        ("alpha_obst", l.alpha_obst.as_ref().map(|s| s.span())),
+        ("obstacles", first_obstacle),
+    ] {
+        if let Some(sp) = sp {
+            checker.push(
+                Some(sp),
+                &format!("loss.{key}"),
+                format!(
+                    "is a key of kind robots, not of kind {}: collisions and obstacles need planar agents",
+                    plant.kind
+                ),
+                Some("express a transient goal of this plant as soft box constraints on its states: [[loss.limits]] state = …, max = …"),
+            );
+        }
+    }
+}
+
+/// `[[loss.limits]]` number `i`: a state index below n, a finite min and/or max (min ≤ max),
+/// a positive weight, a margin ≥ 0 that leaves the box non-empty.
+fn state_limit(
+    checker: &mut Checker,
+    i: usize,
+    table: &toml::Spanned<RawLimit>,
+    state_dim: Option<usize>,
+) -> StateLimit {
+    let lim = table.get_ref();
+    let key = |k: &str| format!("loss.limits[{i}].{k}");
+    let state = match checker.get_in(&lim.state, &key("state"), table.span()) {
+        Some(s) => {
+            let j = *s.get_ref();
+            if let Some(n) = state_dim
+                && j >= n
+            {
+                checker.push(
+                    Some(s.span()),
+                    &key("state"),
+                    format!("is {j}, expected a state index below n = {n}"),
+                    Some("states are numbered from 0 in the plant's order"),
+                );
+            }
+            j
+        }
+        None => 0,
+    };
+    let bound = |checker: &mut Checker, v: &S<f64>, name: &str| {
+        let s = v.as_ref()?;
+        let x = *s.get_ref();
+        if !x.is_finite() {
+            checker.push(
+                Some(s.span()),
+                &key(name),
+                format!("is {x}, expected a finite bound"),
+                None,
+            );
+        }
+        Some(x)
+    };
+    let min = bound(checker, &lim.min, "min");
+    let max = bound(checker, &lim.max, "max");
+    match (min, max) {
+        (None, None) => checker.push(
+            Some(table.span()),
+            &format!("loss.limits[{i}]"),
+            "has neither min nor max",
+            Some("give min, max or both"),
+        ),
+        (Some(lo), Some(hi)) if lo > hi => checker.push(
+            lim.min.as_ref().map(|s| s.span()),
+            &key("min"),
+            format!("is {lo}, above max = {hi}"),
+            None,
+        ),
+        _ => {}
+    }
+    let weight = checker.float(
+        &lim.weight,
+        &key("weight"),
+        |x| x > 0.0,
+        "a positive weight",
+    );
+    let margin = checker.float(
+        &lim.margin,
+        &key("margin"),
+        |x| x >= 0.0,
+        "a margin ≥ 0 (how far inside the box the penalty starts)",
+    );
+    if let (Some(lo), Some(hi)) = (min, max)
+        && margin.is_finite()
+        && lo + margin > hi - margin
+    {
+        checker.push(
+            lim.margin.as_ref().map(|s| s.span()),
+            &key("margin"),
+            format!("is {margin}, more than half the box [{lo}, {hi}]"),
+            None,
+        );
+    }
+    StateLimit {
+        state,
+        min,
+        max,
+        weight,
+        margin,
+    }
+}
+
+/// `[[loss.obstacles]]` number `i`: a finite center [x, y], variances > 0, a radius ≥ 0.
+fn obstacle(checker: &mut Checker, i: usize, table: &toml::Spanned<RawObstacle>) -> Obstacle {
+    let ob = table.get_ref();
+    let key = |k: &str| format!("loss.obstacles[{i}].{k}");
+    let center = match checker.get_in(&ob.center, &key("center"), table.span()) {
+        Some(s) => match pair(s.get_ref()).filter(|c| c.iter().all(|v| v.is_finite())) {
+            Some(c) => c,
+            None => {
+                checker.push(
+                    Some(s.span()),
+                    &key("center"),
+                    format!("is {:?}, expected [x, y]", s.get_ref()),
+                    Some("e.g. center = [1.5, 0.0]"),
+                );
+                [0.0; 2]
+            }
+        },
+        None => [0.0; 2],
+    };
+    let cov = match ob.cov.as_ref() {
+        Some(s) => {
+            match pair(s.get_ref()).filter(|c| c.iter().all(|v| v.is_finite() && *v > 0.0)) {
+                Some(c) => c,
+                None => {
+                    checker.push(
+                        Some(s.span()),
+                        &key("cov"),
+                        format!(
+                            "is {:?}, expected [σ²x, σ²y] with both variances > 0",
+                            s.get_ref()
+                        ),
+                        Some("the obstacle is a Gaussian bump with diagonal covariance"),
+                    );
+                    [1.0; 2]
+                }
+            }
+        }
+        None => [1.0; 2],
+    };
+    let radius = checker.float(&ob.radius, &key("radius"), |x| x >= 0.0, "a radius ≥ 0");
+    Obstacle {
+        center,
+        cov,
+        radius,
+    }
+}
+
+/// A weight ≥ 0 of a robots' term (0: the term is off, `None`).
+fn optional_weight(checker: &mut Checker, v: &S<f64>, key: &str) -> Option<f64> {
+    let w = checker.float(
+        v,
+        key,
+        |x| x >= 0.0,
+        "a weight ≥ 0 (0 switches the term off)",
+    );
+    (w > 0.0).then_some(w)
 }
 
 /// A weight ≥ 0 of a quadratic term (0: off).

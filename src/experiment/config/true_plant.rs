@@ -13,6 +13,7 @@
 
 use super::diagnostics::{Checker, S};
 use super::plant::matrix_of;
+use crate::core::linalg::Matrix;
 use crate::core::plant::BuiltinPlant;
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
@@ -98,8 +99,29 @@ impl RawTruePlant {
         checker: &mut Checker,
         nominal: &BuiltinPlant,
     ) -> (BuiltinPlant, bool) {
+        let mut values = self.scalar_values(checker, nominal);
+        values.extend(self.matrix_values(checker, nominal));
+        let train = self.train.as_ref().is_some_and(|t| *t.get_ref());
+        let named: Vec<(&str, f64)> = values.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+        match nominal.with_parameters(&named) {
+            Ok(plant) => (plant, train),
+            Err(e) => {
+                checker.push(
+                    self.first_span(),
+                    "true_plant",
+                    e,
+                    Some("the base controller must still track on the true plant: choose a smaller change"),
+                );
+                (nominal.clone(), train)
+            }
+        }
+    }
+
+    /// The true values of the scalar constants given (as values or relative changes), each
+    /// in its parameter's domain; a constant of another kind of plant is an error.
+    fn scalar_values(&self, checker: &mut Checker, nominal: &BuiltinPlant) -> Vec<(String, f64)> {
         let kind = nominal.kind();
-        let mut values: Vec<(String, f64)> = Vec::new();
+        let mut values = Vec::new();
         for ((key, kinds), (value, change)) in SCALARS.iter().zip(self.scalars()) {
             if !kinds.contains(&kind) {
                 for (k, v) in [(key.to_string(), value), (format!("{key}_change"), change)] {
@@ -141,6 +163,14 @@ impl RawTruePlant {
             }
             values.push((key.to_string(), out));
         }
+        values
+    }
+
+    /// The true entries `A[i][j]`, `B[i][j]` of a linear plant (given as matrices or as
+    /// relative changes); A or B for another kind of plant is an error.
+    fn matrix_values(&self, checker: &mut Checker, nominal: &BuiltinPlant) -> Vec<(String, f64)> {
+        let kind = nominal.kind();
+        let mut values = Vec::new();
         let matrices = [
             ("A", &self.a_matrix, &self.a_change),
             ("B", &self.b_matrix, &self.b_change_matrix),
@@ -166,66 +196,9 @@ impl RawTruePlant {
                 continue;
             };
             let nom = if name == "A" { lin.a() } else { lin.b() };
-            let shape = (Some(nom.rows()), Some(nom.cols()));
-            let (given, relative) = match (value, change) {
-                (Some(_), Some(c)) => {
-                    checker.push(
-                        Some(c.span()),
-                        &format!("true_plant.{name}_change"),
-                        format!("given together with true_plant.{name}"),
-                        Some("give either the true matrix or the relative changes of its entries"),
-                    );
-                    continue;
-                }
-                (Some(v), None) => (v, false),
-                (None, Some(c)) => (c, true),
-                (None, None) => continue,
-            };
-            let key = if relative {
-                format!("true_plant.{name}_change")
-            } else {
-                format!("true_plant.{name}")
-            };
-            let what = if relative {
-                "relative changes of the entries (0.1 is +10 %), the nominal matrix's size"
-            } else {
-                "the true matrix, of the nominal one's size"
-            };
-            let Some(m) = matrix_of(
-                checker,
-                given.get_ref(),
-                Some(given.span()),
-                &key,
-                shape,
-                what,
-            ) else {
-                continue;
-            };
-            for i in 0..m.rows() {
-                for j in 0..m.cols() {
-                    let v = if relative {
-                        nom[(i, j)] * (1.0 + m[(i, j)])
-                    } else {
-                        m[(i, j)]
-                    };
-                    values.push((format!("{name}[{i}][{j}]"), v));
-                }
-            }
+            values.extend(true_entries(checker, name, value, change, nom));
         }
-        let train = self.train.as_ref().is_some_and(|t| *t.get_ref());
-        let named: Vec<(&str, f64)> = values.iter().map(|(k, v)| (k.as_str(), *v)).collect();
-        match nominal.with_parameters(&named) {
-            Ok(plant) => (plant, train),
-            Err(e) => {
-                checker.push(
-                    self.first_span(),
-                    "true_plant",
-                    e,
-                    Some("the base controller must still track on the true plant: choose a smaller change"),
-                );
-                (nominal.clone(), train)
-            }
-        }
+        values
     }
 
     /// Where `train = true` is written (for the check against a plant family).
@@ -235,6 +208,64 @@ impl RawTruePlant {
             .filter(|t| *t.get_ref())
             .map(|t| t.span())
     }
+}
+
+/// The true entries `{name}[i][j]` of one matrix, from the true matrix `value` or the
+/// relative changes `change` of the nominal `nom` (not both).
+fn true_entries(
+    checker: &mut Checker,
+    name: &str,
+    value: &S<Vec<Vec<f64>>>,
+    change: &S<Vec<Vec<f64>>>,
+    nom: &Matrix,
+) -> Vec<(String, f64)> {
+    let shape = (Some(nom.rows()), Some(nom.cols()));
+    let (given, relative) = match (value, change) {
+        (Some(_), Some(c)) => {
+            checker.push(
+                Some(c.span()),
+                &format!("true_plant.{name}_change"),
+                format!("given together with true_plant.{name}"),
+                Some("give either the true matrix or the relative changes of its entries"),
+            );
+            return Vec::new();
+        }
+        (Some(v), None) => (v, false),
+        (None, Some(c)) => (c, true),
+        (None, None) => return Vec::new(),
+    };
+    let key = if relative {
+        format!("true_plant.{name}_change")
+    } else {
+        format!("true_plant.{name}")
+    };
+    let what = if relative {
+        "relative changes of the entries (0.1 is +10 %), the nominal matrix's size"
+    } else {
+        "the true matrix, of the nominal one's size"
+    };
+    let Some(m) = matrix_of(
+        checker,
+        given.get_ref(),
+        Some(given.span()),
+        &key,
+        shape,
+        what,
+    ) else {
+        return Vec::new();
+    };
+    let mut values = Vec::new();
+    for i in 0..m.rows() {
+        for j in 0..m.cols() {
+            let v = if relative {
+                nom[(i, j)] * (1.0 + m[(i, j)])
+            } else {
+                m[(i, j)]
+            };
+            values.push((format!("{name}[{i}][{j}]"), v));
+        }
+    }
+    values
 }
 
 /// Parses a mismatch given on the command line, e.g. `mass=+10%,b2=-30%`, `mass=1.3` or, for

@@ -180,7 +180,52 @@ pub fn solve_dare(
     q: &Matrix,
     r: &Matrix,
 ) -> Result<DareSolution, PlantError> {
-    let (nn, m) = (a.rows(), b.cols());
+    check_dare_weights(q, r, a.rows(), b.cols())?;
+    let r_llt = r.to_faer().llt(faer::Side::Lower).map_err(|_| {
+        err(
+            PlantErrorKind::Design,
+            "R must be positive definite (its Cholesky factorisation failed)",
+        )
+    })?;
+    let bt = b.transpose();
+    let r_inv_bt = Matrix::from_faer(r_llt.solve(bt.to_faer()).as_ref());
+    let g = symmetrised(&b.matmul(&r_inv_bt));
+    let (x, iterations) = doubling(a, g, q)?;
+    let xb = x.matmul(b);
+    let s = lin(r, 1.0, &bt.matmul(&xb), 1.0);
+    let gain = lu_solve(&s.to_faer().partial_piv_lu(), &bt.matmul(&x.matmul(a)));
+    let residual = dare_residual(a, b, q, r, &x);
+    if residual.is_nan() || residual > DARE_TOL {
+        return Err(err(
+            PlantErrorKind::Design,
+            format!(
+                "the DARE solution has relative residual {residual:.3e} > {DARE_TOL:.0e} after \
+                 {iterations} doubling steps: is the augmented pair (A_aug, B_aug) stabilisable \
+                 and (A_aug, Q) detectable?"
+            ),
+        ));
+    }
+    let cl = lin(a, 1.0, &b.matmul(&gain), -1.0);
+    let (radius, _) = spectral_radius(&cl)?;
+    if radius.is_nan() || radius >= 1.0 {
+        return Err(err(
+            PlantErrorKind::Design,
+            format!(
+                "the DARE solution is not stabilising (spectral radius {radius:.6}): is the \
+                 augmented pair (A_aug, B_aug) stabilisable and (A_aug, Q) detectable?"
+            ),
+        ));
+    }
+    Ok(DareSolution {
+        x,
+        gain,
+        residual,
+        iterations,
+    })
+}
+
+/// Q is nn × nn, R is m × m, both finite and symmetric, Q positive semi-definite.
+fn check_dare_weights(q: &Matrix, r: &Matrix, nn: usize, m: usize) -> Result<(), PlantError> {
     if q.shape() != (nn, nn) {
         return Err(err(
             PlantErrorKind::Shape,
@@ -229,19 +274,15 @@ pub fn solve_dare(
             format!("Q must be positive semi-definite (smallest eigenvalue {qmin:.3e})"),
         ));
     }
-    let r_llt = r.to_faer().llt(faer::Side::Lower).map_err(|_| {
-        err(
-            PlantErrorKind::Design,
-            "R must be positive definite (its Cholesky factorisation failed)",
-        )
-    })?;
-    let bt = b.transpose();
-    let r_inv_bt = Matrix::from_faer(r_llt.solve(bt.to_faer()).as_ref());
-    let mut g = b.matmul(&r_inv_bt);
-    g = symmetrised(&g);
+    Ok(())
+}
+
+/// The structured doubling iteration from A₀ = A, G₀ = G = B R⁻¹ Bᵀ, H₀ = Q until Hₖ stops
+/// changing (relative 1e-15) or Aₖ vanishes, at most 100 steps: (Hₖ, the steps taken).
+fn doubling(a: &Matrix, mut g: Matrix, q: &Matrix) -> Result<(Matrix, usize), PlantError> {
     let mut ak = a.clone();
     let mut h = q.clone();
-    let eye = Matrix::identity(nn);
+    let eye = Matrix::identity(a.rows());
     let mut iterations = 0;
     const MAX_ITERATIONS: usize = 100;
     while iterations < MAX_ITERATIONS {
@@ -251,10 +292,8 @@ pub fn solve_dare(
         let s1 = lu_solve(&lu, &ak);
         let s2 = lu_solve(&lu, &g);
         let akt = ak.transpose();
-        let mut h_next = lin(&h, 1.0, &akt.matmul(&h).matmul(&s1), 1.0);
-        let mut g_next = lin(&g, 1.0, &ak.matmul(&s2).matmul(&akt), 1.0);
-        h_next = symmetrised(&h_next);
-        g_next = symmetrised(&g_next);
+        let h_next = symmetrised(&lin(&h, 1.0, &akt.matmul(&h).matmul(&s1), 1.0));
+        let g_next = symmetrised(&lin(&g, 1.0, &ak.matmul(&s2).matmul(&akt), 1.0));
         let a_next = ak.matmul(&s1);
         let change = frobenius(&lin(&h_next, 1.0, &h, -1.0));
         let size = frobenius(&h_next);
@@ -272,38 +311,7 @@ pub fn solve_dare(
             break;
         }
     }
-    let x = h;
-    let xb = x.matmul(b);
-    let s = lin(r, 1.0, &bt.matmul(&xb), 1.0);
-    let gain = lu_solve(&s.to_faer().partial_piv_lu(), &bt.matmul(&x.matmul(a)));
-    let residual = dare_residual(a, b, q, r, &x);
-    if residual.is_nan() || residual > DARE_TOL {
-        return Err(err(
-            PlantErrorKind::Design,
-            format!(
-                "the DARE solution has relative residual {residual:.3e} > {DARE_TOL:.0e} after \
-                 {iterations} doubling steps: is the augmented pair (A_aug, B_aug) stabilisable \
-                 and (A_aug, Q) detectable?"
-            ),
-        ));
-    }
-    let cl = lin(a, 1.0, &b.matmul(&gain), -1.0);
-    let (radius, _) = spectral_radius(&cl)?;
-    if radius.is_nan() || radius >= 1.0 {
-        return Err(err(
-            PlantErrorKind::Design,
-            format!(
-                "the DARE solution is not stabilising (spectral radius {radius:.6}): is the \
-                 augmented pair (A_aug, B_aug) stabilisable and (A_aug, Q) detectable?"
-            ),
-        ));
-    }
-    Ok(DareSolution {
-        x,
-        gain,
-        residual,
-        iterations,
-    })
+    Ok((h, iterations))
 }
 
 /// Coefficients c₀ … c_N (c_N = 1) of Π (z − λᵢ); refused unless the poles are closed under

@@ -87,12 +87,72 @@ fn weights(checker: &mut Checker, v: &S<Weights>, key: &str, size: usize) -> Opt
     }
 }
 
+/// The linear plant of `[plant]` with the base controller of `[base_controller]`, every
+/// problem pushed to `checker`.
 pub(super) fn validate(
     checker: &mut Checker,
     plant: &RawPlant,
     base: &RawBaseController,
 ) -> Option<BuiltinPlant> {
     let h = checker.float(&plant.h, "plant.h", |x| x > 0.0, "a positive time step");
+    let (a, b, c) = state_space(checker, plant);
+    let n = a.as_ref().map(Matrix::rows);
+    let velocities = velocities(checker, plant, n);
+    let sys = System {
+        a: a?,
+        b: b?,
+        c: c?,
+        velocities,
+    };
+    if let Err(e) = check_trackable(&sys.a, &sys.b, &sys.c) {
+        checker.push(
+            plant.c_matrix.as_ref().map(|s| s.span()),
+            "plant.C",
+            e.message,
+            Some("track fewer outputs, or outputs the inputs can hold at any constant value"),
+        );
+        return None;
+    }
+    let gains = checker.get(&base.gains, "base_controller.gains")?.clone();
+    let built = match gains.get_ref().as_str() {
+        "lqr" => lqr_design(checker, base, &sys),
+        "poles" => pole_design(checker, base, &sys),
+        "explicit" => explicit_gains(checker, base, &sys),
+        other => {
+            checker.push(
+                Some(gains.span()),
+                "base_controller.gains",
+                format!(
+                    "is {other:?}, expected \"lqr\", \"poles\" or \"explicit\" for a linear plant"
+                ),
+                None,
+            );
+            None
+        }
+    };
+    built.map(|p| BuiltinPlant::Linear(p.with_time_step(if h.is_finite() { h } else { 1.0 })))
+}
+
+/// The checked matrices of a linear plant, and its penalised velocity components.
+struct System {
+    a: Matrix,
+    b: Matrix,
+    c: Matrix,
+    velocities: Vec<usize>,
+}
+
+impl System {
+    /// (n, m, p).
+    fn dims(&self) -> (usize, usize, usize) {
+        (self.a.rows(), self.b.cols(), self.c.rows())
+    }
+}
+
+/// A (square), B (n rows) and C (n columns), each checked.
+fn state_space(
+    checker: &mut Checker,
+    plant: &RawPlant,
+) -> (Option<Matrix>, Option<Matrix>, Option<Matrix>) {
     let a = matrix(
         checker,
         &plant.a_matrix,
@@ -131,6 +191,11 @@ pub(super) fn validate(
         (None, n),
         "the output matrix C (p × n, one column per state)",
     );
+    (a, b, c)
+}
+
+/// `plant.velocities`: distinct state indices below n (when n is known).
+fn velocities(checker: &mut Checker, plant: &RawPlant, n: Option<usize>) -> Vec<usize> {
     let velocities = checker
         .get(&plant.velocities, "plant.velocities")
         .map_or_else(Vec::new, |s| s.get_ref().clone());
@@ -148,152 +213,144 @@ pub(super) fn validate(
             );
         }
     }
-    let (a, b, c) = (a?, b?, c?);
-    let (n, m, p) = (a.rows(), b.cols(), c.rows());
-    let c_span = plant.c_matrix.as_ref().map(|s| s.span());
-    if let Err(e) = check_trackable(&a, &b, &c) {
+    velocities
+}
+
+/// A refused design, pointed at the key that caused it.
+fn refuse(
+    checker: &mut Checker,
+    e: PlantError,
+    key: &str,
+    span: Option<std::ops::Range<usize>>,
+    help: &str,
+) -> Option<LinearPlant> {
+    checker.push(span, key, e.message, Some(help));
+    None
+}
+
+/// `gains = "lqr"`: the discrete LQR of the augmented model with the weights Q and R.
+fn lqr_design(
+    checker: &mut Checker,
+    base: &RawBaseController,
+    sys: &System,
+) -> Option<LinearPlant> {
+    let (n, m, p) = sys.dims();
+    let q = weights(checker, &base.q, "base_controller.Q", n + p);
+    let r = weights(checker, &base.r, "base_controller.R", m);
+    let (q, r) = (q?, r?);
+    match LinearPlant::lqr(&sys.a, &sys.b, &sys.c, &q, &r, &sys.velocities) {
+        Ok((plant, _)) => Some(plant),
+        Err(e) => {
+            let (key, span) = if e.message.starts_with('R') {
+                ("base_controller.R", base.r.as_ref().map(|s| s.span()))
+            } else {
+                ("base_controller.Q", base.q.as_ref().map(|s| s.span()))
+            };
+            refuse(
+                checker,
+                e,
+                key,
+                span,
+                "Q weighs (x, v) and must be symmetric positive semi-definite with a weight on every integrator; R symmetric positive definite",
+            )
+        }
+    }
+}
+
+/// `gains = "poles"`: the n + p poles of the loop, placed for a single input.
+fn pole_design(
+    checker: &mut Checker,
+    base: &RawBaseController,
+    sys: &System,
+) -> Option<LinearPlant> {
+    let (n, m, p) = sys.dims();
+    let s = checker.get(&base.poles, "base_controller.poles")?;
+    let poles: Vec<c64> = s
+        .get_ref()
+        .iter()
+        .map(|p| match *p {
+            Pole::Real(re) => c64::new(re, 0.0),
+            Pole::Complex([re, im]) => c64::new(re, im),
+        })
+        .collect();
+    let sp = Some(s.span());
+    if m != 1 || poles.len() != n + p {
         checker.push(
-            c_span,
-            "plant.C",
-            e.message,
-            Some("track fewer outputs, or outputs the inputs can hold at any constant value"),
+            sp,
+            "base_controller.poles",
+            if m != 1 {
+                format!("pole placement needs a single input (m = 1), this plant has m = {m}")
+            } else {
+                format!(
+                    "has {} poles, expected n + p = {} (the states and the integrators)",
+                    poles.len(),
+                    n + p
+                )
+            },
+            Some(if m != 1 {
+                "use gains = \"lqr\" for several inputs"
+            } else {
+                "one pole per state and per integrator"
+            }),
         );
         return None;
     }
-    let gains = checker.get(&base.gains, "base_controller.gains")?.clone();
-    let gains_span = Some(gains.span());
-    // Where a refusal of the design points: the key that caused it.
-    let refuse = |checker: &mut Checker, e: PlantError, key: &str, sp, help: &str| {
-        checker.push(sp, key, e.message, Some(help));
-        None::<LinearPlant>
-    };
-    let built = match gains.get_ref().as_str() {
-        "lqr" => {
-            let q = weights(checker, &base.q, "base_controller.Q", n + p);
-            let r = weights(checker, &base.r, "base_controller.R", m);
-            let (q, r) = (q?, r?);
-            match LinearPlant::lqr(&a, &b, &c, &q, &r, &velocities) {
-                Ok((plant, _)) => Some(plant),
-                Err(e) => {
-                    let sp = if e.message.starts_with('R') {
-                        base.r.as_ref().map(|s| s.span())
-                    } else {
-                        base.q.as_ref().map(|s| s.span())
-                    };
-                    let key = if e.message.starts_with('R') {
-                        "base_controller.R"
-                    } else {
-                        "base_controller.Q"
-                    };
-                    refuse(
-                        checker,
-                        e,
-                        key,
-                        sp,
-                        "Q weighs (x, v) and must be symmetric positive semi-definite with a weight on every integrator; R symmetric positive definite",
-                    )
-                }
-            }
+    if let Some(z) = poles
+        .iter()
+        .find(|z| !(z.re.is_finite() && z.im.is_finite() && z.norm() < 1.0))
+    {
+        checker.push(
+            sp,
+            "base_controller.poles",
+            format!("pole {z} is not inside the unit circle: the base loop would not be stable"),
+            Some("discrete-time poles: |z| < 1, e.g. exp(−h/τ) for a time constant τ"),
+        );
+        return None;
+    }
+    match LinearPlant::place(&sys.a, &sys.b, &sys.c, &poles, &sys.velocities) {
+        Ok(plant) => Some(plant),
+        Err(e) => refuse(
+            checker,
+            e,
+            "base_controller.poles",
+            sp,
+            "real poles, or complex ones in conjugate pairs [re, im], [re, −im]",
+        ),
+    }
+}
+
+/// `gains = "explicit"`: K (`k_p`, m × n) and K_i (`k_i`, m × p) as given.
+fn explicit_gains(
+    checker: &mut Checker,
+    base: &RawBaseController,
+    sys: &System,
+) -> Option<LinearPlant> {
+    let (n, m, p) = sys.dims();
+    let k = matrix(
+        checker,
+        &base.k_p,
+        "base_controller.k_p",
+        (Some(m), Some(n)),
+        "the state feedback K (m × n)",
+    );
+    let k_i = matrix(
+        checker,
+        &base.k_i,
+        "base_controller.k_i",
+        (Some(m), Some(p)),
+        "the integral gain K_i (m × p)",
+    );
+    let (k, k_i) = (k?, k_i?);
+    match LinearPlant::new(&sys.a, &sys.b, &sys.c, &k, &k_i, &sys.velocities) {
+        Ok(plant) => Some(plant),
+        Err(e) => {
+            let sp = base.k_p.as_ref().map(|s| s.span());
+            let help = if e.kind == PlantErrorKind::Unstable {
+                "choose K and K_i that make the loop Schur stable, or let rpb design them: gains = \"lqr\""
+            } else {
+                "u = −K x − K_i v⁺ with v⁺ = v + (r + δ − C x)"
+            };
+            refuse(checker, e, "base_controller.k_p", sp, help)
         }
-        "poles" => {
-            let s = checker.get(&base.poles, "base_controller.poles")?;
-            let poles: Vec<c64> = s
-                .get_ref()
-                .iter()
-                .map(|p| match *p {
-                    Pole::Real(re) => c64::new(re, 0.0),
-                    Pole::Complex([re, im]) => c64::new(re, im),
-                })
-                .collect();
-            let sp = Some(s.span());
-            if m != 1 || poles.len() != n + p {
-                checker.push(
-                    sp,
-                    "base_controller.poles",
-                    if m != 1 {
-                        format!(
-                            "pole placement needs a single input (m = 1), this plant has m = {m}"
-                        )
-                    } else {
-                        format!(
-                            "has {} poles, expected n + p = {} (the states and the integrators)",
-                            poles.len(),
-                            n + p
-                        )
-                    },
-                    Some(if m != 1 {
-                        "use gains = \"lqr\" for several inputs"
-                    } else {
-                        "one pole per state and per integrator"
-                    }),
-                );
-                return None;
-            }
-            if let Some(z) = poles
-                .iter()
-                .find(|z| !(z.re.is_finite() && z.im.is_finite() && z.norm() < 1.0))
-            {
-                checker.push(
-                    sp,
-                    "base_controller.poles",
-                    format!(
-                        "pole {z} is not inside the unit circle: the base loop would not be stable"
-                    ),
-                    Some("discrete-time poles: |z| < 1, e.g. exp(−h/τ) for a time constant τ"),
-                );
-                return None;
-            }
-            match LinearPlant::place(&a, &b, &c, &poles, &velocities) {
-                Ok(plant) => Some(plant),
-                Err(e) => refuse(
-                    checker,
-                    e,
-                    "base_controller.poles",
-                    sp,
-                    "real poles, or complex ones in conjugate pairs [re, im], [re, −im]",
-                ),
-            }
-        }
-        "explicit" => {
-            let k = matrix(
-                checker,
-                &base.k_p,
-                "base_controller.k_p",
-                (Some(m), Some(n)),
-                "the state feedback K (m × n)",
-            );
-            let k_i = matrix(
-                checker,
-                &base.k_i,
-                "base_controller.k_i",
-                (Some(m), Some(p)),
-                "the integral gain K_i (m × p)",
-            );
-            let (k, k_i) = (k?, k_i?);
-            match LinearPlant::new(&a, &b, &c, &k, &k_i, &velocities) {
-                Ok(plant) => Some(plant),
-                Err(e) => {
-                    let sp = base.k_p.as_ref().map(|s| s.span());
-                    let help = if e.kind == PlantErrorKind::Unstable {
-                        "choose K and K_i that make the loop Schur stable, or let rpb design them: gains = \"lqr\""
-                    } else {
-                        "u = −K x − K_i v⁺ with v⁺ = v + (r + δ − C x)"
-                    };
-                    refuse(checker, e, "base_controller.k_p", sp, help)
-                }
-            }
-        }
-        other => {
-            checker.push(
-                gains_span,
-                "base_controller.gains",
-                format!(
-                    "is {other:?}, expected \"lqr\", \"poles\" or \"explicit\" for a linear plant"
-                ),
-                None,
-            );
-            None
-        }
-    };
-    built.map(|p| BuiltinPlant::Linear(p.with_time_step(if h.is_finite() { h } else { 1.0 })))
+    }
 }

@@ -68,71 +68,8 @@ pub(super) fn validate(
         .all(|x| x.is_finite());
     let gains_s = checker.get(&base.gains, "base_controller.gains")?.clone();
     let gains = match gains_s.get_ref().as_str() {
-        "poles" => {
-            let s = checker.get(&base.poles, "base_controller.poles")?;
-            let about = base.about.as_ref().map_or(0.0, |a| *a.get_ref());
-            let poles: Vec<c64> = s
-                .get_ref()
-                .iter()
-                .map(|p| match *p {
-                    Pole::Real(re) => c64::new(re, 0.0),
-                    Pole::Complex([re, im]) => c64::new(re, im),
-                })
-                .collect();
-            if poles.len() != 3
-                || poles
-                    .iter()
-                    .any(|z| !(z.re.is_finite() && z.im.is_finite() && z.norm() < 1.0))
-            {
-                checker.push(
-                    Some(s.span()),
-                    "base_controller.poles",
-                    format!(
-                        "is [{}], expected the 3 discrete-time poles (θ, ω, integrator) inside the unit circle",
-                        poles.iter().map(|z| if z.im == 0.0 { format!("{}", z.re) } else { format!("{z}") }).collect::<Vec<_>>().join(", ")
-                    ),
-                    Some("e.g. exp(h·[-4, -5, -6]) = [0.9608, 0.9512, 0.9418] for h = 0.01"),
-                );
-                return None;
-            }
-            if !usable || !about.is_finite() {
-                return None;
-            }
-            match LinkGains::place(&phys, [poles[0], poles[1], poles[2]], about) {
-                Ok(g) => g,
-                Err(e) => {
-                    checker.push(
-                        Some(s.span()),
-                        "base_controller.poles",
-                        e.message,
-                        Some("real poles, or a conjugate pair [re, im], [re, −im] and a real one"),
-                    );
-                    return None;
-                }
-            }
-        }
-        "explicit" => {
-            let kp = matrix(
-                checker,
-                &base.k_p,
-                "base_controller.k_p",
-                (Some(1), Some(2)),
-                "one link's [[k_p, k_d]] (τ = −k_p θ − k_d ω − k_i v⁺)",
-            );
-            let ki = matrix(
-                checker,
-                &base.k_i,
-                "base_controller.k_i",
-                (Some(1), Some(1)),
-                "one link's [[k_i]] (negative for integral action)",
-            );
-            let (kp, ki) = (kp?, ki?);
-            LinkGains {
-                kp: kp[(0, 0)],
-                kd: kp[(0, 1)],
-                ki: ki[(0, 0)],
-            }
-        }
+        "poles" => placed_gains(checker, base, &phys, usable)?,
+        "explicit" => explicit_gains(checker, base)?,
         other => {
             checker.push(
                 Some(gains_s.span()),
@@ -164,4 +101,79 @@ pub(super) fn validate(
             None
         }
     }
+}
+
+/// `gains = "poles"`: one link's three poles (θ, ω, integrator), placed about the angle
+/// `about` (only when the physical constants are `usable`).
+fn placed_gains(
+    checker: &mut Checker,
+    base: &RawBaseController,
+    phys: &PendulumPhysics,
+    usable: bool,
+) -> Option<LinkGains> {
+    let s = checker.get(&base.poles, "base_controller.poles")?;
+    let about = base.about.as_ref().map_or(0.0, |a| *a.get_ref());
+    let poles: Vec<c64> = s
+        .get_ref()
+        .iter()
+        .map(|p| match *p {
+            Pole::Real(re) => c64::new(re, 0.0),
+            Pole::Complex([re, im]) => c64::new(re, im),
+        })
+        .collect();
+    if poles.len() != 3
+        || poles
+            .iter()
+            .any(|z| !(z.re.is_finite() && z.im.is_finite() && z.norm() < 1.0))
+    {
+        checker.push(
+            Some(s.span()),
+            "base_controller.poles",
+            format!(
+                "is [{}], expected the 3 discrete-time poles (θ, ω, integrator) inside the unit circle",
+                poles.iter().map(|z| if z.im == 0.0 { format!("{}", z.re) } else { format!("{z}") }).collect::<Vec<_>>().join(", ")
+            ),
+            Some("e.g. exp(h·[-4, -5, -6]) = [0.9608, 0.9512, 0.9418] for h = 0.01"),
+        );
+        return None;
+    }
+    if !usable || !about.is_finite() {
+        return None;
+    }
+    match LinkGains::place(phys, [poles[0], poles[1], poles[2]], about) {
+        Ok(g) => Some(g),
+        Err(e) => {
+            checker.push(
+                Some(s.span()),
+                "base_controller.poles",
+                e.message,
+                Some("real poles, or a conjugate pair [re, im], [re, −im] and a real one"),
+            );
+            None
+        }
+    }
+}
+
+/// `gains = "explicit"`: one link's [[k_p, k_d]] and [[k_i]].
+fn explicit_gains(checker: &mut Checker, base: &RawBaseController) -> Option<LinkGains> {
+    let kp = matrix(
+        checker,
+        &base.k_p,
+        "base_controller.k_p",
+        (Some(1), Some(2)),
+        "one link's [[k_p, k_d]] (τ = −k_p θ − k_d ω − k_i v⁺)",
+    );
+    let ki = matrix(
+        checker,
+        &base.k_i,
+        "base_controller.k_i",
+        (Some(1), Some(1)),
+        "one link's [[k_i]] (negative for integral action)",
+    );
+    let (kp, ki) = (kp?, ki?);
+    Some(LinkGains {
+        kp: kp[(0, 0)],
+        kd: kp[(0, 1)],
+        ki: ki[(0, 0)],
+    })
 }
