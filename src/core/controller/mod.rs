@@ -195,13 +195,6 @@ impl M1 {
         }
         v
     }
-
-    pub fn as_contractive(&self) -> Option<&ContractiveRen> {
-        match self {
-            M1::Contractive(r) => Some(r),
-            M1::Lipschitz(_) => None,
-        }
-    }
 }
 
 /// The operator M with its parameters.

@@ -40,17 +40,6 @@ impl Domain {
             Domain::Any => "a finite value",
         }
     }
-
-    /// The smallest relative change c (value · (1 + c)) that can stay in the domain, and
-    /// whether it is excluded: −1 excluded for a positive constant, −1 for a non-negative
-    /// one, none for any value.
-    pub fn lowest_change(self) -> Option<(f64, bool)> {
-        match self {
-            Domain::Positive => Some((-1.0, true)),
-            Domain::NonNegative => Some((-1.0, false)),
-            Domain::Any => None,
-        }
-    }
 }
 
 impl BuiltinPlant {

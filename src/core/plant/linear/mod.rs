@@ -294,12 +294,6 @@ impl LinearPlant {
         !self.tracked.is_empty()
     }
 
-    /// The same base controller on another plant (A, B) (model mismatch); re-checked.
-    pub fn with_plant(&self, a: &Matrix, b: &Matrix) -> Result<Self, PlantError> {
-        Self::new(a, b, &self.c, &self.k, &self.k_i, &self.velocities)
-            .map(|p| p.with_time_step(self.h))
-    }
-
     /// The named parameters: `"A[i][j]"` (row-major), then `"B[i][j]"`.
     pub fn parameter_names(&self) -> Vec<String> {
         let (n, m, _) = self.dims();

@@ -5,15 +5,14 @@
 //! The certificate is for the plant with the exact tanh; [`Robots`] evaluates it to a few ulp
 //! ([`crate::core::fastmath::tanh_split`]).
 
-use super::Robots;
+use super::{RobotPhysics, Robots};
 use crate::core::linalg::{Matrix, hcat};
 use crate::core::lurie::LurieSystem;
 
 impl Robots {
     /// This plant's map Fˣ as a Lur'e system (see [`plant_map`]).
     pub fn lurie_plant_map(&self) -> LurieSystem {
-        let p = self.physics();
-        plant_map(p.h, p.mass, p.k, p.b, p.b2, &self.k_p(), &self.k_i())
+        plant_map(&self.physics(), &self.k_p(), &self.k_i())
     }
 }
 
@@ -40,15 +39,8 @@ impl Robots {
 /// B_u = [[0, I], [I, −S_p]], B_φ = [[E], [0]], C_z = [S_q, 0], D_zu = 0, C_y = [G, H],
 /// D_yu = [0, I], D_yφ = E, with 2N channels φ = tanh (slope in [0, 1]); b2 = 0 gives the
 /// linear system with no channel.
-pub fn plant_map(
-    h: f64,
-    mass: f64,
-    k: f64,
-    b: f64,
-    b2: f64,
-    k_p: &Matrix,
-    k_i: &Matrix,
-) -> LurieSystem {
+pub fn plant_map(physics: &RobotPhysics, k_p: &Matrix, k_i: &Matrix) -> LurieSystem {
+    let RobotPhysics { h, mass, k, b, b2 } = *physics;
     let nr = k_p.rows();
     assert!(nr.is_multiple_of(2), "K_p has 2N rows");
     let agents = nr / 2;
