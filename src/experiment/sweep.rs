@@ -13,8 +13,7 @@
 use crate::experiment::config::overrides::Set;
 use crate::experiment::config::{Experiment, Overrides};
 use crate::experiment::error::{Error, Result};
-use crate::experiment::io::run_dir::{MARKER, OutputKind, foreign_reason};
-use crate::experiment::io::{Checkpoint, read_config, write_atomic};
+use crate::experiment::io::{Checkpoint, read_config, sweep_dir, write_atomic};
 use crate::experiment::train::{TrainOptions, train};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -203,13 +202,8 @@ impl SweepPlan {
 
     /// Reads `DIR/sweep.toml`.
     pub fn load(dir: &Path) -> Result<SweepPlan> {
-        let path = dir.join("sweep.toml");
-        let text = std::fs::read_to_string(&path).map_err(|e| {
-            Error::input(
-                format!("cannot read {}: {e}", path.display()),
-                "pass a folder written by `rpb sweep`",
-            )
-        })?;
+        let text = sweep_dir::read_plan(dir)?;
+        let path = sweep_dir::plan_path(dir);
         let plan: SweepPlan = toml::from_str(&text).map_err(|e| {
             Error::input(
                 format!(
@@ -230,47 +224,190 @@ impl SweepPlan {
     }
 }
 
-/// Whether `dir` is a sweep folder.
-pub fn is_sweep(dir: &Path) -> bool {
-    dir.join("sweep.toml").is_file()
-}
+pub use sweep_dir::is_sweep;
 
 /// Opens (or creates) the sweep folder for `plan`: a new one gets its marker and sweep.toml;
 /// an existing one must be this sweep (the same plan), else it is refused.
 pub fn open(dir: &Path, plan: &SweepPlan) -> Result<()> {
-    if std::fs::symlink_metadata(dir).is_ok() {
-        if let Some(why) = foreign_reason(dir, OutputKind::Sweep) {
-            return Err(Error::input(
-                format!("{} {why}: it is not a sweep of rpb's", dir.display()),
-                "choose another --out",
-            ));
+    if !sweep_dir::exists(dir) {
+        return sweep_dir::create(dir, &plan.to_toml());
+    }
+    sweep_dir::check_ours(dir)?;
+    let old = SweepPlan::load(dir)?;
+    if old != *plan {
+        return Err(Error::input(
+            format!(
+                "{} holds another sweep (its sweep.toml differs: config, seeds or grid)",
+                dir.display()
+            ),
+            "run the same sweep command to resume it, or choose another --out",
+        ));
+    }
+    Ok(())
+}
+
+/// A sweep ready to run (`rpb sweep`): its plan, every run's validated experiment, its
+/// folder, and the arguments that name it in the commands of its tasks.
+pub struct Sweep {
+    pub plan: SweepPlan,
+    /// One per run of the plan, in order.
+    pub experiments: Vec<Experiment>,
+    pub dir: PathBuf,
+    /// The sweep's own arguments (config, `--seeds`, `--grid`…, `--out`), without `--list`,
+    /// `--task`, `--emit`.
+    pub args: Vec<String>,
+}
+
+/// How a sweep runs here: `jobs` runs side by side, each with `threads` worker threads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Schedule {
+    pub jobs: usize,
+    pub threads: usize,
+}
+
+impl Sweep {
+    /// The sweep of `config` over `seeds` and the `--grid` axes `grid` (as given), in `out`
+    /// (default results/sweep_<experiment.name>). Every run's config is checked before any
+    /// run starts.
+    pub fn prepare(
+        config: &Path,
+        seeds: &[u64],
+        grid: &[String],
+        out: Option<PathBuf>,
+    ) -> Result<Sweep> {
+        let axes = grid
+            .iter()
+            .map(|g| {
+                GridAxis::parse(g)
+                    .map_err(|e| Error::input(e, "e.g. --grid loss.alpha_col=100,1000"))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let plan = SweepPlan::new(config, seeds, &axes)?;
+        let experiments = plan
+            .runs
+            .iter()
+            .map(|r| plan.experiment(r))
+            .collect::<Result<Vec<_>>>()?;
+        let dir = out
+            .unwrap_or_else(|| Path::new("results").join(format!("sweep_{}", experiments[0].name)));
+        let mut args = vec![config.display().to_string(), "--seeds".into()];
+        args.push(
+            seeds
+                .iter()
+                .map(u64::to_string)
+                .collect::<Vec<_>>()
+                .join(","),
+        );
+        for g in grid {
+            args.push("--grid".into());
+            args.push(g.clone());
         }
-        let old = SweepPlan::load(dir)?;
-        if old != *plan {
+        args.push("--out".into());
+        args.push(dir.display().to_string());
+        Ok(Sweep {
+            plan,
+            experiments,
+            dir,
+            args,
+        })
+    }
+
+    /// One shell command per run (`program` is rpb's own path), in order.
+    pub fn task_commands(&self, program: &str) -> Vec<String> {
+        self.plan
+            .runs
+            .iter()
+            .map(|r| task_command(program, &self.args, &r.index.to_string()))
+            .collect()
+    }
+
+    /// Opens (or creates) the sweep folder ([`open`]).
+    pub fn open(&self) -> Result<()> {
+        open(&self.dir, &self.plan)
+    }
+
+    /// Writes the Slurm batch script of the sweep into its folder; returns its path.
+    pub fn write_slurm_script(&self, program: &str) -> Result<PathBuf> {
+        let path = self.dir.join("sbatch.sh");
+        let script = slurm_script(program, &self.args, &self.plan, &self.dir);
+        write_atomic(&path, script.as_bytes())?;
+        Ok(path)
+    }
+
+    /// Runs run `i` alone (`--task i`) with the current thread pool; returns what happened.
+    pub fn run_task(&self, i: usize) -> Result<String> {
+        let Some(run) = self.plan.runs.get(i) else {
             return Err(Error::input(
                 format!(
-                    "{} holds another sweep (its sweep.toml differs: config, seeds or grid)",
-                    dir.display()
+                    "--task {i}: the sweep has {} runs (0 to {})",
+                    self.plan.runs.len(),
+                    self.plan.runs.len().saturating_sub(1)
                 ),
-                "run the same sweep command to resume it, or choose another --out",
+                "see --list",
+            ));
+        };
+        run_one(&self.dir, run, &self.experiments[i])
+    }
+
+    /// `jobs` runs at a time (default [`default_jobs`]; at least 1, at most the runs), the
+    /// `cores` shared among them.
+    pub fn schedule(&self, jobs: Option<usize>, cores: usize) -> Schedule {
+        let runs = self.plan.runs.len();
+        let jobs = jobs
+            .unwrap_or_else(|| default_jobs(&self.experiments[0], cores, runs))
+            .clamp(1, runs.max(1));
+        Schedule {
+            jobs,
+            threads: (cores / jobs).max(1),
+        }
+    }
+
+    /// The line that announces a local sweep.
+    pub fn describe(&self, schedule: Schedule) -> String {
+        format!(
+            "sweep {}: {} runs ({} grid points × {} seeds), {} at a time, {} thread(s) each",
+            self.dir.display(),
+            self.plan.runs.len(),
+            self.plan.points().len(),
+            self.plan.seeds.len(),
+            schedule.jobs,
+            schedule.threads
+        )
+    }
+
+    /// Runs every run here ([`run_all`]); returns the failed ones.
+    pub fn run_all(&self, schedule: Schedule) -> Vec<(usize, Error)> {
+        run_all(
+            &self.dir,
+            &self.plan,
+            &self.experiments,
+            schedule.jobs,
+            schedule.threads,
+        )
+    }
+
+    /// What the sweep ends with: the line to print when no run failed, else the error that
+    /// lists the failed runs.
+    pub fn outcome(&self, failed: &[(usize, Error)]) -> Result<String> {
+        if failed.is_empty() {
+            return Ok(format!(
+                "{}: {} runs complete; `rpb compare {}` aggregates them\n",
+                self.dir.display(),
+                self.plan.runs.len(),
+                self.dir.display()
             ));
         }
-        return Ok(());
+        let list: Vec<String> = failed
+            .iter()
+            .map(|(i, e)| format!("{}: {e}", self.plan.runs[*i].dir))
+            .collect();
+        Err(Error::Run(anyhow::anyhow!(
+            "{} of {} runs failed:\n  {}",
+            failed.len(),
+            self.plan.runs.len(),
+            list.join("\n  ")
+        )))
     }
-    std::fs::create_dir_all(dir).map_err(|e| {
-        Error::input(
-            format!("cannot create {}: {e}", dir.display()),
-            "choose another --out",
-        )
-    })?;
-    let marker = serde_json::json!({
-        "format": "rpb-output",
-        "kind": "sweep",
-        "rpb_version": env!("CARGO_PKG_VERSION"),
-    });
-    write_atomic(&dir.join(MARKER), marker.to_string().as_bytes())?;
-    write_atomic(&dir.join("sweep.toml"), plan.to_toml().as_bytes())?;
-    Ok(())
 }
 
 /// The state of one run's folder.
@@ -299,9 +436,7 @@ pub fn run_one(dir: &Path, run: &PlannedRun, exp: &Experiment) -> Result<String>
     if state == RunState::Complete {
         return Ok("complete, skipped".into());
     }
-    if let Some(parent) = out.parent() {
-        std::fs::create_dir_all(parent).map_err(anyhow::Error::from)?;
-    }
+    sweep_dir::create_run_parent(&out)?;
     let report = train(
         exp,
         &TrainOptions {

@@ -10,8 +10,10 @@
 
 pub mod checkpoint;
 pub mod export;
+pub mod output_file;
 pub mod run_dir;
 pub mod schema;
+pub mod sweep_dir;
 
 pub use checkpoint::{CHECKPOINT_FORMAT, CHECKPOINT_VERSION, Checkpoint};
 pub use run_dir::OutputDir;

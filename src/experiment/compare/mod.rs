@@ -6,18 +6,17 @@
 //! ([`Stats`]: n, mean, sample std, min, max and a 95 % confidence interval of the mean by
 //! Student's t), written long-format to `aggregate.csv` (one row per controller and metric)
 //! and `per_seed.csv`, and shown as mean ± std with "k of n seeds" for the count metrics.
+//!
+//! [`Lineup`] turns the command line's runs into entries; `files.rs` writes the folder.
+
+mod files;
+mod lineup;
+
+pub use lineup::Lineup;
 
 use crate::core::controller::{Controller, Variant};
-use crate::core::plant::BuiltinPlant;
-use crate::core::rollout::{Scenario, Trajectory};
-use crate::experiment::config::Experiment;
-use crate::experiment::eval::{Metrics, evaluate};
-use crate::experiment::io::{
-    num,
-    schema::{COMPARE_KEY, COMPARE_VARIANT},
-    write_csv,
-};
-use std::path::Path;
+use crate::core::rollout::Trajectory;
+use crate::experiment::eval::{Metrics, TestSetup, evaluate};
 
 /// One controller (or one grid point's seeds) to compare, with its label.
 pub struct Entry {
@@ -150,16 +149,9 @@ const ZERO_COUNTS: [(&str, &str); 3] = [
     ("limit_violations", "0 limit violations"),
 ];
 
-/// Evaluates the base controller and every entry's members on `scenarios`, in order.
-pub fn compare(
-    exp: &Experiment,
-    plant: &BuiltinPlant,
-    entries: Vec<Entry>,
-    scenarios: &[Scenario],
-    horizon: usize,
-    eval_horizon: usize,
-    keep: usize,
-) -> Comparison {
+/// Evaluates the base controller and every entry's members on the test scenarios of
+/// `setup`, in order, keeping the first `keep` trajectories of each entry's first member.
+pub fn compare(setup: &TestSetup, entries: Vec<Entry>, keep: usize) -> Comparison {
     let mut all = vec![Entry {
         label: "base".into(),
         members: vec![(None, Controller::base())],
@@ -173,12 +165,12 @@ pub fn compare(
             for (k, (seed, controller)) in e.members.iter().enumerate() {
                 let keep = if k == 0 { keep } else { 0 };
                 let (m, trs) = evaluate(
-                    exp,
-                    plant,
+                    &setup.exp,
+                    &setup.plant,
                     controller,
-                    scenarios,
-                    horizon,
-                    eval_horizon,
+                    &setup.set,
+                    setup.exp.data.horizon,
+                    setup.eval_horizon,
                     keep,
                 );
                 if k == 0 {
@@ -241,6 +233,14 @@ pub fn fmt_metric(metric: &str, v: f64) -> String {
 }
 
 impl Comparison {
+    /// Every member's metrics with its controller's label.
+    pub fn metrics(&self) -> Vec<(&str, &Metrics)> {
+        self.groups
+            .iter()
+            .flat_map(|g| g.members.iter().map(move |(_, m)| (g.label.as_str(), m)))
+            .collect()
+    }
+
     /// Whether some controller has several seeds.
     pub fn has_seeds(&self) -> bool {
         self.groups.iter().any(|g| g.members.len() > 1)
@@ -320,91 +320,6 @@ impl Comparison {
             s.push('\n');
         }
         s
-    }
-
-    /// compare.csv: one row per controller — its label, its variant (base, bpb, rpb) — and
-    /// every metric as a column (the mean over seeds).
-    pub fn write_csv(&self, path: &Path) -> anyhow::Result<()> {
-        let Some((_, first)) = self.groups.first().and_then(|g| g.members.first()) else {
-            return Ok(());
-        };
-        let names: Vec<&str> = first.rows().iter().map(|(k, _)| *k).collect();
-        let mut header = vec![COMPARE_KEY, COMPARE_VARIANT];
-        header.extend(&names);
-        let rows: Vec<Vec<String>> = self
-            .groups
-            .iter()
-            .map(|g| {
-                let mut r = vec![g.label.clone(), g.variant.name().to_string()];
-                r.extend(
-                    names
-                        .iter()
-                        .map(|k| g.stats(k).map_or(String::new(), |s| num(s.mean))),
-                );
-                r
-            })
-            .collect();
-        write_csv(path, &header, &rows)
-    }
-
-    /// aggregate.csv (controller, metric, n, mean, std, min, max, ci95_low, ci95_high) and
-    /// per_seed.csv (controller, seed, metric, value), long format.
-    pub fn write_seed_csvs(&self, dir: &Path) -> anyhow::Result<()> {
-        let Some((_, first)) = self.groups.first().and_then(|g| g.members.first()) else {
-            return Ok(());
-        };
-        let names: Vec<&str> = first.rows().iter().map(|(k, _)| *k).collect();
-        let mut agg = Vec::new();
-        let mut per = Vec::new();
-        for g in &self.groups {
-            for name in &names {
-                if let Some(s) = g.stats(name) {
-                    agg.push(vec![
-                        g.label.clone(),
-                        name.to_string(),
-                        s.n.to_string(),
-                        num(s.mean),
-                        num(s.std),
-                        num(s.min),
-                        num(s.max),
-                        num(s.ci95.0),
-                        num(s.ci95.1),
-                    ]);
-                }
-            }
-            for (seed, m) in &g.members {
-                for (name, v) in m.rows() {
-                    if let Some(v) = v {
-                        per.push(vec![
-                            g.label.clone(),
-                            seed.map_or(String::new(), |s| s.to_string()),
-                            name.to_string(),
-                            num(v),
-                        ]);
-                    }
-                }
-            }
-        }
-        write_csv(
-            &dir.join("aggregate.csv"),
-            &[
-                COMPARE_KEY,
-                "metric",
-                "n",
-                "mean",
-                "std",
-                "min",
-                "max",
-                "ci95_low",
-                "ci95_high",
-            ],
-            &agg,
-        )?;
-        write_csv(
-            &dir.join("per_seed.csv"),
-            &[COMPARE_KEY, "seed", "metric", "value"],
-            &per,
-        )
     }
 }
 

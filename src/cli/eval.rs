@@ -1,0 +1,60 @@
+//! `rpb eval RUN`: the checkpoint and the test scenarios → [`evaluate`] → the evaluation
+//! folder and a summary; exit 1 if a rollout diverged.
+
+use super::{EvalArgs, emit, non_finite_is_failure};
+use crate::experiment::config::Overrides;
+use crate::experiment::error::Result;
+use crate::experiment::eval::{TestSetup, evaluate, summary};
+use crate::experiment::io::run_dir::{OutputKind, resolve_checkpoint, resolve_run};
+use crate::experiment::io::schema::{write_metrics, write_rollouts, write_scenarios};
+use crate::experiment::io::{Checkpoint, OutputDir, read_config};
+
+pub(super) fn run(a: EvalArgs) -> Result<()> {
+    let (ckpt_path, run_dir) = match (&a.run, &a.checkpoint) {
+        (Some(run), _) => resolve_run(run)?,
+        (None, Some(path)) => resolve_checkpoint(path)?,
+        (None, None) => unreachable!("clap requires RUN or --checkpoint"),
+    };
+    let checkpoint = Checkpoint::load(&ckpt_path)?;
+    let exp = match &a.config {
+        Some(c) => read_config(c, &Overrides::default())?,
+        None => checkpoint.experiment(&ckpt_path)?,
+    };
+    checkpoint.check_fits(&exp, &ckpt_path)?;
+    let TestSetup {
+        exp,
+        set,
+        eval_horizon,
+        plant,
+    } = a.test.setup(exp)?;
+    let dir = OutputDir::create(
+        &a.out.clone().unwrap_or_else(|| run_dir.join("eval")),
+        a.force,
+        OutputKind::Evaluation,
+    )?;
+    let (m, trs) = evaluate(
+        &exp,
+        &plant,
+        &checkpoint.controller,
+        &set,
+        exp.data.horizon,
+        eval_horizon,
+        a.test.trajectories,
+    );
+    write_metrics(dir.path(), &m)?;
+    write_scenarios(&dir.file("scenarios.csv"), &set)?;
+    let precision = usize::from(a.test.precision);
+    write_rollouts(dir.path(), "", &plant, &exp.loss, &trs, precision)?;
+    let path = dir.commit()?;
+    emit(&format!(
+        "{} ({} controller, epoch {}) on {} test scenarios of {}:\n",
+        ckpt_path.display(),
+        checkpoint.controller.variant,
+        checkpoint.epoch,
+        m.scenarios,
+        exp.name
+    ))?;
+    emit(&summary(&m))?;
+    emit(&format!("wrote {}\n", path.display()))?;
+    non_finite_is_failure(&[("", &m)])
+}

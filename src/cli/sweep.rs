@@ -1,0 +1,41 @@
+//! `rpb sweep CONFIG --seeds …`: the [`Sweep`] → its task commands (`--list`), its Slurm
+//! script (`--emit`), one task (`--task`) or every run here → one line, or the failed runs.
+
+use super::{SweepArgs, emit, note_line};
+use crate::experiment::error::Result;
+use crate::experiment::sweep::Sweep;
+
+pub(super) fn run(a: SweepArgs) -> Result<()> {
+    let sweep = Sweep::prepare(&a.config, &a.seeds, &a.grid, a.out.clone())?;
+    let program = std::env::args().next().unwrap_or_else(|| "rpb".into());
+    if a.list {
+        for command in sweep.task_commands(&program) {
+            emit(&format!("{command}\n"))?;
+        }
+        return Ok(());
+    }
+    sweep.open()?;
+    if a.emit.is_some() {
+        let path = sweep.write_slurm_script(&program)?;
+        emit(&format!(
+            "wrote {} ({} array tasks): sbatch {}\n",
+            path.display(),
+            sweep.plan.runs.len(),
+            path.display()
+        ))?;
+        return Ok(());
+    }
+    let failed = match a.task {
+        Some(i) => {
+            let what = sweep.run_task(i)?;
+            note_line(&format!("[task {i}] {}: {what}", sweep.plan.runs[i].dir));
+            Vec::new()
+        }
+        None => {
+            let schedule = sweep.schedule(a.jobs, rayon::current_num_threads());
+            note_line(&sweep.describe(schedule));
+            sweep.run_all(schedule)
+        }
+    };
+    emit(&sweep.outcome(&failed)?)
+}

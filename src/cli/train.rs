@@ -1,0 +1,46 @@
+//! `rpb train CONFIG`: the config with its command-line overrides → [`train`] → one line.
+
+use super::{TrainArgs, emit};
+use crate::experiment::config::Overrides;
+use crate::experiment::config::overrides::Set;
+use crate::experiment::error::{Error, Result};
+use crate::experiment::io::read_config;
+use crate::experiment::train::{TrainOptions, train};
+use std::path::Path;
+
+pub(super) fn run(a: TrainArgs) -> Result<()> {
+    let sets = a
+        .sets
+        .iter()
+        .map(|s| {
+            Set::parse(s)
+                .map_err(|e| Error::input(format!("--set {e}"), "e.g. --set loss.alpha_col=1000"))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let overrides = Overrides {
+        epochs: a.epochs,
+        seed: a.seed,
+        sets,
+    };
+    let exp = read_config(&a.config, &overrides)?;
+    let options = TrainOptions {
+        out: a
+            .out
+            .unwrap_or_else(|| Path::new("results").join(&exp.name)),
+        resume: a.resume,
+        force: a.force,
+        quiet: a.quiet,
+    };
+    let report = train(&exp, &options)?;
+    if !a.quiet {
+        emit(&format!(
+            "{}: {} epochs in {:.1} s, best validation loss {:.6e} at epoch {}\n",
+            report.out.display(),
+            report.epochs,
+            report.wall_seconds,
+            report.best_val_loss,
+            report.best_epoch
+        ))?;
+    }
+    Ok(())
+}
