@@ -2,10 +2,11 @@
 //! recomputation, and the verdict for every kind of input.
 
 use super::*;
-use crate::core::controller::{Controller, ControllerSpec, M1Kind, Variant};
+use crate::core::controller::{Controller, ControllerSpec, M1, M1Kind, Variant};
 use crate::core::linalg::Matrix;
 use crate::core::plant::{BuiltinPlant, RobotPhysics, Robots};
 use crate::core::ren::OutputConvention;
+use crate::core::rng::Rng;
 
 fn quick_search(seed: u64) -> SearchSettings {
     SearchSettings {

@@ -14,57 +14,35 @@
 //! - [`mismatch`]: α_Δ, exact for the robots with the same mass, unbounded for a mass
 //!   mismatch, else estimated.
 //! - [`maps`]: M, Fˣ and Δ as sequence maps for the empirical searches ([`crate::core::gain`]).
+//! - `controller_gain.rs`: α(M) from M1's and M2's quantities, and its estimate; `theorem2.rs`:
+//!   the limit and the verdict.
+//! - [`request`]: what `rpb certify` is asked, checked, and the certificate it gets
+//!   ([`certify_run`]: where α(Fˣ) and α_Δ come from).
 //!
 //! The verdict ([`Verdict`]) is "certified" only when α(M), α(Fˣ) and α_Δ are all bounds
 //! (α(Fˣ) for the true plant) and α(M) < α_Δ⁻¹ (α(Fˣ) + 1)⁻¹.
 
 pub mod bounds;
+mod controller_gain;
 pub mod maps;
 pub mod mismatch;
 pub mod plant_gain;
 pub mod quantity;
 pub mod request;
+mod theorem2;
 
 pub use mismatch::MismatchGain;
 pub use plant_gain::{PlantGain, Scope, SolverReport};
 pub use quantity::{Kind, Quantity};
 pub use request::{Request, certify_run, test_references};
+pub use theorem2::Verdict;
 
-use crate::core::controller::{Controller, M1, Variant};
-use crate::core::gain::empirical_gain;
+use crate::core::controller::Controller;
 use crate::core::plant::Plant;
-use crate::core::rng::Rng;
-use bounds::{LmiCheck, LmiStatus, MlpBounds, any_parameter_output_bound, lmi_check, mlp_bounds};
-use maps::ControllerMap;
+use bounds::{LmiCheck, LmiStatus};
+use controller_gain::{any_parameter_gain, estimate_m, m_gain, m1_quantities, m2_quantities};
 use serde::Serialize;
-
-/// What the certificate concludes about Theorem 2's condition α(M) < α_Δ⁻¹ (α(Fˣ) + 1)⁻¹.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Verdict {
-    /// The condition holds and every quantity in it is a bound (α(Fˣ) for the true plant or
-    /// every member of its family): tracking is kept on the true plant.
-    Certified,
-    /// The condition holds with the numbers at hand, but at least one of α(Fˣ), α_Δ is an
-    /// estimate (or α(Fˣ) is the model's): not a guarantee.
-    HoldsWithEstimates,
-    /// The condition does not hold with a certified α(M): Theorem 2 promises nothing.
-    Fails,
-    /// The condition cannot be checked or says nothing: no mismatch given, α_Δ unbounded or
-    /// not available, no certified α(M), or the proof's assumptions fail.
-    NotApplicable,
-}
-
-impl Verdict {
-    pub fn name(self) -> &'static str {
-        match self {
-            Verdict::Certified => "certified",
-            Verdict::HoldsWithEstimates => "holds_with_estimates",
-            Verdict::Fails => "fails",
-            Verdict::NotApplicable => "not_applicable",
-        }
-    }
-}
+use theorem2::theorem2;
 
 /// What `rpb certify` reports (and writes as JSON).
 #[derive(Clone, Debug, Serialize)]
@@ -215,134 +193,6 @@ pub fn certify<P: Plant>(
     }
 }
 
-/// What the certificate says of M1: its kind, its parametrization's LMI, its gain and its
-/// output bound.
-struct M1Quantities {
-    kind: Option<&'static str>,
-    lmi: Option<LmiCheck>,
-    gain: Quantity,
-    bound: Quantity,
-}
-
-/// M1's quantities; an LMI within its rounding floor adds a note.
-fn m1_quantities(controller: &Controller, notes: &mut Vec<String>) -> M1Quantities {
-    let (kind, lmi, gamma) = match &controller.ren {
-        Some(M1::Contractive(r)) => {
-            let (l, ev) = r.lmi();
-            (Some("contractive"), Some(lmi_check(&l, ev)), None)
-        }
-        Some(M1::Lipschitz(r)) => {
-            let (l, ev) = r.lmi();
-            (Some("lipschitz"), Some(lmi_check(&l, ev)), Some(r.gamma))
-        }
-        None => (None, None, None),
-    };
-    if let Some(c) = lmi
-        && c.status == LmiStatus::WithinRounding
-    {
-        notes.push(format!(
-            "the REN's LMI is positive definite by construction, but its smallest eigenvalue relative to ‖L‖ ({:.3e}) is within the rounding floor {:.3e}: f64 cannot tell it from singular",
-            c.relative_min_eigenvalue, c.relative_rounding_floor
-        ));
-    }
-    let gain = match (kind, lmi, gamma) {
-        (None, _, _) => Quantity::not_available("no M1 (the base controller alone)"),
-        (Some("contractive"), _, _) => Quantity::not_available(
-            "a contractive REN certifies contraction (hence ℓp-stability), not an incremental gain: use controller.m1 = \"lipschitz\" for Theorem 2",
-        ),
-        (_, Some(c), _) if c.status == LmiStatus::Fails => Quantity::not_available(format!(
-            "the γ-IQC LMI check failed (λ_min/‖L‖ = {:.3e}): γ is not certified",
-            c.relative_min_eigenvalue
-        )),
-        (_, _, Some(g)) => Quantity::bound(
-            g,
-            "γ of the γ-REN: its direct parametrization makes the γ-IQC LMI hold for any parameters (checked numerically, see lmi)",
-        ),
-        _ => Quantity::not_available("no certified gain of M1"),
-    };
-    let bound = match controller.m1_bound {
-        Some(bound) => Quantity::bound(
-            bound,
-            "M1's output is saturated as A·tanh(y/A): |M1| < A for any parameters, and 1-Lipschitz",
-        ),
-        None => Quantity::not_available("M1 is not saturated (no controller.m1_bound)"),
-    };
-    M1Quantities {
-        kind,
-        lmi,
-        gain,
-        bound,
-    }
-}
-
-/// What the certificate says of the MLP M2: its bounds, and the quantities made of them.
-struct M2Quantities {
-    bounds: Option<MlpBounds>,
-    /// |M2|∞ ≤ B.
-    bound: Quantity,
-    /// L2, in ŵ (the reference held).
-    lipschitz: Quantity,
-    /// In the whole input [ŵ, r].
-    lipschitz_all_inputs: Quantity,
-}
-
-fn m2_quantities(controller: &Controller, state_dim: usize) -> M2Quantities {
-    let m2 = controller
-        .mlp
-        .as_ref()
-        .and_then(|mlp| mlp_bounds(mlp, state_dim));
-    let no_mlp = || Quantity::not_available("no bounded MLP M2");
-    let bound = m2.map_or_else(no_mlp, |b| {
-        Quantity::bound(
-            b.output_max,
-            "max_i Σ_j |W_L,ij|·sup|σ| + |b_L,i| of the trained parameters",
-        )
-    });
-    let lipschitz = m2.map_or_else(no_mlp, |b| {
-        Quantity::bound(
-            b.lipschitz_first,
-            format!(
-                "‖W₁[:, ŵ]‖₂ · Π_k ‖W_k‖₂ · (sup σ')^(layers − 1) over the {} ŵ columns of the first layer, r held: Theorem 2 compares trajectories with the same reference",
-                b.first_inputs
-            ),
-        )
-    });
-    let lipschitz_all_inputs = m2.map_or_else(no_mlp, |b| {
-        Quantity::bound(
-            b.lipschitz,
-            "Π_k ‖W_k‖₂ · (sup σ')^(layers − 1), in the whole input [ŵ, r]",
-        )
-    });
-    M2Quantities {
-        bounds: m2,
-        bound,
-        lipschitz,
-        lipschitz_all_inputs,
-    }
-}
-
-/// α(M) of the trained parameters: 0 (base), a·γ (bPB), a·(B·γ + A·L2) (rPB).
-fn m_gain(controller: &Controller, m1_gain: &Quantity, m2: &M2Quantities, a: f64) -> Quantity {
-    match controller.variant {
-        Variant::Base => Quantity::exact(0.0, "δ = 0"),
-        Variant::Bpb => match m1_gain.value {
-            Some(g) => Quantity::bound(a * g, "a·γ"),
-            None => Quantity::not_available(m1_gain.how.clone()),
-        },
-        Variant::Rpb => match (m1_gain.value, controller.m1_bound, m2.bounds) {
-            (Some(g), Some(bound_a), Some(b)) => Quantity::bound(
-                a * (b.output_max * g + bound_a * b.lipschitz_first),
-                "a·(B·γ + A·L2), L2 in ŵ: δ₁ − δ₂ = a((M1₁ − M1₂) ⊙ M2₁ + M1₂ ⊙ (M2₁ − M2₂)) with |M2| ≤ B, |M1| ≤ A",
-            ),
-            (Some(_), None, _) => Quantity::not_available(
-                "M1 is not bounded (no controller.m1_bound), so the product M1 ⊙ M2 has no certified gain",
-            ),
-            (None, _, _) => Quantity::not_available(m1_gain.how.clone()),
-            (Some(_), Some(_), None) => Quantity::not_available("no bounded MLP M2"),
-        },
-    }
-}
-
 /// A note for every bound below its estimate (which an input pair reaches): one of them is
 /// wrong.
 fn bounds_below_estimates(pairs: &[(&str, &Quantity, &Quantity)]) -> Vec<String> {
@@ -357,228 +207,6 @@ fn bounds_below_estimates(pairs: &[(&str, &Quantity, &Quantity)]) -> Vec<String>
         }
     }
     notes
-}
-
-/// α(M) for any parameters: a·γ for bPB with a γ-REN; a·(B·γ + A·L) for rPB with a γ-REN
-/// saturated at A and an M2 that is L-Lipschitz by construction (then B ≤ √(n + 1)·c for any
-/// parameters, see [`any_parameter_output_bound`], and its Lipschitz constant in ŵ is ≤ L).
-fn any_parameter_gain(controller: &Controller, m1_gain: &Quantity, a: f64) -> Quantity {
-    let Some(g) = m1_gain.value else {
-        return Quantity::not_available(m1_gain.how.clone());
-    };
-    match controller.variant {
-        Variant::Base => Quantity::exact(0.0, "δ = 0"),
-        Variant::Bpb => Quantity::bound(a * g, "a·γ, for any parameters"),
-        Variant::Rpb => {
-            let mlp = controller.mlp.as_ref();
-            match (
-                controller.m1_bound,
-                mlp.and_then(|m| m.lipschitz),
-                mlp.and_then(any_parameter_output_bound),
-            ) {
-                (Some(bound_a), Some(l), Some(b)) => Quantity::bound(
-                    a * (b * g + bound_a * l),
-                    format!(
-                        "a·(B·γ + A·L) for any parameters: M2 is {l}-Lipschitz by construction (in ŵ too) and B ≤ √(n + 1)·c = {b:.6}"
-                    ),
-                ),
-                (None, _, _) => {
-                    Quantity::not_available("M1 is not bounded (no controller.m1_bound)")
-                }
-                _ => Quantity::not_available(
-                    "M2 is not Lipschitz by construction (no controller.m2_lipschitz): the bound holds for the trained parameters only",
-                ),
-            }
-        }
-    }
-}
-
-/// The empirical lower estimate of α(M), the reference held at each of `references`.
-fn estimate_m<P: Plant>(
-    controller: &Controller,
-    model: &P,
-    references: &[Vec<f64>],
-    search: &SearchSettings,
-) -> Quantity {
-    if controller.variant == Variant::Base {
-        return Quantity::exact(0.0, "δ = 0");
-    }
-    let mut rng = Rng::seed_from_u64(search.seed);
-    let compiled = controller.compile();
-    let refs: Vec<Vec<f64>> = if references.is_empty() {
-        vec![vec![0.0; model.reference_dim()]]
-    } else {
-        references.to_vec()
-    };
-    let mut best = 0.0f64;
-    for r in &refs {
-        let map = ControllerMap {
-            compiled: &compiled,
-            state_dim: model.state_dim(),
-            r: r.clone(),
-        };
-        let est = empirical_gain(
-            &map,
-            search.horizon,
-            search.restarts,
-            search.iterations,
-            &mut rng,
-        );
-        if est.non_finite {
-            return Quantity::not_available("M's output was not finite for some inputs");
-        }
-        best = best.max(est.ratio);
-    }
-    Quantity::estimate(
-        best,
-        format!(
-            "gradient ascent over ŵ pairs of {} steps, r held at each of {} test references, {} random starts: a lower estimate, not a bound",
-            search.horizon,
-            refs.len(),
-            search.restarts
-        ),
-    )
-}
-
-/// The Theorem 2 part of a certificate.
-struct Theorem2 {
-    limit: Quantity,
-    margin: Option<f64>,
-    verdict: Verdict,
-    reason: String,
-}
-
-fn theorem2(
-    m_gain: &Quantity,
-    plant: &PlantGain,
-    mismatch: Option<&MismatchGain>,
-    notes: &[String],
-) -> Theorem2 {
-    let not_applicable = |limit: Quantity, reason: String| Theorem2 {
-        limit,
-        margin: None,
-        verdict: Verdict::NotApplicable,
-        reason,
-    };
-    let (mm, limit, estimated) = match theorem2_limit(plant, mismatch, notes) {
-        Ok(found) => found,
-        Err((limit, reason)) => return not_applicable(limit, reason),
-    };
-    if let Some(why) = &mm.inapplicable {
-        return not_applicable(limit, format!("Theorem 2's proof does not apply: {why}"));
-    }
-    let Some(am) = m_gain.value.filter(|_| m_gain.is_bound()) else {
-        return not_applicable(limit, format!("no certified α(M): {}", m_gain.how));
-    };
-    let Some(lim) = limit.value else {
-        return not_applicable(limit, "the limit is not finite".into());
-    };
-    let (verdict, reason) = verdict(am, lim, &estimated);
-    Theorem2 {
-        limit,
-        margin: Some(lim - am),
-        verdict,
-        reason,
-    }
-}
-
-/// The limit α_Δ⁻¹ (α(Fˣ) + 1)⁻¹ of Theorem 2, with the mismatch it is of and what in it is
-/// not a bound (empty: every input is a bound); `Err` (the limit as reported, and why) when
-/// it cannot be formed.
-fn theorem2_limit<'a>(
-    plant: &PlantGain,
-    mismatch: Option<&'a MismatchGain>,
-    notes: &[String],
-) -> Result<(&'a MismatchGain, Quantity, Vec<String>), (Quantity, String)> {
-    let Some(mm) = mismatch else {
-        return Err((
-            Quantity::not_available("no mismatch given"),
-            "no model mismatch given: pass --mismatch SPEC (a true plant) or --mismatch-gain α_Δ"
-                .into(),
-        ));
-    };
-    let Some(ad) = mm.gain.value else {
-        return Err((
-            Quantity::not_available("α_Δ is not available"),
-            format!("α_Δ is not available: {}", mm.gain.how),
-        ));
-    };
-    if ad == 0.0 {
-        return Err((
-            Quantity::not_available("unbounded: α_Δ = 0"),
-            "α_Δ = 0: the true plant acts as the model, so Theorem 1 (tracking for any parameters) applies without Theorem 2".into(),
-        ));
-    }
-    let Some(af) = plant.gain.value else {
-        return Err((
-            Quantity::not_available("α(Fˣ) is not available"),
-            format!("α(Fˣ) is not available: {}", plant.gain.how),
-        ));
-    };
-    let limit_value = 1.0 / (ad * (af + 1.0));
-    let estimated = estimated_inputs(&mm.gain, plant, notes);
-    let limit = if estimated.is_empty() {
-        Quantity::bound(
-            limit_value,
-            "α_Δ⁻¹ (α(Fˣ) + 1)⁻¹ from bounds of α_Δ and α(Fˣ): a lower bound of the true limit",
-        )
-    } else {
-        Quantity::estimate(
-            limit_value,
-            format!(
-                "α_Δ⁻¹ (α(Fˣ) + 1)⁻¹ with {}: not a bound of the true limit",
-                estimated.join(", ")
-            ),
-        )
-    };
-    Ok((mm, limit, estimated))
-}
-
-/// What makes the limit other than a bound of the true plant's: an estimated α_Δ or α(Fˣ),
-/// an α(Fˣ) of the model only, a bound below its estimate.
-fn estimated_inputs(mismatch_gain: &Quantity, plant: &PlantGain, notes: &[String]) -> Vec<String> {
-    let mut estimated = Vec::new();
-    if !mismatch_gain.is_bound() {
-        estimated.push(format!("α_Δ is {}", mismatch_gain.kind.label()));
-    }
-    if !plant.gain.is_bound() {
-        estimated.push(format!("α(Fˣ) is {}", plant.gain.kind.label()));
-    } else if plant.scope == Scope::Model {
-        estimated.push(
-            "α(Fˣ) is certified for the model, not for the true plant (unknown: pass --mismatch SPEC or --plant-gain)".into(),
-        );
-    }
-    if notes.iter().any(|n| n.contains("one of them is wrong")) {
-        estimated.push("a bound is below its estimate".into());
-    }
-    estimated
-}
-
-/// The verdict on α(M) ≤ `am` against the limit `lim`, and why.
-fn verdict(am: f64, lim: f64, estimated: &[String]) -> (Verdict, String) {
-    if am >= lim {
-        (
-            Verdict::Fails,
-            format!(
-                "the certified α(M) ≤ {am:.6} is not below the limit {lim:.6}: the condition fails, and Theorem 2 promises nothing"
-            ),
-        )
-    } else if estimated.is_empty() {
-        (
-            Verdict::Certified,
-            format!(
-                "α(M) ≤ {am:.6} < {lim:.6} ≤ α_Δ⁻¹ (α(Fˣ) + 1)⁻¹, every quantity a bound: tracking is kept on the true plant"
-            ),
-        )
-    } else {
-        (
-            Verdict::HoldsWithEstimates,
-            format!(
-                "α(M) ≤ {am:.6} < {lim:.6}, but {}: not a guarantee",
-                estimated.join("; ")
-            ),
-        )
-    }
 }
 
 impl Certificate {

@@ -1,0 +1,281 @@
+//! Running a sweep: [`Sweep`] (the plan, every run's experiment, the folder and the
+//! arguments of its tasks) with its commands, one task or every run side by side, and the
+//! state of each run's folder (absent, partial or complete) that makes running resumable.
+
+use super::commands::{slurm_script, task_command};
+use super::{GridAxis, PlannedRun, SweepPlan, open};
+use crate::experiment::config::Experiment;
+use crate::experiment::error::{Error, Result};
+use crate::experiment::io::{Checkpoint, sweep_dir, write_atomic};
+use crate::experiment::train::{TrainOptions, train};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// A sweep ready to run (`rpb sweep`): its plan, every run's validated experiment, its
+/// folder, and the arguments that name it in the commands of its tasks.
+pub struct Sweep {
+    pub plan: SweepPlan,
+    /// One per run of the plan, in order.
+    pub experiments: Vec<Experiment>,
+    pub dir: PathBuf,
+    /// The sweep's own arguments (config, `--seeds`, `--grid`…, `--out`), without `--list`,
+    /// `--task`, `--emit`.
+    pub args: Vec<String>,
+}
+
+/// How a sweep runs here: `jobs` runs side by side, each with `threads` worker threads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Schedule {
+    pub jobs: usize,
+    pub threads: usize,
+}
+
+impl Sweep {
+    /// The sweep of `config` over `seeds` and the `--grid` axes `grid` (as given), in `out`
+    /// (default results/sweep_<experiment.name>). Every run's config is checked before any
+    /// run starts.
+    pub fn prepare(
+        config: &Path,
+        seeds: &[u64],
+        grid: &[String],
+        out: Option<PathBuf>,
+    ) -> Result<Sweep> {
+        let axes = grid
+            .iter()
+            .map(|g| {
+                GridAxis::parse(g)
+                    .map_err(|e| Error::input(e, "e.g. --grid loss.alpha_col=100,1000"))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let plan = SweepPlan::new(config, seeds, &axes)?;
+        let experiments = plan
+            .runs
+            .iter()
+            .map(|r| plan.experiment(r))
+            .collect::<Result<Vec<_>>>()?;
+        let dir = out
+            .unwrap_or_else(|| Path::new("results").join(format!("sweep_{}", experiments[0].name)));
+        let mut args = vec![config.display().to_string(), "--seeds".into()];
+        args.push(
+            seeds
+                .iter()
+                .map(u64::to_string)
+                .collect::<Vec<_>>()
+                .join(","),
+        );
+        for g in grid {
+            args.push("--grid".into());
+            args.push(g.clone());
+        }
+        args.push("--out".into());
+        args.push(dir.display().to_string());
+        Ok(Sweep {
+            plan,
+            experiments,
+            dir,
+            args,
+        })
+    }
+
+    /// One shell command per run (`program` is rpb's own path), in order.
+    pub fn task_commands(&self, program: &str) -> Vec<String> {
+        self.plan
+            .runs
+            .iter()
+            .map(|r| task_command(program, &self.args, &r.index.to_string()))
+            .collect()
+    }
+
+    /// Opens (or creates) the sweep folder ([`open`]).
+    pub fn open(&self) -> Result<()> {
+        open(&self.dir, &self.plan)
+    }
+
+    /// Writes the Slurm batch script of the sweep into its folder; returns its path.
+    pub fn write_slurm_script(&self, program: &str) -> Result<PathBuf> {
+        let path = self.dir.join("sbatch.sh");
+        let script = slurm_script(program, &self.args, &self.plan, &self.dir);
+        write_atomic(&path, script.as_bytes())?;
+        Ok(path)
+    }
+
+    /// Runs run `i` alone (`--task i`) with the current thread pool; returns what happened.
+    pub fn run_task(&self, i: usize) -> Result<String> {
+        let Some(run) = self.plan.runs.get(i) else {
+            return Err(Error::input(
+                format!(
+                    "--task {i}: the sweep has {} runs (0 to {})",
+                    self.plan.runs.len(),
+                    self.plan.runs.len().saturating_sub(1)
+                ),
+                "see --list",
+            ));
+        };
+        run_one(&self.dir, run, &self.experiments[i])
+    }
+
+    /// `jobs` runs at a time (default [`default_jobs`]; at least 1, at most the runs), the
+    /// `cores` shared among them.
+    pub fn schedule(&self, jobs: Option<usize>, cores: usize) -> Schedule {
+        let runs = self.plan.runs.len();
+        let jobs = jobs
+            .unwrap_or_else(|| default_jobs(&self.experiments[0], cores, runs))
+            .clamp(1, runs.max(1));
+        Schedule {
+            jobs,
+            threads: (cores / jobs).max(1),
+        }
+    }
+
+    /// The line that announces a local sweep.
+    pub fn describe(&self, schedule: Schedule) -> String {
+        format!(
+            "sweep {}: {} runs ({} grid points × {} seeds), {} at a time, {} thread(s) each",
+            self.dir.display(),
+            self.plan.runs.len(),
+            self.plan.points().len(),
+            self.plan.seeds.len(),
+            schedule.jobs,
+            schedule.threads
+        )
+    }
+
+    /// Runs every run here ([`run_all`]); returns the failed ones.
+    pub fn run_all(&self, schedule: Schedule) -> Vec<(usize, Error)> {
+        run_all(
+            &self.dir,
+            &self.plan,
+            &self.experiments,
+            schedule.jobs,
+            schedule.threads,
+        )
+    }
+
+    /// What the sweep ends with: the line to print when no run failed, else the error that
+    /// lists the failed runs.
+    pub fn outcome(&self, failed: &[(usize, Error)]) -> Result<String> {
+        if failed.is_empty() {
+            return Ok(format!(
+                "{}: {} runs complete; `rpb compare {}` aggregates them\n",
+                self.dir.display(),
+                self.plan.runs.len(),
+                self.dir.display()
+            ));
+        }
+        let list: Vec<String> = failed
+            .iter()
+            .map(|(i, e)| format!("{}: {e}", self.plan.runs[*i].dir))
+            .collect();
+        Err(Error::Run(anyhow::anyhow!(
+            "{} of {} runs failed:\n  {}",
+            failed.len(),
+            self.plan.runs.len(),
+            list.join("\n  ")
+        )))
+    }
+}
+
+/// The state of one run's folder.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RunState {
+    Absent,
+    /// Trained to this epoch of the config's.
+    Partial(usize),
+    Complete,
+}
+
+pub fn run_state(dir: &Path, exp: &Experiment) -> RunState {
+    match Checkpoint::load(&dir.join("checkpoint.json")) {
+        Ok(ck) if ck.epoch >= exp.training.epochs => RunState::Complete,
+        Ok(ck) => RunState::Partial(ck.epoch),
+        Err(_) if dir.exists() => RunState::Partial(0),
+        Err(_) => RunState::Absent,
+    }
+}
+
+/// Trains one run of the sweep in `dir` (resumed if partial, skipped if complete), with the
+/// current thread pool. Returns what happened, for the progress line.
+pub fn run_one(dir: &Path, run: &PlannedRun, exp: &Experiment) -> Result<String> {
+    let out = dir.join(&run.dir);
+    let state = run_state(&out, exp);
+    if state == RunState::Complete {
+        return Ok("complete, skipped".into());
+    }
+    sweep_dir::create_run_parent(&out)?;
+    let report = train(
+        exp,
+        &TrainOptions {
+            out: out.clone(),
+            resume: state != RunState::Absent && out.join("checkpoint.json").exists(),
+            force: false,
+            quiet: true,
+        },
+    )?;
+    Ok(format!(
+        "{} epochs in {:.1} s, best validation loss {:.4e}",
+        report.epochs, report.wall_seconds, report.best_val_loss
+    ))
+}
+
+/// Runs every run of the plan, `jobs` at a time, each with `threads` worker threads; a
+/// line per run on stderr. Returns the failed runs.
+pub fn run_all(
+    dir: &Path,
+    plan: &SweepPlan,
+    experiments: &[Experiment],
+    jobs: usize,
+    threads: usize,
+) -> Vec<(usize, Error)> {
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let failed = Mutex::new(Vec::new());
+    let total = plan.runs.len();
+    std::thread::scope(|s| {
+        for _ in 0..jobs.max(1) {
+            s.spawn(|| {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads.max(1))
+                    .build()
+                    .expect("a thread pool");
+                loop {
+                    let i = next.fetch_add(1, Ordering::SeqCst);
+                    if i >= total {
+                        break;
+                    }
+                    let run = &plan.runs[i];
+                    let started = std::time::Instant::now();
+                    let result = pool.install(|| run_one(dir, run, &experiments[i]));
+                    let k = done.fetch_add(1, Ordering::SeqCst) + 1;
+                    match result {
+                        Ok(what) => crate::experiment::io::progress(&format!(
+                            "[{k}/{total}] {}: {what} ({:.1} s)",
+                            run.dir,
+                            started.elapsed().as_secs_f64()
+                        )),
+                        Err(e) => {
+                            crate::experiment::io::progress(&format!(
+                                "[{k}/{total}] {}: FAILED: {e}",
+                                run.dir
+                            ));
+                            failed.lock().expect("no panics").push((i, e));
+                        }
+                    }
+                }
+            });
+        }
+    });
+    let mut failed = failed.into_inner().expect("no panics");
+    failed.sort_by_key(|(i, _)| *i);
+    failed
+}
+
+/// `--jobs` by default: whole runs side by side when a batch is too small to keep the cores
+/// busy (fewer rollouts than 4 per core), else one run at a time on every core.
+pub fn default_jobs(exp: &Experiment, cores: usize, runs: usize) -> usize {
+    if exp.training.batch_size < 4 * cores {
+        cores.min(runs).max(1)
+    } else {
+        1
+    }
+}
