@@ -19,12 +19,14 @@ pub mod checkpoint;
 #[doc(hidden)]
 pub mod export;
 pub mod layout;
+pub mod output_file;
 pub mod ownership;
 pub mod resolve;
 pub mod run_dir;
 pub mod run_files;
 pub mod schema;
 pub mod staging;
+pub mod sweep_dir;
 
 pub use checkpoint::{CHECKPOINT_FORMAT, CHECKPOINT_VERSION, Checkpoint};
 pub use layout::OutputKind;

@@ -10,16 +10,18 @@
 //! an interrupted sweep, or its tasks run separately (`--task I`), give the same run folders
 //! and checkpoints as one uninterrupted local sweep.
 
+mod commands;
+mod run;
+
+pub use commands::{shell_quote, slurm_script, task_command};
+pub use run::{RunState, Schedule, Sweep, default_jobs, run_all, run_one, run_state};
+
 use crate::experiment::config::overrides::Set;
 use crate::experiment::config::{Experiment, Overrides};
 use crate::experiment::error::{Error, Result};
-use crate::experiment::io::run_dir::{MARKER, OutputKind, foreign_reason};
-use crate::experiment::io::{Checkpoint, read_config, write_atomic};
-use crate::experiment::train::{TrainOptions, train};
+use crate::experiment::io::{read_config, sweep_dir};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// One grid axis: a config key and its values (TOML values as written).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -203,13 +205,8 @@ impl SweepPlan {
 
     /// Reads `DIR/sweep.toml`.
     pub fn load(dir: &Path) -> Result<SweepPlan> {
-        let path = dir.join("sweep.toml");
-        let text = std::fs::read_to_string(&path).map_err(|e| {
-            Error::input(
-                format!("cannot read {}: {e}", path.display()),
-                "pass a folder written by `rpb sweep`",
-            )
-        })?;
+        let text = sweep_dir::read_plan(dir)?;
+        let path = sweep_dir::plan_path(dir);
         let plan: SweepPlan = toml::from_str(&text).map_err(|e| {
             Error::input(
                 format!(
@@ -230,194 +227,26 @@ impl SweepPlan {
     }
 }
 
-/// Whether `dir` is a sweep folder.
-pub fn is_sweep(dir: &Path) -> bool {
-    dir.join("sweep.toml").is_file()
-}
+pub use sweep_dir::is_sweep;
 
 /// Opens (or creates) the sweep folder for `plan`: a new one gets its marker and sweep.toml;
 /// an existing one must be this sweep (the same plan), else it is refused.
 pub fn open(dir: &Path, plan: &SweepPlan) -> Result<()> {
-    if std::fs::symlink_metadata(dir).is_ok() {
-        if let Some(why) = foreign_reason(dir, OutputKind::Sweep) {
-            return Err(Error::input(
-                format!("{} {why}: it is not a sweep of rpb's", dir.display()),
-                "choose another --out",
-            ));
-        }
-        let old = SweepPlan::load(dir)?;
-        if old != *plan {
-            return Err(Error::input(
-                format!(
-                    "{} holds another sweep (its sweep.toml differs: config, seeds or grid)",
-                    dir.display()
-                ),
-                "run the same sweep command to resume it, or choose another --out",
-            ));
-        }
-        return Ok(());
+    if !sweep_dir::exists(dir) {
+        return sweep_dir::create(dir, &plan.to_toml());
     }
-    std::fs::create_dir_all(dir).map_err(|e| {
-        Error::input(
-            format!("cannot create {}: {e}", dir.display()),
-            "choose another --out",
-        )
-    })?;
-    let marker = serde_json::json!({
-        "format": "rpb-output",
-        "kind": "sweep",
-        "rpb_version": env!("CARGO_PKG_VERSION"),
-    });
-    write_atomic(&dir.join(MARKER), marker.to_string().as_bytes())?;
-    write_atomic(&dir.join("sweep.toml"), plan.to_toml().as_bytes())?;
+    sweep_dir::check_ours(dir)?;
+    let old = SweepPlan::load(dir)?;
+    if old != *plan {
+        return Err(Error::input(
+            format!(
+                "{} holds another sweep (its sweep.toml differs: config, seeds or grid)",
+                dir.display()
+            ),
+            "run the same sweep command to resume it, or choose another --out",
+        ));
+    }
     Ok(())
-}
-
-/// The state of one run's folder.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum RunState {
-    Absent,
-    /// Trained to this epoch of the config's.
-    Partial(usize),
-    Complete,
-}
-
-pub fn run_state(dir: &Path, exp: &Experiment) -> RunState {
-    match Checkpoint::load(&dir.join("checkpoint.json")) {
-        Ok(ck) if ck.epoch >= exp.training.epochs => RunState::Complete,
-        Ok(ck) => RunState::Partial(ck.epoch),
-        Err(_) if dir.exists() => RunState::Partial(0),
-        Err(_) => RunState::Absent,
-    }
-}
-
-/// Trains one run of the sweep in `dir` (resumed if partial, skipped if complete), with the
-/// current thread pool. Returns what happened, for the progress line.
-pub fn run_one(dir: &Path, run: &PlannedRun, exp: &Experiment) -> Result<String> {
-    let out = dir.join(&run.dir);
-    let state = run_state(&out, exp);
-    if state == RunState::Complete {
-        return Ok("complete, skipped".into());
-    }
-    if let Some(parent) = out.parent() {
-        std::fs::create_dir_all(parent).map_err(anyhow::Error::from)?;
-    }
-    let report = train(
-        exp,
-        &TrainOptions {
-            out: out.clone(),
-            resume: state != RunState::Absent && out.join("checkpoint.json").exists(),
-            force: false,
-            quiet: true,
-        },
-    )?;
-    Ok(format!(
-        "{} epochs in {:.1} s, best validation loss {:.4e}",
-        report.epochs, report.wall_seconds, report.best_val_loss
-    ))
-}
-
-/// Runs every run of the plan, `jobs` at a time, each with `threads` worker threads; a
-/// line per run on stderr. Returns the failed runs.
-pub fn run_all(
-    dir: &Path,
-    plan: &SweepPlan,
-    experiments: &[Experiment],
-    jobs: usize,
-    threads: usize,
-) -> Vec<(usize, Error)> {
-    let next = AtomicUsize::new(0);
-    let done = AtomicUsize::new(0);
-    let failed = Mutex::new(Vec::new());
-    let total = plan.runs.len();
-    std::thread::scope(|s| {
-        for _ in 0..jobs.max(1) {
-            s.spawn(|| {
-                let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads.max(1))
-                    .build()
-                    .expect("a thread pool");
-                loop {
-                    let i = next.fetch_add(1, Ordering::SeqCst);
-                    if i >= total {
-                        break;
-                    }
-                    let run = &plan.runs[i];
-                    let started = std::time::Instant::now();
-                    let result = pool.install(|| run_one(dir, run, &experiments[i]));
-                    let k = done.fetch_add(1, Ordering::SeqCst) + 1;
-                    match result {
-                        Ok(what) => crate::experiment::io::progress(&format!(
-                            "[{k}/{total}] {}: {what} ({:.1} s)",
-                            run.dir,
-                            started.elapsed().as_secs_f64()
-                        )),
-                        Err(e) => {
-                            crate::experiment::io::progress(&format!(
-                                "[{k}/{total}] {}: FAILED: {e}",
-                                run.dir
-                            ));
-                            failed.lock().expect("no panics").push((i, e));
-                        }
-                    }
-                }
-            });
-        }
-    });
-    let mut failed = failed.into_inner().expect("no panics");
-    failed.sort_by_key(|(i, _)| *i);
-    failed
-}
-
-/// `--jobs` by default: whole runs side by side when a batch is too small to keep the cores
-/// busy (fewer rollouts than 4 per core), else one run at a time on every core.
-pub fn default_jobs(exp: &Experiment, cores: usize, runs: usize) -> usize {
-    if exp.training.batch_size < 4 * cores {
-        cores.min(runs).max(1)
-    } else {
-        1
-    }
-}
-
-/// One POSIX shell word.
-pub fn shell_quote(s: &str) -> String {
-    if !s.is_empty()
-        && s.chars()
-            .all(|c| c.is_ascii_alphanumeric() || "-_./=,+:%@".contains(c))
-    {
-        s.to_string()
-    } else {
-        format!("'{}'", s.replace('\'', "'\\''"))
-    }
-}
-
-/// The command line of run `index` of this sweep (`args` the sweep's own arguments, without
-/// `--list`, `--task`, `--emit`).
-pub fn task_command(program: &str, args: &[String], index: &str) -> String {
-    let mut words = vec![shell_quote(program), "sweep".to_string()];
-    words.extend(args.iter().map(|a| shell_quote(a)));
-    words.push("--task".into());
-    words.push(index.to_string());
-    words.join(" ")
-}
-
-/// A Slurm batch script that runs the sweep as an array job, one task per run.
-pub fn slurm_script(program: &str, args: &[String], plan: &SweepPlan, dir: &Path) -> String {
-    let n = plan.runs.len();
-    format!(
-        "#!/bin/bash\n\
-         # Written by rpb sweep --emit slurm: one array task per run of {dir}/sweep.toml.\n\
-         # Submit with: sbatch {dir}/sbatch.sh   (adjust the resources below to your cluster)\n\
-         #SBATCH --job-name=rpb-sweep\n\
-         #SBATCH --array=0-{last}\n\
-         #SBATCH --cpus-per-task=2\n\
-         #SBATCH --output={dir}/slurm-%A_%a.out\n\
-         set -euo pipefail\n\
-         {command}\n",
-        dir = dir.display(),
-        last = n.saturating_sub(1),
-        command = task_command(program, args, "\"$SLURM_ARRAY_TASK_ID\""),
-    )
 }
 
 /// Where a finished run's best checkpoint is, if the run is complete.
