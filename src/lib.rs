@@ -13,7 +13,15 @@
 //!   benchmarks, run folders and checkpoints;
 //! - [`report`]: figures and certificates.
 //!
-//! [`cli`] maps the command line onto them, one function per subcommand.
+//! `cli` maps the command line onto them, one function per subcommand.
+//!
+//! Cargo features, all on by default: `cli` (the module `cli` and the `rpb` binary; it takes
+//! the other three), `plot` (`report::plot`, SVG figures through plotters), `certify`
+//! (`report::certify` and `core::lurie`: the dissipation SDP, solved by clarabel on the
+//! BLAS/LAPACK routines of the `rpb-lapack` crate) and `progress` (the training progress bar).
+//! With `default-features = false` the library is [`core`] and [`experiment`] — configs,
+//! scenario sets, training (`experiment::train::fit` for a plant of your own), evaluation —
+//! without command-line, plotting, terminal or solver crates.
 //!
 //! The data path of `rpb train`: [`experiment::config`] → [`experiment::train`] (the loop) →
 //! [`experiment::train::step::Trainer`] → [`core::rollout::ClosedLoop::batch_gradient`]
@@ -23,7 +31,13 @@
 // zipped slices read worse than the formula they implement.
 #![allow(clippy::needless_range_loop)]
 
+#[cfg(feature = "cli")]
 pub mod cli;
 pub mod core;
 pub mod experiment;
 pub mod report;
+
+// clarabel's PSD cones call BLAS/LAPACK symbols (`dgemm_`, …) that rpb-lapack defines: naming
+// the crate links it.
+#[cfg(feature = "certify")]
+use rpb_lapack as _;

@@ -357,6 +357,7 @@ fn gradients_do_not_depend_on_the_number_of_threads() {
     }
 }
 
+#[cfg(feature = "certify")]
 fn mismatch_run(ctrl: &Controller, true_plant: &Robots, seed: u64) -> (f64, f64) {
     let model = Robots::paper(2);
     let loss = corridor_loss();
@@ -391,6 +392,7 @@ fn mismatch_run(ctrl: &Controller, true_plant: &Robots, seed: u64) -> (f64, f64)
 /// exact α_Δ = h|Δb2|/m, the true plant's α(Fˣ) is bounded by its Lur'e LMI, and γ-REN
 /// controllers with a saturated M1 have a certified α(M); every verdict is "certified", and
 /// tracking is kept on the true plant.
+#[cfg(feature = "certify")]
 #[test]
 fn tracking_survives_a_mismatch_that_satisfies_a_certified_theorem_2() {
     use rpb::report::certify::{Verdict, certify, mismatch, plant_gain};
@@ -452,6 +454,7 @@ fn tracking_survives_a_mismatch_that_satisfies_a_certified_theorem_2() {
 /// The tracking error and ‖δ‖ after 4000 steps of a trained controller (a committed
 /// checkpoint in results/) on a true plant, for each of the first `n` test scenarios of its
 /// experiment.
+#[cfg(feature = "certify")]
 fn trained_on(run: &str, true_plant: &Robots, n: usize) -> Vec<(f64, f64)> {
     use rpb::experiment::io::Checkpoint;
     use rpb::experiment::scenario::{SetKind, scenario_set};
@@ -496,6 +499,7 @@ fn trained_on(run: &str, true_plant: &Robots, n: usize) -> Vec<(f64, f64)> {
 /// Theorem 2 says nothing, breaks the tracking of the paper's (contractive, uncertified)
 /// mountain controller — while the base controller alone and the certified controller keep
 /// it on the same plant.
+#[cfg(feature = "certify")]
 #[test]
 fn a_mass_mismatch_breaks_an_uncertified_controller() {
     use rpb::report::certify::{Verdict, certify, mismatch, plant_gain};
@@ -553,6 +557,7 @@ fn a_mass_mismatch_breaks_an_uncertified_controller() {
 }
 
 /// Largest singular value by power iteration on MᵀM (independent of the crate's SVD).
+#[cfg(feature = "certify")]
 fn power_norm(m: &rpb::core::linalg::Matrix) -> f64 {
     let mut v = vec![1.0; m.cols()];
     let mut s = 0.0;
@@ -574,6 +579,7 @@ fn power_norm(m: &rpb::core::linalg::Matrix) -> f64 {
 /// certified α(M) equals a (B γ + A L2) recomputed here from its parameters (L2 over W₁'s ŵ
 /// columns only), is above the empirical estimate, and within a factor 1.25 of it — an
 /// inflated or infinite bound fails. (Measured: 9.86 against 8.94.)
+#[cfg(feature = "certify")]
 #[test]
 fn certified_gain_of_the_trained_controller_is_recomputed_and_close_to_its_estimate() {
     use rpb::core::controller::M1;

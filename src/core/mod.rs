@@ -18,6 +18,7 @@ pub mod gain;
 pub mod lanes;
 pub mod linalg;
 pub mod loss;
+#[cfg(feature = "certify")]
 pub mod lurie;
 pub mod mlp;
 pub mod optim;

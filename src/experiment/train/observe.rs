@@ -8,13 +8,20 @@ use crate::core::loss::LossTerms;
 use crate::experiment::error::BadInput;
 use crate::experiment::io::{num, write_csv};
 use anyhow::Context;
-use std::io::{IsTerminal, Write};
+#[cfg(feature = "progress")]
+use std::io::IsTerminal;
+use std::io::Write;
 use std::path::Path;
+
+#[cfg(feature = "progress")]
+use indicatif::ProgressBar;
+#[cfg(not(feature = "progress"))]
+use no_bar::ProgressBar;
 
 /// Prints to stderr (unless quiet), appends to `train.log`, and drives the progress bar.
 pub struct Reporter {
     log: std::fs::File,
-    bar: Option<indicatif::ProgressBar>,
+    bar: Option<ProgressBar>,
     quiet: bool,
 }
 
@@ -27,6 +34,12 @@ impl Reporter {
             .append(true)
             .open(log_path)
             .with_context(|| format!("cannot open {}", log_path.display()))?;
+        #[cfg(not(feature = "progress"))]
+        let bar = {
+            let _ = epochs;
+            None
+        };
+        #[cfg(feature = "progress")]
         let bar = (!quiet && std::io::stderr().is_terminal()).then(|| {
             let b = indicatif::ProgressBar::new(epochs as u64);
             b.set_style(
@@ -68,6 +81,28 @@ impl Reporter {
     pub fn finish(&self) {
         if let Some(b) = &self.bar {
             b.finish_and_clear();
+        }
+    }
+}
+
+/// Without the `progress` feature no bar is drawn: a type with no values, so that the
+/// reporter's code is the same with and without it.
+#[cfg(not(feature = "progress"))]
+mod no_bar {
+    pub enum ProgressBar {}
+
+    impl ProgressBar {
+        pub fn set_position(&self, _: u64) {
+            match *self {}
+        }
+        pub fn println(&self, _: &str) {
+            match *self {}
+        }
+        pub fn set_message(&self, _: String) {
+            match *self {}
+        }
+        pub fn finish_and_clear(&self) {
+            match *self {}
         }
     }
 }

@@ -6,6 +6,7 @@
 //! Agent i's state is x[4i..4i+4] = [px, py, qx, qy]; its reference is r[2i..2i+2].
 //! The gains are the paper code's, given explicitly, or placed per axis ([`poles`]).
 
+#[cfg(feature = "certify")]
 pub mod lurie;
 pub mod poles;
 

@@ -1,8 +1,10 @@
 //! The eleven double-precision BLAS/LAPACK routines that clarabel's PSD cones call, in Rust.
 //!
-//! clarabel (feature `sdp-r`) declares them through the `blas`/`lapack` FFI crates, which
-//! expect a provider crate to link Fortran-ABI symbols (`dgemm_`, `dsyevr_`, …). This crate is
-//! that provider, under the name `r-src` so that the root `Cargo.toml` can patch it in. Every
+//! clarabel (feature `sdp`) declares them through the `blas`/`lapack` FFI crates, which
+//! expect some crate in the build to define Fortran-ABI symbols (`dgemm_`, `dsyevr_`, …).
+//! This crate defines them; rpb links it (`use rpb_lapack as _;`) under its `certify`
+//! feature, in place of clarabel's provider features (OpenBLAS, MKL, netlib, R), which need
+//! a C/Fortran library. Every
 //! argument is a pointer (Fortran ABI, no hidden string lengths in these declarations);
 //! matrices are column-major with a leading dimension. The semantics are those of the
 //! reference BLAS/LAPACK for the arguments clarabel uses (and the other documented flag
