@@ -357,6 +357,117 @@ fn gradients_do_not_depend_on_the_number_of_threads() {
     }
 }
 
+/// The builds of the kernels other than the generic one that this CPU runs; the others are
+/// skipped, and stderr says so.
+fn other_kernel_builds(test: &str) -> Vec<rpb::core::lanes::Kernels> {
+    use rpb::core::lanes::Kernels;
+    Kernels::ALL
+        .into_iter()
+        .filter(|&k| k != Kernels::Generic)
+        .filter(|k| {
+            if !k.available() {
+                eprintln!(
+                    "{test}: the {k} build is not compared: this CPU lacks {}",
+                    k.missing().join(", ")
+                );
+            }
+            k.available()
+        })
+        .collect()
+}
+
+/// A whole batch gradient (loss, collisions and every gradient entry) and a batch loss have
+/// the same bits in every build of the kernels this CPU runs (`rpb::core::lanes::Kernels`):
+/// the robots with every loss term, with and without model mismatch (the cotangent of ŵ),
+/// on 1 and 2 threads (the workers run the caller's build), blocks of 8, 4, 2 and 1; and a
+/// plant of every other kind with state limits.
+#[test]
+fn batch_gradients_have_the_same_bits_in_every_kernel_build() {
+    use rpb::core::lanes::Kernels;
+    let builds = other_kernel_builds("batch_gradients_have_the_same_bits_in_every_kernel_build");
+    let bits = |g: &rpb::core::rollout::BatchGradient| -> Vec<u64> {
+        let mut v: Vec<u64> = g.grad.iter().map(|x| x.to_bits()).collect();
+        v.push(g.summary.terms.total().to_bits());
+        v.push(g.summary.collisions as u64);
+        v
+    };
+    let mut rng = Rng::seed_from_u64(17);
+    let robots = Robots::paper(2);
+    let heavier = robots.with_physics(RobotPhysics {
+        mass: 1.3 * robots.physics().mass,
+        ..robots.physics()
+    });
+    let loss = corridor_loss();
+    let ctrl = Controller::random(&spec(Variant::Rpb, 0.3), 8, 4, &mut rng);
+    let compiled = ctrl.compile();
+    let scenarios: Vec<Scenario> = (0..15)
+        .map(|k| staggered_scenario(&mut rng, 2, k))
+        .collect();
+    for (what, model) in [("no mismatch", &robots), ("mismatch", &heavier)] {
+        let cl = ClosedLoop {
+            plant: &robots,
+            model,
+            controller: &compiled,
+            loss: &loss,
+        };
+        let run = |k: Kernels, threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                k.scope(|| {
+                    let g = cl.batch_gradient(&ctrl, &scenarios, 40);
+                    let l = cl.batch_loss(&scenarios, 40);
+                    (bits(&g), l.terms.total().to_bits(), l.collisions)
+                })
+                .unwrap()
+            })
+        };
+        let generic = run(Kernels::Generic, 1);
+        assert!(
+            generic.0.len() > 1000,
+            "{what}: {} entries",
+            generic.0.len()
+        );
+        for &k in &builds {
+            for threads in [1, 2] {
+                let got = run(k, threads);
+                assert!(got == generic, "robots, {what}: {k} on {threads} threads");
+            }
+        }
+    }
+    for (name, plant, scale, r_scale) in plants_of_every_kind().into_iter().skip(1) {
+        let loss = limit_loss(&plant);
+        let (nx, nr) = (plant.state_dim(), plant.reference_dim());
+        let ctrl = Controller::random(&spec(Variant::Rpb, 0.5), nx, nr, &mut rng);
+        let compiled = ctrl.compile();
+        let cl = ClosedLoop {
+            plant: &plant,
+            model: &plant,
+            controller: &compiled,
+            loss: &loss,
+        };
+        let scenarios: Vec<Scenario> = (0..7)
+            .map(|_| Scenario {
+                x0: random_vec(&mut rng, nx, scale),
+                reference: vec![random_vec(&mut rng, nr, r_scale)],
+                disturbances: (0..5)
+                    .map(|_| random_vec(&mut rng, nx, 0.1 * scale))
+                    .collect(),
+            })
+            .collect();
+        let run = |k: Kernels| {
+            k.scope(|| bits(&cl.batch_gradient(&ctrl, &scenarios, 30)))
+                .unwrap()
+        };
+        let generic = run(Kernels::Generic);
+        for &k in &builds {
+            assert!(run(k) == generic, "{name}: {k}");
+        }
+    }
+}
+
 #[cfg(feature = "certify")]
 fn mismatch_run(ctrl: &Controller, true_plant: &Robots, seed: u64) -> (f64, f64) {
     let model = Robots::paper(2);

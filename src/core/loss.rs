@@ -19,7 +19,7 @@
 //! differentiable everywhere; [`LossConfig::violation`] is the largest excess over the box
 //! itself, for metrics.
 
-use crate::core::lanes::{lanes, lanes_mut};
+use crate::core::lanes::{kernels, lanes, lanes_mut};
 use serde::{Deserialize, Serialize};
 
 /// A Gaussian obstacle bump. `radius` is used only by the metrics (obstacle intrusions).
@@ -247,8 +247,9 @@ impl LossConfig {
     }
 
     /// [`Self::limits_step`] for L rollouts in lockstep: lane q's penalty and gradient are
-    /// the bits of a one-lane call.
-    #[inline]
+    /// the bits of a one-lane call. (Inlined into the closed loop's step, in each build of
+    /// the kernels.)
+    #[inline(always)]
     pub fn limits_step_lanes<const L: usize>(
         &self,
         x: &[[f64; L]],
@@ -300,10 +301,24 @@ impl LossConfig {
         terms
     }
 
-    /// [`Self::step`] for L rollouts in lockstep ([`crate::core::lanes`]: element-major,
-    /// lane-minor): lane q's terms and gradient are the bits of a one-lane step of it.
-    #[inline]
-    pub fn step_lanes<const L: usize>(
+    kernels::multiversion! {
+        /// [`Self::step`] for L rollouts in lockstep ([`crate::core::lanes`]: element-major,
+        /// lane-minor): lane q's terms and gradient are the bits of a one-lane step of it.
+        /// Compiled once per build of the kernels ([`crate::core::lanes::Kernels`]).
+        pub fn step_lanes as [step_lanes_generic, step_lanes_avx2, step_lanes_avx512]
+            => step_lanes_body<const L: usize>
+            (
+                &self,
+                pos: &[[f64; L]],
+                vel: &[[f64; L]],
+                delta: &[[f64; L]],
+                r: &[[f64; L]],
+                grad: Option<LossGradLanes<'_, L>>,
+            ) -> [LossTerms; L];
+    }
+
+    #[inline(always)]
+    fn step_lanes_body<const L: usize>(
         &self,
         pos: &[[f64; L]],
         vel: &[[f64; L]],
@@ -432,7 +447,9 @@ impl LossConfig {
         n
     }
 
-    /// [`Self::collisions`] of L rollouts in lockstep.
+    /// [`Self::collisions`] of L rollouts in lockstep. (Inlined, as
+    /// [`Self::limits_step_lanes`].)
+    #[inline(always)]
     pub fn collisions_lanes<const L: usize>(&self, pos: &[[f64; L]]) -> [usize; L] {
         let mut n = [0; L];
         if !self.planar_agents {

@@ -325,7 +325,7 @@ impl CompiledMlp {
     }
 
     /// [`Self::forward`] for L rollouts in lockstep ([`crate::core::lanes`]).
-    #[inline]
+    #[inline(always)]
     pub fn forward_lanes<const L: usize>(&self, acts: &mut [[f64; L]]) {
         for piece in 0..self.forward_pieces() {
             self.forward_piece(acts, piece);
@@ -340,7 +340,7 @@ impl CompiledMlp {
 
     /// Piece `piece` of the forward pass ([`Self::forward_pieces`]), on the activations of
     /// the pieces before it.
-    #[inline]
+    #[inline(always)]
     pub fn forward_piece<const L: usize>(&self, acts: &mut [[f64; L]], piece: usize) {
         let k = piece / 2;
         let off: usize = self.widths[..k].iter().sum();
@@ -369,7 +369,7 @@ impl CompiledMlp {
 
     /// [`Self::backward`] for L rollouts in lockstep; without `g_in` the input cotangent (the
     /// first layer's transposed product) is not computed.
-    #[inline]
+    #[inline(always)]
     pub fn backward_lanes<const L: usize>(
         &self,
         acts: &[[f64; L]],

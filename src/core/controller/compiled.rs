@@ -146,7 +146,7 @@ impl CompiledController {
     /// disturbance ŵ and the reference r, fills the rest of `cur` and writes δ. Unless
     /// `m2_fresh`, `cur.acts` already holds M2's evaluation at this (ŵ, r) in every lane, and
     /// M2 is not evaluated again.
-    #[inline]
+    #[inline(always)]
     pub fn step<const L: usize>(
         &self,
         w_hat: &[[f64; L]],
@@ -222,7 +222,7 @@ impl CompiledController {
     /// back through M2 here, and the first step of the run pulls back its own plus the sum —
     /// M2's pull-back is linear in the cotangent and its Jacobian the same along the run. With
     /// every lane repeating, M2's pull-back is skipped (`cot.mlp_gz` is then not written).
-    #[inline]
+    #[inline(always)]
     pub fn step_vjp<const L: usize>(
         &self,
         rec: StepRef<'_, L>,
@@ -430,7 +430,7 @@ impl ControllerTape {
     }
 
     /// Step t of the tape's L rollouts in lockstep.
-    #[inline]
+    #[inline(always)]
     pub fn step_lanes<const L: usize>(
         &mut self,
         c: &CompiledController,
@@ -495,7 +495,7 @@ impl ControllerTape {
     }
 
     /// [`Self::step_vjp`] for the tape's L rollouts in lockstep.
-    #[inline]
+    #[inline(always)]
     pub fn step_vjp_lanes<const L: usize>(
         &mut self,
         c: &CompiledController,

@@ -22,9 +22,11 @@
 //! of ε·|f(x)|, glibc's own error included).
 //!
 //! The `*_slice` functions apply a function in place in blocks of 8 and 4 lanes (the last
-//! block padded), each block one straight-line kernel that LLVM turns into 256-bit
+//! block padded), each block one straight-line kernel that LLVM turns into vector
 //! operations; a plain loop over a short slice would instead run most of it in the scalar
-//! remainder of an unrolled vector loop.
+//! remainder of an unrolled vector loop. They and [`exp_lanes`] are compiled once per build
+//! of [`Kernels`] (with AVX-512, a block of 8 is one 512-bit kernel, `avx512`) and run the
+//! build [`Kernels::active`] names, with the same bits in every build.
 
 const INV_LN2: f64 = std::f64::consts::LOG2_E;
 /// ln 2 split as in fdlibm: LN2_HI has 32 significant bits, so n·LN2_HI is exact for the
@@ -141,72 +143,154 @@ pub fn tanh_split(x: f64) -> f64 {
     }
 }
 
-/// Applies `f` to every element, in straight-line blocks of 8 and 4 (see the module notes).
-#[inline(always)]
-fn map_slice(v: &mut [f64], f8: fn(&mut [f64; 8]), f4: fn(&mut [f64; 4])) {
-    let mut blocks = v.chunks_exact_mut(8);
-    for b in &mut blocks {
-        f8(b.try_into().expect("block of 8"));
-    }
-    let rest = blocks.into_remainder();
-    if rest.len() > 4 {
-        let mut a = [0.0; 8];
-        a[..rest.len()].copy_from_slice(rest);
-        f8(&mut a);
-        rest.copy_from_slice(&a[..rest.len()]);
-    } else if !rest.is_empty() {
-        let mut a = [0.0; 4];
-        a[..rest.len()].copy_from_slice(rest);
-        f4(&mut a);
-        rest.copy_from_slice(&a[..rest.len()]);
-    }
-}
-
-#[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+#[cfg(target_arch = "x86_64")]
 mod avx512;
 
-macro_rules! block_kernels {
-    ($name8:ident, $name4:ident, $f:ident) => {
-        // Not inlined: a separate small function keeps LLVM from vectorising across blocks
-        // (with shuffles and spills) instead of within one.
-        #[inline(never)]
-        fn $name8(a: &mut [f64; 8]) {
-            // With AVX-512: one 512-bit kernel, the same bits (see `avx512`).
-            #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
-            avx512::$name8(a);
-            #[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
-            a.iter_mut().for_each(|z| *z = $f(*z));
-        }
-        #[inline(never)]
-        fn $name4(a: &mut [f64; 4]) {
-            a.iter_mut().for_each(|z| *z = $f(*z));
-        }
-    };
-}
-block_kernels!(sigmoid8, sigmoid4, sigmoid);
-block_kernels!(tanh8, tanh4, tanh);
+use crate::core::lanes::Kernels;
+#[cfg(target_arch = "x86_64")]
+use crate::core::lanes::kernels;
 
 /// `v ← 1/(1 + e⁻ᵛ)` elementwise; the same values as [`sigmoid`].
+#[inline]
 pub fn sigmoid_slice(v: &mut [f64]) {
-    map_slice(v, sigmoid8, sigmoid4);
+    dispatch!(sigmoid_slice(v))
+}
+
+/// `v ← tanh v` elementwise; the same values as [`tanh`].
+#[inline]
+pub fn tanh_slice(v: &mut [f64]) {
+    dispatch!(tanh_slice(v))
 }
 
 /// `v ← eᵛ` for the L lanes of one element ([`crate::core::lanes`]); the same values as
 /// [`exp`]. Eight lanes are one block kernel.
-#[inline(always)]
+#[inline]
 pub fn exp_lanes<const L: usize>(v: &mut [f64; L]) {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
-    if L == 8 {
-        let v8: &mut [f64; 8] = v.as_mut_slice().try_into().expect("8 lanes");
-        avx512::exp8(v8);
-        return;
-    }
-    v.iter_mut().for_each(|z| *z = exp(*z));
+    dispatch!(exp_lanes::<L>(v))
 }
 
-/// `v ← tanh v` elementwise; the same values as [`tanh`].
-pub fn tanh_slice(v: &mut [f64]) {
-    map_slice(v, tanh8, tanh4);
+/// Calls function `f` of the build [`Kernels::active`] names (as in [`crate::core::lanes`]).
+macro_rules! dispatch {
+    ($f:ident $(:: <$($g:tt),*>)? ($($arg:expr),*)) => {
+        match Kernels::active() {
+            // SAFETY: `Kernels::active` names only builds whose instructions the CPU has.
+            #[cfg(target_arch = "x86_64")]
+            Kernels::Avx512 => unsafe { build_avx512::$f $(::<$($g),*>)? ($($arg),*) },
+            // SAFETY: as above.
+            #[cfg(target_arch = "x86_64")]
+            Kernels::Avx2 => unsafe { build_avx2::$f $(::<$($g),*>)? ($($arg),*) },
+            _ => build_generic::$f $(::<$($g),*>)? ($($arg),*),
+        }
+    };
+}
+use dispatch;
+
+/// Applies the block kernels `$f8` and `$f4` to every element of `$v`, in straight-line
+/// blocks of 8 and 4 (the last block padded; see the module notes).
+macro_rules! map_slice {
+    ($v:expr, $f8:ident, $f4:ident) => {{
+        let v: &mut [f64] = $v;
+        let mut blocks = v.chunks_exact_mut(8);
+        for b in &mut blocks {
+            $f8(b.try_into().expect("block of 8"));
+        }
+        let rest = blocks.into_remainder();
+        if rest.len() > 4 {
+            let mut a = [0.0; 8];
+            a[..rest.len()].copy_from_slice(rest);
+            $f8(&mut a);
+            rest.copy_from_slice(&a[..rest.len()]);
+        } else if !rest.is_empty() {
+            let mut a = [0.0; 4];
+            a[..rest.len()].copy_from_slice(rest);
+            $f4(&mut a);
+            rest.copy_from_slice(&a[..rest.len()]);
+        }
+    }};
+}
+
+/// The slice and lane functions, compiled once per build of [`Kernels`] (as the lane
+/// kernels are, [`crate::core::lanes`]): the same source, so the same bits; with AVX-512
+/// (`AVX512`), a block of 8 is one 512-bit kernel of `avx512`.
+macro_rules! builds {
+    ($($item:item)*) => {
+        /// For the target's baseline.
+        mod build_generic {
+            use super::*;
+            #[allow(dead_code)]
+            const AVX512: bool = false;
+            $($item)*
+        }
+        /// For x86-64-v3 (AVX2, FMA).
+        #[cfg(target_arch = "x86_64")]
+        mod build_avx2 {
+            use super::*;
+            const AVX512: bool = false;
+            $(kernels::avx2_build! { $item })*
+        }
+        /// For x86-64-v4 (AVX-512).
+        #[cfg(target_arch = "x86_64")]
+        mod build_avx512 {
+            use super::*;
+            const AVX512: bool = true;
+            $(kernels::avx512_build! { $item })*
+        }
+    };
+}
+
+builds! {
+    // Not inlined: a separate small function keeps LLVM from vectorising across blocks
+    // (with shuffles and spills) instead of within one.
+    #[inline(never)]
+    fn sigmoid8(a: &mut [f64; 8]) {
+        #[cfg(target_arch = "x86_64")]
+        if AVX512 {
+            // SAFETY: this is the AVX-512 build: the CPU has avx512f.
+            return unsafe { avx512::sigmoid8(a) };
+        }
+        a.iter_mut().for_each(|z| *z = sigmoid(*z));
+    }
+
+    #[inline(never)]
+    fn sigmoid4(a: &mut [f64; 4]) {
+        a.iter_mut().for_each(|z| *z = sigmoid(*z));
+    }
+
+    #[inline(never)]
+    fn tanh8(a: &mut [f64; 8]) {
+        #[cfg(target_arch = "x86_64")]
+        if AVX512 {
+            // SAFETY: as in `sigmoid8`.
+            return unsafe { avx512::tanh8(a) };
+        }
+        a.iter_mut().for_each(|z| *z = tanh(*z));
+    }
+
+    #[inline(never)]
+    fn tanh4(a: &mut [f64; 4]) {
+        a.iter_mut().for_each(|z| *z = tanh(*z));
+    }
+
+    #[inline]
+    pub(super) fn sigmoid_slice(v: &mut [f64]) {
+        map_slice!(v, sigmoid8, sigmoid4);
+    }
+
+    #[inline]
+    pub(super) fn tanh_slice(v: &mut [f64]) {
+        map_slice!(v, tanh8, tanh4);
+    }
+
+    #[inline]
+    pub(super) fn exp_lanes<const L: usize>(v: &mut [f64; L]) {
+        #[cfg(target_arch = "x86_64")]
+        if AVX512 && L == 8 {
+            let v8: &mut [f64; 8] = v.as_mut_slice().try_into().expect("8 lanes");
+            // SAFETY: as in `sigmoid8`.
+            return unsafe { avx512::exp8(v8) };
+        }
+        v.iter_mut().for_each(|z| *z = exp(*z));
+    }
 }
 
 #[cfg(test)]
@@ -284,6 +368,81 @@ mod tests {
         }
         assert!(tanh(f64::NAN).is_nan());
         assert_eq!(tanh(f64::INFINITY), 1.0);
+    }
+
+    /// Every build's block kernels against the generic build, bit for bit: every slice
+    /// length up to 40 (the blocks of 8 and 4 and the padded rest) over the special values of
+    /// every kernel (both clamps, NaN, ±0, ±∞, tiny and huge magnitudes) and random ones, and
+    /// the lane exponential for L = 1, 2, 4, 8.
+    #[test]
+    fn every_build_gives_the_generic_bits() {
+        let builds =
+            crate::core::lanes::tests::other_builds("fastmath::every_build_gives_the_generic_bits");
+        let mut rng = Rng::seed_from_u64(11);
+        let special = [
+            f64::NAN,
+            0.0,
+            -0.0,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            800.0,
+            -800.0,
+            709.5,
+            -708.5,
+            709.0,
+            -708.0,
+            1e-300,
+            -1e-300,
+            5e-324,
+            19.1,
+            -19.1,
+            0.625,
+            -0.625,
+            1e300,
+        ];
+        let same = |a: &[f64], b: &[f64]| {
+            a.iter()
+                .zip(b)
+                .all(|(x, y)| x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()))
+        };
+        fn lanes_exp<const L: usize>(x: &[f64]) -> Vec<f64> {
+            let mut out = x.to_vec();
+            for c in out.as_chunks_mut::<L>().0 {
+                exp_lanes(c);
+            }
+            out
+        }
+        for len in 0..=40 {
+            let x: Vec<f64> = (0..len)
+                .map(|i| {
+                    if i % 3 == 0 {
+                        special[(i / 3 + len) % special.len()]
+                    } else {
+                        30.0 * rng.normal()
+                    }
+                })
+                .collect();
+            let run = |k: Kernels| {
+                k.scope(|| {
+                    let (mut s, mut t) = (x.clone(), x.clone());
+                    sigmoid_slice(&mut s);
+                    tanh_slice(&mut t);
+                    let e = [lanes_exp::<1>(&x), lanes_exp::<2>(&x), lanes_exp::<4>(&x)];
+                    (s, t, e, lanes_exp::<8>(&x))
+                })
+                .unwrap()
+            };
+            let want = run(Kernels::Generic);
+            for &k in &builds {
+                let got = run(k);
+                assert!(same(&got.0, &want.0), "{k}: sigmoid, length {len}");
+                assert!(same(&got.1, &want.1), "{k}: tanh, length {len}");
+                for (g, w) in got.2.iter().zip(&want.2) {
+                    assert!(same(g, w), "{k}: exp lanes, length {len}");
+                }
+                assert!(same(&got.3, &want.3), "{k}: exp 8 lanes, length {len}");
+            }
+        }
     }
 
     #[test]

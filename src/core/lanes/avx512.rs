@@ -12,40 +12,53 @@ use std::arch::x86_64::{
     __m512d, _mm512_fmadd_pd, _mm512_loadu_pd, _mm512_set1_pd, _mm512_setzero_pd, _mm512_storeu_pd,
 };
 
-// SAFETY (every `unsafe` block below): this module is compiled only when the build enables
-// avx512f (`cfg(target_feature = "avx512f")`), so the instructions exist on the target; the
-// loads and stores go through references to exactly 8 f64.
+// Every function has `#[target_feature(enable = "avx512f")]`; the entry points ([`gemv`],
+// [`add_gt_a`]) are `unsafe` for that reason alone, and are called only by the AVX-512 build
+// of the parent module's kernels, which runs only where the CPU has avx512f
+// ([`super::Kernels::active`]).
+//
+// SAFETY (every `unsafe` block below): the loads and stores go through references to
+// exactly 8 f64.
 
-#[inline(always)]
+#[target_feature(enable = "avx512f")]
+#[inline]
 fn zero() -> __m512d {
-    unsafe { _mm512_setzero_pd() }
+    _mm512_setzero_pd()
 }
 
-#[inline(always)]
+#[target_feature(enable = "avx512f")]
+#[inline]
 fn splat(x: f64) -> __m512d {
-    unsafe { _mm512_set1_pd(x) }
+    _mm512_set1_pd(x)
 }
 
 /// a · b + c per lane, rounded once (f64::mul_add).
-#[inline(always)]
+#[target_feature(enable = "avx512f")]
+#[inline]
 fn fma(a: __m512d, b: __m512d, c: __m512d) -> __m512d {
-    unsafe { _mm512_fmadd_pd(a, b, c) }
+    _mm512_fmadd_pd(a, b, c)
 }
 
-#[inline(always)]
+#[target_feature(enable = "avx512f")]
+#[inline]
 fn load(v: &[f64; 8]) -> __m512d {
     unsafe { _mm512_loadu_pd(v.as_ptr()) }
 }
 
-#[inline(always)]
+#[target_feature(enable = "avx512f")]
+#[inline]
 fn store(dst: &mut [f64; 8], v: __m512d) {
     unsafe { _mm512_storeu_pd(dst.as_mut_ptr(), v) }
 }
 
 /// [`super::gemv`] for 8 lanes: up to 24 rows in one pass over the columns (one kernel per
 /// row count), more in blocks of 16, 8, 4, 2, 1.
+///
+/// # Safety
+/// The CPU must have avx512f.
+#[target_feature(enable = "avx512f")]
 #[inline]
-pub fn gemv(y: &mut [[f64; 8]], init: Init<'_>, a_cm: &[f64], x: &[[f64; 8]]) {
+pub unsafe fn gemv(y: &mut [[f64; 8]], init: Init<'_>, a_cm: &[f64], x: &[[f64; 8]]) {
     let rows = y.len();
     macro_rules! fixed {
         ($($r:literal)*) => {
@@ -59,11 +72,13 @@ pub fn gemv(y: &mut [[f64; 8]], init: Init<'_>, a_cm: &[f64], x: &[[f64; 8]]) {
     fixed!(1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18 19 20 21 22 23 24);
 }
 
+#[target_feature(enable = "avx512f")]
 #[inline(never)]
 fn rows_kernel<const R: usize>(y: &mut [[f64; 8]], init: Init<'_>, a_cm: &[f64], x: &[[f64; 8]]) {
     block::<R>(y, init, a_cm, R, 0, x);
 }
 
+#[target_feature(enable = "avx512f")]
 #[inline(never)]
 fn blocks(y: &mut [[f64; 8]], init: Init<'_>, a_cm: &[f64], x: &[[f64; 8]]) {
     let rows = y.len();
@@ -86,7 +101,8 @@ fn blocks(y: &mut [[f64; 8]], init: Init<'_>, a_cm: &[f64], x: &[[f64; 8]]) {
 }
 
 /// Rows `i0 .. i0 + B` of the product into `y` (length B).
-#[inline(always)]
+#[target_feature(enable = "avx512f")]
+#[inline]
 fn block<const B: usize>(
     y: &mut [[f64; 8]],
     init: Init<'_>,
@@ -115,7 +131,17 @@ fn block<const B: usize>(
 
 /// [`super::add_gt_a`] for 8 lanes, in register tiles of up to 4 × 4 entries (16
 /// accumulators, 8 loads per step).
-pub fn add_gt_a(c: &mut [f64], ldc: usize, col0: usize, g: LaneView<'_, 8>, a: LaneView<'_, 8>) {
+///
+/// # Safety
+/// The CPU must have avx512f.
+#[target_feature(enable = "avx512f")]
+pub unsafe fn add_gt_a(
+    c: &mut [f64],
+    ldc: usize,
+    col0: usize,
+    g: LaneView<'_, 8>,
+    a: LaneView<'_, 8>,
+) {
     let (r, w) = (g.width, a.width);
     for i in (0..r).step_by(4) {
         for j in (0..w).step_by(4) {
@@ -138,6 +164,7 @@ pub fn add_gt_a(c: &mut [f64], ldc: usize, col0: usize, g: LaneView<'_, 8>, a: L
 
 /// Entries (i .. i + R) × (j .. j + C): Σₜ per lane in one accumulator each, then the lanes
 /// in order into C.
+#[target_feature(enable = "avx512f")]
 #[inline(never)]
 #[allow(clippy::too_many_arguments)]
 fn tile<const R: usize, const C: usize>(

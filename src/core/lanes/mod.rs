@@ -13,9 +13,16 @@
 //! rollout's forward pass and vector–Jacobian products do not depend on the block it runs in
 //! (tested bit for bit). Only the parameter-gradient sums Σₜ gₜ aₜᵀ ([`add_gt_a`]) mix the
 //! lanes of a block, in a fixed order.
+//!
+//! Each kernel is compiled once per build of [`Kernels`] (the target's baseline, x86-64-v3,
+//! x86-64-v4 with the 512-bit kernels of `avx512` for blocks of 8) and the public functions
+//! call the build [`Kernels::active`] names: the same bits in every build ([`kernels`]).
 
-#[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+#[cfg(target_arch = "x86_64")]
 mod avx512;
+pub mod kernels;
+
+pub use kernels::{Kernels, KernelsError};
 
 /// L values of one element, one per rollout of a block.
 pub type Lane<const L: usize> = [f64; L];
@@ -56,72 +63,11 @@ pub enum Init<'a> {
 /// go in register blocks of 8 (L ≤ 4) or 4 (L = 8) rows × L lanes.
 #[inline]
 pub fn gemv<const L: usize>(y: &mut [[f64; L]], init: Init<'_>, a_cm: &[f64], x: &[[f64; L]]) {
-    let rows = y.len();
-    debug_assert_eq!(a_cm.len(), rows * x.len());
+    debug_assert_eq!(a_cm.len(), y.len() * x.len());
     if let Init::Bias(b) = init {
-        debug_assert_eq!(b.len(), rows);
+        debug_assert_eq!(b.len(), y.len());
     }
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
-    if L == 8 {
-        let (y8, x8) = (
-            y.as_flattened_mut().as_chunks_mut::<8>().0,
-            x.as_flattened().as_chunks::<8>().0,
-        );
-        return avx512::gemv(y8, init, a_cm, x8);
-    }
-    if L == 1 {
-        macro_rules! fixed {
-            ($($r:literal)*) => {
-                match rows {
-                    0 => {}
-                    $($r => rows_kernel::<L, $r>(y, init, a_cm, x),)*
-                    _ => blocks::<L, 8>(y, init, a_cm, x),
-                }
-            };
-        }
-        fixed!(1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18 19 20 21 22 23 24);
-    } else if L <= 4 {
-        blocks::<L, 8>(y, init, a_cm, x);
-    } else {
-        blocks::<L, 4>(y, init, a_cm, x);
-    }
-}
-
-#[inline(never)]
-fn rows_kernel<const L: usize, const R: usize>(
-    y: &mut [[f64; L]],
-    init: Init<'_>,
-    a_cm: &[f64],
-    x: &[[f64; L]],
-) {
-    block::<L, R>(y, init, a_cm, R, 0, x);
-}
-
-/// Blocks of `B` rows, then 4, 2, 1.
-#[inline(never)]
-fn blocks<const L: usize, const B: usize>(
-    y: &mut [[f64; L]],
-    init: Init<'_>,
-    a_cm: &[f64],
-    x: &[[f64; L]],
-) {
-    let rows = y.len();
-    let mut i = 0;
-    while i + B <= rows {
-        block::<L, B>(&mut y[i..i + B], init, a_cm, rows, i, x);
-        i += B;
-    }
-    if B > 4 && i + 4 <= rows {
-        block::<L, 4>(&mut y[i..i + 4], init, a_cm, rows, i, x);
-        i += 4;
-    }
-    if i + 2 <= rows {
-        block::<L, 2>(&mut y[i..i + 2], init, a_cm, rows, i, x);
-        i += 2;
-    }
-    if i < rows {
-        block::<L, 1>(&mut y[i..i + 1], init, a_cm, rows, i, x);
-    }
+    dispatch!(gemv::<L>(y, init, a_cm, x))
 }
 
 /// Rows `i0 .. i0 + B` of the product into `y` (length B).
@@ -175,7 +121,7 @@ impl<'a, const L: usize> LaneView<'a, L> {
     }
 
     /// This view with its lane count spelled out (`L == 8`).
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+    #[cfg(target_arch = "x86_64")]
     fn as_lanes8(self) -> LaneView<'a, 8> {
         LaneView {
             data: self.data.as_flattened().as_chunks::<8>().0,
@@ -208,6 +154,7 @@ impl<'a, const L: usize> LaneView<'a, L> {
 /// entry sums over t in order in one accumulator per lane, then adds the lanes in order.
 /// Register tiles of 2 × 4 entries (eight named L-lane accumulators: named, so that they stay
 /// in vector registers), then single entries at the edges.
+#[inline]
 pub fn add_gt_a<const L: usize>(
     c: &mut [f64],
     ldc: usize,
@@ -218,32 +165,7 @@ pub fn add_gt_a<const L: usize>(
     debug_assert_eq!(g.steps, a.steps);
     let (r, w) = (g.width, a.width);
     debug_assert!(r == 0 || w == 0 || (r - 1) * ldc + col0 + w <= c.len());
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
-    if L == 8 {
-        return avx512::add_gt_a(c, ldc, col0, g.as_lanes8(), a.as_lanes8());
-    }
-    let mut put = |i: usize, j: usize, lanes: &[f64; L]| {
-        let mut s = lanes[0];
-        for &v in &lanes[1..] {
-            s += v;
-        }
-        c[i * ldc + col0 + j] += s;
-    };
-    let (r2, w4) = (r - r % 2, w - w % 4);
-    for i in (0..r2).step_by(2) {
-        for j in (0..w4).step_by(4) {
-            let acc = tile_2x4(g, a, i, j);
-            for (k, lanes) in acc.iter().enumerate() {
-                put(i + k / 4, j + k % 4, lanes);
-            }
-        }
-    }
-    for i in 0..r {
-        let cols = if i < r2 { w4..w } else { 0..w };
-        for j in cols {
-            put(i, j, &tile_1x1(g, a, i, j));
-        }
-    }
+    dispatch!(add_gt_a::<L>(c, ldc, col0, g, a))
 }
 
 #[inline(always)]
@@ -253,74 +175,242 @@ fn fma_lanes<const L: usize>(acc: &mut [f64; L], x: &[f64; L], y: &[f64; L]) {
     }
 }
 
-#[inline(never)]
-fn tile_2x4<const L: usize>(
-    g: LaneView<'_, L>,
-    a: LaneView<'_, L>,
-    i: usize,
-    j: usize,
-) -> [[f64; L]; 8] {
-    let z = [0.0; L];
-    let (mut c00, mut c01, mut c02, mut c03) = (z, z, z, z);
-    let (mut c10, mut c11, mut c12, mut c13) = (z, z, z, z);
-    for t in 0..g.steps {
-        let gr: &[[f64; L]; 2] = g.data[t * g.stride + g.offset + i..][..2]
-            .try_into()
-            .expect("two rows");
-        let ar: &[[f64; L]; 4] = a.data[t * a.stride + a.offset + j..][..4]
-            .try_into()
-            .expect("four columns");
-        fma_lanes(&mut c00, &gr[0], &ar[0]);
-        fma_lanes(&mut c01, &gr[0], &ar[1]);
-        fma_lanes(&mut c02, &gr[0], &ar[2]);
-        fma_lanes(&mut c03, &gr[0], &ar[3]);
-        fma_lanes(&mut c10, &gr[1], &ar[0]);
-        fma_lanes(&mut c11, &gr[1], &ar[1]);
-        fma_lanes(&mut c12, &gr[1], &ar[2]);
-        fma_lanes(&mut c13, &gr[1], &ar[3]);
-    }
-    [c00, c01, c02, c03, c10, c11, c12, c13]
-}
-
-#[inline(never)]
-fn tile_1x1<const L: usize>(
-    g: LaneView<'_, L>,
-    a: LaneView<'_, L>,
-    i: usize,
-    j: usize,
-) -> [f64; L] {
-    let mut acc = [0.0; L];
-    for t in 0..g.steps {
-        fma_lanes(
-            &mut acc,
-            &g.data[t * g.stride + g.offset + i],
-            &a.data[t * a.stride + a.offset + j],
-        );
-    }
-    acc
-}
-
 /// `out += Σₜ Σ_q gₜ,q` (the bias gradients): per element, over t in order per lane, then the
 /// lanes in order.
+#[inline]
 pub fn add_col_sums<const L: usize>(out: &mut [f64], g: LaneView<'_, L>) {
-    for (i, o) in out.iter_mut().enumerate() {
-        let mut acc = [0.0; L];
-        for t in 0..g.steps {
-            let v = &g.row(t)[i];
-            for q in 0..L {
-                acc[q] += v[q];
+    dispatch!(add_col_sums::<L>(out, g))
+}
+
+/// Calls kernel `f` of the build [`Kernels::active`] names.
+macro_rules! dispatch {
+    ($f:ident :: <$($g:tt),*> ($($arg:expr),*)) => {
+        match Kernels::active() {
+            // SAFETY: `Kernels::active` names only builds whose instructions the CPU has.
+            #[cfg(target_arch = "x86_64")]
+            Kernels::Avx512 => unsafe { build_avx512::$f::<$($g),*>($($arg),*) },
+            // SAFETY: as above.
+            #[cfg(target_arch = "x86_64")]
+            Kernels::Avx2 => unsafe { build_avx2::$f::<$($g),*>($($arg),*) },
+            _ => build_generic::$f::<$($g),*>($($arg),*),
+        }
+    };
+}
+use dispatch;
+
+/// The kernels, compiled once per build of [`Kernels`] (one module each, every function
+/// with the build's `#[target_feature]`): the same source, so the same bits. With AVX-512
+/// (`AVX512`), blocks of 8 lanes take the hand-written 512-bit kernels of `avx512`.
+macro_rules! builds {
+    ($($item:item)*) => {
+        /// The kernels for the target's baseline.
+        mod build_generic {
+            use super::*;
+            #[allow(dead_code)]
+            const AVX512: bool = false;
+            $($item)*
+        }
+        /// The kernels for x86-64-v3 (AVX2, FMA).
+        #[cfg(target_arch = "x86_64")]
+        mod build_avx2 {
+            use super::*;
+            const AVX512: bool = false;
+            $(kernels::avx2_build! { $item })*
+        }
+        /// The kernels for x86-64-v4 (AVX-512).
+        #[cfg(target_arch = "x86_64")]
+        mod build_avx512 {
+            use super::*;
+            const AVX512: bool = true;
+            $(kernels::avx512_build! { $item })*
+        }
+    };
+}
+
+builds! {
+    /// With one lane, up to 24 rows in one pass over the columns (one kernel per row count);
+    /// with more, register blocks of 8 (L ≤ 4) or 4 (L = 8) rows; with AVX-512 and 8 lanes,
+    /// the 512-bit kernels.
+    #[inline]
+    pub(super) fn gemv<const L: usize>(
+        y: &mut [[f64; L]],
+        init: Init<'_>,
+        a_cm: &[f64],
+        x: &[[f64; L]],
+    ) {
+        let rows = y.len();
+        #[cfg(target_arch = "x86_64")]
+        if AVX512 && L == 8 {
+            let (y8, x8) = (
+                y.as_flattened_mut().as_chunks_mut::<8>().0,
+                x.as_flattened().as_chunks::<8>().0,
+            );
+            // SAFETY: this is the AVX-512 build: the CPU has avx512f.
+            return unsafe { avx512::gemv(y8, init, a_cm, x8) };
+        }
+        if L == 1 {
+            macro_rules! fixed {
+                ($($r:literal)*) => {
+                    match rows {
+                        0 => {}
+                        $($r => rows_kernel::<L, $r>(y, init, a_cm, x),)*
+                        _ => blocks::<L, 8>(y, init, a_cm, x),
+                    }
+                };
+            }
+            fixed!(1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18 19 20 21 22 23 24);
+        } else if L <= 4 {
+            blocks::<L, 8>(y, init, a_cm, x);
+        } else {
+            blocks::<L, 4>(y, init, a_cm, x);
+        }
+    }
+
+    #[inline(never)]
+    fn rows_kernel<const L: usize, const R: usize>(
+        y: &mut [[f64; L]],
+        init: Init<'_>,
+        a_cm: &[f64],
+        x: &[[f64; L]],
+    ) {
+        block::<L, R>(y, init, a_cm, R, 0, x);
+    }
+
+    /// Blocks of `B` rows, then 4, 2, 1.
+    #[inline(never)]
+    fn blocks<const L: usize, const B: usize>(
+        y: &mut [[f64; L]],
+        init: Init<'_>,
+        a_cm: &[f64],
+        x: &[[f64; L]],
+    ) {
+        let rows = y.len();
+        let mut i = 0;
+        while i + B <= rows {
+            block::<L, B>(&mut y[i..i + B], init, a_cm, rows, i, x);
+            i += B;
+        }
+        if B > 4 && i + 4 <= rows {
+            block::<L, 4>(&mut y[i..i + 4], init, a_cm, rows, i, x);
+            i += 4;
+        }
+        if i + 2 <= rows {
+            block::<L, 2>(&mut y[i..i + 2], init, a_cm, rows, i, x);
+            i += 2;
+        }
+        if i < rows {
+            block::<L, 1>(&mut y[i..i + 1], init, a_cm, rows, i, x);
+        }
+    }
+
+    /// Register tiles of 2 × 4 entries, then single entries at the edges; with AVX-512 and
+    /// 8 lanes, the 512-bit kernel (tiles of up to 4 × 4).
+    #[inline]
+    pub(super) fn add_gt_a<const L: usize>(
+        c: &mut [f64],
+        ldc: usize,
+        col0: usize,
+        g: LaneView<'_, L>,
+        a: LaneView<'_, L>,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if AVX512 && L == 8 {
+            // SAFETY: this is the AVX-512 build: the CPU has avx512f.
+            return unsafe { avx512::add_gt_a(c, ldc, col0, g.as_lanes8(), a.as_lanes8()) };
+        }
+        let (r, w) = (g.width, a.width);
+        let mut put = |i: usize, j: usize, lanes: &[f64; L]| {
+            let mut s = lanes[0];
+            for &v in &lanes[1..] {
+                s += v;
+            }
+            c[i * ldc + col0 + j] += s;
+        };
+        let (r2, w4) = (r - r % 2, w - w % 4);
+        for i in (0..r2).step_by(2) {
+            for j in (0..w4).step_by(4) {
+                let acc = tile_2x4(g, a, i, j);
+                for (k, lanes) in acc.iter().enumerate() {
+                    put(i + k / 4, j + k % 4, lanes);
+                }
             }
         }
-        let mut s = acc[0];
-        for &v in &acc[1..] {
-            s += v;
+        for i in 0..r {
+            let cols = if i < r2 { w4..w } else { 0..w };
+            for j in cols {
+                put(i, j, &tile_1x1(g, a, i, j));
+            }
         }
-        *o += s;
+    }
+
+    #[inline(never)]
+    fn tile_2x4<const L: usize>(
+        g: LaneView<'_, L>,
+        a: LaneView<'_, L>,
+        i: usize,
+        j: usize,
+    ) -> [[f64; L]; 8] {
+        let z = [0.0; L];
+        let (mut c00, mut c01, mut c02, mut c03) = (z, z, z, z);
+        let (mut c10, mut c11, mut c12, mut c13) = (z, z, z, z);
+        for t in 0..g.steps {
+            let gr: &[[f64; L]; 2] = g.data[t * g.stride + g.offset + i..][..2]
+                .try_into()
+                .expect("two rows");
+            let ar: &[[f64; L]; 4] = a.data[t * a.stride + a.offset + j..][..4]
+                .try_into()
+                .expect("four columns");
+            fma_lanes(&mut c00, &gr[0], &ar[0]);
+            fma_lanes(&mut c01, &gr[0], &ar[1]);
+            fma_lanes(&mut c02, &gr[0], &ar[2]);
+            fma_lanes(&mut c03, &gr[0], &ar[3]);
+            fma_lanes(&mut c10, &gr[1], &ar[0]);
+            fma_lanes(&mut c11, &gr[1], &ar[1]);
+            fma_lanes(&mut c12, &gr[1], &ar[2]);
+            fma_lanes(&mut c13, &gr[1], &ar[3]);
+        }
+        [c00, c01, c02, c03, c10, c11, c12, c13]
+    }
+
+    #[inline(never)]
+    fn tile_1x1<const L: usize>(
+        g: LaneView<'_, L>,
+        a: LaneView<'_, L>,
+        i: usize,
+        j: usize,
+    ) -> [f64; L] {
+        let mut acc = [0.0; L];
+        for t in 0..g.steps {
+            fma_lanes(
+                &mut acc,
+                &g.data[t * g.stride + g.offset + i],
+                &a.data[t * a.stride + a.offset + j],
+            );
+        }
+        acc
+    }
+
+    #[inline]
+    pub(super) fn add_col_sums<const L: usize>(out: &mut [f64], g: LaneView<'_, L>) {
+        for (i, o) in out.iter_mut().enumerate() {
+            let mut acc = [0.0; L];
+            for t in 0..g.steps {
+                let v = &g.row(t)[i];
+                for q in 0..L {
+                    acc[q] += v[q];
+                }
+            }
+            let mut s = acc[0];
+            for &v in &acc[1..] {
+                s += v;
+            }
+            *o += s;
+        }
     }
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::core::rng::Rng;
 
@@ -412,6 +502,116 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The builds other than the generic one that this CPU runs (stderr names the others).
+    pub(crate) fn other_builds(test: &str) -> Vec<Kernels> {
+        Kernels::ALL
+            .into_iter()
+            .filter(|&k| k != Kernels::Generic)
+            .filter(|k| {
+                if !k.available() {
+                    eprintln!(
+                        "{test}: the {k} build is not compared: this CPU lacks {}",
+                        k.missing().join(", ")
+                    );
+                }
+                k.available()
+            })
+            .collect()
+    }
+
+    /// Random values with signed zeros, subnormals and large magnitudes mixed in.
+    fn awkward(n: usize, rng: &mut Rng) -> Vec<f64> {
+        let special = [0.0, -0.0, 5e-324, -2.2e-308, 1e300, -1e-300, 1.0, -1.0];
+        (0..n)
+            .map(|i| {
+                if rng.uniform_in(0.0, 1.0) < 0.15 {
+                    special[i % special.len()]
+                } else {
+                    rng.normal()
+                }
+            })
+            .collect()
+    }
+
+    fn same_bits(a: &[f64], b: &[f64]) -> bool {
+        a.len() == b.len()
+            && a.iter()
+                .zip(b)
+                .all(|(x, y)| x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()))
+    }
+
+    /// Every build of [`gemv`] against the generic one, bit for bit: every row count up to
+    /// 40 (each fixed-row kernel, the register blocks and their edges), L = 1, 2, 4, 8, the
+    /// three kinds of [`Init`].
+    fn gemv_builds_agree<const L: usize>(builds: &[Kernels], rng: &mut Rng) {
+        for rows in 0..=40 {
+            for cols in [1, 3, 13] {
+                let a = awkward(rows * cols, rng);
+                let b = awkward(rows, rng);
+                let x = awkward(cols * L, rng);
+                let y0 = awkward(rows * L, rng);
+                for init in [Init::Zero, Init::Add, Init::Bias(&b)] {
+                    let run = |k: Kernels| {
+                        let mut y = y0.clone();
+                        k.scope(|| gemv::<L>(lanes_mut(&mut y), init, &a, lanes(&x)))
+                            .unwrap();
+                        y
+                    };
+                    let want = run(Kernels::Generic);
+                    for &k in builds {
+                        assert!(same_bits(&run(k), &want), "{k}: L {L}, {rows} × {cols}");
+                    }
+                }
+            }
+        }
+    }
+
+    /// Every build of [`add_gt_a`] and [`add_col_sums`] against the generic one, bit for bit,
+    /// for every tile shape and edge (r, w = 1 .. 11) and L = 1, 2, 4, 8.
+    fn gradient_sum_builds_agree<const L: usize>(builds: &[Kernels], rng: &mut Rng) {
+        let (steps, k) = (7, 14);
+        for r in 1..=11 {
+            for w in 1..=11 {
+                let g = awkward(steps * r * L, rng);
+                let a = awkward(steps * k * L, rng);
+                let ldc = w + 2;
+                let c0 = awkward(r * ldc, rng);
+                let run = |kb: Kernels| {
+                    let mut c = c0.clone();
+                    let mut sums = c0[..r].to_vec();
+                    kb.scope(|| {
+                        let gv = LaneView::full(lanes::<L>(&g), steps, r);
+                        let av = LaneView::full(lanes::<L>(&a), steps, k).cols(2, w);
+                        add_gt_a::<L>(&mut c, ldc, 1, gv, av);
+                        add_col_sums::<L>(&mut sums, gv);
+                    })
+                    .unwrap();
+                    (c, sums)
+                };
+                let (want_c, want_s) = run(Kernels::Generic);
+                for &kb in builds {
+                    let (c, sums) = run(kb);
+                    assert!(same_bits(&c, &want_c), "{kb}: L {L}, {r} × {w}");
+                    assert!(same_bits(&sums, &want_s), "{kb}: L {L}, {r} columns");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn every_build_gives_the_generic_bits() {
+        let builds = other_builds("lanes::every_build_gives_the_generic_bits");
+        let mut rng = Rng::seed_from_u64(9);
+        gemv_builds_agree::<1>(&builds, &mut rng);
+        gemv_builds_agree::<2>(&builds, &mut rng);
+        gemv_builds_agree::<4>(&builds, &mut rng);
+        gemv_builds_agree::<8>(&builds, &mut rng);
+        gradient_sum_builds_agree::<1>(&builds, &mut rng);
+        gradient_sum_builds_agree::<2>(&builds, &mut rng);
+        gradient_sum_builds_agree::<4>(&builds, &mut rng);
+        gradient_sum_builds_agree::<8>(&builds, &mut rng);
     }
 
     #[test]

@@ -175,7 +175,7 @@ impl CompiledRen {
     /// equilibrium's chain of dependent tanh's), then [`Self::chain_end`]: a caller with other
     /// independent work (the controller's MLP) may put it between the links, where the
     /// processor runs it during the chain's latency.
-    #[inline]
+    #[inline(always)]
     pub fn step_lanes<const L: usize>(
         &self,
         s: &mut [[f64; L]],
@@ -190,7 +190,7 @@ impl CompiledRen {
     }
 
     /// The pre-activations z = Λ⁻¹(C1 ξ + D12 u) into the w block of s = [ξ; u; w].
-    #[inline]
+    #[inline(always)]
     pub fn chain_start<const L: usize>(&self, s: &mut [[f64; L]]) {
         let RenDims {
             state: n,
@@ -207,7 +207,7 @@ impl CompiledRen {
     /// known, it is added into every later row (column j of D11), so consecutive tanh's are
     /// separated by a single multiply-add. Each zᵢ still sums its terms in the order
     /// j = 0, 1, … The branch-free tanh evaluates all lanes in one vector kernel.
-    #[inline]
+    #[inline(always)]
     pub fn chain_link<const L: usize>(&self, s: &mut [[f64; L]], j: usize) {
         let RenDims {
             state: n,
@@ -230,7 +230,7 @@ impl CompiledRen {
     }
 
     /// ξ⁺ and y from the completed s.
-    #[inline]
+    #[inline(always)]
     pub fn chain_end<const L: usize>(
         &self,
         s: &[[f64; L]],
@@ -273,7 +273,7 @@ impl CompiledRen {
     }
 
     /// [`Self::step_vjp`] for L rollouts in lockstep.
-    #[inline]
+    #[inline(always)]
     pub fn step_vjp_lanes<const L: usize>(
         &self,
         s: &[[f64; L]],

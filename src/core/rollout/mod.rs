@@ -32,6 +32,12 @@
 //! when rayon has only one), and the block gradients are summed in block order, so the
 //! result is bit-identical whatever the number of threads.
 //!
+//! The entry points of a block ([`ClosedLoop::gradient_block`], [`ClosedLoop::simulate_block`],
+//! [`ClosedLoop::simulate`]) are compiled once per build of the kernels
+//! ([`crate::core::lanes::Kernels`]), with the forward steps, the backward sweep and the
+//! controller's step inlined into each, and run the build that `Kernels::active` names (a
+//! batch's worker threads the caller's): the same bits in every build.
+//!
 //! Without model mismatch ŵₜ = (f + wₜ) − f is exactly 0 wherever wₜ = 0, i.e. after x₀
 //! unless a scenario has disturbances: M2's input (ŵₜ, rₜ) then repeats while the reference
 //! holds, and the controller tape shares one M2 evaluation among the steps of such a run
@@ -46,7 +52,7 @@ pub mod tape;
 pub use tape::{Tape, with_thread_tape};
 
 use crate::core::controller::{CompiledController, Controller, ControllerGrads};
-use crate::core::lanes::{Lane, lanes, lanes_mut};
+use crate::core::lanes::{Kernels, Lane, kernels, lanes, lanes_mut};
 use crate::core::loss::{LossConfig, LossGradLanes, LossTerms};
 use crate::core::plant::Plant;
 use crate::core::plant::lanes::set_lane;
@@ -199,7 +205,11 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
     /// Plant, controller and loss run on all lanes at once. With `grad_scale`, also records
     /// scale × the loss gradient at t with respect to (xₜ, δₜ). Returns each rollout's loss
     /// terms of step t and collision count.
-    #[inline]
+    ///
+    /// Inlined into every build of the entry points ([`Self::gradient_block`],
+    /// [`Self::simulate_block`], [`Self::simulate`]), so that it is compiled with each build's
+    /// instructions ([`crate::core::lanes::kernels`]).
+    #[inline(always)]
     pub fn forward_step<const L: usize>(
         &self,
         scs: &[&Scenario; L],
@@ -328,9 +338,17 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         std::array::from_fn(|q| (terms[q], collisions[q]))
     }
 
-    /// Simulates one rollout without a gradient. Returns the loss (mean over the horizon) and
-    /// collision count; fills `record` if given.
-    pub fn simulate(
+    kernels::multiversion! {
+        /// Simulates one rollout without a gradient. Returns the loss (mean over the horizon)
+        /// and collision count; fills `record` if given. Runs the build of the kernels that
+        /// [`Kernels::active`] names (the same bits in every build).
+        pub fn simulate as [simulate_generic, simulate_avx2, simulate_avx512] => simulate_body
+            (&self, sc: &Scenario, horizon: usize, record: Option<&mut Trajectory>)
+            -> RolloutSummary;
+    }
+
+    #[inline(always)]
+    fn simulate_body(
         &self,
         sc: &Scenario,
         horizon: usize,
@@ -371,9 +389,18 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         }
     }
 
-    /// Simulates a block of L rollouts in lockstep, without a gradient or a record: each
-    /// rollout's summary, the same bits as [`Self::simulate`] of it alone.
-    pub fn simulate_block<const L: usize>(
+    kernels::multiversion! {
+        /// Simulates a block of L rollouts in lockstep, without a gradient or a record: each
+        /// rollout's summary, the same bits as [`Self::simulate`] of it alone. Runs the build
+        /// of the kernels that [`Kernels::active`] names.
+        pub fn simulate_block
+            as [simulate_block_generic, simulate_block_avx2, simulate_block_avx512]
+            => simulate_block_body<const L: usize>
+            (&self, scs: &[&Scenario; L], horizon: usize) -> [RolloutSummary; L];
+    }
+
+    #[inline(always)]
+    fn simulate_block_body<const L: usize>(
         &self,
         scs: &[&Scenario; L],
         horizon: usize,
@@ -409,9 +436,25 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         s
     }
 
-    /// Losses of a block of L rollouts in lockstep and the gradient of their sum: the
-    /// explicit-form gradients are *added* into `grads`. `tape` is resized if it does not fit.
-    pub fn gradient_block<const L: usize>(
+    kernels::multiversion! {
+        /// Losses of a block of L rollouts in lockstep and the gradient of their sum: the
+        /// explicit-form gradients are *added* into `grads`. `tape` is resized if it does not
+        /// fit. Runs the build of the kernels that [`Kernels::active`] names (the same bits in
+        /// every build).
+        pub fn gradient_block
+            as [gradient_block_generic, gradient_block_avx2, gradient_block_avx512]
+            => gradient_block_body<const L: usize>
+            (
+                &self,
+                scs: &[&Scenario; L],
+                horizon: usize,
+                tape: &mut Tape,
+                grads: &mut ControllerGrads,
+            ) -> [RolloutSummary; L];
+    }
+
+    #[inline(always)]
+    fn gradient_block_body<const L: usize>(
         &self,
         scs: &[&Scenario; L],
         horizon: usize,
@@ -447,7 +490,8 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
     /// The backward sweep over a recorded horizon: carries the cotangents of (x, v, δ) and of
     /// the REN state from the last step to the first, through the loss, the controller, the
     /// model and the plant, recording the controller's cotangents on the tape; on all lanes
-    /// at once.
+    /// at once. Inlined, as [`Self::forward_step`] is.
+    #[inline(always)]
     fn backward<const L: usize>(&self, horizon: usize, tape: &mut Tape) {
         let plant = self.plant;
         let (nx, nv, nr, rl, ml) = (tape.nx, tape.nv, tape.nr, tape.rec_len, tape.model_rec_len);
@@ -570,13 +614,17 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
                 total.add(&g);
             }
         } else {
+            // The worker threads run the caller's build of the kernels.
+            let kernels = Kernels::active();
             let per_block: Vec<(Vec<RolloutSummary>, ControllerGrads)> = blocks
                 .par_iter()
                 .map(|block| {
-                    let mut g = ControllerGrads::zeros(controller);
-                    let mut out = Vec::with_capacity(block.len());
-                    self.run_block(block, horizon, &mut g, &mut out);
-                    (out, g)
+                    kernels.scope_unchecked(|| {
+                        let mut g = ControllerGrads::zeros(controller);
+                        let mut out = Vec::with_capacity(block.len());
+                        self.run_block(block, horizon, &mut g, &mut out);
+                        (out, g)
+                    })
                 })
                 .collect();
             for (out, g) in &per_block {
@@ -615,9 +663,10 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
                 .flat_map(|block| self.simulate_run(block, horizon))
                 .collect()
         } else {
+            let kernels = Kernels::active();
             let per_block: Vec<Vec<RolloutSummary>> = blocks
                 .par_iter()
-                .map(|block| self.simulate_run(block, horizon))
+                .map(|block| kernels.scope_unchecked(|| self.simulate_run(block, horizon)))
                 .collect();
             per_block.into_iter().flatten().collect()
         };

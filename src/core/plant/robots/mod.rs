@@ -15,7 +15,7 @@ pub use poles::{AxisGains, PolePlacement, place_axis};
 use super::Plant;
 use super::lanes::{output_tracked, output_vjp_tracked};
 use crate::core::fastmath::{tanh, tanh_slice};
-use crate::core::lanes::{Init, Lane, gemv, lanes, lanes_mut};
+use crate::core::lanes::{Init, Lane, gemv, kernels, lanes, lanes_mut};
 use crate::core::linalg::Matrix;
 use serde::{Deserialize, Serialize};
 
@@ -201,6 +201,27 @@ impl Robots {
 // path. Larger teams fall back to a heap buffer.
 const MAX_AGENTS: usize = 16;
 
+/// Binds `$buf` to `$n` zeroed lane vectors of width `$l`: on the stack for up to
+/// [`MAX_AGENTS`] agents' worth (a small buffer for the paper's two robots, whose zeroing is
+/// part of every step). A macro, not a function taking a closure, so that the code using the
+/// buffer stays in the function (and the build of the kernels) that declares it.
+macro_rules! zeroed_lanes {
+    ($buf:ident, $n:expr, $l:expr) => {
+        let n: usize = $n;
+        let (mut small, mut large, mut heap);
+        let $buf: &mut [Lane<$l>] = if n <= 8 {
+            small = [[0.0; $l]; 8];
+            &mut small[..n]
+        } else if n <= 4 * MAX_AGENTS {
+            large = [[0.0; $l]; 4 * MAX_AGENTS];
+            &mut large[..n]
+        } else {
+            heap = vec![[0.0; $l]; n];
+            &mut heap[..]
+        };
+    };
+}
+
 impl Plant for Robots {
     fn state_dim(&self) -> usize {
         4 * self.agents
@@ -232,17 +253,16 @@ impl Plant for Robots {
         x_next: &mut [f64],
         v_next: &mut [f64],
     ) {
-        with_lanes(2 * self.agents, |rec: &mut [Lane<1>]| {
-            self.step_lanes::<1>(
-                lanes(x),
-                lanes(v),
-                lanes(delta),
-                lanes(r),
-                lanes_mut(x_next),
-                lanes_mut(v_next),
-                rec,
-            )
-        });
+        zeroed_lanes!(rec, 2 * self.agents, 1);
+        self.step_lanes::<1>(
+            lanes(x),
+            lanes(v),
+            lanes(delta),
+            lanes(r),
+            lanes_mut(x_next),
+            lanes_mut(v_next),
+            rec,
+        );
     }
 
     #[inline]
@@ -258,19 +278,18 @@ impl Plant for Robots {
         gv: &mut [f64],
         gdelta: &mut [f64],
     ) {
-        with_lanes(2 * self.agents, |rec: &mut [Lane<1>]| {
-            for (i, th) in rec.iter_mut().enumerate() {
-                *th = [tanh(x[4 * (i / 2) + i % 2 + 2])];
-            }
-            self.step_vjp_impl::<1>(
-                rec,
-                lanes(gx_next),
-                lanes(gv_next),
-                lanes_mut(gx),
-                lanes_mut(gv),
-                lanes_mut(gdelta),
-            )
-        });
+        zeroed_lanes!(rec, 2 * self.agents, 1);
+        for (i, th) in rec.iter_mut().enumerate() {
+            *th = [tanh(x[4 * (i / 2) + i % 2 + 2])];
+        }
+        self.step_vjp_impl::<1>(
+            rec,
+            lanes(gx_next),
+            lanes(gv_next),
+            lanes_mut(gx),
+            lanes_mut(gv),
+            lanes_mut(gdelta),
+        );
     }
 
     /// tanh(q) of every axis: the drag term's, reused by the VJP (its derivative 1 − tanh²).
@@ -367,11 +386,44 @@ impl Plant for Robots {
 }
 
 impl Robots {
-    /// [`Plant::step_lanes`]: L rollouts side by side; writes tanh(q) per axis into
-    /// `tanh_q`. The per-rollout step is its one-lane case.
+    kernels::multiversion! {
+        /// [`Plant::step_lanes`]: L rollouts side by side; writes tanh(q) per axis into
+        /// `tanh_q`. The per-rollout step is its one-lane case. Compiled once per build of
+        /// the kernels ([`crate::core::lanes::Kernels`]).
+        #[allow(clippy::too_many_arguments)]
+        fn step_impl as [step_impl_generic, step_impl_avx2, step_impl_avx512]
+            => step_impl_body<const L: usize>
+            (
+                &self,
+                x: &[Lane<L>],
+                v: &[Lane<L>],
+                delta: &[Lane<L>],
+                r: &[Lane<L>],
+                x_next: &mut [Lane<L>],
+                v_next: &mut [Lane<L>],
+                tanh_q: &mut [Lane<L>],
+            );
+    }
+
+    kernels::multiversion! {
+        /// [`Plant::step_vjp_lanes`], given tanh(q) per axis as [`Self::step_impl`] left it;
+        /// compiled once per build of the kernels.
+        fn step_vjp_impl as [step_vjp_impl_generic, step_vjp_impl_avx2, step_vjp_impl_avx512]
+            => step_vjp_impl_body<const L: usize>
+            (
+                &self,
+                tanh_q: &[Lane<L>],
+                gx_next: &[Lane<L>],
+                gv_next: &[Lane<L>],
+                gx: &mut [Lane<L>],
+                gv: &mut [Lane<L>],
+                gdelta: &mut [Lane<L>],
+            );
+    }
+
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn step_impl<const L: usize>(
+    fn step_impl_body<const L: usize>(
         &self,
         x: &[Lane<L>],
         v: &[Lane<L>],
@@ -390,33 +442,30 @@ impl Robots {
                 v_next[i][q] = v[i][q] + (r[i][q] + delta[i][q] - p[q]);
             }
         }
-        with_lanes(nr, |force: &mut [Lane<L>]| {
-            // F = −K_p x − K_i v⁺ (the sign is carried by the gains)
-            gemv(force, Init::Zero, &self.kp_cm, x);
-            gemv(force, Init::Add, &self.ki_cm, v_next);
-            // tanh(q) of every axis and lane at once, in block kernels.
-            for (i, th) in tanh_q.iter_mut().enumerate() {
-                *th = x[4 * (i / 2) + i % 2 + 2];
+        zeroed_lanes!(force, nr, L);
+        // F = −K_p x − K_i v⁺ (the sign is carried by the gains)
+        gemv(force, Init::Zero, &self.kp_cm, x);
+        gemv(force, Init::Add, &self.ki_cm, v_next);
+        // tanh(q) of every axis and lane at once, in block kernels.
+        for (i, th) in tanh_q.iter_mut().enumerate() {
+            *th = x[4 * (i / 2) + i % 2 + 2];
+        }
+        tanh_slice(tanh_q.as_flattened_mut());
+        for i in 0..nr {
+            let base = 4 * (i / 2) + i % 2;
+            let th = tanh_q[i];
+            for l in 0..L {
+                let (p, q, th) = (x[base][l], x[base + 2][l], th[l]);
+                x_next[base][l] = p + h * q;
+                x_next[base + 2][l] = q + h * (-k / mass * p - b / mass * q)
+                    - h * b2 / mass * th
+                    - h / mass * force[i][l];
             }
-            tanh_slice(tanh_q.as_flattened_mut());
-            for i in 0..nr {
-                let base = 4 * (i / 2) + i % 2;
-                let th = tanh_q[i];
-                for l in 0..L {
-                    let (p, q, th) = (x[base][l], x[base + 2][l], th[l]);
-                    x_next[base][l] = p + h * q;
-                    x_next[base + 2][l] = q + h * (-k / mass * p - b / mass * q)
-                        - h * b2 / mass * th
-                        - h / mass * force[i][l];
-                }
-            }
-        });
+        }
     }
 
-    /// [`Plant::step_vjp_lanes`], given tanh(q) per axis as [`Self::step_impl`] left it.
-    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn step_vjp_impl<const L: usize>(
+    fn step_vjp_impl_body<const L: usize>(
         &self,
         tanh_q: &[Lane<L>],
         gx_next: &[Lane<L>],
@@ -427,47 +476,31 @@ impl Robots {
     ) {
         let nr = 2 * self.agents;
         let RobotPhysics { h, mass, k, b, b2 } = self.phys;
-        with_lanes(2 * nr, |buf: &mut [Lane<L>]| {
-            let (g_force, gv_total) = buf.split_at_mut(nr);
-            // x⁺ depends on F through −h/m F (the sign of F = −K… is carried by the gains).
-            for i in 0..nr {
-                let base = 4 * (i / 2) + i % 2;
-                for q in 0..L {
-                    g_force[i][q] = -h / mass * gx_next[base + 2][q];
-                }
+        zeroed_lanes!(buf, 2 * nr, L);
+        let (g_force, gv_total) = buf.split_at_mut(nr);
+        // x⁺ depends on F through −h/m F (the sign of F = −K… is carried by the gains).
+        for i in 0..nr {
+            let base = 4 * (i / 2) + i % 2;
+            for q in 0..L {
+                g_force[i][q] = -h / mass * gx_next[base + 2][q];
             }
-            // F = K_p x + K_i v⁺ up to the sign folded above: gx += K_pᵀ gF, gv⁺ += K_iᵀ gF.
-            gv_total.copy_from_slice(gv_next);
-            gemv(gv_total, Init::Add, &self.ki_rm, g_force);
-            gemv(gx, Init::Add, &self.kp_rm, g_force);
-            for i in 0..nr {
-                let base = 4 * (i / 2) + i % 2;
-                for q in 0..L {
-                    let (gp_next, gq_next) = (gx_next[base][q], gx_next[base + 2][q]);
-                    let th = tanh_q[i][q];
-                    gx[base][q] += gp_next - h * k / mass * gq_next - gv_total[i][q];
-                    gx[base + 2][q] += h * gp_next
-                        + gq_next * (1.0 - h * b / mass - h * b2 / mass * (1.0 - th * th));
-                    gv[i][q] += gv_total[i][q];
-                    gdelta[i][q] += gv_total[i][q];
-                }
+        }
+        // F = K_p x + K_i v⁺ up to the sign folded above: gx += K_pᵀ gF, gv⁺ += K_iᵀ gF.
+        gv_total.copy_from_slice(gv_next);
+        gemv(gv_total, Init::Add, &self.ki_rm, g_force);
+        gemv(gx, Init::Add, &self.kp_rm, g_force);
+        for i in 0..nr {
+            let base = 4 * (i / 2) + i % 2;
+            for q in 0..L {
+                let (gp_next, gq_next) = (gx_next[base][q], gx_next[base + 2][q]);
+                let th = tanh_q[i][q];
+                gx[base][q] += gp_next - h * k / mass * gq_next - gv_total[i][q];
+                gx[base + 2][q] +=
+                    h * gp_next + gq_next * (1.0 - h * b / mass - h * b2 / mass * (1.0 - th * th));
+                gv[i][q] += gv_total[i][q];
+                gdelta[i][q] += gv_total[i][q];
             }
-        });
-    }
-}
-
-/// Runs `f` on `n` zeroed lane vectors: on the stack for up to [`MAX_AGENTS`] agents' worth
-/// (a small buffer for the paper's two robots, whose zeroing is part of every step).
-#[inline(always)]
-fn with_lanes<const L: usize, R>(n: usize, f: impl FnOnce(&mut [Lane<L>]) -> R) -> R {
-    if n <= 8 {
-        let mut stack = [[0.0; L]; 8];
-        f(&mut stack[..n])
-    } else if n <= 4 * MAX_AGENTS {
-        let mut stack = [[0.0; L]; 4 * MAX_AGENTS];
-        f(&mut stack[..n])
-    } else {
-        f(&mut vec![[0.0; L]; n])
+        }
     }
 }
 
