@@ -12,6 +12,7 @@ fn main() {
         .build_global()
         .expect("thread pool");
     let p = Problem::paper(Variant::Rpb, 100, 64, 1);
+    print!("{}", rpb::experiment::bench::kernels_line());
     let (warm, sample, reps) = (Duration::from_millis(300), Duration::from_millis(100), 21);
     println!(
         "{:<34} {:>12} {:>12} {:>12}",

@@ -62,6 +62,38 @@ fn stdout(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).to_string()
 }
 
+/// `RPB_KERNELS` forces a build of the kernels; a name that is not a build, or a build this
+/// CPU cannot run, is bad input (exit code 2) that names the choices.
+#[test]
+fn rpb_kernels_forces_a_build_and_refuses_a_bad_one() {
+    use rpb::core::lanes::Kernels;
+    let run = |value: &str| {
+        Command::new(env!("CARGO_BIN_EXE_rpb"))
+            .arg("--version")
+            .env("RPB_KERNELS", value)
+            .output()
+            .expect("run rpb")
+    };
+    for k in Kernels::ALL {
+        let o = run(k.name());
+        if k.available() {
+            assert_eq!(code(&o), 0, "{k}: {}", stderr(&o));
+        } else {
+            assert_refused(&o, "this CPU lacks");
+        }
+    }
+    for ok in ["", "auto"] {
+        assert_eq!(code(&run(ok)), 0, "{ok:?}");
+    }
+    let o = run("avx-512");
+    assert_refused(&o, "RPB_KERNELS=\"avx-512\" is not a kernel build");
+    assert!(
+        stderr(&o).contains("generic, avx2 or avx512"),
+        "{}",
+        stderr(&o)
+    );
+}
+
 /// The quick config with `[training] epochs` replaced.
 fn quick_with(epochs: usize) -> String {
     QUICK.replace("epochs = 20", &format!("epochs = {epochs}"))
@@ -1321,11 +1353,20 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
         "b",
     ]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
+    // The build of the kernels it ran, in the report and in every row.
+    let kernels = rpb::core::lanes::Kernels::process_default().name();
+    assert!(
+        stdout(&o).contains(&format!("kernels: {kernels} (")),
+        "{}",
+        stdout(&o)
+    );
     let bench = sb.read("b/bench.csv");
     let mut lines = bench.lines();
     assert_eq!(
         lines.next(),
-        Some("case,threads,median_s,min_s,max_s,repeats,rollouts_per_s,counted_gflop_per_s")
+        Some(
+            "case,threads,median_s,min_s,max_s,repeats,rollouts_per_s,counted_gflop_per_s,kernels"
+        )
     );
     let cases: Vec<String> = lines.map(str::to_string).collect();
     assert_eq!(cases.len(), 7, "{bench}");
@@ -1340,10 +1381,11 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
         "\"epoch",
     ]) {
         assert!(case.starts_with(want), "{case}");
-        let median: f64 = case.rsplit(',').nth(5).unwrap().parse().unwrap();
+        assert_eq!(case.rsplit(',').next(), Some(kernels), "{case}");
+        let median: f64 = case.rsplit(',').nth(6).unwrap().parse().unwrap();
         assert!(median > 0.0 && median.is_finite(), "{case}");
         // A counted GFLOP/s figure for every case with gradients, none for the forward one.
-        let gflops = case.rsplit(',').next().unwrap();
+        let gflops = case.rsplit(',').nth(1).unwrap();
         if want == "forward rollout" {
             assert_eq!(gflops, "", "{case}");
         } else {

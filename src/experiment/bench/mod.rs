@@ -6,6 +6,7 @@ pub mod cases;
 pub mod timing;
 
 use crate::core::controller::{Controller, ControllerSpec, Variant};
+use crate::core::lanes::Kernels;
 use crate::core::rng::Rng;
 use crate::experiment::config::Experiment;
 use crate::experiment::scenario::{SetKind, scenario_set};
@@ -86,6 +87,8 @@ pub struct Row {
     pub throughput: Option<f64>,
     /// Counted GFLOP/s ([`cases::counted_flops`]) where the case computes gradients.
     pub gflops: Option<f64>,
+    /// The build of the kernels that ran ([`Kernels::active`]).
+    pub kernels: Kernels,
 }
 
 /// Two independent one-thread workers side by side, each running `reps` epochs on its own
@@ -157,6 +160,7 @@ pub fn run_epochs(s: &Suite, label: &str) -> Vec<Row> {
             throughput: Some(n as f64 / timing.median),
             gflops: Some(n as f64 * flops / timing.median / 1e9),
             timing,
+            kernels: Kernels::active(),
         })
         .collect()
 }
@@ -197,6 +201,7 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
             gflops: rollouts
                 .filter(|_| grad)
                 .map(|n| n as f64 * flops / timing.median / 1e9),
+            kernels: Kernels::active(),
         });
     };
     let t = one.install(|| measure(forward_rollout(p), warm, sample, reps));
@@ -266,6 +271,7 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
         throughput: Some(n as f64 / t.median),
         gflops: Some(n as f64 * counted_flops(&disturbed) / t.median / 1e9),
         timing: t,
+        kernels: Kernels::active(),
     });
     rows
 }
@@ -300,6 +306,7 @@ pub fn table(s: &Suite, rows: &[Row]) -> String {
         "rpb bench — {} (median of repeats; min–max in brackets)\n",
         s.label
     );
+    out.push_str(&kernels_line());
     out.push_str(&format!(
         "{:<56} {:>7} {:>12} {:>26} {:>12} {:>9}\n",
         "case", "threads", "median", "[min – max]", "rollouts/s", "GFLOP/s"
@@ -344,8 +351,27 @@ pub fn table(s: &Suite, rows: &[Row]) -> String {
     out
 }
 
+/// Which build of the kernels runs, how it was chosen, and how to force another.
+pub fn kernels_line() -> String {
+    let k = Kernels::active();
+    let how = match std::env::var(crate::core::lanes::kernels::ENV) {
+        Ok(v) if !v.trim().is_empty() && v.trim() != "auto" => {
+            format!(
+                "forced by {}={}",
+                crate::core::lanes::kernels::ENV,
+                v.trim()
+            )
+        }
+        _ => format!(
+            "the widest this CPU runs; {}=generic|avx2|avx512 forces one",
+            crate::core::lanes::kernels::ENV
+        ),
+    };
+    format!("kernels: {k} ({how})\n")
+}
+
 /// The columns of bench.csv.
-pub const BENCH_COLUMNS: [&str; 8] = [
+pub const BENCH_COLUMNS: [&str; 9] = [
     "case",
     "threads",
     "median_s",
@@ -354,13 +380,14 @@ pub const BENCH_COLUMNS: [&str; 8] = [
     "repeats",
     "rollouts_per_s",
     "counted_gflop_per_s",
+    "kernels",
 ];
 
 /// Whether `bytes` are a bench.csv rpb wrote (so that it may replace them): today's header,
-/// or that of earlier versions (without the GFLOP/s column).
+/// or that of earlier versions (without the kernels column, or also without the GFLOP/s
+/// column; each a prefix of today's).
 pub fn is_bench_csv(bytes: &[u8]) -> bool {
-    bytes.starts_with(BENCH_COLUMNS.join(",").as_bytes())
-        || bytes.starts_with(BENCH_COLUMNS[..7].join(",").as_bytes())
+    bytes.starts_with(BENCH_COLUMNS[..7].join(",").as_bytes())
 }
 
 /// bench.csv: one row per case.
@@ -378,6 +405,7 @@ pub fn csv_bytes(rows: &[Row]) -> anyhow::Result<Vec<u8>> {
             r.timing.repeats.to_string(),
             r.throughput.map_or(String::new(), num),
             r.gflops.map_or(String::new(), num),
+            r.kernels.name().to_string(),
         ])?;
     }
     w.into_inner().map_err(|e| anyhow::anyhow!("csv: {e}"))
@@ -406,6 +434,7 @@ mod tests {
             },
             throughput: None,
             gflops: None,
+            kernels: Kernels::Generic,
         };
         let rows = [row(1, 0.2), row(2, 0.125)];
         let s = epochs_summary(&m, "mountain config", &rows);
