@@ -40,7 +40,7 @@ configs() {
 }
 
 cargo build --release --locked --quiet
-new_bin="$root/target/release/rpb"
+new_bin="${CARGO_TARGET_DIR:-$root/target}/release/rpb"
 
 train_all() { # BIN DIR
   local bin=$1 dir=$2
@@ -64,7 +64,7 @@ case "$mode" in
     wt=$(mktemp -d)
     trap 'git worktree remove --force "$wt" >/dev/null 2>&1 || true' EXIT
     git worktree add --detach --quiet "$wt" "$rev"
-    (cd "$wt" && cargo build --release --locked --quiet)
+    (cd "$wt" && CARGO_TARGET_DIR="$wt/target" cargo build --release --locked --quiet)
     base_dir="$root/target/identity/$(git rev-parse --short "$rev")"
     train_all "$wt/target/release/rpb" "$base_dir" ;;
 esac
