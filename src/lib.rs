@@ -6,6 +6,10 @@
 //! REN and M2 a bounded MLP. Tracking is kept for any parameter values; training by
 //! backpropagation through time only shapes the transient.
 //!
+//! Start from [`prelude`]: the names a library user needs (plants and the `Plant` trait, the
+//! controller, the closed loop, the trainers, evaluation, checkpoints, configs, scenario sets,
+//! certificates), each with an example.
+//!
 //! Three layers, each a folder, each depending only on the ones below it:
 //! - [`core`]: the mathematics (RENs, MLP, plants, the controller, the loss, the closed loop
 //!   and its exact gradient, Adam), knowing nothing of TOML, files or the command line;
@@ -35,6 +39,7 @@
 pub mod cli;
 pub mod core;
 pub mod experiment;
+pub mod prelude;
 pub mod report;
 
 // clarabel's PSD cones call BLAS/LAPACK symbols (`dgemm_`, …) that rpb-lapack defines: naming

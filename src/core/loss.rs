@@ -47,6 +47,22 @@ impl Obstacle {
     }
 }
 
+/// The training loss of a rollout: quadratic tracking, speed and offset terms, soft state
+/// limits, and the robots' collision and obstacle terms.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// // Tracking weight 10, speed 0.1, offset 10⁻³, and a soft limit on state 0.
+/// let mut loss = LossConfig::quadratic(10.0, 0.1, 1e-3);
+/// loss.limits.push(StateLimit { state: 0, min: Some(-1.0), max: Some(1.0), weight: 50.0, margin: 0.0 });
+/// assert_eq!(loss.limits.len(), 1);
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LossConfig {
     /// Weight of the tracking error |e|² (Q).
@@ -73,6 +89,20 @@ pub struct LossConfig {
 /// A soft box constraint min ≤ `x[state]` ≤ max (either bound may be absent), penalised by
 /// weight · (excess)² beyond the box shrunk by `margin` on each side (a safety margin in
 /// training); violations are counted against the box itself.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// // At most 0.5 for state 2, penalised from 0.4 on.
+/// let limit = StateLimit { state: 2, min: None, max: Some(0.5), weight: 100.0, margin: 0.1 };
+/// let loss = LossConfig { limits: vec![limit], ..LossConfig::quadratic(1.0, 0.0, 0.0) };
+/// assert_eq!(loss.limits[0].state, 2);
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StateLimit {
@@ -116,6 +146,22 @@ impl StateLimit {
 }
 
 /// The weighted loss terms (already multiplied by their weights).
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// let c = Controller::random(&exp.controller, exp.state_dim(), exp.reference_dim(), &mut Rng::seed_from_u64(1)).compile();
+/// let cl = ClosedLoop { plant: &exp.plant, model: &exp.plant, controller: &c, loss: &exp.loss };
+/// let terms: LossTerms = cl.batch_loss(&[Scenario::constant(vec![0.0; 8], vec![1.0, 2.0, -1.0, 2.0])], 30).terms;
+/// assert!(terms.total().is_finite() && terms.total() > 0.0);
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct LossTerms {
     pub tracking: f64,

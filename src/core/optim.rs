@@ -6,6 +6,20 @@
 use serde::{Deserialize, Serialize};
 
 /// Hyper-parameters; the defaults are PyTorch's.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// // PyTorch's defaults but the learning rate.
+/// let config = AdamConfig { lr: 1e-3, ..AdamConfig::default() };
+/// let options = FitOptions { adam: config, ..FitOptions::default() };
+/// assert_eq!(options.adam.lr, 1e-3);
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AdamConfig {
@@ -26,6 +40,25 @@ impl Default for AdamConfig {
     }
 }
 
+/// Adam (Kingma & Ba) over a flat parameter vector; its moments are part of a checkpoint.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// // Minimise (p − 3)² from p = 0.
+/// let mut adam = Adam::new(AdamConfig { lr: 0.1, ..AdamConfig::default() }, 1);
+/// let mut p = [0.0];
+/// for _ in 0..500 {
+///     let grad = [2.0 * (p[0] - 3.0)];
+///     adam.update(&mut p, &grad, 0.1);
+/// }
+/// assert!((p[0] - 3.0).abs() < 1e-2);
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Adam {
     pub config: AdamConfig,

@@ -10,6 +10,23 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+/// The random number generator of rpb: seeded, with streams derived by label, so that
+/// results depend on the seed only.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// // The same seed and label give the same stream, on every machine and thread count.
+/// let mut a = Rng::derived(1, "my/init");
+/// let mut b = Rng::derived(1, "my/init");
+/// assert_eq!(a.uniform_in(-1.0, 1.0), b.uniform_in(-1.0, 1.0));
+/// assert_ne!(Rng::derived(1, "my/init").normal(), Rng::derived(1, "other").normal());
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Rng {
     inner: ChaCha8Rng,

@@ -105,6 +105,25 @@ macro_rules! metrics {
     ($( $name:ident : $ty:ty, $defined:ident, $unit:literal, $description:literal; )*) => {
         /// What `rpb eval` reports (`metrics.json`, `metrics.csv`, and the summary table).
         /// `None`: not defined for this plant or loss, or without data (see the module doc).
+        ///
+        /// # Example
+        ///
+        /// ```
+        /// use rpb::prelude::*;
+        ///
+        /// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+        /// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+        /// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+        /// let test_set = scenario_set(&exp.data, exp.seed, SetKind::Test)?;
+        /// let base = Controller::random(&ControllerSpec::paper(Variant::Base), 8, 4, &mut Rng::seed_from_u64(0));
+        /// let settings = EvalSettings { target_tolerance: exp.data.target_tolerance, time_step: exp.plant.time_step() };
+        /// let (m, _) = evaluate_plant(&exp.plant, &exp.plant, &base, &exp.loss, &test_set, 60, 60, 0, &settings);
+        /// assert_eq!(m.non_finite_rollouts, 0);
+        /// assert!(m.mean_loss.is_some_and(f64::is_finite));
+        /// println!("{}", serde_json::to_string_pretty(&m)?); // as metrics.json
+        /// # Ok(())
+        /// # }
+        /// ```
         #[derive(Clone, Debug, Default, PartialEq, Serialize)]
         pub struct Metrics {
             /// The controller's variant (`rpb`, `bpb`, `base`).
@@ -450,6 +469,21 @@ fn segment_facts<P: Plant>(
 
 /// How [`evaluate_plant`] measures: the settling tolerance on the tracking error and the
 /// duration of a step (for settling times).
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// // Settled within 5 cm; steps of 50 ms.
+/// let settings = EvalSettings { target_tolerance: 0.05, time_step: 0.05 };
+/// assert!(settings.target_tolerance < exp.data.target_tolerance);
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EvalSettings {
     pub target_tolerance: f64,
@@ -459,6 +493,23 @@ pub struct EvalSettings {
 /// Evaluates `controller` on `scenarios`, simulated on `plant` with the controller's model
 /// `model` (pass the same object for no mismatch); returns the metrics and the
 /// trajectories of the first `keep` scenarios. Works for any [`Plant`].
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// let test_set = scenario_set(&exp.data, exp.seed, SetKind::Test)?;
+/// let base = Controller::random(&ControllerSpec::paper(Variant::Base), 8, 4, &mut Rng::seed_from_u64(0));
+/// let settings = EvalSettings { target_tolerance: exp.data.target_tolerance, time_step: exp.plant.time_step() };
+/// let (metrics, kept) = evaluate_plant(&exp.plant, &exp.plant, &base, &exp.loss, &test_set, 60, 100, 2, &settings);
+/// assert_eq!((metrics.scenarios, kept.len()), (test_set.len(), 2));
+/// # Ok(())
+/// # }
+/// ```
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate_plant<P: Plant, M: Plant>(
     plant: &P,

@@ -133,6 +133,26 @@ impl DataSpec {
     }
 }
 
+/// Which of an experiment's three scenario sets: training, validation or test (see
+/// [`scenario_set`] for the seeds each is drawn from).
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// // The test set comes from `data.test_seed`, not the training seed: every training seed
+/// // is tested on the same scenarios.
+/// let test = scenario_set(&exp.data, exp.seed, SetKind::Test)?;
+/// let train = scenario_set(&exp.data, exp.seed, SetKind::Train)?;
+/// assert_eq!((train.len(), test.len()), (20, 20));
+/// assert_ne!(train[0], test[0]);
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SetKind {
     Train,
@@ -369,6 +389,22 @@ fn reached_reference(
 /// `seed`/"train" (`seed` the experiment's, so it moves with `--seed`), the validation and
 /// test sets from `data.test_seed`/"validation" and `data.test_seed`/"test" (the same for
 /// every training seed).
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// let a = scenario_set(&exp.data, exp.seed, SetKind::Validation)?;
+/// let b = scenario_set(&exp.data, exp.seed, SetKind::Validation)?;
+/// assert_eq!(a, b);
+/// assert_eq!(a.len(), 10);
+/// # Ok(())
+/// # }
+/// ```
 pub fn scenario_set(data: &DataSpec, seed: u64, kind: SetKind) -> Result<Vec<Scenario>, String> {
     let stream_seed = match kind {
         SetKind::Train => seed,

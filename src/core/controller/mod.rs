@@ -26,6 +26,25 @@ use crate::core::ren::{
 use crate::core::rng::Rng;
 use serde::{Deserialize, Serialize};
 
+/// Which controller runs: rPB (the paper's method), bPB (the baseline) or the base
+/// controller alone.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// for variant in [Variant::Rpb, Variant::Bpb, Variant::Base] {
+///     let spec = ControllerSpec::paper(variant);
+///     let c = Controller::random(&spec, exp.state_dim(), exp.reference_dim(), &mut Rng::seed_from_u64(1));
+///     assert_eq!(c.num_params() == 0, variant == Variant::Base); // the base controller: δ = 0
+/// }
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Hash)]
 #[serde(rename_all = "snake_case")]
 pub enum Variant {
@@ -54,6 +73,24 @@ impl std::fmt::Display for Variant {
 }
 
 /// Architecture and initialisation of a controller (what a config describes).
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// // The paper's sizes, with a larger REN.
+/// let spec = ControllerSpec { ren_state: 12, ..ControllerSpec::paper(Variant::Rpb) };
+/// let c = Controller::random(&spec, exp.state_dim(), exp.reference_dim(), &mut Rng::seed_from_u64(1));
+/// assert!(c.num_params() > Controller::random(
+///     &ControllerSpec::paper(Variant::Rpb), exp.state_dim(), exp.reference_dim(), &mut Rng::seed_from_u64(1),
+/// ).num_params());
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ControllerSpec {
     pub variant: Variant,
@@ -198,6 +235,25 @@ impl M1 {
 }
 
 /// The operator M with its parameters.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// let mut c = Controller::random(&exp.controller, exp.state_dim(), exp.reference_dim(), &mut Rng::seed_from_u64(7));
+/// // Its parameters as one flat vector (the order of the gradient of ClosedLoop::batch_gradient).
+/// let mut flat = c.flat_params();
+/// assert_eq!(flat.len(), c.num_params());
+/// flat[0] += 1e-3;
+/// c.set_flat_params(&flat);
+/// assert_eq!(c.flat_params(), flat);
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Controller {
     pub variant: Variant,

@@ -25,6 +25,21 @@ use std::cell::Cell;
 use std::sync::OnceLock;
 
 /// A build of the hot-path kernels (see the module notes).
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// // The build chosen at start (the widest this CPU runs, or RPB_KERNELS), and the generic one,
+/// // which every x86-64 runs; both give the same bits.
+/// println!("running the {} kernels", Kernels::active());
+/// let sum = Kernels::Generic.scope(|| 1.0 + 2.0)?;
+/// assert_eq!(sum, 3.0);
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Kernels {
     /// The target's baseline instruction set (x86-64: SSE2).

@@ -17,6 +17,21 @@ use crate::core::rng::Rng;
 use std::fmt;
 
 /// Settings of [`check_vjp`].
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// // Larger states than the default scale of 1, a looser step.
+/// let settings = VjpCheck { scale: 3.0, step: 1e-5, ..VjpCheck::default() };
+/// check_vjp(&exp.plant, &settings)?;
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct VjpCheck {
     /// How many random points.
@@ -83,6 +98,20 @@ fn rel(a: f64, b: f64) -> f64 {
 
 /// Checks [`Plant::step_vjp`], [`Plant::output_vjp`] and the recorded variants of `plant`
 /// against central differences (see the module doc).
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// let report = check_vjp(&exp.plant, &VjpCheck { points: 3, ..VjpCheck::default() })?;
+/// assert!(report.compared > 0 && report.worst_relative_error < 1e-6);
+/// # Ok(())
+/// # }
+/// ```
 pub fn check_vjp<P: Plant>(plant: &P, settings: &VjpCheck) -> Result<VjpReport, VjpMismatch> {
     let (nx, nv, nr) = (
         plant.state_dim(),

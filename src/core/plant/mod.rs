@@ -61,6 +61,44 @@ pub use pendulum::{LinkGains, PendulumPhysics, Pendulums};
 pub use robots::{PAPER_KI_AGENT, PAPER_KP_AGENT, RobotPhysics, Robots};
 
 /// A discrete-time plant with a base controller that tracks references.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// /// p⁺ = p + h u, u = −k_p p − k_i v⁺, with the integrator v⁺ = v + (r + δ − p): at rest
+/// /// p = r + δ, so the base controller tracks every constant reference.
+/// struct Integrator { h: f64, kp: f64, ki: f64 }
+///
+/// impl Plant for Integrator {
+///     fn state_dim(&self) -> usize { 1 }
+///     fn controller_dim(&self) -> usize { 1 }
+///     fn reference_dim(&self) -> usize { 1 }
+///     fn tracked(&self) -> &[usize] { &[0] }
+///     fn velocities(&self) -> &[usize] { &[] }
+///     fn step(&self, x: &[f64], v: &[f64], d: &[f64], r: &[f64], xn: &mut [f64], vn: &mut [f64]) {
+///         vn[0] = v[0] + (r[0] + d[0] - x[0]);
+///         xn[0] = x[0] + self.h * (-self.kp * x[0] - self.ki * vn[0]);
+///     }
+///     fn step_vjp(
+///         &self, _x: &[f64], _v: &[f64], _d: &[f64], _r: &[f64],
+///         gxn: &[f64], gvn: &[f64], gx: &mut [f64], gv: &mut [f64], gd: &mut [f64],
+///     ) {
+///         let g_vn = gvn[0] - self.h * self.ki * gxn[0];
+///         gx[0] += (1.0 - self.h * self.kp) * gxn[0] - g_vn;
+///         gv[0] += g_vn;
+///         gd[0] += g_vn;
+///     }
+/// }
+///
+/// let plant = Integrator { h: 0.1, kp: 2.0, ki: -1.0 };
+/// let report = check_vjp(&plant, &VjpCheck::default())?;
+/// assert!(report.worst_relative_error < 1e-6);
+/// # Ok(())
+/// # }
+/// ```
 pub trait Plant: Send + Sync {
     /// Dimension of the plant state x (the disturbance w has the same dimension).
     fn state_dim(&self) -> usize;
@@ -225,6 +263,21 @@ pub trait Plant: Send + Sync {
 /// type is used the same way without going through this enum.
 // One plant is built per experiment (and per plant-family draw): the size of the linear
 // variant costs nothing, and a Box would add an indirection to every step's dispatch.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// // The config's [plant] section, with its base controller.
+/// let plant: &BuiltinPlant = &exp.plant;
+/// assert_eq!((plant.state_dim(), plant.reference_dim()), (8, 4)); // two planar robots
+/// # Ok(())
+/// # }
+/// ```
 #[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq)]
 pub enum BuiltinPlant {

@@ -59,6 +59,21 @@ use crate::core::plant::lanes::set_lane;
 use rayon::prelude::*;
 
 /// One closed-loop experiment: initial state, reference and disturbances.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// // Two robots from rest at (−2, −2) and (2, −2) to (2, 2) and (−2, 2): states are
+/// // [x₁, y₁, ẋ₁, ẏ₁, x₂, …], references [x₁, y₁, x₂, y₂].
+/// let x0 = vec![-2.0, -2.0, 0.0, 0.0, 2.0, -2.0, 0.0, 0.0];
+/// let sc = Scenario::constant(x0, vec![2.0, 2.0, -2.0, 2.0]);
+/// assert_eq!(sc.reference_at(100), &[2.0, 2.0, -2.0, 2.0]);
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scenario {
     /// Initial plant state x₀ (it enters as the disturbance w₀).
@@ -148,6 +163,27 @@ pub struct BatchGradient {
 }
 
 /// The true plant, the controller's nominal model, the controller and the loss.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// let train_set = scenario_set(&exp.data, exp.seed, SetKind::Train)?;
+/// let controller = Controller::random(&exp.controller, exp.state_dim(), exp.reference_dim(), &mut Rng::seed_from_u64(1));
+/// let compiled = controller.compile();
+/// let cl = ClosedLoop { plant: &exp.plant, model: &exp.plant, controller: &compiled, loss: &exp.loss };
+/// // The mean loss of the set and its exact gradient (forward steps, then the backward sweep).
+/// let g = cl.batch_gradient(&controller, &train_set[..4], exp.data.horizon);
+/// assert_eq!(g.grad.len(), controller.num_params());
+/// let loss = cl.batch_loss(&train_set[..4], exp.data.horizon).terms.total();
+/// assert!((g.summary.terms.total() - loss).abs() <= 1e-12 * loss);
+/// # Ok(())
+/// # }
+/// ```
 pub struct ClosedLoop<'a, P: Plant, M: Plant> {
     pub plant: &'a P,
     pub model: &'a M,

@@ -207,6 +207,22 @@ impl RawConfig {
 }
 
 /// A validated experiment.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// assert_eq!(exp.name, "quick");
+/// assert_eq!(exp.training.epochs, 20);
+/// // The resolved config (every default filled in) is what a run folder records.
+/// assert!(exp.resolved_toml.contains("[training]"));
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Debug, PartialEq)]
 pub struct Experiment {
     pub name: String,
@@ -226,6 +242,22 @@ pub struct Experiment {
 }
 
 /// Command-line overrides of config values (recorded in the resolved config).
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// // As `rpb train configs/quick.toml --epochs 3 --seed 2`.
+/// let ov = Overrides { epochs: Some(3), seed: Some(2), ..Overrides::default() };
+/// let exp = Experiment::from_str_with(text, "quick.toml", "quick", &ov)?;
+/// assert_eq!((exp.training.epochs, exp.seed), (3, 2));
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Overrides {
     pub epochs: Option<usize>,

@@ -24,6 +24,28 @@ pub const CHECKPOINT_VERSION: u32 = 3;
 pub const OLDEST_CHECKPOINT_VERSION: u32 = 1;
 
 /// A training checkpoint (also the format of `best.json`).
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// let dir = tempfile::tempdir()?;
+/// let exp = Experiment::from_str_with(text, "quick.toml", "quick", &Overrides { epochs: Some(1), ..Overrides::default() })?;
+/// let opts = TrainOptions { out: dir.path().join("run"), resume: false, force: false, quiet: true };
+/// let run = train(&exp, &opts)?.out;
+/// let ck = Checkpoint::load(&run.join("checkpoint.json"))?;
+/// // The controller it holds, and the config it was trained with.
+/// assert_eq!(ck.experiment, "quick");
+/// assert_eq!(ck.controller.num_params(), Controller::random(
+///     &exp.controller, exp.state_dim(), exp.reference_dim(), &mut Rng::seed_from_u64(0),
+/// ).num_params());
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Checkpoint {

@@ -45,6 +45,22 @@ use serde::Serialize;
 use std::path::Path;
 
 /// Reads, parses and validates a config file.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/quick.toml");
+/// let exp = read_config(&path, &Overrides::default())?;
+/// assert_eq!(exp.name, "quick");
+/// // A bad value is an error that names the file, line and column.
+/// let bad = Experiment::from_str("[training]\nepochs = -1\n", "bad.toml", "bad").unwrap_err();
+/// assert!(bad.to_string().contains("bad.toml:2:"));
+/// # Ok(())
+/// # }
+/// ```
 pub fn read_config(path: &Path, overrides: &Overrides) -> Result<Experiment> {
     let text = std::fs::read_to_string(path).map_err(|e| {
         Error::input(

@@ -14,6 +14,18 @@ use crate::core::rng::Rng;
 use crate::core::rollout::Scenario;
 
 /// Settings of [`fit`].
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// let options = FitOptions { epochs: 30, batch_size: 10, seed: 4, ..FitOptions::default() };
+/// assert_eq!(options.adam.lr, 2e-3); // the paper's learning rate
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FitOptions {
     pub epochs: usize,
@@ -44,6 +56,25 @@ impl Default for FitOptions {
 /// Returns the trained controller and each epoch's mean training loss terms; stops at the
 /// first non-finite loss or gradient. The result depends on the seed only, not on the
 /// number of threads.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// let train_set = scenario_set(&exp.data, exp.seed, SetKind::Train)?;
+/// let controller = Controller::random(&exp.controller, exp.state_dim(), exp.reference_dim(), &mut Rng::seed_from_u64(1));
+/// let options = FitOptions { epochs: 2, batch_size: 5, ..FitOptions::default() };
+/// let (trained, curve) = fit(&exp.plant, &exp.plant, &exp.loss, controller.clone(), &train_set, 60, &options)
+///     .map_err(|d| d.what)?;
+/// assert_eq!(curve.len(), 2);
+/// assert_ne!(trained.flat_params(), controller.flat_params());
+/// # Ok(())
+/// # }
+/// ```
 pub fn fit<P: Plant, M: Plant>(
     plant: &P,
     model: &M,

@@ -41,6 +41,20 @@ use state::State;
 use std::path::PathBuf;
 
 /// How a run is started and reported.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// // As `rpb train configs/quick.toml --out runs/quick --resume`: continues a run killed
+/// // part-way (a run already complete is left as it is).
+/// let opts = TrainOptions { out: "runs/quick".into(), resume: true, force: false, quiet: false };
+/// assert!(opts.resume && !opts.force);
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Debug)]
 pub struct TrainOptions {
     pub out: PathBuf,
@@ -50,6 +64,23 @@ pub struct TrainOptions {
 }
 
 /// What a finished run reports.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// let dir = tempfile::tempdir()?;
+/// let exp = Experiment::from_str_with(text, "quick.toml", "quick", &Overrides { epochs: Some(1), ..Overrides::default() })?;
+/// let opts = TrainOptions { out: dir.path().join("run"), resume: false, force: false, quiet: true };
+/// let report = train(&exp, &opts)?;
+/// assert!(report.best_epoch <= report.epochs && report.best_val_loss.is_finite());
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Debug)]
 pub struct TrainReport {
     pub out: PathBuf,
@@ -62,6 +93,25 @@ pub struct TrainReport {
 /// Trains `exp` into `opts.out`: a recipe (as argmin's executor): open the run folder,
 /// start (fresh or resumed), then the executor's epochs with the log, progress-bar and
 /// loss-curve observers and the run's checkpoints, then commit the folder.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// let dir = tempfile::tempdir()?;
+/// let exp = Experiment::from_str_with(text, "quick.toml", "quick", &Overrides { epochs: Some(1), ..Overrides::default() })?;
+/// let opts = TrainOptions { out: dir.path().join("quick"), resume: false, force: false, quiet: true };
+/// let report: TrainReport = train(&exp, &opts)?;
+/// assert_eq!(report.epochs, 1);
+/// let checkpoint = Checkpoint::load(&report.out.join("checkpoint.json"))?;
+/// assert_eq!(checkpoint.epoch, 1);
+/// # Ok(())
+/// # }
+/// ```
 pub fn train(exp: &Experiment, opts: &TrainOptions) -> Result<TrainReport> {
     budget::training(exp, rayon::current_num_threads()).check(memory_limit(), "training")?;
     let out = open_run_folder(opts)?;

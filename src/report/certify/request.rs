@@ -119,6 +119,25 @@ fn targets(reference: &[Vec<f64>]) -> Vec<Vec<f64>> {
 /// The certificate of `controller`, trained on `exp`, for `request`; `references` are
 /// [`test_references`] (checked before this runs the searches). `Err` only for a bad
 /// `--mismatch`.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// let controller = Controller::random(&exp.controller, exp.state_dim(), exp.reference_dim(), &mut Rng::seed_from_u64(1));
+/// // Small searches; the paper's α(Fˣ) = 1 is given rather than certified by the SDP.
+/// let request = Request { mismatch_gain: None, mismatch: None, plant_gain: Some(1.0), horizon: 40, plant_horizon: 40, restarts: 1 };
+/// request.check()?;
+/// let references = test_references(&exp)?;
+/// let cert: Certificate = certify_run(&request, &exp, &controller, &references[..1])?;
+/// println!("{}", cert.summary());
+/// # Ok(())
+/// # }
+/// ```
 pub fn certify_run(
     request: &Request,
     exp: &Experiment,
