@@ -7,6 +7,7 @@ use crate::experiment::bench::{
 };
 use crate::experiment::config::Overrides;
 use crate::experiment::error::{Error, Result};
+use crate::experiment::io::layout;
 use crate::experiment::io::output_file::{create_out_folder, prepare_file_output};
 use crate::experiment::io::{read_config, write_own_file};
 use std::path::PathBuf;
@@ -18,7 +19,7 @@ pub(super) fn run(a: BenchArgs) -> Result<()> {
         None => Suite::paper_default(),
     };
     let dir = a.out.unwrap_or_else(|| PathBuf::from("."));
-    let path = dir.join("bench.csv");
+    let path = dir.join(layout::bench::CSV);
     prepare_file_output(&path, "a bench.csv", is_bench_csv)?;
     let mut rows = run_all(&suite);
     emit(&table(&suite, &rows))?;

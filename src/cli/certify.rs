@@ -3,8 +3,9 @@
 
 use super::{CertifyArgs, emit, load_trained};
 use crate::experiment::error::Result;
+use crate::experiment::io::layout;
 use crate::experiment::io::output_file::prepare_file_output;
-use crate::experiment::io::run_dir::resolve_run;
+use crate::experiment::io::resolve::resolve_run;
 use crate::experiment::io::write_own_file;
 use crate::report::certify::{Request, certify_run, is_certificate, test_references};
 
@@ -22,7 +23,9 @@ pub(super) fn run(a: CertifyArgs) -> Result<()> {
     let (checkpoint, exp) = load_trained(&ckpt_path)?;
     let references = test_references(&exp)?;
     // Where the certificate goes is checked before the searches run.
-    let path = a.out.unwrap_or_else(|| run_dir.join("certificate.json"));
+    let path = a
+        .out
+        .unwrap_or_else(|| run_dir.join(layout::certificate::FILE));
     prepare_file_output(&path, "a certificate", is_certificate)?;
     let cert = certify_run(&request, &exp, &checkpoint.controller, &references)?;
     let text = serde_json::to_string_pretty(&cert).map_err(anyhow::Error::from)?;

@@ -5,7 +5,7 @@ use super::{CompareArgs, emit, non_finite_is_failure};
 use crate::experiment::compare::{Lineup, compare};
 use crate::experiment::error::Result;
 use crate::experiment::io::OutputDir;
-use crate::experiment::io::run_dir::OutputKind;
+use crate::experiment::io::OutputKind;
 
 pub(super) fn run(a: CompareArgs) -> Result<()> {
     let lineup = Lineup::assemble(&a.runs, a.config.as_deref())?;

@@ -5,7 +5,9 @@ use super::{EvalArgs, emit, non_finite_is_failure};
 use crate::experiment::config::Overrides;
 use crate::experiment::error::Result;
 use crate::experiment::eval::{TestSetup, evaluate, summary};
-use crate::experiment::io::run_dir::{OutputKind, resolve_checkpoint, resolve_run};
+use crate::experiment::io::OutputKind;
+use crate::experiment::io::layout;
+use crate::experiment::io::resolve::{resolve_checkpoint, resolve_run};
 use crate::experiment::io::schema::{write_metrics, write_rollouts, write_scenarios};
 use crate::experiment::io::{Checkpoint, OutputDir, read_config};
 
@@ -28,7 +30,9 @@ pub(super) fn run(a: EvalArgs) -> Result<()> {
         plant,
     } = a.test.setup(exp)?;
     let dir = OutputDir::create(
-        &a.out.clone().unwrap_or_else(|| run_dir.join("eval")),
+        &a.out
+            .clone()
+            .unwrap_or_else(|| run_dir.join(layout::run::EVAL_DIR)),
         a.force,
         OutputKind::Evaluation,
     )?;
@@ -42,7 +46,7 @@ pub(super) fn run(a: EvalArgs) -> Result<()> {
         a.test.trajectories,
     );
     write_metrics(dir.path(), &m)?;
-    write_scenarios(&dir.file("scenarios.csv"), &set)?;
+    write_scenarios(&dir.file(layout::evaluation::SCENARIOS), &set)?;
     let precision = usize::from(a.test.precision);
     write_rollouts(dir.path(), "", &plant, &exp.loss, &trs, precision)?;
     let path = dir.commit()?;

@@ -3,9 +3,11 @@
 
 use super::{ExportArgs, emit, load_trained};
 use crate::experiment::error::{Error, Result};
-use crate::experiment::io::export::{Export, is_export};
+use crate::experiment::io::is_export;
+use crate::experiment::io::layout;
 use crate::experiment::io::output_file::prepare_file_output;
-use crate::experiment::io::run_dir::resolve_run;
+use crate::experiment::io::resolve::resolve_run;
+use crate::report::export::Export;
 
 pub(super) fn run(a: ExportArgs) -> Result<()> {
     let (ckpt_path, run_dir) = resolve_run(&a.run)?;
@@ -17,9 +19,9 @@ pub(super) fn run(a: ExportArgs) -> Result<()> {
     };
     let path = a.out.clone().unwrap_or_else(|| {
         run_dir.join(if json {
-            "controller.json"
+            layout::export::JSON
         } else {
-            "controller.safetensors"
+            layout::export::SAFETENSORS
         })
     });
     prepare_file_output(&path, "an export", is_export)?;

@@ -1,12 +1,8 @@
 //! `exp`, logistic and `tanh` for the hot path, accurate to a few ulp.
 //!
-//! Two kinds of use need two kinds of function. A layer of units (MLP activations, the loss's
-//! obstacle terms) wants *throughput*: many independent evaluations that should vectorise.
-//! The REN's acyclic equilibrium wᵢ = tanh(zᵢ + Σⱼ<ᵢ dᵢⱼ wⱼ) is a chain of l dependent tanh
-//! per step and wants *latency*: there [`tanh_split`] is used.
-//!
-//! The branch-free [`exp`], [`sigmoid`] and [`tanh`] share one table-free kernel, so that a loop over a layer's units vectorises
-//! (no table gather, no branch) and the dependency chain is short: with Cody–Waite reduction
+//! The branch-free [`exp`], [`sigmoid`] and [`tanh`] share one table-free kernel, so that a
+//! loop over a layer's units vectorises (no table gather, no branch) and the dependency chain
+//! is short: with Cody–Waite reduction
 //! x = k·ln2 + r, |r| ≤ ln2/2, e^x = 2ᵏ·(1 + q) where q = eʳ − 1 is the degree-13 Taylor
 //! polynomial (truncation error < 5·10⁻¹⁸ relative) r + r²·P(r), P evaluated by Estrin's
 //! scheme with explicit fused multiply-adds (`mul_add`; LLVM never contracts a·b + c
@@ -103,44 +99,6 @@ pub fn tanh(x: f64) -> f64 {
     let den = s.mul_add(q, s + 1.0);
     // tanh is odd: copysign keeps the sign of −0.
     (num / den).copysign(x)
-}
-
-// tanh_split: the classical split (as in Cephes). For |x| < 0.625 the rational
-// approximation tanh x = x + x·x²·P(x²)/Q(x²), otherwise 1 − 2/(e^{2|x|} + 1) with the sign
-// restored. Its short branch has about 10% less latency than the branch-free [`tanh`] (one
-// division and a degree-3 polynomial instead of the exponential kernel), which in the REN's
-// serial chain outweighs the occasional misprediction (measured on the benchmark rollouts).
-// Both branches are accurate to a few ulp (tested against the system's tanh below).
-
-// Cephes coefficients, kept as published (more digits than an f64 holds).
-#[allow(clippy::excessive_precision)]
-const P0: f64 = -9.643_991_794_250_522_386_28e-1;
-#[allow(clippy::excessive_precision)]
-const P1: f64 = -9.928_772_310_019_185_865_64e1;
-#[allow(clippy::excessive_precision)]
-const P2: f64 = -1.614_687_684_417_084_479_52e3;
-#[allow(clippy::excessive_precision)]
-const Q1: f64 = 1.128_116_784_916_329_314_02e2;
-#[allow(clippy::excessive_precision)]
-const Q2: f64 = 2.235_488_390_601_004_485_83e3;
-#[allow(clippy::excessive_precision)]
-const Q3: f64 = 4.844_063_053_251_254_860_48e3;
-
-/// tanh x with a branch at |x| = 0.625: lowest latency when the branch predicts well.
-#[inline]
-pub fn tanh_split(x: f64) -> f64 {
-    let a = x.abs();
-    if a < 0.625 {
-        let s = x * x;
-        let p = (P0 * s + P1) * s + P2;
-        let q = ((s + Q1) * s + Q2) * s + Q3;
-        // tanh is odd: copysign keeps the sign of −0.
-        (x + x * s * (p / q)).copysign(x)
-    } else {
-        // e^{2a} overflows to ∞ for a > 355, giving exactly 1.
-        let t = 1.0 - 2.0 / ((2.0 * a).exp() + 1.0);
-        t.copysign(x)
-    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -329,7 +287,7 @@ mod tests {
         let mut worst: f64 = 0.0;
         let mut check = |x: f64| {
             let want = x.tanh();
-            for got in [tanh(x), tanh_split(x)] {
+            for got in [tanh(x)] {
                 let ulps = if want == 0.0 {
                     (got - want).abs() / f64::MIN_POSITIVE
                 } else {
@@ -361,7 +319,7 @@ mod tests {
             check(x);
         }
         assert!(worst <= 3.0, "worst error {worst} ulp");
-        for f in [tanh, tanh_split] {
+        for f in [tanh] {
             assert_eq!(f(1e300), 1.0);
             assert_eq!(f(-1e300), -1.0);
             assert!(f(-0.0).is_sign_negative());

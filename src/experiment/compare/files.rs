@@ -5,10 +5,12 @@
 use super::Comparison;
 use crate::experiment::error::Result;
 use crate::experiment::eval::TestSetup;
+use crate::experiment::io::layout;
 use crate::experiment::io::schema::{
     COMPARE_KEY, COMPARE_VARIANT, write_rollouts, write_scenarios,
 };
-use crate::experiment::io::{OutputDir, num, write_atomic, write_csv, write_json};
+use crate::experiment::io::{OutputDir, write_atomic, write_csv, write_json};
+use crate::experiment::text::num;
 use std::path::Path;
 
 impl Comparison {
@@ -22,9 +24,9 @@ impl Comparison {
         setup: &TestSetup,
         precision: usize,
     ) -> Result<()> {
-        write_atomic(&dir.file("compare.md"), markdown.as_bytes())?;
-        self.write_csv(&dir.file("compare.csv"))?;
-        write_scenarios(&dir.file("scenarios.csv"), &setup.set)?;
+        write_atomic(&dir.file(layout::comparison::TABLE_MD), markdown.as_bytes())?;
+        self.write_csv(&dir.file(layout::comparison::TABLE_CSV))?;
+        write_scenarios(&dir.file(layout::evaluation::SCENARIOS), &setup.set)?;
         if self.has_seeds() {
             self.write_seed_csvs(dir.path())?;
         }
@@ -108,7 +110,7 @@ impl Comparison {
             }
         }
         write_csv(
-            &dir.join("aggregate.csv"),
+            &dir.join(layout::comparison::AGGREGATE),
             &[
                 COMPARE_KEY,
                 "metric",
@@ -123,7 +125,7 @@ impl Comparison {
             &agg,
         )?;
         write_csv(
-            &dir.join("per_seed.csv"),
+            &dir.join(layout::comparison::PER_SEED),
             &[COMPARE_KEY, "seed", "metric", "value"],
             &per,
         )

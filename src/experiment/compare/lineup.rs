@@ -8,7 +8,8 @@ use crate::core::controller::Controller;
 use crate::experiment::config::{Experiment, Overrides};
 use crate::experiment::error::{Error, Result};
 use crate::experiment::io::checkpoint::check_fits;
-use crate::experiment::io::run_dir::resolve_run;
+use crate::experiment::io::layout;
+use crate::experiment::io::resolve::resolve_run;
 use crate::experiment::io::{Checkpoint, read_config};
 use crate::experiment::sweep::{self, SweepPlan};
 use std::path::{Path, PathBuf};
@@ -57,10 +58,10 @@ impl Lineup {
     /// it is the only one of `runs` given, else results/compare_<labels>.
     pub fn default_out(&self, runs: usize) -> PathBuf {
         match &self.sweep_dir {
-            Some(d) if runs == 1 => d.join("compare"),
+            Some(d) if runs == 1 => d.join(layout::sweep::COMPARE_DIR),
             _ => {
                 let labels: Vec<String> = self.entries.iter().map(|e| e.label.clone()).collect();
-                Path::new("results").join(default_compare_name(&labels))
+                Path::new(layout::RESULTS).join(default_compare_name(&labels))
             }
         }
     }

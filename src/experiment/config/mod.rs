@@ -51,19 +51,6 @@ pub struct RawConfig {
 }
 
 impl RawConfig {
-    /// Parses TOML text. Structural errors (syntax, unknown keys, wrong types) stop here, all
-    /// of them reported at once.
-    pub fn parse(text: &str, source: &str) -> Result<RawConfig, ConfigError> {
-        match diagnostics::parse_all(text) {
-            (Some(raw), issues) if issues.is_empty() => Ok(raw),
-            (_, issues) => Err(ConfigError {
-                source: source.to_string(),
-                text: text.to_string(),
-                issues,
-            }),
-        }
-    }
-
     /// Fills every missing key with its default. `stem` names the experiment if the file
     /// does not.
     pub fn resolve(mut self, stem: &str) -> RawConfig {

@@ -15,14 +15,10 @@
 //! - [`machine_memory`] reads what this process may allocate (for [`crate::experiment::budget`]).
 
 pub mod checkpoint;
-/// The old path of [`crate::report::export`].
-#[doc(hidden)]
-pub mod export;
 pub mod layout;
 pub mod output_file;
 pub mod ownership;
 pub mod resolve;
-pub mod run_dir;
 pub mod run_files;
 pub mod schema;
 pub mod staging;
@@ -32,10 +28,6 @@ pub use checkpoint::{CHECKPOINT_FORMAT, CHECKPOINT_VERSION, Checkpoint};
 pub use layout::OutputKind;
 pub use ownership::{CERTIFICATE_FORMAT, EXPORT_FORMAT, is_certificate, is_export};
 pub use staging::OutputDir;
-// Helpers that are not filesystem work, at their old paths for code not yet moved to
-// `crate::experiment::text`.
-#[doc(hidden)]
-pub use crate::experiment::text::{note, num, progress};
 
 use crate::experiment::config::{Experiment, Overrides};
 pub use crate::experiment::error::NotAFile;

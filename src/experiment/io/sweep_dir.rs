@@ -2,14 +2,16 @@
 //! sweep starts, and read back to resume or aggregate it. What the plan means is
 //! [`crate::experiment::sweep`]'s; this file only stores its text.
 
-use super::run_dir::{MARKER, OutputKind, foreign_reason};
+use super::layout;
+use super::layout::{MARKER, OutputKind};
+use super::ownership::foreign_reason;
 use super::write_atomic;
 use crate::experiment::error::{Error, Result};
 use std::path::{Path, PathBuf};
 
 /// The plan file of a sweep folder.
 pub fn plan_path(dir: &Path) -> PathBuf {
-    dir.join("sweep.toml")
+    dir.join(layout::sweep::PLAN)
 }
 
 /// Whether `dir` is a sweep folder.

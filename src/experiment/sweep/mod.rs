@@ -19,6 +19,7 @@ pub use run::{RunState, Schedule, Sweep, default_jobs, run_all, run_one, run_sta
 use crate::experiment::config::overrides::Set;
 use crate::experiment::config::{Experiment, Overrides};
 use crate::experiment::error::{Error, Result};
+use crate::experiment::io::layout;
 use crate::experiment::io::{read_config, sweep_dir};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -148,7 +149,7 @@ impl SweepPlan {
                 .collect();
             for &seed in seeds {
                 let dir = if label.is_empty() {
-                    format!("seed{seed}")
+                    layout::sweep::seed_dir(seed)
                 } else {
                     format!("{label}/seed{seed}")
                 };
@@ -251,7 +252,7 @@ pub fn open(dir: &Path, plan: &SweepPlan) -> Result<()> {
 
 /// Where a finished run's best checkpoint is, if the run is complete.
 pub fn best_of(dir: &Path, run: &PlannedRun) -> Option<PathBuf> {
-    let p = dir.join(&run.dir).join("best.json");
+    let p = dir.join(&run.dir).join(layout::run::BEST);
     p.is_file().then_some(p)
 }
 

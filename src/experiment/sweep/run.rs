@@ -6,6 +6,7 @@ use super::commands::{slurm_script, task_command};
 use super::{GridAxis, PlannedRun, SweepPlan, open};
 use crate::experiment::config::Experiment;
 use crate::experiment::error::{Error, Result};
+use crate::experiment::io::layout;
 use crate::experiment::io::{Checkpoint, sweep_dir, write_atomic};
 use crate::experiment::train::{TrainOptions, train};
 use std::path::{Path, PathBuf};
@@ -94,7 +95,7 @@ impl Sweep {
 
     /// Writes the Slurm batch script of the sweep into its folder; returns its path.
     pub fn write_slurm_script(&self, program: &str) -> Result<PathBuf> {
-        let path = self.dir.join("sbatch.sh");
+        let path = self.dir.join(layout::sweep::SBATCH);
         let script = slurm_script(program, &self.args, &self.plan, &self.dir);
         write_atomic(&path, script.as_bytes())?;
         Ok(path)
@@ -186,7 +187,7 @@ pub enum RunState {
 }
 
 pub fn run_state(dir: &Path, exp: &Experiment) -> RunState {
-    match Checkpoint::load(&dir.join("checkpoint.json")) {
+    match Checkpoint::load(&dir.join(layout::run::CHECKPOINT)) {
         Ok(ck) if ck.epoch >= exp.training.epochs => RunState::Complete,
         Ok(ck) => RunState::Partial(ck.epoch),
         Err(_) if dir.exists() => RunState::Partial(0),
@@ -207,7 +208,7 @@ pub fn run_one(dir: &Path, run: &PlannedRun, exp: &Experiment) -> Result<String>
         exp,
         &TrainOptions {
             out: out.clone(),
-            resume: state != RunState::Absent && out.join("checkpoint.json").exists(),
+            resume: state != RunState::Absent && out.join(layout::run::CHECKPOINT).exists(),
             force: false,
             quiet: true,
         },
@@ -248,13 +249,13 @@ pub fn run_all(
                     let result = pool.install(|| run_one(dir, run, &experiments[i]));
                     let k = done.fetch_add(1, Ordering::SeqCst) + 1;
                     match result {
-                        Ok(what) => crate::experiment::io::progress(&format!(
+                        Ok(what) => crate::experiment::text::progress(&format!(
                             "[{k}/{total}] {}: {what} ({:.1} s)",
                             run.dir,
                             started.elapsed().as_secs_f64()
                         )),
                         Err(e) => {
-                            crate::experiment::io::progress(&format!(
+                            crate::experiment::text::progress(&format!(
                                 "[{k}/{total}] {}: FAILED: {e}",
                                 run.dir
                             ));

@@ -3,7 +3,7 @@
 //! so that `rpb certify` can bound its incremental ℓ2 gain by an LMI.
 //!
 //! The certificate is for the plant with the exact tanh; [`Robots`] evaluates it to a few ulp
-//! ([`crate::core::fastmath::tanh_split`]).
+//! ([`crate::core::fastmath::tanh`]).
 
 use super::{RobotPhysics, Robots};
 use crate::core::linalg::{Matrix, hcat};
