@@ -10,14 +10,7 @@
 //! tracks every constant reference (the loop is Schur stable around r ∈ [0, 2] with these
 //! gains), and rPB keeps that for any parameters.
 
-use rpb::core::controller::{Controller, ControllerSpec, Variant};
-use rpb::core::lanes::Kernels;
-use rpb::core::loss::LossConfig;
-use rpb::core::plant::Plant;
-use rpb::core::plant::check::{VjpCheck, check_vjp};
-use rpb::core::rng::Rng;
-use rpb::core::rollout::{ClosedLoop, Scenario};
-use rpb::experiment::train::{FitOptions, fit};
+use rpb::prelude::*;
 use std::process::ExitCode;
 
 /// The mass on a hardening spring with its PI-D controller.
