@@ -287,14 +287,13 @@ mod tests {
         let mut worst: f64 = 0.0;
         let mut check = |x: f64| {
             let want = x.tanh();
-            for got in [tanh(x)] {
-                let ulps = if want == 0.0 {
-                    (got - want).abs() / f64::MIN_POSITIVE
-                } else {
-                    (got - want).abs() / (want.abs() * f64::EPSILON)
-                };
-                worst = worst.max(ulps);
-            }
+            let got = tanh(x);
+            let ulps = if want == 0.0 {
+                (got - want).abs() / f64::MIN_POSITIVE
+            } else {
+                (got - want).abs() / (want.abs() * f64::EPSILON)
+            };
+            worst = worst.max(ulps);
         };
         for i in 0..400_000 {
             let x = match i % 4 {
@@ -319,11 +318,9 @@ mod tests {
             check(x);
         }
         assert!(worst <= 3.0, "worst error {worst} ulp");
-        for f in [tanh] {
-            assert_eq!(f(1e300), 1.0);
-            assert_eq!(f(-1e300), -1.0);
-            assert!(f(-0.0).is_sign_negative());
-        }
+        assert_eq!(tanh(1e300), 1.0);
+        assert_eq!(tanh(-1e300), -1.0);
+        assert!(tanh(-0.0).is_sign_negative());
         assert!(tanh(f64::NAN).is_nan());
         assert_eq!(tanh(f64::INFINITY), 1.0);
     }
