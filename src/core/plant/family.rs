@@ -3,7 +3,7 @@
 //!
 //! A plant kind lists its constants ([`BuiltinPlant::parameter_names`]: the robots' mass, k,
 //! b, b2; the pendulums' mass, length, b, g; a linear plant's entries `A[i][j]` and
-//! `B[i][j]`) with the values each may take ([`Domain`]); a true plant that differs from the
+//! `B[i][j]`; an equations plant's named parameters) with the values each may take ([`Domain`]); a true plant that differs from the
 //! controller's model is the nominal plant with some of them replaced
 //! ([`BuiltinPlant::with_parameters`]), the base controller unchanged; a [`PlantFamily`]
 //! draws one such plant per Adam step from ranges of relative changes.
@@ -61,6 +61,7 @@ impl BuiltinPlant {
             BuiltinPlant::Robots(_) => fixed(&super::robots::PARAMETERS),
             BuiltinPlant::Pendulum(_) => fixed(&super::pendulum::PARAMETERS),
             BuiltinPlant::Linear(l) => l.parameter_names(),
+            BuiltinPlant::Equations(e) => e.parameter_names(),
         }
     }
 
@@ -70,6 +71,7 @@ impl BuiltinPlant {
             BuiltinPlant::Robots(r) => r.physics().get(name),
             BuiltinPlant::Pendulum(p) => p.physics().get(name),
             BuiltinPlant::Linear(l) => l.parameter(name),
+            BuiltinPlant::Equations(e) => e.parameter(name),
         }
     }
 
@@ -82,7 +84,7 @@ impl BuiltinPlant {
                 Domain::Positive
             }
             BuiltinPlant::Pendulum(_) => Domain::NonNegative,
-            BuiltinPlant::Linear(_) => Domain::Any,
+            BuiltinPlant::Linear(_) | BuiltinPlant::Equations(_) => Domain::Any,
         }
     }
 
@@ -106,6 +108,7 @@ impl BuiltinPlant {
                 BuiltinPlant::Pendulum(p.with_physics_unchecked(phys))
             }
             BuiltinPlant::Linear(l) => BuiltinPlant::Linear(l.with_entries(values)),
+            BuiltinPlant::Equations(e) => BuiltinPlant::Equations(e.with_params(values)),
         }
     }
 

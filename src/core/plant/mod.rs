@@ -38,13 +38,16 @@
 //! - [`robots`]: the paper's N point-mass robots with an integral controller;
 //! - [`linear`]: x⁺ = A x + B u, y = C x, any sizes, an integral controller designed by LQR,
 //!   pole placement or given;
-//! - [`pendulum`]: N damped pendulums (single-link arms) under PI-D control (Khalil).
+//! - [`pendulum`]: N damped pendulums (single-link arms) under PI-D control (Khalil);
+//! - [`equations`]: any plant written as equations (continuous or discrete time) with an
+//!   integral base controller designed on its linearisation, or given as equations.
 //!
 //! [`family`] holds what model mismatch needs of any built-in plant: its physical constants
 //! by name, changes of them, and families of perturbed plants; [`error`] the refusals of a
 //! plant specification.
 
 pub mod check;
+pub mod equations;
 pub mod error;
 pub mod family;
 pub mod lanes;
@@ -55,6 +58,7 @@ pub mod robots;
 pub use error::{PlantError, PlantErrorKind};
 
 use crate::core::lanes::Lane;
+pub use equations::EquationsPlant;
 pub use family::{Domain, PlantFamily};
 pub use linear::LinearPlant;
 pub use pendulum::{LinkGains, PendulumPhysics, Pendulums};
@@ -231,6 +235,7 @@ pub enum BuiltinPlant {
     Robots(Robots),
     Linear(LinearPlant),
     Pendulum(Pendulums),
+    Equations(EquationsPlant),
 }
 
 impl BuiltinPlant {
@@ -240,11 +245,12 @@ impl BuiltinPlant {
             BuiltinPlant::Robots(_) => "robots",
             BuiltinPlant::Linear(_) => "linear",
             BuiltinPlant::Pendulum(_) => "pendulum",
+            BuiltinPlant::Equations(_) => "equations",
         }
     }
 
     /// The names of the kinds, in the order of the variants.
-    pub const KINDS: [&'static str; 3] = ["robots", "linear", "pendulum"];
+    pub const KINDS: [&'static str; 4] = ["robots", "linear", "pendulum", "equations"];
 
     /// Duration of one step, in seconds.
     pub fn time_step(&self) -> f64 {
@@ -252,6 +258,7 @@ impl BuiltinPlant {
             BuiltinPlant::Robots(r) => r.physics().h,
             BuiltinPlant::Linear(l) => l.time_step(),
             BuiltinPlant::Pendulum(p) => p.physics().h,
+            BuiltinPlant::Equations(e) => e.time_step(),
         }
     }
 
@@ -271,6 +278,7 @@ impl BuiltinPlant {
             BuiltinPlant::Robots(_) => Ok(()),
             BuiltinPlant::Linear(l) => l.check_stable(),
             BuiltinPlant::Pendulum(p) => p.with_physics(p.physics()).map(|_| ()),
+            BuiltinPlant::Equations(e) => e.check_base_loop(),
         }
     }
 }
@@ -282,6 +290,7 @@ macro_rules! dispatch {
             BuiltinPlant::Robots($p) => $e,
             BuiltinPlant::Linear($p) => $e,
             BuiltinPlant::Pendulum($p) => $e,
+            BuiltinPlant::Equations($p) => $e,
         }
     };
 }

@@ -268,6 +268,13 @@ pub fn plant_tensors(plant: &BuiltinPlant) -> Vec<NamedTensor> {
             let g = p.gains();
             vec![NamedTensor::vector("plant.gains", &[g.kp, g.kd, g.ki])]
         }
+        BuiltinPlant::Equations(e) => match e.law() {
+            crate::core::plant::equations::BaseLaw::Gains { k, k_i, .. } => vec![
+                NamedTensor::matrix("plant.K", k),
+                NamedTensor::matrix("plant.K_i", k_i),
+            ],
+            crate::core::plant::equations::BaseLaw::Equations => Vec::new(),
+        },
     }
 }
 
@@ -429,6 +436,10 @@ pub fn metadata(c: &Controller, plant: &BuiltinPlant) -> BTreeMap<String, String
                 "state_layout",
                 "x = [theta omega] per link; v (integrator), r and delta = theta per link".into(),
             );
+        }
+        BuiltinPlant::Equations(e) => {
+            put("plant_step", e.describe());
+            put("state_layout", e.describe_layout());
         }
     }
     put(
