@@ -97,6 +97,9 @@ pub enum InitialSpec {
     State {
         mean: Vec<f64>,
         velocities: Vec<usize>,
+        /// The number of planar agents the references are drawn for (1 for a plant
+        /// without them).
+        agents: usize,
     },
 }
 
@@ -198,7 +201,9 @@ pub fn sample(
                     }
                     x0
                 }
-                InitialSpec::State { mean, velocities } => mean
+                InitialSpec::State {
+                    mean, velocities, ..
+                } => mean
                     .iter()
                     .enumerate()
                     .map(|(i, m)| {
@@ -213,7 +218,7 @@ pub fn sample(
             };
             let agents = match &data.initial {
                 InitialSpec::Agents(p) => p.len(),
-                InitialSpec::State { .. } => 1,
+                InitialSpec::State { agents, .. } => *agents,
             };
             if let ReferenceSpec::Waypoints(w) = reference {
                 let reference = waypoint_reference(data, w, &x0, agents, rng)?;

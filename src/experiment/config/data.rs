@@ -106,9 +106,17 @@ impl RawData {
             if let Some((n, p)) = plant.dims {
                 dflt(&mut d.initial_state, vec![0.0; n]);
                 let r = d.reference.get_or_insert_with(Default::default);
-                resolve_state_reference(r, p);
+                if plant.planar() {
+                    resolve_reference(r, plant.agents);
+                } else {
+                    resolve_state_reference(r, p);
+                }
                 if let Some(tr) = d.test_reference.as_mut() {
-                    resolve_state_reference(tr, p);
+                    if plant.planar() {
+                        resolve_reference(tr, plant.agents);
+                    } else {
+                        resolve_state_reference(tr, p);
+                    }
                 }
             }
             dflt(&mut d.initial_noise, 0.0);
@@ -174,6 +182,7 @@ impl RawData {
             InitialSpec::State {
                 mean,
                 velocities: plant.velocities.clone(),
+                agents: plant.agents,
             }
         };
         let starts = match &initial {
@@ -279,7 +288,7 @@ impl RawData {
             ("test_reference", &self.test_reference),
         ] {
             let Some(r) = r else { continue };
-            if plant.is_robots() {
+            if plant.planar() {
                 for (k, v) in [("value", &r.value), ("low", &r.low), ("high", &r.high)] {
                     keys.push((format!("data.{name}.{k}"), v.as_ref().map(|s| s.span())));
                 }
@@ -373,7 +382,7 @@ fn reference_spec(
     plant: &PlantShape,
     starts: &[[f64; 2]],
 ) -> ReferenceSpec {
-    if !plant.is_robots() {
+    if !plant.planar() {
         return state_reference_spec(checker, r, key, plant.dims.map_or(0, |d| d.1));
     }
     let agents = plant.agents;

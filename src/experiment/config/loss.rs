@@ -65,7 +65,7 @@ impl RawLoss {
             dflt(&mut lim.weight, LIMIT_WEIGHT);
             dflt(&mut lim.margin, 0.0);
         }
-        if !plant.is_robots() {
+        if !plant.planar() {
             return;
         }
         dflt(&mut l.alpha_col, 100.0);
@@ -91,7 +91,7 @@ impl RawLoss {
 
     pub(super) fn validate(&self, checker: &mut Checker, plant: &PlantShape) -> LossConfig {
         let l = self;
-        if !plant.is_robots() {
+        if !plant.planar() {
             let first_obstacle = l.obstacles.iter().flatten().map(|o| o.span()).next();
             for (key, sp) in [
                 ("alpha_col", l.alpha_col.as_ref().map(|s| s.span())),
@@ -195,7 +195,7 @@ impl RawLoss {
                 margin,
             });
         }
-        if !plant.is_robots() {
+        if !plant.planar() {
             return LossConfig {
                 limits,
                 ..LossConfig::quadratic(

@@ -140,12 +140,9 @@ impl RawConfig {
             .unwrap_or_default()
             .validate(&mut checker);
         let raw_plant = self.plant.clone().unwrap_or_default();
+        let raw_base = self.base_controller.clone().unwrap_or_default();
         let shape = raw_plant.shape();
-        let plant = plant::validate(
-            &mut checker,
-            &raw_plant,
-            &self.base_controller.clone().unwrap_or_default(),
-        );
+        let plant = plant::validate(&mut checker, &raw_plant, &raw_base);
         let controller = self
             .controller
             .clone()
@@ -183,6 +180,13 @@ impl RawConfig {
         };
         for p in plant.iter().chain(&true_plant) {
             self.check_setpoints(&mut checker, p, &data);
+        }
+        if let (
+            Some(BuiltinPlant::Equations(e)),
+            crate::experiment::scenario::InitialSpec::State { mean, .. },
+        ) = (&plant, &data.initial)
+        {
+            plant::equations::check_initial_state(&mut checker, &raw_plant, &raw_base, e, mean);
         }
         let Some(plant) = plant else {
             return Err(checker.issues);

@@ -51,6 +51,8 @@ pub struct RawPlantFamily {
     pub a_change: S<Vec<Vec<f64>>>,
     #[serde(rename = "B_change")]
     pub b_change_matrix: S<Vec<Vec<f64>>>,
+    /// An equations plant's named parameters: `name_change = [lo, hi]`.
+    pub params: Option<toml::Spanned<std::collections::BTreeMap<String, toml::Spanned<Vec<f64>>>>>,
 }
 
 /// A scalar range of a plant family: (constant, kinds that have it, its key).
@@ -129,12 +131,16 @@ impl RawPlantFamily {
                 }
             }
         }
+        if let Some(table) = &self.params {
+            super::plant::equations::family_ranges(checker, table, plant, &mut ranges);
+        }
         let family = PlantFamily { ranges };
         if let Err(e) = family.check(plant) {
             let sp = self
                 .scalars()
                 .iter()
                 .filter_map(|(_, _, v)| v.as_ref().map(|s| s.span()))
+                .chain(self.params.iter().map(|s| s.span()))
                 .chain(
                     [&self.a_change, &self.b_change_matrix]
                         .into_iter()

@@ -42,6 +42,12 @@ pub struct RawTruePlant {
     pub b_change_matrix: S<Vec<Vec<f64>>>,
     /// Train against the true plant too.
     pub train: S<bool>,
+    /// An equations plant's named parameters: `name = value` or `name_change = c`.
+    pub params: Option<
+        toml::Spanned<
+            std::collections::BTreeMap<String, toml::Spanned<super::plant::equations::Change>>,
+        >,
+    >,
 }
 
 /// The scalar constants: (name, kinds that have it).
@@ -87,6 +93,7 @@ impl RawTruePlant {
                 .map(|s| s.span()),
             )
             .collect();
+        spans.extend(self.params.iter().map(|s| s.span()));
         spans.sort_by_key(|s| s.start);
         spans.into_iter().next()
     }
@@ -211,6 +218,11 @@ impl RawTruePlant {
                     values.push((format!("{name}[{i}][{j}]"), v));
                 }
             }
+        }
+        if let Some(table) = &self.params {
+            values.extend(super::plant::equations::true_params(
+                checker, table, nominal,
+            ));
         }
         let train = self.train.as_ref().is_some_and(|t| *t.get_ref());
         let named: Vec<(&str, f64)> = values.iter().map(|(k, v)| (k.as_str(), *v)).collect();

@@ -52,7 +52,12 @@ pub(super) fn resolve(plant: &mut RawPlant, base: &mut RawBaseController) {
 }
 
 /// A weight matrix from its diagonal or in full, `size` × `size`.
-fn weights(checker: &mut Checker, v: &S<Weights>, key: &str, size: usize) -> Option<Matrix> {
+pub(super) fn weights(
+    checker: &mut Checker,
+    v: &S<Weights>,
+    key: &str,
+    size: usize,
+) -> Option<Matrix> {
     let s = checker.get(v, key)?;
     match s.get_ref() {
         Weights::Diagonal(d) => {

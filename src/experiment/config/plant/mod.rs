@@ -8,11 +8,13 @@
 //! | `"robots"` (default) | [`robots`] | `agents`, `h`, `mass`, `k`, `b`, `b2` | `"paper"`, `"explicit"`, `"poles"` |
 //! | `"linear"` | [`linear`] | `A`, `B`, `C`, `h`, `velocities` | `"lqr"` (`Q`, `R`), `"poles"`, `"explicit"` |
 //! | `"pendulum"` | [`pendulum`] | `links`, `h`, `mass`, `length`, `b`, `g` | `"poles"` (`poles`, `about`), `"explicit"` |
+//! | `"equations"` | [`equations`] | `states`, `inputs`, `params`, `equations`, `outputs`, `h`, `integrator`, `substeps`, `velocities`, `planar_agents` | `"lqr"`, `"poles"`, `"explicit"` (with `x_op`, `u_op`), `"equations"` (`states`, `equations`) |
 //!
 //! A key of another kind is an error that names the kinds it belongs to. A robots config
 //! that does not write `kind` resolves to exactly the TOML it did before kinds existed, so
 //! that its runs are unchanged.
 
+pub mod equations;
 pub mod linear;
 pub mod pendulum;
 pub mod robots;
@@ -47,6 +49,14 @@ pub struct RawPlant {
     #[serde(rename = "C")]
     pub c_matrix: S<Vec<Vec<f64>>>,
     pub velocities: S<Vec<usize>>,
+    pub states: equations::Strings,
+    pub inputs: equations::Strings,
+    pub params: equations::Params,
+    pub equations: equations::Strings,
+    pub outputs: equations::Strings,
+    pub integrator: S<String>,
+    pub substeps: S<usize>,
+    pub planar_agents: S<bool>,
 }
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
@@ -66,6 +76,10 @@ pub struct RawBaseController {
     pub q: S<Weights>,
     #[serde(rename = "R")]
     pub r: S<Weights>,
+    pub x_op: S<Vec<f64>>,
+    pub u_op: S<Vec<f64>>,
+    pub states: equations::Strings,
+    pub equations: equations::Strings,
 }
 
 /// A discrete-time pole: a real number, or `[re, im]`.
@@ -85,10 +99,10 @@ pub enum Weights {
 }
 
 /// The kinds, and which of them have each `[plant]` key.
-const PLANT_KEYS: [(&str, &[&str]); 14] = [
-    ("kind", &["robots", "linear", "pendulum"]),
+const PLANT_KEYS: [(&str, &[&str]); 22] = [
+    ("kind", &["robots", "linear", "pendulum", "equations"]),
     ("agents", &["robots"]),
-    ("h", &["robots", "linear", "pendulum"]),
+    ("h", &["robots", "linear", "pendulum", "equations"]),
     ("mass", &["robots", "pendulum"]),
     ("k", &["robots"]),
     ("b", &["robots", "pendulum"]),
@@ -99,21 +113,33 @@ const PLANT_KEYS: [(&str, &[&str]); 14] = [
     ("A", &["linear"]),
     ("B", &["linear"]),
     ("C", &["linear"]),
-    ("velocities", &["linear"]),
+    ("velocities", &["linear", "equations"]),
+    ("states", &["equations"]),
+    ("inputs", &["equations"]),
+    ("params", &["equations"]),
+    ("equations", &["equations"]),
+    ("outputs", &["equations"]),
+    ("integrator", &["equations"]),
+    ("substeps", &["equations"]),
+    ("planar_agents", &["equations"]),
 ];
 
 /// Which kinds have each `[base_controller]` key.
-const BASE_KEYS: [(&str, &[&str]); 10] = [
-    ("gains", &["robots", "linear", "pendulum"]),
-    ("k_p", &["robots", "linear", "pendulum"]),
-    ("k_i", &["robots", "linear", "pendulum"]),
+const BASE_KEYS: [(&str, &[&str]); 14] = [
+    ("gains", &["robots", "linear", "pendulum", "equations"]),
+    ("k_p", &["robots", "linear", "pendulum", "equations"]),
+    ("k_i", &["robots", "linear", "pendulum", "equations"]),
     ("poles_x", &["robots"]),
     ("poles_y", &["robots"]),
     ("placement", &["robots"]),
-    ("poles", &["linear", "pendulum"]),
+    ("poles", &["linear", "pendulum", "equations"]),
     ("about", &["pendulum"]),
-    ("Q", &["linear"]),
-    ("R", &["linear"]),
+    ("Q", &["linear", "equations"]),
+    ("R", &["linear", "equations"]),
+    ("x_op", &["equations"]),
+    ("u_op", &["equations"]),
+    ("states", &["equations"]),
+    ("equations", &["equations"]),
 ];
 
 fn span<T>(v: &S<T>) -> Option<Range<usize>> {
@@ -131,11 +157,20 @@ pub struct PlantShape {
     pub agents: usize,
     /// The components of x that are velocities (as far as the raw keys tell them).
     pub velocities: Vec<usize>,
+    /// Whether the outputs are planar agents' positions (the robots, or an equations plant
+    /// with `planar_agents`): the collision and obstacle terms and the robots' reference
+    /// keys apply.
+    pub planar_agents: bool,
 }
 
 impl PlantShape {
     pub fn is_robots(&self) -> bool {
         self.kind == "robots"
+    }
+
+    /// See [`Self::planar_agents`].
+    pub fn planar(&self) -> bool {
+        self.planar_agents
     }
 }
 
@@ -151,7 +186,7 @@ impl RawPlant {
     }
 
     /// The keys that are set, with their spans, in [`PLANT_KEYS`] order.
-    fn present(&self) -> [(&'static str, Option<Range<usize>>); 14] {
+    fn present(&self) -> [(&'static str, Option<Range<usize>>); 22] {
         [
             ("kind", span(&self.kind)),
             ("agents", span(&self.agents)),
@@ -167,6 +202,14 @@ impl RawPlant {
             ("B", span(&self.b_matrix)),
             ("C", span(&self.c_matrix)),
             ("velocities", span(&self.velocities)),
+            ("states", span(&self.states)),
+            ("inputs", span(&self.inputs)),
+            ("params", span(&self.params)),
+            ("equations", span(&self.equations)),
+            ("outputs", span(&self.outputs)),
+            ("integrator", span(&self.integrator)),
+            ("substeps", span(&self.substeps)),
+            ("planar_agents", span(&self.planar_agents)),
         ]
     }
 
@@ -176,6 +219,7 @@ impl RawPlant {
         match self.kind_name() {
             "linear" => linear::resolve(self, base),
             "pendulum" => pendulum::resolve(self, base),
+            "equations" => equations::resolve(self, base),
             _ => {
                 self.resolve_robots();
                 base.resolve_robots();
@@ -195,7 +239,26 @@ impl RawPlant {
                     .velocities
                     .as_ref()
                     .map_or_else(Vec::new, |v| v.get_ref().clone()),
+                planar_agents: false,
             },
+            "equations" => {
+                let dims = equations::dims(self);
+                let planar = self.planar_agents.as_ref().is_some_and(|p| *p.get_ref());
+                PlantShape {
+                    kind,
+                    dims,
+                    agents: if planar {
+                        dims.map_or(1, |d| (d.1 / 2).max(1))
+                    } else {
+                        1
+                    },
+                    velocities: self
+                        .velocities
+                        .as_ref()
+                        .map_or_else(Vec::new, |v| v.get_ref().clone()),
+                    planar_agents: planar,
+                }
+            }
             "pendulum" => {
                 let links = self.links.as_ref().map_or(1, |l| *l.get_ref());
                 PlantShape {
@@ -203,6 +266,7 @@ impl RawPlant {
                     dims: (links > 0).then_some((2 * links, links)),
                     agents: 1,
                     velocities: (0..links).map(|i| 2 * i + 1).collect(),
+                    planar_agents: false,
                 }
             }
             _ => {
@@ -212,6 +276,7 @@ impl RawPlant {
                     dims: (agents > 0).then_some((4 * agents, 2 * agents)),
                     agents,
                     velocities: (0..agents).flat_map(|i| [4 * i + 2, 4 * i + 3]).collect(),
+                    planar_agents: true,
                 }
             }
         }
@@ -219,7 +284,7 @@ impl RawPlant {
 }
 
 impl RawBaseController {
-    fn present(&self) -> [(&'static str, Option<Range<usize>>); 10] {
+    fn present(&self) -> [(&'static str, Option<Range<usize>>); 14] {
         [
             ("gains", span(&self.gains)),
             ("k_p", span(&self.k_p)),
@@ -231,6 +296,10 @@ impl RawBaseController {
             ("about", span(&self.about)),
             ("Q", span(&self.q)),
             ("R", span(&self.r)),
+            ("x_op", span(&self.x_op)),
+            ("u_op", span(&self.u_op)),
+            ("states", span(&self.states)),
+            ("equations", span(&self.equations)),
         ]
     }
 }
@@ -273,7 +342,7 @@ pub(super) fn validate(
                 k.get_ref(),
                 BuiltinPlant::KINDS.map(|k| format!("{k:?}")).join(", ")
             ),
-            Some("the robots are the default; see configs/example.toml, configs/linear.toml and configs/pendulum.toml"),
+            Some("the robots are the default; see configs/example.toml, configs/linear.toml, configs/pendulum.toml and configs/cartpole_equations.toml"),
         );
         return None;
     }
@@ -289,6 +358,7 @@ pub(super) fn validate(
     match kind {
         "linear" => linear::validate(checker, plant, base),
         "pendulum" => pendulum::validate(checker, plant, base),
+        "equations" => equations::validate(checker, plant, base),
         _ => Some(robots::validate(checker, plant, base)),
     }
 }

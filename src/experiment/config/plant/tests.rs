@@ -53,7 +53,8 @@ fn a_linear_plant_gets_lqr_gains_and_the_defaults_of_its_kind() {
         e.data.initial,
         InitialSpec::State {
             mean: vec![0.0, 0.0],
-            velocities: vec![]
+            velocities: vec![],
+            agents: 1
         }
     );
     assert_eq!(
