@@ -5,15 +5,18 @@
 //!   p⁺ = p + h q,   q⁺ = q + (h/m)(F − b q − F_c tanh(q/ε)),
 //!   v⁺ = v + (r + δ − p),   F = −k_p p − k_d q − k_i v⁺.
 //!
-//! At rest the friction vanishes, so the integrator holds p = r for any constant r: the base
-//! controller tracks, and rPB keeps that for any parameters. Run with
-//! `cargo run --release --example custom_plant`; it writes metrics and trajectories to
-//! `target/custom_plant/` (`rpb plot target/custom_plant` draws them).
+//! Only the dynamics are written, once, over any scalar type ([`GenericPlant`]); [`Derived`]
+//! traces them into a tape that gives the exact vector–Jacobian product (no derivative is
+//! written by hand) and runs the lockstep blocks. At rest the friction vanishes, so the
+//! integrator holds p = r for any constant r: the base controller tracks, and rPB keeps that
+//! for any parameters. Run with `cargo run --release --example custom_plant`; it writes
+//! metrics and trajectories to `target/custom_plant/` (`rpb plot target/custom_plant` draws
+//! them).
 
 use rpb::core::controller::{Controller, ControllerSpec, Variant};
 use rpb::core::loss::{LossConfig, StateLimit};
-use rpb::core::plant::Plant;
 use rpb::core::plant::check::{VjpCheck, check_vjp};
+use rpb::core::plant::{Derived, GenericPlant, Plant, Scalar};
 use rpb::core::rng::Rng;
 use rpb::core::rollout::Scenario;
 use rpb::experiment::eval::{EvalSettings, evaluate_plant};
@@ -29,7 +32,7 @@ struct Cart {
     gains: [f64; 3], // k_p, k_d, k_i
 }
 
-impl Plant for Cart {
+impl GenericPlant for Cart {
     fn state_dim(&self) -> usize {
         2
     }
@@ -39,53 +42,32 @@ impl Plant for Cart {
     fn reference_dim(&self) -> usize {
         1
     }
-    fn tracked(&self) -> &[usize] {
-        &[0]
+    fn tracked(&self) -> Vec<usize> {
+        vec![0]
     }
-    fn velocities(&self) -> &[usize] {
-        &[1]
+    fn velocities(&self) -> Vec<usize> {
+        vec![1]
     }
-    fn step(&self, x: &[f64], v: &[f64], d: &[f64], r: &[f64], xn: &mut [f64], vn: &mut [f64]) {
+    fn step<S: Scalar>(&self, x: &[S], v: &[S], d: &[S], r: &[S], xn: &mut [S], vn: &mut [S]) {
         let [kp, kd, ki] = self.gains;
         vn[0] = v[0] + (r[0] + d[0] - x[0]);
-        let force = -kp * x[0] - kd * x[1] - ki * vn[0];
-        let friction = self.b * x[1] + self.coulomb * (x[1] / self.eps).tanh();
-        xn[0] = x[0] + self.h * x[1];
-        xn[1] = x[1] + self.h / self.mass * (force - friction);
-    }
-    fn step_vjp(
-        &self,
-        x: &[f64],
-        _v: &[f64],
-        _d: &[f64],
-        _r: &[f64],
-        gxn: &[f64],
-        gvn: &[f64],
-        gx: &mut [f64],
-        gv: &mut [f64],
-        gd: &mut [f64],
-    ) {
-        let [kp, kd, ki] = self.gains;
-        let th = (x[1] / self.eps).tanh();
-        let g_force = self.h / self.mass * gxn[1];
-        let g_vn = gvn[0] - ki * g_force;
-        gx[0] += gxn[0] - kp * g_force - g_vn;
-        let dfriction = self.b + self.coulomb * (1.0 - th * th) / self.eps;
-        gx[1] += self.h * gxn[0] + gxn[1] - kd * g_force - g_force * dfriction;
-        gv[0] += g_vn;
-        gd[0] += g_vn;
+        let force = -(x[0] * kp) - x[1] * kd - vn[0] * ki;
+        let friction = x[1] * self.b + (x[1] / self.eps).tanh() * self.coulomb;
+        xn[0] = x[0] + x[1] * self.h;
+        xn[1] = x[1] + (force - friction) * (self.h / self.mass);
     }
 }
 
 fn main() -> anyhow::Result<()> {
-    let cart = Cart {
-        h: 0.02,
+    let h = 0.02;
+    let cart = Derived::new(&Cart {
+        h,
         mass: 1.0,
         b: 0.5,
         coulomb: 0.3,
         eps: 0.05,
         gains: [49.0, 10.5, -1.5],
-    };
+    });
     let report = check_vjp(&cart, &VjpCheck::default())?;
     println!(
         "VJP vs central differences: worst relative error {:.1e}",
@@ -139,7 +121,7 @@ fn main() -> anyhow::Result<()> {
 
     let settings = EvalSettings {
         target_tolerance: 0.01,
-        time_step: cart.h,
+        time_step: h,
     };
     let out = std::path::Path::new("target/custom_plant");
     std::fs::create_dir_all(out)?;
@@ -174,7 +156,7 @@ fn main() -> anyhow::Result<()> {
         let dir = out.join(name);
         std::fs::create_dir_all(&dir)?;
         write_metrics(&dir, &m)?;
-        write_signal_rollouts(&dir, "", &cart, cart.h, &loss, &trs, 8)?;
+        write_signal_rollouts(&dir, "", &cart, h, &loss, &trs, 8)?;
     }
     println!("wrote {}/base and {}/rpb", out.display(), out.display());
     Ok(())

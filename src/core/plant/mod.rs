@@ -11,7 +11,9 @@
 //! losses or configuration files.
 //!
 //! # Your own plant
-//! Implement [`Plant`] for a type of yours and pass it to
+//! The shortest way: write the step once over any [`Scalar`] ([`GenericPlant`]) and wrap it
+//! in [`Derived`], which derives the exact VJP and the lockstep forms. For the last bit of
+//! speed, implement [`Plant`] for a type of yours and pass it to
 //! [`crate::core::rollout::ClosedLoop`], [`crate::experiment::train::fit::fit`] and
 //! [`crate::experiment::eval::evaluate_plant`] as the true plant and as the controller's
 //! model (the same object: no mismatch). What the closed loop relies on:
@@ -59,6 +61,7 @@ pub use error::{PlantError, PlantErrorKind};
 
 use crate::core::lanes::Lane;
 pub use equations::EquationsPlant;
+pub use equations::generic::{Derived, GenericPlant, Scalar};
 pub use family::{Domain, PlantFamily};
 pub use linear::LinearPlant;
 pub use pendulum::{LinkGains, PendulumPhysics, Pendulums};

@@ -3,6 +3,7 @@
 //! [`cases`].
 
 pub mod cases;
+pub mod equations;
 pub mod timing;
 
 use crate::core::controller::{Controller, ControllerSpec, Variant};
@@ -267,6 +268,7 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
         gflops: Some(n as f64 * counted_flops(&disturbed) / t.median / 1e9),
         timing: t,
     });
+    rows.extend(equations::rows(warm, sample, reps));
     rows
 }
 

@@ -336,7 +336,7 @@ impl Parser {
                 if *self.peek() != Tok::RParen {
                     return Err(self
                         .unexpected("`)` to close the `(`")
-                        .with_help(format!("the `(` is at offset {}", sp.start)));
+                        .with_help("every `(` needs its `)`"));
                 }
                 let (_, close) = self.bump();
                 Ok(Expr {

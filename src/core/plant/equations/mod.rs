@@ -21,6 +21,14 @@
 //! — each with the reason. Model mismatch changes the named parameters
 //! ([`EquationsPlant::with_params`]); the base controller (gains and operating point) stays.
 //!
+//! Why not a crate: exmex parses and differentiates expressions, but its errors are a message
+//! without a position (no file:line:column inside the string), its variables are ordered
+//! alphabetically per expression, and each partial derivative is a separate expression — a
+//! Jacobian of n² expressions evaluated one rollout at a time, no reverse mode, no sharing
+//! across equations, RK4 stages and the controller, no lockstep lanes; num-dual's dual numbers
+//! need one tangent per input for a VJP (see [`generic`]). The parser is ~400 lines and the
+//! tape ~600, with the derivatives tested against central differences.
+//!
 //! [`expr`] is the expression language, [`model`] the resolved names and their lowering,
 //! [`tape`] the graph and its tape, [`generic`] Rust plants written once over a scalar type.
 

@@ -263,7 +263,7 @@ struct Places<'a> {
 }
 
 impl Places<'_> {
-    fn entry<'b>(list: &'b Strings, i: usize) -> Option<&'b Spanned<String>> {
+    fn entry(list: &Strings, i: usize) -> Option<&Spanned<String>> {
         list.as_ref().and_then(|l| l.get_ref().get(i))
     }
 
@@ -572,7 +572,7 @@ pub fn true_params(
     }
     for (key, v) in table.get_ref() {
         let (name, relative) = match key.strip_suffix("_change") {
-            Some(n) if nominal.parameter(n).is_some() => (n, true),
+            Some(n) if nominal.parameter(key).is_none() => (n, true),
             _ => (key.as_str(), false),
         };
         let full = format!("true_plant.params.{key}");

@@ -191,7 +191,7 @@ fn a_plant_whose_base_loop_does_not_track_is_refused_with_the_reason() {
     // With integral action it tracks, and the controller's VJP is derived too.
     let text = mass(
         GOOD,
-        "[base_controller]\ngains = \"equations\"\nstates = [\"z\"]\nequations = [\"z⁺ = z + (r + δ - p)\", \"F = -4*p - 3*v - 0.5*z⁺\"]\n",
+        "[base_controller]\ngains = \"equations\"\nstates = [\"z\"]\nequations = [\"z⁺ = z + (r + δ - p)\", \"F = -4*p - 3*v + 0.1*z⁺\"]\n",
     );
     let e = parse(&text).unwrap();
     assert!(check_vjp(&e.plant, &VjpCheck::default()).is_ok());
@@ -204,14 +204,7 @@ fn a_plant_whose_base_loop_does_not_track_is_refused_with_the_reason() {
         &refused(&text),
         &["base_controller.k_p", "not Schur stable", "spectral radius"],
     );
-    let text = mass("\"dp/dt = v\", \"dv/dt = -(k*p + b*v)/m\"", "")
-        .replace("states = [\"p\", \"v\"]", "states = [\"p\", \"v\"]");
-    let text = text
-        .replace("inputs = [\"F\"]", "inputs = [\"F\"]")
-        .replace(
-            "\"dv/dt = -(k*p + b*v)/m\"",
-            "\"dv/dt = -(k*p + b*v)/m + 0*F\"",
-        );
+    let text = mass("\"dp/dt = v\", \"dv/dt = -(k*p + b*v)/m + 0*F\"", "");
     has(&refused(&text), &["not trackable"]);
 }
 
@@ -249,11 +242,11 @@ fn parameter_changes_make_the_true_plant_and_a_family() {
         ],
     );
     // Refusals at their keys.
-    let text = mass(GOOD, "[true_plant.params]\nmass_change = 0.3\n");
+    let text = mass(GOOD, "[true_plant.params]\nmm_change = 0.3\n");
     has(
         &refused(&text),
         &[
-            "true_plant.params.mass_change",
+            "true_plant.params.mm_change",
             "not a parameter",
             "did you mean `m`?",
         ],
