@@ -746,6 +746,10 @@ fn bench_cmd(a: BenchArgs) -> Result<()> {
         emit(&table_rows(&more))?;
         emit(&epochs_summary(&mountain, label, &more))?;
         rows.extend(more);
+        // Equations plants: the robots as equations beside the built-in ones, the cart-pole.
+        let equations = crate::experiment::bench::equations::rows();
+        emit(&table_rows(&equations))?;
+        rows.extend(equations);
     }
     std::fs::create_dir_all(&dir).map_err(|e| {
         Error::input(

@@ -1,4 +1,4 @@
-//! The equations plants' benchmark cases of `rpb bench`: a training step of the paper's
+//! The equations plants' benchmark cases of `rpb bench` (without a CONFIG): a training step of the paper's
 //! robots written as equations (`configs/corridor_equations.toml`) beside the same step on
 //! the built-in robots (`configs/corridor.toml`), and the cart-pole's plant step and VJP
 //! (`configs/cartpole_equations.toml`) on a lockstep block of 8 and on one rollout.
@@ -21,8 +21,9 @@ fn experiment(text: &str, name: &str) -> Experiment {
         .expect("a shipped config is valid")
 }
 
-/// The rows (one thread each).
-pub fn rows(warm: Duration, sample: Duration, reps: usize) -> Vec<Row> {
+/// The rows (one thread each), timed as [`super::run_all`] times its cases.
+pub fn rows() -> Vec<Row> {
+    let (warm, sample, reps) = (Duration::from_millis(300), Duration::from_millis(100), 15);
     let one = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()

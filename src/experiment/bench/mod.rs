@@ -268,7 +268,6 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
         gflops: Some(n as f64 * counted_flops(&disturbed) / t.median / 1e9),
         timing: t,
     });
-    rows.extend(equations::rows(warm, sample, reps));
     rows
 }
 
