@@ -81,9 +81,10 @@ impl fmt::Display for ConfigError {
             {
                 let (l, c) = line_col(&self.text, sp.start);
                 if let Some(line) = self.text.lines().nth(l - 1) {
+                    let (shown, c) = window(line, c);
                     let width = (sp.end.saturating_sub(sp.start))
-                        .clamp(1, line.chars().count().saturating_sub(c - 1).max(1));
-                    writeln!(f, "      | {line}")?;
+                        .clamp(1, shown.chars().count().saturating_sub(c - 1).max(1));
+                    writeln!(f, "      | {shown}")?;
                     writeln!(f, "      | {}{}", " ".repeat(c - 1), "^".repeat(width))?;
                 }
             }
@@ -95,12 +96,45 @@ impl fmt::Display for ConfigError {
     }
 }
 
+/// The longest source line shown whole under a problem (characters); a longer one is shown
+/// as [`WINDOW`] characters around the problem's column, cut ends marked `…`.
+const LONGEST_LINE: usize = 160;
+const WINDOW: usize = 120;
+
+/// The part of `line` shown for a problem at 1-based column `col`, and the column in it.
+fn window(line: &str, col: usize) -> (String, usize) {
+    let n = line.chars().count();
+    if n <= LONGEST_LINE {
+        return (line.to_string(), col);
+    }
+    let start = col
+        .saturating_sub(1 + WINDOW / 3)
+        .min(n.saturating_sub(WINDOW));
+    let end = (start + WINDOW).min(n);
+    let mut shown: String = line.chars().skip(start).take(end - start).collect();
+    let mut col = col - start;
+    if start > 0 {
+        shown.insert(0, '…');
+        col += 1;
+    }
+    if end < n {
+        shown.push('…');
+    }
+    (shown, col)
+}
+
 pub struct Checker {
     pub issues: Vec<Issue>,
+    /// The config's text (what the spans point into), for places inside string values.
+    pub text: String,
+    /// The keys of entries the structural pass could not read (blanked out), whose absence
+    /// the semantic checks must not report again as something else.
+    pub unread: Vec<String>,
 }
 
 impl Checker {
-    /// Records a problem; every problem says how to fix it (`help`).
+    /// Records a problem; every problem says how to fix it (`help`). A problem of a key the
+    /// structural pass already reported is not recorded: it is the blanked entry's echo.
     pub fn push(
         &mut self,
         span: Option<Range<usize>>,
@@ -108,6 +142,9 @@ impl Checker {
         message: impl Into<String>,
         help: Option<&str>,
     ) {
+        if self.was_unread(key) {
+            return;
+        }
         let help = help.map_or_else(
             || format!("see `{key}` in configs/example.toml (every key, its meaning and default)"),
             str::to_string,
@@ -145,6 +182,14 @@ impl Checker {
             self.push(None, key, "missing", Some("add this key"));
         }
         v.as_ref()
+    }
+
+    /// Whether `key` (or an entry of it, `key[i]`) was reported by the structural pass: it is
+    /// missing because it was blanked out, not because it was left out.
+    fn was_unread(&self, key: &str) -> bool {
+        self.unread
+            .iter()
+            .any(|u| u == key || u.strip_prefix(key).is_some_and(|r| r.starts_with('[')))
     }
 
     /// A required key of a table written at `table` (reported there when missing).
@@ -234,14 +279,18 @@ impl Checker {
 /// Returns the value parsed from the remaining text (if it parses) with every issue found.
 pub fn parse_all<T: serde::de::DeserializeOwned>(text: &str) -> (Option<T>, Vec<Issue>) {
     if let Err(e) = text.parse::<toml::Table>() {
+        let message = e.message().trim().to_string();
+        let help = if message.contains("too large") || message.contains("too small") {
+            "TOML integers are 64-bit: write a number between -9223372036854775808 and \
+             9223372036854775807 (configs/example.toml gives each key's range)"
+        } else {
+            "fix the TOML syntax (strings in quotes, lists in [ ], one key = value per line)"
+        };
         let issue = Issue {
             span: e.span(),
             key: String::new(),
-            message: e.message().trim().to_string(),
-            help: Some(
-                "fix the TOML syntax (strings in quotes, lists in [ ], one key = value per line)"
-                    .into(),
-            ),
+            message,
+            help: Some(help.into()),
         };
         return (None, vec![issue]);
     }
@@ -275,27 +324,61 @@ pub fn key_path_at(text: &str, offset: usize) -> String {
     let table = text[..line_start]
         .lines()
         .rev()
-        .map(str::trim)
-        .find(|l| l.starts_with('['))
-        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_string());
+        .find_map(header_of_line)
+        .map(str::to_string);
     let trimmed = line.trim();
-    if trimmed.starts_with('[') {
-        return trimmed
-            .trim_matches(|c| c == '[' || c == ']')
-            .trim()
-            .to_string();
+    if let Some(header) = header_of_line(trimmed) {
+        return header.to_string();
     }
-    let key = trimmed
-        .split('=')
-        .next()
-        .unwrap_or("")
-        .trim()
-        .trim_matches('"');
+    // An entry of a list written over several lines: the key is on the line that opens it.
+    let key_line = if key_of_line(trimmed).is_some() {
+        Some(trimmed)
+    } else {
+        text[..line_start]
+            .lines()
+            .rev()
+            .map(str::trim)
+            .take_while(|l| header_of_line(l).is_none())
+            .find(|l| key_of_line(l).is_some())
+    };
+    let key = key_line.and_then(key_of_line).unwrap_or("");
     match table {
         Some(t) if !key.is_empty() => format!("{t}.{key}"),
         Some(t) => t,
         None => key.to_string(),
     }
+}
+
+/// Whether `c` may be in a dotted key as written (bare keys, dots, spaces, quotes).
+fn key_char(c: char) -> bool {
+    c.is_alphanumeric() || matches!(c, '_' | '-' | '.' | ' ' | '"' | '\'')
+}
+
+/// The name of a table header line, `[name]` or `[[name]]` (`None` for anything else, such as
+/// a row of a matrix written over several lines).
+fn header_of_line(line: &str) -> Option<&str> {
+    let line = line.trim();
+    let inner = line.strip_prefix("[[").or_else(|| line.strip_prefix('['))?;
+    let close = inner.find(']')?;
+    let name = inner[..close].trim();
+    let rest = inner[close..].trim_start_matches(']').trim();
+    (!name.is_empty() && name.chars().all(key_char) && (rest.is_empty() || rest.starts_with('#')))
+        .then_some(name)
+}
+
+/// The key of a `key = value` line (`None` for a line that continues a value: a list entry,
+/// a string with `=` in it).
+fn key_of_line(line: &str) -> Option<&str> {
+    let (key, _) = line.split_once('=')?;
+    let key = key.trim();
+    let bare = |k: &str| {
+        !k.is_empty()
+            && k.chars()
+                .all(|c| c.is_alphanumeric() || matches!(c, '_' | '-' | '.' | ' '))
+    };
+    let unquoted = key.trim_matches('"');
+    (bare(key) || (key.starts_with('"') && key.ends_with('"') && bare(unquoted)))
+        .then_some(unquoted)
 }
 
 /// Replaces the entry at `span` by spaces: its whole line(s), or a whole table when the span
@@ -308,14 +391,14 @@ fn blank_entry(work: &mut String, span: Range<usize>) {
     let mut end = work[span.end.min(work.len())..]
         .find('\n')
         .map_or(work.len(), |i| span.end + i);
-    if work[start..].trim_start().starts_with('[') {
+    if header_of_line(work[start..].lines().next().unwrap_or("")).is_some() {
         // The table's keys go with its header: blank up to the next header.
         let mut pos = end;
         while pos < work.len() {
             let next = work[pos + 1..]
                 .find('\n')
                 .map_or(work.len(), |i| pos + 1 + i);
-            if work[pos + 1..next].trim_start().starts_with('[') {
+            if header_of_line(&work[pos + 1..next]).is_some() {
                 break;
             }
             pos = next;

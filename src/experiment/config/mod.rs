@@ -132,8 +132,12 @@ impl RawConfig {
 
     /// Every section checked, every problem collected, in file order (problems without a
     /// position — derived values — last).
-    fn validate(&self) -> Result<Experiment, Vec<Issue>> {
-        let mut checker = Checker { issues: Vec::new() };
+    fn validate(&self, text: &str, unread: &[Issue]) -> Result<Experiment, Vec<Issue>> {
+        let mut checker = Checker {
+            issues: Vec::new(),
+            text: text.to_string(),
+            unread: unread.iter().map(|i| i.key.clone()).collect(),
+        };
         let (name, seed) = self
             .experiment
             .clone()
@@ -295,7 +299,7 @@ impl Experiment {
         if let Some(s) = ov.seed {
             raw.experiment.get_or_insert_with(Default::default).seed = Some(Spanned::new(0..0, s));
         }
-        match raw.validate() {
+        match raw.validate(text, &issues) {
             Ok(exp) if issues.is_empty() => Ok(exp),
             Ok(_) => Err(error(issues)),
             Err(more) => {

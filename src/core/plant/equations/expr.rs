@@ -22,9 +22,39 @@
 //! `-x^2` is −(x²); `a/b*c` is (a/b)·c; operations are evaluated in exactly the order written
 //! (left to right within a precedence level), which is what makes an equations plant give the
 //! bits of a hand-written one whose code does the same operations.
+//!
+//! Limits (each refused with its own error, never a stack overflow): an expression is at most
+//! [`MAX_LEN`] bytes, and its syntax tree at most [`MAX_DEPTH`] levels deep — every pair of
+//! parentheses, function call, sign, power and every further term of a sum or product is a
+//! level (`a + b + c` is `(a + b) + c`, two levels). Deeper expressions are split into
+//! definitions (`name = …`), which the lowering limits the same way ([`MAX_DEPTH`] counted
+//! through the definitions an expression uses).
 
 use std::fmt;
 use std::ops::Range;
+
+/// The longest expression read (bytes): 1 MiB.
+pub const MAX_LEN: usize = 1 << 20;
+
+/// The deepest syntax tree accepted (see the module doc): deep enough for any expression
+/// written by hand or generated term by term with definitions, shallow enough that parsing,
+/// lowering and dropping it stay far inside a 2 MiB thread stack (debug builds included).
+pub const MAX_DEPTH: usize = 256;
+
+/// The error for an expression nested deeper than [`MAX_DEPTH`], at `span`.
+pub fn too_deep(span: Range<usize>) -> ExprError {
+    ExprError::new(
+        span,
+        format!(
+            "the expression nests more than {MAX_DEPTH} levels deep (each pair of parentheses, \
+             function call, sign, power and each further term of a sum or product is a level)"
+        ),
+    )
+    .with_help(
+        "split it into definitions, e.g. \"s1 = a + b + c\", then use s1 (definitions are \
+         equations `name = …` in the same list)",
+    )
+}
 
 /// A parsed expression: its node and where it is in the text (byte offsets).
 #[derive(Clone, Debug, PartialEq)]
@@ -237,7 +267,13 @@ fn lex(text: &str) -> Result<Vec<(Tok, Range<usize>)>, ExprError> {
 struct Parser {
     toks: Vec<(Tok, Range<usize>)>,
     pos: usize,
+    /// Nested calls of [`Parser::unary`] under way (bounded by [`MAX_DEPTH`], so that the
+    /// recursive descent never runs out of stack).
+    nest: usize,
 }
+
+/// A parsed sub-expression with the depth of its tree.
+type Parsed = Result<(Expr, usize), ExprError>;
 
 impl Parser {
     fn peek(&self) -> &Tok {
@@ -269,38 +305,53 @@ impl Parser {
         )
     }
 
-    fn expr(&mut self) -> Result<Expr, ExprError> {
+    fn expr(&mut self) -> Parsed {
         let mut lhs = self.term()?;
         while let Tok::Op(c @ ('+' | '-')) = *self.peek() {
             self.bump();
             let rhs = self.term()?;
             let op = if c == '+' { BinOp::Add } else { BinOp::Sub };
-            lhs = binary(op, lhs, rhs);
+            lhs = binary(op, lhs, rhs)?;
         }
         Ok(lhs)
     }
 
-    fn term(&mut self) -> Result<Expr, ExprError> {
+    fn term(&mut self) -> Parsed {
         let mut lhs = self.unary()?;
         while let Tok::Op(c @ ('*' | '/')) = *self.peek() {
             self.bump();
             let rhs = self.unary()?;
             let op = if c == '*' { BinOp::Mul } else { BinOp::Div };
-            lhs = binary(op, lhs, rhs);
+            lhs = binary(op, lhs, rhs)?;
         }
         Ok(lhs)
     }
 
-    fn unary(&mut self) -> Result<Expr, ExprError> {
+    /// Every nested sub-expression is parsed through here: the nesting is counted.
+    fn unary(&mut self) -> Parsed {
+        if self.nest >= MAX_DEPTH {
+            let sp = self.span();
+            return Err(too_deep(sp.start..sp.end.max(sp.start + 1)));
+        }
+        self.nest += 1;
+        let r = self.unary_inner();
+        self.nest -= 1;
+        r
+    }
+
+    fn unary_inner(&mut self) -> Parsed {
         match *self.peek() {
             Tok::Op('-') => {
                 let (_, sp) = self.bump();
-                let inner = self.unary()?;
+                let (inner, d) = self.unary()?;
                 let span = sp.start..inner.span.end;
-                Ok(Expr {
-                    node: Node::Neg(Box::new(inner)),
-                    span,
-                })
+                deeper(
+                    Expr {
+                        node: Node::Neg(Box::new(inner)),
+                        span,
+                    },
+                    d,
+                )
             }
             Tok::Op('+') => {
                 self.bump();
@@ -310,39 +361,45 @@ impl Parser {
         }
     }
 
-    fn power(&mut self) -> Result<Expr, ExprError> {
+    fn power(&mut self) -> Parsed {
         let base = self.atom()?;
         if matches!(self.peek(), Tok::Op('^') | Tok::Pow) {
             self.bump();
             let exponent = self.unary()?;
-            return Ok(binary(BinOp::Pow, base, exponent));
+            return binary(BinOp::Pow, base, exponent);
         }
         Ok(base)
     }
 
-    fn atom(&mut self) -> Result<Expr, ExprError> {
+    fn atom(&mut self) -> Parsed {
         let (tok, sp) = (self.peek().clone(), self.span());
         match tok {
             Tok::Num(x) => {
                 self.bump();
-                Ok(Expr {
-                    node: Node::Number(x),
-                    span: sp,
-                })
+                Ok((
+                    Expr {
+                        node: Node::Number(x),
+                        span: sp,
+                    },
+                    1,
+                ))
             }
             Tok::LParen => {
                 self.bump();
-                let inner = self.expr()?;
+                let (inner, d) = self.expr()?;
                 if *self.peek() != Tok::RParen {
                     return Err(self
                         .unexpected("`)` to close the `(`")
                         .with_help("every `(` needs its `)`"));
                 }
                 let (_, close) = self.bump();
-                Ok(Expr {
-                    node: inner.node,
-                    span: sp.start..close.end,
-                })
+                Ok((
+                    Expr {
+                        node: inner.node,
+                        span: sp.start..close.end,
+                    },
+                    d,
+                ))
             }
             Tok::Name(name) => {
                 self.bump();
@@ -350,11 +407,14 @@ impl Parser {
                     Tok::LParen => {
                         self.bump();
                         let mut args = Vec::new();
+                        let mut depth = 0;
                         if *self.peek() == Tok::RParen {
                             return Err(self.unexpected(&format!("the arguments of `{name}`")));
                         }
                         loop {
-                            args.push(self.expr()?);
+                            let (a, d) = self.expr()?;
+                            args.push(a);
+                            depth = depth.max(d);
                             match self.peek() {
                                 Tok::Comma => {
                                     self.bump();
@@ -368,10 +428,13 @@ impl Parser {
                             }
                         }
                         let (_, close) = self.bump();
-                        Ok(Expr {
-                            node: Node::Call(name, args),
-                            span: sp.start..close.end,
-                        })
+                        deeper(
+                            Expr {
+                                node: Node::Call(name, args),
+                                span: sp.start..close.end,
+                            },
+                            depth,
+                        )
                     }
                     Tok::LBracket => {
                         self.bump();
@@ -392,15 +455,21 @@ impl Parser {
                             return Err(self.unexpected("`]`"));
                         }
                         let (_, close) = self.bump();
-                        Ok(Expr {
-                            node: Node::Index(name, index),
-                            span: sp.start..close.end,
-                        })
+                        Ok((
+                            Expr {
+                                node: Node::Index(name, index),
+                                span: sp.start..close.end,
+                            },
+                            1,
+                        ))
                     }
-                    _ => Ok(Expr {
-                        node: Node::Name(name),
-                        span: sp,
-                    }),
+                    _ => Ok((
+                        Expr {
+                            node: Node::Name(name),
+                            span: sp,
+                        },
+                        1,
+                    )),
                 }
             }
             _ => Err(self.unexpected("a number, a name, `-` or `(`")),
@@ -408,25 +477,60 @@ impl Parser {
     }
 }
 
-fn binary(op: BinOp, lhs: Expr, rhs: Expr) -> Expr {
-    let span = lhs.span.start..rhs.span.end;
-    Expr {
-        node: Node::Binary(op, Box::new(lhs), Box::new(rhs)),
-        span,
+/// `e` over children of depth `below`, refused beyond [`MAX_DEPTH`].
+fn deeper(e: Expr, below: usize) -> Parsed {
+    if below >= MAX_DEPTH {
+        return Err(too_deep(e.span.clone()));
     }
+    Ok((e, below + 1))
+}
+
+fn binary(op: BinOp, (lhs, dl): (Expr, usize), (rhs, dr): (Expr, usize)) -> Parsed {
+    if dl >= MAX_DEPTH && dl >= dr {
+        // A long sum or product: the term that makes it too deep.
+        return Err(too_deep(rhs.span.clone()));
+    }
+    let span = lhs.span.start..rhs.span.end;
+    deeper(
+        Expr {
+            node: Node::Binary(op, Box::new(lhs), Box::new(rhs)),
+            span,
+        },
+        dl.max(dr),
+    )
+}
+
+/// Refuses a text longer than [`MAX_LEN`] before reading it.
+fn check_len(text: &str) -> Result<(), ExprError> {
+    if text.len() > MAX_LEN {
+        return Err(ExprError::new(
+            0..1,
+            format!(
+                "the expression is {} bytes long, more than the {MAX_LEN} bytes (1 MiB) read",
+                text.len()
+            ),
+        )
+        .with_help("split it into definitions (equations `name = …` in the same list)"));
+    }
+    Ok(())
 }
 
 /// Parses a whole expression.
 pub fn parse_expr(text: &str) -> Result<Expr, ExprError> {
+    check_len(text)?;
     let toks = lex(text)?;
-    let mut p = Parser { toks, pos: 0 };
+    let mut p = Parser {
+        toks,
+        pos: 0,
+        nest: 0,
+    };
     if *p.peek() == Tok::End {
         return Err(ExprError::new(
             0..text.len().max(1),
             "expected an expression, found nothing",
         ));
     }
-    let e = p.expr()?;
+    let (e, _) = p.expr()?;
     if *p.peek() != Tok::End {
         let msg = if *p.peek() == Tok::Eq {
             "an operator (+ - * / ^) or the end of the expression (only one `=` per equation)"
@@ -461,6 +565,7 @@ pub struct Equation {
 
 /// Parses `lhs = rhs` (see the module doc for the forms of lhs).
 pub fn parse_equation(text: &str) -> Result<Equation, ExprError> {
+    check_len(text)?;
     let Some(eq) = text.find('=') else {
         return Err(ExprError::new(
             0..text.len().max(1),

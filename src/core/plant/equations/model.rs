@@ -4,9 +4,21 @@
 //! base controller (integral gains or equations). Every name is resolved here; an unknown
 //! one is refused at its character with the closest known names.
 
-use super::expr::{BinOp, Equation, Expr, ExprError, Node, Target};
+use super::expr::{BinOp, Equation, Expr, ExprError, MAX_DEPTH, Node, Target, too_deep};
 use super::tape::{Fun, Graph, Id};
 use std::collections::HashMap;
+
+/// The most states, inputs or controller states a model may have: the base controller is
+/// designed on the linearisation, whose Riccati iteration costs (n + p)³ per step; 256 states
+/// design in well under a second, a thousand take tens of seconds.
+pub const MAX_NAMES: usize = 256;
+
+/// The most integrator sub-steps per step h: the sub-steps are unrolled into the tape.
+pub const MAX_SUBSTEPS: usize = 10_000;
+
+/// Where [`Model::check_finite_at`] says a non-finite value is, unless told otherwise.
+pub const AT_INITIAL_STATE: &str =
+    "at the initial state (x₀, with the base controller's input there)";
 
 /// How x⁺ follows from the equations.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -189,6 +201,9 @@ struct Env<'a> {
     forbid: Vec<(String, &'static str)>,
     /// Refuse a node whose value is a non-finite constant (lowering at a point).
     check: bool,
+    /// Nested calls of [`Env::expr`] under way, through definitions too (bounded by
+    /// [`MAX_DEPTH`], so that lowering never runs out of stack).
+    depth: usize,
 }
 
 fn err(span: std::ops::Range<usize>, m: impl Into<String>) -> ExprError {
@@ -215,6 +230,33 @@ impl Env<'_> {
     /// Lowers `e`; an error in a definition carries the definition's place. With `check`,
     /// a node that is a non-finite constant (from finite operands) is refused at its span.
     fn expr(&mut self, g: &mut Graph, e: &Expr) -> Result<Id, (Option<Place>, ExprError)> {
+        if self.depth >= MAX_DEPTH {
+            let mut m = too_deep(e.span.clone());
+            if !self.active.is_empty() {
+                let chain = if self.active.len() > 6 {
+                    format!(
+                        "{} → … → {}",
+                        self.active[..3].join(" → "),
+                        self.active[self.active.len() - 2..].join(" → ")
+                    )
+                } else {
+                    self.active.join(" → ")
+                };
+                m.message = format!(
+                    "{}, counted through the definitions it uses ({} definitions deep: {chain})",
+                    m.message,
+                    self.active.len()
+                );
+            }
+            return Err((None, m));
+        }
+        self.depth += 1;
+        let r = self.expr_checked(g, e);
+        self.depth -= 1;
+        r
+    }
+
+    fn expr_checked(&mut self, g: &mut Graph, e: &Expr) -> Result<Id, (Option<Place>, ExprError)> {
         let id = self.expr_inner(g, e)?;
         if self.check
             && let Some(v) = g.as_const(id)
@@ -229,12 +271,7 @@ impl Env<'_> {
             };
             return Err((
                 None,
-                err(
-                    e.span.clone(),
-                    format!(
-                        "{what} at the initial state (x₀, with the base controller's input there)"
-                    ),
-                ),
+                err(e.span.clone(), format!("{what} {AT_INITIAL_STATE}")),
             ));
         }
         Ok(id)
@@ -509,6 +546,30 @@ impl Model {
                     &mut errors,
                 );
             }
+        }
+        for (what, count) in [
+            ("states", spec.states.len()),
+            ("inputs", spec.inputs.len()),
+            (
+                "controller states",
+                spec.controller.as_ref().map_or(0, |c| c.states.len()),
+            ),
+        ] {
+            if count > MAX_NAMES {
+                errors.push(ModelError::whole(format!(
+                    "{count} {what}, more than the {MAX_NAMES} an equations plant may have (the base controller's design on the linearisation grows with the cube of the states)"
+                )));
+            }
+        }
+        if spec.substeps > MAX_SUBSTEPS {
+            errors.push(ModelError::whole(format!(
+                "{} integrator sub-steps per step, expected at most {MAX_SUBSTEPS} (they are unrolled into the tape)",
+                spec.substeps
+            )));
+        }
+        if !errors.is_empty() {
+            // Bad names or sizes: what the equations would say about them is noise.
+            return Err(errors);
         }
         if spec.states.is_empty() {
             errors.push(ModelError::whole(
@@ -813,6 +874,7 @@ impl Model {
             h,
             forbid: Vec::new(),
             check: false,
+            depth: 0,
         }
     }
 
@@ -1021,5 +1083,26 @@ impl Model {
             self.lower_controller(&mut g, params, h, &xs, &z, &y, &d, &y, true)?;
         }
         Ok(())
+    }
+
+    /// [`Model::check_finite_at`] with the point named `at` in the messages (e.g. "at the
+    /// operating point") instead of [`AT_INITIAL_STATE`].
+    pub fn check_finite_at_point(
+        &self,
+        params: &[(String, f64)],
+        h: f64,
+        x: &[f64],
+        u: &[f64],
+        at: &str,
+    ) -> Result<(), Vec<ModelError>> {
+        self.check_finite_at(params, h, x, u).map_err(|errors| {
+            errors
+                .into_iter()
+                .map(|mut e| {
+                    e.error.message = e.error.message.replace(AT_INITIAL_STATE, at);
+                    e
+                })
+                .collect()
+        })
     }
 }

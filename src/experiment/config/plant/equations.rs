@@ -20,14 +20,17 @@
 //! (`"z⁺ = …"` per controller state, `"u = …"` per plant input, definitions), functions of
 //! the states, z, z⁺, r, δ (`delta`) and y (`r[i]` for more than one output).
 //!
-//! Every problem of an expression is reported at its character in the file: the position
-//! inside the string is exact for strings without escape sequences (`\"`, `\n`, …), which
-//! expressions do not need.
+//! Every problem of an expression is reported at its character in the file, exactly in
+//! every form of TOML string (the literal is read again and its escape sequences decoded,
+//! [`content_offset`]). Sizes the model cannot be built with in reasonable time and memory
+//! (`substeps` beyond [`MAX_SUBSTEPS`], more than [`MAX_NAMES`] states or inputs) and
+//! non-finite parameters are refused at their keys before the model is built, so that
+//! nothing else is reported about them.
 
 use super::{Pole, RawBaseController, RawPlant, matrix};
 use crate::core::plant::equations::expr::{ExprError, parse_equation, parse_expr};
 use crate::core::plant::equations::model::{
-    ControllerEquations, Integrator, Model, ModelError, ModelSpec, Place,
+    ControllerEquations, Integrator, MAX_NAMES, MAX_SUBSTEPS, Model, ModelError, ModelSpec, Place,
 };
 use crate::core::plant::equations::{EquationsPlant, GainDesign, PlantOptions};
 use crate::core::plant::{BuiltinPlant, PlantErrorKind};
@@ -87,26 +90,90 @@ pub(super) fn resolve(plant: &mut RawPlant, base: &mut RawBaseController) {
     }
 }
 
-/// Where in the file the character at byte `offset` of a string's content is: exact when
-/// the literal has no escape sequences (its length tells how its delimiters are written),
-/// else the literal's start.
-pub fn content_offset(s: &Spanned<String>, offset: usize) -> usize {
+/// Where in the file (`text`) the character at byte `offset` of a string's content is: the
+/// string's literal is read again from the file, its escape sequences decoded (`\t`, `\"`,
+/// `\u00e9`, a line-ending backslash, …), so the place is exact in every form of TOML string;
+/// the literal's start if the file does not hold it.
+pub fn content_offset(text: &str, s: &Spanned<String>, offset: usize) -> usize {
     let sp = s.span();
-    let extra = sp.len().saturating_sub(s.get_ref().len());
-    let open = match extra {
-        2 => 1, // "…" or '…'
-        6 => 3, // """…""" or '''…'''
-        7 => 4, // a newline trimmed after the opening delimiter
-        8 => 5, // \r\n trimmed
-        _ => return sp.start,
+    let Some(raw) = text.get(sp.clone()) else {
+        return sp.start;
     };
-    sp.start + open + offset.min(s.get_ref().len())
+    let (delim, basic) = if raw.starts_with("\"\"\"") {
+        (3, true)
+    } else if raw.starts_with("'''") {
+        (3, false)
+    } else if raw.starts_with('"') {
+        (1, true)
+    } else if raw.starts_with('\'') {
+        (1, false)
+    } else {
+        return sp.start;
+    };
+    let Some(body) = raw.get(delim..raw.len().saturating_sub(delim)) else {
+        return sp.start;
+    };
+    let mut i = 0;
+    if delim == 3 {
+        // A newline right after the opening delimiter is not part of the string.
+        i = if body.starts_with("\r\n") {
+            2
+        } else {
+            usize::from(body.starts_with('\n'))
+        };
+    }
+    let offset = offset.min(s.get_ref().len());
+    let mut produced = 0;
+    while produced < offset && i < body.len() {
+        let Some(c) = body[i..].chars().next() else {
+            break;
+        };
+        if !(basic && c == '\\') {
+            produced += c.len_utf8();
+            i += c.len_utf8();
+            continue;
+        }
+        let Some(e) = body[i + 1..].chars().next() else {
+            break;
+        };
+        let hex = |digits: usize| {
+            body.get(i + 2..i + 2 + digits)
+                .and_then(|h| u32::from_str_radix(h, 16).ok())
+                .and_then(char::from_u32)
+        };
+        match e {
+            'u' | 'U' | 'x' => {
+                let digits = match e {
+                    'u' => 4,
+                    'U' => 8,
+                    _ => 2,
+                };
+                let Some(ch) = hex(digits) else {
+                    return sp.start;
+                };
+                produced += ch.len_utf8();
+                i += 2 + digits;
+            }
+            ' ' | '\t' | '\n' | '\r' => {
+                // A line-ending backslash: the whitespace and newlines after it vanish.
+                i += 1;
+                while let Some(w) = body[i..].chars().next().filter(|w| w.is_whitespace()) {
+                    i += w.len_utf8();
+                }
+            }
+            _ => {
+                produced += 1;
+                i += 1 + e.len_utf8();
+            }
+        }
+    }
+    sp.start + delim + i
 }
 
 /// The file range of a range inside a string's content.
-fn inside(s: &Spanned<String>, r: &Range<usize>) -> Range<usize> {
-    let a = content_offset(s, r.start);
-    let b = content_offset(s, r.end.max(r.start + 1)).max(a + 1);
+fn inside(text: &str, s: &Spanned<String>, r: &Range<usize>) -> Range<usize> {
+    let a = content_offset(text, s, r.start);
+    let b = content_offset(text, s, r.end.max(r.start + 1)).max(a + 1);
     a..b
 }
 
@@ -116,7 +183,7 @@ fn push_expr(checker: &mut Checker, s: &Spanned<String>, key: &str, e: &ExprErro
         "see docs/FORMATS.md, \"Equations plants\": the grammar, the functions and the names".into()
     });
     checker.push(
-        Some(inside(s, &e.span)),
+        Some(inside(&checker.text, s, &e.span)),
         key,
         e.message.clone(),
         Some(&help),
@@ -192,15 +259,45 @@ fn build_model(checker: &mut Checker, plant: &RawPlant, base: &RawBaseController
         }
     };
     let substeps = plant.substeps.as_ref().map_or(1, |s| *s.get_ref());
+    // Sizes the model cannot be built with (it would take too long or too much memory):
+    // reported at their keys, and the model is not built.
+    let mut buildable = true;
     if let Some(s) = &plant.substeps
-        && (*s.get_ref() == 0 || *s.get_ref() > 10_000)
+        && (*s.get_ref() == 0 || *s.get_ref() > MAX_SUBSTEPS)
     {
         checker.push(
             Some(s.span()),
             "plant.substeps",
-            format!("is {}, expected a whole number in 1 … 10000", s.get_ref()),
-            Some("the integrator's steps per plant step h"),
+            format!(
+                "is {}, expected a whole number in 1 … {MAX_SUBSTEPS}",
+                s.get_ref()
+            ),
+            Some("the integrator's steps per plant step h (each one is unrolled into the tape)"),
         );
+        buildable = false;
+    }
+    for (list, key) in [
+        (&plant.states, "plant.states"),
+        (&plant.inputs, "plant.inputs"),
+        (&base.states, "base_controller.states"),
+    ] {
+        if let Some(l) = list
+            && l.get_ref().len() > MAX_NAMES
+        {
+            checker.push(
+                Some(l.span()),
+                key,
+                format!(
+                    "has {} names, more than the {MAX_NAMES} an equations plant may have",
+                    l.get_ref().len()
+                ),
+                Some("the base controller is designed on the linearisation, at a cost that grows with the cube of the states: model a smaller system"),
+            );
+            buildable = false;
+        }
+    }
+    if params.iter().any(|(_, v)| !v.get_ref().is_finite()) {
+        buildable = false;
     }
     let equations = parse_list(checker, eq_list, "plant.equations", parse_equation);
     let outputs = parse_list(checker, out_list, "plant.outputs", parse_expr);
@@ -218,6 +315,9 @@ fn build_model(checker: &mut Checker, plant: &RawPlant, base: &RawBaseController
     };
     let controller_eqs = parse_list(checker, c_eqs, "base_controller.equations", parse_equation);
     let (equations, outputs, controller_eqs) = (equations?, outputs?, controller_eqs?);
+    if !buildable {
+        return None;
+    }
     let spec = ModelSpec {
         states: states.iter().map(|s| s.get_ref().clone()).collect(),
         inputs: inputs.iter().map(|s| s.get_ref().clone()).collect(),
@@ -467,9 +567,15 @@ pub(super) fn validate(
         x_op,
         u_op,
     };
-    match EquationsPlant::new(Arc::new(model), &options, design.as_ref()) {
+    let model = Arc::new(model);
+    match EquationsPlant::new(model.clone(), &options, design.as_ref()) {
         Ok(p) => Some(BuiltinPlant::Equations(p)),
         Err(e) => {
+            if e.kind == PlantErrorKind::NonFinite
+                && report_non_finite_at_operating_point(checker, plant, base, &model, &options)
+            {
+                return None;
+            }
             let (key, sp) = match (&design, e.kind) {
                 (Some(GainDesign::Lqr { .. }), PlantErrorKind::Design) => {
                     ("base_controller.Q", base.q.as_ref().map(|s| s.span()))
@@ -508,6 +614,57 @@ pub(super) fn validate(
             None
         }
     }
+}
+
+/// Reports, at their characters, the sub-expressions that are not finite at the operating
+/// point (x_op, with u_op or else u = 0): whether any was found.
+fn report_non_finite_at_operating_point(
+    checker: &mut Checker,
+    plant: &RawPlant,
+    base: &RawBaseController,
+    model: &Model,
+    options: &PlantOptions,
+) -> bool {
+    let x = options
+        .x_op
+        .clone()
+        .unwrap_or_else(|| vec![0.0; model.state_dim()]);
+    let u = options
+        .u_op
+        .clone()
+        .unwrap_or_else(|| vec![0.0; model.input_dim()]);
+    let at = if options.u_op.is_some() {
+        "at the operating point (base_controller.x_op, u_op), where the base controller is designed"
+    } else {
+        "at the operating point (base_controller.x_op, with u = 0), where the base controller is designed"
+    };
+    let Err(errors) = model.check_finite_at_point(&options.params, options.h, &x, &u, at) else {
+        return false;
+    };
+    let params = spanned_params(plant);
+    let places = Places {
+        plant,
+        base,
+        params: &params,
+    };
+    for e in errors {
+        places.report(checker, &e);
+    }
+    true
+}
+
+/// `[plant] params` with their places.
+fn spanned_params(plant: &RawPlant) -> Vec<(String, Spanned<f64>)> {
+    plant
+        .params
+        .as_ref()
+        .map(|p| {
+            p.get_ref()
+                .iter()
+                .map(|(k, v)| (k.clone(), v.clone()))
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 /// Refuses a non-finite value of the equations at the initial state x₀ (the data's mean
