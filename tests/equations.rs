@@ -400,3 +400,35 @@ fn huge_sizes_are_refused_before_anything_is_built() {
         &["plant.inputs: has 300 names, more than the 256"],
     );
 }
+
+#[test]
+fn a_base_controller_written_as_equations_that_leaves_something_out_is_refused_there() {
+    let text = mass(
+        GOOD,
+        "[base_controller]\ngains = \"equations\"\nstates = [\"z\"]\nequations = [\"z⁺ = z + (r + δ - p)\"]\n",
+    );
+    refused(
+        &text,
+        &[
+            &format!(
+                "{}: base_controller.equations: the base controller does not give the input `F`",
+                place(&text, "[base_controller]", "[\"z⁺")
+            ),
+            "one `z⁺ = …` per controller state",
+        ],
+    );
+    let text = mass(
+        GOOD,
+        "[base_controller]\ngains = \"equations\"\nstates = [\"z\"]\nequations = [\"F = -4*p - 3*v\"]\n",
+    );
+    refused(
+        &text,
+        &["base_controller.equations: the base controller has no equation for its state `z`"],
+    );
+}
+
+#[test]
+fn a_step_so_large_that_the_linearisation_overflows_is_refused() {
+    let text = mass(GOOD, "").replace("h = 0.05", "h = 1e308");
+    refused(&text, &["base_controller.gains", "not finite", "overflows"]);
+}

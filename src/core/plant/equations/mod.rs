@@ -200,7 +200,7 @@ impl EquationsPlant {
                     return Err(err(
                         PlantErrorKind::NonFinite,
                         format!(
-                            "the linearisation at the operating point is not finite (∂{} has a NaN or infinite entry): is a denominator 0 there?",
+                            "the linearisation at the operating point is not finite (∂{} has a NaN or infinite entry): is a denominator 0 there, or h or a parameter so large that a value overflows?",
                             match name {
                                 "A" => "x⁺/∂x",
                                 "B" => "x⁺/∂u",

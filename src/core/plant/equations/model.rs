@@ -61,6 +61,8 @@ pub enum Place {
     ControllerState(usize),
     /// The specification as a whole (a count that does not fit, …).
     Whole,
+    /// The base controller's equations as a whole (a state or an input they leave out).
+    Controller,
 }
 
 /// A refusal of a model: where and what ([`ExprError`]'s span is inside that entry's text;
@@ -745,16 +747,22 @@ impl Model {
             }
             for (s, e) in c.states.iter().zip(&next) {
                 if e.is_none() {
-                    errors.push(ModelError::whole(format!(
-                        "the base controller has no equation for its state `{s}` (expected `{s}⁺ = …`)"
-                    )));
+                    errors.push(ModelError {
+                        place: Place::Controller,
+                        error: ExprError::new(0..0, format!(
+                            "the base controller has no equation for its state `{s}` (expected `{s}⁺ = …`)"
+                        )),
+                    });
                 }
             }
             for (u, e) in spec.inputs.iter().zip(&inputs) {
                 if e.is_none() {
-                    errors.push(ModelError::whole(format!(
-                        "the base controller does not give the input `{u}` (expected `{u} = …` in base_controller.equations)"
-                    )));
+                    errors.push(ModelError {
+                        place: Place::Controller,
+                        error: ExprError::new(0..0, format!(
+                            "the base controller does not give the input `{u}` (expected `{u} = …` in base_controller.equations)"
+                        )),
+                    });
                 }
             }
             ResolvedController {

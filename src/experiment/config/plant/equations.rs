@@ -385,6 +385,18 @@ impl Places<'_> {
                 );
                 return;
             }
+            Place::Controller => {
+                let sp = self.base.equations.as_ref().map(|s| s.span());
+                checker.push(
+                    sp,
+                    "base_controller.equations",
+                    e.error.message.clone(),
+                    e.error.help.as_deref().or(Some(
+                        "one `z⁺ = …` per controller state and one `u = …` per plant input",
+                    )),
+                );
+                return;
+            }
             Place::Whole => {
                 let sp = self.plant.equations.as_ref().map(|s| s.span());
                 checker.push(
@@ -606,7 +618,7 @@ pub(super) fn validate(
                     "choose gains that stabilise the loop at the operating point, or let rpb design them: gains = \"lqr\" (with Q and R) or \"poles\""
                 }
                 PlantErrorKind::NonFinite => {
-                    "check the equations at the operating point base_controller.x_op for a division by zero"
+                    "check the equations at the operating point base_controller.x_op for a division by zero or an overflow (h and the parameters in their units)"
                 }
                 _ => "see base_controller in configs/example.toml (the equations kind)",
             };
