@@ -59,14 +59,18 @@ pub fn apply(text: &str, sets: &[Set]) -> Result<String, String> {
         };
         let parts: Vec<&str> = set.key.split('.').map(str::trim).collect();
         let (last, tables) = parts.split_last().expect("a key has a part");
-        let mut table = doc.as_table_mut();
+        // Tables written inline (`params = { m = 1.0 }`) are tables too.
+        let mut table: &mut dyn toml_edit::TableLike = doc.as_table_mut();
         for (i, part) in tables.iter().enumerate() {
-            let entry = table
-                .entry(part)
-                .or_insert_with(|| toml_edit::Item::Table(toml_edit::Table::new()));
-            table = match entry {
-                toml_edit::Item::Table(t) => t,
-                _ => {
+            if table.get(part).is_none() {
+                table.insert(part, toml_edit::Item::Table(toml_edit::Table::new()));
+            }
+            table = match table
+                .get_mut(part)
+                .and_then(toml_edit::Item::as_table_like_mut)
+            {
+                Some(t) => t,
+                None => {
                     return Err(format!(
                         "--set {}: {} is not a table",
                         set.arg(),
@@ -117,6 +121,15 @@ mod tests {
                 .unwrap_err()
                 .contains("arrays of tables")
         );
+        // A key of a table written inline.
+        let out = apply(
+            "[plant]\nparams = { m = 1.0, k = 2.0 }\n",
+            &[Set::parse("plant.params.m=1.5").unwrap()],
+        )
+        .unwrap();
+        let v: toml::Table = out.parse().unwrap();
+        assert_eq!(v["plant"]["params"]["m"].as_float(), Some(1.5));
+        assert_eq!(v["plant"]["params"]["k"].as_float(), Some(2.0));
         let err = apply("[loss]\nq = 1.0\n", &[Set::parse("loss.q.x=1").unwrap()]).unwrap_err();
         assert!(err.contains("loss.q is not a table"), "{err}");
     }
