@@ -432,3 +432,107 @@ fn a_step_so_large_that_the_linearisation_overflows_is_refused() {
     let text = mass(GOOD, "").replace("h = 0.05", "h = 1e308");
     refused(&text, &["base_controller.gains", "not finite", "overflows"]);
 }
+
+/// Every parameter tensor of a checkpoint's controller (its path in the JSON, its numbers).
+fn tensors(v: &serde_json::Value, path: String, out: &mut Vec<(String, Vec<f64>)>) {
+    fn flat(v: &serde_json::Value, out: &mut Vec<f64>) {
+        match v {
+            serde_json::Value::Array(a) => a.iter().for_each(|w| flat(w, out)),
+            serde_json::Value::Number(n) => out.push(n.as_f64().unwrap()),
+            _ => {}
+        }
+    }
+    match v {
+        serde_json::Value::Object(m) => {
+            for (k, w) in m {
+                tensors(w, format!("{path}.{k}"), out);
+            }
+        }
+        serde_json::Value::Array(a) if a.iter().any(serde_json::Value::is_object) => {
+            for (i, w) in a.iter().enumerate() {
+                tensors(w, format!("{path}[{i}]"), out);
+            }
+        }
+        serde_json::Value::Array(_) | serde_json::Value::Number(_) => {
+            let mut numbers = Vec::new();
+            flat(v, &mut numbers);
+            if !numbers.is_empty() {
+                out.push((path, numbers));
+            }
+        }
+        _ => {}
+    }
+}
+
+/// The controller tensors of the checkpoint that `rpb train config --epochs 1 extra…` writes.
+fn trained(config: &str, extra: &[&str]) -> Vec<(String, Vec<f64>)> {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let cfg = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("configs")
+        .join(config);
+    let mut args = vec![
+        "--threads",
+        "1",
+        "train",
+        cfg.to_str().unwrap(),
+        "--epochs",
+        "1",
+        "--quiet",
+        "--out",
+        "run",
+    ];
+    args.extend(extra);
+    let o = Command::new(env!("CARGO_BIN_EXE_rpb"))
+        .args(&args)
+        .current_dir(dir.path())
+        .output()
+        .expect("run rpb");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(dir.path().join("run/checkpoint.json")).unwrap();
+    let ck: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let mut out = Vec::new();
+    tensors(&ck["controller"], String::new(), &mut out);
+    assert!(out.iter().map(|(_, t)| t.len()).sum::<usize>() > 1000);
+    out
+}
+
+/// Training configs/corridor_equations.toml gives configs/corridor.toml's controller: after
+/// 5 Adam steps every parameter to 1e-9 relative, after the first epoch (40 steps) every
+/// tensor to 1e-9 relative to its largest entry. (Not after many epochs: the training
+/// amplifies the last-bit differences of the derived VJP, see results/README.md.)
+#[test]
+fn the_corridor_as_equations_trains_to_the_corridors_parameters() {
+    let rel = |a: f64, b: f64| (a - b).abs() / a.abs().max(b.abs()).max(f64::MIN_POSITIVE);
+    // 25 training scenarios in batches of 5: 5 Adam steps.
+    let few = ["--set", "data.train=25"];
+    let (a, b) = (
+        trained("corridor.toml", &few),
+        trained("corridor_equations.toml", &few),
+    );
+    assert_eq!(a.len(), b.len());
+    for ((name, x), (_, y)) in a.iter().zip(&b) {
+        assert_eq!(x.len(), y.len(), "{name}");
+        for (i, (&p, &q)) in x.iter().zip(y).enumerate() {
+            assert!(rel(p, q) <= 1e-9, "{name}[{i}]: {p} vs {q}");
+        }
+    }
+    let (a, b) = (
+        trained("corridor.toml", &[]),
+        trained("corridor_equations.toml", &[]),
+    );
+    for ((name, x), (_, y)) in a.iter().zip(&b) {
+        let scale = x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let diff = x
+            .iter()
+            .zip(y)
+            .fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
+        assert!(diff <= 1e-9 * scale, "{name}: {diff:e} of {scale:e}");
+    }
+    // The comparison can fail: another seed's controller is far from this one.
+    let other = trained("corridor_equations.toml", &["--seed", "6"]);
+    assert!(
+        a.iter()
+            .zip(&other)
+            .any(|((_, x), (_, y))| x.iter().zip(y).any(|(&p, &q)| rel(p, q) > 1e-3))
+    );
+}
