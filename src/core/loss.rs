@@ -19,7 +19,7 @@
 //! differentiable everywhere; [`LossConfig::violation`] is the largest excess over the box
 //! itself, for metrics.
 
-use crate::core::lanes::{lanes, lanes_mut};
+use crate::core::lanes::{kernels, lanes, lanes_mut};
 use serde::{Deserialize, Serialize};
 
 /// A Gaussian obstacle bump. `radius` is used only by the metrics (obstacle intrusions).
@@ -47,6 +47,22 @@ impl Obstacle {
     }
 }
 
+/// The training loss of a rollout: quadratic tracking, speed and offset terms, soft state
+/// limits, and the robots' collision and obstacle terms.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// // Tracking weight 10, speed 0.1, offset 10⁻³, and a soft limit on state 0.
+/// let mut loss = LossConfig::quadratic(10.0, 0.1, 1e-3);
+/// loss.limits.push(StateLimit { state: 0, min: Some(-1.0), max: Some(1.0), weight: 50.0, margin: 0.0 });
+/// assert_eq!(loss.limits.len(), 1);
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LossConfig {
     /// Weight of the tracking error |e|² (Q).
@@ -73,6 +89,20 @@ pub struct LossConfig {
 /// A soft box constraint min ≤ `x[state]` ≤ max (either bound may be absent), penalised by
 /// weight · (excess)² beyond the box shrunk by `margin` on each side (a safety margin in
 /// training); violations are counted against the box itself.
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// // At most 0.5 for state 2, penalised from 0.4 on.
+/// let limit = StateLimit { state: 2, min: None, max: Some(0.5), weight: 100.0, margin: 0.1 };
+/// let loss = LossConfig { limits: vec![limit], ..LossConfig::quadratic(1.0, 0.0, 0.0) };
+/// assert_eq!(loss.limits[0].state, 2);
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StateLimit {
@@ -116,6 +146,22 @@ impl StateLimit {
 }
 
 /// The weighted loss terms (already multiplied by their weights).
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// # let exp = Experiment::from_str(text, "quick.toml", "quick")?;
+/// let c = Controller::random(&exp.controller, exp.state_dim(), exp.reference_dim(), &mut Rng::seed_from_u64(1)).compile();
+/// let cl = ClosedLoop { plant: &exp.plant, model: &exp.plant, controller: &c, loss: &exp.loss };
+/// let terms: LossTerms = cl.batch_loss(&[Scenario::constant(vec![0.0; 8], vec![1.0, 2.0, -1.0, 2.0])], 30).terms;
+/// assert!(terms.total().is_finite() && terms.total() > 0.0);
+/// # Ok(())
+/// # }
+/// ```
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct LossTerms {
     pub tracking: f64,
@@ -247,8 +293,9 @@ impl LossConfig {
     }
 
     /// [`Self::limits_step`] for L rollouts in lockstep: lane q's penalty and gradient are
-    /// the bits of a one-lane call.
-    #[inline]
+    /// the bits of a one-lane call. (Inlined into the closed loop's step, in each build of
+    /// the kernels.)
+    #[inline(always)]
     pub fn limits_step_lanes<const L: usize>(
         &self,
         x: &[[f64; L]],
@@ -300,10 +347,24 @@ impl LossConfig {
         terms
     }
 
-    /// [`Self::step`] for L rollouts in lockstep ([`crate::core::lanes`]: element-major,
-    /// lane-minor): lane q's terms and gradient are the bits of a one-lane step of it.
-    #[inline]
-    pub fn step_lanes<const L: usize>(
+    kernels::multiversion! {
+        /// [`Self::step`] for L rollouts in lockstep ([`crate::core::lanes`]: element-major,
+        /// lane-minor): lane q's terms and gradient are the bits of a one-lane step of it.
+        /// Compiled once per build of the kernels ([`crate::core::lanes::Kernels`]).
+        pub fn step_lanes as [step_lanes_generic, step_lanes_avx2, step_lanes_avx512]
+            => step_lanes_body<const L: usize>
+            (
+                &self,
+                pos: &[[f64; L]],
+                vel: &[[f64; L]],
+                delta: &[[f64; L]],
+                r: &[[f64; L]],
+                grad: Option<LossGradLanes<'_, L>>,
+            ) -> [LossTerms; L];
+    }
+
+    #[inline(always)]
+    fn step_lanes_body<const L: usize>(
         &self,
         pos: &[[f64; L]],
         vel: &[[f64; L]],
@@ -432,7 +493,9 @@ impl LossConfig {
         n
     }
 
-    /// [`Self::collisions`] of L rollouts in lockstep.
+    /// [`Self::collisions`] of L rollouts in lockstep. (Inlined, as
+    /// [`Self::limits_step_lanes`].)
+    #[inline(always)]
     pub fn collisions_lanes<const L: usize>(&self, pos: &[[f64; L]]) -> [usize; L] {
         let mut n = [0; L];
         if !self.planar_agents {

@@ -7,7 +7,7 @@ use super::Row;
 use super::Suite;
 use super::cases::training_step;
 use super::timing::{Timing, measure};
-use crate::core::lanes::Lane;
+use crate::core::lanes::{Kernels, Lane};
 use crate::core::plant::Plant;
 use crate::experiment::config::Experiment;
 use std::time::Duration;
@@ -35,6 +35,7 @@ pub fn rows() -> Vec<Row> {
         throughput: rollouts.map(|n| n as f64 / timing.median),
         gflops: None,
         timing,
+        kernels: Kernels::active(),
     };
     for (name, text) in [
         ("corridor", CORRIDOR),

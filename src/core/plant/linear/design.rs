@@ -1,10 +1,11 @@
 //! The linear algebra of designing and checking a linear plant's integral base controller:
-//! the augmented model, the closed-loop matrix as simulated, its spectral radius, the
+//! the augmented model, the closed-loop matrix as simulated (its spectral radius is
+//! [`crate::core::linalg::spectral_radius`]'s), the
 //! trackability rank test, the discrete algebraic Riccati equation (LQR) and Ackermann's
 //! formula (pole placement for one input). See [`super`] for the conventions.
 
 use super::{check_finite, err};
-use crate::core::linalg::Matrix;
+use crate::core::linalg::{Matrix, frobenius, spectral_radius, symmetrised};
 use crate::core::plant::error::{PlantError, PlantErrorKind};
 use faer::c64;
 use faer::linalg::solvers::Solve;
@@ -123,39 +124,8 @@ pub fn closed_loop_matrix(a: &Matrix, b: &Matrix, c: &Matrix, k: &Matrix, k_i: &
     })
 }
 
-/// Spectral radius of a square matrix and an eigenvalue of that modulus (faer's eigenvalues).
-pub fn spectral_radius(m: &Matrix) -> Result<(f64, c64), PlantError> {
-    let ev = m.to_faer().eigenvalues().map_err(|e| {
-        err(
-            PlantErrorKind::Design,
-            format!("the eigenvalue solver did not converge ({e:?})"),
-        )
-    })?;
-    Ok(ev.iter().fold((0.0, c64::new(0.0, 0.0)), |(r, w), &z| {
-        if z.norm() > r || z.norm().is_nan() {
-            (z.norm(), z)
-        } else {
-            (r, w)
-        }
-    }))
-}
-
-pub(super) fn fro(m: &Matrix) -> f64 {
-    m.as_slice().iter().map(|x| x * x).sum::<f64>().sqrt()
-}
-
 pub(super) fn lin(a: &Matrix, sa: f64, b: &Matrix, sb: f64) -> Matrix {
     Matrix::from_fn(a.rows(), a.cols(), |i, j| sa * a[(i, j)] + sb * b[(i, j)])
-}
-
-fn symmetrize(m: &mut Matrix) {
-    for i in 0..m.rows() {
-        for j in 0..i {
-            let s = 0.5 * (m[(i, j)] + m[(j, i)]);
-            m[(i, j)] = s;
-            m[(j, i)] = s;
-        }
-    }
 }
 
 /// `lu⁻¹ · rhs` for a factorisation of a square matrix.
@@ -191,7 +161,7 @@ pub fn dare_residual(a: &Matrix, b: &Matrix, q: &Matrix, r: &Matrix, x: &Matrix)
     let res = Matrix::from_fn(x.rows(), x.cols(), |i, j| {
         atxa[(i, j)] - x[(i, j)] - term[(i, j)] + q[(i, j)]
     });
-    fro(&res) / fro(x).max(fro(q)).max(f64::MIN_POSITIVE)
+    frobenius(&res) / frobenius(x).max(frobenius(q)).max(f64::MIN_POSITIVE)
 }
 
 /// Accepted relative DARE residual.
@@ -210,7 +180,52 @@ pub fn solve_dare(
     q: &Matrix,
     r: &Matrix,
 ) -> Result<DareSolution, PlantError> {
-    let (nn, m) = (a.rows(), b.cols());
+    check_dare_weights(q, r, a.rows(), b.cols())?;
+    let r_llt = r.to_faer().llt(faer::Side::Lower).map_err(|_| {
+        err(
+            PlantErrorKind::Design,
+            "R must be positive definite (its Cholesky factorisation failed)",
+        )
+    })?;
+    let bt = b.transpose();
+    let r_inv_bt = Matrix::from_faer(r_llt.solve(bt.to_faer()).as_ref());
+    let g = symmetrised(&b.matmul(&r_inv_bt));
+    let (x, iterations) = doubling(a, g, q)?;
+    let xb = x.matmul(b);
+    let s = lin(r, 1.0, &bt.matmul(&xb), 1.0);
+    let gain = lu_solve(&s.to_faer().partial_piv_lu(), &bt.matmul(&x.matmul(a)));
+    let residual = dare_residual(a, b, q, r, &x);
+    if residual.is_nan() || residual > DARE_TOL {
+        return Err(err(
+            PlantErrorKind::Design,
+            format!(
+                "the DARE solution has relative residual {residual:.3e} > {DARE_TOL:.0e} after \
+                 {iterations} doubling steps: is the augmented pair (A_aug, B_aug) stabilisable \
+                 and (A_aug, Q) detectable?"
+            ),
+        ));
+    }
+    let cl = lin(a, 1.0, &b.matmul(&gain), -1.0);
+    let (radius, _) = spectral_radius(&cl)?;
+    if radius.is_nan() || radius >= 1.0 {
+        return Err(err(
+            PlantErrorKind::Design,
+            format!(
+                "the DARE solution is not stabilising (spectral radius {radius:.6}): is the \
+                 augmented pair (A_aug, B_aug) stabilisable and (A_aug, Q) detectable?"
+            ),
+        ));
+    }
+    Ok(DareSolution {
+        x,
+        gain,
+        residual,
+        iterations,
+    })
+}
+
+/// Q is nn × nn, R is m × m, both finite and symmetric, Q positive semi-definite.
+fn check_dare_weights(q: &Matrix, r: &Matrix, nn: usize, m: usize) -> Result<(), PlantError> {
     if q.shape() != (nn, nn) {
         return Err(err(
             PlantErrorKind::Shape,
@@ -259,19 +274,15 @@ pub fn solve_dare(
             format!("Q must be positive semi-definite (smallest eigenvalue {qmin:.3e})"),
         ));
     }
-    let r_llt = r.to_faer().llt(faer::Side::Lower).map_err(|_| {
-        err(
-            PlantErrorKind::Design,
-            "R must be positive definite (its Cholesky factorisation failed)",
-        )
-    })?;
-    let bt = b.transpose();
-    let r_inv_bt = Matrix::from_faer(r_llt.solve(bt.to_faer()).as_ref());
-    let mut g = b.matmul(&r_inv_bt);
-    symmetrize(&mut g);
+    Ok(())
+}
+
+/// The structured doubling iteration from A₀ = A, G₀ = G = B R⁻¹ Bᵀ, H₀ = Q until Hₖ stops
+/// changing (relative 1e-15) or Aₖ vanishes, at most 100 steps: (Hₖ, the steps taken).
+fn doubling(a: &Matrix, mut g: Matrix, q: &Matrix) -> Result<(Matrix, usize), PlantError> {
     let mut ak = a.clone();
     let mut h = q.clone();
-    let eye = Matrix::identity(nn);
+    let eye = Matrix::identity(a.rows());
     let mut iterations = 0;
     const MAX_ITERATIONS: usize = 100;
     while iterations < MAX_ITERATIONS {
@@ -281,14 +292,12 @@ pub fn solve_dare(
         let s1 = lu_solve(&lu, &ak);
         let s2 = lu_solve(&lu, &g);
         let akt = ak.transpose();
-        let mut h_next = lin(&h, 1.0, &akt.matmul(&h).matmul(&s1), 1.0);
-        let mut g_next = lin(&g, 1.0, &ak.matmul(&s2).matmul(&akt), 1.0);
-        symmetrize(&mut h_next);
-        symmetrize(&mut g_next);
+        let h_next = symmetrised(&lin(&h, 1.0, &akt.matmul(&h).matmul(&s1), 1.0));
+        let g_next = symmetrised(&lin(&g, 1.0, &ak.matmul(&s2).matmul(&akt), 1.0));
         let a_next = ak.matmul(&s1);
-        let change = fro(&lin(&h_next, 1.0, &h, -1.0));
-        let size = fro(&h_next);
-        if !size.is_finite() || !fro(&g_next).is_finite() || !fro(&a_next).is_finite() {
+        let change = frobenius(&lin(&h_next, 1.0, &h, -1.0));
+        let size = frobenius(&h_next);
+        if !size.is_finite() || !frobenius(&g_next).is_finite() || !frobenius(&a_next).is_finite() {
             return Err(err(
                 PlantErrorKind::Design,
                 "the DARE iteration diverged: is the augmented pair (A_aug, B_aug) stabilisable \
@@ -298,42 +307,11 @@ pub fn solve_dare(
         h = h_next;
         g = g_next;
         ak = a_next;
-        if change <= 1e-15 * size || fro(&ak) <= 1e-300 {
+        if change <= 1e-15 * size || frobenius(&ak) <= 1e-300 {
             break;
         }
     }
-    let x = h;
-    let xb = x.matmul(b);
-    let s = lin(r, 1.0, &bt.matmul(&xb), 1.0);
-    let gain = lu_solve(&s.to_faer().partial_piv_lu(), &bt.matmul(&x.matmul(a)));
-    let residual = dare_residual(a, b, q, r, &x);
-    if residual.is_nan() || residual > DARE_TOL {
-        return Err(err(
-            PlantErrorKind::Design,
-            format!(
-                "the DARE solution has relative residual {residual:.3e} > {DARE_TOL:.0e} after \
-                 {iterations} doubling steps: is the augmented pair (A_aug, B_aug) stabilisable \
-                 and (A_aug, Q) detectable?"
-            ),
-        ));
-    }
-    let cl = lin(a, 1.0, &b.matmul(&gain), -1.0);
-    let (radius, _) = spectral_radius(&cl)?;
-    if radius.is_nan() || radius >= 1.0 {
-        return Err(err(
-            PlantErrorKind::Design,
-            format!(
-                "the DARE solution is not stabilising (spectral radius {radius:.6}): is the \
-                 augmented pair (A_aug, B_aug) stabilisable and (A_aug, Q) detectable?"
-            ),
-        ));
-    }
-    Ok(DareSolution {
-        x,
-        gain,
-        residual,
-        iterations,
-    })
+    Ok((h, iterations))
 }
 
 /// Coefficients c₀ … c_N (c_N = 1) of Π (z − λᵢ); refused unless the poles are closed under
