@@ -31,6 +31,10 @@ pub(super) fn run(a: BenchArgs) -> Result<()> {
         emit(&table_rows(&more))?;
         emit(&epochs_summary(&mountain, label, &more))?;
         rows.extend(more);
+        // Equations plants: the robots as equations beside the built-in ones, the cart-pole.
+        let equations = crate::experiment::bench::equations::rows();
+        emit(&table_rows(&equations))?;
+        rows.extend(equations);
     }
     create_out_folder(&dir)?;
     write_own_file(&path, &csv_bytes(&rows)?, "a bench.csv", is_bench_csv)?;

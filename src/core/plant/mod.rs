@@ -11,7 +11,9 @@
 //! losses or configuration files.
 //!
 //! # Your own plant
-//! Implement [`Plant`] for a type of yours and pass it to
+//! The shortest way: write the step once over any [`Scalar`] ([`GenericPlant`]) and wrap it
+//! in [`Derived`], which derives the exact VJP and the lockstep forms. For the last bit of
+//! speed, implement [`Plant`] for a type of yours and pass it to
 //! [`crate::core::rollout::ClosedLoop`], [`crate::experiment::train::fit::fit`] and
 //! [`crate::experiment::eval::evaluate_plant`] as the true plant and as the controller's
 //! model (the same object: no mismatch). What the closed loop relies on:
@@ -38,13 +40,16 @@
 //! - [`robots`]: the paper's N point-mass robots with an integral controller;
 //! - [`linear`]: x⁺ = A x + B u, y = C x, any sizes, an integral controller designed by LQR,
 //!   pole placement or given;
-//! - [`pendulum`]: N damped pendulums (single-link arms) under PI-D control (Khalil).
+//! - [`pendulum`]: N damped pendulums (single-link arms) under PI-D control (Khalil);
+//! - [`equations`]: any plant written as equations (continuous or discrete time) with an
+//!   integral base controller designed on its linearisation, or given as equations.
 //!
 //! [`family`] holds what model mismatch needs of any built-in plant: its physical constants
 //! by name, changes of them, and families of perturbed plants; [`error`] the refusals of a
 //! plant specification.
 
 pub mod check;
+pub mod equations;
 pub mod error;
 pub mod family;
 pub mod lanes;
@@ -55,6 +60,8 @@ pub mod robots;
 pub use error::{PlantError, PlantErrorKind};
 
 use crate::core::lanes::Lane;
+pub use equations::EquationsPlant;
+pub use equations::generic::{Derived, GenericPlant, Scalar};
 pub use family::{Domain, PlantFamily};
 pub use linear::LinearPlant;
 pub use pendulum::{LinkGains, PendulumPhysics, Pendulums};
@@ -284,6 +291,7 @@ pub enum BuiltinPlant {
     Robots(Robots),
     Linear(LinearPlant),
     Pendulum(Pendulums),
+    Equations(EquationsPlant),
 }
 
 impl BuiltinPlant {
@@ -293,11 +301,12 @@ impl BuiltinPlant {
             BuiltinPlant::Robots(_) => "robots",
             BuiltinPlant::Linear(_) => "linear",
             BuiltinPlant::Pendulum(_) => "pendulum",
+            BuiltinPlant::Equations(_) => "equations",
         }
     }
 
     /// The names of the kinds, in the order of the variants.
-    pub const KINDS: [&'static str; 3] = ["robots", "linear", "pendulum"];
+    pub const KINDS: [&'static str; 4] = ["robots", "linear", "pendulum", "equations"];
 
     /// Duration of one step, in seconds.
     pub fn time_step(&self) -> f64 {
@@ -305,6 +314,7 @@ impl BuiltinPlant {
             BuiltinPlant::Robots(r) => r.physics().h,
             BuiltinPlant::Linear(l) => l.time_step(),
             BuiltinPlant::Pendulum(p) => p.physics().h,
+            BuiltinPlant::Equations(e) => e.time_step(),
         }
     }
 
@@ -324,6 +334,7 @@ impl BuiltinPlant {
             BuiltinPlant::Robots(_) => Ok(()),
             BuiltinPlant::Linear(l) => l.check_stable(),
             BuiltinPlant::Pendulum(p) => p.with_physics(p.physics()).map(|_| ()),
+            BuiltinPlant::Equations(e) => e.check_base_loop(),
         }
     }
 }
@@ -335,6 +346,7 @@ macro_rules! dispatch {
             BuiltinPlant::Robots($p) => $e,
             BuiltinPlant::Linear($p) => $e,
             BuiltinPlant::Pendulum($p) => $e,
+            BuiltinPlant::Equations($p) => $e,
         }
     };
 }

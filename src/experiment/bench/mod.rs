@@ -3,6 +3,7 @@
 //! [`cases`].
 
 pub mod cases;
+pub mod equations;
 pub mod timing;
 
 use crate::core::controller::{Controller, ControllerSpec, Variant};

@@ -65,7 +65,7 @@ impl RawLoss {
             dflt(&mut lim.weight, LIMIT_WEIGHT);
             dflt(&mut lim.margin, 0.0);
         }
-        if !plant.is_robots() {
+        if !plant.planar() {
             return;
         }
         dflt(&mut l.alpha_col, 100.0);
@@ -91,7 +91,7 @@ impl RawLoss {
 
     pub(super) fn validate(&self, checker: &mut Checker, plant: &PlantShape) -> LossConfig {
         let l = self;
-        if !plant.is_robots() {
+        if !plant.planar() {
             refuse_robot_keys(l, checker, plant);
         }
         let state_dim = plant.dims.map(|d| d.0);
@@ -102,7 +102,7 @@ impl RawLoss {
             .enumerate()
             .map(|(i, table)| state_limit(checker, i, table, state_dim))
             .collect();
-        if !plant.is_robots() {
+        if !plant.planar() {
             return LossConfig {
                 limits,
                 ..LossConfig::quadratic(

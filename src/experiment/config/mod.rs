@@ -119,20 +119,21 @@ impl RawConfig {
 
     /// Every section checked, every problem collected, in file order (problems without a
     /// position — derived values — last).
-    fn validate(&self) -> Result<Experiment, Vec<Issue>> {
-        let mut checker = Checker { issues: Vec::new() };
+    fn validate(&self, text: &str, unread: &[Issue]) -> Result<Experiment, Vec<Issue>> {
+        let mut checker = Checker {
+            issues: Vec::new(),
+            text: text.to_string(),
+            unread: unread.iter().map(|i| i.key.clone()).collect(),
+        };
         let (name, seed) = self
             .experiment
             .clone()
             .unwrap_or_default()
             .validate(&mut checker);
         let raw_plant = self.plant.clone().unwrap_or_default();
+        let raw_base = self.base_controller.clone().unwrap_or_default();
         let shape = raw_plant.shape();
-        let plant = plant::validate(
-            &mut checker,
-            &raw_plant,
-            &self.base_controller.clone().unwrap_or_default(),
-        );
+        let plant = plant::validate(&mut checker, &raw_plant, &raw_base);
         let controller = self
             .controller
             .clone()
@@ -170,6 +171,13 @@ impl RawConfig {
         };
         for p in plant.iter().chain(&true_plant) {
             self.check_setpoints(&mut checker, p, &data);
+        }
+        if let (
+            Some(BuiltinPlant::Equations(e)),
+            crate::experiment::scenario::InitialSpec::State { mean, .. },
+        ) = (&plant, &data.initial)
+        {
+            plant::equations::check_initial_state(&mut checker, &raw_plant, &raw_base, e, mean);
         }
         let Some(plant) = plant else {
             return Err(checker.issues);
@@ -310,7 +318,7 @@ impl Experiment {
         if let Some(s) = ov.seed {
             raw.experiment.get_or_insert_with(Default::default).seed = Some(Spanned::new(0..0, s));
         }
-        match raw.validate() {
+        match raw.validate(text, &issues) {
             Ok(exp) if issues.is_empty() => Ok(exp),
             Ok(_) => Err(error(issues)),
             Err(more) => {

@@ -211,5 +211,9 @@ fn plant_settings(m: &mut Meta, plant: &BuiltinPlant) {
                 "x = [theta omega] per link; v (integrator), r and delta = theta per link".into(),
             );
         }
+        BuiltinPlant::Equations(e) => {
+            m.put("plant_step", e.describe());
+            m.put("state_layout", e.describe_layout());
+        }
     }
 }

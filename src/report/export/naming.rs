@@ -202,5 +202,12 @@ pub fn plant_tensors(plant: &BuiltinPlant) -> Vec<NamedTensor> {
             let g = p.gains();
             vec![NamedTensor::vector("plant.gains", &[g.kp, g.kd, g.ki])]
         }
+        BuiltinPlant::Equations(e) => match e.law() {
+            crate::core::plant::equations::BaseLaw::Gains { k, k_i, .. } => vec![
+                NamedTensor::matrix("plant.K", k),
+                NamedTensor::matrix("plant.K_i", k_i),
+            ],
+            crate::core::plant::equations::BaseLaw::Equations => Vec::new(),
+        },
     }
 }
