@@ -950,7 +950,7 @@ fn export_cmd(a: ExportArgs) -> Result<()> {
         })
     });
     prepare_file_output(&path, "an export", is_export)?;
-    let export = Export::new(&checkpoint.controller, &exp.plant)
+    let export = Export::new(&checkpoint.controller, &exp.plant)?
         .with_meta("experiment", checkpoint.experiment.clone())
         .with_meta("epoch", checkpoint.epoch.to_string())
         .with_meta(

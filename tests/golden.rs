@@ -374,6 +374,8 @@ fn build_closed_loop(file: &str, g: &Value) -> ClosedLoopCase {
         ren,
         mlp,
         m1_bound: None,
+        m1_inputs: Default::default(),
+        m2_inputs: Default::default(),
     };
     controller
         .check_dims(nx, nr)

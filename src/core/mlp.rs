@@ -95,6 +95,26 @@ impl Mlp {
         }
     }
 
+    /// Widths `[in, h1, …, out]`, drawn as PyTorch's `nn.Linear` does by default: a layer's
+    /// weight and bias uniform in [−k, k], k = 1/√fan_in (fan_in its input width), the
+    /// weight row by row, then the bias, layer after layer (the order of [`Self::random`]).
+    pub fn random_pytorch(widths: &[usize], activation: Activation, rng: &mut Rng) -> Self {
+        let layers = widths
+            .windows(2)
+            .map(|w| {
+                let k = 1.0 / (w[0] as f64).sqrt();
+                let weight = Matrix::from_fn(w[1], w[0], |_, _| rng.uniform_in(-k, k));
+                let bias = (0..w[1]).map(|_| rng.uniform_in(-k, k)).collect();
+                Layer { weight, bias }
+            })
+            .collect();
+        Self {
+            activation,
+            layers,
+            lipschitz: None,
+        }
+    }
+
     pub fn zeros_like(&self) -> Self {
         Self {
             activation: self.activation,
@@ -448,6 +468,34 @@ impl CompiledMlp {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// PyTorch's nn.Linear default: every weight and bias of a layer with fan_in inputs in
+    /// [−1/√fan_in, 1/√fan_in], spread over it (the variance of U[−k, k] is k²/3), drawn in
+    /// the order of the normal initialisation (weights row by row, then the bias).
+    #[test]
+    fn pytorch_initialisation_is_uniform_in_one_over_root_fan_in() {
+        let widths = [12, 150, 200, 4];
+        let m = Mlp::random_pytorch(&widths, Activation::Sigmoid, &mut Rng::seed_from_u64(3));
+        assert_eq!(m.widths(), widths);
+        for (l, w) in m.layers.iter().zip(widths.windows(2)) {
+            let k = 1.0 / (w[0] as f64).sqrt();
+            let all: Vec<f64> = l.weight.as_slice().iter().chain(&l.bias).copied().collect();
+            assert!(all.iter().all(|x| x.abs() <= k), "fan_in {}", w[0]);
+            let var = all.iter().map(|x| x * x).sum::<f64>() / all.len() as f64;
+            assert!(
+                (var / (k * k / 3.0) - 1.0).abs() < 0.1,
+                "fan_in {}: {var}",
+                w[0]
+            );
+            let peak = all.iter().fold(0.0f64, |p, x| p.max(x.abs()));
+            assert!(peak > 0.9 * k, "fan_in {}: peak {peak} of {k}", w[0]);
+        }
+        // The first weight is the first draw, uniform on [−1/√12, 1/√12].
+        let mut rng = Rng::seed_from_u64(3);
+        let k = 1.0 / 12f64.sqrt();
+        assert_eq!(m.layers[0].weight[(0, 0)], rng.uniform_in(-k, k));
+        assert_eq!(m.layers[0].weight[(0, 1)], rng.uniform_in(-k, k));
+    }
 
     fn eval(m: &Mlp, x: &[f64]) -> Vec<f64> {
         let c = m.compile();

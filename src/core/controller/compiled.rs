@@ -19,11 +19,18 @@ pub struct CompiledController {
     pub m1_bound: Option<f64>,
     pub ren: Option<CompiledRen>,
     pub mlp: Option<CompiledMlp>,
+    /// Whether M1's input is [ŵ, Δr] (Δrₜ = rₜ − rₜ₋₁, r₋₁ = 0) rather than ŵ alone
+    /// ([`super::M1Inputs`]).
+    pub m1_reference_change: bool,
+    /// Whether M2's input is [ŵ, r, (pᵢ − pⱼ)_{i<j}] rather than [ŵ, r]
+    /// ([`super::M2Inputs`]).
+    pub m2_relative_positions: bool,
 }
 
 /// One step's controller buffers (views into a tape or into single-step scratch): the REN
-/// step vector s = [ξ; ŵ; w], ξ⁺, the REN output y and the MLP activations (input [ŵ, r]
-/// first, output last).
+/// step vector s = [ξ; ŵ; w] (s = [ξ; ŵ; Δr; w] for a reference-aware M1), ξ⁺, the REN output
+/// y and the MLP activations (input [ŵ, r] first — [ŵ, r, pᵢ − pⱼ] for an M2 that sees the
+/// relative positions —, output last).
 pub struct StepMut<'a, const L: usize> {
     pub s: &'a mut [[f64; L]],
     pub xi_next: &'a mut [[f64; L]],
@@ -82,6 +89,24 @@ impl CompiledController {
         )
     }
 
+    /// How many inputs M2 receives after [ŵ, r]: the N(N − 1) relative coordinates pᵢ − pⱼ
+    /// (i < j) of N planar agents for an M2 that sees them, else 0.
+    pub fn m2_extra_len(&self) -> usize {
+        match (&self.mlp, self.m2_relative_positions) {
+            (Some(m), true) => super::M2Inputs::WITH_RELATIVE_POSITIONS.extra_len(m.output_dim()),
+            _ => 0,
+        }
+    }
+
+    /// The length of the reference change Δr that M1 receives: the reference's size for a
+    /// reference-aware M1, else 0.
+    pub fn reference_change_len(&self) -> usize {
+        match (&self.ren, self.m1_reference_change) {
+            (Some(r), true) => r.dims().output,
+            _ => 0,
+        }
+    }
+
     pub fn new_work(&self, state_dim: usize, reference_dim: usize) -> ControllerWork {
         self.new_work_lanes(state_dim, reference_dim, 1)
     }
@@ -94,12 +119,13 @@ impl CompiledController {
         lanes: usize,
     ) -> ControllerWork {
         let (k, n, _, _) = self.step_sizes();
+        let m2_in = state_dim + reference_dim + self.m2_extra_len();
         ControllerWork {
             lanes,
             g_xi: vec![0.0; n * lanes],
             g_s: vec![0.0; k * lanes],
             gm: vec![0.0; reference_dim * lanes],
-            g_in: vec![0.0; (state_dim + reference_dim) * lanes],
+            g_in: vec![0.0; m2_in * lanes],
             m2_run: vec![0.0; reference_dim * lanes],
             m2_pending: 0,
         }
@@ -143,14 +169,19 @@ const fn all_lanes<const L: usize>() -> u8 {
 impl CompiledController {
     /// One step of L rollouts in lockstep (lane q of every buffer is rollout q;
     /// [`crate::core::lanes`]): given the REN state in `cur.s[..n]`, the reconstructed
-    /// disturbance ŵ and the reference r, fills the rest of `cur` and writes δ. Unless
-    /// `m2_fresh`, `cur.acts` already holds M2's evaluation at this (ŵ, r) in every lane, and
-    /// M2 is not evaluated again.
+    /// disturbance ŵ, the reference r, its change Δr (empty unless M1 is reference-aware,
+    /// [`Self::reference_change_len`]) and M2's further inputs (the relative positions; empty
+    /// unless M2 sees them, [`Self::m2_extra_len`]), fills the rest of `cur` and writes δ.
+    /// Unless `m2_fresh`, `cur.acts` already holds M2's evaluation at this (ŵ, r) in every
+    /// lane, and M2 is not evaluated again.
+    #[allow(clippy::too_many_arguments)]
     #[inline]
     pub fn step<const L: usize>(
         &self,
         w_hat: &[[f64; L]],
         r: &[[f64; L]],
+        r_change: &[[f64; L]],
+        m2_extra: &[[f64; L]],
         cur: StepMut<'_, L>,
         delta: &mut [[f64; L]],
         m2_fresh: bool,
@@ -161,15 +192,21 @@ impl CompiledController {
             Variant::Bpb | Variant::Rpb => {
                 let ren = self.ren.as_ref().expect("REN present for rPB/bPB");
                 let n = ren.dims().state;
-                cur.s[n..n + w_hat.len()].copy_from_slice(w_hat);
+                let nx = w_hat.len();
+                debug_assert_eq!(r_change.len(), self.reference_change_len());
+                cur.s[n..n + nx].copy_from_slice(w_hat);
+                cur.s[n + nx..n + nx + r_change.len()].copy_from_slice(r_change);
                 // M1 and M2 are independent until their product: M2's pieces go between
                 // the links of M1's tanh chain, so that the processor works on them while it
                 // waits for each tanh (the same operations, so the same bits).
                 ren.chain_start(cur.s);
+                debug_assert_eq!(m2_extra.len(), self.m2_extra_len());
                 let mlp_pieces = match &self.mlp {
                     Some(mlp) if m2_fresh => {
-                        cur.acts[..w_hat.len()].copy_from_slice(w_hat);
-                        cur.acts[w_hat.len()..w_hat.len() + r.len()].copy_from_slice(r);
+                        let nr = r.len();
+                        cur.acts[..nx].copy_from_slice(w_hat);
+                        cur.acts[nx..nx + nr].copy_from_slice(r);
+                        cur.acts[nx + nr..nx + nr + m2_extra.len()].copy_from_slice(m2_extra);
                         mlp.forward_pieces()
                     }
                     _ => 0,
@@ -212,9 +249,10 @@ impl CompiledController {
     }
 
     /// Vector–Jacobian product of one step: from the cotangent of δ (and, in `work`, that of
-    /// the next REN state), *adds* the cotangent of ŵ into `g_w_hat` (if given), records this
-    /// step's cotangents in `cot`, and leaves in `work` the cotangent of this step's REN
-    /// state.
+    /// the next REN state), *adds* the cotangent of ŵ into `g_w_hat` (if given) and that of
+    /// M2's further inputs into `g_m2_extra` (if given), records this step's cotangents in
+    /// `cot`, and leaves in `work` the cotangent of this step's REN state. The cotangent of a reference-aware M1's Δr is dropped: Δr is data (nothing
+    /// learnable lies upstream of it); the REN's weight gradients see Δr through the tape.
     ///
     /// `m2_repeat` are the lanes whose M2 input is the previous step's (always none unless
     /// the tape shares M2's evaluations, [`ControllerTape`]; then there is no `g_w_hat`):
@@ -222,12 +260,14 @@ impl CompiledController {
     /// back through M2 here, and the first step of the run pulls back its own plus the sum —
     /// M2's pull-back is linear in the cotangent and its Jacobian the same along the run. With
     /// every lane repeating, M2's pull-back is skipped (`cot.mlp_gz` is then not written).
+    #[allow(clippy::too_many_arguments)]
     #[inline]
     pub fn step_vjp<const L: usize>(
         &self,
         rec: StepRef<'_, L>,
         g_delta: &[[f64; L]],
         mut g_w_hat: Option<&mut [[f64; L]]>,
+        g_m2_extra: Option<&mut [[f64; L]]>,
         cot: CotMut<'_, L>,
         work: &mut ControllerWork,
         m2_repeat: u8,
@@ -267,11 +307,21 @@ impl CompiledController {
                     }
                 }
                 if m2_repeat != all_lanes::<L>() {
-                    let g_in = lanes_mut::<L>(&mut work.g_in);
-                    let want_in = g_w_hat.is_some();
+                    let n_in = mlp.input_dim();
+                    let g_in = &mut lanes_mut::<L>(&mut work.g_in)[..n_in];
+                    let want_in = g_w_hat.is_some() || g_m2_extra.is_some();
                     mlp.backward_lanes(rec.acts, gm, want_in.then_some(&mut *g_in), cot.mlp_gz);
                     if let Some(g_w_hat) = g_w_hat.as_deref_mut() {
                         for (g, gi) in g_w_hat.iter_mut().zip(g_in.iter()) {
+                            for q in 0..L {
+                                g[q] += gi[q];
+                            }
+                        }
+                    }
+                    if let Some(g_extra) = g_m2_extra {
+                        // M2's input is [ŵ, r, extra]: the extra block is the last.
+                        let off = n_in - g_extra.len();
+                        for (g, gi) in g_extra.iter_mut().zip(&g_in[off..]) {
                             for q in 0..L {
                                 g[q] += gi[q];
                             }
@@ -328,6 +378,10 @@ impl CompiledController {
 /// ([`CompiledController::step_vjp`]); the parameter gradients sum over M2's records, not
 /// over the steps. That needs no cotangent of ŵ from M2: it is for a simulation and for a
 /// closed loop whose model is the plant (ŵ is data then).
+///
+/// For a reference-aware M1 the tape also keeps each step's reference and forms M1's Δrₜ =
+/// rₜ − rₜ₋₁ from the slot of step t − 1 (r₋₁ = 0, so Δr₀ = r₀): the callers pass r as
+/// before. M2's input, hence its sharing, does not involve Δr.
 pub struct ControllerTape {
     slots: usize,
     lanes: usize,
@@ -349,6 +403,13 @@ pub struct ControllerTape {
     /// input is the previous step's (all of them: the record is the previous step's).
     m2_record: Vec<usize>,
     m2_repeat: Vec<u8>,
+    /// For a reference-aware M1 (else empty): the reference of each step slot, and this
+    /// step's change Δrₜ = rₜ − rₜ₋₁ (r₋₁ = 0), `r_change_len` elements per step.
+    r_change_len: usize,
+    r_slots: Vec<f64>,
+    r_change: Vec<f64>,
+    /// The number of M2's inputs after [ŵ, r] ([`CompiledController::m2_extra_len`]).
+    m2_extra_len: usize,
 }
 
 impl ControllerTape {
@@ -362,6 +423,7 @@ impl ControllerTape {
     pub fn new_lanes(c: &CompiledController, slots: usize, backward: bool, lanes: usize) -> Self {
         let (k, n, p, a) = c.step_sizes();
         let (l, g) = c.cotangent_sizes();
+        let q = c.reference_change_len();
         let buf = |w: usize| vec![0.0; slots * w * lanes];
         let cot = |w: usize| {
             if backward { buf(w) } else { Vec::new() }
@@ -379,17 +441,23 @@ impl ControllerTape {
             g_xi: cot(n),
             gz: cot(l),
             mlp_gz: cot(g),
-            share_m2: !backward,
+            share_m2: !backward && c.m2_extra_len() == 0,
             m2_record: (0..slots).collect(),
             m2_repeat: vec![0; slots],
+            r_change_len: q,
+            r_slots: buf(q),
+            r_change: vec![0.0; q * lanes],
+            m2_extra_len: c.m2_extra_len(),
         }
     }
 
     /// Shares M2's evaluations between steps with the same M2 input (see the type's notes);
     /// on by default for a tape without a backward sweep. The caller of
-    /// [`Self::step_vjp_lanes`] then takes no cotangent of ŵ.
+    /// [`Self::step_vjp_lanes`] then takes no cotangent of ŵ. Never for an M2 that sees the
+    /// relative positions (its input moves with the robots, and the backward sweep needs its
+    /// input cotangent at every step).
     pub fn share_m2(&mut self, on: bool) {
-        self.share_m2 = on;
+        self.share_m2 = on && self.m2_extra_len == 0;
     }
 
     /// How many M2 records the first `steps` steps use: on a tape that keeps every step
@@ -406,6 +474,8 @@ impl ControllerTape {
     pub fn fits(&self, c: &CompiledController, slots: usize, backward: bool, lanes: usize) -> bool {
         self.sizes == c.step_sizes()
             && self.cot_sizes == c.cotangent_sizes()
+            && self.r_change_len == c.reference_change_len()
+            && self.m2_extra_len == c.m2_extra_len()
             && self.lanes == lanes
             && self.slots >= slots
             && (!backward || self.gy.len() == self.slots * self.sizes.2 * self.lanes)
@@ -416,7 +486,9 @@ impl ControllerTape {
     }
 
     /// Step t of `c` for one rollout (a one-lane tape): the REN state carried over from step
-    /// t − 1 (zero at t = 0), the reconstructed disturbance ŵ and the reference r give δ.
+    /// t − 1 (zero at t = 0), the reconstructed disturbance ŵ and the reference r give δ (a
+    /// reference-aware M1 also reads step t − 1's reference: steps run in order from t = 0).
+    /// For a controller whose M2 takes no further inputs (an operator of (ŵ, r) alone).
     #[inline]
     pub fn step(
         &mut self,
@@ -426,10 +498,16 @@ impl ControllerTape {
         r: &[f64],
         delta: &mut [f64],
     ) {
-        self.step_lanes::<1>(c, t, lanes(w_hat), lanes(r), lanes_mut(delta));
+        assert_eq!(
+            c.m2_extra_len(),
+            0,
+            "an M2 that sees the relative positions needs them: step_lanes"
+        );
+        self.step_lanes::<1>(c, t, lanes(w_hat), lanes(r), &[], lanes_mut(delta));
     }
 
-    /// Step t of the tape's L rollouts in lockstep.
+    /// Step t of the tape's L rollouts in lockstep; `m2_extra` are M2's further inputs (the
+    /// relative positions, [`CompiledController::m2_extra_len`] lane vectors; empty without).
     #[inline]
     pub fn step_lanes<const L: usize>(
         &mut self,
@@ -437,6 +515,7 @@ impl ControllerTape {
         t: usize,
         w_hat: &[[f64; L]],
         r: &[[f64; L]],
+        m2_extra: &[[f64; L]],
         delta: &mut [[f64; L]],
     ) {
         debug_assert_eq!(self.lanes, L);
@@ -451,6 +530,23 @@ impl ControllerTape {
                 let prev = (t - 1) % self.slots;
                 s[cur * k..cur * k + n].copy_from_slice(&xi_next[prev * n..(prev + 1) * n]);
             }
+        }
+        let q = self.r_change_len;
+        if q > 0 {
+            let r_slots = lanes_mut::<L>(&mut self.r_slots);
+            let dr = lanes_mut::<L>(&mut self.r_change);
+            if t == 0 {
+                dr.copy_from_slice(r);
+            } else {
+                let prev = (t - 1) % self.slots;
+                for ((d, now), before) in dr.iter_mut().zip(r).zip(&r_slots[prev * q..]) {
+                    for l in 0..L {
+                        d[l] = now[l] - before[l];
+                    }
+                }
+            }
+            // After reading step t − 1's slot (the same one when slots = 1).
+            r_slots[cur * q..(cur + 1) * q].copy_from_slice(r);
         }
         let acts = lanes_mut::<L>(&mut self.acts);
         let (record, repeat) = if !self.share_m2 || a == 0 {
@@ -476,7 +572,15 @@ impl ControllerTape {
             y: &mut lanes_mut::<L>(&mut self.y)[cur * p..(cur + 1) * p],
             acts: &mut acts[record * a..(record + 1) * a],
         };
-        c.step(w_hat, r, bufs, delta, repeat != all_lanes::<L>());
+        c.step(
+            w_hat,
+            r,
+            lanes::<L>(&self.r_change),
+            m2_extra,
+            bufs,
+            delta,
+            repeat != all_lanes::<L>(),
+        );
     }
 
     /// The VJP of step t for one rollout (recorded in full: slots ≥ horizon): from the
@@ -491,10 +595,12 @@ impl ControllerTape {
         g_w_hat: &mut [f64],
         work: &mut ControllerWork,
     ) {
-        self.step_vjp_lanes::<1>(c, t, lanes(g_delta), Some(lanes_mut(g_w_hat)), work);
+        assert_eq!(c.m2_extra_len(), 0, "use step_vjp_lanes");
+        self.step_vjp_lanes::<1>(c, t, lanes(g_delta), Some(lanes_mut(g_w_hat)), None, work);
     }
 
-    /// [`Self::step_vjp`] for the tape's L rollouts in lockstep.
+    /// [`Self::step_vjp`] for the tape's L rollouts in lockstep; *adds* the cotangent of M2's
+    /// further inputs into `g_m2_extra` (if given).
     #[inline]
     pub fn step_vjp_lanes<const L: usize>(
         &mut self,
@@ -502,6 +608,7 @@ impl ControllerTape {
         t: usize,
         g_delta: &[[f64; L]],
         g_w_hat: Option<&mut [[f64; L]]>,
+        g_m2_extra: Option<&mut [[f64; L]]>,
         work: &mut ControllerWork,
     ) {
         debug_assert!(
@@ -528,7 +635,15 @@ impl ControllerTape {
             gz: &mut lanes_mut::<L>(&mut self.gz)[t * l..(t + 1) * l],
             mlp_gz: &mut lanes_mut::<L>(&mut self.mlp_gz)[m * g..(m + 1) * g],
         };
-        c.step_vjp(rec, g_delta, g_w_hat, cot, work, self.m2_repeat[t]);
+        c.step_vjp(
+            rec,
+            g_delta,
+            g_w_hat,
+            g_m2_extra,
+            cot,
+            work,
+            self.m2_repeat[t],
+        );
     }
 
     /// Adds the parameter gradients of steps 0..`steps` (forward and backward recorded) of

@@ -9,6 +9,24 @@
 //! M1(ŵ) ∈ ℓp for ŵ ∈ ℓp and M2 is bounded, so δ ∈ ℓp and tracking is kept for *any*
 //! parameter values (Theorem 1 and Remark 1 of the paper).
 //!
+//! **Reference-aware M1** ([`M1Inputs`]): M1 may also receive the reference's changes,
+//! M1([ŵₜ, Δrₜ]) with Δrₜ = rₜ − rₜ₋₁ and r₋₁ = 0 (so Δr₀ = r₀, and a waypoint reference gives
+//! an impulse at every switch). Δr is in ℓp for a reference that changes finitely often —
+//! every reference rpb draws holds its last value after a finite sequence — so M1's input,
+//! hence M1's output and δ, stay in ℓp, and Theorem 1 holds for any parameters as before.
+//! Δr is exogenous data: nothing learnable lies upstream of it, and the backward pass drops
+//! its cotangent. M2's input is unchanged. What this costs: M1(0, Δr) ≠ 0, so M no longer
+//! maps the reconstruction of a trajectory that tracks the reference exactly to 0, which
+//! Theorem 2's proof needs (`rpb certify` says so).
+//!
+//! **M2 that sees the robots** ([`M2Inputs`]): M2 may also receive the robots' relative
+//! positions pᵢ − pⱼ (i < j, from the measured state xₜ), M2([ŵₜ, rₜ, (pᵢ − pⱼ)ₜ]). M2's output
+//! is bounded for any input (|yᵢ| ≤ Σⱼ|W_L,ij| + |b_L,i|), so δ = a·M1 ⊙ M2 stays in ℓp and
+//! Theorem 1 holds for any parameters as before; but δ is then a feedback of the state
+//! through M2 (the backward pass carries M2's input cotangent into xₜ), M is no longer an
+//! operator of ŵ alone (no α(M), no Theorem 2), and M2's evaluations are not shared between
+//! steps (its input moves with the robots).
+//!
 //! [`Controller`] holds the parameters (what checkpoints store and Adam updates, through a
 //! flat vector in a fixed order: REN X, Y, B2, C2, D21, D22, D12, then MLP weight/bias per
 //! layer). [`CompiledController`] is derived from it once per parameter update and runs one
@@ -80,6 +98,12 @@ pub struct ControllerSpec {
     pub m1_bound: Option<f64>,
     /// Lipschitz constant of M2 by construction (see [`Mlp::lipschitz`]).
     pub m2_lipschitz: Option<f64>,
+    /// What M1 receives (ŵ, or [ŵ, Δr]).
+    pub m1_inputs: M1Inputs,
+    /// What M2 receives ([ŵ, r], or [ŵ, r, relative positions]).
+    pub m2_inputs: M2Inputs,
+    /// How M2's parameters are drawn.
+    pub mlp_init: MlpInit,
 }
 
 impl ControllerSpec {
@@ -102,6 +126,9 @@ impl ControllerSpec {
             mlp_init_std: 0.1,
             m1_bound: None,
             m2_lipschitz: None,
+            m1_inputs: M1Inputs::default(),
+            m2_inputs: M2Inputs::default(),
+            mlp_init: MlpInit::Normal,
         }
     }
 }
@@ -115,6 +142,164 @@ pub enum M1Kind {
     Contractive,
     /// Lipschitz (γ-) REN: incremental ℓ2 gain ≤ γ for any parameters (what Theorem 2 needs).
     Lipschitz,
+}
+
+/// What M1 receives: ŵ alone (the paper), or [ŵ, Δr] with Δrₜ = rₜ − rₜ₋₁, r₋₁ = 0 (see the
+/// module documentation). Written in configs and checkpoints as the list of input names,
+/// `["w_hat"]` or `["w_hat", "reference_change"]` ([`M1Inputs::NAMES`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub struct M1Inputs {
+    /// Whether M1 also receives the reference's change Δr.
+    pub reference_change: bool,
+}
+
+impl M1Inputs {
+    /// The name of ŵ as an M1 input.
+    pub const W_HAT: &'static str = "w_hat";
+    /// The name of Δr as an M1 input.
+    pub const REFERENCE_CHANGE: &'static str = "reference_change";
+    /// The lists of inputs M1 can have, as written in a config.
+    pub const NAMES: [&'static [&'static str]; 2] =
+        [&[Self::W_HAT], &[Self::W_HAT, Self::REFERENCE_CHANGE]];
+
+    /// M1 sees ŵ and Δr.
+    pub const WITH_REFERENCE_CHANGE: M1Inputs = M1Inputs {
+        reference_change: true,
+    };
+
+    /// The input names, in the order M1 receives them.
+    pub fn names(self) -> &'static [&'static str] {
+        Self::NAMES[usize::from(self.reference_change)]
+    }
+
+    /// The inputs from their names (exactly one of [`Self::NAMES`]).
+    pub fn from_names<S: AsRef<str>>(names: &[S]) -> Result<Self, String> {
+        let given: Vec<&str> = names.iter().map(AsRef::as_ref).collect();
+        match Self::NAMES.iter().position(|n| *n == given.as_slice()) {
+            Some(i) => Ok(Self {
+                reference_change: i == 1,
+            }),
+            None => Err(format!(
+                "M1's inputs {given:?} are not one of {:?} or {:?}",
+                Self::NAMES[0],
+                Self::NAMES[1]
+            )),
+        }
+    }
+
+    /// ŵ alone (the paper's M1, the default).
+    pub fn is_w_hat_only(&self) -> bool {
+        !self.reference_change
+    }
+
+    /// The length of M1's input for a plant with `state_dim` states and `reference_dim`
+    /// reference components.
+    pub fn input_dim(self, state_dim: usize, reference_dim: usize) -> usize {
+        state_dim
+            + if self.reference_change {
+                reference_dim
+            } else {
+                0
+            }
+    }
+}
+
+impl Serialize for M1Inputs {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        self.names().serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for M1Inputs {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let names = Vec::<String>::deserialize(d)?;
+        Self::from_names(&names).map_err(serde::de::Error::custom)
+    }
+}
+
+/// What M2 receives: [ŵ, r] (the paper), or [ŵ, r, (pᵢ − pⱼ)_{i<j}] with the planar agents'
+/// relative positions from the tracked outputs y = h(x) (see the module documentation).
+/// Written as the list of names, `["w_hat", "reference"]` or `["w_hat", "reference",
+/// "relative_positions"]` ([`M2Inputs::NAMES`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub struct M2Inputs {
+    /// Whether M2 also receives the agents' relative positions.
+    pub relative_positions: bool,
+}
+
+impl M2Inputs {
+    /// The lists of inputs M2 can have, as written in a config.
+    pub const NAMES: [&'static [&'static str]; 2] = [
+        &["w_hat", "reference"],
+        &["w_hat", "reference", "relative_positions"],
+    ];
+
+    /// M2 sees the relative positions too.
+    pub const WITH_RELATIVE_POSITIONS: M2Inputs = M2Inputs {
+        relative_positions: true,
+    };
+
+    /// The input names, in the order M2 receives them.
+    pub fn names(self) -> &'static [&'static str] {
+        Self::NAMES[usize::from(self.relative_positions)]
+    }
+
+    /// The inputs from their names (exactly one of [`Self::NAMES`]).
+    pub fn from_names<S: AsRef<str>>(names: &[S]) -> Result<Self, String> {
+        let given: Vec<&str> = names.iter().map(AsRef::as_ref).collect();
+        match Self::NAMES.iter().position(|n| *n == given.as_slice()) {
+            Some(i) => Ok(Self {
+                relative_positions: i == 1,
+            }),
+            None => Err(format!(
+                "M2's inputs {given:?} are not one of {:?} or {:?}",
+                Self::NAMES[0],
+                Self::NAMES[1]
+            )),
+        }
+    }
+
+    /// [ŵ, r] (the paper's M2, the default).
+    pub fn is_paper(&self) -> bool {
+        !self.relative_positions
+    }
+
+    /// How many inputs M2 receives after [ŵ, r] for a reference (and output) of
+    /// `reference_dim` components: N(N − 1) relative coordinates of N = `reference_dim`/2
+    /// planar agents.
+    pub fn extra_len(self, reference_dim: usize) -> usize {
+        let agents = reference_dim / 2;
+        if self.relative_positions {
+            agents * agents.saturating_sub(1)
+        } else {
+            0
+        }
+    }
+}
+
+impl Serialize for M2Inputs {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        self.names().serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for M2Inputs {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let names = Vec::<String>::deserialize(d)?;
+        Self::from_names(&names).map_err(serde::de::Error::custom)
+    }
+}
+
+/// How M2's (the MLP's) parameters are drawn.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum MlpInit {
+    /// Every weight and bias from N(0, `mlp_init_std`²) (rpb's default).
+    #[default]
+    Normal,
+    /// PyTorch's default `nn.Linear` initialisation: weights and biases of a layer with
+    /// `fan_in` inputs uniform in [−1/√fan_in, 1/√fan_in].
+    Pytorch,
 }
 
 /// The operator M1: a REN in one of two direct parametrizations. Both share the explicit
@@ -219,6 +404,12 @@ pub struct Controller {
     /// the product M1 ⊙ M2.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub m1_bound: Option<f64>,
+    /// What M1 receives; absent in a checkpoint: ŵ alone (every checkpoint before it existed).
+    #[serde(default, skip_serializing_if = "M1Inputs::is_w_hat_only")]
+    pub m1_inputs: M1Inputs,
+    /// What M2 receives; absent in a checkpoint: [ŵ, r] (every checkpoint before it existed).
+    #[serde(default, skip_serializing_if = "M2Inputs::is_paper")]
+    pub m2_inputs: M2Inputs,
 }
 
 impl Controller {
@@ -229,11 +420,14 @@ impl Controller {
             ren: None,
             mlp: None,
             m1_bound: None,
+            m1_inputs: M1Inputs::default(),
+            m2_inputs: M2Inputs::default(),
         }
     }
 
     /// A controller with randomly initialised parameters for a plant with state dimension
-    /// `state_dim` (the REN's input ŵ) and reference dimension `reference_dim` (δ).
+    /// `state_dim` (the REN's input ŵ, with Δr after it for a reference-aware M1) and
+    /// reference dimension `reference_dim` (δ).
     pub fn random(
         spec: &ControllerSpec,
         state_dim: usize,
@@ -244,7 +438,7 @@ impl Controller {
             return Self::base();
         }
         let dims = RenDims {
-            input: state_dim,
+            input: spec.m1_inputs.input_dim(state_dim, reference_dim),
             output: reference_dim,
             state: spec.ren_state,
             nl: spec.ren_nl,
@@ -267,10 +461,16 @@ impl Controller {
             )),
         };
         let mlp = (spec.variant == Variant::Rpb).then(|| {
-            let mut widths = vec![state_dim + reference_dim];
+            let mut widths =
+                vec![state_dim + reference_dim + spec.m2_inputs.extra_len(reference_dim)];
             widths.extend(&spec.mlp_hidden);
             widths.push(reference_dim);
-            let mut m = Mlp::random(&widths, spec.mlp_activation, spec.mlp_init_std, rng);
+            let mut m = match spec.mlp_init {
+                MlpInit::Normal => {
+                    Mlp::random(&widths, spec.mlp_activation, spec.mlp_init_std, rng)
+                }
+                MlpInit::Pytorch => Mlp::random_pytorch(&widths, spec.mlp_activation, rng),
+            };
             m.lipschitz = spec.m2_lipschitz;
             m
         });
@@ -280,6 +480,12 @@ impl Controller {
             ren: Some(ren),
             mlp,
             m1_bound: spec.m1_bound,
+            m1_inputs: spec.m1_inputs,
+            m2_inputs: if spec.variant == Variant::Rpb {
+                spec.m2_inputs
+            } else {
+                M2Inputs::default()
+            },
         }
     }
 
@@ -298,7 +504,17 @@ impl Controller {
     /// the golden parity tests use this to reproduce reference files with any setting.
     pub fn check_dims(&self, state_dim: usize, reference_dim: usize) -> Result<(), String> {
         match (self.variant, &self.ren, &self.mlp) {
-            (Variant::Base, None, None) => return Ok(()),
+            (Variant::Base, None, None)
+                if self.m1_inputs.is_w_hat_only() && self.m2_inputs.is_paper() =>
+            {
+                return Ok(());
+            }
+            (Variant::Base, None, None) => {
+                return Err("the base controller has no M1 or M2 to receive other inputs".into());
+            }
+            (Variant::Bpb, _, None) if !self.m2_inputs.is_paper() => {
+                return Err("bPB has no M2 to receive the relative positions".into());
+            }
             (Variant::Base, _, _) => return Err("the base controller has no parameters".into()),
             (Variant::Bpb, Some(_), None) | (Variant::Rpb, Some(_), Some(_)) => {}
             (v, _, _) => {
@@ -315,21 +531,30 @@ impl Controller {
         if let Some(ren) = &self.ren {
             ren.check_shapes()?;
             let d = ren.dims();
-            if d.input != state_dim || d.output != reference_dim {
+            let input = self.m1_inputs.input_dim(state_dim, reference_dim);
+            if d.input != input || d.output != reference_dim {
                 return Err(format!(
-                    "the REN maps {} inputs to {} outputs; the plant needs {state_dim} → {reference_dim}",
-                    d.input, d.output
+                    "the REN maps {} inputs to {} outputs; the plant needs {input} → {reference_dim} (M1's inputs {:?})",
+                    d.input,
+                    d.output,
+                    self.m1_inputs.names()
                 ));
             }
         }
         if let Some(mlp) = &self.mlp {
             mlp.check_shapes()?;
-            if mlp.input_dim() != state_dim + reference_dim || mlp.output_dim() != reference_dim {
+            let input = state_dim + reference_dim + self.m2_inputs.extra_len(reference_dim);
+            if mlp.input_dim() != input || mlp.output_dim() != reference_dim {
                 return Err(format!(
-                    "the MLP maps {} inputs to {} outputs; the plant needs {} → {reference_dim}",
+                    "the MLP maps {} inputs to {} outputs; the plant needs {input} → {reference_dim} (M2's inputs {:?})",
                     mlp.input_dim(),
                     mlp.output_dim(),
-                    state_dim + reference_dim
+                    self.m2_inputs.names()
+                ));
+            }
+            if !self.m2_inputs.is_paper() && !reference_dim.is_multiple_of(2) {
+                return Err(format!(
+                    "M2's relative positions need planar agents (a reference of 2 per agent), not {reference_dim} components"
                 ));
             }
         }
@@ -454,6 +679,8 @@ impl Controller {
             m1_bound: self.m1_bound,
             ren: self.ren.as_ref().map(M1::compile),
             mlp: self.mlp.as_ref().map(Mlp::compile),
+            m1_reference_change: self.ren.is_some() && self.m1_inputs.reference_change,
+            m2_relative_positions: self.mlp.is_some() && self.m2_inputs.relative_positions,
         }
     }
 }

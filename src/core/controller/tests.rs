@@ -1,5 +1,6 @@
-//! Unit tests of the controller M: its flat parameter vector, and which inputs δ depends on
-//! for each variant (base: none; bPB: ŵ only; rPB: ŵ and r).
+//! Unit tests of the controller M: its flat parameter vector, which inputs δ depends on for
+//! each variant (base: none; bPB: ŵ only, or ŵ and Δr with a reference-aware M1; rPB: ŵ and
+//! r), the checkpoint form of M1's inputs, and the shared M2 evaluations.
 
 use super::*;
 use crate::core::loss::LossConfig;
@@ -15,6 +16,10 @@ fn specs() -> Vec<ControllerSpec> {
             gamma: 0.5,
             m1_bound: Some(1.0),
             output_convention: crate::core::ren::OutputConvention::CurrentState,
+            ..ControllerSpec::paper(variant)
+        });
+        v.push(ControllerSpec {
+            m1_inputs: M1Inputs::WITH_REFERENCE_CHANGE,
             ..ControllerSpec::paper(variant)
         });
     }
@@ -70,8 +75,11 @@ fn delta_depends_on_the_reference_only_for_rpb() {
             .iter()
             .zip(&b)
             .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
-        match spec.variant {
-            Variant::Bpb => assert!(gap <= 1e-12 * scale, "bPB's δ changed with r: {gap:e}"),
+        match (spec.variant, spec.m1_inputs.reference_change) {
+            (Variant::Bpb, false) => {
+                assert!(gap <= 1e-12 * scale, "bPB's δ changed with r: {gap:e}")
+            }
+            (Variant::Bpb, true) => assert!(gap > 1e-3 * scale, "M1 ignores Δr: {gap:e}"),
             _ => assert!(gap > 1e-3 * scale, "rPB's δ ignores r: {gap:e}"),
         }
     }
@@ -127,7 +135,7 @@ fn run_tape<const L: usize>(
             rq.iter().zip(&mut r).for_each(|(v, l)| l[q] = *v);
         }
         let mut d = vec![[0.0; L]; 4];
-        tape.step_lanes::<L>(&compiled, t, &w, &r, &mut d);
+        tape.step_lanes::<L>(&compiled, t, &w, &r, &[], &mut d);
         deltas.extend(d.iter().flatten());
     }
     let mut work = compiled.new_work_lanes(8, 4, L);
@@ -142,7 +150,7 @@ fn run_tape<const L: usize>(
     let mut g_w_hat = [[0.0; L]; 8];
     for t in (0..steps).rev() {
         let g = (!share).then_some(&mut g_w_hat[..]);
-        tape.step_vjp_lanes::<L>(&compiled, t, &gd[t], g, &mut work);
+        tape.step_vjp_lanes::<L>(&compiled, t, &gd[t], g, None, &mut work);
     }
     let mut grads = ControllerGrads::zeros(c);
     tape.accumulate(&compiled, &mut grads, steps);
@@ -209,4 +217,51 @@ fn shared_m2_evaluations_give_the_same_deltas_and_gradients() {
             shared_m2_matches_unshared::<8>(&c, steps);
         }
     }
+}
+
+/// M1's inputs in a checkpoint: absent for ŵ alone (the JSON of every controller written
+/// before the field existed, which still loads), the list of names for a reference-aware M1,
+/// which round-trips; a list that is neither is refused.
+#[test]
+fn m1_inputs_are_absent_from_the_checkpoint_by_default_and_round_trip_otherwise() {
+    let plain = Controller::random(
+        &ControllerSpec::paper(Variant::Rpb),
+        8,
+        4,
+        &mut Rng::seed_from_u64(1),
+    );
+    let text = serde_json::to_string(&plain).unwrap();
+    assert!(!text.contains("m1_inputs"));
+    assert_eq!(serde_json::from_str::<Controller>(&text).unwrap(), plain);
+    let spec = ControllerSpec {
+        m1_inputs: M1Inputs::WITH_REFERENCE_CHANGE,
+        ..ControllerSpec::paper(Variant::Rpb)
+    };
+    let aware = Controller::random(&spec, 8, 4, &mut Rng::seed_from_u64(1));
+    assert_eq!(aware.ren.as_ref().unwrap().dims().input, 12);
+    aware.check(8, 4).unwrap();
+    let text = serde_json::to_string(&aware).unwrap();
+    assert!(
+        text.contains("\"m1_inputs\":[\"w_hat\",\"reference_change\"]"),
+        "{text}"
+    );
+    let back: Controller = serde_json::from_str(&text).unwrap();
+    assert_eq!(back, aware);
+    assert_eq!(back.flat_params(), aware.flat_params());
+    // Without the field, the REN of 12 inputs does not fit a plant of 8 states.
+    let dropped = text.replace(",\"m1_inputs\":[\"w_hat\",\"reference_change\"]", "");
+    let stripped: Controller = serde_json::from_str(&dropped).unwrap();
+    let e = stripped.check(8, 4).unwrap_err();
+    assert!(e.contains("12 inputs") && e.contains("needs 8"), "{e}");
+    let bad = text.replace("\"w_hat\",\"reference_change\"", "\"reference_change\"");
+    let e = serde_json::from_str::<Controller>(&bad)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("are not one of"), "{e}");
+    // The base controller has no M1 to give Δr to.
+    let base = Controller {
+        m1_inputs: M1Inputs::WITH_REFERENCE_CHANGE,
+        ..Controller::base()
+    };
+    assert!(base.check(8, 4).is_err());
 }

@@ -6,7 +6,8 @@
 //!   1. (xₜ, vₜ) = f(xₜ₋₁, vₜ₋₁, δₜ₋₁, rₜ) + (wₜ, 0)            — the true plant;
 //!   2. ŵₜ = xₜ − f̂ₓ(xₜ₋₁, vₜ₋₁, δₜ₋₁, rₜ)                      — the controller's nominal
 //!      model, fed the same reference the plant step used (eq. (10a) of the paper);
-//!   3. δₜ = M(ŵₜ:₀, rₜ)                                         — see [`crate::core::controller`];
+//!   3. δₜ = M(ŵₜ:₀, rₜ)                                         — see [`crate::core::controller`]
+//!      (an M2 that sees the agents' relative positions reads them from yₜ = h(xₜ));
 //!   4. ℓₜ = loss(h(xₜ), xₜ, δₜ, rₜ), on the tracked outputs yₜ = h(xₜ)
 //!      ([`Plant::output`]), the state and the offset.
 //!
@@ -264,10 +265,23 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
                 }
             }
         }
-        // 3. δₜ = M(ŵₜ:₀, rₜ), the REN state carried over from step t − 1.
+        // 3. δₜ = M(ŵₜ:₀, rₜ), the REN state carried over from step t − 1; an M2 that sees
+        //    the relative positions gets them from the outputs yₜ = h(xₜ).
+        if !tape.m2_extra.is_empty() {
+            let xt = &lanes::<L>(&tape.x)[c * nx..(c + 1) * nx];
+            let pos = lanes_mut::<L>(&mut tape.pos);
+            plant.output_lanes(xt, pos);
+            relative_positions(pos, lanes_mut::<L>(&mut tape.m2_extra));
+        }
         let dt = &mut lanes_mut::<L>(&mut tape.delta)[c * nr..(c + 1) * nr];
-        tape.controller
-            .step_lanes::<L>(self.controller, t, lanes(&tape.w_hat), rt, dt);
+        tape.controller.step_lanes::<L>(
+            self.controller,
+            t,
+            lanes(&tape.w_hat),
+            rt,
+            lanes(&tape.m2_extra),
+            dt,
+        );
         // 4. The loss at t (and its gradient with respect to (xₜ, δₜ)): on the outputs
         //    yₜ = h(xₜ), the velocities and δₜ, plus the limits on xₜ.
         let xt = &lanes::<L>(&tape.x)[c * nx..(c + 1) * nx];
@@ -461,22 +475,39 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
             // Loss at t.
             add_lanes::<L>(&mut tape.gx, &tape.gloss_x, c * nx, nx);
             add_lanes::<L>(&mut tape.gdelta, &tape.gloss_delta, c * nr, nr);
-            // Controller: δₜ = M(ŵₜ, rₜ); the cotangent of ŵₜ only under model mismatch.
+            // Controller: δₜ = M(ŵₜ, rₜ); the cotangent of ŵₜ only under model mismatch, that
+            // of M2's relative positions whenever it sees them.
             let g_w_hat = if same_model {
                 None
             } else {
                 tape.g_w_hat.fill(0.0);
                 Some(lanes_mut::<L>(&mut tape.g_w_hat))
             };
+            let g_extra = if tape.g_m2_extra.is_empty() {
+                None
+            } else {
+                tape.g_m2_extra.fill(0.0);
+                Some(lanes_mut::<L>(&mut tape.g_m2_extra))
+            };
             tape.controller.step_vjp_lanes::<L>(
                 self.controller,
                 t,
                 lanes(&tape.gdelta),
                 g_w_hat,
+                g_extra,
                 &mut tape.work,
             );
             if t == 0 {
                 break;
+            }
+            if !tape.g_m2_extra.is_empty() {
+                // M2's pᵢ − pⱼ are outputs of xₜ: their cotangent joins xₜ's (before the plant
+                // step pulls it back to step t − 1).
+                let gpos = lanes_mut::<L>(&mut tape.g_pos_extra);
+                gpos.fill([0.0; L]);
+                relative_positions_vjp(lanes(&tape.g_m2_extra), gpos);
+                let xt = &lanes::<L>(&tape.x)[c * nx..(c + 1) * nx];
+                plant.output_vjp_lanes(xt, lanes(&tape.g_pos_extra), lanes_mut(&mut tape.gx));
             }
             tape.gx_prev.fill(0.0);
             tape.gv_prev.fill(0.0);
@@ -622,6 +653,43 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
             per_block.into_iter().flatten().collect()
         };
         mean_summary(&per)
+    }
+}
+
+/// The relative positions pᵢ − pⱼ (i < j, x then y) of the planar agents whose positions are
+/// `pos` = [p₀; p₁; …] (2 per agent), lane by lane: what an M2 that sees them receives.
+#[inline]
+pub fn relative_positions<const L: usize>(pos: &[[f64; L]], out: &mut [[f64; L]]) {
+    let agents = pos.len() / 2;
+    let mut k = 0;
+    for i in 0..agents {
+        for j in i + 1..agents {
+            for c in 0..2 {
+                for q in 0..L {
+                    out[k][q] = pos[2 * i + c][q] - pos[2 * j + c][q];
+                }
+                k += 1;
+            }
+        }
+    }
+    debug_assert_eq!(k, out.len());
+}
+
+/// The VJP of [`relative_positions`]: *adds* the cotangent of the positions into `g_pos`.
+#[inline]
+fn relative_positions_vjp<const L: usize>(g_rel: &[[f64; L]], g_pos: &mut [[f64; L]]) {
+    let agents = g_pos.len() / 2;
+    let mut k = 0;
+    for i in 0..agents {
+        for j in i + 1..agents {
+            for c in 0..2 {
+                for q in 0..L {
+                    g_pos[2 * i + c][q] += g_rel[k][q];
+                    g_pos[2 * j + c][q] -= g_rel[k][q];
+                }
+                k += 1;
+            }
+        }
     }
 }
 

@@ -59,6 +59,11 @@ pub struct Tape {
     pub(super) gdelta_prev: Vec<f64>,
     pub(super) g_w_hat: Vec<f64>,
     pub(super) neg_g_w_hat: Vec<f64>,
+    /// For an M2 that sees the relative positions (else empty): its further inputs at the
+    /// current step, their cotangent, and that of the outputs they come from.
+    pub(super) m2_extra: Vec<f64>,
+    pub(super) g_m2_extra: Vec<f64>,
+    pub(super) g_pos_extra: Vec<f64>,
 }
 
 impl Tape {
@@ -87,6 +92,8 @@ impl Tape {
         let steps = |w: usize| vec![0.0; slots * lanes * w];
         let one = |w: usize| vec![0.0; lanes * w];
         let nvel = plant.velocities().len();
+        let extra = controller.m2_extra_len();
+        let with_extra = |w: usize| if extra > 0 { one(w) } else { Vec::new() };
         Self {
             slots,
             lanes,
@@ -124,6 +131,9 @@ impl Tape {
             gdelta_prev: one(nr),
             g_w_hat: one(nx),
             neg_g_w_hat: one(nx),
+            m2_extra: one(extra),
+            g_m2_extra: one(extra),
+            g_pos_extra: with_extra(nr),
         }
     }
 

@@ -16,9 +16,19 @@
 //! | `mlp_hidden`, `mlp_activation` | [15, 20, 14], `"sigmoid"` | M2's hidden widths; or `"tanh"` |
 //! | `m1_bound` | none | saturate M1's output at A (needed for a certified gain of M) |
 //! | `m2_lipschitz` | none | M2 Lipschitz by construction with this constant (rPB only) |
+//! | `m1_inputs` | `["w_hat"]` | or `["w_hat", "reference_change"]`: M1 also receives Δrₜ = rₜ − rₜ₋₁ (r₋₁ = 0) |
+//! | `mlp_init` | `"normal"` | M2's weights and biases from N(0, `mlp_init_std`²); `"pytorch"`: uniform in ±1/√fan_in (`nn.Linear`'s default) |
+//! | `m2_inputs` | `["w_hat", "reference"]` | or `["w_hat", "reference", "relative_positions"]`: M2 also receives the robots' pᵢ − pⱼ (robots, rPB only) |
+//!
+//! `m1_inputs`, `m2_inputs` and `mlp_init` are written into the resolved config only when given, so that
+//! the resolved configs (and the checkpoints that embed them) of runs made before they existed
+//! are unchanged. A reference-aware M1 needs a reference whose changes Δr are in ℓp, i.e. one
+//! that changes finitely often: every reference kind of `[data]` is one (see
+//! [`super::data`], "Reference changes"), so no reference is refused for it.
 
 use super::diagnostics::{Checker, S, dflt};
-use crate::core::controller::{ControllerSpec, M1Kind, Variant};
+use super::plant::PlantShape;
+use crate::core::controller::{ControllerSpec, M1Inputs, M1Kind, M2Inputs, MlpInit, Variant};
 use crate::core::mlp::Activation;
 use crate::core::ren::OutputConvention;
 use serde::{Deserialize, Serialize};
@@ -44,6 +54,13 @@ pub struct RawController {
     pub m1_bound: S<f64>,
     /// Optional Lipschitz constant of M2, by construction (rpb only).
     pub m2_lipschitz: S<f64>,
+    /// M1's inputs by name (default `["w_hat"]`; not filled into the resolved config).
+    pub m1_inputs: S<Vec<String>>,
+    /// How M2's parameters are drawn (default "normal"; not filled into the resolved config).
+    pub mlp_init: S<MlpInit>,
+    /// M2's inputs by name (default `["w_hat", "reference"]`; not filled into the resolved
+    /// config).
+    pub m2_inputs: S<Vec<String>>,
 }
 
 impl RawController {
@@ -72,7 +89,7 @@ impl RawController {
         dflt(&mut c.mlp_init_std, spec.mlp_init_std);
     }
 
-    pub(super) fn validate(&self, checker: &mut Checker) -> ControllerSpec {
+    pub(super) fn validate(&self, checker: &mut Checker, plant: &PlantShape) -> ControllerSpec {
         let c = self;
         let variant = checker
             .get(&c.variant, "controller.variant")
@@ -161,7 +178,88 @@ impl RawController {
                 Some("the γ bound of the parametrization holds for y = C2 ξ + D21 w + D22 u"),
             );
         }
+        let m1_inputs = match &c.m1_inputs {
+            None => M1Inputs::default(),
+            Some(s) => match M1Inputs::from_names(s.get_ref()) {
+                Ok(inputs) if inputs.reference_change && variant == Variant::Base => {
+                    checker.push(
+                        Some(s.span()),
+                        "controller.m1_inputs",
+                        "asks for the reference's change, but the base controller has no M1",
+                        Some("remove m1_inputs, or set controller.variant = \"rpb\" or \"bpb\""),
+                    );
+                    M1Inputs::default()
+                }
+                Ok(inputs) => inputs,
+                Err(_) => {
+                    checker.push(
+                        Some(s.span()),
+                        "controller.m1_inputs",
+                        format!(
+                            "is {:?}, expected [\"w_hat\"] or [\"w_hat\", \"reference_change\"]",
+                            s.get_ref()
+                        ),
+                        Some("M1 always receives ŵ (\"w_hat\"), and may also receive Δrₜ = rₜ − rₜ₋₁ (\"reference_change\"), in that order"),
+                    );
+                    M1Inputs::default()
+                }
+            },
+        };
+        let m2_inputs = match &c.m2_inputs {
+            None => M2Inputs::default(),
+            Some(s) => match M2Inputs::from_names(s.get_ref()) {
+                Ok(inputs) if inputs.relative_positions && variant != Variant::Rpb => {
+                    checker.push(
+                        Some(s.span()),
+                        "controller.m2_inputs",
+                        "asks for the relative positions, but only the rpb variant has an M2",
+                        Some("remove m2_inputs, or set controller.variant = \"rpb\""),
+                    );
+                    M2Inputs::default()
+                }
+                Ok(inputs) if inputs.relative_positions && !plant.is_robots() => {
+                    checker.push(
+                        Some(s.span()),
+                        "controller.m2_inputs",
+                        format!(
+                            "asks for the robots' relative positions, but the plant is {}",
+                            plant.kind
+                        ),
+                        Some("relative positions are the robots' only: remove m2_inputs"),
+                    );
+                    M2Inputs::default()
+                }
+                Ok(inputs) => inputs,
+                Err(_) => {
+                    checker.push(
+                        Some(s.span()),
+                        "controller.m2_inputs",
+                        format!(
+                            "is {:?}, expected [\"w_hat\", \"reference\"] or [\"w_hat\", \"reference\", \"relative_positions\"]",
+                            s.get_ref()
+                        ),
+                        Some("M2 always receives ŵ and r, and may also receive the robots' relative positions pᵢ − pⱼ, in that order"),
+                    );
+                    M2Inputs::default()
+                }
+            },
+        };
+        let mlp_init = c
+            .mlp_init
+            .as_ref()
+            .map_or(MlpInit::Normal, |s| *s.get_ref());
+        if let (Some(s), true) = (&c.mlp_init, variant != Variant::Rpb) {
+            checker.push(
+                Some(s.span()),
+                "controller.mlp_init",
+                "is set but only the rpb variant has an M2",
+                Some("remove it, or set controller.variant = \"rpb\""),
+            );
+        }
         ControllerSpec {
+            m1_inputs,
+            m2_inputs,
+            mlp_init,
             m1,
             gamma,
             m1_bound,
@@ -202,5 +300,124 @@ impl RawController {
                 "a standard deviation ≥ 0",
             ),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::core::controller::{M1Inputs, MlpInit};
+    use crate::experiment::config::Experiment;
+
+    fn refused(text: &str) -> String {
+        Experiment::from_str(text, "test.toml", "test")
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn m1_inputs_and_mlp_init_are_read_and_absent_from_the_resolved_config_by_default() {
+        let exp = Experiment::from_str("", "test.toml", "test").unwrap();
+        assert_eq!(exp.controller.m1_inputs, M1Inputs::default());
+        assert_eq!(exp.controller.mlp_init, MlpInit::Normal);
+        // Absent keys stay absent: the resolved configs of older runs are unchanged.
+        assert!(
+            !exp.resolved_toml.contains("m1_inputs"),
+            "{}",
+            exp.resolved_toml
+        );
+        assert!(
+            !exp.resolved_toml.contains("mlp_init ="),
+            "{}",
+            exp.resolved_toml
+        );
+        let text =
+            "[controller]\nm1_inputs = [\"w_hat\", \"reference_change\"]\nmlp_init = \"pytorch\"\n";
+        let exp = Experiment::from_str(text, "test.toml", "test").unwrap();
+        assert!(exp.controller.m1_inputs.reference_change);
+        assert_eq!(exp.controller.mlp_init, MlpInit::Pytorch);
+        // Given keys are recorded, and the resolved config reads back to the same experiment.
+        assert!(
+            exp.resolved_toml
+                .contains("m1_inputs = [\"w_hat\", \"reference_change\"]")
+        );
+        let again = Experiment::from_str(&exp.resolved_toml, "config.toml", "test").unwrap();
+        assert_eq!(again.controller, exp.controller);
+        // bPB may see Δr too.
+        let text =
+            "[controller]\nvariant = \"bpb\"\nm1_inputs = [\"w_hat\", \"reference_change\"]\n";
+        let exp = Experiment::from_str(text, "test.toml", "test").unwrap();
+        assert!(exp.controller.m1_inputs.reference_change);
+        // So may waypoints (finitely many switches: Δr ∈ ℓp).
+        let text = "[controller]\nm1_inputs = [\"w_hat\", \"reference_change\"]\n\n[data.reference]\nkind = \"waypoints\"\nswitch_steps = [30]\n\n[[data.reference.segments]]\nx = [-2.0, 2.0]\ny = [2.0, 2.0]\n\n[[data.reference.segments]]\nkind = \"start\"\n";
+        Experiment::from_str(text, "test.toml", "test").unwrap();
+    }
+
+    #[test]
+    fn bad_m1_inputs_and_mlp_init_are_refused_where_they_are_written() {
+        for bad in [
+            "[\"reference_change\"]",
+            "[\"reference_change\", \"w_hat\"]",
+            "[\"w_hat\", \"w_hat\"]",
+            "[\"w_hat\", \"reference\"]",
+            "[]",
+        ] {
+            let msg = refused(&format!("[controller]\nm1_inputs = {bad}\n"));
+            assert!(
+                msg.contains("test.toml:2:13: controller.m1_inputs: is ")
+                    && msg.contains("expected [\"w_hat\"] or [\"w_hat\", \"reference_change\"]"),
+                "{bad}: {msg}"
+            );
+        }
+        let msg = refused("[controller]\nm1_inputs = \"w_hat\"\n");
+        assert!(
+            msg.contains("test.toml:2:13") && msg.contains("m1_inputs"),
+            "{msg}"
+        );
+        let msg = refused(
+            "[controller]\nvariant = \"base\"\nm1_inputs = [\"w_hat\", \"reference_change\"]\n",
+        );
+        assert!(
+            msg.contains("test.toml:3:13: controller.m1_inputs: asks for the reference's change, but the base controller has no M1"),
+            "{msg}"
+        );
+        let msg = refused("[controller]\nvariant = \"bpb\"\nmlp_init = \"pytorch\"\n");
+        assert!(
+            msg.contains(
+                "test.toml:3:12: controller.mlp_init: is set but only the rpb variant has an M2"
+            ),
+            "{msg}"
+        );
+        let msg = refused("[controller]\nmlp_init = \"xavier\"\n");
+        assert!(
+            msg.contains("test.toml:2:12") && msg.contains("mlp_init"),
+            "{msg}"
+        );
+        let msg = refused("[controller]\nm2_inputs = [\"w_hat\", \"relative_positions\"]\n");
+        assert!(
+            msg.contains("test.toml:2:13: controller.m2_inputs: is ")
+                && msg.contains("expected [\"w_hat\", \"reference\"] or"),
+            "{msg}"
+        );
+        let relative = "m2_inputs = [\"w_hat\", \"reference\", \"relative_positions\"]";
+        let msg = refused(&format!("[controller]\nvariant = \"bpb\"\n{relative}\n"));
+        assert!(
+            msg.contains("test.toml:3:13: controller.m2_inputs: asks for the relative positions, but only the rpb variant has an M2"),
+            "{msg}"
+        );
+        let msg = refused(&format!(
+            "[plant]\nkind = \"pendulum\"\n\n[controller]\n{relative}\n"
+        ));
+        assert!(
+            msg.contains("test.toml:5:13: controller.m2_inputs: asks for the robots' relative positions, but the plant is pendulum"),
+            "{msg}"
+        );
+        let exp =
+            Experiment::from_str(&format!("[controller]\n{relative}\n"), "test.toml", "t").unwrap();
+        assert!(exp.controller.m2_inputs.relative_positions);
+        assert!(
+            exp.resolved_toml.contains(relative),
+            "{}",
+            exp.resolved_toml
+        );
     }
 }

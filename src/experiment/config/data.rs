@@ -30,6 +30,17 @@
 //! `test_reference` (same keys) draws the test set's references differently (e.g. an unseen
 //! target).
 //!
+//! **Reference changes.** A reference-aware M1 (`controller.m1_inputs = ["w_hat",
+//! "reference_change"]`) receives Δrₜ = rₜ − rₜ₋₁ (r₋₁ = 0), which must be in ℓp for
+//! Theorem 1, i.e. the reference must change finitely often. Every kind here does: `fixed`,
+//! `box`, `value` and `uniform` draw one constant reference per scenario (Δr is the impulse
+//! r₀ at t = 0), and `waypoints` switch each robot at most once per segment after the first,
+//! at steps fixed per scenario (`steps`, `random`; `reached`: within the pre-rollout's
+//! horizon), after which the reference holds its last value
+//! ([`crate::core::rollout::Scenario::reference_at`]). No kind changes infinitely often, so
+//! none is refused; a kind added here that does (a periodic or ramp reference) must refuse
+//! `reference_change`.
+//!
 //! Plants other than the robots use, instead of `initial_positions` and the robots' reference
 //! keys:
 //!

@@ -150,7 +150,7 @@ impl RawConfig {
             .controller
             .clone()
             .unwrap_or_default()
-            .validate(&mut checker);
+            .validate(&mut checker, &shape);
         let loss = self
             .loss
             .clone()

@@ -62,6 +62,7 @@ use crate::core::linalg::Matrix;
 use crate::core::mlp::Activation;
 use crate::core::plant::{BuiltinPlant, Plant};
 use crate::core::ren::{LipschitzParams, OutputConvention};
+use crate::experiment::error::Error;
 use crate::experiment::io::write_atomic;
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
@@ -453,15 +454,31 @@ pub struct Export {
 }
 
 impl Export {
-    /// The export of controller `c` whose nominal plant (internal model) is `plant`.
-    pub fn new(c: &Controller, plant: &BuiltinPlant) -> Self {
+    /// The export of controller `c` whose nominal plant (internal model) is `plant`. M1 or
+    /// M2 with further inputs (`controller.m1_inputs` with `"reference_change"`,
+    /// `controller.m2_inputs` with `"relative_positions"`) is refused for now: neither the
+    /// paper's module nor the replay scripts feed them, so the file would replay a different
+    /// controller.
+    pub fn new(c: &Controller, plant: &BuiltinPlant) -> Result<Self, Error> {
+        if c.variant != Variant::Base && c.m1_inputs.reference_change {
+            return Err(Error::input(
+                "this controller's M1 receives the reference's change (controller.m1_inputs = [\"w_hat\", \"reference_change\"]): the export does not support it yet (neither the paper's PerfBoostController nor scripts/rpb_torch.py and scripts/rpb_numpy.py feed M1 [ŵ, Δr], so the exported controller would replay differently)",
+                "export a controller with controller.m1_inputs = [\"w_hat\"] (the default)",
+            ));
+        }
+        if c.variant == Variant::Rpb && c.m2_inputs.relative_positions {
+            return Err(Error::input(
+                "this controller's M2 receives the robots' relative positions (controller.m2_inputs): the export does not support it yet (neither the paper's PerfBoostController nor the replay scripts feed M2 more than [ŵ, r])",
+                "export a controller with controller.m2_inputs = [\"w_hat\", \"reference\"] (the default)",
+            ));
+        }
         let mut tensors = controller_tensors(c);
         tensors.extend(plant_tensors(plant));
-        Self {
+        Ok(Self {
             format: EXPORT_FORMAT.into(),
             metadata: metadata(c, plant),
             tensors,
-        }
+        })
     }
 
     /// Adds (or replaces) a metadata entry, e.g. the experiment's name or the epoch.
@@ -782,7 +799,7 @@ mod tests {
         assert_eq!(controller_tensors(&c).len(), 10);
         assert_eq!(metadata(&c, &robots(2))["paper_compatible"], "false");
         // The base controller: only the plant.
-        let e = Export::new(&Controller::base(), &robots(2));
+        let e = Export::new(&Controller::base(), &robots(2)).unwrap();
         assert_eq!(names(&e.tensors), ["plant.K_p", "plant.K_i"]);
         assert_eq!(e.metadata["m1"], "none");
     }
@@ -800,7 +817,9 @@ mod tests {
         .enumerate()
         {
             let plant = robots(c.ren.as_ref().unwrap().dims().input / 4);
-            let e = Export::new(&c, &plant).with_meta("experiment", "unit");
+            let e = Export::new(&c, &plant)
+                .unwrap()
+                .with_meta("experiment", "unit");
             let st = tmp.path().join(format!("c{k}.safetensors"));
             let js = tmp.path().join(format!("c{k}.json"));
             e.write_safetensors(&st).unwrap();

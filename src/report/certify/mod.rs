@@ -19,6 +19,7 @@
 //! (α(Fˣ) for the true plant) and α(M) < α_Δ⁻¹ (α(Fˣ) + 1)⁻¹.
 
 pub mod bounds;
+mod inputs;
 pub mod maps;
 pub mod mismatch;
 pub mod plant_gain;
@@ -249,8 +250,13 @@ pub fn certify<P: Plant>(
             (Some(_), Some(_), None) => no_mlp(),
         },
     };
-    let m_gain_any_parameters = any_parameter_gain(controller, &m1_gain, a);
-    let m_gain_estimate = estimate_m(controller, model, references, &search);
+    let m_gain = inputs::m_gain(controller, || m_gain);
+    let m_gain_any_parameters =
+        inputs::m_gain(controller, || any_parameter_gain(controller, &m1_gain, a));
+    // (The search would step M without the relative positions an M2 may need.)
+    let m_gain_estimate = inputs::m_gain(controller, || {
+        estimate_m(controller, model, references, &search)
+    });
     let plant = plant_gain;
     for (name, bound, est) in [
         ("α(M)", &m_gain, &m_gain_estimate),
@@ -265,6 +271,8 @@ pub fn certify<P: Plant>(
         }
     }
     let t2 = theorem2(&m_gain, &plant, mismatch.as_ref(), &notes);
+    // M1's or M2's further inputs put M outside the proof, whatever the numbers.
+    let t2 = inputs::theorem2_for(controller, t2);
     if t2.verdict != Verdict::NotApplicable || t2.limit.value.is_some() {
         notes.push(
             "Theorem 2's proof compares with the trajectory that tracks the reference exactly and needs M(ŵ_ref) = 0 along it: true for a constant reference (one target per scenario, as in rpb's configs), where the robots are at rest, a drag or damping mismatch vanishes (q = 0), and M(0) = 0 (no biases in M1; A·tanh(0) = 0). For a reference that changes over time ŵ_ref ≠ 0, and this verdict does not cover it".into(),
