@@ -348,3 +348,67 @@ fn compare_labels_each_sweep_by_its_own_experiment() {
     let md = stdout(&sb.ok(&["compare", "sa", "sb", "--scenarios", "3", "--out", "cmp"]));
     assert!(md.contains("| metric | base | quick | other |"), "{md}");
 }
+
+/// `--grid controller.m1_inputs=…` (list values separated by `;`): the default point trains
+/// exactly what a plain run trains, the other a reference-aware M1 (REN of 8 + 4 inputs, the
+/// names in its checkpoint and resolved config); `compare` aggregates both, `plot` draws them,
+/// `export` refuses the reference-aware run with exit code 2 and says why.
+#[test]
+fn a_sweep_over_m1_inputs_trains_the_default_and_the_reference_aware_m1() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", QUICK);
+    let cfg = cfg.to_str().unwrap();
+    sb.ok(&[
+        "sweep",
+        cfg,
+        "--seeds",
+        "1",
+        "--grid",
+        "controller.m1_inputs=[\"w_hat\"];[\"w_hat\", \"reference_change\"]",
+        "--out",
+        "sw",
+    ]);
+    let points: Vec<String> = std::fs::read_dir(sb.path("sw"))
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().is_dir())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(points.len(), 2, "{points:?}");
+    let aware = points.iter().find(|p| p.contains("reference")).unwrap();
+    let plain = points.iter().find(|p| !p.contains("reference")).unwrap();
+    sb.ok(&["train", cfg, "--seed", "1", "--out", "alone", "--quiet"]);
+    // The default point is the plain run, bit for bit (but for the resolved config, which
+    // records the grid value).
+    let mut a = checkpoint(&sb.path(&format!("sw/{plain}/seed1/best.json")));
+    let mut b = checkpoint(&sb.path("alone/best.json"));
+    for v in [&mut a, &mut b] {
+        v.as_object_mut().unwrap().remove("config");
+    }
+    assert_eq!(a, b);
+    let ck = checkpoint(&sb.path(&format!("sw/{aware}/seed1/best.json")));
+    assert_eq!(
+        ck["controller"]["m1_inputs"],
+        serde_json::json!(["w_hat", "reference_change"])
+    );
+    assert_eq!(ck["controller"]["ren"]["dims"]["ren_in"], 12);
+    assert!(
+        sb.read(&format!("sw/{aware}/seed1/config.toml"))
+            .contains("m1_inputs = [\"w_hat\", \"reference_change\"]")
+    );
+    assert!(b.get("controller").unwrap().get("m1_inputs").is_none());
+    let md = stdout(&sb.ok(&["compare", "sw", "--scenarios", "6", "--trajectories", "2"]));
+    assert!(
+        md.contains(aware.as_str()) && md.contains(plain.as_str()),
+        "{md}"
+    );
+    sb.ok(&["plot", "sw/compare"]);
+    let o = sb.rpb(&["export", &format!("sw/{aware}/seed1")]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("M1 receives the reference's change") && err.contains("help:"),
+        "{err}"
+    );
+    sb.ok(&["export", &format!("sw/{plain}/seed1")]);
+}

@@ -438,14 +438,16 @@ pub fn read_controllers(path: &Path) -> Result<Vec<String>> {
         let record = record.with_context(|| format!("{}: malformed CSV", path.display()))?;
         let line = record.position().map_or(0, |p| p.line());
         let label = record[0].to_owned();
+        // `~` stands for the other characters of a sweep's grid value (`rpb sweep`'s point
+        // labels, e.g. of a list value).
         let safe = !label.is_empty()
             && label
                 .chars()
-                .all(|c| c.is_ascii_alphanumeric() || "-_.+".contains(c));
+                .all(|c| c.is_ascii_alphanumeric() || "-_.+~".contains(c));
         ensure!(
             safe && label != "." && label != "..",
             "{}: line {line}: `{label}` is not a usable controller label (letters, digits, \
-             - _ . + only)",
+             - _ . + ~ only)",
             path.display()
         );
         ensure!(
