@@ -1,0 +1,120 @@
+#!/usr/bin/env bash
+# The study of what reaches the paper's mountain-range claim (no robot collisions in 500 test
+# scenarios) at the paper's loss weights (alpha_col = 100, min_dist = 1.0), and the same
+# variants on the waypoint, twelve-robot and corridor experiments:
+#
+#   scripts/claim_study.sh mountain     # results/mountain_claim_study/ (seeds 1-5 per factor)
+#   scripts/claim_study.sh waypoints    # results/mountain_waypoints_study/ (seeds 1-3)
+#   scripts/claim_study.sh swap12       # results/swap12_study/ (seeds 1-3)
+#   scripts/claim_study.sh corridor     # results/corridor_study/ (seeds 1-3)
+#   scripts/claim_study.sh summaries    # only the compare folders, splits and summary.md
+#
+# Each factor is one `rpb sweep` of one config over the seeds (a re-run skips complete runs
+# and resumes partial ones), run under `nice` with one run at a time on all cores. Then
+# `rpb compare` of all the study's sweep folders on the config's own test scenarios
+# (compare/per_seed.csv, aggregate.csv), one `rpb eval` per run with every test trajectory
+# (kept in a temporary folder only) for the split of the collisions into crossing and other
+# scenarios (crossing_split.csv), and summary.md from those CSVs
+# (scripts/summarise_claim_study.py).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+rpb=${RPB:-target/release/rpb}
+[[ -x $rpb ]] || cargo build --release --locked --quiet
+threads=${THREADS:-2}
+which=${1:-mountain}
+
+sweep() { # OUT CONFIG SEEDS
+  nice -n 5 "$rpb" sweep "$2" --seeds "$3" --out "$1" --jobs 1 --threads "$threads" > /dev/null
+}
+
+# The compare folder, the crossing split of every run and the summary of a study folder on
+# CONFIG's test scenarios: DIR/compare$SUFFIX/, DIR/crossing_split$SUFFIX.csv,
+# DIR/summary$SUFFIX.md.
+summarise() { # DIR SUFFIX CONFIG MIN_DIST TITLE FOLDERS...
+  local dir=$1 suffix=$2 config=$3 min_dist=$4 title=$5
+  shift 5
+  local split=$dir/crossing_split$suffix.csv
+  "$rpb" compare "$@" --config "$config" --out "$dir/compare$suffix" --trajectories 0 \
+    --force > /dev/null
+  local horizon tmp
+  horizon=$(grep -m1 '^horizon' "$config" | sed 's/[^0-9]*\([0-9]*\).*/\1/')
+  tmp=$(mktemp -d)
+  trap 'rm -rf "$tmp"' RETURN
+  echo "controller,seed,crossing_scenarios,noncrossing_scenarios,collisions_crossing,collisions_noncrossing,rollouts_with_collision_crossing,rollouts_with_collision_noncrossing" \
+    > "$split"
+  for folder in "$@"; do
+    for run in "$folder"/seed*; do
+      [[ -f $run/best.json ]] || continue
+      "$rpb" eval "$run" --config "$config" --horizon "$horizon" --trajectories 100000 \
+        --precision 17 --out "$tmp/eval" --force > /dev/null
+      local label
+      label=$(sed -n 's/^name = "\(.*\)"/\1/p' "$run/config.toml" | head -1)
+      echo "$label,${run##*seed},$(python3 scripts/summarise_claim_study.py split "$tmp/eval" "$min_dist")" \
+        >> "$split"
+    done
+  done
+  python3 scripts/summarise_claim_study.py summary "$dir/compare$suffix" "$split" \
+    --title "$title" > "$dir/summary$suffix.md"
+}
+
+mountain_study() {
+  local d=results/mountain_claim_study c=configs/mountain_claim_study
+  mkdir -p $d
+  if [[ $which != summaries ]]; then
+    sweep $d/baseline configs/mountain.toml 1,2,3,4,5
+    for f in $(mountain_factors); do sweep $d/$f $c/$f.toml 1,2,3,4,5; done
+  fi
+  local folders=($d/baseline)
+  for f in $(mountain_factors); do [[ -d $d/$f ]] && folders+=($d/$f); done
+  summarise $d "" configs/mountain.toml 1.0 \
+    "The mountain-range claim at the paper's loss weights (alpha_col = 100, min_dist = 1.0), training seeds 1-5" \
+    "${folders[@]}"
+}
+
+# The factors, in the order of the table (configs/mountain_claim_study/<factor>.toml): the
+# reference-aware M1, M2's inputs, the training set/epochs/batch, M2's initialisation, the
+# learning-rate schedule, the REN's size, then combinations.
+MOUNTAIN_FACTORS="reference_aware relative_positions reference_aware_relative_positions
+  paper_code_defaults paper_code_defaults_reference_aware pytorch_init lr_decay ren12"
+mountain_factors() {
+  for f in $MOUNTAIN_FACTORS; do
+    [[ -f configs/mountain_claim_study/$f.toml ]] && echo "$f"
+  done
+  return 0
+}
+
+variant_study() { # NAME CONFIG MIN_DIST TITLE [SUFFIX TEST_CONFIG TITLE]
+  local name=$1 config=$2 min_dist=$3 title=$4
+  local d=results/${name}_study c=configs/${name}_study
+  mkdir -p $d
+  if [[ $which != summaries ]]; then
+    sweep $d/baseline "$config" 1,2,3
+    for f in $c/*.toml; do sweep $d/$(basename "$f" .toml) "$f" 1,2,3; done
+  fi
+  local folders=($d/baseline)
+  for f in $c/*.toml; do folders+=($d/$(basename "$f" .toml)); done
+  summarise $d "" "$config" "$min_dist" "$title" "${folders[@]}"
+  if [[ $# -ge 7 ]]; then summarise $d "$5" "$6" "$min_dist" "$7" "${folders[@]}"; fi
+}
+
+case $which in
+  mountain) mountain_study ;;
+  waypoints) variant_study mountain_waypoints configs/mountain_waypoints.toml 1.0 \
+    "Mountain range with waypoints: the study's variants, training seeds 1-3" ;;
+  swap12) variant_study swap12 configs/swap12.toml 0.5 \
+    "Twelve-robot swap: the study's variants, training seeds 1-3" ;;
+  corridor) variant_study corridor configs/corridor.toml 1.0 \
+    "Corridor (unseen straight target): the reference-aware M1, training seeds 1-3" \
+    _random configs/corridor_random_targets.toml \
+    "Corridor (500 random targets): the reference-aware M1, training seeds 1-3" ;;
+  summaries)
+    mountain_study
+    variant_study mountain_waypoints configs/mountain_waypoints.toml 1.0 \
+      "Mountain range with waypoints: the study's variants, training seeds 1-3"
+    variant_study swap12 configs/swap12.toml 0.5 "Twelve-robot swap: the study's variants, training seeds 1-3"
+    variant_study corridor configs/corridor.toml 1.0 \
+      "Corridor (unseen straight target): the reference-aware M1, training seeds 1-3" \
+      _random configs/corridor_random_targets.toml \
+      "Corridor (500 random targets): the reference-aware M1, training seeds 1-3" ;;
+  *) sed -n '2,20p' "$0"; exit 2 ;;
+esac
