@@ -7,7 +7,9 @@
 #   scripts/claim_study.sh waypoints    # results/mountain_waypoints_study/ (seeds 1-3)
 #   scripts/claim_study.sh swap12       # results/swap12_study/ (seeds 1-3)
 #   scripts/claim_study.sh corridor     # results/corridor_study/ (seeds 1-3)
-#   scripts/claim_study.sh summaries    # only the compare folders, splits and summary.md
+#   scripts/claim_study.sh summaries [mountain|waypoints|swap12|corridor]
+#                                       # only the compare folders, splits and summary.md
+#                                       # (of every study, or of the one named)
 #
 # Each factor is one `rpb sweep` of one config over the seeds (a re-run skips complete runs
 # and resumes partial ones), run under `nice` with one run at a time on all cores. Then
@@ -27,10 +29,22 @@ sweep() { # OUT CONFIG SEEDS
   nice -n 5 "$rpb" sweep "$2" --seeds "$3" --out "$1" --jobs 1 --threads "$threads" > /dev/null
 }
 
+# Whether every run of the sweep folder DIR has finished training (compare refuses others).
+complete() { # DIR
+  [[ -f $1/sweep.toml ]] || return 1
+  local runs done
+  runs=$(grep -c '^dir = ' "$1/sweep.toml")
+  done=$(grep -l '^done: ' "$1"/*/train.log 2> /dev/null | wc -l)
+  if [[ $done -ne $runs ]]; then
+    echo "$1: $done of $runs runs trained, left out of the summary" >&2
+    return 1
+  fi
+}
+
 # The compare folder, the crossing split of every run and the summary of a study folder on
 # CONFIG's test scenarios: DIR/compare$SUFFIX/, DIR/crossing_split$SUFFIX.csv,
 # DIR/summary$SUFFIX.md.
-summarise() { # DIR SUFFIX CONFIG MIN_DIST TITLE FOLDERS...
+summarise() { # DIR SUFFIX CONFIG MIN_DIST TITLE FOLDERS... (OUTSIDE: labels not at the paper's weights)
   local dir=$1 suffix=$2 config=$3 min_dist=$4 title=$5
   shift 5
   local split=$dir/crossing_split$suffix.csv
@@ -54,7 +68,7 @@ summarise() { # DIR SUFFIX CONFIG MIN_DIST TITLE FOLDERS...
     done
   done
   python3 scripts/summarise_claim_study.py summary "$dir/compare$suffix" "$split" \
-    --title "$title" > "$dir/summary$suffix.md"
+    --title "$title" --outside "${OUTSIDE:-}" > "$dir/summary$suffix.md"
 }
 
 mountain_study() {
@@ -65,17 +79,25 @@ mountain_study() {
     for f in $(mountain_factors); do sweep $d/$f $c/$f.toml 1,2,3,4,5; done
   fi
   local folders=($d/baseline)
-  for f in $(mountain_factors); do [[ -d $d/$f ]] && folders+=($d/$f); done
-  summarise $d "" configs/mountain.toml 1.0 \
+  for f in $(mountain_factors); do complete $d/$f && folders+=($d/$f); done
+  # The stronger collision weight with a training margin alone (configs/mountain_variants/
+  # col1000_margin.toml) is the sweep of `scripts/reproduce.sh seeds`, not trained again.
+  [[ -f results/seeds/mountain_col1000_margin/sweep.toml ]] &&
+    folders+=(results/seeds/mountain_col1000_margin)
+  OUTSIDE=mountain_claim_study_outside_weights_reference_aware_col1000_margin,mountain_col1000_margin \
+    summarise $d "" configs/mountain.toml 1.0 \
     "The mountain-range claim at the paper's loss weights (alpha_col = 100, min_dist = 1.0), training seeds 1-5" \
     "${folders[@]}"
 }
 
 # The factors, in the order of the table (configs/mountain_claim_study/<factor>.toml): the
 # reference-aware M1, M2's inputs, the training set/epochs/batch, M2's initialisation, the
-# learning-rate schedule, the REN's size, then combinations.
+# learning-rate schedule, the REN's size, then combinations; last, outside the paper's weights,
+# the check of the explanation (a stronger collision weight with a training margin, with the
+# reference-aware M1; without it, it is results/seeds/mountain_col1000_margin).
 MOUNTAIN_FACTORS="reference_aware relative_positions reference_aware_relative_positions
-  paper_code_defaults paper_code_defaults_reference_aware pytorch_init lr_decay ren12"
+  paper_code_defaults paper_code_defaults_reference_aware pytorch_init lr_decay ren12
+  reference_aware_ren12_pytorch_init outside_weights_reference_aware_col1000_margin"
 mountain_factors() {
   for f in $MOUNTAIN_FACTORS; do
     [[ -f configs/mountain_claim_study/$f.toml ]] && echo "$f"
@@ -97,24 +119,29 @@ variant_study() { # NAME CONFIG MIN_DIST TITLE [SUFFIX TEST_CONFIG TITLE]
   if [[ $# -ge 7 ]]; then summarise $d "$5" "$6" "$min_dist" "$7" "${folders[@]}"; fi
 }
 
-case $which in
-  mountain) mountain_study ;;
-  waypoints) variant_study mountain_waypoints configs/mountain_waypoints.toml 1.0 \
-    "Mountain range with waypoints: the study's variants, training seeds 1-3" ;;
-  swap12) variant_study swap12 configs/swap12.toml 0.5 \
-    "Twelve-robot swap: the study's variants, training seeds 1-3" ;;
-  corridor) variant_study corridor configs/corridor.toml 1.0 \
+waypoints_study() {
+  variant_study mountain_waypoints configs/mountain_waypoints.toml 1.0 \
+    "Mountain range with waypoints: the study's variants, training seeds 1-3"
+}
+swap12_study() {
+  variant_study swap12 configs/swap12.toml 0.5 \
+    "Twelve-robot swap: the study's variants, training seeds 1-3"
+}
+corridor_study() {
+  variant_study corridor configs/corridor.toml 1.0 \
     "Corridor (unseen straight target): the reference-aware M1, training seeds 1-3" \
     _random configs/corridor_random_targets.toml \
-    "Corridor (500 random targets): the reference-aware M1, training seeds 1-3" ;;
+    "Corridor (500 random targets): the reference-aware M1, training seeds 1-3"
+}
+usage() { sed -n '2,22p' "$0"; exit 2; }
+
+case $which in
+  mountain | waypoints | swap12 | corridor) "${which}_study" ;;
   summaries)
-    mountain_study
-    variant_study mountain_waypoints configs/mountain_waypoints.toml 1.0 \
-      "Mountain range with waypoints: the study's variants, training seeds 1-3"
-    variant_study swap12 configs/swap12.toml 0.5 "Twelve-robot swap: the study's variants, training seeds 1-3"
-    variant_study corridor configs/corridor.toml 1.0 \
-      "Corridor (unseen straight target): the reference-aware M1, training seeds 1-3" \
-      _random configs/corridor_random_targets.toml \
-      "Corridor (500 random targets): the reference-aware M1, training seeds 1-3" ;;
-  *) sed -n '2,20p' "$0"; exit 2 ;;
+    case ${2:-all} in
+      mountain | waypoints | swap12 | corridor) "${2}_study" ;;
+      all) mountain_study; waypoints_study; swap12_study; corridor_study ;;
+      *) usage ;;
+    esac ;;
+  *) usage ;;
 esac

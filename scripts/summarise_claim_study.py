@@ -12,12 +12,13 @@ swap12 and corridor variants): per-run crossing splits and the summary tables.
       mountain range, robot 1 starts on the right, so target1_x < target2_x) and in the
       others; empty fields for more than two robots.
 
-  summarise_claim_study.py summary COMPARE_DIR SPLIT_CSV [--title TEXT]
+  summarise_claim_study.py summary COMPARE_DIR SPLIT_CSV [--title TEXT] [--outside L1,L2]
       Reads COMPARE_DIR/per_seed.csv (`rpb compare` of the study's sweep folders) and
       SPLIT_CSV (rows of `split`, with the run's controller label and seed in front) and prints
       the study's markdown tables: per factor, mean ± sample std and [min – max] over the
       seeds, and the count of seeds with no robot collision and no intrusion. Controller
-      labels are the experiments' names, shown without a `…_study_` prefix.
+      labels are the experiments' names, shown without a `…_study_` prefix; the labels of
+      --outside are marked as trained outside the paper's loss weights.
 
 Only the standard library.
 """
@@ -89,6 +90,8 @@ def fmt(x):
         return "–"
     if x == 0:
         return "0"
+    if float(x).is_integer() and abs(x) < 1e6:
+        return f"{x:.0f}"
     a = abs(x)
     if a >= 1000:
         return f"{x:.0f}"
@@ -115,7 +118,7 @@ def short(label):
     return label.split("_study_", 1)[-1]
 
 
-def summary(compare_dir, split_csv, title):
+def summary(compare_dir, split_csv, title, outside=()):
     base = "base"
     per_seed = defaultdict(dict)  # (controller, seed) -> metric -> value
     order = []
@@ -156,6 +159,8 @@ def summary(compare_dir, split_csv, title):
         "min robot distance [m]",
         "path length [m]",
         "loss",
+        "tracking error at the end [m] (worst seed)",
+        "seeds with 0 collisions",
         "seeds with 0 collisions and 0 intrusions",
     ]
     lines.append("| " + " | ".join(head) + " |")
@@ -165,13 +170,17 @@ def summary(compare_dir, split_csv, title):
         rows = [per_seed[(c, s)] for s in seeds]
         get = lambda m: [r.get(m) for r in rows]
         n = len([s for s in seeds if s != ""]) or 1
+        no_collision = sum(1 for r in rows if r.get("robot_collisions") == 0)
         clean = sum(
             1
             for r in rows
             if r.get("robot_collisions") == 0 and r.get("obstacle_intrusions", 0) == 0
         )
+        name = short(c) if c != base else "base controller alone"
+        if c in outside:
+            name += " (**not** the paper's loss weights)"
         cells = [
-            short(c) if c != base else "base controller alone",
+            name,
             str(n) if seeds != [""] else "–",
             spread(get("robot_collisions"), True),
             spread(get("rollouts_with_collision"), True),
@@ -179,14 +188,14 @@ def summary(compare_dir, split_csv, title):
         if have_split:
             sp = [splits.get((c, s)) for s in seeds]
             if all(sp):
-                cells.append(
-                    spread([x["rollouts_with_collision_crossing"] for x in sp], True)
-                    + f" of {sp[0]['crossing_scenarios']}"
-                )
-                cells.append(
-                    spread([x["rollouts_with_collision_noncrossing"] for x in sp], True)
-                    + f" of {sp[0]['noncrossing_scenarios']}"
-                )
+                for kind in ["crossing", "noncrossing"]:
+                    n_kind = sp[0][f"{kind}_scenarios"]
+                    cells.append(
+                        spread([x[f"rollouts_with_collision_{kind}"] for x in sp], True)
+                        + f" of {n_kind}"
+                        if n_kind
+                        else "– (no such scenario)"
+                    )
             else:
                 cells += ["–", "–"]
         cells += [
@@ -194,6 +203,10 @@ def summary(compare_dir, split_csv, title):
             spread(get("min_robot_distance")),
             spread(get("mean_path_length")),
             spread(get("mean_loss")),
+            fmt(max(v for v in get("extended_tracking_error") if v is not None))
+            if any(v is not None for v in get("extended_tracking_error"))
+            else "–",
+            f"{no_collision} of {len(rows)}",
             f"{clean} of {len(rows)}",
         ]
         lines.append("| " + " | ".join(cells) + " |")
@@ -219,14 +232,16 @@ def main():
     if len(args) == 3 and args[0] == "split":
         split(args[1], float(args[2]))
     elif len(args) >= 3 and args[0] == "summary":
-        title = "Study"
+        title, outside = "Study", []
         rest = args[3:]
         while rest:
             if rest[0] == "--title" and len(rest) > 1:
                 title, rest = rest[1], rest[2:]
+            elif rest[0] == "--outside" and len(rest) > 1:
+                outside, rest = rest[1].split(","), rest[2:]
             else:
                 sys.exit(f"unknown option {rest[0]}")
-        summary(args[1], args[2], title)
+        summary(args[1], args[2], title, outside)
     else:
         sys.exit(__doc__)
 

@@ -194,7 +194,11 @@ fn gradient_through_the_reference_change_matches_central_differences() {
                 case += 1;
                 // Every other case on a mismatched plant (ŵ ≠ w: the cotangent of ŵ through
                 // M1's first columns), the others with the model the plant (M2 shared).
-                let true_plant = if case.is_multiple_of(2) { &mismatched } else { &plant };
+                let true_plant = if case.is_multiple_of(2) {
+                    &mismatched
+                } else {
+                    &plant
+                };
                 let mut rng = Rng::seed_from_u64(100 + case);
                 let ctrl = Controller::random(&aware(variant, 0.3), 8, 4, &mut rng);
                 let scenarios: Vec<Scenario> = (0..width)
@@ -563,7 +567,11 @@ fn gradient_through_the_relative_positions_matches_central_differences() {
             b2: 0.25,
             ..RobotPhysics::PAPER
         });
-        let true_plant = if case.is_multiple_of(2) { &mismatched } else { &plant };
+        let true_plant = if case.is_multiple_of(2) {
+            &mismatched
+        } else {
+            &plant
+        };
         let mut rng = Rng::seed_from_u64(300 + case);
         let (nx, nr) = (4 * agents, 2 * agents);
         let ctrl = Controller::random(&sees_positions(0.3, reference_change), nx, nr, &mut rng);
