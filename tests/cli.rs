@@ -1328,8 +1328,14 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
         Some("case,threads,median_s,min_s,max_s,repeats,rollouts_per_s,counted_gflop_per_s")
     );
     let cases: Vec<String> = lines.map(str::to_string).collect();
-    assert_eq!(cases.len(), 7, "{bench}");
+    assert_eq!(cases.len(), 9, "{bench}");
     assert!(cases[6].contains("a disturbance every step"), "{bench}");
+    // The training step and the one-thread epoch again with the reference-aware M1.
+    assert!(
+        cases[7].starts_with("\"training step, batch 5, reference-aware M1\""),
+        "{bench}"
+    );
+    assert!(cases[8].contains(", reference-aware M1\",1,"), "{bench}");
     for (case, want) in cases.iter().zip([
         "forward rollout",
         "rollout + gradient",
@@ -1337,6 +1343,8 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
         "\"training step, batch 5\"",
         "\"epoch",
         "\"epoch",
+        "\"epoch",
+        "\"training step, batch 5, reference-aware M1\"",
         "\"epoch",
     ]) {
         assert!(case.starts_with(want), "{case}");

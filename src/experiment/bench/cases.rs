@@ -1,9 +1,10 @@
 //! The benchmark cases: a paper-sized problem, and closures that run one forward rollout, one
 //! rollout with its gradient, or one training step on it (the same [`Trainer`] step that
-//! `rpb train` runs).
+//! `rpb train` runs); the problem's controller with the other choice of M1's inputs
+//! ([`m1_counterpart`]) for the training cases of the reference-aware M1.
 
 use crate::core::controller::{
-    CompiledController, Controller, ControllerGrads, ControllerSpec, Variant,
+    CompiledController, Controller, ControllerGrads, ControllerSpec, M1Inputs, Variant,
 };
 use crate::core::loss::LossConfig;
 use crate::core::optim::AdamConfig;
@@ -68,6 +69,17 @@ impl Problem {
         }
     }
 
+    /// The same problem (plant, loss, scenarios, horizon) with another controller.
+    pub fn with_controller(&self, controller: Controller) -> Self {
+        Self {
+            plant: self.plant.clone(),
+            loss: self.loss.clone(),
+            controller,
+            scenarios: self.scenarios.clone(),
+            horizon: self.horizon,
+        }
+    }
+
     /// The closed loop of this problem under `compiled`, the plant its own model (no
     /// mismatch).
     pub fn closed_loop<'a>(
@@ -102,6 +114,35 @@ impl Problem {
             horizon: self.horizon,
         }
     }
+}
+
+/// The controller of `spec` with the other choice of M1's inputs — M1 also receiving the
+/// reference's change Δr when `spec`'s M1 receives ŵ alone, ŵ alone when it is reference-aware
+/// — drawn from `rng` (give it the seed of the suite's own controller), and a label for the
+/// bench's case names; `None` without an M1 (the base controller).
+pub fn m1_counterpart(
+    spec: &ControllerSpec,
+    state_dim: usize,
+    reference_dim: usize,
+    rng: &mut Rng,
+) -> Option<(String, Controller)> {
+    if spec.variant == Variant::Base {
+        return None;
+    }
+    let reference_change = !spec.m1_inputs.reference_change;
+    let other = ControllerSpec {
+        m1_inputs: M1Inputs { reference_change },
+        ..spec.clone()
+    };
+    let label = if reference_change {
+        "reference-aware M1"
+    } else {
+        "M1 on ŵ alone"
+    };
+    Some((
+        label.to_string(),
+        Controller::random(&other, state_dim, reference_dim, rng),
+    ))
 }
 
 /// One forward rollout (no tape).

@@ -10,8 +10,8 @@ use crate::core::rng::Rng;
 use crate::experiment::config::Experiment;
 use crate::experiment::scenario::{SetKind, scenario_set};
 use cases::{
-    Problem, counted_flops, forward_rollout, gradient_block8, gradient_rollout, train_step,
-    trainer, training_step,
+    Problem, counted_flops, forward_rollout, gradient_block8, gradient_rollout, m1_counterpart,
+    train_step, trainer, training_step,
 };
 use std::time::Duration;
 use timing::{Timing, measure};
@@ -23,6 +23,10 @@ pub struct Suite {
     pub label: String,
     /// The config's number of epochs (for the training-time estimate of a config's epoch).
     pub epochs: usize,
+    /// The problem's controller with the other choice of M1's inputs (the reference-aware M1
+    /// next to the default), from the same seed, and its label: the training step and the
+    /// one-thread epoch run on it too. `None` for the base controller alone.
+    pub m1_counterpart: Option<(String, Controller)>,
 }
 
 /// `configs/mountain.toml`, built into rpb: `rpb bench` times its epoch too.
@@ -37,6 +41,13 @@ impl Suite {
             batch_size: 64,
             label: "paper sizes".into(),
             epochs: 1,
+            // Problem::paper draws its controller first from the seed's generator.
+            m1_counterpart: m1_counterpart(
+                &ControllerSpec::paper(Variant::Rpb),
+                8,
+                4,
+                &mut Rng::seed_from_u64(1),
+            ),
         }
     }
 
@@ -73,6 +84,12 @@ impl Suite {
             batch_size: exp.training.batch_size,
             label: exp.name.clone(),
             epochs: exp.training.epochs,
+            m1_counterpart: m1_counterpart(
+                &spec,
+                exp.state_dim(),
+                exp.reference_dim(),
+                &mut Rng::derived(exp.seed, "init"),
+            ),
         })
     }
 }
@@ -267,6 +284,40 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
         gflops: Some(n as f64 * counted_flops(&disturbed) / t.median / 1e9),
         timing: t,
     });
+    // The same training steps and one-thread epoch with the other choice of M1's inputs
+    // (the reference-aware M1 next to the default): the same plant, loss and scenarios.
+    if let Some((label, controller)) = &s.m1_counterpart {
+        let q = p.with_controller(controller.clone());
+        let flops = counted_flops(&q);
+        let mut push = |case: String, timing: Timing, rollouts: usize| {
+            rows.push(Row {
+                case,
+                threads: 1,
+                throughput: Some(rollouts as f64 / timing.median),
+                gflops: Some(rollouts as f64 * flops / timing.median / 1e9),
+                timing,
+            })
+        };
+        for b in [5usize, 64] {
+            if b <= q.scenarios.len() {
+                let t = one.install(|| measure(training_step(&q, b), warm, sample, reps));
+                push(format!("training step, batch {b}, {label}"), t, b);
+            }
+        }
+        let t = one.install(|| {
+            measure(
+                one_epoch(&q, s.batch_size),
+                Duration::ZERO,
+                Duration::ZERO,
+                epoch_reps,
+            )
+        });
+        push(
+            format!("{}, {label}", epoch_case(s, "")),
+            t,
+            q.scenarios.len(),
+        );
+    }
     rows
 }
 
@@ -386,6 +437,37 @@ pub fn csv_bytes(rows: &[Row]) -> anyhow::Result<Vec<u8>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The bench's second controller is the suite's own with the other choice of M1's inputs:
+    /// reference-aware next to the paper's default (M1's input grows by the reference's
+    /// dimension, nothing else changes), ŵ alone next to a reference-aware config, none for
+    /// the base controller.
+    #[test]
+    fn the_m1_counterpart_flips_the_reference_change_and_nothing_else() {
+        let s = Suite::paper_default();
+        let own = &s.problem.controller;
+        let (label, other) = s.m1_counterpart.as_ref().expect("rPB has an M1");
+        assert_eq!(label, "reference-aware M1");
+        assert!(!own.m1_inputs.reference_change && other.m1_inputs.reference_change);
+        let dims = |c: &Controller| c.compile().ren.as_ref().unwrap().dims();
+        let (a, b) = (dims(own), dims(other));
+        assert_eq!(
+            (a.input + 4, a.output, a.state, a.nl),
+            (b.input, b.output, b.state, b.nl)
+        );
+        assert_eq!(
+            own.mlp.as_ref().unwrap().widths(),
+            other.mlp.as_ref().unwrap().widths()
+        );
+        let mut aware = ControllerSpec::paper(Variant::Bpb);
+        aware.m1_inputs.reference_change = true;
+        let mut rng = Rng::seed_from_u64(3);
+        let (label, back) = m1_counterpart(&aware, 8, 4, &mut rng).unwrap();
+        assert_eq!(label, "M1 on ŵ alone");
+        assert!(!back.m1_inputs.reference_change);
+        let base = ControllerSpec::paper(Variant::Base);
+        assert!(m1_counterpart(&base, 8, 4, &mut rng).is_none());
+    }
 
     /// The built-in mountain config is the paper's second experiment at its sizes, and the
     /// training-time estimate is its epochs times the all-threads epoch median.
