@@ -24,6 +24,9 @@ rpb=${RPB:-target/release/rpb}
 [[ -x $rpb ]] || cargo build --release --locked --quiet
 threads=${THREADS:-2}
 which=${1:-mountain}
+# The evaluations of the crossing split (every test trajectory) live here only.
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
 
 sweep() { # OUT CONFIG SEEDS
   nice -n 5 "$rpb" sweep "$2" --seeds "$3" --out "$1" --jobs 1 --threads "$threads" > /dev/null
@@ -50,10 +53,8 @@ summarise() { # DIR SUFFIX CONFIG MIN_DIST TITLE FOLDERS... (OUTSIDE: labels not
   local split=$dir/crossing_split$suffix.csv
   "$rpb" compare "$@" --config "$config" --out "$dir/compare$suffix" --trajectories 0 \
     --force > /dev/null
-  local horizon tmp
+  local horizon
   horizon=$(grep -m1 '^horizon' "$config" | sed 's/[^0-9]*\([0-9]*\).*/\1/')
-  tmp=$(mktemp -d)
-  trap 'rm -rf "$tmp"' RETURN
   echo "controller,seed,crossing_scenarios,noncrossing_scenarios,collisions_crossing,collisions_noncrossing,rollouts_with_collision_crossing,rollouts_with_collision_noncrossing" \
     > "$split"
   for folder in "$@"; do
