@@ -94,38 +94,8 @@ impl RawController {
         let variant = checker
             .get(&c.variant, "controller.variant")
             .map_or(Variant::Rpb, |s| *s.get_ref());
-        let rho_s = checker
-            .get(&c.contraction_rate_lb, "controller.contraction_rate_lb")
-            .cloned();
-        let rho = rho_s.as_ref().map_or(1.0, |s| *s.get_ref());
-        if let Some(s) = &rho_s
-            && (!rho.is_finite() || rho < 1.0)
-        {
-            checker.push(
-                Some(s.span()),
-                "controller.contraction_rate_lb",
-                format!("is {rho}, expected ≥ 1"),
-                Some("the direct parametrization guarantees contraction (hence ℓp-stability and tracking) only for ρ ≥ 1"),
-            );
-        }
-        let mlp_hidden = checker.get(&c.mlp_hidden, "controller.mlp_hidden").cloned();
-        let hidden = mlp_hidden
-            .as_ref()
-            .map(|s| s.get_ref().clone())
-            .unwrap_or_default();
-        if let Some(s) = &mlp_hidden {
-            if hidden.is_empty() && variant == Variant::Rpb {
-                checker.push(Some(s.span()), "controller.mlp_hidden", "is empty, expected at least one hidden layer", Some("M2 must be bounded: its output layer is linear, so it needs a squashing hidden layer, e.g. [15, 20, 14]"));
-            }
-            if hidden.contains(&0) {
-                checker.push(
-                    Some(s.span()),
-                    "controller.mlp_hidden",
-                    format!("{hidden:?} has a zero-width layer"),
-                    Some("every hidden layer needs at least one unit"),
-                );
-            }
-        }
+        let rho = c.contraction_rate(checker);
+        let hidden = c.hidden_widths(checker, variant);
         let m1_bound = checker.optional_positive(
             &c.m1_bound,
             "controller.m1_bound",
@@ -146,116 +116,10 @@ impl RawController {
                 Some("remove it, or set controller.variant = \"rpb\""),
             );
         }
-        let m1 = checker
-            .get(&c.m1, "controller.m1")
-            .map_or(M1Kind::Contractive, |s| *s.get_ref());
-        let gamma = match (&c.gamma, m1) {
-            (Some(_), M1Kind::Lipschitz) => checker.float(
-                &c.gamma,
-                "controller.gamma",
-                |x| x > 0.0,
-                "a positive gain bound γ",
-            ),
-            (Some(g), M1Kind::Contractive) => {
-                checker.push(
-                    Some(g.span()),
-                    "controller.gamma",
-                    "is set but controller.m1 is \"contractive\"",
-                    Some("set controller.m1 = \"lipschitz\" for a γ-REN, or remove gamma"),
-                );
-                1.0
-            }
-            (None, _) => 1.0,
-        };
-        if m1 == M1Kind::Lipschitz
-            && let Some(o) = &c.output
-            && *o.get_ref() != OutputConvention::CurrentState
-        {
-            checker.push(
-                Some(o.span()),
-                "controller.output",
-                "must be \"current_state\" for a Lipschitz M1",
-                Some("the γ bound of the parametrization holds for y = C2 ξ + D21 w + D22 u"),
-            );
-        }
-        let m1_inputs = match &c.m1_inputs {
-            None => M1Inputs::default(),
-            Some(s) => match M1Inputs::from_names(s.get_ref()) {
-                Ok(inputs) if inputs.reference_change && variant == Variant::Base => {
-                    checker.push(
-                        Some(s.span()),
-                        "controller.m1_inputs",
-                        "asks for the reference's change, but the base controller has no M1",
-                        Some("remove m1_inputs, or set controller.variant = \"rpb\" or \"bpb\""),
-                    );
-                    M1Inputs::default()
-                }
-                Ok(inputs) => inputs,
-                Err(_) => {
-                    checker.push(
-                        Some(s.span()),
-                        "controller.m1_inputs",
-                        format!(
-                            "is {:?}, expected [\"w_hat\"] or [\"w_hat\", \"reference_change\"]",
-                            s.get_ref()
-                        ),
-                        Some("M1 always receives ŵ (\"w_hat\"), and may also receive Δrₜ = rₜ − rₜ₋₁ (\"reference_change\"), in that order"),
-                    );
-                    M1Inputs::default()
-                }
-            },
-        };
-        let m2_inputs = match &c.m2_inputs {
-            None => M2Inputs::default(),
-            Some(s) => match M2Inputs::from_names(s.get_ref()) {
-                Ok(inputs) if inputs.relative_positions && variant != Variant::Rpb => {
-                    checker.push(
-                        Some(s.span()),
-                        "controller.m2_inputs",
-                        "asks for the relative positions, but only the rpb variant has an M2",
-                        Some("remove m2_inputs, or set controller.variant = \"rpb\""),
-                    );
-                    M2Inputs::default()
-                }
-                Ok(inputs) if inputs.relative_positions && !plant.is_robots() => {
-                    checker.push(
-                        Some(s.span()),
-                        "controller.m2_inputs",
-                        format!(
-                            "asks for the robots' relative positions, but the plant is {}",
-                            plant.kind
-                        ),
-                        Some("relative positions are the robots' only: remove m2_inputs"),
-                    );
-                    M2Inputs::default()
-                }
-                Ok(inputs) => inputs,
-                Err(_) => {
-                    checker.push(
-                        Some(s.span()),
-                        "controller.m2_inputs",
-                        format!(
-                            "is {:?}, expected [\"w_hat\", \"reference\"] or [\"w_hat\", \"reference\", \"relative_positions\"]",
-                            s.get_ref()
-                        ),
-                        Some("M2 always receives ŵ and r, and may also receive the robots' relative positions pᵢ − pⱼ, in that order"),
-                    );
-                    M2Inputs::default()
-                }
-            },
-        };
-        let mlp_init = c
-            .mlp_init
-            .as_ref()
-            .map_or(MlpInit::Normal, |s| *s.get_ref());
-        if let (Some(s), true) = (&c.mlp_init, variant != Variant::Rpb) {
-            checker.push(
-                Some(s.span()),
-                "controller.mlp_init",
-                "is set but only the rpb variant has an M2",
-                Some("remove it, or set controller.variant = \"rpb\""),
-            );
-        }
+        let (m1, gamma) = c.m1_kind_and_gamma(checker);
+        let m1_inputs = c.checked_m1_inputs(checker, variant);
+        let m2_inputs = c.checked_m2_inputs(checker, variant, plant);
+        let mlp_init = c.checked_mlp_init(checker, variant);
         ControllerSpec {
             m1_inputs,
             m2_inputs,
@@ -300,6 +164,190 @@ impl RawController {
                 "a standard deviation ≥ 0",
             ),
         }
+    }
+
+    /// ρ ≥ 1 (`contraction_rate_lb`): the REN is contractive only then.
+    fn contraction_rate(&self, checker: &mut Checker) -> f64 {
+        let rho_s = checker
+            .get(&self.contraction_rate_lb, "controller.contraction_rate_lb")
+            .cloned();
+        let rho = rho_s.as_ref().map_or(1.0, |s| *s.get_ref());
+        if let Some(s) = &rho_s
+            && (!rho.is_finite() || rho < 1.0)
+        {
+            checker.push(
+                Some(s.span()),
+                "controller.contraction_rate_lb",
+                format!("is {rho}, expected ≥ 1"),
+                Some("the direct parametrization guarantees contraction (hence ℓp-stability and tracking) only for ρ ≥ 1"),
+            );
+        }
+        rho
+    }
+
+    /// M2's hidden widths: no zero width, and at least one layer for rPB (M2 bounded).
+    fn hidden_widths(&self, checker: &mut Checker, variant: Variant) -> Vec<usize> {
+        let mlp_hidden = checker
+            .get(&self.mlp_hidden, "controller.mlp_hidden")
+            .cloned();
+        let hidden = mlp_hidden
+            .as_ref()
+            .map(|s| s.get_ref().clone())
+            .unwrap_or_default();
+        if let Some(s) = &mlp_hidden {
+            if hidden.is_empty() && variant == Variant::Rpb {
+                checker.push(Some(s.span()), "controller.mlp_hidden", "is empty, expected at least one hidden layer", Some("M2 must be bounded: its output layer is linear, so it needs a squashing hidden layer, e.g. [15, 20, 14]"));
+            }
+            if hidden.contains(&0) {
+                checker.push(
+                    Some(s.span()),
+                    "controller.mlp_hidden",
+                    format!("{hidden:?} has a zero-width layer"),
+                    Some("every hidden layer needs at least one unit"),
+                );
+            }
+        }
+        hidden
+    }
+
+    /// M1's kind and, for a Lipschitz (γ-) REN, γ > 0 (1 otherwise); a γ-REN needs the
+    /// standard output convention.
+    fn m1_kind_and_gamma(&self, checker: &mut Checker) -> (M1Kind, f64) {
+        let c = self;
+        let m1 = checker
+            .get(&c.m1, "controller.m1")
+            .map_or(M1Kind::Contractive, |s| *s.get_ref());
+        let gamma = match (&c.gamma, m1) {
+            (Some(_), M1Kind::Lipschitz) => checker.float(
+                &c.gamma,
+                "controller.gamma",
+                |x| x > 0.0,
+                "a positive gain bound γ",
+            ),
+            (Some(g), M1Kind::Contractive) => {
+                checker.push(
+                    Some(g.span()),
+                    "controller.gamma",
+                    "is set but controller.m1 is \"contractive\"",
+                    Some("set controller.m1 = \"lipschitz\" for a γ-REN, or remove gamma"),
+                );
+                1.0
+            }
+            (None, _) => 1.0,
+        };
+        if m1 == M1Kind::Lipschitz
+            && let Some(o) = &c.output
+            && *o.get_ref() != OutputConvention::CurrentState
+        {
+            checker.push(
+                Some(o.span()),
+                "controller.output",
+                "must be \"current_state\" for a Lipschitz M1",
+                Some("the γ bound of the parametrization holds for y = C2 ξ + D21 w + D22 u"),
+            );
+        }
+        (m1, gamma)
+    }
+
+    /// What M1 receives (`m1_inputs`): ŵ, and optionally Δr; refused names, and Δr for the
+    /// base controller (no M1), point at the key.
+    fn checked_m1_inputs(&self, checker: &mut Checker, variant: Variant) -> M1Inputs {
+        let c = self;
+        match &c.m1_inputs {
+            None => M1Inputs::default(),
+            Some(s) => match M1Inputs::from_names(s.get_ref()) {
+                Ok(inputs) if inputs.reference_change && variant == Variant::Base => {
+                    checker.push(
+                        Some(s.span()),
+                        "controller.m1_inputs",
+                        "asks for the reference's change, but the base controller has no M1",
+                        Some("remove m1_inputs, or set controller.variant = \"rpb\" or \"bpb\""),
+                    );
+                    M1Inputs::default()
+                }
+                Ok(inputs) => inputs,
+                Err(_) => {
+                    checker.push(
+                    Some(s.span()),
+                    "controller.m1_inputs",
+                    format!(
+                        "is {:?}, expected [\"w_hat\"] or [\"w_hat\", \"reference_change\"]",
+                        s.get_ref()
+                    ),
+                    Some("M1 always receives ŵ (\"w_hat\"), and may also receive Δrₜ = rₜ − rₜ₋₁ (\"reference_change\"), in that order"),
+                );
+                    M1Inputs::default()
+                }
+            },
+        }
+    }
+
+    /// What M2 receives (`m2_inputs`): ŵ and r, and optionally the robots' relative positions
+    /// (rPB on a robots plant only).
+    fn checked_m2_inputs(
+        &self,
+        checker: &mut Checker,
+        variant: Variant,
+        plant: &PlantShape,
+    ) -> M2Inputs {
+        let c = self;
+        match &c.m2_inputs {
+            None => M2Inputs::default(),
+            Some(s) => match M2Inputs::from_names(s.get_ref()) {
+                Ok(inputs) if inputs.relative_positions && variant != Variant::Rpb => {
+                    checker.push(
+                        Some(s.span()),
+                        "controller.m2_inputs",
+                        "asks for the relative positions, but only the rpb variant has an M2",
+                        Some("remove m2_inputs, or set controller.variant = \"rpb\""),
+                    );
+                    M2Inputs::default()
+                }
+                Ok(inputs) if inputs.relative_positions && !plant.is_robots() => {
+                    checker.push(
+                        Some(s.span()),
+                        "controller.m2_inputs",
+                        format!(
+                            "asks for the robots' relative positions, but the plant is {}",
+                            plant.kind
+                        ),
+                        Some("relative positions are the robots' only: remove m2_inputs"),
+                    );
+                    M2Inputs::default()
+                }
+                Ok(inputs) => inputs,
+                Err(_) => {
+                    checker.push(
+                    Some(s.span()),
+                    "controller.m2_inputs",
+                    format!(
+                        "is {:?}, expected [\"w_hat\", \"reference\"] or [\"w_hat\", \"reference\", \"relative_positions\"]",
+                        s.get_ref()
+                    ),
+                    Some("M2 always receives ŵ and r, and may also receive the robots' relative positions pᵢ − pⱼ, in that order"),
+                );
+                    M2Inputs::default()
+                }
+            },
+        }
+    }
+
+    /// How M2's parameters are drawn (`mlp_init`; rPB only).
+    fn checked_mlp_init(&self, checker: &mut Checker, variant: Variant) -> MlpInit {
+        let c = self;
+        let mlp_init = c
+            .mlp_init
+            .as_ref()
+            .map_or(MlpInit::Normal, |s| *s.get_ref());
+        if let (Some(s), true) = (&c.mlp_init, variant != Variant::Rpb) {
+            checker.push(
+                Some(s.span()),
+                "controller.mlp_init",
+                "is set but only the rpb variant has an M2",
+                Some("remove it, or set controller.variant = \"rpb\""),
+            );
+        }
+        mlp_init
     }
 }
 

@@ -1,143 +1,136 @@
-//! What a training run reports as it goes: `train.log` and the progress bar
-//! ([`Reporter`]), and `loss_curve.csv` ([`append_curve`], one row per epoch — the validation
-//! cells filled at the log epochs only — flushed at once so that a killed run keeps its
-//! curve). The progress bar is drawn only when stderr
-//! is a terminal.
+//! The observers of `rpb train` ([`super::executor::Observe`]): the log ([`Log`]: lines in
+//! `train.log` and on stderr, at epoch 0 and the log epochs), the progress bar ([`Progress`],
+//! every epoch; [`super::bar`]) and the loss curve ([`LossCurve`]: one row of
+//! `loss_curve.csv` per epoch — the validation cells filled at the log epochs only — flushed
+//! at once so that a killed run keeps its curve). The files are written through
+//! [`crate::experiment::io::run_files`].
 
+use super::bar::Bar;
+use super::executor::{EpochReport, Observe, Schedule};
 use crate::core::loss::LossTerms;
-use crate::experiment::error::BadInput;
-use crate::experiment::io::{num, write_csv};
-use anyhow::Context;
-use std::io::{IsTerminal, Write};
+use crate::experiment::error::Result;
+use crate::experiment::io::run_files::{CurveFile, TrainLog};
+use crate::experiment::text::num;
 use std::path::Path;
 
-/// Prints to stderr (unless quiet), appends to `train.log`, and drives the progress bar.
-pub struct Reporter {
-    log: std::fs::File,
-    bar: Option<indicatif::ProgressBar>,
+/// `train.log` and stderr (unless quiet; through the progress bar when there is one).
+pub struct Log {
+    file: TrainLog,
+    bar: Bar,
     quiet: bool,
 }
 
-impl Reporter {
-    /// Appends to `log_path`; draws a progress bar of `epochs` unless `quiet` or stderr is not
-    /// a terminal.
-    pub fn new(log_path: &Path, epochs: usize, quiet: bool) -> anyhow::Result<Self> {
-        let log = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(log_path)
-            .with_context(|| format!("cannot open {}", log_path.display()))?;
-        let bar = (!quiet && std::io::stderr().is_terminal()).then(|| {
-            let b = indicatif::ProgressBar::new(epochs as u64);
-            b.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "{bar:30} {pos}/{len} epochs  {msg}  [{elapsed_precise} < {eta}]",
-                )
-                .expect("valid template"),
-            );
-            b
-        });
-        Ok(Self { log, bar, quiet })
-    }
-
-    /// The bar starts at `epoch` (a resumed run).
-    pub fn start_at(&self, epoch: usize) {
-        if let Some(b) = &self.bar {
-            b.set_position(epoch as u64);
-        }
+impl Log {
+    /// Appends to `path`.
+    pub fn open(path: &Path, bar: Bar, quiet: bool) -> anyhow::Result<Self> {
+        Ok(Self {
+            file: TrainLog::open(path)?,
+            bar,
+            quiet,
+        })
     }
 
     /// A line in train.log and on stderr.
     pub fn line(&mut self, msg: &str) -> anyhow::Result<()> {
-        writeln!(self.log, "{msg}").context("cannot write train.log")?;
-        match &self.bar {
-            Some(b) => b.println(msg),
-            None if !self.quiet => crate::experiment::io::progress(msg),
-            None => {}
+        self.file.line(msg)?;
+        if self.bar.is_drawn() {
+            self.bar.println(msg);
+        } else if !self.quiet {
+            crate::experiment::text::progress(msg);
         }
         Ok(())
     }
+}
 
-    pub fn epoch(&self, epoch: usize, loss: f64, best: f64) {
-        if let Some(b) = &self.bar {
-            b.set_position(epoch as u64);
-            b.set_message(format!("loss {loss:.4e}  best val {best:.4e}"));
-        }
+impl Observe for Log {
+    fn schedule(&self) -> Schedule {
+        Schedule::Validated
     }
 
-    pub fn finish(&self) {
-        if let Some(b) = &self.bar {
-            b.finish_and_clear();
-        }
+    fn observe(&mut self, r: &EpochReport<'_>) -> Result<()> {
+        let Some(val) = r.validation else {
+            return Ok(());
+        };
+        let (epoch, epochs) = (r.epoch, r.epochs);
+        let line = if epoch == 0 {
+            format!(
+                "epoch 0/{epochs}  train {:.6e}  val {:.6e} (best)",
+                r.train.total(),
+                val.total()
+            )
+        } else {
+            format!(
+                "epoch {epoch}/{epochs}  train {:.6e}  val {:.6e}{}  lr {:.2e}  {:.1} s",
+                r.train.total(),
+                val.total(),
+                if r.best { " (best)" } else { "" },
+                r.lr,
+                r.wall
+            )
+        };
+        Ok(self.line(&line)?)
+    }
+
+    fn message(&mut self, line: &str) -> Result<()> {
+        Ok(self.line(line)?)
     }
 }
 
-/// Appends one row to `loss_curve.csv` (creating it with its header), flushed immediately
-/// so that a killed run keeps its curve.
-pub fn append_curve(path: &Path, header: &[String], row: &[String]) -> anyhow::Result<()> {
-    let new = !path.exists();
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(path)
-        .with_context(|| format!("cannot open {}", path.display()))?;
-    let mut w = csv::Writer::from_writer(file);
-    if new {
-        w.write_record(header)?;
-    }
-    w.write_record(row)?;
-    w.flush()?;
-    Ok(())
+/// The progress bar: the epoch, its training loss and the best validation loss.
+pub struct Progress {
+    pub bar: Bar,
 }
 
-/// Keeps the rows of `loss_curve.csv` (whose columns are `columns`) for which `keep` of their
-/// epoch is `Some` (on resume: those of the checkpoint and before): as they are for
-/// `Some(true)`, with the validation cells emptied and `best` = 0 for `Some(false)` (an epoch
-/// that is not validated). A damaged curve is bad input (exit 2), not a failure.
-pub fn truncate_curve(
-    path: &Path,
-    columns: &[String],
-    keep: impl Fn(usize) -> Option<bool>,
-) -> anyhow::Result<()> {
-    if !path.exists() {
-        return Ok(());
+impl Observe for Progress {
+    fn schedule(&self) -> Schedule {
+        Schedule::EveryEpoch
     }
-    let damaged = |why: String| {
-        anyhow::Error::new(BadInput(format!(
-            "{} is damaged ({why}); the run cannot be resumed exactly",
-            path.display()
-        )))
-    };
-    let mut r = csv::Reader::from_path(path).map_err(|e| damaged(e.to_string()))?;
-    let header = r.headers().map_err(|e| damaged(e.to_string()))?.clone();
-    if header.iter().ne(columns.iter().map(String::as_str)) {
-        return Err(damaged("its header is not rpb's".into()));
-    }
-    let mut rows = Vec::new();
-    for rec in r.records() {
-        let rec = rec.map_err(|e| damaged(e.to_string()))?;
-        let line = rec.position().map_or(0, |p| p.line());
-        let e: usize = rec
-            .get(0)
-            .and_then(|v| v.parse().ok())
-            .ok_or_else(|| damaged(format!("line {line}: no epoch")))?;
-        match keep(e) {
-            None => {}
-            Some(true) => rows.push(rec.iter().map(str::to_string).collect::<Vec<_>>()),
-            Some(false) => rows.push(
-                rec.iter()
-                    .zip(columns)
-                    .map(|(v, c)| match c.as_str() {
-                        c if c.starts_with("val_") => String::new(),
-                        "best" => "0".to_string(),
-                        _ => v.to_string(),
-                    })
-                    .collect(),
-            ),
+
+    fn observe(&mut self, r: &EpochReport<'_>) -> Result<()> {
+        if r.epoch > 0 {
+            self.bar.set(
+                r.epoch,
+                Some(format!(
+                    "loss {:.4e}  best val {:.4e}",
+                    r.train.total(),
+                    r.best_val
+                )),
+            );
         }
+        Ok(())
     }
-    let header: Vec<&str> = header.iter().collect();
-    write_csv(path, &header, &rows)
+}
+
+/// `loss_curve.csv`: a row per epoch.
+pub struct LossCurve {
+    file: CurveFile,
+    /// The loss terms the curve logs.
+    terms: Vec<&'static str>,
+}
+
+impl LossCurve {
+    /// Appends to `path`, whose columns are `header`
+    /// ([`crate::experiment::io::schema::loss_curve_columns`] of `terms`).
+    pub fn open(path: &Path, header: &[String], terms: Vec<&'static str>) -> anyhow::Result<Self> {
+        Ok(Self {
+            file: CurveFile::open(path, header)?,
+            terms,
+        })
+    }
+}
+
+impl Observe for LossCurve {
+    fn schedule(&self) -> Schedule {
+        Schedule::EveryEpoch
+    }
+
+    fn observe(&mut self, r: &EpochReport<'_>) -> Result<()> {
+        let row = match r.validation {
+            Some(val) => curve_row(&self.terms, r.epoch, r.train, val, r.best, r.lr, r.wall),
+            None => train_row(&self.terms, r.epoch, r.train, r.lr, r.wall),
+        };
+        Ok(self.file.append(&row)?)
+    }
 }
 
 /// The row of an epoch that is not validated: its training loss and terms, empty validation

@@ -12,7 +12,8 @@
 //!   and M is not an operator of ŵ (and r) alone: α(M) has no meaning, neither bound nor
 //!   estimate is computed, and the verdict is `not_applicable`.
 
-use super::{Quantity, Theorem2, Verdict};
+use super::Quantity;
+use super::theorem2::{Theorem2, Verdict};
 use crate::core::controller::{Controller, Variant};
 
 const REFERENCE_CHANGE: &str = "M1 receives the reference's change Δr (controller.m1_inputs = [\"w_hat\", \"reference_change\"]): M1(0, Δr) ≠ 0 (Δr₀ = r₀, and an impulse at every switch), so M does not map the reconstruction ŵ_ref of the trajectory that tracks the reference exactly to 0, which Theorem 2's proof needs; α(M) above is with respect to ŵ, Δr held (exogenous), and the condition is not checked";

@@ -38,10 +38,10 @@ mod tests;
 
 use super::Plant;
 use super::error::{PlantError, PlantErrorKind};
-use crate::core::linalg::{Matrix, gemv_cm, gemv_cm_set, gemv_rm_t};
+use crate::core::linalg::{Matrix, gemv_cm, gemv_cm_set, gemv_rm_t, spectral_radius};
 use design::{
     DareSolution, ackermann, augmented_model, check_trackable, closed_loop_matrix,
-    gains_from_augmented, solve_dare, spectral_radius,
+    gains_from_augmented, solve_dare,
 };
 use faer::c64;
 
@@ -292,12 +292,6 @@ impl LinearPlant {
     /// Whether C selects components of x (then [`Plant::tracked`] lists them).
     pub fn output_is_selection(&self) -> bool {
         !self.tracked.is_empty()
-    }
-
-    /// The same base controller on another plant (A, B) (model mismatch); re-checked.
-    pub fn with_plant(&self, a: &Matrix, b: &Matrix) -> Result<Self, PlantError> {
-        Self::new(a, b, &self.c, &self.k, &self.k_i, &self.velocities)
-            .map(|p| p.with_time_step(self.h))
     }
 
     /// The named parameters: `"A[i][j]"` (row-major), then `"B[i][j]"`.
