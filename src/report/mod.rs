@@ -3,6 +3,8 @@
 //! controller (certified bounds, empirical estimates, the Theorem 2 verdict); [`export`] writes
 //! a controller as named tensors for PyTorch (safetensors or JSON).
 
+#[cfg(feature = "certify")]
 pub mod certify;
 pub mod export;
+#[cfg(feature = "plot")]
 pub mod plot;

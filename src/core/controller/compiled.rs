@@ -175,7 +175,7 @@ impl CompiledController {
     /// Unless `m2_fresh`, `cur.acts` already holds M2's evaluation at this (ŵ, r) in every
     /// lane, and M2 is not evaluated again.
     #[allow(clippy::too_many_arguments)]
-    #[inline]
+    #[inline(always)]
     pub fn step<const L: usize>(
         &self,
         w_hat: &[[f64; L]],
@@ -261,7 +261,7 @@ impl CompiledController {
     /// M2's pull-back is linear in the cotangent and its Jacobian the same along the run. With
     /// every lane repeating, M2's pull-back is skipped (`cot.mlp_gz` is then not written).
     #[allow(clippy::too_many_arguments)]
-    #[inline]
+    #[inline(always)]
     pub fn step_vjp<const L: usize>(
         &self,
         rec: StepRef<'_, L>,
@@ -508,7 +508,7 @@ impl ControllerTape {
 
     /// Step t of the tape's L rollouts in lockstep; `m2_extra` are M2's further inputs (the
     /// relative positions, [`CompiledController::m2_extra_len`] lane vectors; empty without).
-    #[inline]
+    #[inline(always)]
     pub fn step_lanes<const L: usize>(
         &mut self,
         c: &CompiledController,
@@ -601,7 +601,7 @@ impl ControllerTape {
 
     /// [`Self::step_vjp`] for the tape's L rollouts in lockstep; *adds* the cotangent of M2's
     /// further inputs into `g_m2_extra` (if given).
-    #[inline]
+    #[inline(always)]
     pub fn step_vjp_lanes<const L: usize>(
         &mut self,
         c: &CompiledController,
