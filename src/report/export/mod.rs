@@ -73,8 +73,9 @@ pub use naming::{
 };
 pub use safetensors::{read_safetensors, safetensors_bytes, write_safetensors};
 
-use crate::core::controller::Controller;
+use crate::core::controller::{Controller, Variant};
 use crate::core::plant::BuiltinPlant;
+use crate::experiment::error::Error;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -96,15 +97,31 @@ pub struct Export {
 }
 
 impl Export {
-    /// The export of controller `c` whose nominal plant (internal model) is `plant`.
-    pub fn new(c: &Controller, plant: &BuiltinPlant) -> Self {
+    /// The export of controller `c` whose nominal plant (internal model) is `plant`. M1 or
+    /// M2 with further inputs (`controller.m1_inputs` with `"reference_change"`,
+    /// `controller.m2_inputs` with `"relative_positions"`) is refused for now: neither the
+    /// paper's module nor the replay scripts feed them, so the file would replay a different
+    /// controller.
+    pub fn new(c: &Controller, plant: &BuiltinPlant) -> Result<Self, Error> {
+        if c.variant != Variant::Base && c.m1_inputs.reference_change {
+            return Err(Error::input(
+                "this controller's M1 receives the reference's change (controller.m1_inputs = [\"w_hat\", \"reference_change\"]): the export does not support it yet (neither the paper's PerfBoostController nor scripts/rpb_torch.py and scripts/rpb_numpy.py feed M1 [ŵ, Δr], so the exported controller would replay differently)",
+                "export a controller with controller.m1_inputs = [\"w_hat\"] (the default)",
+            ));
+        }
+        if c.variant == Variant::Rpb && c.m2_inputs.relative_positions {
+            return Err(Error::input(
+                "this controller's M2 receives the robots' relative positions (controller.m2_inputs): the export does not support it yet (neither the paper's PerfBoostController nor the replay scripts feed M2 more than [ŵ, r])",
+                "export a controller with controller.m2_inputs = [\"w_hat\", \"reference\"] (the default)",
+            ));
+        }
         let mut tensors = controller_tensors(c);
         tensors.extend(plant_tensors(plant));
-        Self {
+        Ok(Self {
             format: EXPORT_FORMAT.into(),
             metadata: metadata(c, plant),
             tensors,
-        }
+        })
     }
 
     /// Adds (or replaces) a metadata entry, e.g. the experiment's name or the epoch.

@@ -146,7 +146,7 @@ fn other_controllers_use_rpb_names_and_say_why() {
     assert_eq!(controller_tensors(&c).len(), 10);
     assert_eq!(metadata(&c, &robots(2))["paper_compatible"], "false");
     // The base controller: only the plant.
-    let e = Export::new(&Controller::base(), &robots(2));
+    let e = Export::new(&Controller::base(), &robots(2)).unwrap();
     assert_eq!(names(&e.tensors), ["plant.K_p", "plant.K_i"]);
     assert_eq!(e.metadata["m1"], "none");
 }
@@ -164,7 +164,9 @@ fn safetensors_and_json_round_trip_bit_for_bit() {
     .enumerate()
     {
         let plant = robots(c.ren.as_ref().unwrap().dims().input / 4);
-        let e = Export::new(&c, &plant).with_meta("experiment", "unit");
+        let e = Export::new(&c, &plant)
+            .unwrap()
+            .with_meta("experiment", "unit");
         let st = tmp.path().join(format!("c{k}.safetensors"));
         let js = tmp.path().join(format!("c{k}.json"));
         e.write_safetensors(&st).unwrap();
