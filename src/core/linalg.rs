@@ -40,7 +40,7 @@ impl Matrix {
 
     /// Builds a matrix from row-major data. Panics if the length does not match: callers
     /// construct shapes they have already validated.
-    pub fn from_row_major(rows: usize, cols: usize, data: Vec<f64>) -> Self {
+    pub(crate) fn from_row_major(rows: usize, cols: usize, data: Vec<f64>) -> Self {
         assert_eq!(data.len(), rows * cols, "matrix data length");
         Self { rows, cols, data }
     }
@@ -76,7 +76,7 @@ impl Matrix {
         self.cols
     }
 
-    pub fn shape(&self) -> (usize, usize) {
+    pub(crate) fn shape(&self) -> (usize, usize) {
         (self.rows, self.cols)
     }
 
@@ -92,12 +92,12 @@ impl Matrix {
         &self.data[i * self.cols..(i + 1) * self.cols]
     }
 
-    pub fn transpose(&self) -> Self {
+    pub(crate) fn transpose(&self) -> Self {
         Self::from_fn(self.cols, self.rows, |i, j| self[(j, i)])
     }
 
     /// The column-major copy of the data (= the row-major data of the transpose).
-    pub fn col_major(&self) -> Vec<f64> {
+    pub(crate) fn col_major(&self) -> Vec<f64> {
         self.transpose().data
     }
 
@@ -107,7 +107,7 @@ impl Matrix {
     }
 
     /// Adds `m` into the block starting at (`r0`, `c0`).
-    pub fn add_block(&mut self, r0: usize, c0: usize, m: &Matrix) {
+    pub(crate) fn add_block(&mut self, r0: usize, c0: usize, m: &Matrix) {
         for i in 0..m.rows {
             for j in 0..m.cols {
                 self[(r0 + i, c0 + j)] += m[(i, j)];
@@ -119,22 +119,22 @@ impl Matrix {
         self.data.iter_mut().for_each(|x| *x *= a);
     }
 
-    pub fn max_abs(&self) -> f64 {
+    pub(crate) fn max_abs(&self) -> f64 {
         self.data.iter().fold(0.0, |m, x| m.max(x.abs()))
     }
 
-    pub fn to_nested(&self) -> Vec<Vec<f64>> {
+    pub(crate) fn to_nested(&self) -> Vec<Vec<f64>> {
         self.data
             .chunks(self.cols.max(1))
             .map(<[f64]>::to_vec)
             .collect()
     }
 
-    pub fn to_faer(&self) -> faer::Mat<f64> {
+    pub(crate) fn to_faer(&self) -> faer::Mat<f64> {
         faer::Mat::from_fn(self.rows, self.cols, |i, j| self[(i, j)])
     }
 
-    pub fn from_faer(m: faer::MatRef<'_, f64>) -> Self {
+    pub(crate) fn from_faer(m: faer::MatRef<'_, f64>) -> Self {
         Self::from_fn(m.nrows(), m.ncols(), |i, j| m[(i, j)])
     }
 
@@ -142,7 +142,7 @@ impl Matrix {
     /// `other`) = otherᵀ aᵢ, one [`gemv_rm_t_set`] per row, whose accumulators stay in
     /// registers. At the sizes here (at most 24 × 24) this is several times faster than a
     /// call into faer, whose conversions and dispatch dominate.
-    pub fn matmul(&self, other: &Matrix) -> Matrix {
+    pub(crate) fn matmul(&self, other: &Matrix) -> Matrix {
         assert_eq!(self.cols, other.rows, "matmul shapes");
         let (n, p) = (self.rows, other.cols);
         let mut data = vec![0.0; n * p];
@@ -205,14 +205,14 @@ impl<'de> Deserialize<'de> for Matrix {
 /// 1 rows. Every output accumulates its terms in column order either way, so the result is
 /// the naive loop's, bit for bit.
 #[inline]
-pub fn gemv_cm(y: &mut [f64], a_cm: &[f64], x: &[f64]) {
+pub(crate) fn gemv_cm(y: &mut [f64], a_cm: &[f64], x: &[f64]) {
     gemv_dispatch(y, Init::Add, a_cm, x);
 }
 
 /// `y = A x`: the same bits as `y.fill(0.0)` then [`gemv_cm`], without a pass over `y` (for
 /// the hot path's short vectors, a fill is a call to `memset`).
 #[inline]
-pub fn gemv_cm_set(y: &mut [f64], a_cm: &[f64], x: &[f64]) {
+pub(crate) fn gemv_cm_set(y: &mut [f64], a_cm: &[f64], x: &[f64]) {
     gemv_dispatch(y, Init::Zero, a_cm, x);
 }
 
@@ -309,13 +309,13 @@ fn gemv_block<const B: usize>(
 ///
 /// Same loop as [`gemv_cm`]: the rows of a row-major `A` are the columns of `Aᵀ`.
 #[inline]
-pub fn gemv_rm_t(y: &mut [f64], a_rm: &[f64], x: &[f64]) {
+pub(crate) fn gemv_rm_t(y: &mut [f64], a_rm: &[f64], x: &[f64]) {
     gemv_cm(y, a_rm, x);
 }
 
 /// `y = Aᵀ x` (see [`gemv_cm_set`]).
 #[inline]
-pub fn gemv_rm_t_set(y: &mut [f64], a_rm: &[f64], x: &[f64]) {
+pub(crate) fn gemv_rm_t_set(y: &mut [f64], a_rm: &[f64], x: &[f64]) {
     gemv_cm_set(y, a_rm, x);
 }
 
@@ -323,14 +323,20 @@ pub fn gemv_rm_t_set(y: &mut [f64], a_rm: &[f64], x: &[f64]) {
 /// tape (rows `t * stride + offset ..`), `C` is r × c row-major. This is how the gradients
 /// of the weight matrices, Σₜ gₜ aₜᵀ, are accumulated once per rollout (faer's small-matrix
 /// kernels) instead of one outer product per step.
-pub fn add_gt_a(c: &mut [f64], g: TapeView<'_>, a: TapeView<'_>) {
+pub(crate) fn add_gt_a(c: &mut [f64], g: TapeView<'_>, a: TapeView<'_>) {
     debug_assert_eq!(c.len(), g.width * a.width);
     add_gt_a_block(c, a.width, 0, g, a);
 }
 
 /// As [`add_gt_a`], into the columns `col0 .. col0 + a.width` of a row-major `C` with
 /// `ldc` columns.
-pub fn add_gt_a_block(c: &mut [f64], ldc: usize, col0: usize, g: TapeView<'_>, a: TapeView<'_>) {
+pub(crate) fn add_gt_a_block(
+    c: &mut [f64],
+    ldc: usize,
+    col0: usize,
+    g: TapeView<'_>,
+    a: TapeView<'_>,
+) {
     debug_assert_eq!(g.steps, a.steps);
     if g.steps == 0 || g.width == 0 || a.width == 0 {
         return;
@@ -360,7 +366,7 @@ pub fn add_gt_a_block(c: &mut [f64], ldc: usize, col0: usize, g: TapeView<'_>, a
 }
 
 /// Column sums of a strided (T × w) tape view, added into `out`.
-pub fn add_col_sums(out: &mut [f64], g: TapeView<'_>) {
+pub(crate) fn add_col_sums(out: &mut [f64], g: TapeView<'_>) {
     for t in 0..g.steps {
         axpy(out, 1.0, g.row(t));
     }
@@ -491,19 +497,19 @@ pub fn norm2(x: &[f64]) -> f64 {
 }
 
 /// y = M x.
-pub fn mat_vec(m: &Matrix, x: &[f64]) -> Vec<f64> {
+pub(crate) fn mat_vec(m: &Matrix, x: &[f64]) -> Vec<f64> {
     debug_assert_eq!(m.cols(), x.len());
     (0..m.rows()).map(|i| dot(m.row(i), x)).collect()
 }
 
 /// The Frobenius norm ‖M‖_F = (Σᵢⱼ mᵢⱼ²)^½.
-pub fn frobenius(m: &Matrix) -> f64 {
+pub(crate) fn frobenius(m: &Matrix) -> f64 {
     norm2(m.as_slice())
 }
 
 /// The symmetric part ½(M + Mᵀ) of a square matrix (the diagonal is kept as it is, which
 /// ½(mᵢᵢ + mᵢᵢ) equals but for an overflow).
-pub fn symmetrised(m: &Matrix) -> Matrix {
+pub(crate) fn symmetrised(m: &Matrix) -> Matrix {
     debug_assert_eq!(m.rows(), m.cols(), "a square matrix");
     Matrix::from_fn(m.rows(), m.cols(), |i, j| {
         if i == j {
@@ -529,7 +535,7 @@ pub fn hcat(rows: usize, blocks: &[&Matrix]) -> Matrix {
 /// Spectral radius of a square matrix, and an eigenvalue of that modulus (the first found;
 /// a NaN modulus wins, so that a failed computation is never mistaken for a small radius).
 /// 0 for an empty matrix.
-pub fn spectral_radius(m: &Matrix) -> Result<(f64, faer::c64), faer::linalg::evd::EvdError> {
+pub(crate) fn spectral_radius(m: &Matrix) -> Result<(f64, faer::c64), faer::linalg::evd::EvdError> {
     let zero = faer::c64::new(0.0, 0.0);
     if m.rows() == 0 {
         return Ok((0.0, zero));
@@ -546,7 +552,7 @@ pub fn spectral_radius(m: &Matrix) -> Result<(f64, faer::c64), faer::linalg::evd
 
 /// Smallest eigenvalue of the symmetric part ½(M + Mᵀ) (faer's self-adjoint eigensolver);
 /// NaN if the solver fails.
-pub fn min_eigenvalue(m: &Matrix) -> f64 {
+pub(crate) fn min_eigenvalue(m: &Matrix) -> f64 {
     symmetrised(m)
         .to_faer()
         .self_adjoint_eigenvalues(faer::Side::Lower)
@@ -568,7 +574,7 @@ pub fn spectral_norm(m: &Matrix) -> f64 {
 }
 
 /// Inverse of a small nonsingular matrix by LU (once per parameter update, never per step).
-pub fn inverse(a: &Matrix) -> Matrix {
+pub(crate) fn inverse(a: &Matrix) -> Matrix {
     use faer::linalg::solvers::Solve;
     let lu = a.to_faer().partial_piv_lu();
     Matrix::from_faer(lu.solve(Matrix::identity(a.rows()).to_faer()).as_ref())

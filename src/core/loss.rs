@@ -215,7 +215,7 @@ impl LossTerms {
     }
 
     /// The values of the terms called `names`, in that order.
-    pub fn values_of(&self, names: &[&str]) -> Vec<f64> {
+    pub(crate) fn values_of(&self, names: &[&str]) -> Vec<f64> {
         let all = self.named();
         names
             .iter()
@@ -229,11 +229,11 @@ impl LossTerms {
 }
 
 /// Offset of the collision term's activation distance above `min_dist` (reference code).
-pub const COLLISION_MARGIN: f64 = 0.2;
+pub(crate) const COLLISION_MARGIN: f64 = 0.2;
 /// Regulariser in 1/(d² + ε) (reference code).
-pub const COLLISION_EPS: f64 = 1e-3;
+pub(crate) const COLLISION_EPS: f64 = 1e-3;
 /// Pairs closer than this (squared) are the same robot and not counted (reference code).
-pub const COLLISION_COUNT_FLOOR: f64 = 1e-4;
+pub(crate) const COLLISION_COUNT_FLOOR: f64 = 1e-4;
 
 /// Where [`LossConfig::step_lanes`] adds `scale` × its gradient, lane by lane.
 pub struct LossGradLanes<'a, const L: usize> {
@@ -272,7 +272,7 @@ impl LossConfig {
     /// The names of the terms that are defined for this loss ([`LossTerms::named`]): the
     /// quadratic ones always, collision and obstacle for planar agents, limit when there are
     /// limits.
-    pub fn term_names(&self) -> Vec<&'static str> {
+    pub(crate) fn term_names(&self) -> Vec<&'static str> {
         let mut names = vec!["tracking", "speed", "control"];
         if self.planar_agents {
             names.extend(["collision", "obstacle"]);
@@ -296,7 +296,7 @@ impl LossConfig {
     /// the bits of a one-lane call. (Inlined into the closed loop's step, in each build of
     /// the kernels.)
     #[inline(always)]
-    pub fn limits_step_lanes<const L: usize>(
+    pub(crate) fn limits_step_lanes<const L: usize>(
         &self,
         x: &[[f64; L]],
         grad: Option<(&mut [[f64; L]], f64)>,
@@ -318,7 +318,7 @@ impl LossConfig {
     }
 
     /// The largest |excess| of x over the limits (0 inside every box, or without limits).
-    pub fn violation(&self, x: &[f64]) -> f64 {
+    pub(crate) fn violation(&self, x: &[f64]) -> f64 {
         self.limits
             .iter()
             .map(|l| l.excess(x).abs())
@@ -496,7 +496,7 @@ impl LossConfig {
     /// [`Self::collisions`] of L rollouts in lockstep. (Inlined, as
     /// [`Self::limits_step_lanes`].)
     #[inline(always)]
-    pub fn collisions_lanes<const L: usize>(&self, pos: &[[f64; L]]) -> [usize; L] {
+    pub(crate) fn collisions_lanes<const L: usize>(&self, pos: &[[f64; L]]) -> [usize; L] {
         let mut n = [0; L];
         if !self.planar_agents {
             return n;

@@ -52,7 +52,7 @@ impl Activation {
         1.0
     }
 
-    pub fn sup_slope(self) -> f64 {
+    pub(crate) fn sup_slope(self) -> f64 {
         match self {
             Activation::Sigmoid => 0.25,
             Activation::Tanh => 1.0,
@@ -71,7 +71,7 @@ impl Layer {
     /// ‖θ‖ of the layer's parameters θ = [W | b]: (‖W‖_F² + ‖b‖²)^½. Not
     /// [`crate::core::linalg::frobenius`] of a matrix: it takes the bias too, summed apart,
     /// which is what a trained Lipschitz MLP's scaling was computed with.
-    pub fn parameter_norm(&self) -> f64 {
+    pub(crate) fn parameter_norm(&self) -> f64 {
         (dot(self.weight.as_slice(), self.weight.as_slice()) + dot(&self.bias, &self.bias)).sqrt()
     }
 }
@@ -107,7 +107,7 @@ impl Mlp {
     /// Widths `[in, h1, …, out]`, drawn as PyTorch's `nn.Linear` does by default: a layer's
     /// weight and bias uniform in [−k, k], k = 1/√fan_in (fan_in its input width), the
     /// weight row by row, then the bias, layer after layer (the order of [`Self::random`]).
-    pub fn random_pytorch(widths: &[usize], activation: Activation, rng: &mut Rng) -> Self {
+    pub(crate) fn random_pytorch(widths: &[usize], activation: Activation, rng: &mut Rng) -> Self {
         let layers = widths
             .windows(2)
             .map(|w| {
@@ -124,7 +124,7 @@ impl Mlp {
         }
     }
 
-    pub fn zeros_like(&self) -> Self {
+    pub(crate) fn zeros_like(&self) -> Self {
         Self {
             activation: self.activation,
             lipschitz: None,
@@ -150,7 +150,7 @@ impl Mlp {
         self.layers[0].weight.cols()
     }
 
-    pub fn output_dim(&self) -> usize {
+    pub(crate) fn output_dim(&self) -> usize {
         self.layers.last().map_or(0, |l| l.weight.rows())
     }
 
@@ -192,7 +192,7 @@ impl Mlp {
 
     /// The Frobenius radius c of each layer's [W | b] that gives the Lipschitz constant
     /// [`Mlp::lipschitz`]: c = (L / σ'^(n−1))^(1/n).
-    pub fn layer_radius(&self) -> Option<f64> {
+    pub(crate) fn layer_radius(&self) -> Option<f64> {
         let l = self.lipschitz?;
         let n = self.layers.len() as f64;
         let slope = self.activation.sup_slope();
@@ -231,7 +231,7 @@ impl Mlp {
     /// Gradients with respect to the raw parameters from gradients `g` with respect to the
     /// effective ones ([`Mlp::effective`]). For a scaled layer θ_eff = c θ / ‖θ‖:
     /// ∂/∂θ = (c / ‖θ‖) (g − ⟨g, θ⟩ θ / ‖θ‖²).
-    pub fn pull_back(&self, g: &Mlp) -> Mlp {
+    pub(crate) fn pull_back(&self, g: &Mlp) -> Mlp {
         let mut out = g.clone();
         let Some(c) = self.layer_radius() else {
             return out;
@@ -333,11 +333,11 @@ impl CompiledMlp {
         self.widths[0]
     }
 
-    pub fn output_dim(&self) -> usize {
+    pub(crate) fn output_dim(&self) -> usize {
         *self.widths.last().unwrap_or(&0)
     }
 
-    pub fn activations_len(&self) -> usize {
+    pub(crate) fn activations_len(&self) -> usize {
         self.widths.iter().sum()
     }
 
@@ -358,14 +358,14 @@ impl CompiledMlp {
 
     /// The forward pass in order is pieces 0, 1, …: each layer's product, then (but for the
     /// output layer) its activation.
-    pub fn forward_pieces(&self) -> usize {
+    pub(crate) fn forward_pieces(&self) -> usize {
         2 * self.weight_cm.len() - 1
     }
 
     /// Piece `piece` of the forward pass ([`Self::forward_pieces`]), on the activations of
     /// the pieces before it.
     #[inline(always)]
-    pub fn forward_piece<const L: usize>(&self, acts: &mut [[f64; L]], piece: usize) {
+    pub(crate) fn forward_piece<const L: usize>(&self, acts: &mut [[f64; L]], piece: usize) {
         let k = piece / 2;
         let off: usize = self.widths[..k].iter().sum();
         let (w_in, w_out) = (self.widths[k], self.widths[k + 1]);
@@ -379,7 +379,7 @@ impl CompiledMlp {
     }
 
     /// Total length of the pre-activation cotangents of one step (Σ of the layer widths).
-    pub fn cotangents_len(&self) -> usize {
+    pub(crate) fn cotangents_len(&self) -> usize {
         self.widths[1..].iter().sum()
     }
 
@@ -394,7 +394,7 @@ impl CompiledMlp {
     /// [`Self::backward`] for L rollouts in lockstep; without `g_in` the input cotangent (the
     /// first layer's transposed product) is not computed.
     #[inline(always)]
-    pub fn backward_lanes<const L: usize>(
+    pub(crate) fn backward_lanes<const L: usize>(
         &self,
         acts: &[[f64; L]],
         gy: &[[f64; L]],
@@ -430,7 +430,7 @@ impl CompiledMlp {
 
     /// Adds Σₜ gₜ aₜᵀ (weights) and Σₜ gₜ (biases) over a recorded horizon: `acts`
     /// (T × [`Self::activations_len`]) and `gz` (T × [`Self::cotangents_len`]).
-    pub fn accumulate(&self, grads: &mut Mlp, acts: TapeView<'_>, gz: TapeView<'_>) {
+    pub(crate) fn accumulate(&self, grads: &mut Mlp, acts: TapeView<'_>, gz: TapeView<'_>) {
         let (mut a_off, mut g_off) = (0, 0);
         for (k, layer) in grads.layers.iter_mut().enumerate() {
             let (w_in, w_out) = (self.widths[k], self.widths[k + 1]);
@@ -445,7 +445,7 @@ impl CompiledMlp {
 
 impl CompiledMlp {
     /// [`Self::accumulate`] over the L rollouts of a lockstep block (lane tapes).
-    pub fn accumulate_lanes<const L: usize>(
+    pub(crate) fn accumulate_lanes<const L: usize>(
         &self,
         grads: &mut Mlp,
         acts: LaneView<'_, L>,

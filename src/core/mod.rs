@@ -13,7 +13,7 @@
 //! differences in its own tests.
 
 pub mod controller;
-pub mod fastmath;
+pub(crate) mod fastmath;
 pub mod gain;
 pub mod lanes;
 pub mod linalg;

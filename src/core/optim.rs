@@ -104,7 +104,7 @@ impl Adam {
 /// The learning rate over a run: constant, or decaying linearly from the initial rate at the
 /// first epoch to `final_lr` at the last.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct LrSchedule {
+pub(crate) struct LrSchedule {
     pub initial: f64,
     pub final_lr: Option<f64>,
     pub epochs: usize,

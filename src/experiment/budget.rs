@@ -16,7 +16,7 @@ const F64: u128 = 8;
 
 /// Named estimates of the large allocations of one command.
 #[derive(Clone, Debug, Default)]
-pub struct Budget {
+pub(crate) struct Budget {
     items: Vec<(String, u128)>,
 }
 
@@ -56,7 +56,7 @@ impl Budget {
 }
 
 /// "12.3 GiB".
-pub fn gib(bytes: u128) -> String {
+pub(crate) fn gib(bytes: u128) -> String {
     let g = bytes as f64 / (1u128 << 30) as f64;
     if g >= 1e6 {
         format!("{g:.2e} GiB")
@@ -66,7 +66,11 @@ pub fn gib(bytes: u128) -> String {
 }
 
 /// The number of free parameters of a controller of this architecture.
-pub fn controller_params(spec: &ControllerSpec, state_dim: usize, reference_dim: usize) -> u128 {
+pub(crate) fn controller_params(
+    spec: &ControllerSpec,
+    state_dim: usize,
+    reference_dim: usize,
+) -> u128 {
     if spec.variant == Variant::Base {
         return 0;
     }

@@ -118,7 +118,7 @@ impl From<anyhow::Error> for Error {
 /// Bad input found while running (a damaged CSV to plot or to resume, …): wrapped in an
 /// `anyhow::Error` it still becomes exit code 2.
 #[derive(Debug)]
-pub struct BadInput(pub String);
+pub(crate) struct BadInput(pub String);
 
 impl fmt::Display for BadInput {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {

@@ -72,7 +72,7 @@ pub struct Metric {
 }
 
 /// A field of [`Metrics`] as a metric's value.
-pub trait MetricValue {
+pub(crate) trait MetricValue {
     fn value(&self) -> Option<f64>;
     /// Whether metrics.json leaves it out (a statistic without data, or not defined).
     fn is_absent(&self) -> bool {
@@ -146,7 +146,7 @@ macro_rules! metrics {
         }
 
         /// Every metric, in the order of metrics.json, metrics.csv and the summary.
-        pub const METRICS: &[Metric] = &[
+        pub(crate) const METRICS: &[Metric] = &[
             $(
                 Metric {
                     name: stringify!($name),
@@ -703,7 +703,7 @@ pub fn summary(m: &Metrics) -> String {
 
 /// The experiment on the true plant of a `--mismatch` spec (e.g. `mass=+10%,b2=-30%`),
 /// relative to its nominal plant; unchanged without a spec.
-pub fn with_mismatch(exp: Experiment, spec: Option<&str>) -> Result<Experiment> {
+pub(crate) fn with_mismatch(exp: Experiment, spec: Option<&str>) -> Result<Experiment> {
     let Some(spec) = spec else { return Ok(exp) };
     let plant = parse_mismatch(&exp.plant, exp.true_plant.as_ref(), spec).map_err(|e| {
         Error::input(

@@ -9,7 +9,7 @@
 //! messages.
 
 pub mod bench;
-pub mod budget;
+pub(crate) mod budget;
 pub mod compare;
 pub mod config;
 pub mod error;

@@ -68,7 +68,7 @@ pub enum Switching {
 impl ReferenceSpec {
     /// The largest |rᵢ| it can draw (what a plant with a limited range of stable set-points
     /// must accept).
-    pub fn max_abs(&self) -> f64 {
+    pub(crate) fn max_abs(&self) -> f64 {
         let m = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         match self {
             ReferenceSpec::Fixed(t) => m(&t.iter().flatten().copied().collect::<Vec<_>>()),
@@ -123,7 +123,7 @@ pub struct DataSpec {
 impl DataSpec {
     /// Gives "switch after reaching a target" waypoints the plant of their pre-rollout (the
     /// experiment's nominal plant).
-    pub fn attach_plant(&mut self, plant: &BuiltinPlant) {
+    pub(crate) fn attach_plant(&mut self, plant: &BuiltinPlant) {
         for r in std::iter::once(&mut self.reference).chain(self.test_reference.as_mut()) {
             if let ReferenceSpec::Waypoints(Waypoints {
                 switching: Switching::Reached { plant: p, .. },
@@ -175,7 +175,7 @@ impl SetKind {
 
 /// Draws `agents` points uniformly in the box until every pair is at least `min_sep` apart;
 /// `None` after `max_tries` failed draws.
-pub fn sample_separated(
+pub(crate) fn sample_separated(
     rng: &mut Rng,
     x: [f64; 2],
     y: [f64; 2],

@@ -73,7 +73,7 @@ pub struct ControllerWork {
 
 impl CompiledController {
     /// Sizes of the per-step buffers: (s, ξ, y, acts).
-    pub fn step_sizes(&self) -> (usize, usize, usize, usize) {
+    pub(crate) fn step_sizes(&self) -> (usize, usize, usize, usize) {
         let (k, n, p) = self.ren.as_ref().map_or((0, 0, 0), |r| {
             (r.step_len(), r.dims().state, r.dims().output)
         });
@@ -82,7 +82,7 @@ impl CompiledController {
     }
 
     /// Sizes of the per-step cotangent records: (REN pre-activations l, MLP pre-activations).
-    pub fn cotangent_sizes(&self) -> (usize, usize) {
+    pub(crate) fn cotangent_sizes(&self) -> (usize, usize) {
         (
             self.ren.as_ref().map_or(0, |r| r.dims().nl),
             self.mlp.as_ref().map_or(0, CompiledMlp::cotangents_len),
@@ -91,7 +91,7 @@ impl CompiledController {
 
     /// How many inputs M2 receives after [ŵ, r]: the N(N − 1) relative coordinates pᵢ − pⱼ
     /// (i < j) of N planar agents for an M2 that sees them, else 0.
-    pub fn m2_extra_len(&self) -> usize {
+    pub(crate) fn m2_extra_len(&self) -> usize {
         match (&self.mlp, self.m2_relative_positions) {
             (Some(m), true) => super::M2Inputs::WITH_RELATIVE_POSITIONS.extra_len(m.output_dim()),
             _ => 0,
@@ -100,7 +100,7 @@ impl CompiledController {
 
     /// The length of the reference change Δr that M1 receives: the reference's size for a
     /// reference-aware M1, else 0.
-    pub fn reference_change_len(&self) -> usize {
+    pub(crate) fn reference_change_len(&self) -> usize {
         match (&self.ren, self.m1_reference_change) {
             (Some(r), true) => r.dims().output,
             _ => 0,
@@ -112,7 +112,7 @@ impl CompiledController {
     }
 
     /// Scratch for a lockstep block of `lanes` rollouts.
-    pub fn new_work_lanes(
+    pub(crate) fn new_work_lanes(
         &self,
         state_dim: usize,
         reference_dim: usize,
@@ -140,7 +140,7 @@ impl CompiledController {
 impl ControllerWork {
     /// Resets the cotangent of the REN state (and the pending M2 sums) for a backward sweep
     /// of `lanes` rollouts.
-    pub fn reset(&mut self, lanes: usize) {
+    pub(crate) fn reset(&mut self, lanes: usize) {
         debug_assert_eq!(self.lanes, lanes);
         self.g_xi.fill(0.0);
         self.m2_run.fill(0.0);
@@ -456,13 +456,13 @@ impl ControllerTape {
     /// [`Self::step_vjp_lanes`] then takes no cotangent of ŵ. Never for an M2 that sees the
     /// relative positions (its input moves with the robots, and the backward sweep needs its
     /// input cotangent at every step).
-    pub fn share_m2(&mut self, on: bool) {
+    pub(crate) fn share_m2(&mut self, on: bool) {
         self.share_m2 = on && self.m2_extra_len == 0;
     }
 
     /// How many M2 records the first `steps` steps use: on a tape that keeps every step
     /// (slots ≥ steps), `steps` without sharing; on a ring of fewer slots at most the slots.
-    pub fn m2_records(&self, steps: usize) -> usize {
+    pub(crate) fn m2_records(&self, steps: usize) -> usize {
         match steps {
             0 => 0,
             _ => self.m2_record[(steps - 1) % self.slots] + 1,
@@ -471,7 +471,13 @@ impl ControllerTape {
 
     /// Whether this tape can record `slots` steps of `c` (and their cotangents if `backward`)
     /// for `lanes` rollouts.
-    pub fn fits(&self, c: &CompiledController, slots: usize, backward: bool, lanes: usize) -> bool {
+    pub(crate) fn fits(
+        &self,
+        c: &CompiledController,
+        slots: usize,
+        backward: bool,
+        lanes: usize,
+    ) -> bool {
         self.sizes == c.step_sizes()
             && self.cot_sizes == c.cotangent_sizes()
             && self.r_change_len == c.reference_change_len()
@@ -602,7 +608,7 @@ impl ControllerTape {
     /// [`Self::step_vjp`] for the tape's L rollouts in lockstep; *adds* the cotangent of M2's
     /// further inputs into `g_m2_extra` (if given).
     #[inline(always)]
-    pub fn step_vjp_lanes<const L: usize>(
+    pub(crate) fn step_vjp_lanes<const L: usize>(
         &mut self,
         c: &CompiledController,
         t: usize,
@@ -649,7 +655,12 @@ impl ControllerTape {
     /// Adds the parameter gradients of steps 0..`steps` (forward and backward recorded) of
     /// every rollout on the tape into `grads`: Σₜ over the horizon (and the lanes), as small
     /// matrix products — faer's for one rollout, the lane kernels for a lockstep block.
-    pub fn accumulate(&self, c: &CompiledController, grads: &mut ControllerGrads, steps: usize) {
+    pub(crate) fn accumulate(
+        &self,
+        c: &CompiledController,
+        grads: &mut ControllerGrads,
+        steps: usize,
+    ) {
         match self.lanes {
             1 => self.accumulate_one(c, grads, steps),
             2 => self.accumulate_lanes::<2>(c, grads, steps),

@@ -192,11 +192,11 @@ pub struct M1Inputs {
 
 impl M1Inputs {
     /// The name of ŵ as an M1 input.
-    pub const W_HAT: &'static str = "w_hat";
+    pub(crate) const W_HAT: &'static str = "w_hat";
     /// The name of Δr as an M1 input.
-    pub const REFERENCE_CHANGE: &'static str = "reference_change";
+    pub(crate) const REFERENCE_CHANGE: &'static str = "reference_change";
     /// The lists of inputs M1 can have, as written in a config.
-    pub const NAMES: [&'static [&'static str]; 2] =
+    pub(crate) const NAMES: [&'static [&'static str]; 2] =
         [&[Self::W_HAT], &[Self::W_HAT, Self::REFERENCE_CHANGE]];
 
     /// M1 sees ŵ and Δr.
@@ -210,7 +210,7 @@ impl M1Inputs {
     }
 
     /// The inputs from their names (exactly one of [`Self::NAMES`]).
-    pub fn from_names<S: AsRef<str>>(names: &[S]) -> Result<Self, String> {
+    pub(crate) fn from_names<S: AsRef<str>>(names: &[S]) -> Result<Self, String> {
         let given: Vec<&str> = names.iter().map(AsRef::as_ref).collect();
         match Self::NAMES.iter().position(|n| *n == given.as_slice()) {
             Some(i) => Ok(Self {
@@ -225,7 +225,7 @@ impl M1Inputs {
     }
 
     /// ŵ alone (the paper's M1, the default).
-    pub fn is_w_hat_only(&self) -> bool {
+    pub(crate) fn is_w_hat_only(&self) -> bool {
         !self.reference_change
     }
 
@@ -266,7 +266,7 @@ pub struct M2Inputs {
 
 impl M2Inputs {
     /// The lists of inputs M2 can have, as written in a config.
-    pub const NAMES: [&'static [&'static str]; 2] = [
+    pub(crate) const NAMES: [&'static [&'static str]; 2] = [
         &["w_hat", "reference"],
         &["w_hat", "reference", "relative_positions"],
     ];
@@ -282,7 +282,7 @@ impl M2Inputs {
     }
 
     /// The inputs from their names (exactly one of [`Self::NAMES`]).
-    pub fn from_names<S: AsRef<str>>(names: &[S]) -> Result<Self, String> {
+    pub(crate) fn from_names<S: AsRef<str>>(names: &[S]) -> Result<Self, String> {
         let given: Vec<&str> = names.iter().map(AsRef::as_ref).collect();
         match Self::NAMES.iter().position(|n| *n == given.as_slice()) {
             Some(i) => Ok(Self {
@@ -297,14 +297,14 @@ impl M2Inputs {
     }
 
     /// [ŵ, r] (the paper's M2, the default).
-    pub fn is_paper(&self) -> bool {
+    pub(crate) fn is_paper(&self) -> bool {
         !self.relative_positions
     }
 
     /// How many inputs M2 receives after [ŵ, r] for a reference (and output) of
     /// `reference_dim` components: N(N − 1) relative coordinates of N = `reference_dim`/2
     /// planar agents.
-    pub fn extra_len(self, reference_dim: usize) -> usize {
+    pub(crate) fn extra_len(self, reference_dim: usize) -> usize {
         let agents = reference_dim / 2;
         if self.relative_positions {
             agents * agents.saturating_sub(1)
@@ -401,7 +401,7 @@ impl M1 {
 
     /// Gradients of the implicit matrices pulled back to the free parameters, flattened in
     /// the order of [`Self::tensors`].
-    pub fn param_grads_flat(&self, ig: &ImplicitGrads) -> Vec<f64> {
+    pub(crate) fn param_grads_flat(&self, ig: &ImplicitGrads) -> Vec<f64> {
         let mut v = Vec::with_capacity(self.num_params());
         match self {
             M1::Contractive(r) => r

@@ -77,7 +77,7 @@ fn exp_parts(x: __m512d) -> (__m512d, __m512d) {
 /// The CPU must have avx512f.
 #[target_feature(enable = "avx512f")]
 #[inline]
-pub unsafe fn exp8(a: &mut [f64; 8]) {
+pub(crate) unsafe fn exp8(a: &mut [f64; 8]) {
     unsafe {
         let (s, q) = exp_parts(_mm512_loadu_pd(a.as_ptr()));
         _mm512_storeu_pd(a.as_mut_ptr(), fma(s, q, s));
@@ -90,7 +90,7 @@ pub unsafe fn exp8(a: &mut [f64; 8]) {
 /// The CPU must have avx512f.
 #[target_feature(enable = "avx512f")]
 #[inline]
-pub unsafe fn sigmoid8(a: &mut [f64; 8]) {
+pub(crate) unsafe fn sigmoid8(a: &mut [f64; 8]) {
     unsafe {
         let z = _mm512_loadu_pd(a.as_ptr());
         // −z: the sign bit flipped, as f64's negation.
@@ -111,7 +111,7 @@ pub unsafe fn sigmoid8(a: &mut [f64; 8]) {
 /// The CPU must have avx512f.
 #[target_feature(enable = "avx512f")]
 #[inline]
-pub unsafe fn tanh8(a: &mut [f64; 8]) {
+pub(crate) unsafe fn tanh8(a: &mut [f64; 8]) {
     unsafe {
         let x = _mm512_loadu_pd(a.as_ptr());
         let bits = _mm512_castpd_si512(x);

@@ -110,20 +110,20 @@ use crate::core::lanes::kernels;
 
 /// `v ← 1/(1 + e⁻ᵛ)` elementwise; the same values as [`sigmoid`].
 #[inline]
-pub fn sigmoid_slice(v: &mut [f64]) {
+pub(crate) fn sigmoid_slice(v: &mut [f64]) {
     dispatch!(sigmoid_slice(v))
 }
 
 /// `v ← tanh v` elementwise; the same values as [`tanh`].
 #[inline]
-pub fn tanh_slice(v: &mut [f64]) {
+pub(crate) fn tanh_slice(v: &mut [f64]) {
     dispatch!(tanh_slice(v))
 }
 
 /// `v ← eᵛ` for the L lanes of one element ([`crate::core::lanes`]); the same values as
 /// [`exp`]. Eight lanes are one block kernel.
 #[inline]
-pub fn exp_lanes<const L: usize>(v: &mut [f64; L]) {
+pub(crate) fn exp_lanes<const L: usize>(v: &mut [f64; L]) {
     dispatch!(exp_lanes::<L>(v))
 }
 

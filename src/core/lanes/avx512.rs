@@ -58,7 +58,7 @@ fn store(dst: &mut [f64; 8], v: __m512d) {
 /// The CPU must have avx512f.
 #[target_feature(enable = "avx512f")]
 #[inline]
-pub unsafe fn gemv(y: &mut [[f64; 8]], init: Init<'_>, a_cm: &[f64], x: &[[f64; 8]]) {
+pub(crate) unsafe fn gemv(y: &mut [[f64; 8]], init: Init<'_>, a_cm: &[f64], x: &[[f64; 8]]) {
     let rows = y.len();
     macro_rules! fixed {
         ($($r:literal)*) => {
@@ -135,7 +135,7 @@ fn block<const B: usize>(
 /// # Safety
 /// The CPU must have avx512f.
 #[target_feature(enable = "avx512f")]
-pub unsafe fn add_gt_a(
+pub(crate) unsafe fn add_gt_a(
     c: &mut [f64],
     ldc: usize,
     col0: usize,

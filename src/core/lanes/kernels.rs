@@ -52,7 +52,7 @@ pub enum Kernels {
 }
 
 /// The environment variable that forces a build.
-pub const ENV: &str = "RPB_KERNELS";
+pub(crate) const ENV: &str = "RPB_KERNELS";
 
 /// Why a build cannot be used.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -177,7 +177,7 @@ impl Kernels {
     }
 
     /// The widest build this CPU runs.
-    pub fn detected() -> Kernels {
+    pub(crate) fn detected() -> Kernels {
         *Kernels::ALL
             .iter()
             .rev()

@@ -25,7 +25,7 @@ pub mod kernels;
 pub use kernels::{Kernels, KernelsError};
 
 /// L values of one element, one per rollout of a block.
-pub type Lane<const L: usize> = [f64; L];
+pub(crate) type Lane<const L: usize> = [f64; L];
 
 /// A flat buffer of `len · L` values as `len` lane vectors.
 #[inline]
@@ -37,7 +37,7 @@ pub fn lanes<const L: usize>(v: &[f64]) -> &[[f64; L]] {
 
 /// [`lanes`], writable.
 #[inline]
-pub fn lanes_mut<const L: usize>(v: &mut [f64]) -> &mut [[f64; L]] {
+pub(crate) fn lanes_mut<const L: usize>(v: &mut [f64]) -> &mut [[f64; L]] {
     let (chunks, rest) = v.as_chunks_mut::<L>();
     debug_assert!(rest.is_empty(), "a lane buffer's length is a multiple of L");
     chunks
@@ -45,7 +45,7 @@ pub fn lanes_mut<const L: usize>(v: &mut [f64]) -> &mut [[f64; L]] {
 
 /// What the accumulators of a [`gemv`] start from.
 #[derive(Clone, Copy)]
-pub enum Init<'a> {
+pub(crate) enum Init<'a> {
     /// y itself (y += A x).
     Add,
     /// zero (y = A x).
@@ -62,7 +62,12 @@ pub enum Init<'a> {
 /// count; the additions of a column go to independent accumulators); with more lanes, rows
 /// go in register blocks of 8 (L ≤ 4) or 4 (L = 8) rows × L lanes.
 #[inline]
-pub fn gemv<const L: usize>(y: &mut [[f64; L]], init: Init<'_>, a_cm: &[f64], x: &[[f64; L]]) {
+pub(crate) fn gemv<const L: usize>(
+    y: &mut [[f64; L]],
+    init: Init<'_>,
+    a_cm: &[f64],
+    x: &[[f64; L]],
+) {
     debug_assert_eq!(a_cm.len(), y.len() * x.len());
     if let Init::Bias(b) = init {
         debug_assert_eq!(b.len(), y.len());
@@ -155,7 +160,7 @@ impl<'a, const L: usize> LaneView<'a, L> {
 /// Register tiles of 2 × 4 entries (eight named L-lane accumulators: named, so that they stay
 /// in vector registers), then single entries at the edges.
 #[inline]
-pub fn add_gt_a<const L: usize>(
+pub(crate) fn add_gt_a<const L: usize>(
     c: &mut [f64],
     ldc: usize,
     col0: usize,
@@ -178,7 +183,7 @@ fn fma_lanes<const L: usize>(acc: &mut [f64; L], x: &[f64; L], y: &[f64; L]) {
 /// `out += Σₜ Σ_q gₜ,q` (the bias gradients): per element, over t in order per lane, then the
 /// lanes in order.
 #[inline]
-pub fn add_col_sums<const L: usize>(out: &mut [f64], g: LaneView<'_, L>) {
+pub(crate) fn add_col_sums<const L: usize>(out: &mut [f64], g: LaneView<'_, L>) {
     dispatch!(add_col_sums::<L>(out, g))
 }
 

@@ -43,13 +43,13 @@ impl Conditioned {
     }
 
     /// c²: the solver's γ² times c² is the caller's.
-    pub fn gamma_sq_scale(&self) -> f64 {
+    pub(crate) fn gamma_sq_scale(&self) -> f64 {
         self.output_scale * self.output_scale
     }
 
     /// The solver's (P̃, λ̃) in the caller's coordinates: P = c² T⁻ᵀ P̃ T⁻¹ (symmetrised),
     /// λ_i = c² λ̃_i / α_i² (clamped at 0).
-    pub fn unscale(&self, p: &Matrix, lambda: &[f64]) -> (Matrix, Vec<f64>) {
+    pub(crate) fn unscale(&self, p: &Matrix, lambda: &[f64]) -> (Matrix, Vec<f64>) {
         let c2 = self.gamma_sq_scale();
         let t_inv_t = self.t_inv.transpose();
         let mut p = symmetrised(&t_inv_t.matmul(&symmetrised(p)).matmul(&self.t_inv));

@@ -32,7 +32,7 @@ pub struct LurieDims {
 
 impl LurieDims {
     /// d = n + m + q, the size of v = (Δξ, Δu, Δφ) and of the LMI block.
-    pub fn lmi_size(&self) -> usize {
+    pub(crate) fn lmi_size(&self) -> usize {
         self.states + self.inputs + self.channels
     }
 }
@@ -64,7 +64,7 @@ impl LurieSystem {
     }
 
     /// Checks every shape, finiteness and s_i ≥ 0.
-    pub fn validate(&self) -> Result<LurieDims, LurieError> {
+    pub(crate) fn validate(&self) -> Result<LurieDims, LurieError> {
         let d = self.dims();
         let (n, m, p, q) = (d.states, d.inputs, d.outputs, d.channels);
         let shapes = [
@@ -100,7 +100,7 @@ impl LurieSystem {
 
     /// The linear system obtained with φ_i(z) = σ_i z (an admissible nonlinearity for
     /// σ_i ∈ [0, s_i]): (A + B_φ Σ C_z, B_u + B_φ Σ D_zu, C_y + D_yφ Σ C_z, D_yu + D_yφ Σ D_zu).
-    pub fn linearised(&self, sigma: &[f64]) -> (Matrix, Matrix, Matrix, Matrix) {
+    pub(crate) fn linearised(&self, sigma: &[f64]) -> (Matrix, Matrix, Matrix, Matrix) {
         assert_eq!(sigma.len(), self.slopes.len(), "one slope per channel");
         let mut bs = self.b_phi.clone();
         let mut ds = self.d_yphi.clone();

@@ -23,7 +23,7 @@ pub enum Domain {
 }
 
 impl Domain {
-    pub fn admits(self, v: f64) -> bool {
+    pub(crate) fn admits(self, v: f64) -> bool {
         v.is_finite()
             && match self {
                 Domain::Positive => v > 0.0,
@@ -33,7 +33,7 @@ impl Domain {
     }
 
     /// What [`Self::admits`], in words ("a finite value > 0").
-    pub fn describe(self) -> &'static str {
+    pub(crate) fn describe(self) -> &'static str {
         match self {
             Domain::Positive => "a finite value > 0",
             Domain::NonNegative => "a finite value ≥ 0",
@@ -44,7 +44,7 @@ impl Domain {
 
 impl BuiltinPlant {
     /// The constants that a mismatch may change, in a fixed order.
-    pub fn parameter_names(&self) -> Vec<String> {
+    pub(crate) fn parameter_names(&self) -> Vec<String> {
         let fixed = |names: &[&str]| names.iter().map(|s| s.to_string()).collect();
         match self {
             BuiltinPlant::Robots(_) => fixed(&super::robots::PARAMETERS),
@@ -65,7 +65,7 @@ impl BuiltinPlant {
     }
 
     /// The values a constant may take.
-    pub fn parameter_domain(&self, name: &str) -> Domain {
+    pub(crate) fn parameter_domain(&self, name: &str) -> Domain {
         match self {
             BuiltinPlant::Robots(_) if name == "mass" => Domain::Positive,
             BuiltinPlant::Robots(_) => Domain::NonNegative,
@@ -126,7 +126,7 @@ impl BuiltinPlant {
     }
 
     /// The constants' names for a message (the first few of a long list).
-    pub fn describe_names(&self) -> String {
+    pub(crate) fn describe_names(&self) -> String {
         let names = self.parameter_names();
         if names.len() <= 8 {
             names.join(", ")

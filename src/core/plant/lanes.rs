@@ -26,7 +26,7 @@ fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f64]) -> R) -> R {
 
 /// Lane q of lane vectors into a plain vector.
 #[inline]
-pub fn get_lane<const L: usize>(dst: &mut [f64], src: &[Lane<L>], q: usize) {
+pub(crate) fn get_lane<const L: usize>(dst: &mut [f64], src: &[Lane<L>], q: usize) {
     for (d, s) in dst.iter_mut().zip(src) {
         *d = s[q];
     }
@@ -34,7 +34,7 @@ pub fn get_lane<const L: usize>(dst: &mut [f64], src: &[Lane<L>], q: usize) {
 
 /// A plain vector into lane q of lane vectors.
 #[inline]
-pub fn set_lane<const L: usize>(dst: &mut [Lane<L>], src: &[f64], q: usize) {
+pub(crate) fn set_lane<const L: usize>(dst: &mut [Lane<L>], src: &[f64], q: usize) {
     for (d, s) in dst.iter_mut().zip(src) {
         d[q] = *s;
     }
@@ -51,7 +51,7 @@ fn split<const N: usize>(mut buf: &mut [f64], lens: [usize; N]) -> [&mut [f64]; 
 
 /// [`Plant::step_lanes`] by [`Plant::step_recorded`] lane by lane.
 #[allow(clippy::too_many_arguments)]
-pub fn step_per_lane<P: Plant + ?Sized, const L: usize>(
+pub(crate) fn step_per_lane<P: Plant + ?Sized, const L: usize>(
     plant: &P,
     x: &[Lane<L>],
     v: &[Lane<L>],
@@ -79,7 +79,7 @@ pub fn step_per_lane<P: Plant + ?Sized, const L: usize>(
 
 /// [`Plant::step_vjp_lanes`] by [`Plant::step_vjp_recorded`] lane by lane.
 #[allow(clippy::too_many_arguments)]
-pub fn step_vjp_per_lane<P: Plant + ?Sized, const L: usize>(
+pub(crate) fn step_vjp_per_lane<P: Plant + ?Sized, const L: usize>(
     plant: &P,
     x: &[Lane<L>],
     v: &[Lane<L>],
@@ -116,7 +116,7 @@ pub fn step_vjp_per_lane<P: Plant + ?Sized, const L: usize>(
 }
 
 /// [`Plant::output_lanes`] by [`Plant::output`] lane by lane.
-pub fn output_per_lane<P: Plant + ?Sized, const L: usize>(
+pub(crate) fn output_per_lane<P: Plant + ?Sized, const L: usize>(
     plant: &P,
     x: &[Lane<L>],
     y: &mut [Lane<L>],
@@ -133,7 +133,7 @@ pub fn output_per_lane<P: Plant + ?Sized, const L: usize>(
 }
 
 /// [`Plant::output_vjp_lanes`] by [`Plant::output_vjp`] lane by lane.
-pub fn output_vjp_per_lane<P: Plant + ?Sized, const L: usize>(
+pub(crate) fn output_vjp_per_lane<P: Plant + ?Sized, const L: usize>(
     plant: &P,
     x: &[Lane<L>],
     gy: &[Lane<L>],
@@ -155,7 +155,7 @@ pub fn output_vjp_per_lane<P: Plant + ?Sized, const L: usize>(
 /// [`Plant::output_lanes`] of a plant whose outputs are components of x
 /// ([`Plant::tracked`]).
 #[inline]
-pub fn output_tracked<const L: usize>(tracked: &[usize], x: &[Lane<L>], y: &mut [Lane<L>]) {
+pub(crate) fn output_tracked<const L: usize>(tracked: &[usize], x: &[Lane<L>], y: &mut [Lane<L>]) {
     for (yi, &i) in y.iter_mut().zip(tracked) {
         *yi = x[i];
     }
@@ -163,7 +163,11 @@ pub fn output_tracked<const L: usize>(tracked: &[usize], x: &[Lane<L>], y: &mut 
 
 /// [`Plant::output_vjp_lanes`] of such a plant.
 #[inline]
-pub fn output_vjp_tracked<const L: usize>(tracked: &[usize], gy: &[Lane<L>], gx: &mut [Lane<L>]) {
+pub(crate) fn output_vjp_tracked<const L: usize>(
+    tracked: &[usize],
+    gy: &[Lane<L>],
+    gx: &mut [Lane<L>],
+) {
     for (g, &i) in gy.iter().zip(tracked) {
         for q in 0..L {
             gx[i][q] += g[q];

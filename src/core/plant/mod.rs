@@ -306,7 +306,7 @@ impl BuiltinPlant {
     }
 
     /// The names of the kinds, in the order of the variants.
-    pub const KINDS: [&'static str; 4] = ["robots", "linear", "pendulum", "equations"];
+    pub(crate) const KINDS: [&'static str; 4] = ["robots", "linear", "pendulum", "equations"];
 
     /// Duration of one step, in seconds.
     pub fn time_step(&self) -> f64 {
@@ -329,7 +329,7 @@ impl BuiltinPlant {
     /// Refuses a plant whose base loop does not track: a linear loop that is not Schur
     /// stable, pendulums whose hanging set-point is unstable (the robots' loop is checked
     /// where its gains are made).
-    pub fn check_base_loop(&self) -> Result<(), PlantError> {
+    pub(crate) fn check_base_loop(&self) -> Result<(), PlantError> {
         match self {
             BuiltinPlant::Robots(_) => Ok(()),
             BuiltinPlant::Linear(l) => l.check_stable(),

@@ -98,7 +98,11 @@ impl RenGrads {
 
 impl CompiledRen {
     /// Derives the explicit model from implicit matrices (solves with E once).
-    pub fn from_implicit(dims: RenDims, convention: OutputConvention, imp: &ImplicitModel) -> Self {
+    pub(crate) fn from_implicit(
+        dims: RenDims,
+        convention: OutputConvention,
+        imp: &ImplicitModel,
+    ) -> Self {
         let d = dims;
         let (n, l, m, p) = (d.state, d.nl, d.input, d.output);
         let lu = imp.e.to_faer().partial_piv_lu();
@@ -158,7 +162,7 @@ impl CompiledRen {
     }
 
     /// Length of the step vector s = [ξ; u; w].
-    pub fn step_len(&self) -> usize {
+    pub(crate) fn step_len(&self) -> usize {
         self.dims.state + self.dims.input + self.dims.nl
     }
 
@@ -191,7 +195,7 @@ impl CompiledRen {
 
     /// The pre-activations z = Λ⁻¹(C1 ξ + D12 u) into the w block of s = [ξ; u; w].
     #[inline(always)]
-    pub fn chain_start<const L: usize>(&self, s: &mut [[f64; L]]) {
+    pub(crate) fn chain_start<const L: usize>(&self, s: &mut [[f64; L]]) {
         let RenDims {
             state: n,
             input: m,
@@ -208,7 +212,7 @@ impl CompiledRen {
     /// separated by a single multiply-add. Each zᵢ still sums its terms in the order
     /// j = 0, 1, … The branch-free tanh evaluates all lanes in one vector kernel.
     #[inline(always)]
-    pub fn chain_link<const L: usize>(&self, s: &mut [[f64; L]], j: usize) {
+    pub(crate) fn chain_link<const L: usize>(&self, s: &mut [[f64; L]], j: usize) {
         let RenDims {
             state: n,
             input: m,
@@ -231,7 +235,7 @@ impl CompiledRen {
 
     /// ξ⁺ and y from the completed s.
     #[inline(always)]
-    pub fn chain_end<const L: usize>(
+    pub(crate) fn chain_end<const L: usize>(
         &self,
         s: &[[f64; L]],
         xi_next: &mut [[f64; L]],
@@ -274,7 +278,7 @@ impl CompiledRen {
 
     /// [`Self::step_vjp`] for L rollouts in lockstep.
     #[inline(always)]
-    pub fn step_vjp_lanes<const L: usize>(
+    pub(crate) fn step_vjp_lanes<const L: usize>(
         &self,
         s: &[[f64; L]],
         gy: &[[f64; L]],
@@ -323,7 +327,7 @@ impl CompiledRen {
     /// Adds Σₜ of the explicit-matrix gradients over a recorded horizon: `s` (T × (n+in+l)),
     /// `xi_next` (T × n), and the cotangents `gy` (T × out), `g_xi` (T × n, totals as left by
     /// [`Self::step_vjp`]) and `gz` (T × l).
-    pub fn accumulate(&self, grads: &mut RenGrads, tape: &RenTape<'_>) {
+    pub(crate) fn accumulate(&self, grads: &mut RenGrads, tape: &RenTape<'_>) {
         let RenDims {
             state: n,
             input: m,
@@ -352,7 +356,7 @@ impl CompiledRen {
 
     /// [`Self::accumulate`] over the L rollouts of a lockstep block (lane tapes; the same
     /// layout per step as the one-rollout tape, each element L wide).
-    pub fn accumulate_lanes<const L: usize>(
+    pub(crate) fn accumulate_lanes<const L: usize>(
         &self,
         grads: &mut RenGrads,
         tape: &RenLaneTape<'_, L>,
@@ -391,7 +395,7 @@ impl CompiledRen {
     /// With G = E⁻ᵀ [dA | dB2 | dB1]: dF = G_A, dB2 = G_B2, dB1 = G_B1 and
     /// dE = −G [A B2 B1]ᵀ (from d(E⁻¹) = −E⁻ᵀ (·) E⁻ᵀ). The Λ scaling gives
     /// dΛᵢ = −Σⱼ (dM̃ᵢⱼ M̃ᵢⱼ)/Λᵢ over M̃ ∈ {Λ⁻¹C1, Λ⁻¹D11, Λ⁻¹D12}.
-    pub fn implicit_grads(&self, g: &RenGrads) -> ImplicitGrads {
+    pub(crate) fn implicit_grads(&self, g: &RenGrads) -> ImplicitGrads {
         let d = self.dims;
         let (n, l, m, p) = (d.state, d.nl, d.input, d.output);
         let k = n + m + l;
@@ -459,7 +463,7 @@ pub fn simulate(ren: &CompiledRen, inputs: &[Vec<f64>]) -> Vec<Vec<f64>> {
 
 /// Gradient of Σₜ ⟨cotangentₜ, yₜ⟩ over a sequence from ξ = 0: (explicit-matrix grads, input
 /// grads). For tests and the golden files; training records its own tape.
-pub fn sequence_grads(
+pub(crate) fn sequence_grads(
     ren: &CompiledRen,
     inputs: &[Vec<f64>],
     cotangents: &[Vec<f64>],

@@ -76,7 +76,7 @@ impl ContractiveParams {
     }
 
     /// The shapes of [`Self::tensors`] for dimensions `d`.
-    pub fn shapes(d: RenDims) -> [(usize, usize); 7] {
+    pub(crate) fn shapes(d: RenDims) -> [(usize, usize); 7] {
         let (n, l, m, p) = (d.state, d.nl, d.input, d.output);
         [
             (2 * n + l, 2 * n + l),
@@ -131,7 +131,7 @@ impl ContractiveRen {
     }
 
     /// H = XᵀX + εI.
-    pub fn h_matrix(&self) -> Matrix {
+    pub(crate) fn h_matrix(&self) -> Matrix {
         let x = &self.params.X;
         let mut h = x.transpose().matmul(x);
         for i in 0..h.rows() {
@@ -171,7 +171,7 @@ impl ContractiveRen {
     }
 
     /// Every implicit matrix (the free B2, C2, D21, D22, D12 included).
-    pub fn implicit_model(&self) -> ImplicitModel {
+    pub(crate) fn implicit_model(&self) -> ImplicitModel {
         let imp = self.implicit();
         let p = &self.params;
         ImplicitModel {
@@ -204,7 +204,7 @@ impl ContractiveRen {
 
     /// Pulls implicit-matrix gradients back to the free parameters: dH from the blocks
     /// ([`dh_from_implicit_grads`]), then dX = X (dH + dHᵀ), dY = ½(dE − dEᵀ).
-    pub fn param_grads(&self, ig: &ImplicitGrads) -> ContractiveParams {
+    pub(crate) fn param_grads(&self, ig: &ImplicitGrads) -> ContractiveParams {
         let (n, l) = (self.dims.state, self.dims.nl);
         let dh = dh_from_implicit_grads(ig, n, l, self.contraction_rate_lb);
         let dx = self.params.X.matmul(&sym_sum(&dh));

@@ -302,7 +302,7 @@ impl LipschitzRen {
     }
 
     /// Every implicit matrix, read off H (ᾱ = 1) plus the free B2, D12, C2, D21 and D22 = γN.
-    pub fn implicit_model(&self) -> ImplicitModel {
+    pub(crate) fn implicit_model(&self) -> ImplicitModel {
         let (n, l) = (self.dims.state, self.dims.nl);
         let Parts { h, d22, .. } = self.parts();
         let q = &self.params;
@@ -390,7 +390,7 @@ impl LipschitzRen {
 
     /// Pulls implicit-matrix gradients (from [`CompiledRen::implicit_grads`]) back to the
     /// free parameters; the formulas are in the module doc.
-    pub fn param_grads(&self, ig: &ImplicitGrads) -> LipschitzParams {
+    pub(crate) fn param_grads(&self, ig: &ImplicitGrads) -> LipschitzParams {
         let d = self.dims;
         let (n, l, m, p) = (d.state, d.nl, d.input, d.output);
         let g = self.gamma;

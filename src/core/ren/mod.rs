@@ -91,7 +91,7 @@ pub(crate) fn check_tensor_shapes(
 /// stepping, its VJP and the pull-back to these matrices ([`CompiledRen::implicit_grads`]) are
 /// shared.
 #[derive(Clone, Debug, PartialEq)]
-pub struct ImplicitModel {
+pub(crate) struct ImplicitModel {
     pub e: Matrix,
     pub f: Matrix,
     pub b1: Matrix,
@@ -107,12 +107,12 @@ pub struct ImplicitModel {
 
 /// Gradients with respect to the matrices of an [`ImplicitModel`] (same shapes; only the
 /// strictly lower part of `d11` is meaningful).
-pub type ImplicitGrads = ImplicitModel;
+pub(crate) type ImplicitGrads = ImplicitModel;
 
 /// The cotangent of H from those of the implicit matrices read off it: E = ½(H11 + ρ·H33 +
 /// Y − Yᵀ), F = H31, B1 = H32, Λ = ½ diag(H22), D11 = −strict_lower(H22), C1 = −H21 (blocks
 /// [n | l | n]; ρ = 1 for the Lipschitz REN). Only dH + dHᵀ matters to a symmetric H(·).
-pub fn dh_from_implicit_grads(ig: &ImplicitGrads, n: usize, l: usize, rho: f64) -> Matrix {
+pub(crate) fn dh_from_implicit_grads(ig: &ImplicitGrads, n: usize, l: usize, rho: f64) -> Matrix {
     let mut dh = Matrix::zeros(2 * n + l, 2 * n + l);
     let mut half_de = ig.e.clone();
     half_de.scale(0.5);
@@ -134,6 +134,6 @@ pub fn dh_from_implicit_grads(ig: &ImplicitGrads, n: usize, l: usize, rho: f64) 
 }
 
 /// a + aᵀ.
-pub fn sym_sum(a: &Matrix) -> Matrix {
+pub(crate) fn sym_sum(a: &Matrix) -> Matrix {
     Matrix::from_fn(a.rows(), a.cols(), |i, j| a[(i, j)] + a[(j, i)])
 }

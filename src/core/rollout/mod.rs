@@ -247,7 +247,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
     /// [`Self::simulate_block`], [`Self::simulate`]), so that it is compiled with each build's
     /// instructions ([`crate::core::lanes::kernels`]).
     #[inline(always)]
-    pub fn forward_step<const L: usize>(
+    pub(crate) fn forward_step<const L: usize>(
         &self,
         scs: &[&Scenario; L],
         t: usize,
@@ -443,7 +443,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         /// Simulates a block of L rollouts in lockstep, without a gradient or a record: each
         /// rollout's summary, the same bits as [`Self::simulate`] of it alone. Runs the build
         /// of the kernels that [`Kernels::active`] names.
-        pub fn simulate_block
+        pub(crate) fn simulate_block
             as [simulate_block_generic, simulate_block_avx2, simulate_block_avx512]
             => simulate_block_body<const L: usize>
             (&self, scs: &[&Scenario; L], horizon: usize) -> [RolloutSummary; L];
@@ -491,7 +491,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         /// explicit-form gradients are *added* into `grads`. `tape` is resized if it does not
         /// fit. Runs the build of the kernels that [`Kernels::active`] names (the same bits in
         /// every build).
-        pub fn gradient_block
+        pub(crate) fn gradient_block
             as [gradient_block_generic, gradient_block_avx2, gradient_block_avx512]
             => gradient_block_body<const L: usize>
             (

@@ -139,7 +139,7 @@ impl Tape {
 
     /// Whether this tape can hold `slots` steps of `lanes` rollouts of this problem (and
     /// their backward sweep).
-    pub fn fits<P: Plant>(
+    pub(crate) fn fits<P: Plant>(
         &self,
         plant: &P,
         controller: &CompiledController,

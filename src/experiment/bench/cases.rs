@@ -70,7 +70,7 @@ impl Problem {
     }
 
     /// The same problem (plant, loss, scenarios, horizon) with another controller.
-    pub fn with_controller(&self, controller: Controller) -> Self {
+    pub(crate) fn with_controller(&self, controller: Controller) -> Self {
         Self {
             plant: self.plant.clone(),
             loss: self.loss.clone(),
@@ -97,7 +97,7 @@ impl Problem {
     /// This problem with a disturbance of standard deviation `std` on every state component
     /// at every step: M2's input then changes at every step, and M2 is evaluated at every
     /// step (no shared evaluations).
-    pub fn with_disturbances(&self, std: f64, seed: u64) -> Self {
+    pub(crate) fn with_disturbances(&self, std: f64, seed: u64) -> Self {
         let mut rng = Rng::seed_from_u64(seed);
         let mut scenarios = self.scenarios.clone();
         for sc in &mut scenarios {
@@ -120,7 +120,7 @@ impl Problem {
 /// reference's change Δr when `spec`'s M1 receives ŵ alone, ŵ alone when it is reference-aware
 /// — drawn from `rng` (give it the seed of the suite's own controller), and a label for the
 /// bench's case names; `None` without an M1 (the base controller).
-pub fn m1_counterpart(
+pub(crate) fn m1_counterpart(
     spec: &ControllerSpec,
     state_dim: usize,
     reference_dim: usize,
@@ -168,7 +168,7 @@ pub fn gradient_rollout(p: &Problem) -> impl FnMut() + '_ {
 
 /// A lockstep block of 8 rollouts with their gradient (the kernels a training batch runs on),
 /// each call on the next 8 scenarios, as an epoch's blocks are.
-pub fn gradient_block8(p: &Problem) -> impl FnMut() + '_ {
+pub(crate) fn gradient_block8(p: &Problem) -> impl FnMut() + '_ {
     let compiled = p.controller.compile();
     let mut tape = Tape::new(&p.plant, &compiled, p.horizon, true, 8);
     let mut grads = ControllerGrads::zeros(&p.controller);
@@ -193,7 +193,7 @@ pub fn gradient_block8(p: &Problem) -> impl FnMut() + '_ {
 /// low; exact for constant references. The model is the plant, so the input layer's
 /// transposed product is not needed. Activations, the plant, the loss and Adam are not
 /// counted, so a rate against this figure understates the work done.
-pub fn counted_flops(p: &Problem) -> f64 {
+pub(crate) fn counted_flops(p: &Problem) -> f64 {
     let c = p.controller.compile();
     let mut ren_macs = 0usize;
     if let Some(ren) = &c.ren {
@@ -232,12 +232,12 @@ pub fn m2_evaluations(p: &Problem, compiled: &CompiledController) -> f64 {
 /// A [`Trainer`] on the benchmark problem. A tiny learning rate keeps the problem the same
 /// over many calls; a diverged step (it cannot happen on this problem) would only skip the
 /// update.
-pub fn trainer(p: &Problem) -> Trainer {
+pub(crate) fn trainer(p: &Problem) -> Trainer {
     Trainer::fresh(p.controller.clone(), AdamConfig::default())
 }
 
 /// One full training step on `batch` (see [`Trainer::step`]).
-pub fn train_step(trainer: &mut Trainer, p: &Problem, batch: &[Scenario]) {
+pub(crate) fn train_step(trainer: &mut Trainer, p: &Problem, batch: &[Scenario]) {
     let summary = trainer.step(&p.plant, &p.plant, &p.loss, batch, p.horizon, 1e-9);
     std::hint::black_box(summary.ok());
 }

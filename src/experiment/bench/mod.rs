@@ -32,7 +32,7 @@ pub struct Suite {
 }
 
 /// `configs/mountain.toml`, built into rpb: `rpb bench` times its epoch too.
-pub const MOUNTAIN_TOML: &str = include_str!("../../../configs/mountain.toml");
+pub(crate) const MOUNTAIN_TOML: &str = include_str!("../../../configs/mountain.toml");
 
 impl Suite {
     /// The paper's sizes (REN n = l = 8, MLP 12→15→20→14→4, T = 100) on 256 corridor
@@ -66,7 +66,7 @@ impl Suite {
     }
 
     /// A config's plant, loss, controller architecture, horizon, training set and batch size.
-    pub fn from_experiment(exp: &Experiment) -> Result<Self, String> {
+    pub(crate) fn from_experiment(exp: &Experiment) -> Result<Self, String> {
         let scenarios = scenario_set(&exp.data, exp.seed, SetKind::Train)?;
         let spec: ControllerSpec = exp.controller.clone();
         let controller = Controller::random(
@@ -330,7 +330,7 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
 }
 
 /// The rows of [`table`] alone, aligned with its header.
-pub fn table_rows(rows: &[Row]) -> String {
+pub(crate) fn table_rows(rows: &[Row]) -> String {
     let unit = |x: f64| {
         if x < 1e-3 {
             format!("{:.1} µs", x * 1e6)

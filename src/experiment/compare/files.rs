@@ -48,7 +48,7 @@ impl Comparison {
 
     /// compare.csv: one row per controller — its label, its variant (base, bpb, rpb) — and
     /// every metric as a column (the mean over seeds).
-    pub fn write_csv(&self, path: &Path) -> anyhow::Result<()> {
+    pub(crate) fn write_csv(&self, path: &Path) -> anyhow::Result<()> {
         let Some((_, first)) = self.groups.first().and_then(|g| g.members.first()) else {
             return Ok(());
         };
@@ -73,7 +73,7 @@ impl Comparison {
 
     /// aggregate.csv (controller, metric, n, mean, std, min, max, ci95_low, ci95_high) and
     /// per_seed.csv (controller, seed, metric, value), long format.
-    pub fn write_seed_csvs(&self, dir: &Path) -> anyhow::Result<()> {
+    pub(crate) fn write_seed_csvs(&self, dir: &Path) -> anyhow::Result<()> {
         let Some((_, first)) = self.groups.first().and_then(|g| g.members.first()) else {
             return Ok(());
         };

@@ -35,7 +35,7 @@ use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
-pub struct RawController {
+pub(crate) struct RawController {
     pub variant: S<Variant>,
     /// "contractive" (the paper) or "lipschitz" (a γ-REN, incremental ℓ2 gain ≤ gamma).
     pub m1: S<M1Kind>,

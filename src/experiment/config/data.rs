@@ -60,11 +60,11 @@ use serde::{Deserialize, Serialize};
 
 /// The default seed of the validation and test sets: the paper code's seed, so that the
 /// paper's configs (experiment.seed = 5) keep their test scenarios.
-pub const DEFAULT_TEST_SEED: u64 = 5;
+pub(crate) const DEFAULT_TEST_SEED: u64 = 5;
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
-pub struct RawData {
+pub(crate) struct RawData {
     pub horizon: S<usize>,
     pub eval_horizon: S<usize>,
     pub train: S<usize>,
@@ -84,7 +84,7 @@ pub struct RawData {
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
-pub struct RawReference {
+pub(crate) struct RawReference {
     /// "fixed" (targets) or "box" (x, y, min_separation).
     pub kind: S<String>,
     pub targets: S<Vec<Vec<f64>>>,

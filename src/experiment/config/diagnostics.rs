@@ -123,7 +123,7 @@ fn window(line: &str, col: usize) -> (String, usize) {
     (shown, col)
 }
 
-pub struct Checker {
+pub(crate) struct Checker {
     pub issues: Vec<Issue>,
     /// The config's text (what the spans point into), for places inside string values.
     pub text: String,
@@ -158,7 +158,13 @@ impl Checker {
     }
 
     /// A key that belongs to other plant kinds than `kind` (`kinds`: those it belongs to).
-    pub fn foreign_key(&mut self, span: Range<usize>, key: &str, kinds: &[&str], kind: &str) {
+    pub(crate) fn foreign_key(
+        &mut self,
+        span: Range<usize>,
+        key: &str,
+        kinds: &[&str],
+        kind: &str,
+    ) {
         let owners = if kinds.is_empty() {
             "of no plant kind".to_string()
         } else {
@@ -193,7 +199,7 @@ impl Checker {
     }
 
     /// A required key of a table written at `table` (reported there when missing).
-    pub fn get_in<'a, T>(
+    pub(crate) fn get_in<'a, T>(
         &mut self,
         v: &'a S<T>,
         key: &str,
@@ -213,7 +219,13 @@ impl Checker {
         v.as_ref()
     }
 
-    pub fn float(&mut self, v: &S<f64>, key: &str, ok: impl Fn(f64) -> bool, expect: &str) -> f64 {
+    pub(crate) fn float(
+        &mut self,
+        v: &S<f64>,
+        key: &str,
+        ok: impl Fn(f64) -> bool,
+        expect: &str,
+    ) -> f64 {
         let Some(s) = self.get(v, key) else {
             return f64::NAN;
         };
@@ -235,7 +247,7 @@ impl Checker {
     }
 
     /// An optional key that, when given, must be a positive finite number.
-    pub fn optional_positive(
+    pub(crate) fn optional_positive(
         &mut self,
         v: &S<f64>,
         key: &str,
@@ -277,7 +289,7 @@ impl Checker {
 /// is tried on the text; after each schema error the offending entry is blanked out (bytes
 /// replaced by spaces, so that every other offset stays valid) and the parse is tried again.
 /// Returns the value parsed from the remaining text (if it parses) with every issue found.
-pub fn parse_all<T: serde::de::DeserializeOwned>(text: &str) -> (Option<T>, Vec<Issue>) {
+pub(crate) fn parse_all<T: serde::de::DeserializeOwned>(text: &str) -> (Option<T>, Vec<Issue>) {
     if let Err(e) = text.parse::<toml::Table>() {
         let message = e.message().trim().to_string();
         let help = if message.contains("too large") || message.contains("too small") {
@@ -317,7 +329,7 @@ pub fn parse_all<T: serde::de::DeserializeOwned>(text: &str) -> (Option<T>, Vec<
 }
 
 /// The dotted key at byte `offset`: the table header above it and the key on its line.
-pub fn key_path_at(text: &str, offset: usize) -> String {
+pub(crate) fn key_path_at(text: &str, offset: usize) -> String {
     let offset = offset.min(text.len());
     let line_start = text[..offset].rfind('\n').map_or(0, |i| i + 1);
     let line = text[line_start..].lines().next().unwrap_or("");
@@ -513,7 +525,7 @@ fn quoted(names: &[String]) -> String {
 }
 
 /// The candidate closest to `word`, if it is close (at most 2 edits, or a shared prefix).
-pub fn closest<'a>(word: &str, candidates: &'a [String]) -> Option<&'a String> {
+pub(crate) fn closest<'a>(word: &str, candidates: &'a [String]) -> Option<&'a String> {
     candidates
         .iter()
         .map(|c| (strsim::damerau_levenshtein(word, c), c))
@@ -523,7 +535,7 @@ pub fn closest<'a>(word: &str, candidates: &'a [String]) -> Option<&'a String> {
 }
 
 /// Issues in file order; those without a position (derived values) last.
-pub fn sort_issues(issues: &mut [Issue]) {
+pub(crate) fn sort_issues(issues: &mut [Issue]) {
     issues.sort_by_key(|is| {
         is.span
             .as_ref()

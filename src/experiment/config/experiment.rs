@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
-pub struct RawExperiment {
+pub(crate) struct RawExperiment {
     pub name: S<String>,
     pub seed: S<u64>,
 }
@@ -57,7 +57,7 @@ impl RawExperiment {
 /// compare label, a sweep point): ASCII letters, digits, `-`, `_`, `.`, `+`, not starting
 /// with `.`, 1 to 100 characters. Names from configs and checkpoints pass this before they
 /// become paths.
-pub fn check_name(name: &str) -> Result<(), String> {
+pub(crate) fn check_name(name: &str) -> Result<(), String> {
     if name.is_empty() {
         return Err("it is empty".into());
     }

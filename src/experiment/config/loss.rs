@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
-pub struct RawLoss {
+pub(crate) struct RawLoss {
     pub q: S<f64>,
     pub q_speed: S<f64>,
     pub alpha_u: S<f64>,
@@ -36,7 +36,7 @@ pub struct RawLoss {
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
-pub struct RawLimit {
+pub(crate) struct RawLimit {
     pub state: S<usize>,
     pub min: S<f64>,
     pub max: S<f64>,
@@ -45,11 +45,11 @@ pub struct RawLimit {
 }
 
 /// Default weight of a soft box constraint.
-pub const LIMIT_WEIGHT: f64 = 1000.0;
+pub(crate) const LIMIT_WEIGHT: f64 = 1000.0;
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
-pub struct RawObstacle {
+pub(crate) struct RawObstacle {
     pub center: S<Vec<f64>>,
     pub cov: S<Vec<f64>>,
     pub radius: S<f64>,

@@ -16,7 +16,7 @@
 
 pub mod controller;
 pub mod data;
-pub mod diagnostics;
+pub(crate) mod diagnostics;
 pub mod experiment;
 pub mod loss;
 pub mod overrides;
@@ -39,7 +39,7 @@ use toml::Spanned;
 /// The whole file, section by section (every section optional).
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
-pub struct RawConfig {
+pub(crate) struct RawConfig {
     pub experiment: Option<experiment::RawExperiment>,
     pub plant: Option<plant::RawPlant>,
     pub base_controller: Option<plant::RawBaseController>,
@@ -53,7 +53,7 @@ pub struct RawConfig {
 impl RawConfig {
     /// Fills every missing key with its default. `stem` names the experiment if the file
     /// does not.
-    pub fn resolve(mut self, stem: &str) -> RawConfig {
+    pub(crate) fn resolve(mut self, stem: &str) -> RawConfig {
         self.experiment
             .get_or_insert_with(Default::default)
             .resolve(stem);
@@ -113,7 +113,7 @@ impl RawConfig {
 
     /// The resolved config as TOML text (what `config.toml` in a run folder holds), compact
     /// ([`compact_toml`]).
-    pub fn to_toml(&self) -> String {
+    pub(crate) fn to_toml(&self) -> String {
         compact_toml(&toml::to_string(self).expect("a config always serialises"))
     }
 
@@ -330,7 +330,7 @@ impl Experiment {
 
     /// Whether two experiments are the same apart from the number of epochs (what may change
     /// when a run is resumed).
-    pub fn same_except_epochs(&self, other: &Experiment) -> bool {
+    pub(crate) fn same_except_epochs(&self, other: &Experiment) -> bool {
         let norm = |e: &Experiment| {
             let mut e = e.clone();
             e.training.epochs = 0;
@@ -346,7 +346,7 @@ impl Experiment {
     }
 
     /// The same experiment on another true plant (`--mismatch`).
-    pub fn with_true_plant(&self, plant: BuiltinPlant) -> Experiment {
+    pub(crate) fn with_true_plant(&self, plant: BuiltinPlant) -> Experiment {
         Experiment {
             true_plant: Some(plant),
             ..self.clone()
@@ -366,7 +366,7 @@ impl Experiment {
 
 /// `text` (TOML) with every array of numbers or strings on one line, `[15, 20, 14]`, and
 /// every array of arrays (a matrix) one row per line.
-pub fn compact_toml(text: &str) -> String {
+pub(crate) fn compact_toml(text: &str) -> String {
     fn array(a: &mut toml_edit::Array) {
         a.fmt();
         if a.iter().any(|v| v.is_array()) {

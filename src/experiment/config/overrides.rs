@@ -44,7 +44,7 @@ impl Set {
 }
 
 /// `text` with every override applied (in order; a later one wins).
-pub fn apply(text: &str, sets: &[Set]) -> Result<String, String> {
+pub(crate) fn apply(text: &str, sets: &[Set]) -> Result<String, String> {
     if sets.is_empty() {
         return Ok(text.to_string());
     }

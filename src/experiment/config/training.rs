@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
-pub struct RawTraining {
+pub(crate) struct RawTraining {
     pub epochs: S<usize>,
     pub batch_size: S<usize>,
     pub learning_rate: S<f64>,
@@ -40,7 +40,7 @@ pub struct RawTraining {
 /// is mass · (1 + U[−0.3, 0.3])); the constants not given keep their nominal value.
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
-pub struct RawPlantFamily {
+pub(crate) struct RawPlantFamily {
     pub mass_change: S<Vec<f64>>,
     pub k_change: S<Vec<f64>>,
     pub b_change: S<Vec<f64>>,
@@ -175,7 +175,7 @@ pub struct TrainingSpec {
 
 impl TrainingSpec {
     /// The learning rate over the run.
-    pub fn schedule(&self) -> LrSchedule {
+    pub(crate) fn schedule(&self) -> LrSchedule {
         LrSchedule {
             initial: self.adam.lr,
             final_lr: self.lr_final,

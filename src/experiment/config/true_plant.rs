@@ -20,7 +20,7 @@ use std::ops::Range;
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
-pub struct RawTruePlant {
+pub(crate) struct RawTruePlant {
     pub mass: S<f64>,
     pub mass_change: S<f64>,
     pub k: S<f64>,

@@ -21,7 +21,7 @@ pub const CHECKPOINT_FORMAT: &str = "rpb-checkpoint";
 /// every field.
 pub const CHECKPOINT_VERSION: u32 = 3;
 /// The oldest version [`Checkpoint::load`] reads.
-pub const OLDEST_CHECKPOINT_VERSION: u32 = 1;
+pub(crate) const OLDEST_CHECKPOINT_VERSION: u32 = 1;
 
 /// A training checkpoint (also the format of `best.json`).
 ///
@@ -215,7 +215,7 @@ impl Checkpoint {
 
 /// Checks that a controller fits an experiment (dimensions and architecture); `path` names
 /// the checkpoint it came from.
-pub fn check_fits(controller: &Controller, exp: &Experiment, path: &Path) -> Result<()> {
+pub(crate) fn check_fits(controller: &Controller, exp: &Experiment, path: &Path) -> Result<()> {
     controller
         .check(exp.state_dim(), exp.reference_dim())
         .map_err(|e| {

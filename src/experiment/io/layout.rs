@@ -33,70 +33,70 @@ pub const RESULTS: &str = "results";
 /// A training run (`rpb train`).
 pub mod run {
     /// The resolved config the run was trained with.
-    pub const CONFIG: &str = "config.toml";
+    pub(crate) const CONFIG: &str = "config.toml";
     /// The last checkpoint (resumable).
-    pub const CHECKPOINT: &str = "checkpoint.json";
+    pub(crate) const CHECKPOINT: &str = "checkpoint.json";
     /// The checkpoint of the best validation loss (what `eval` and the others read).
-    pub const BEST: &str = "best.json";
+    pub(crate) const BEST: &str = "best.json";
     /// One row per epoch.
-    pub const LOSS_CURVE: &str = "loss_curve.csv";
+    pub(crate) const LOSS_CURVE: &str = "loss_curve.csv";
     /// The lines `train` prints, appended.
-    pub const LOG: &str = "train.log";
+    pub(crate) const LOG: &str = "train.log";
     /// The sub-folder of the run's evaluation.
-    pub const EVAL_DIR: &str = "eval";
+    pub(crate) const EVAL_DIR: &str = "eval";
     /// The checkpoints a run folder gives when named on the command line, in this order.
     pub const CHECKPOINTS: [&str; 2] = [BEST, CHECKPOINT];
 }
 
 /// An evaluation (`rpb eval`).
 pub mod evaluation {
-    pub const METRICS_JSON: &str = "metrics.json";
-    pub const METRICS_CSV: &str = "metrics.csv";
+    pub(crate) const METRICS_JSON: &str = "metrics.json";
+    pub(crate) const METRICS_CSV: &str = "metrics.csv";
     /// Outputs, references and offsets (robots: positions).
-    pub const TRAJECTORIES: &str = "trajectories.csv";
+    pub(crate) const TRAJECTORIES: &str = "trajectories.csv";
     /// The states of plants other than the robots.
-    pub const STATES: &str = "states.csv";
-    pub const OBSTACLES: &str = "obstacles.csv";
-    pub const LIMITS: &str = "limits.csv";
+    pub(crate) const STATES: &str = "states.csv";
+    pub(crate) const OBSTACLES: &str = "obstacles.csv";
+    pub(crate) const LIMITS: &str = "limits.csv";
     /// Every test scenario at full precision.
-    pub const SCENARIOS: &str = "scenarios.csv";
+    pub(crate) const SCENARIOS: &str = "scenarios.csv";
 }
 
 /// A comparison (`rpb compare`); its per-controller files are [`super::labelled`] names of
 /// [`super::evaluation`]'s.
 pub mod comparison {
-    pub const TABLE_MD: &str = "compare.md";
-    pub const TABLE_CSV: &str = "compare.csv";
+    pub(crate) const TABLE_MD: &str = "compare.md";
+    pub(crate) const TABLE_CSV: &str = "compare.csv";
     /// A sweep's comparison: every seed's metrics, and their statistics over seeds.
-    pub const PER_SEED: &str = "per_seed.csv";
-    pub const AGGREGATE: &str = "aggregate.csv";
+    pub(crate) const PER_SEED: &str = "per_seed.csv";
+    pub(crate) const AGGREGATE: &str = "aggregate.csv";
 }
 
 /// A sweep (`rpb sweep`).
 pub mod sweep {
     /// The plan: the base config, the grid and the seeds.
-    pub const PLAN: &str = "sweep.toml";
+    pub(crate) const PLAN: &str = "sweep.toml";
     /// The Slurm array script (`--emit slurm`).
     pub const SBATCH: &str = "sbatch.sh";
     /// The sub-folder of the sweep's comparison.
-    pub const COMPARE_DIR: &str = "compare";
+    pub(crate) const COMPARE_DIR: &str = "compare";
     /// The prefix of a seed's run folder, `seed<k>`.
-    pub const SEED_PREFIX: &str = "seed";
+    pub(crate) const SEED_PREFIX: &str = "seed";
 
     /// The run folder of training seed `k` in a grid point's folder.
-    pub fn seed_dir(k: u64) -> String {
+    pub(crate) fn seed_dir(k: u64) -> String {
         format!("{SEED_PREFIX}{k}")
     }
 }
 
 /// `rpb certify`.
 pub mod certificate {
-    pub const FILE: &str = "certificate.json";
+    pub(crate) const FILE: &str = "certificate.json";
 }
 
 /// `rpb export`.
 pub mod export {
-    pub const SAFETENSORS: &str = "controller.safetensors";
+    pub(crate) const SAFETENSORS: &str = "controller.safetensors";
     pub const JSON: &str = "controller.json";
 }
 
@@ -104,7 +104,7 @@ pub mod export {
 /// own is allowed in every output folder); those of one controller are [`super::labelled`].
 pub mod figures {
     /// The extension of every figure.
-    pub const EXT: &str = "svg";
+    pub(crate) const EXT: &str = "svg";
     pub const LOSS_CURVE: &str = "loss_curve.svg";
     /// A sweep's validation losses of every seed, and its metrics over seeds.
     pub const LOSS_CURVES: &str = "loss_curves.svg";
@@ -122,7 +122,7 @@ pub mod figures {
     }
 
     /// Whether `name` is a figure's file name.
-    pub fn is_figure(name: &str) -> bool {
+    pub(crate) fn is_figure(name: &str) -> bool {
         name.strip_suffix(EXT).is_some_and(|s| s.ends_with('.'))
     }
 }
@@ -134,7 +134,7 @@ pub mod bench {
 
 /// `name` with `suffix` before its extension: `with_suffix("trajectories.csv", "_rpb")` is
 /// `trajectories_rpb.csv`; an empty suffix gives `name`.
-pub fn with_suffix(name: &str, suffix: &str) -> String {
+pub(crate) fn with_suffix(name: &str, suffix: &str) -> String {
     match name.rsplit_once('.') {
         Some((stem, ext)) => format!("{stem}{suffix}.{ext}"),
         None => format!("{name}{suffix}"),
@@ -149,7 +149,7 @@ pub fn labelled(name: &str, label: &str) -> String {
 
 /// Whether `file` is `name` of some labelled controller (`trajectories_<label>.csv` for
 /// `trajectories.csv`; not `name` itself).
-pub fn is_labelled(file: &str, name: &str) -> bool {
+pub(crate) fn is_labelled(file: &str, name: &str) -> bool {
     let (stem, ext) = name.rsplit_once('.').unwrap_or((name, ""));
     file.strip_prefix(stem)
         .and_then(|rest| rest.strip_prefix('_'))
@@ -164,9 +164,9 @@ pub fn is_suffixed(file: &str, name: &str) -> bool {
 }
 
 /// The marker file of an rpb output folder.
-pub const MARKER: &str = ".rpb-output";
+pub(crate) const MARKER: &str = ".rpb-output";
 /// Written into a staging folder once its content is complete, before it is moved in.
-pub const SEALED: &str = ".rpb-sealed";
+pub(crate) const SEALED: &str = ".rpb-sealed";
 
 /// What an output folder holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -184,7 +184,7 @@ pub enum OutputKind {
 
 impl OutputKind {
     /// "a run", "an evaluation", … for messages.
-    pub fn article(self) -> &'static str {
+    pub(crate) fn article(self) -> &'static str {
         match self {
             OutputKind::Run => "a run",
             OutputKind::Evaluation => "an evaluation",
@@ -232,7 +232,7 @@ impl OutputKind {
 
     /// The files rpb writes once per controller into a folder of this kind, as
     /// [`labelled`] names of these.
-    pub fn labelled_files(self) -> &'static [&'static str] {
+    pub(crate) fn labelled_files(self) -> &'static [&'static str] {
         match self {
             OutputKind::Comparison => &[
                 evaluation::TRAJECTORIES,
@@ -245,7 +245,7 @@ impl OutputKind {
 
     /// Whether rpb writes a regular file of this name into a folder of this kind (figures
     /// aside: those are recognised by their content).
-    pub fn allows_file(self, name: &str) -> bool {
+    pub(crate) fn allows_file(self, name: &str) -> bool {
         self.files().contains(&name) || self.labelled_files().iter().any(|f| is_labelled(name, f))
     }
 
@@ -267,7 +267,7 @@ impl OutputKind {
     }
 
     /// The file without which a folder of this kind (from before the marker) is not one.
-    pub fn key_file(self) -> &'static str {
+    pub(crate) fn key_file(self) -> &'static str {
         match self {
             OutputKind::Run => run::CHECKPOINT,
             OutputKind::Evaluation => evaluation::METRICS_JSON,
@@ -330,12 +330,12 @@ pub(super) fn is_lock_tag(rest: &str) -> bool {
 
 /// The temporary file, in `dir`, that becomes `name` when written atomically:
 /// `.<name>.tmp-<pid>-<tag>` (`tag` unique within the process).
-pub fn tmp_file(dir: &Path, name: &str, tag: &str) -> PathBuf {
+pub(crate) fn tmp_file(dir: &Path, name: &str, tag: &str) -> PathBuf {
     dir.join(format!(".{name}.{TMP_TAG}{}-{tag}", std::process::id()))
 }
 
 /// The write lock of `target`: `.<name>.rpb-lock` next to it.
-pub fn lock_file(target: &Path) -> PathBuf {
+pub(crate) fn lock_file(target: &Path) -> PathBuf {
     super::parent_of(target).join(format!(".{}.{LOCK_TAG}", file_name(target)))
 }
 

@@ -17,12 +17,12 @@
 pub mod checkpoint;
 pub mod layout;
 pub mod output_file;
-pub mod ownership;
-pub mod resolve;
-pub mod run_files;
+pub(crate) mod ownership;
+pub(crate) mod resolve;
+pub(crate) mod run_files;
 pub mod schema;
 pub mod staging;
-pub mod sweep_dir;
+pub(crate) mod sweep_dir;
 
 pub use checkpoint::{CHECKPOINT_FORMAT, CHECKPOINT_VERSION, Checkpoint};
 pub use layout::OutputKind;
@@ -76,7 +76,7 @@ pub fn read_config(path: &Path, overrides: &Overrides) -> Result<Experiment> {
 /// renamed over `path`, and the folder flushed, so that a crash leaves the old file or the
 /// new one, never a mix. `path` must be absent or a regular file (a device, a folder or a
 /// link is refused, not replaced).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     use std::io::Write;
     if let Ok(meta) = std::fs::symlink_metadata(path)
         && !meta.file_type().is_file()
@@ -108,7 +108,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
 /// memory (`MemTotal`), the control group's limit (cgroup v2 `memory.max`, v1
 /// `memory.limit_in_bytes`) and 80 % of the address-space limit (`ulimit -v`; the rest is
 /// the program and its threads' stacks). `None` if none can be read.
-pub fn machine_memory() -> Option<u128> {
+pub(crate) fn machine_memory() -> Option<u128> {
     let read = |p: &str| std::fs::read_to_string(p).ok();
     let mem_total = read("/proc/meminfo").and_then(|t| {
         let line = t.lines().find(|l| l.starts_with("MemTotal:"))?.to_string();
@@ -137,19 +137,19 @@ pub fn machine_memory() -> Option<u128> {
 
 /// [`machine_memory`], or a conservative 8 GiB if it cannot be read: the limit that
 /// [`crate::experiment::budget::Budget::check`] takes.
-pub fn memory_limit() -> u128 {
+pub(crate) fn memory_limit() -> u128 {
     machine_memory().unwrap_or(8 << 30)
 }
 
 /// The folder a path is in (`.` for a bare name).
-pub fn parent_of(path: &Path) -> &Path {
+pub(crate) fn parent_of(path: &Path) -> &Path {
     path.parent()
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or(Path::new("."))
 }
 
 /// Flushes a folder's entries (a rename or a new file in it) to disk.
-pub fn sync_dir(dir: &Path) -> anyhow::Result<()> {
+pub(crate) fn sync_dir(dir: &Path) -> anyhow::Result<()> {
     std::fs::File::open(dir)
         .and_then(|d| d.sync_all())
         .with_context(|| format!("cannot flush folder {}", dir.display()))
@@ -196,7 +196,7 @@ pub fn check_own_file(path: &Path, what: &str, is_ours: impl Fn(&[u8]) -> bool) 
 
 /// Writes a file atomically like [`write_atomic`], its content streamed by `fill` (for large
 /// outputs: nothing is held in memory but the writer's buffer).
-pub fn write_atomic_with(
+pub(crate) fn write_atomic_with(
     path: &Path,
     fill: impl FnOnce(&mut dyn std::io::Write) -> anyhow::Result<()>,
 ) -> anyhow::Result<()> {
@@ -231,7 +231,7 @@ pub fn write_atomic_with(
 }
 
 /// Writes rows as CSV (atomically).
-pub fn write_csv(path: &Path, header: &[&str], rows: &[Vec<String>]) -> anyhow::Result<()> {
+pub(crate) fn write_csv(path: &Path, header: &[&str], rows: &[Vec<String>]) -> anyhow::Result<()> {
     let mut w = csv::Writer::from_writer(Vec::new());
     w.write_record(header)?;
     for r in rows {

@@ -81,7 +81,7 @@ fn legacy_key_file(dir: &Path, kind: OutputKind) -> bool {
 
 /// Why `dir` is not an rpb output of `kind` (`None`: it is one, and holds nothing rpb did
 /// not write).
-pub fn foreign_reason(dir: &Path, kind: OutputKind) -> Option<String> {
+pub(crate) fn foreign_reason(dir: &Path, kind: OutputKind) -> Option<String> {
     let meta = match std::fs::symlink_metadata(dir) {
         Ok(m) => m,
         Err(e) => return Some(format!("cannot be read ({e})")),
@@ -241,7 +241,7 @@ pub(super) fn remove_own(dir: &Path, kind: OutputKind) -> Result<()> {
 
 /// Deletes `dir` if it is rpb's own output of `kind` and holds nothing rpb did not write;
 /// otherwise leaves it and says why (`Ok(Some(why))`).
-pub fn remove_output(dir: &Path, kind: OutputKind) -> Result<Option<String>> {
+pub(crate) fn remove_output(dir: &Path, kind: OutputKind) -> Result<Option<String>> {
     if let Some(why) = foreign_reason(dir, kind) {
         return Ok(Some(why));
     }
@@ -329,7 +329,7 @@ pub fn is_export(bytes: &[u8]) -> bool {
 /// the exports `controller.safetensors` and `controller.json`, and the figures rpb drew
 /// there — each only if rpb wrote it. Returns one line per removal (or per output left
 /// because it is not rpb's alone).
-pub fn remove_stale_outputs(run: &Path) -> Result<Vec<String>> {
+pub(crate) fn remove_stale_outputs(run: &Path) -> Result<Vec<String>> {
     use super::schema::is_rpb_svg;
     let mut lines = Vec::new();
     let eval = run.join(layout::run::EVAL_DIR);

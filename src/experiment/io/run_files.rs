@@ -10,7 +10,7 @@ use std::io::Write;
 use std::path::Path;
 
 /// `train.log`, opened for appending.
-pub struct TrainLog {
+pub(crate) struct TrainLog {
     file: std::fs::File,
 }
 
@@ -35,7 +35,7 @@ impl TrainLog {
 /// `loss_curve.csv`, opened for appending: one row per epoch, each flushed at once so that a
 /// killed run keeps its curve. The file stays open, so rows land in it wherever its folder
 /// is moved (a new run's staging folder is moved into place while it trains).
-pub struct CurveFile {
+pub(crate) struct CurveFile {
     writer: csv::Writer<std::fs::File>,
 }
 
@@ -57,7 +57,7 @@ impl CurveFile {
     }
 
     /// Appends one row, flushed.
-    pub fn append(&mut self, row: &[String]) -> anyhow::Result<()> {
+    pub(crate) fn append(&mut self, row: &[String]) -> anyhow::Result<()> {
         self.writer.write_record(row)?;
         self.writer.flush()?;
         Ok(())
@@ -68,7 +68,7 @@ impl CurveFile {
 /// epoch is `Some` (on resume: those of the checkpoint and before): as they are for
 /// `Some(true)`, with the validation cells emptied and `best` = 0 for `Some(false)` (an epoch
 /// that is not validated). A damaged curve is bad input (exit 2), not a failure.
-pub fn truncate_curve(
+pub(crate) fn truncate_curve(
     path: &Path,
     columns: &[String],
     keep: impl Fn(usize) -> Option<bool>,

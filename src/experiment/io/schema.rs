@@ -30,36 +30,36 @@ use std::path::Path;
 /// **not** the initial state x₀ but x₀ + f(0, 0, 0, r₀): the positions of x₀ (a step moves
 /// them by h·velocity = 0) and the velocities of x₀ plus the first push of the integrator
 /// (h/m · K_i r₀ for the robots). δ₀ is the controller's first output.
-pub const TRAJECTORY_COLUMNS: [&str; 12] = [
+pub(crate) const TRAJECTORY_COLUMNS: [&str; 12] = [
     "scenario", "t", "time", "agent", "px", "py", "vx", "vy", "ref_x", "ref_y", "delta_x",
     "delta_y",
 ];
 
 /// `trajectories.csv` of a plant other than the robots: per scenario, step and output
 /// channel i, the output yᵢ = h(x)ᵢ, its reference rᵢ and the offset δᵢ.
-pub const OUTPUT_TRAJECTORY_COLUMNS: [&str; 7] =
+pub(crate) const OUTPUT_TRAJECTORY_COLUMNS: [&str; 7] =
     ["scenario", "t", "time", "channel", "output", "ref", "delta"];
 
 /// `states.csv`: per scenario, step and state component, its value.
-pub const STATE_COLUMNS: [&str; 5] = ["scenario", "t", "time", "state", "value"];
+pub(crate) const STATE_COLUMNS: [&str; 5] = ["scenario", "t", "time", "state", "value"];
 
 /// `scenarios.csv`: one row per scenario, signal, step and component, long format.
 /// `signal` is `x0` (the initial state, `t` = 0), `reference` (entry k of the scenario's
 /// references, `t` = k: rₜ = reference[min(t, last)]) or `disturbance` (wₜ for `t` ≥ 1;
 /// zero after the last one); `value` has 17 significant digits, so it reads back exactly.
-pub const SCENARIO_COLUMNS: [&str; 5] = ["scenario", "signal", "t", "component", "value"];
+pub(crate) const SCENARIO_COLUMNS: [&str; 5] = ["scenario", "signal", "t", "component", "value"];
 
 /// Significant digits of the trajectory CSVs unless `--precision` says otherwise (they are
 /// for plotting; metrics keep full precision).
 pub const DEFAULT_DIGITS: usize = 8;
 /// Significant digits that read back the exact f64 (`--precision 17`).
-pub const FULL_DIGITS: usize = 17;
+pub(crate) const FULL_DIGITS: usize = 17;
 
 /// `limits.csv`: one soft box constraint per row (an empty cell: no bound on that side).
-pub const LIMIT_COLUMNS: [&str; 3] = ["state", "min", "max"];
+pub(crate) const LIMIT_COLUMNS: [&str; 3] = ["state", "min", "max"];
 
 /// `obstacles.csv`: one Gaussian bump per row.
-pub const OBSTACLE_COLUMNS: [&str; 5] = ["center_x", "center_y", "cov_x", "cov_y", "radius"];
+pub(crate) const OBSTACLE_COLUMNS: [&str; 5] = ["center_x", "center_y", "cov_x", "cov_y", "radius"];
 
 /// `loss_curve.csv`: the train and validation loss and their terms, whether the epoch is the
 /// best so far, the learning rate and the wall time.
@@ -85,7 +85,7 @@ pub const LOSS_CURVE_COLUMNS: [&str; 16] = [
 /// The columns of `loss_curve.csv` for a loss with the terms `terms`
 /// ([`LossConfig::term_names`]): epoch, the train and validation totals, each term of the
 /// train and then of the validation loss, best, lr, wall_seconds.
-pub fn loss_curve_columns(terms: &[&str]) -> Vec<String> {
+pub(crate) fn loss_curve_columns(terms: &[&str]) -> Vec<String> {
     let mut cols: Vec<String> = ["epoch", "train_loss", "val_loss"]
         .map(String::from)
         .to_vec();
@@ -97,20 +97,20 @@ pub fn loss_curve_columns(terms: &[&str]) -> Vec<String> {
 }
 
 /// `metrics.csv`.
-pub const METRIC_COLUMNS: [&str; 2] = ["metric", "value"];
+pub(crate) const METRIC_COLUMNS: [&str; 2] = ["metric", "value"];
 
 /// The first column of `compare.csv`.
-pub const COMPARE_KEY: &str = "controller";
+pub(crate) const COMPARE_KEY: &str = "controller";
 /// The second column of `compare.csv`: the controller's variant (`base`, `bpb`, `rpb`), which
 /// `rpb plot` shows as base, bPB, rPB.
-pub const COMPARE_VARIANT: &str = "variant";
+pub(crate) const COMPARE_VARIANT: &str = "variant";
 
 /// The comment that marks an SVG as drawn by `rpb plot`.
-pub const SVG_MARK: &str = "<!-- written by rpb plot -->";
+pub(crate) const SVG_MARK: &str = "<!-- written by rpb plot -->";
 
 /// Whether a file is an SVG `rpb plot` drew: marked, or drawn by an rpb version before the
 /// mark (plotters' exact opening tag).
-pub fn is_rpb_svg(bytes: &[u8]) -> bool {
+pub(crate) fn is_rpb_svg(bytes: &[u8]) -> bool {
     let text = String::from_utf8_lossy(&bytes[..bytes.len().min(4096)]);
     if text.contains(SVG_MARK) {
         return true;
@@ -150,7 +150,7 @@ fn stream_csv(
 }
 
 /// A value with `digits` significant digits (1 to 17), in scientific notation.
-pub fn sig(v: f64, digits: usize) -> String {
+pub(crate) fn sig(v: f64, digits: usize) -> String {
     let d = digits.clamp(1, FULL_DIGITS) - 1;
     format!("{v:.d$e}")
 }
@@ -159,7 +159,7 @@ pub fn sig(v: f64, digits: usize) -> String {
 /// ([`DEFAULT_DIGITS`] for plotting, [`FULL_DIGITS`] to read the exact values back): one row
 /// per scenario, step and robot for the robots ([`TRAJECTORY_COLUMNS`]), else one per
 /// scenario, step and output channel ([`write_output_trajectories`]).
-pub fn write_trajectories(
+pub(crate) fn write_trajectories(
     path: &Path,
     plant: &BuiltinPlant,
     trs: &[Trajectory],
@@ -204,7 +204,7 @@ fn time_cell(t: usize, h: f64) -> String {
 
 /// Writes the outputs yₜ = h(xₜ) of any plant with their references and offsets
 /// ([`OUTPUT_TRAJECTORY_COLUMNS`]); `h` is the duration of a step in seconds.
-pub fn write_output_trajectories<P: Plant>(
+pub(crate) fn write_output_trajectories<P: Plant>(
     path: &Path,
     plant: &P,
     h: f64,
@@ -239,7 +239,12 @@ pub fn write_output_trajectories<P: Plant>(
 
 /// Writes every state component of the trajectories ([`STATE_COLUMNS`]) with `digits`
 /// significant digits.
-pub fn write_states(path: &Path, h: f64, trs: &[Trajectory], digits: usize) -> anyhow::Result<()> {
+pub(crate) fn write_states(
+    path: &Path,
+    h: f64,
+    trs: &[Trajectory],
+    digits: usize,
+) -> anyhow::Result<()> {
     let cell = |v: f64| sig(v, digits);
     stream_csv(path, &STATE_COLUMNS, |row| {
         for (s, tr) in trs.iter().enumerate() {
@@ -261,7 +266,7 @@ pub fn write_states(path: &Path, h: f64, trs: &[Trajectory], digits: usize) -> a
 }
 
 /// Writes the soft box constraints ([`LIMIT_COLUMNS`]).
-pub fn write_limits(path: &Path, loss: &LossConfig) -> anyhow::Result<()> {
+pub(crate) fn write_limits(path: &Path, loss: &LossConfig) -> anyhow::Result<()> {
     let bound = |b: Option<f64>| b.map_or(String::new(), num);
     let rows: Vec<Vec<String>> = loss
         .limits
@@ -272,7 +277,7 @@ pub fn write_limits(path: &Path, loss: &LossConfig) -> anyhow::Result<()> {
 }
 
 /// Writes `scenarios.csv` ([`SCENARIO_COLUMNS`]): every scenario, at full precision.
-pub fn write_scenarios(path: &Path, scenarios: &[Scenario]) -> anyhow::Result<()> {
+pub(crate) fn write_scenarios(path: &Path, scenarios: &[Scenario]) -> anyhow::Result<()> {
     let full = |v: f64| sig(v, FULL_DIGITS);
     stream_csv(path, &SCENARIO_COLUMNS, |row| {
         for (s, sc) in scenarios.iter().enumerate() {
@@ -360,7 +365,7 @@ pub fn read_scenarios(path: &Path) -> anyhow::Result<Vec<Scenario>> {
 /// `obstacles.csv` for the robots, [`write_signal_rollouts`] for other plants, with `digits`
 /// significant digits; `suffix` (e.g. `_rpb`) names the files of one controller of a
 /// comparison.
-pub fn write_rollouts(
+pub(crate) fn write_rollouts(
     dir: &Path,
     suffix: &str,
     plant: &BuiltinPlant,
@@ -418,7 +423,7 @@ pub fn write_signal_rollouts<P: Plant>(
 }
 
 /// Writes the obstacles (for plotting).
-pub fn write_obstacles(path: &Path, loss: &LossConfig) -> anyhow::Result<()> {
+pub(crate) fn write_obstacles(path: &Path, loss: &LossConfig) -> anyhow::Result<()> {
     let rows: Vec<Vec<String>> = loss
         .obstacles
         .iter()

@@ -31,7 +31,7 @@ use std::path::{Component, Path, PathBuf};
 
 /// `path` without a trailing `/` (which would follow a link) and without `.` components;
 /// refused when it names no folder (`..`, empty).
-pub fn clean_path(path: &Path) -> Result<PathBuf> {
+pub(crate) fn clean_path(path: &Path) -> Result<PathBuf> {
     let mut out = PathBuf::new();
     for c in path.components() {
         match c {
@@ -60,7 +60,7 @@ fn rename(from: &Path, to: &Path) -> Result<()> {
 }
 
 /// The exclusive write lock of `target`, on `.<name>.rpb-lock` next to it.
-pub struct WriteLock {
+pub(crate) struct WriteLock {
     _file: File,
 }
 
@@ -77,7 +77,7 @@ impl WriteLock {
     }
 
     /// The lock if no other process holds it.
-    pub fn try_take(target: &Path) -> Result<Option<WriteLock>> {
+    pub(crate) fn try_take(target: &Path) -> Result<Option<WriteLock>> {
         let path = lock_file(target);
         if let Ok(meta) = std::fs::symlink_metadata(&path)
             && !meta.is_file()
@@ -235,7 +235,7 @@ impl OutputDir {
     }
 
     /// An existing rpb output of `kind`, written in place (`--resume`).
-    pub fn existing(target: &Path, kind: OutputKind) -> Result<OutputDir> {
+    pub(crate) fn existing(target: &Path, kind: OutputKind) -> Result<OutputDir> {
         let target = clean_path(target)?;
         if std::fs::symlink_metadata(&target).is_ok()
             && let Some(why) = foreign_reason(&target, kind)
@@ -281,7 +281,7 @@ impl OutputDir {
 
     /// Moves a new folder (one that replaces nothing) into place now, to be written in place
     /// from here on: a training run once it is resumable.
-    pub fn publish_if_new(&mut self) -> Result<()> {
+    pub(crate) fn publish_if_new(&mut self) -> Result<()> {
         if self.replacing || self.current == self.target {
             return Ok(());
         }
@@ -292,7 +292,7 @@ impl OutputDir {
     }
 
     /// Moves the complete results into place (replacing the old folder, if any).
-    pub fn commit(self) -> Result<PathBuf> {
+    pub(crate) fn commit(self) -> Result<PathBuf> {
         if self.current == self.target {
             return Ok(self.target.clone());
         }
@@ -328,7 +328,7 @@ impl OutputDir {
     }
 
     /// Abandons the staged results (the target stays as it was).
-    pub fn discard(self) {
+    pub(crate) fn discard(self) {
         if self.current != self.target && read_marker(&self.current).is_some() {
             let _ = remove_marker_last(&self.current);
         }

@@ -10,7 +10,7 @@ use crate::experiment::error::{Error, Result};
 use std::path::{Path, PathBuf};
 
 /// The plan file of a sweep folder.
-pub fn plan_path(dir: &Path) -> PathBuf {
+pub(crate) fn plan_path(dir: &Path) -> PathBuf {
     dir.join(layout::sweep::PLAN)
 }
 
@@ -25,7 +25,7 @@ pub fn exists(dir: &Path) -> bool {
 }
 
 /// The text of `DIR/sweep.toml`.
-pub fn read_plan(dir: &Path) -> Result<String> {
+pub(crate) fn read_plan(dir: &Path) -> Result<String> {
     let path = plan_path(dir);
     std::fs::read_to_string(&path).map_err(|e| {
         Error::input(
@@ -36,7 +36,7 @@ pub fn read_plan(dir: &Path) -> Result<String> {
 }
 
 /// Refuses an existing `dir` that is not a sweep folder of rpb's.
-pub fn check_ours(dir: &Path) -> Result<()> {
+pub(crate) fn check_ours(dir: &Path) -> Result<()> {
     match foreign_reason(dir, OutputKind::Sweep) {
         Some(why) => Err(Error::input(
             format!("{} {why}: it is not a sweep of rpb's", dir.display()),
@@ -65,7 +65,7 @@ pub fn create(dir: &Path, plan_toml: &str) -> Result<()> {
 }
 
 /// Creates the folders above a run folder `out` of a sweep (the grid point's).
-pub fn create_run_parent(out: &Path) -> Result<()> {
+pub(crate) fn create_run_parent(out: &Path) -> Result<()> {
     if let Some(parent) = out.parent() {
         std::fs::create_dir_all(parent).map_err(anyhow::Error::from)?;
     }

@@ -86,7 +86,7 @@ pub struct SweepPlan {
     pub runs: Vec<PlannedRun>,
 }
 
-pub const SWEEP_FORMAT: &str = "rpb-sweep";
+pub(crate) const SWEEP_FORMAT: &str = "rpb-sweep";
 
 /// A label usable as a folder name: `-` between key and value, `_` between axes, and
 /// characters other than letters, digits, `.`, `+`, `-` replaced by `~`.
@@ -200,7 +200,7 @@ impl SweepPlan {
         out
     }
 
-    pub fn to_toml(&self) -> String {
+    pub(crate) fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("a plan serialises")
     }
 

@@ -10,7 +10,7 @@ use no_bar::ProgressBar;
 
 /// The bar, or nothing (quiet, stderr not a terminal, or built without `progress`).
 #[derive(Clone)]
-pub struct Bar {
+pub(crate) struct Bar {
     bar: Option<ProgressBar>,
 }
 
@@ -39,7 +39,7 @@ impl Bar {
     }
 
     /// Whether a bar is drawn.
-    pub fn is_drawn(&self) -> bool {
+    pub(crate) fn is_drawn(&self) -> bool {
         self.bar.is_some()
     }
 
@@ -73,19 +73,19 @@ impl Bar {
 #[cfg(not(feature = "progress"))]
 mod no_bar {
     #[derive(Clone)]
-    pub enum ProgressBar {}
+    pub(crate) enum ProgressBar {}
 
     impl ProgressBar {
-        pub fn set_position(&self, _: u64) {
+        pub(crate) fn set_position(&self, _: u64) {
             match *self {}
         }
         pub fn println(&self, _: &str) {
             match *self {}
         }
-        pub fn set_message(&self, _: String) {
+        pub(crate) fn set_message(&self, _: String) {
             match *self {}
         }
-        pub fn finish_and_clear(&self) {
+        pub(crate) fn finish_and_clear(&self) {
             match *self {}
         }
     }

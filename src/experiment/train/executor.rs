@@ -26,7 +26,7 @@ use std::time::Instant;
 
 /// How an epoch orders the training set.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Visit {
+pub(crate) enum Visit {
     /// In the set's order.
     InOrder,
     /// The set's order shuffled afresh every epoch (`rpb train` with `training.shuffle`).
@@ -61,7 +61,7 @@ pub struct Problem<'a, P: Plant, M: Plant> {
 impl<P: Plant, M: Plant> Problem<'_, P, M> {
     /// Whether `epoch` is validated, logged and checkpointed (a multiple of the log
     /// interval, or the last epoch).
-    pub fn logs(&self, epoch: usize) -> bool {
+    pub(crate) fn logs(&self, epoch: usize) -> bool {
         epoch.is_multiple_of(self.log_interval.max(1)) || epoch == self.epochs
     }
 
@@ -85,7 +85,7 @@ impl<P: Plant, M: Plant> Problem<'_, P, M> {
 
 /// What the observers see after an epoch (and after the initialisation, epoch 0).
 #[derive(Clone, Copy, Debug)]
-pub struct EpochReport<'a> {
+pub(crate) struct EpochReport<'a> {
     pub epoch: usize,
     pub epochs: usize,
     /// The learning rate the epoch trained with (epoch 0: that of epoch 1).
@@ -112,7 +112,7 @@ pub enum Schedule {
 }
 
 /// Something that watches a run: a log, a progress bar, a loss curve.
-pub trait Observe {
+pub(crate) trait Observe {
     fn schedule(&self) -> Schedule;
     fn observe(&mut self, report: &EpochReport<'_>) -> Result<()>;
     /// A line the run reports besides the epochs (what a checkpoint removed, …).
@@ -122,7 +122,7 @@ pub trait Observe {
 }
 
 /// Writes the checkpoints of a run at epoch 0 and the log epochs.
-pub trait SaveCheckpoint {
+pub(crate) trait SaveCheckpoint {
     /// The last checkpoint of `state`, and the best snapshot when `best`; returns lines to
     /// report (passed to the observers' [`Observe::message`]).
     fn save(&mut self, state: &State, best: bool) -> Result<Vec<String>>;
@@ -130,7 +130,7 @@ pub trait SaveCheckpoint {
 
 /// Why a run stopped.
 #[derive(Clone, Debug, PartialEq)]
-pub enum Termination {
+pub(crate) enum Termination {
     /// The configured number of epochs is trained.
     EpochsDone,
     /// A loss, gradient or update was not finite in `epoch` (0: the untrained controller);
@@ -140,7 +140,7 @@ pub enum Termination {
 
 /// How a run ended: why, and the mean training loss terms of each epoch this run trained.
 #[derive(Clone, Debug)]
-pub struct Outcome {
+pub(crate) struct Outcome {
     pub termination: Termination,
     pub train_curve: Vec<LossTerms>,
 }
@@ -156,7 +156,7 @@ pub enum Start {
 }
 
 /// The loop: a problem, its observers and (optionally) a checkpoint writer.
-pub struct Executor<'a, 'p, P: Plant, M: Plant> {
+pub(crate) struct Executor<'a, 'p, P: Plant, M: Plant> {
     pub problem: &'a Problem<'p, P, M>,
     pub observers: Vec<&'a mut dyn Observe>,
     pub checkpoints: Option<&'a mut dyn SaveCheckpoint>,

@@ -15,9 +15,9 @@
 //! resumed run is identical to an uninterrupted one.
 
 mod bar;
-pub mod executor;
+pub(crate) mod executor;
 pub mod fit;
-pub mod observe;
+pub(crate) mod observe;
 pub mod state;
 pub mod step;
 

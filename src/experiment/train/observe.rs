@@ -14,7 +14,7 @@ use crate::experiment::text::num;
 use std::path::Path;
 
 /// `train.log` and stderr (unless quiet; through the progress bar when there is one).
-pub struct Log {
+pub(crate) struct Log {
     file: TrainLog,
     bar: Bar,
     quiet: bool,
@@ -77,7 +77,7 @@ impl Observe for Log {
 }
 
 /// The progress bar: the epoch, its training loss and the best validation loss.
-pub struct Progress {
+pub(crate) struct Progress {
     pub bar: Bar,
 }
 
@@ -102,7 +102,7 @@ impl Observe for Progress {
 }
 
 /// `loss_curve.csv`: a row per epoch.
-pub struct LossCurve {
+pub(crate) struct LossCurve {
     file: CurveFile,
     /// The loss terms the curve logs.
     terms: Vec<&'static str>,
@@ -135,7 +135,7 @@ impl Observe for LossCurve {
 
 /// The row of an epoch that is not validated: its training loss and terms, empty validation
 /// cells, `best` = 0.
-pub fn train_row(
+pub(crate) fn train_row(
     terms: &[&str],
     epoch: usize,
     train: &LossTerms,
@@ -154,7 +154,7 @@ pub fn train_row(
 /// One row of `loss_curve.csv` with the loss terms called `terms`
 /// ([`crate::core::loss::LossConfig::term_names`]), in the layout of
 /// [`crate::experiment::io::schema::loss_curve_columns`].
-pub fn curve_row(
+pub(crate) fn curve_row(
     terms: &[&str],
     epoch: usize,
     train: &LossTerms,

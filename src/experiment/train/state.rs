@@ -13,7 +13,7 @@ use crate::experiment::io::{CHECKPOINT_FORMAT, CHECKPOINT_VERSION, Checkpoint};
 use std::path::Path;
 
 /// The state of a run (everything a checkpoint stores).
-pub struct State {
+pub(crate) struct State {
     /// Completed epochs.
     pub epoch: usize,
     /// The controller and its Adam state.

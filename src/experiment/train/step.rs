@@ -10,7 +10,7 @@ use crate::core::plant::Plant;
 use crate::core::rollout::{ClosedLoop, RolloutSummary, Scenario};
 
 /// A controller with its optimiser state.
-pub struct Trainer {
+pub(crate) struct Trainer {
     pub controller: Controller,
     pub adam: Adam,
     /// The controller's parameters as one vector (what Adam updates).

@@ -14,7 +14,7 @@ use crate::core::mlp::Mlp;
 
 /// Certified bounds of an MLP (with at least one hidden layer).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
-pub struct MlpBounds {
+pub(crate) struct MlpBounds {
     /// max over outputs of the bound on |yᵢ|.
     pub output_max: f64,
     /// Bound on the Euclidean norm of the output.
@@ -30,7 +30,7 @@ pub struct MlpBounds {
 /// Bounds of the MLP as evaluated (its effective parameters, see [`Mlp::effective`]);
 /// `first_inputs` is the number of leading inputs of [`MlpBounds::lipschitz_first`] (ŵ's
 /// dimension for M2, whose input is [ŵ, r]).
-pub fn mlp_bounds(mlp: &Mlp, first_inputs: usize) -> Option<MlpBounds> {
+pub(crate) fn mlp_bounds(mlp: &Mlp, first_inputs: usize) -> Option<MlpBounds> {
     let effective = mlp.effective();
     let mlp = &effective;
     let output_max = mlp.output_bound()?;
@@ -66,7 +66,7 @@ pub fn mlp_bounds(mlp: &Mlp, first_inputs: usize) -> Option<MlpBounds> {
 /// parameters: every layer's [W | b] lies in the Frobenius ball of radius c, so row i of the
 /// last layer gives Σⱼ |W_ij| sup|σ| + |b_i| ≤ √(n + 1) · max(sup|σ|, 1) · c (Cauchy–Schwarz,
 /// n the last hidden width). `None` for an unconstrained MLP.
-pub fn any_parameter_output_bound(mlp: &Mlp) -> Option<f64> {
+pub(crate) fn any_parameter_output_bound(mlp: &Mlp) -> Option<f64> {
     let c = mlp.layer_radius()?;
     let last = mlp.layers.last()?;
     if mlp.layers.len() < 2 {
@@ -108,7 +108,7 @@ pub struct LmiCheck {
 }
 
 /// Classifies the smallest eigenvalue `min_eigenvalue` of the LMI matrix `l`.
-pub fn lmi_check(l: &Matrix, min_eigenvalue: f64) -> LmiCheck {
+pub(crate) fn lmi_check(l: &Matrix, min_eigenvalue: f64) -> LmiCheck {
     let norm = spectral_norm(l);
     let relative = min_eigenvalue / norm;
     let floor = 8.0 * l.rows() as f64 * f64::EPSILON;

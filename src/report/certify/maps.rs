@@ -7,7 +7,7 @@ use crate::core::gain::SequenceMap;
 use crate::core::plant::Plant;
 
 /// The operator M of a controller as a map ŵ ↦ δ, with the reference held at `r`.
-pub struct ControllerMap<'a> {
+pub(crate) struct ControllerMap<'a> {
     pub compiled: &'a CompiledController,
     pub state_dim: usize,
     pub r: Vec<f64>,
@@ -59,7 +59,7 @@ impl ControllerMap<'_> {
 
 /// The plant state map Fˣ: (δ, w) ↦ x from rest, the reference held at `r`. Inputs per
 /// step are [δₜ; wₜ]; outputs are xₜ (x₋₁ = 0, v₋₁ = 0, δ₋₁ = 0, as in the closed loop).
-pub struct PlantMap<'a, P: Plant> {
+pub(crate) struct PlantMap<'a, P: Plant> {
     pub plant: &'a P,
     pub r: Vec<f64>,
 }
@@ -140,7 +140,7 @@ impl<P: Plant> SequenceMap for PlantMap<'_, P> {
 /// input is [xₜ; δₜ] (plant state and offset, `r` held), the base controller's state v is
 /// driven by them as in the plant (v⁺ = v + r + δ − p), and the output is
 /// Δₜ = fₓ(xₜ₋₁, vₜ₋₁, δₜ₋₁) − f̂ₓ(xₜ₋₁, vₜ₋₁, δₜ₋₁).
-pub struct MismatchMap<'a, P: Plant, M: Plant> {
+pub(crate) struct MismatchMap<'a, P: Plant, M: Plant> {
     pub plant: &'a P,
     pub model: &'a M,
     pub r: Vec<f64>,

@@ -25,10 +25,10 @@
 pub mod bounds;
 mod controller_gain;
 mod inputs;
-pub mod maps;
+pub(crate) mod maps;
 pub mod mismatch;
 pub mod plant_gain;
-pub mod quantity;
+pub(crate) mod quantity;
 pub mod request;
 mod theorem2;
 
@@ -129,7 +129,7 @@ impl Default for SearchSettings {
 
 /// The note of a certificate whose experiment's references change during a rollout
 /// (waypoints).
-pub const CHANGING_REFERENCE_NOTE: &str = "this experiment's references change during a rollout (waypoints). Theorem 1 still applies segment by segment: without mismatch ŵ = w whatever the reference (the model is fed the reference of each step), so δ depends on (w, r) only and is in ℓp for any parameters, and after the last switch the base controller tracks the last target. Between switches the robots are not at rest, and a switch is a step of the reference: Theorem 2's proof, which compares with a trajectory that tracks a constant reference exactly and needs M(ŵ_ref) = 0 along it, covers at most the time after the last switch; the verdict above says nothing about the segments before it. The gain of M is estimated at every target of the first test scenarios";
+pub(crate) const CHANGING_REFERENCE_NOTE: &str = "this experiment's references change during a rollout (waypoints). Theorem 1 still applies segment by segment: without mismatch ŵ = w whatever the reference (the model is fed the reference of each step), so δ depends on (w, r) only and is in ℓp for any parameters, and after the last switch the base controller tracks the last target. Between switches the robots are not at rest, and a switch is a step of the reference: Theorem 2's proof, which compares with a trajectory that tracks a constant reference exactly and needs M(ŵ_ref) = 0 along it, covers at most the time after the last switch; the verdict above says nothing about the segments before it. The gain of M is estimated at every target of the first test scenarios";
 
 /// Certifies `controller` (whose internal model is `model`); `references` are the references
 /// at which the (reference-dependent) empirical gain of M is estimated; `plant_gain` and

@@ -72,7 +72,7 @@ pub struct PlantGain {
 }
 
 /// The plant map of a built-in plant as a Lur'e system, for the kinds that have one.
-pub fn lurie_form(plant: &BuiltinPlant) -> Option<LurieSystem> {
+pub(crate) fn lurie_form(plant: &BuiltinPlant) -> Option<LurieSystem> {
     plant.as_robots().map(|r| r.lurie_plant_map())
 }
 
@@ -228,7 +228,7 @@ pub fn given(value: f64, estimate: Quantity, of: impl Into<String>) -> PlantGain
 }
 
 /// α(Fˣ) over every member of a plant family around `nominal` (see the module docs).
-pub fn of_family(
+pub(crate) fn of_family(
     nominal: &BuiltinPlant,
     family: &PlantFamily,
     r: &[f64],

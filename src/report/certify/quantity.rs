@@ -102,7 +102,7 @@ impl Quantity {
 }
 
 /// A constant for a message: plain, or in exponent form when very large or very small.
-pub fn short_number(v: f64) -> String {
+pub(crate) fn short_number(v: f64) -> String {
     if v != 0.0 && !(1e-4..1e6).contains(&v.abs()) {
         format!("{v:e}")
     } else {

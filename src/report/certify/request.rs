@@ -33,7 +33,7 @@ pub struct Request {
 }
 
 /// Searches of more map steps than this are refused: hours of work.
-pub const MAX_SEARCH_STEPS: u128 = 2_000_000_000;
+pub(crate) const MAX_SEARCH_STEPS: u128 = 2_000_000_000;
 
 impl Request {
     /// Refuses a negative or non-finite gain, a search size of 0, and searches that would
@@ -74,7 +74,7 @@ impl Request {
     /// The map steps of every search: each runs (restarts + 2 sinusoids) × iterations × 4
     /// sequence maps, M's at 3 references of `horizon` steps, Fˣ's and Δ's of
     /// `plant_horizon` steps.
-    pub fn search_steps(&self) -> u128 {
+    pub(crate) fn search_steps(&self) -> u128 {
         (self.restarts as u128 + 2)
             * SearchSettings::default().iterations as u128
             * 4

@@ -82,11 +82,11 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 /// Value of the `format_version` metadata key.
-pub const EXPORT_VERSION: u32 = 1;
+pub(crate) const EXPORT_VERSION: u32 = 1;
 /// The paper code's MLP hidden widths (`controllers/MLP.py`).
-pub const PAPER_MLP_HIDDEN: [usize; 3] = [15, 20, 14];
+pub(crate) const PAPER_MLP_HIDDEN: [usize; 3] = [15, 20, 14];
 /// The paper code's MLP input width (`MLP(dim_in = 12)`: ŵ and r of two robots).
-pub const PAPER_MLP_INPUT: usize = 12;
+pub(crate) const PAPER_MLP_INPUT: usize = 12;
 
 /// Everything an export holds: the controller's tensors, then the plant's, and the metadata.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -43,7 +43,7 @@ impl NamedTensor {
         Self::new(name, Vec::new(), vec![x])
     }
 
-    pub fn numel(&self) -> usize {
+    pub(crate) fn numel(&self) -> usize {
         self.shape.iter().product()
     }
 

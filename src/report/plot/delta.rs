@@ -16,7 +16,7 @@ use std::path::Path;
 
 /// One scenario's decay: times and, per step, ‖δ‖ and the tracking error.
 #[derive(Clone, Debug, Default)]
-pub struct Decay {
+pub(crate) struct Decay {
     pub time: Vec<f64>,
     pub delta: Vec<f64>,
     pub error: Vec<f64>,
@@ -24,7 +24,7 @@ pub struct Decay {
 
 impl Decay {
     /// From the robots' trajectories (δ of every robot, distance of the farthest one).
-    pub fn of_paths(s: &ScenarioPaths) -> Decay {
+    pub(crate) fn of_paths(s: &ScenarioPaths) -> Decay {
         let steps = s.agents.iter().map(|a| a.steps.len()).max().unwrap_or(0);
         let seconds = s.in_seconds();
         let mut d = Decay::default();
@@ -44,7 +44,7 @@ impl Decay {
     }
 
     /// From the outputs of another plant (output, reference, δ per channel).
-    pub fn of_signals(s: &SignalScenario) -> Decay {
+    pub(crate) fn of_signals(s: &SignalScenario) -> Decay {
         let steps = s.signals.iter().map(Vec::len).max().unwrap_or(0);
         let mut d = Decay::default();
         for k in 0..steps {
@@ -64,14 +64,14 @@ impl Decay {
 }
 
 /// One controller of the figure: its legend label, colour and scenarios.
-pub struct DecayRun {
+pub(crate) struct DecayRun {
     pub label: String,
     pub color: RGBColor,
     pub scenarios: Vec<Decay>,
 }
 
 /// `unit`: the unit of positions and offsets (`m` for the robots), or empty.
-pub fn draw_decay_figure(
+pub(crate) fn draw_decay_figure(
     file: &Path,
     title: &str,
     runs: &[DecayRun],
@@ -102,7 +102,7 @@ pub fn draw_decay_figure(
 
 /// The log range of the positive values: whole decades, at most 16 of them below the
 /// largest (the resolution of f64 relative to it).
-pub fn log_range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
+pub(crate) fn log_range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
     let (lo, hi) = values
         .filter(|v| plottable(*v) && *v > 0.0)
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {

@@ -11,18 +11,18 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use std::path::Path;
 
 /// Side of one trajectory panel and width of the legend column, in pixels.
-pub const PANEL_SIZE: u32 = 480;
-pub const LEGEND_WIDTH: u32 = 200;
+pub(crate) const PANEL_SIZE: u32 = 480;
+pub(crate) const LEGEND_WIDTH: u32 = 200;
 
 /// One panel of a field figure: a caption (may be empty) and the scenarios overlaid on it
 /// (none: the obstacles only).
-pub struct FieldPanel<'a> {
+pub(crate) struct FieldPanel<'a> {
     pub caption: String,
     pub scenarios: Vec<&'a ScenarioPaths>,
 }
 
 /// Trajectory panels side by side, all on the same axes, with one legend on the right.
-pub fn draw_field_figure(
+pub(crate) fn draw_field_figure(
     file: &Path,
     title: &str,
     panels: &[FieldPanel],
@@ -55,7 +55,7 @@ pub fn draw_field_figure(
 }
 
 /// The box holding every path, target and obstacle (out to 2σ) of all panels.
-pub fn field_bounds(panels: &[FieldPanel], obstacles: &[Obstacle]) -> Bounds {
+pub(crate) fn field_bounds(panels: &[FieldPanel], obstacles: &[Obstacle]) -> Bounds {
     let mut bounds = Bounds::empty();
     for o in obstacles {
         let reach = o.radius.max(2.0 * o.sigma.0.max(o.sigma.1));
@@ -73,7 +73,7 @@ pub fn field_bounds(panels: &[FieldPanel], obstacles: &[Obstacle]) -> Bounds {
     bounds.padded()
 }
 
-pub fn field_legend(panels: &[FieldPanel], with_obstacles: bool) -> Vec<(Mark, String)> {
+pub(crate) fn field_legend(panels: &[FieldPanel], with_obstacles: bool) -> Vec<(Mark, String)> {
     let agents = panels
         .iter()
         .flat_map(|p| p.scenarios.iter())
@@ -95,15 +95,15 @@ pub fn field_legend(panels: &[FieldPanel], with_obstacles: bool) -> Vec<(Mark, S
     entries
 }
 
-pub fn obstacle_core() -> RGBAColor {
+pub(crate) fn obstacle_core() -> RGBAColor {
     OBSTACLE_COLOR.mix(0.55)
 }
 
-pub fn obstacle_halo() -> RGBAColor {
+pub(crate) fn obstacle_halo() -> RGBAColor {
     OBSTACLE_COLOR.mix(0.16)
 }
 
-pub fn draw_field_panel(
+pub(crate) fn draw_field_panel(
     area: &Area,
     panel: &FieldPanel,
     obstacles: &[Obstacle],
@@ -136,7 +136,7 @@ pub fn draw_field_panel(
     }
 }
 
-pub fn draw_obstacles(chart: &mut XyChart, obstacles: &[Obstacle]) -> Result<()> {
+pub(crate) fn draw_obstacles(chart: &mut XyChart, obstacles: &[Obstacle]) -> Result<()> {
     chart.draw_series(obstacles.iter().map(|o| {
         let halo = (2.0 * o.sigma.0, 2.0 * o.sigma.1);
         Polygon::new(ellipse(o.center, halo), obstacle_halo().filled())
@@ -153,7 +153,7 @@ pub fn draw_obstacles(chart: &mut XyChart, obstacles: &[Obstacle]) -> Result<()>
 /// Each agent's path in every scenario (translucent when there are several), then the
 /// starts (●) and targets (★: every target it was given, in order — one unless the reference
 /// changes during the rollout) on top.
-pub fn draw_paths(chart: &mut XyChart, scenarios: &[&ScenarioPaths]) -> Result<()> {
+pub(crate) fn draw_paths(chart: &mut XyChart, scenarios: &[&ScenarioPaths]) -> Result<()> {
     let many = scenarios.len() > 1;
     let (alpha, width) = if many { (0.6, 1) } else { (1.0, 2) };
     for scenario in scenarios {

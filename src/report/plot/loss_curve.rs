@@ -8,13 +8,13 @@ use anyhow::Result;
 use plotters::prelude::*;
 use std::path::Path;
 
-pub const TRAIN_COLOR: RGBColor = RGBColor(31, 119, 180);
-pub const VAL_COLOR: RGBColor = RGBColor(214, 39, 40);
+pub(crate) const TRAIN_COLOR: RGBColor = RGBColor(31, 119, 180);
+pub(crate) const VAL_COLOR: RGBColor = RGBColor(214, 39, 40);
 
 /// True when every finite value is positive and they span more than a decade: a loss
 /// decays geometrically, which a log axis shows (within a decade a fitted linear axis reads
 /// better, and has ticks).
-pub fn wants_log_scale(values: &[f64]) -> bool {
+pub(crate) fn wants_log_scale(values: &[f64]) -> bool {
     let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
     let (lo, hi) = finite
         .iter()
@@ -28,7 +28,7 @@ pub fn wants_log_scale(values: &[f64]) -> bool {
 /// log axis over hundreds of decades — a diverged run — has no readable ticks).
 const MAX_DECADES: f64 = 30.0;
 
-pub fn draw_loss_figure(file: &Path, curve: &LossCurve) -> Result<()> {
+pub(crate) fn draw_loss_figure(file: &Path, curve: &LossCurve) -> Result<()> {
     let values: Vec<f64> = curve.train.iter().chain(&curve.val).copied().collect();
     let huge = values.iter().any(|v| v.is_finite() && v.abs() > 1e300);
     if wants_log_scale(&values) || huge {
@@ -97,7 +97,7 @@ fn draw_curve(file: &Path, curve: &LossCurve, scale: Scale) -> Result<()> {
 }
 
 /// Train and validation curves and the best epoch (a dashed vertical line and a dot).
-pub fn draw_loss_series<Y>(chart: &mut Chart<Y>, curve: &LossCurve) -> Result<()>
+pub(crate) fn draw_loss_series<Y>(chart: &mut Chart<Y>, curve: &LossCurve) -> Result<()>
 where
     Y: Ranged<ValueType = f64>,
 {

@@ -53,11 +53,11 @@ use std::path::{Path, PathBuf};
 
 /// How many scenarios are overlaid when none are asked for (at most; a trajectories file
 /// holds `--trajectories` of them, 10 by default).
-pub const DEFAULT_SCENARIOS: usize = 25;
+pub(crate) const DEFAULT_SCENARIOS: usize = 25;
 
 /// What to plot beyond the input path.
 #[derive(Clone, Debug, Default)]
-pub struct PlotOptions {
+pub(crate) struct PlotOptions {
     /// Where the SVGs go (created if needed); default: the input folder, or the folder of the
     /// input file.
     pub out_dir: Option<PathBuf>,
@@ -81,7 +81,7 @@ pub fn plot_path(input: &Path, out_dir: Option<&Path>) -> Result<Vec<PathBuf>> {
 /// [`plot_path`] with the scenarios to plot chosen by the caller. A failure to draw or write
 /// a figure is an error of its own ([`style::DrawError`]); every other error (a missing or
 /// damaged input) is [`BadInput`].
-pub fn plot_with(input: &Path, options: &PlotOptions) -> Result<Vec<PathBuf>> {
+pub(crate) fn plot_with(input: &Path, options: &PlotOptions) -> Result<Vec<PathBuf>> {
     plot_inner(input, options).map_err(|e| {
         if e.downcast_ref::<style::DrawError>().is_some() {
             e
@@ -151,7 +151,7 @@ impl Job<'_> {
 }
 
 /// base, bPB, rPB for a checkpoint's variant (`base`, `bpb`, `rpb`).
-pub fn method_name(variant: &str) -> Option<&'static str> {
+pub(crate) fn method_name(variant: &str) -> Option<&'static str> {
     match variant {
         "base" => Some("base"),
         "bpb" => Some("bPB"),

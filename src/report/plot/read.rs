@@ -13,21 +13,21 @@ use std::path::{Path, PathBuf};
 
 /// The columns of [`TRAJECTORY_COLUMNS`] a trajectories CSV must have to be plotted (`time`,
 /// t·h in seconds, is read when present: files of older rpb versions lack it).
-pub const TRAJECTORY_READ: [&str; 9] = [
+pub(crate) const TRAJECTORY_READ: [&str; 9] = [
     "scenario", "t", "agent", "px", "py", "ref_x", "ref_y", "delta_x", "delta_y",
 ];
 /// The columns of [`LOSS_CURVE_COLUMNS`] the loss figure reads.
-pub const LOSS_READ: [&str; 4] = ["epoch", "train_loss", "val_loss", "best"];
+pub(crate) const LOSS_READ: [&str; 4] = ["epoch", "train_loss", "val_loss", "best"];
 /// More agents than this in a trajectories CSV is taken as a corrupt file.
-pub const MAX_AGENTS: u64 = 64;
+pub(crate) const MAX_AGENTS: u64 = 64;
 
 /// The numeric columns asked for, in the order asked, with the file line of each row.
-pub struct Table {
+pub(crate) struct Table {
     pub path: PathBuf,
     pub rows: Vec<Row>,
 }
 
-pub struct Row {
+pub(crate) struct Row {
     pub line: u64,
     pub values: Vec<f64>,
 }
@@ -50,7 +50,7 @@ impl Table {
 /// a larger file is not one of its outputs.
 const MAX_CSV_BYTES: u64 = 1 << 30;
 
-pub fn csv_reader(path: &Path) -> Result<csv::Reader<std::fs::File>> {
+pub(crate) fn csv_reader(path: &Path) -> Result<csv::Reader<std::fs::File>> {
     let meta =
         std::fs::metadata(path).with_context(|| format!("cannot open {}", path.display()))?;
     ensure!(
@@ -70,7 +70,10 @@ pub fn csv_reader(path: &Path) -> Result<csv::Reader<std::fs::File>> {
         .with_context(|| format!("cannot open {}", path.display()))
 }
 
-pub fn header_of(reader: &mut csv::Reader<std::fs::File>, path: &Path) -> Result<Vec<String>> {
+pub(crate) fn header_of(
+    reader: &mut csv::Reader<std::fs::File>,
+    path: &Path,
+) -> Result<Vec<String>> {
     let header = reader
         .headers()
         .with_context(|| format!("{}: cannot read the header row", path.display()))?;
@@ -82,17 +85,17 @@ pub fn header_of(reader: &mut csv::Reader<std::fs::File>, path: &Path) -> Result
     Ok(header.iter().map(str::to_owned).collect())
 }
 
-pub fn read_header(path: &Path) -> Result<Vec<String>> {
+pub(crate) fn read_header(path: &Path) -> Result<Vec<String>> {
     header_of(&mut csv_reader(path)?, path)
 }
 
 /// Reads the named columns of a numeric CSV; an empty cell reads as NaN (not plotted).
-pub fn read_table(path: &Path, columns: &[&str]) -> Result<Table> {
+pub(crate) fn read_table(path: &Path, columns: &[&str]) -> Result<Table> {
     read_table_with(path, columns, &[])
 }
 
 /// [`read_table`], plus `optional` columns after the required ones (NaN where absent).
-pub fn read_table_with(path: &Path, columns: &[&str], optional: &[&str]) -> Result<Table> {
+pub(crate) fn read_table_with(path: &Path, columns: &[&str], optional: &[&str]) -> Result<Table> {
     let mut reader = csv_reader(path)?;
     let header = header_of(&mut reader, path)?;
     let missing: Vec<&str> = columns
@@ -137,7 +140,7 @@ pub fn read_table_with(path: &Path, columns: &[&str], optional: &[&str]) -> Resu
     })
 }
 
-pub fn parse_cell(path: &Path, line: u64, column: &str, text: &str) -> Result<f64> {
+pub(crate) fn parse_cell(path: &Path, line: u64, column: &str, text: &str) -> Result<f64> {
     if text.is_empty() {
         return Ok(f64::NAN);
     }
@@ -152,7 +155,7 @@ pub fn parse_cell(path: &Path, line: u64, column: &str, text: &str) -> Result<f6
 /// One logged step of one agent: `t` is the step index, `time` t·h in seconds (NaN if the
 /// file has no `time` column).
 #[derive(Clone, Copy, Debug)]
-pub struct Step {
+pub(crate) struct Step {
     pub t: f64,
     pub time: f64,
     pub position: (f64, f64),
@@ -161,20 +164,20 @@ pub struct Step {
 }
 
 #[derive(Clone, Debug, Default)]
-pub struct AgentPath {
+pub(crate) struct AgentPath {
     pub steps: Vec<Step>,
 }
 
 /// All agents of one scenario; `agents[i]` is agent i (empty if absent from the file).
 #[derive(Clone, Debug)]
-pub struct ScenarioPaths {
+pub(crate) struct ScenarioPaths {
     pub id: u64,
     pub agents: Vec<AgentPath>,
 }
 
 impl ScenarioPaths {
     /// Whether every step has its time in seconds (else time axes count steps).
-    pub fn in_seconds(&self) -> bool {
+    pub(crate) fn in_seconds(&self) -> bool {
         self.agents
             .iter()
             .flat_map(|a| a.steps.iter())
@@ -183,7 +186,7 @@ impl ScenarioPaths {
 }
 
 /// Scenarios in the order they first appear, each agent's steps sorted by t.
-pub fn read_trajectories(path: &Path) -> Result<Vec<ScenarioPaths>> {
+pub(crate) fn read_trajectories(path: &Path) -> Result<Vec<ScenarioPaths>> {
     let table = read_table_with(path, &TRAJECTORY_READ, &["time"])?;
     let mut scenarios: Vec<ScenarioPaths> = Vec::new();
     let mut position_of: HashMap<u64, usize> = HashMap::new();
@@ -227,7 +230,7 @@ pub fn read_trajectories(path: &Path) -> Result<Vec<ScenarioPaths>> {
 /// One step of a signal: step index, time in seconds, and values (output, reference, offset
 /// for an output channel; the value alone for a state).
 #[derive(Clone, Copy, Debug)]
-pub struct SignalStep {
+pub(crate) struct SignalStep {
     pub t: f64,
     pub time: f64,
     pub values: [f64; 3],
@@ -235,13 +238,13 @@ pub struct SignalStep {
 
 /// The signals of one scenario: `signals[i]` is channel (or state) i, its steps sorted by t.
 #[derive(Clone, Debug)]
-pub struct SignalScenario {
+pub(crate) struct SignalScenario {
     pub id: u64,
     pub signals: Vec<Vec<SignalStep>>,
 }
 
 /// More signals than this in a file is taken as a corrupt file.
-pub const MAX_SIGNALS: u64 = 4096;
+pub(crate) const MAX_SIGNALS: u64 = 4096;
 
 /// Reads a long-format signal file: `index_column` names the signal, `value_columns` its
 /// values (one to three).
@@ -294,25 +297,25 @@ fn read_signals(
 
 /// A trajectories CSV of a plant other than the robots ([`OUTPUT_TRAJECTORY_COLUMNS`]):
 /// values (output, reference, offset) per channel.
-pub fn read_outputs(path: &Path) -> Result<Vec<SignalScenario>> {
+pub(crate) fn read_outputs(path: &Path) -> Result<Vec<SignalScenario>> {
     read_signals(path, "channel", &OUTPUT_TRAJECTORY_COLUMNS[4..])
 }
 
 /// A states CSV ([`STATE_COLUMNS`]): the value of each state component.
-pub fn read_states(path: &Path) -> Result<Vec<SignalScenario>> {
+pub(crate) fn read_states(path: &Path) -> Result<Vec<SignalScenario>> {
     read_signals(path, "state", &STATE_COLUMNS[4..])
 }
 
 /// A soft box constraint: state index and bounds (NaN: none on that side).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Limit {
+pub(crate) struct Limit {
     pub state: usize,
     pub min: f64,
     pub max: f64,
 }
 
 /// The limits of `path`, or none if there is no such file.
-pub fn read_limits_if_any(path: &Path) -> Result<Vec<Limit>> {
+pub(crate) fn read_limits_if_any(path: &Path) -> Result<Vec<Limit>> {
     if !path.is_file() {
         return Ok(Vec::new());
     }
@@ -346,7 +349,7 @@ pub struct Obstacle {
 }
 
 /// The obstacles of `path`, or none if there is no such file (paths are then drawn alone).
-pub fn read_obstacles_if_any(path: &Path) -> Result<Vec<Obstacle>> {
+pub(crate) fn read_obstacles_if_any(path: &Path) -> Result<Vec<Obstacle>> {
     if path.is_file() {
         // A run without obstacles writes the header alone.
         let header_only =
@@ -360,7 +363,7 @@ pub fn read_obstacles_if_any(path: &Path) -> Result<Vec<Obstacle>> {
     }
 }
 
-pub fn read_obstacles(path: &Path) -> Result<Vec<Obstacle>> {
+pub(crate) fn read_obstacles(path: &Path) -> Result<Vec<Obstacle>> {
     let table = read_table(path, &OBSTACLE_COLUMNS)?;
     table
         .rows
@@ -383,7 +386,7 @@ pub fn read_obstacles(path: &Path) -> Result<Vec<Obstacle>> {
         .collect()
 }
 
-pub struct LossCurve {
+pub(crate) struct LossCurve {
     pub epoch: Vec<f64>,
     pub train: Vec<f64>,
     pub val: Vec<f64>,
@@ -392,7 +395,7 @@ pub struct LossCurve {
 
 impl LossCurve {
     /// The epoch of the last row flagged best (the overall best), else the lowest val loss.
-    pub fn best_point(&self) -> Option<(f64, f64)> {
+    pub(crate) fn best_point(&self) -> Option<(f64, f64)> {
         let flagged = (0..self.epoch.len()).rev().find(|&i| self.best[i]);
         let lowest = || {
             (0..self.val.len())
@@ -406,7 +409,7 @@ impl LossCurve {
     }
 }
 
-pub fn read_loss_curve(path: &Path) -> Result<LossCurve> {
+pub(crate) fn read_loss_curve(path: &Path) -> Result<LossCurve> {
     let table = read_table(path, &LOSS_READ)?;
     let mut curve = LossCurve {
         epoch: Vec::new(),
@@ -424,7 +427,7 @@ pub fn read_loss_curve(path: &Path) -> Result<LossCurve> {
 }
 
 /// The controller labels of compare.csv, in order; they name `trajectories_<label>.csv`.
-pub fn read_controllers(path: &Path) -> Result<Vec<String>> {
+pub(crate) fn read_controllers(path: &Path) -> Result<Vec<String>> {
     let mut reader = csv_reader(path)?;
     let header = header_of(&mut reader, path)?;
     ensure!(
@@ -467,7 +470,7 @@ pub fn read_controllers(path: &Path) -> Result<Vec<String>> {
 
 /// The `variant` column of compare.csv (`None` per row where it is absent: an older
 /// comparison), in the order of [`read_controllers`].
-pub fn read_variants(path: &Path) -> Result<Vec<Option<String>>> {
+pub(crate) fn read_variants(path: &Path) -> Result<Vec<Option<String>>> {
     let mut reader = csv_reader(path)?;
     let header = header_of(&mut reader, path)?;
     let column = header.iter().position(|h| h == "variant");
@@ -480,7 +483,7 @@ pub fn read_variants(path: &Path) -> Result<Vec<Option<String>>> {
 }
 
 /// The `variant` of an evaluation's metrics.json, if it has one.
-pub fn read_metrics_variant(path: &Path) -> Option<String> {
+pub(crate) fn read_metrics_variant(path: &Path) -> Option<String> {
     let text = std::fs::read_to_string(path).ok()?;
     let v: serde_json::Value = serde_json::from_str(&text).ok()?;
     v.get("variant")?.as_str().map(str::to_owned)

@@ -10,7 +10,7 @@ use plotters::prelude::*;
 use std::path::Path;
 
 /// The validation loss curves of a sweep: `(point label, [(seed, curve)])`.
-pub type SweepCurves = Vec<(String, Vec<(u64, LossCurve)>)>;
+pub(crate) type SweepCurves = Vec<(String, Vec<(u64, LossCurve)>)>;
 
 /// The mean over the curves at each epoch all of them logged.
 fn mean_curve(curves: &[(u64, LossCurve)]) -> Vec<(f64, f64)> {
@@ -36,7 +36,7 @@ fn mean_curve(curves: &[(u64, LossCurve)]) -> Vec<(f64, f64)> {
         .collect()
 }
 
-pub fn draw_sweep_losses(file: &Path, curves: &SweepCurves) -> Result<()> {
+pub(crate) fn draw_sweep_losses(file: &Path, curves: &SweepCurves) -> Result<()> {
     let values: Vec<f64> = curves
         .iter()
         .flat_map(|(_, cs)| cs.iter().flat_map(|(_, c)| c.val.iter().copied()))
@@ -102,7 +102,7 @@ where
 }
 
 /// `per_seed.csv`: (controller, seed, metric, value) rows.
-pub fn read_per_seed(path: &Path) -> Result<Vec<(String, String, String, f64)>> {
+pub(crate) fn read_per_seed(path: &Path) -> Result<Vec<(String, String, String, f64)>> {
     let mut reader = csv_reader(path)?;
     let header = header_of(&mut reader, path)?;
     ensure!(
@@ -142,7 +142,7 @@ const SPREAD: [(&str, &str); 4] = [
 ];
 
 /// One panel per metric: a dot per seed and a bar at the mean, per controller.
-pub fn draw_spread(file: &Path, rows: &[(String, String, String, f64)]) -> Result<()> {
+pub(crate) fn draw_spread(file: &Path, rows: &[(String, String, String, f64)]) -> Result<()> {
     let mut labels: Vec<String> = Vec::new();
     for (c, ..) in rows {
         if !labels.contains(c) {

@@ -212,7 +212,11 @@ fn shown_states(count: usize, limits: &[Limit]) -> Vec<usize> {
 
 /// Outputs yᵢ (solid, one colour per channel) with their references (dashed, black), and
 /// the offsets δᵢ, of every plotted scenario overlaid.
-pub fn draw_outputs_figure(file: &Path, title: &str, scenarios: &[&SignalScenario]) -> Result<()> {
+pub(crate) fn draw_outputs_figure(
+    file: &Path,
+    title: &str,
+    scenarios: &[&SignalScenario],
+) -> Result<()> {
     let thin = scenarios.len() > 1;
     let mut outputs = Vec::new();
     let mut offsets = Vec::new();
@@ -263,7 +267,7 @@ pub fn draw_outputs_figure(file: &Path, title: &str, scenarios: &[&SignalScenari
 
 /// The states of every plotted scenario, one panel each (the limited ones first), with their
 /// limits.
-pub fn draw_states_figure(
+pub(crate) fn draw_states_figure(
     file: &Path,
     title: &str,
     scenarios: &[&SignalScenario],
@@ -338,7 +342,7 @@ fn draw_panels(
 
 /// One controller of a comparison: its legend label, colour, and the outputs and (if
 /// written) states of the plotted scenarios.
-pub struct SignalRun<'a> {
+pub(crate) struct SignalRun<'a> {
     pub label: String,
     pub color: RGBColor,
     pub outputs: Vec<&'a SignalScenario>,
@@ -348,7 +352,7 @@ pub struct SignalRun<'a> {
 /// Every controller's outputs (one colour each; the references dashed in black) and its
 /// limited states (or the first two states) with their limits, every plotted scenario
 /// overlaid, on shared axes.
-pub fn draw_compare_signals(
+pub(crate) fn draw_compare_signals(
     file: &Path,
     title: &str,
     runs: &[SignalRun],

@@ -9,7 +9,7 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use std::path::Path;
 
 /// Robot 1 blue, robot 2 orange (as in the paper), then the rest of matplotlib's palette.
-pub const AGENT_COLORS: [RGBColor; 6] = [
+pub(crate) const AGENT_COLORS: [RGBColor; 6] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),
@@ -17,15 +17,15 @@ pub const AGENT_COLORS: [RGBColor; 6] = [
     RGBColor(148, 103, 189),
     RGBColor(140, 86, 75),
 ];
-pub const OBSTACLE_COLOR: RGBColor = RGBColor(80, 80, 80);
-pub const GRID_COLOR: RGBColor = RGBColor(228, 228, 228);
-pub const FONT: &str = "sans-serif";
+pub(crate) const OBSTACLE_COLOR: RGBColor = RGBColor(80, 80, 80);
+pub(crate) const GRID_COLOR: RGBColor = RGBColor(228, 228, 228);
+pub(crate) const FONT: &str = "sans-serif";
 
 /// Figures are drawn at `SCALE` × their nominal size and the SVG declares the nominal size
 /// (its viewBox the drawn one): plotters writes integer coordinates, so lines get a quarter
 /// of a pixel's resolution instead of whole pixels (no stepped curves). Every pixel constant
 /// of the figures is nominal and goes through [`px`] / [`pxu`].
-pub const SCALE: u32 = 4;
+pub(crate) const SCALE: u32 = 4;
 
 /// A nominal length in pixels at the drawing scale.
 pub fn px(v: i32) -> i32 {
@@ -33,12 +33,12 @@ pub fn px(v: i32) -> i32 {
 }
 
 /// [`px`] for sizes and widths.
-pub fn pxu(v: u32) -> u32 {
+pub(crate) fn pxu(v: u32) -> u32 {
     v * SCALE
 }
 
 /// Method colours: base grey, bPB red, rPB blue (then the palette).
-pub fn method_color(method: &str, k: usize) -> RGBColor {
+pub(crate) fn method_color(method: &str, k: usize) -> RGBColor {
     match method {
         "base" => RGBColor(110, 110, 110),
         "bPB" => RGBColor(214, 39, 40),
@@ -47,21 +47,25 @@ pub fn method_color(method: &str, k: usize) -> RGBColor {
     }
 }
 
-pub type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
-pub type Chart<'a, Y> = ChartContext<'a, SVGBackend<'a>, Cartesian2d<RangedCoordf64, Y>>;
-pub type XyChart<'a> = Chart<'a, RangedCoordf64>;
+pub(crate) type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
+pub(crate) type Chart<'a, Y> = ChartContext<'a, SVGBackend<'a>, Cartesian2d<RangedCoordf64, Y>>;
+pub(crate) type XyChart<'a> = Chart<'a, RangedCoordf64>;
 
-pub fn agent_color(agent: usize) -> RGBColor {
+pub(crate) fn agent_color(agent: usize) -> RGBColor {
     AGENT_COLORS[agent % AGENT_COLORS.len()]
 }
 
 /// Text of nominal size `size` pixels.
-pub fn text_style(size: f64) -> TextStyle<'static> {
+pub(crate) fn text_style(size: f64) -> TextStyle<'static> {
     TextStyle::from((FONT, size * SCALE as f64).into_font())
 }
 
 /// A white SVG canvas of nominal size `size` with a title; returns the area below the title.
-pub fn titled_canvas<'a>(svg: &'a mut String, size: (u32, u32), title: &str) -> Result<Area<'a>> {
+pub(crate) fn titled_canvas<'a>(
+    svg: &'a mut String,
+    size: (u32, u32),
+    title: &str,
+) -> Result<Area<'a>> {
     let root = SVGBackend::with_string(svg, (pxu(size.0), pxu(size.1))).into_drawing_area();
     root.fill(&WHITE)?;
     Ok(root.titled(title, text_style(20.0))?)
@@ -92,7 +96,7 @@ pub fn finish(area: &Area) -> Result<()> {
 
 /// A failure to draw or write a figure (not bad input): exit code 1.
 #[derive(Debug)]
-pub struct DrawError(pub String);
+pub(crate) struct DrawError(pub String);
 
 impl std::fmt::Display for DrawError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -102,13 +106,13 @@ impl std::fmt::Display for DrawError {
 
 impl std::error::Error for DrawError {}
 
-pub fn draw_error(file: &Path, e: anyhow::Error) -> anyhow::Error {
+pub(crate) fn draw_error(file: &Path, e: anyhow::Error) -> anyhow::Error {
     anyhow::Error::new(DrawError(format!("drawing {}: {e:#}", file.display())))
 }
 
 /// Writes an SVG atomically, marked as rpb's; an existing file of that name is replaced only
 /// if it is one of rpb's figures.
-pub fn write_svg(file: &Path, mut svg: String) -> Result<()> {
+pub(crate) fn write_svg(file: &Path, mut svg: String) -> Result<()> {
     nominal_size(&mut svg);
     if let Ok(current) = std::fs::read(file)
         && !crate::experiment::io::schema::is_rpb_svg(&current)
@@ -130,7 +134,7 @@ pub fn write_svg(file: &Path, mut svg: String) -> Result<()> {
 
 /// Axis-aligned box in data coordinates.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Bounds {
+pub(crate) struct Bounds {
     pub x: (f64, f64),
     pub y: (f64, f64),
 }
@@ -151,7 +155,7 @@ impl Bounds {
     }
 
     /// Pads by 6 % of the larger side, at least 0.5 (an empty box becomes [−1, 1]²).
-    pub fn padded(self) -> Self {
+    pub(crate) fn padded(self) -> Self {
         if !(self.x.0 <= self.x.1 && self.y.0 <= self.y.1) {
             return Bounds {
                 x: (-1.0, 1.0),
@@ -166,7 +170,7 @@ impl Bounds {
     }
 
     /// Widens the short side so that one unit is as many pixels on both axes.
-    pub fn fit_aspect(self, (width, height): (u32, u32)) -> Self {
+    pub(crate) fn fit_aspect(self, (width, height): (u32, u32)) -> Self {
         let (w, h) = (self.x.1 - self.x.0, self.y.1 - self.y.0);
         let units_per_pixel = (w / width.max(1) as f64).max(h / height.max(1) as f64);
         let grow = |(lo, hi): (f64, f64), pixels: u32| {
@@ -182,7 +186,7 @@ impl Bounds {
 
 /// Lower and upper end of the finite values, padded by `pad` of the span; a flat or empty
 /// series gets a unit span.
-pub fn value_range(values: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
+pub(crate) fn value_range(values: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
     let (lo, hi) = values
         .filter(|v| plottable(*v))
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
@@ -207,13 +211,13 @@ pub fn finite(points: impl Iterator<Item = (f64, f64)>) -> Vec<(f64, f64)> {
 
 /// Finite and below 10³⁰⁰ in magnitude: an axis over larger values overflows (its span is
 /// not finite), so they are left out like NaN.
-pub fn plottable(v: f64) -> bool {
+pub(crate) fn plottable(v: f64) -> bool {
     v.is_finite() && v.abs() <= 1e300
 }
 
 /// Vertices of a five-pointed star of nominal outer radius `size` pixels, centred on (0, 0),
 /// in drawn pixels.
-pub fn star(size: f64) -> Vec<(i32, i32)> {
+pub(crate) fn star(size: f64) -> Vec<(i32, i32)> {
     let size = size * SCALE as f64;
     (0..10)
         .map(|k| {
@@ -228,7 +232,7 @@ pub fn star(size: f64) -> Vec<(i32, i32)> {
 }
 
 /// Points of an ellipse with semi-axes `(a, b)` around `center`, in data coordinates.
-pub fn ellipse(center: (f64, f64), (a, b): (f64, f64)) -> Vec<(f64, f64)> {
+pub(crate) fn ellipse(center: (f64, f64), (a, b): (f64, f64)) -> Vec<(f64, f64)> {
     (0..72)
         .map(|k| {
             let angle = std::f64::consts::TAU * k as f64 / 72.0;
@@ -239,7 +243,7 @@ pub fn ellipse(center: (f64, f64), (a, b): (f64, f64)) -> Vec<(f64, f64)> {
 
 /// A legend symbol, drawn in pixel coordinates by [`draw_legend`].
 #[derive(Clone, Copy, Debug)]
-pub enum Mark {
+pub(crate) enum Mark {
     Line(RGBColor),
     Dot(RGBColor),
     Star(RGBColor),
@@ -247,7 +251,7 @@ pub enum Mark {
 }
 
 /// Draws a legend symbol centred at (x, y), in drawn pixels.
-pub fn draw_mark(area: &Area, mark: Mark, (x, y): (i32, i32)) -> Result<()> {
+pub(crate) fn draw_mark(area: &Area, mark: Mark, (x, y): (i32, i32)) -> Result<()> {
     match mark {
         Mark::Line(color) => {
             area.draw(&PathElement::new(
@@ -282,7 +286,7 @@ pub fn closed<T: Copy>(mut points: Vec<T>) -> Vec<T> {
 }
 
 /// A column of symbol + label entries starting near the top of `area`.
-pub fn draw_legend(area: &Area, entries: &[(Mark, String)]) -> Result<()> {
+pub(crate) fn draw_legend(area: &Area, entries: &[(Mark, String)]) -> Result<()> {
     let style = text_style(15.0).pos(Pos::new(HPos::Left, VPos::Center));
     for (i, (mark, label)) in entries.iter().enumerate() {
         let y = px(60 + 26 * i as i32);
@@ -293,7 +297,7 @@ pub fn draw_legend(area: &Area, entries: &[(Mark, String)]) -> Result<()> {
 }
 
 /// Light grid, tick labels without trailing zeros, axis descriptions.
-pub fn draw_mesh<Y>(chart: &mut Chart<Y>, x_desc: &str, y_desc: &str) -> Result<()>
+pub(crate) fn draw_mesh<Y>(chart: &mut Chart<Y>, x_desc: &str, y_desc: &str) -> Result<()>
 where
     Y: Ranged<ValueType = f64> + ValueFormatter<f64>,
 {
@@ -314,7 +318,7 @@ where
 }
 
 /// A chart's frame: light grid, ticks, descriptions, at the drawing scale (log axes too).
-pub fn chart_builder<'a, 'b>(
+pub(crate) fn chart_builder<'a, 'b>(
     area: &'a Area<'b>,
     y_label: u32,
 ) -> ChartBuilder<'a, 'b, SVGBackend<'b>> {
@@ -326,7 +330,7 @@ pub fn chart_builder<'a, 'b>(
 }
 
 /// The series-label box (legend) of a chart, upper right.
-pub fn draw_series_legend<Y>(chart: &mut Chart<Y>) -> Result<()>
+pub(crate) fn draw_series_legend<Y>(chart: &mut Chart<Y>) -> Result<()>
 where
     Y: Ranged<ValueType = f64>,
 {
@@ -343,7 +347,7 @@ where
 }
 
 /// Tick text: plain decimals for ordinary magnitudes, scientific notation otherwise.
-pub fn format_tick(v: f64) -> String {
+pub(crate) fn format_tick(v: f64) -> String {
     let a = v.abs();
     if a != 0.0 && !(1e-2..1e5).contains(&a) {
         format!("{v:.0e}")
@@ -359,7 +363,7 @@ pub fn format_tick(v: f64) -> String {
 }
 
 /// Four significant digits (like `%.4g`), scientific notation for very large or small values.
-pub fn format_value(v: f64) -> String {
+pub(crate) fn format_value(v: f64) -> String {
     let a = v.abs();
     if a != 0.0 && !(1e-3..1e6).contains(&a) {
         return format!("{v:.3e}");

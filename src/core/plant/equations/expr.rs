@@ -34,15 +34,15 @@ use std::fmt;
 use std::ops::Range;
 
 /// The longest expression read (bytes): 1 MiB.
-pub const MAX_LEN: usize = 1 << 20;
+pub(crate) const MAX_LEN: usize = 1 << 20;
 
 /// The deepest syntax tree accepted (see the module doc): deep enough for any expression
 /// written by hand or generated term by term with definitions, shallow enough that parsing,
 /// lowering and dropping it stay far inside a 2 MiB thread stack (debug builds included).
-pub const MAX_DEPTH: usize = 256;
+pub(crate) const MAX_DEPTH: usize = 256;
 
 /// The error for an expression nested deeper than [`MAX_DEPTH`], at `span`.
-pub fn too_deep(span: Range<usize>) -> ExprError {
+pub(crate) fn too_deep(span: Range<usize>) -> ExprError {
     ExprError::new(
         span,
         format!(
@@ -102,7 +102,7 @@ impl ExprError {
         }
     }
 
-    pub fn with_help(mut self, help: impl Into<String>) -> Self {
+    pub(crate) fn with_help(mut self, help: impl Into<String>) -> Self {
         self.help = Some(help.into());
         self
     }
@@ -149,7 +149,7 @@ impl Tok {
 }
 
 /// The superscript plus that marks a next value (x⁺).
-pub const NEXT_MARK: char = '⁺';
+pub(crate) const NEXT_MARK: char = '⁺';
 
 fn is_name_start(c: char) -> bool {
     c.is_alphabetic() || c == '_'
@@ -516,7 +516,7 @@ fn check_len(text: &str) -> Result<(), ExprError> {
 }
 
 /// Parses a whole expression.
-pub fn parse_expr(text: &str) -> Result<Expr, ExprError> {
+pub(crate) fn parse_expr(text: &str) -> Result<Expr, ExprError> {
     check_len(text)?;
     let toks = lex(text)?;
     let mut p = Parser {
@@ -564,7 +564,7 @@ pub struct Equation {
 }
 
 /// Parses `lhs = rhs` (see the module doc for the forms of lhs).
-pub fn parse_equation(text: &str) -> Result<Equation, ExprError> {
+pub(crate) fn parse_equation(text: &str) -> Result<Equation, ExprError> {
     check_len(text)?;
     let Some(eq) = text.find('=') else {
         return Err(ExprError::new(
@@ -637,7 +637,7 @@ pub fn parse_equation(text: &str) -> Result<Equation, ExprError> {
 }
 
 /// The expression with every span moved by `off` bytes.
-pub fn shift(e: Expr, off: usize) -> Expr {
+pub(crate) fn shift(e: Expr, off: usize) -> Expr {
     let node = match e.node {
         Node::Call(n, args) => Node::Call(n, args.into_iter().map(|a| shift(a, off)).collect()),
         Node::Neg(a) => Node::Neg(Box::new(shift(*a, off))),
@@ -653,7 +653,7 @@ pub fn shift(e: Expr, off: usize) -> Expr {
 }
 
 /// Whether `s` is a valid name (for states, inputs, parameters).
-pub fn is_valid_name(s: &str) -> bool {
+pub(crate) fn is_valid_name(s: &str) -> bool {
     let mut cs = s.chars();
     cs.next().is_some_and(is_name_start) && cs.all(is_name_char)
 }

@@ -126,7 +126,7 @@ fn with_graph<R>(f: impl FnOnce(&mut Graph) -> R) -> R {
 
 /// A scalar that records the operations done on it (see the module doc).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Traced(Id);
+pub(crate) struct Traced(Id);
 
 impl Traced {
     fn apply(f: Fun, args: &[Traced]) -> Traced {

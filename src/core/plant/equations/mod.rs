@@ -69,7 +69,7 @@ pub enum GainDesign {
 
 /// The base controller of an equations plant.
 #[derive(Clone, Debug, PartialEq)]
-pub enum BaseLaw {
+pub(crate) enum BaseLaw {
     /// v⁺ = v + (r + δ − y), u = u_op − K (x − x_op) − K_i v⁺.
     Gains {
         k: Matrix,
@@ -249,7 +249,7 @@ impl EquationsPlant {
 
     /// The same plant and base controller with some parameters replaced (names that are not
     /// parameters are ignored), without re-checking the loop.
-    pub fn with_params(&self, values: &[(&str, f64)]) -> Self {
+    pub(crate) fn with_params(&self, values: &[(&str, f64)]) -> Self {
         let mut p = self.clone();
         for &(name, v) in values {
             if let Some(slot) = p.params.iter_mut().find(|(n, _)| n == name) {
@@ -273,11 +273,11 @@ impl EquationsPlant {
         self.params.iter().find(|p| p.0 == name).map(|p| p.1)
     }
 
-    pub fn parameter_names(&self) -> Vec<String> {
+    pub(crate) fn parameter_names(&self) -> Vec<String> {
         self.params.iter().map(|p| p.0.clone()).collect()
     }
 
-    pub fn law(&self) -> &BaseLaw {
+    pub(crate) fn law(&self) -> &BaseLaw {
         &self.law
     }
 
@@ -418,7 +418,7 @@ impl EquationsPlant {
     }
 
     /// (A, B, C) of the plant linearised at the operating point: ∂x⁺/∂x, ∂x⁺/∂u, ∂y/∂x.
-    pub fn linearisation(&self) -> (Matrix, Matrix, Matrix) {
+    pub(crate) fn linearisation(&self) -> (Matrix, Matrix, Matrix) {
         let (n, m) = (self.model.state_dim(), self.model.input_dim());
         let point: Vec<f64> = self.x_op.iter().chain(&self.u_op).copied().collect();
         let (_, j) = Self::tape_jacobian(&self.build_plant(), &point);
@@ -531,7 +531,7 @@ impl EquationsPlant {
     }
 
     /// Refuses a base loop that does not track at the operating point (see the module doc).
-    pub fn check_base_loop(&self) -> Result<(), PlantError> {
+    pub(crate) fn check_base_loop(&self) -> Result<(), PlantError> {
         let n = self.model.state_dim();
         let p = self.model.output_dim();
         let r = self.eval_output(&self.x_op);
@@ -579,7 +579,7 @@ impl EquationsPlant {
     }
 
     /// The step in words: the equations as written, the integrator and the base controller.
-    pub fn describe(&self) -> String {
+    pub(crate) fn describe(&self) -> String {
         let time = match self.model.time {
             model::Time::Discrete => "discrete time".to_string(),
             model::Time::Continuous {
@@ -609,7 +609,7 @@ impl EquationsPlant {
     }
 
     /// The state layout in words.
-    pub fn describe_layout(&self) -> String {
+    pub(crate) fn describe_layout(&self) -> String {
         let c = match &self.model.controller {
             Some(c) if matches!(self.law, BaseLaw::Equations) => c.states.join(" "),
             _ => "one integrator per output".to_string(),
@@ -622,7 +622,7 @@ impl EquationsPlant {
     }
 
     /// y = h(x) at one point.
-    pub fn eval_output(&self, x: &[f64]) -> Vec<f64> {
+    pub(crate) fn eval_output(&self, x: &[f64]) -> Vec<f64> {
         let mut y = vec![0.0; self.model.output_dim()];
         self.output(x, &mut y);
         y
@@ -630,7 +630,7 @@ impl EquationsPlant {
 
     /// The input the base controller applies at x with v = 0, δ = 0 and r = y(x) (for the
     /// finite check at x₀): u_op − K (x − x_op) for gains.
-    pub fn input_at(&self, x: &[f64]) -> Vec<f64> {
+    pub(crate) fn input_at(&self, x: &[f64]) -> Vec<f64> {
         match &self.law {
             BaseLaw::Gains { k, x_op, u_op, .. } => (0..k.rows())
                 .map(|j| {
@@ -645,7 +645,7 @@ impl EquationsPlant {
     }
 
     /// Refuses a non-finite value at the initial state x₀ (see [`Model::check_finite_at`]).
-    pub fn check_finite_at(&self, x0: &[f64]) -> Result<(), Vec<ModelError>> {
+    pub(crate) fn check_finite_at(&self, x0: &[f64]) -> Result<(), Vec<ModelError>> {
         let u = self.input_at(x0);
         self.model.check_finite_at(&self.params, self.h, x0, &u)
     }

@@ -11,13 +11,13 @@ use std::collections::HashMap;
 /// The most states, inputs or controller states a model may have: the base controller is
 /// designed on the linearisation, whose Riccati iteration costs (n + p)³ per step; 256 states
 /// design in well under a second, a thousand take tens of seconds.
-pub const MAX_NAMES: usize = 256;
+pub(crate) const MAX_NAMES: usize = 256;
 
 /// The most integrator sub-steps per step h: the sub-steps are unrolled into the tape.
-pub const MAX_SUBSTEPS: usize = 10_000;
+pub(crate) const MAX_SUBSTEPS: usize = 10_000;
 
 /// Where [`Model::check_finite_at`] says a non-finite value is, unless told otherwise.
-pub const AT_INITIAL_STATE: &str =
+pub(crate) const AT_INITIAL_STATE: &str =
     "at the initial state (x₀, with the base controller's input there)";
 
 /// How x⁺ follows from the equations.
@@ -114,7 +114,7 @@ pub struct ModelSpec {
 
 /// The functions an expression may call, with their numbers of arguments (`None`: two or
 /// more).
-pub const FUNCTIONS: [(&str, Option<usize>); 26] = [
+pub(crate) const FUNCTIONS: [(&str, Option<usize>); 26] = [
     ("sin", Some(1)),
     ("cos", Some(1)),
     ("tan", Some(1)),
@@ -148,7 +148,7 @@ pub const FUNCTIONS: [(&str, Option<usize>); 26] = [
 const FMA: &str = "fma";
 
 /// Names that cannot be states, inputs, parameters or definitions.
-pub const RESERVED: [&str; 6] = ["h", "pi", "r", "y", "delta", "δ"];
+pub(crate) const RESERVED: [&str; 6] = ["h", "pi", "r", "y", "delta", "δ"];
 
 /// An expression with the entry of the specification it comes from.
 #[derive(Clone, Debug, PartialEq)]
@@ -489,7 +489,7 @@ impl Env<'_> {
 }
 
 /// Nodes of one lowering of the controller: z⁺ and u.
-pub struct ControllerNodes {
+pub(crate) struct ControllerNodes {
     pub next: Vec<Id>,
     pub inputs: Vec<Id>,
 }
@@ -806,16 +806,16 @@ impl Model {
         self.inputs.len()
     }
 
-    pub fn output_dim(&self) -> usize {
+    pub(crate) fn output_dim(&self) -> usize {
         self.outputs.len()
     }
 
-    pub fn controller_states(&self) -> usize {
+    pub(crate) fn controller_states(&self) -> usize {
         self.controller.as_ref().map_or(0, |c| c.states.len())
     }
 
     /// The components of x the outputs are, if every output is a state's name.
-    pub fn output_states(&self) -> Option<Vec<usize>> {
+    pub(crate) fn output_states(&self) -> Option<Vec<usize>> {
         self.outputs
             .iter()
             .map(|o| match &o.expr.node {
@@ -887,7 +887,7 @@ impl Model {
     }
 
     /// The right-hand sides (x⁺, or dx/dt) at states `x` and inputs `u`.
-    pub fn lower_rhs(
+    pub(crate) fn lower_rhs(
         &self,
         g: &mut Graph,
         params: &[(String, f64)],
@@ -911,7 +911,7 @@ impl Model {
     }
 
     /// The outputs y = h(x).
-    pub fn lower_outputs(
+    pub(crate) fn lower_outputs(
         &self,
         g: &mut Graph,
         params: &[(String, f64)],
@@ -940,7 +940,7 @@ impl Model {
 
     /// The controller's z⁺ and u (the equations form) at x, z, r, δ and y.
     #[allow(clippy::too_many_arguments)]
-    pub fn lower_controller(
+    pub(crate) fn lower_controller(
         &self,
         g: &mut Graph,
         params: &[(String, f64)],
@@ -990,7 +990,7 @@ impl Model {
 
     /// The state after one step of h from `x` with the input `u` held: the equations
     /// themselves (discrete time) or the integrator's sub-steps (continuous time).
-    pub fn lower_step(
+    pub(crate) fn lower_step(
         &self,
         g: &mut Graph,
         params: &[(String, f64)],
@@ -1072,7 +1072,7 @@ impl Model {
     /// number, an overflow — at the smallest sub-expression that makes it: the outputs at
     /// x, the right-hand sides at (x, u), and the controller's equations (if any) at x with
     /// z = 0, δ = 0 and r = y(x).
-    pub fn check_finite_at(
+    pub(crate) fn check_finite_at(
         &self,
         params: &[(String, f64)],
         h: f64,
@@ -1095,7 +1095,7 @@ impl Model {
 
     /// [`Model::check_finite_at`] with the point named `at` in the messages (e.g. "at the
     /// operating point") instead of [`AT_INITIAL_STATE`].
-    pub fn check_finite_at_point(
+    pub(crate) fn check_finite_at_point(
         &self,
         params: &[(String, f64)],
         h: f64,

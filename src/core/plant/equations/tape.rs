@@ -22,7 +22,7 @@ use crate::core::fastmath::{exp, exp_lanes, sigmoid, sigmoid_slice, tanh, tanh_s
 use std::collections::HashMap;
 
 /// A node of a [`Graph`].
-pub type Id = u32;
+pub(crate) type Id = u32;
 
 /// The scalar operations of the graph (before constants are folded into instructions).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -62,7 +62,7 @@ pub enum Fun {
 
 impl Fun {
     /// The number of operands.
-    pub fn arity(self) -> usize {
+    pub(crate) fn arity(self) -> usize {
         match self {
             Fun::Add
             | Fun::Sub
@@ -79,7 +79,7 @@ impl Fun {
     }
 
     /// The one-operand functions by the name an expression calls them.
-    pub fn unary_named(name: &str) -> Option<Fun> {
+    pub(crate) fn unary_named(name: &str) -> Option<Fun> {
         Some(match name {
             "sin" => Fun::Sin,
             "cos" => Fun::Cos,
@@ -255,7 +255,7 @@ impl Graph {
     }
 
     /// The value of a node if it is a constant.
-    pub fn as_const(&self, id: Id) -> Option<f64> {
+    pub(crate) fn as_const(&self, id: Id) -> Option<f64> {
         match self.nodes[id as usize] {
             GNode::Const(c) => Some(c),
             _ => None,
@@ -263,7 +263,7 @@ impl Graph {
     }
 
     /// `f` applied to `args` (as many as [`Fun::arity`]), folded and simplified.
-    pub fn apply(&mut self, f: Fun, args: &[Id]) -> Id {
+    pub(crate) fn apply(&mut self, f: Fun, args: &[Id]) -> Id {
         debug_assert_eq!(args.len(), f.arity());
         let mut a = [0 as Id; 3];
         a[..args.len()].copy_from_slice(args);
@@ -293,20 +293,20 @@ impl Graph {
     pub fn add(&mut self, a: Id, b: Id) -> Id {
         self.apply(Fun::Add, &[a, b])
     }
-    pub fn sub(&mut self, a: Id, b: Id) -> Id {
+    pub(crate) fn sub(&mut self, a: Id, b: Id) -> Id {
         self.apply(Fun::Sub, &[a, b])
     }
-    pub fn mul(&mut self, a: Id, b: Id) -> Id {
+    pub(crate) fn mul(&mut self, a: Id, b: Id) -> Id {
         self.apply(Fun::Mul, &[a, b])
     }
-    pub fn div(&mut self, a: Id, b: Id) -> Id {
+    pub(crate) fn div(&mut self, a: Id, b: Id) -> Id {
         self.apply(Fun::Div, &[a, b])
     }
-    pub fn neg(&mut self, a: Id) -> Id {
+    pub(crate) fn neg(&mut self, a: Id) -> Id {
         self.apply(Fun::Neg, &[a])
     }
     /// a·b + c, one rounding.
-    pub fn fma(&mut self, a: Id, b: Id, c: Id) -> Id {
+    pub(crate) fn fma(&mut self, a: Id, b: Id, c: Id) -> Id {
         self.apply(Fun::Fma, &[a, b, c])
     }
 

@@ -10,7 +10,7 @@ use crate::core::plant::error::{PlantError, PlantErrorKind};
 use faer::c64;
 use faer::linalg::solvers::Solve;
 
-pub const RANK_TOL: f64 = 1e-10;
+pub(crate) const RANK_TOL: f64 = 1e-10;
 
 /// Numerical rank (singular values above [`RANK_TOL`] · the largest) and the singular values.
 fn rank(m: &Matrix) -> Result<(usize, Vec<f64>), PlantError> {
@@ -27,7 +27,7 @@ fn rank(m: &Matrix) -> Result<(usize, Vec<f64>), PlantError> {
 /// Refuses a C that cannot track every constant reference with zero steady-state error:
 /// rank [[A − I, B], [C, 0]] must be n + p (an equilibrium (x, u) with x = A x + B u and
 /// C x = r exists for every r, and it is the equilibrium of any stable integral loop).
-pub fn check_trackable(a: &Matrix, b: &Matrix, c: &Matrix) -> Result<(), PlantError> {
+pub(crate) fn check_trackable(a: &Matrix, b: &Matrix, c: &Matrix) -> Result<(), PlantError> {
     let (n, m, p) = (a.rows(), b.cols(), c.rows());
     if m < p {
         return Err(err(
@@ -74,7 +74,7 @@ pub fn check_trackable(a: &Matrix, b: &Matrix, c: &Matrix) -> Result<(), PlantEr
 
 /// The augmented design model of the loop with the current integrator:
 /// A_aug = [[A, 0], [−C, I]] ((n + p) × (n + p)), B_aug = [B; 0] ((n + p) × m).
-pub fn augmented_model(a: &Matrix, b: &Matrix, c: &Matrix) -> (Matrix, Matrix) {
+pub(crate) fn augmented_model(a: &Matrix, b: &Matrix, c: &Matrix) -> (Matrix, Matrix) {
     let (n, m, p) = (a.rows(), b.cols(), c.rows());
     let a_aug = Matrix::from_fn(n + p, n + p, |i, j| match (i < n, j < n) {
         (true, true) => a[(i, j)],
@@ -94,7 +94,7 @@ pub fn augmented_model(a: &Matrix, b: &Matrix, c: &Matrix) -> (Matrix, Matrix) {
 
 /// The simulated gains (K, K_i) from a feedback u = −K_aug (x, v) on the augmented model
 /// (K_aug = [K_x K_v], m × (n + p)): K = K_x + K_v C, K_i = K_v.
-pub fn gains_from_augmented(k_aug: &Matrix, c: &Matrix) -> (Matrix, Matrix) {
+pub(crate) fn gains_from_augmented(k_aug: &Matrix, c: &Matrix) -> (Matrix, Matrix) {
     let (m, p, n) = (k_aug.rows(), c.rows(), c.cols());
     assert_eq!(k_aug.cols(), n + p, "K_aug shape");
     let k_v = k_aug.block(0, n, m, p);
@@ -105,7 +105,13 @@ pub fn gains_from_augmented(k_aug: &Matrix, c: &Matrix) -> (Matrix, Matrix) {
 
 /// The closed-loop matrix of (x, v) as simulated:
 /// M = [[A − B K + B K_i C, −B K_i], [−C, I]].
-pub fn closed_loop_matrix(a: &Matrix, b: &Matrix, c: &Matrix, k: &Matrix, k_i: &Matrix) -> Matrix {
+pub(crate) fn closed_loop_matrix(
+    a: &Matrix,
+    b: &Matrix,
+    c: &Matrix,
+    k: &Matrix,
+    k_i: &Matrix,
+) -> Matrix {
     let (n, p) = (a.rows(), c.rows());
     let bk = b.matmul(k);
     let bki = b.matmul(k_i);
@@ -148,7 +154,7 @@ pub struct DareSolution {
 
 /// Relative residual of X in the DARE: ‖Aᵀ X A − X − Aᵀ X B (R + Bᵀ X B)⁻¹ Bᵀ X A + Q‖_F
 /// / max(‖X‖_F, ‖Q‖_F).
-pub fn dare_residual(a: &Matrix, b: &Matrix, q: &Matrix, r: &Matrix, x: &Matrix) -> f64 {
+pub(crate) fn dare_residual(a: &Matrix, b: &Matrix, q: &Matrix, r: &Matrix, x: &Matrix) -> f64 {
     let at = a.transpose();
     let xa = x.matmul(a);
     let xb = x.matmul(b);
@@ -165,7 +171,7 @@ pub fn dare_residual(a: &Matrix, b: &Matrix, q: &Matrix, r: &Matrix, x: &Matrix)
 }
 
 /// Accepted relative DARE residual.
-pub const DARE_TOL: f64 = 1e-10;
+pub(crate) const DARE_TOL: f64 = 1e-10;
 
 /// Solves the DARE X = Aᵀ X A − Aᵀ X B (R + Bᵀ X B)⁻¹ Bᵀ X A + Q for its stabilising solution
 /// by the structured doubling algorithm (SDA; Chu, Fan, Lin & Wang, Int. J. Control 77, 2004):
@@ -174,7 +180,7 @@ pub const DARE_TOL: f64 = 1e-10;
 /// Hₖ → X quadratically when (A, B) is stabilisable and (A, Q) detectable. No stabilising
 /// start is needed. The result is refused unless its residual ([`dare_residual`]) is at most
 /// [`DARE_TOL`] and A − B·gain is Schur stable.
-pub fn solve_dare(
+pub(crate) fn solve_dare(
     a: &Matrix,
     b: &Matrix,
     q: &Matrix,
@@ -316,7 +322,7 @@ fn doubling(a: &Matrix, mut g: Matrix, q: &Matrix) -> Result<(Matrix, usize), Pl
 
 /// Coefficients c₀ … c_N (c_N = 1) of Π (z − λᵢ); refused unless the poles are closed under
 /// conjugation (the imaginary parts of the coefficients vanish).
-pub fn poly_from_roots(poles: &[c64]) -> Result<Vec<f64>, PlantError> {
+pub(crate) fn poly_from_roots(poles: &[c64]) -> Result<Vec<f64>, PlantError> {
     let mut c = vec![c64::new(1.0, 0.0)];
     for &l in poles {
         if !(l.re.is_finite() && l.im.is_finite()) {
@@ -345,7 +351,7 @@ pub fn poly_from_roots(poles: &[c64]) -> Result<Vec<f64>, PlantError> {
 /// Ackermann's formula: the gain k (length N) with eig(A − b kᵀ) = `poles` for a single-input
 /// pair (A (N × N), b), k = e_Nᵀ 𝒞⁻¹ φ(A), 𝒞 = [b, A b, …, A^{N−1} b], φ the desired
 /// characteristic polynomial. Refused if (A, b) is not controllable.
-pub fn ackermann(a: &Matrix, b: &[f64], poles: &[c64]) -> Result<Vec<f64>, PlantError> {
+pub(crate) fn ackermann(a: &Matrix, b: &[f64], poles: &[c64]) -> Result<Vec<f64>, PlantError> {
     let nn = a.rows();
     assert_eq!(b.len(), nn, "b length");
     if poles.len() != nn {

@@ -169,7 +169,7 @@ impl LinearPlant {
 
     /// Refuses a base loop that is not Schur stable, with its spectral radius and the
     /// eigenvalue of that modulus.
-    pub fn check_stable(&self) -> Result<(), PlantError> {
+    pub(crate) fn check_stable(&self) -> Result<(), PlantError> {
         let (radius, worst) = spectral_radius(&self.closed_loop())?;
         if radius.is_nan() || radius >= 1.0 {
             return Err(err(
@@ -295,7 +295,7 @@ impl LinearPlant {
     }
 
     /// The named parameters: `"A[i][j]"` (row-major), then `"B[i][j]"`.
-    pub fn parameter_names(&self) -> Vec<String> {
+    pub(crate) fn parameter_names(&self) -> Vec<String> {
         let (n, m, _) = self.dims();
         let mut names = Vec::with_capacity(n * (n + m));
         for i in 0..n {
@@ -320,7 +320,7 @@ impl LinearPlant {
 
     /// The same base controller with some entries of A and B replaced, without re-checking
     /// the loop ([`Self::check_stable`] does); names that are not entries are ignored.
-    pub fn with_entries(&self, values: &[(&str, f64)]) -> Self {
+    pub(crate) fn with_entries(&self, values: &[(&str, f64)]) -> Self {
         let (mut a, mut b) = (self.a.clone(), self.b.clone());
         for &(name, value) in values {
             if let Some((which, i, j)) = parse_entry(name) {
@@ -335,7 +335,7 @@ impl LinearPlant {
 
     /// The same plant with the duration of one step set to `h` seconds (for time axes and
     /// settling times; the dynamics are the matrices' alone).
-    pub fn with_time_step(mut self, h: f64) -> Self {
+    pub(crate) fn with_time_step(mut self, h: f64) -> Self {
         self.h = h;
         self
     }

@@ -62,7 +62,7 @@ pub struct PendulumPhysics {
 
 impl PendulumPhysics {
     /// h = 0.01 s, m = 1 kg, l = 1 m, b = 0.5 N·m·s/rad, g = 9.81 m/s².
-    pub const DEFAULT: PendulumPhysics = PendulumPhysics {
+    pub(crate) const DEFAULT: PendulumPhysics = PendulumPhysics {
         h: 0.01,
         mass: 1.0,
         length: 1.0,
@@ -159,7 +159,7 @@ fn linearised_plant(phys: &PendulumPhysics, r: f64) -> (Matrix, Matrix) {
 
 /// The set-points whose equilibria are locally exponentially stable.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct SetpointRange {
+pub(crate) struct SetpointRange {
     /// Every |r| ≤ `max_abs` (rad) is stable; π means every set-point.
     pub max_abs: f64,
     /// The largest spectral radius of the linearisation over that range (on the grid).
@@ -224,7 +224,7 @@ impl Pendulums {
         Self::new(links, phys, LinkGains::place(&phys, poles, 0.0)?)
     }
 
-    pub fn links(&self) -> usize {
+    pub(crate) fn links(&self) -> usize {
         self.links
     }
 
@@ -244,7 +244,7 @@ impl Pendulums {
 
     /// [`Self::with_physics`] without the checks (the constants must be admissible): the
     /// perturbed plants of a plant family.
-    pub fn with_physics_unchecked(&self, phys: PendulumPhysics) -> Self {
+    pub(crate) fn with_physics_unchecked(&self, phys: PendulumPhysics) -> Self {
         Self {
             phys,
             ..self.clone()
@@ -264,7 +264,7 @@ impl Pendulums {
     }
 
     /// The closed-loop matrix of one link's (θ, ω, v), linearised at the set-point r.
-    pub fn linearisation_at(&self, r: f64) -> Matrix {
+    pub(crate) fn linearisation_at(&self, r: f64) -> Matrix {
         let (a, b) = linearised_plant(&self.phys, r);
         let c = Matrix::from_row_major(1, 2, vec![1.0, 0.0]);
         let k = Matrix::from_row_major(1, 2, vec![self.gains.kp, self.gains.kd]);
@@ -273,14 +273,14 @@ impl Pendulums {
     }
 
     /// Spectral radius of [`Self::linearisation_at`].
-    pub fn spectral_radius_at(&self, r: f64) -> Result<f64, PlantError> {
+    pub(crate) fn spectral_radius_at(&self, r: f64) -> Result<f64, PlantError> {
         Ok(spectral_radius(&self.linearisation_at(r))?.0)
     }
 
     /// The largest R with a locally exponentially stable equilibrium for every |r| ≤ R: ρ(r)
     /// on a grid of 3601 points over [0, π] (ρ is even and 2π-periodic in r), the first
     /// unstable point refined by 50 bisections.
-    pub fn stable_setpoint_range(&self) -> Result<SetpointRange, PlantError> {
+    pub(crate) fn stable_setpoint_range(&self) -> Result<SetpointRange, PlantError> {
         const GRID: usize = 3600;
         let pi = std::f64::consts::PI;
         let mut worst: f64 = 0.0;
@@ -319,7 +319,7 @@ impl Pendulums {
     }
 
     /// Refuses set-points beyond the stable range (for a configuration's reference range).
-    pub fn check_setpoints(&self, max_abs_r: f64) -> Result<SetpointRange, PlantError> {
+    pub(crate) fn check_setpoints(&self, max_abs_r: f64) -> Result<SetpointRange, PlantError> {
         let range = self.stable_setpoint_range()?;
         if max_abs_r.is_nan() || max_abs_r.abs() > range.max_abs {
             return Err(PlantError::new(
@@ -501,7 +501,7 @@ impl Plant for Pendulums {
 
 /// The pendulums' constants that a model mismatch may change, in this order (the step h is
 /// not one: it is the controller's too).
-pub const PARAMETERS: [&str; 4] = ["mass", "length", "b", "g"];
+pub(crate) const PARAMETERS: [&str; 4] = ["mass", "length", "b", "g"];
 
 impl PendulumPhysics {
     /// The constant called `name` ([`PARAMETERS`]).
@@ -527,7 +527,7 @@ impl PendulumPhysics {
     }
 
     /// Whether a constant must be > 0 (mass, length) rather than ≥ 0 (b, g).
-    pub fn strictly_positive(name: &str) -> bool {
+    pub(crate) fn strictly_positive(name: &str) -> bool {
         matches!(name, "mass" | "length")
     }
 }

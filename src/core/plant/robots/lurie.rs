@@ -11,7 +11,7 @@ use crate::core::lurie::LurieSystem;
 
 impl Robots {
     /// This plant's map Fˣ as a Lur'e system (see [`plant_map`]).
-    pub fn lurie_plant_map(&self) -> LurieSystem {
+    pub(crate) fn lurie_plant_map(&self) -> LurieSystem {
         plant_map(&self.physics(), &self.k_p(), &self.k_i())
     }
 }
@@ -39,7 +39,7 @@ impl Robots {
 /// B_u = [[0, I], [I, −S_p]], B_φ = [[E], [0]], C_z = [S_q, 0], D_zu = 0, C_y = [G, H],
 /// D_yu = [0, I], D_yφ = E, with 2N channels φ = tanh (slope in [0, 1]); b2 = 0 gives the
 /// linear system with no channel.
-pub fn plant_map(physics: &RobotPhysics, k_p: &Matrix, k_i: &Matrix) -> LurieSystem {
+pub(crate) fn plant_map(physics: &RobotPhysics, k_p: &Matrix, k_i: &Matrix) -> LurieSystem {
     let RobotPhysics { h, mass, k, b, b2 } = *physics;
     let nr = k_p.rows();
     assert!(nr.is_multiple_of(2), "K_p has 2N rows");

@@ -7,8 +7,8 @@
 //! The gains are the paper code's, given explicitly, or placed per axis ([`poles`]).
 
 #[cfg(feature = "certify")]
-pub mod lurie;
-pub mod poles;
+pub(crate) mod lurie;
+pub(crate) mod poles;
 
 pub use poles::{AxisGains, PolePlacement, place_axis};
 
@@ -74,7 +74,7 @@ impl RobotPhysics {
 }
 
 /// The robots' constants that a model mismatch may change, in this order.
-pub const PARAMETERS: [&str; 4] = ["mass", "k", "b", "b2"];
+pub(crate) const PARAMETERS: [&str; 4] = ["mass", "k", "b", "b2"];
 
 /// The paper code's per-agent gains: scipy's `place_poles` on the augmented (x, v) model of
 /// one agent with poles exp(h·{−3, −3.05, −4, −4.05, −2, −2.05}), cast to float32 as the
@@ -131,7 +131,7 @@ impl Robots {
     }
 
     /// Block-diagonal gains from per-axis gains (the same for every agent).
-    pub fn gain_matrices(agents: usize, gx: AxisGains, gy: AxisGains) -> (Matrix, Matrix) {
+    pub(crate) fn gain_matrices(agents: usize, gx: AxisGains, gy: AxisGains) -> (Matrix, Matrix) {
         let mut k_p = Matrix::zeros(2 * agents, 4 * agents);
         let mut k_i = Matrix::zeros(2 * agents, 2 * agents);
         for i in 0..agents {
@@ -146,7 +146,7 @@ impl Robots {
     }
 
     /// Block-diagonal K_p (2N × 4N) and K_i (2N × 2N) from one agent's blocks.
-    pub fn tile_agent_gains(
+    pub(crate) fn tile_agent_gains(
         agents: usize,
         kp: &[[f64; 4]; 2],
         ki: &[[f64; 2]; 2],

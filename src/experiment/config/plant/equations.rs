@@ -42,10 +42,10 @@ use std::sync::Arc;
 use toml::Spanned;
 
 /// A list of strings with each entry's place.
-pub type Strings = S<Vec<Spanned<String>>>;
+pub(crate) type Strings = S<Vec<Spanned<String>>>;
 
 /// `[plant] params`: names with their values' places.
-pub type Params = Option<Spanned<BTreeMap<String, Spanned<f64>>>>;
+pub(crate) type Params = Option<Spanned<BTreeMap<String, Spanned<f64>>>>;
 
 /// (n, p) from the raw keys, if usable.
 pub(super) fn dims(plant: &RawPlant) -> Option<(usize, usize)> {
@@ -94,7 +94,7 @@ pub(super) fn resolve(plant: &mut RawPlant, base: &mut RawBaseController) {
 /// string's literal is read again from the file, its escape sequences decoded (`\t`, `\"`,
 /// `\u00e9`, a line-ending backslash, …), so the place is exact in every form of TOML string;
 /// the literal's start if the file does not hold it.
-pub fn content_offset(text: &str, s: &Spanned<String>, offset: usize) -> usize {
+pub(crate) fn content_offset(text: &str, s: &Spanned<String>, offset: usize) -> usize {
     let sp = s.span();
     let Some(raw) = text.get(sp.clone()) else {
         return sp.start;
@@ -681,7 +681,7 @@ fn spanned_params(plant: &RawPlant) -> Vec<(String, Spanned<f64>)> {
 
 /// Refuses a non-finite value of the equations at the initial state x₀ (the data's mean
 /// initial state), at the character that makes it.
-pub fn check_initial_state(
+pub(crate) fn check_initial_state(
     checker: &mut Checker,
     plant: &RawPlant,
     base: &RawBaseController,
@@ -717,13 +717,13 @@ pub fn check_initial_state(
 /// (a relative change: 0.3 or "+30%").
 #[derive(Clone, Debug, PartialEq, serde::Deserialize, serde::Serialize)]
 #[serde(untagged)]
-pub enum Change {
+pub(crate) enum Change {
     Number(f64),
     Text(String),
 }
 
 /// The (name, value) pairs of `[true_plant.params]` for `nominal`, problems in `checker`.
-pub fn true_params(
+pub(crate) fn true_params(
     checker: &mut Checker,
     table: &Spanned<BTreeMap<String, Spanned<Change>>>,
     nominal: &BuiltinPlant,
@@ -816,7 +816,7 @@ fn parse_percent(t: &str) -> Option<f64> {
 
 /// `[training.plant_family.params]`: `name_change = [lo, hi]` per parameter, as ranges in
 /// the order of the plant's parameters.
-pub fn family_ranges(
+pub(crate) fn family_ranges(
     checker: &mut Checker,
     table: &Spanned<BTreeMap<String, Spanned<Vec<f64>>>>,
     plant: &BuiltinPlant,

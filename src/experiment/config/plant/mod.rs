@@ -30,7 +30,7 @@ use std::ops::Range;
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
-pub struct RawPlant {
+pub(crate) struct RawPlant {
     /// "robots" (the default when absent), "linear" or "pendulum".
     pub kind: S<String>,
     pub agents: S<usize>,
@@ -61,7 +61,7 @@ pub struct RawPlant {
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
-pub struct RawBaseController {
+pub(crate) struct RawBaseController {
     /// robots: "paper", "explicit" or "poles"; linear: "lqr", "poles" or "explicit";
     /// pendulum: "poles" or "explicit".
     pub gains: S<String>,
@@ -85,7 +85,7 @@ pub struct RawBaseController {
 /// A discrete-time pole: a real number, or `[re, im]`.
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(untagged)]
-pub enum Pole {
+pub(crate) enum Pole {
     Real(f64),
     Complex([f64; 2]),
 }
@@ -93,7 +93,7 @@ pub enum Pole {
 /// A weight matrix of the LQR cost: its diagonal, or the full matrix.
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(untagged)]
-pub enum Weights {
+pub(crate) enum Weights {
     Diagonal(Vec<f64>),
     Full(Vec<Vec<f64>>),
 }
@@ -149,7 +149,7 @@ fn span<T>(v: &S<T>) -> Option<Range<usize>> {
 /// What other sections need to know of the plant before it is built: its kind and its
 /// sizes as far as the raw keys tell them.
 #[derive(Clone, Debug, PartialEq)]
-pub struct PlantShape {
+pub(crate) struct PlantShape {
     pub kind: &'static str,
     /// (state dimension n, reference dimension p), if the keys that fix them are usable.
     pub dims: Option<(usize, usize)>,
@@ -164,7 +164,7 @@ pub struct PlantShape {
 }
 
 impl PlantShape {
-    pub fn is_robots(&self) -> bool {
+    pub(crate) fn is_robots(&self) -> bool {
         self.kind == "robots"
     }
 
@@ -177,7 +177,7 @@ impl PlantShape {
 impl RawPlant {
     /// The kind as written, "robots" when absent or unknown (an unknown kind is reported by
     /// [`validate`]).
-    pub fn kind_name(&self) -> &'static str {
+    pub(crate) fn kind_name(&self) -> &'static str {
         let written = self.kind.as_ref().map(|k| k.get_ref().as_str());
         BuiltinPlant::KINDS
             .into_iter()
@@ -228,7 +228,7 @@ impl RawPlant {
     }
 
     /// The kind and the sizes other sections' defaults and checks need.
-    pub fn shape(&self) -> PlantShape {
+    pub(crate) fn shape(&self) -> PlantShape {
         let kind = self.kind_name();
         match kind {
             "linear" => PlantShape {

@@ -18,7 +18,7 @@ use crate::core::plant::{BuiltinPlant, PAPER_KI_AGENT, PAPER_KP_AGENT, RobotPhys
 use crate::experiment::config::diagnostics::{Checker, S, dflt};
 
 /// The most robots a plant may have (the collision loss and count are O(N²) per step).
-pub const MAX_AGENTS: usize = 1000;
+pub(crate) const MAX_AGENTS: usize = 1000;
 
 impl RawPlant {
     pub(super) fn resolve_robots(&mut self) {
