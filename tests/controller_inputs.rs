@@ -462,6 +462,7 @@ fn reference_aware_lipschitz_m1_keeps_tracking_for_any_parameters() {
 /// small, exactly known mismatch is `certified`; with M1 reference-aware (otherwise the same
 /// draw) the verdict must be `not_applicable`, never `certified`, and say why.
 #[test]
+#[cfg(feature = "certify")]
 fn certify_never_certifies_theorem_2_for_a_reference_aware_m1() {
     use rpb::report::certify::{
         Kind, MismatchGain, PlantGain, Quantity, Scope, SearchSettings, certify,
@@ -740,6 +741,7 @@ fn relative_positions_in_m2_keep_tracking_for_any_parameters() {
 /// An M2 that sees the relative positions makes δ a state feedback: `rpb certify` has no
 /// α(M) (neither bound nor estimate: the search could not feed M2) and no verdict.
 #[test]
+#[cfg(feature = "certify")]
 fn certify_has_no_gain_of_m_for_an_m2_that_sees_the_robots() {
     use rpb::report::certify::{
         Kind, MismatchGain, PlantGain, Quantity, Scope, SearchSettings, certify,
