@@ -1,6 +1,7 @@
 //! The mathematics of rPB, knowing nothing of TOML, files or the command line.
 //!
-//! Bottom up: [`linalg`], [`fastmath`] and [`rng`] (numerical plumbing); [`ren`] and [`mlp`]
+//! Bottom up: [`linalg`], [`fastmath`] and [`rng`] (numerical plumbing; `names`, the
+//! did-you-mean of a misspelt name); [`ren`] and [`mlp`]
 //! (the two learnable operators M1 and M2); [`plant`] (the system with its base controller,
 //! behind the [`plant::Plant`] trait); [`controller`] (the operator M of rPB/bPB); [`loss`]
 //! (the training cost and the collision count); [`lurie`] (certified incremental-gain bounds
@@ -21,6 +22,7 @@ pub mod loss;
 #[cfg(feature = "certify")]
 pub mod lurie;
 pub mod mlp;
+pub(crate) mod names;
 pub mod optim;
 pub mod plant;
 pub mod ren;

@@ -350,7 +350,7 @@ impl Env<'_> {
                         e.span.start..e.span.start + name.len(),
                         format!("unknown function `{name}`"),
                     );
-                    m = match crate::experiment::config::diagnostics::closest(name, &names) {
+                    m = match crate::core::names::closest(name, &names) {
                         Some(b) => m.with_help(format!(
                             "did you mean `{b}`? (the functions: {})",
                             names.join(", ")
@@ -476,7 +476,7 @@ impl Env<'_> {
         m = if is_function {
             m.with_help(format!("`{name}` is a function: call it as {name}(…)"))
         } else {
-            match crate::experiment::config::diagnostics::closest(name, &known) {
+            match crate::core::names::closest(name, &known) {
                 Some(b) => m.with_help(format!(
                     "did you mean `{b}`? (known here: {})",
                     known.join(", ")
@@ -641,7 +641,7 @@ impl Model {
                         sp,
                         format!("`{name}` is not a state (the states: {})", spec.states.join(", ")),
                     );
-                    if let Some(b) = crate::experiment::config::diagnostics::closest(name, &spec.states) {
+                    if let Some(b) = crate::core::names::closest(name, &spec.states) {
                         m = m.with_help(format!("did you mean `{b}`?"));
                     }
                     errors.push(ModelError::at(place, m));
