@@ -105,7 +105,6 @@ pub fn tanh(x: f64) -> f64 {
 mod avx512;
 
 use crate::core::lanes::Kernels;
-#[cfg(target_arch = "x86_64")]
 use crate::core::lanes::kernels;
 
 /// `v ← 1/(1 + e⁻ᵛ)` elementwise; the same values as [`sigmoid`].
@@ -167,36 +166,8 @@ macro_rules! map_slice {
     }};
 }
 
-/// The slice and lane functions, compiled once per build of [`Kernels`] (as the lane
-/// kernels are, [`crate::core::lanes`]): the same source, so the same bits; with AVX-512
-/// (`AVX512`), a block of 8 is one 512-bit kernel of `avx512`.
-macro_rules! builds {
-    ($($item:item)*) => {
-        /// For the target's baseline.
-        mod build_generic {
-            use super::*;
-            #[allow(dead_code)]
-            const AVX512: bool = false;
-            $($item)*
-        }
-        /// For x86-64-v3 (AVX2, FMA).
-        #[cfg(target_arch = "x86_64")]
-        mod build_avx2 {
-            use super::*;
-            const AVX512: bool = false;
-            $(kernels::avx2_build! { $item })*
-        }
-        /// For x86-64-v4 (AVX-512).
-        #[cfg(target_arch = "x86_64")]
-        mod build_avx512 {
-            use super::*;
-            const AVX512: bool = true;
-            $(kernels::avx512_build! { $item })*
-        }
-    };
-}
-
-builds! {
+// The slice and lane functions, once per build of the kernels (as the lane kernels are).
+kernels::builds! {
     // Not inlined: a separate small function keeps LLVM from vectorising across blocks
     // (with shuffles and spills) instead of within one.
     #[inline(never)]

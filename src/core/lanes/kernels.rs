@@ -283,6 +283,39 @@ macro_rules! avx512_build {
 #[cfg(target_arch = "x86_64")]
 pub(crate) use {avx2_build, avx512_build};
 
+/// The items it is given, compiled once per build of [`Kernels`], one module each
+/// (`build_generic`, and on x86-64 `build_avx2` and `build_avx512`, every function with the
+/// build's `#[target_feature]`): the same source, so the same bits. Each module sees the
+/// caller's names and a constant `AVX512` (whether blocks of 8 may take hand-written
+/// 512-bit kernels).
+macro_rules! builds {
+    ($($item:item)*) => {
+        /// For the target's baseline.
+        mod build_generic {
+            use super::*;
+            #[allow(dead_code)]
+            const AVX512: bool = false;
+            $($item)*
+        }
+        /// For x86-64-v3 (AVX2, FMA).
+        #[cfg(target_arch = "x86_64")]
+        mod build_avx2 {
+            use super::*;
+            const AVX512: bool = false;
+            $($crate::core::lanes::kernels::avx2_build! { $item })*
+        }
+        /// For x86-64-v4 (AVX-512).
+        #[cfg(target_arch = "x86_64")]
+        mod build_avx512 {
+            use super::*;
+            const AVX512: bool = true;
+            $($crate::core::lanes::kernels::avx512_build! { $item })*
+        }
+    };
+}
+
+pub(crate) use builds;
+
 /// A method compiled once per build: `fn NAME as [GENERIC, AVX2, AVX512] => BODY<const …>(&self,
 /// args) -> R;` defines method `NAME`, which calls the wrapper of the build
 /// [`Kernels::active`] names, and the three wrappers, each the `#[inline(always)]` method

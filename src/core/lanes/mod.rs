@@ -203,36 +203,8 @@ macro_rules! dispatch {
 }
 use dispatch;
 
-/// The kernels, compiled once per build of [`Kernels`] (one module each, every function
-/// with the build's `#[target_feature]`): the same source, so the same bits. With AVX-512
-/// (`AVX512`), blocks of 8 lanes take the hand-written 512-bit kernels of `avx512`.
-macro_rules! builds {
-    ($($item:item)*) => {
-        /// The kernels for the target's baseline.
-        mod build_generic {
-            use super::*;
-            #[allow(dead_code)]
-            const AVX512: bool = false;
-            $($item)*
-        }
-        /// The kernels for x86-64-v3 (AVX2, FMA).
-        #[cfg(target_arch = "x86_64")]
-        mod build_avx2 {
-            use super::*;
-            const AVX512: bool = false;
-            $(kernels::avx2_build! { $item })*
-        }
-        /// The kernels for x86-64-v4 (AVX-512).
-        #[cfg(target_arch = "x86_64")]
-        mod build_avx512 {
-            use super::*;
-            const AVX512: bool = true;
-            $(kernels::avx512_build! { $item })*
-        }
-    };
-}
-
-builds! {
+// The kernels, once per build (one module each).
+kernels::builds! {
     /// With one lane, up to 24 rows in one pass over the columns (one kernel per row count);
     /// with more, register blocks of 8 (L ≤ 4) or 4 (L = 8) rows; with AVX-512 and 8 lanes,
     /// the 512-bit kernels.
