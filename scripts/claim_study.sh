@@ -21,6 +21,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rpb=${RPB:-target/release/rpb}
+# The studies are written into results/, not into the user's runs/.
+export RPB_RUNS=results
 [[ -x $rpb ]] || cargo build --release --locked --quiet
 threads=${THREADS:-2}
 which=${1:-mountain}

@@ -27,6 +27,9 @@ which="${1:-all}"
 cargo build --release --locked
 rpb=./target/release/rpb
 mkdir -p results
+# The paper's results are written into results/ (rpb's folder of shipped results), not into
+# the user's runs/: runs are named and trained there.
+export RPB_RUNS=results
 k=8   # scenarios per trajectory file (the ones the figures overlay)
 k2=5  # the same for the linear and pendulum plants (their extended horizon is 1200 steps)
 

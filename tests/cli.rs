@@ -83,9 +83,9 @@ fn train_eval_compare_end_to_end() {
         "loss_curve.csv",
         "train.log",
     ] {
-        assert!(sb.path("results/quick").join(f).exists(), "missing {f}");
+        assert!(sb.path("runs/quick").join(f).exists(), "missing {f}");
     }
-    let curve = sb.read("results/quick/loss_curve.csv");
+    let curve = sb.read("runs/quick/loss_curve.csv");
     assert_eq!(
         curve.lines().count(),
         1 + 21,
@@ -111,17 +111,17 @@ fn train_eval_compare_end_to_end() {
     let vals: Vec<f64> = cells(2).iter().filter_map(|c| c.parse().ok()).collect();
     assert!(vals.last().unwrap() < &vals[0], "{vals:?}");
 
-    let o = sb.rpb(&["eval", "--checkpoint", "results/quick"]);
+    let o = sb.rpb(&["eval", "--checkpoint", "runs/quick"]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     assert!(stdout(&o).contains("robot_collisions"));
     let m: serde_json::Value =
-        serde_json::from_str(&sb.read("results/quick/eval/metrics.json")).unwrap();
+        serde_json::from_str(&sb.read("runs/quick/eval/metrics.json")).unwrap();
     assert_eq!(m["scenarios"], 20);
     assert_eq!(m["eval_horizon"], 240);
     // Tracking is kept: at 4T the robots are on their targets and δ has vanished.
     assert!(m["extended_tracking_error"].as_f64().unwrap() < 1e-6, "{m}");
     assert!(m["extended_max_abs_delta"].as_f64().unwrap() < 1e-6, "{m}");
-    let traj = sb.read("results/quick/eval/trajectories.csv");
+    let traj = sb.read("runs/quick/eval/trajectories.csv");
     assert!(traj.starts_with("scenario,t,time,agent,px,py,vx,vy,ref_x,ref_y,delta_x,delta_y\n"));
     // The time column is t·h (h = 0.05 s): step 3 of agent 0 is its 7th data line.
     assert!(
@@ -161,18 +161,18 @@ fn positional_runs_variant_aliases_and_stale_outputs() {
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     let o = sb.rpb(&["eval", "quick", "--scenarios", "3"]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
-    assert!(sb.path("results/quick/eval/scenarios.csv").exists());
+    assert!(sb.path("runs/quick/eval/scenarios.csv").exists());
     let o = sb.rpb(&["eval", "rpb", "--scenarios", "3", "--out", "by_variant"]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     assert!(
-        stderr(&o).contains("the rpb run under results/ trained last is results/quick"),
+        stderr(&o).contains("the rpb run under runs/ trained last is runs/quick"),
         "{}",
         stderr(&o)
     );
     let o = sb.rpb(&["eval", "bpb"]);
     assert_eq!(code(&o), 2, "{}", stderr(&o));
     assert!(
-        stderr(&o).contains("no run under results/ has variant bpb"),
+        stderr(&o).contains("no run under runs/ has variant bpb"),
         "{}",
         stderr(&o)
     );
@@ -181,12 +181,12 @@ fn positional_runs_variant_aliases_and_stale_outputs() {
     // Resuming to more epochs improves the validation loss: best.json is replaced.
     let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--quiet", "--resume"]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
-    let log = sb.read("results/quick/train.log");
+    let log = sb.read("runs/quick/train.log");
     assert!(log.contains("it evaluated the previous best.json"), "{log}");
     assert!(log.contains("removed controller.safetensors"), "{log}");
-    assert!(!sb.path("results/quick/eval").exists());
-    assert!(!sb.path("results/quick/controller.safetensors").exists());
-    assert!(sb.path("results/quick/best.json").exists());
+    assert!(!sb.path("runs/quick/eval").exists());
+    assert!(!sb.path("runs/quick/controller.safetensors").exists());
+    assert!(sb.path("runs/quick/best.json").exists());
 }
 
 /// 1, 2 and 3 threads give the same run (curve, checkpoints) and the same evaluation
@@ -384,11 +384,11 @@ fn checkpoint_round_trip_gives_identical_evaluation() {
         code(&sb.rpb(&["train", cfg.to_str().unwrap(), "--quiet"])),
         0
     );
-    let ck = rpb::experiment::io::Checkpoint::load(&sb.path("results/quick/best.json")).unwrap();
+    let ck = rpb::experiment::io::Checkpoint::load(&sb.path("runs/quick/best.json")).unwrap();
     ck.save(&sb.path("copy.json")).unwrap();
     let again = rpb::experiment::io::Checkpoint::load(&sb.path("copy.json")).unwrap();
     assert_eq!(ck, again);
-    for (ckp, out) in [("results/quick/best.json", "e1"), ("copy.json", "e2")] {
+    for (ckp, out) in [("runs/quick/best.json", "e1"), ("copy.json", "e2")] {
         let o = sb.rpb(&[
             "eval",
             "--checkpoint",
@@ -419,7 +419,7 @@ fn expect_config_error(config_text: &str, needles: &[&str]) {
     }
     assert!(!err.contains("panicked"), "{err}");
     assert!(
-        !sb.path("results").exists(),
+        !sb.path("runs").exists(),
         "a bad config must not create a run folder"
     );
 }
@@ -492,7 +492,7 @@ fn checkpoints_that_are_damaged_or_do_not_fit_are_refused() {
         0
     );
     // Truncated.
-    let text = sb.read("results/quick/best.json");
+    let text = sb.read("runs/quick/best.json");
     sb.write("cut.json", &text[..text.len() / 2]);
     let o = sb.rpb(&["eval", "--checkpoint", "cut.json"]);
     assert_refused(&o, "checkpoint cut.json: truncated at line 1");
@@ -507,7 +507,7 @@ fn checkpoints_that_are_damaged_or_do_not_fit_are_refused() {
     let o = sb.rpb(&[
         "eval",
         "--checkpoint",
-        "results/quick",
+        "runs/quick",
         "--config",
         other.to_str().unwrap(),
     ]);
@@ -526,7 +526,7 @@ fn an_existing_run_is_kept_unless_forced() {
         code(&sb.rpb(&["train", cfg.to_str().unwrap(), "--quiet"])),
         0
     );
-    let before = sb.read("results/quick/checkpoint.json");
+    let before = sb.read("runs/quick/checkpoint.json");
     let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--quiet"]);
     assert_eq!(code(&o), 2);
     assert!(
@@ -534,7 +534,7 @@ fn an_existing_run_is_kept_unless_forced() {
         "{}",
         stderr(&o)
     );
-    assert_eq!(before, sb.read("results/quick/checkpoint.json"));
+    assert_eq!(before, sb.read("runs/quick/checkpoint.json"));
     // A forced run with a bad config fails before touching the old run.
     let bad = sb.write(
         "bad.toml",
@@ -544,7 +544,7 @@ fn an_existing_run_is_kept_unless_forced() {
         code(&sb.rpb(&["train", bad.to_str().unwrap(), "--force"])),
         2
     );
-    assert_eq!(before, sb.read("results/quick/checkpoint.json"));
+    assert_eq!(before, sb.read("runs/quick/checkpoint.json"));
     let o = sb.rpb(&[
         "train",
         cfg.to_str().unwrap(),
@@ -554,8 +554,8 @@ fn an_existing_run_is_kept_unless_forced() {
         "9",
     ]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
-    assert_ne!(before, sb.read("results/quick/checkpoint.json"));
-    assert!(!sb.path("results/quick.staging").exists());
+    assert_ne!(before, sb.read("runs/quick/checkpoint.json"));
+    assert!(!sb.path("runs/quick.staging").exists());
     let o = sb.rpb(&[
         "train",
         cfg.to_str().unwrap(),
@@ -750,7 +750,7 @@ fn evaluation_on_a_mismatched_plant_reports_tracking_tails() {
     let o = sb.rpb(&[
         "eval",
         "--checkpoint",
-        "results/quick",
+        "runs/quick",
         "--mismatch",
         "mass=+10%,b2=-30%",
         "--out",
@@ -763,7 +763,7 @@ fn evaluation_on_a_mismatched_plant_reports_tracking_tails() {
     let o = sb.rpb(&[
         "eval",
         "--checkpoint",
-        "results/quick",
+        "runs/quick",
         "--out",
         "nom",
         "--scenarios",
@@ -781,7 +781,7 @@ fn evaluation_on_a_mismatched_plant_reports_tracking_tails() {
     // match trajectories.csv to its 8 digits, while a controller fed the true plant as its
     // model (ŵ = w) is far off.
     let csv = trajectory_rows(&sb.read("mm/trajectories.csv"));
-    let path = sb.path("results/quick/best.json");
+    let path = sb.path("runs/quick/best.json");
     let ck = rpb::experiment::io::Checkpoint::load(&path).unwrap();
     let exp = ck.experiment(&path).unwrap();
     let nominal = exp.plant.clone();
@@ -833,7 +833,7 @@ fn evaluation_on_a_mismatched_plant_reports_tracking_tails() {
     // A small mismatch with a trained (small-gain) controller: tracking survives.
     assert!(mm["tail_tracking_error"].as_f64().unwrap() < 1e-3, "{mm}");
     for bad in ["mass", "mass=-200%", "inertia=2", "mass=abc"] {
-        let o = sb.rpb(&["eval", "--checkpoint", "results/quick", "--mismatch", bad]);
+        let o = sb.rpb(&["eval", "--checkpoint", "runs/quick", "--mismatch", bad]);
         assert_eq!(code(&o), 2, "{bad}: {}", stderr(&o));
         assert!(stderr(&o).contains("--mismatch"), "{}", stderr(&o));
     }
@@ -868,8 +868,7 @@ fn checkpoints_of_format_version_1_are_upgraded() {
         code(&sb.rpb(&["train", cfg.to_str().unwrap(), "--quiet"])),
         0
     );
-    let mut v: serde_json::Value =
-        serde_json::from_str(&sb.read("results/quick/best.json")).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&sb.read("runs/quick/best.json")).unwrap();
     // Version 1 had an untagged (always contractive) REN.
     v["version"] = 1.into();
     v["controller"]["ren"]
@@ -877,7 +876,7 @@ fn checkpoints_of_format_version_1_are_upgraded() {
         .unwrap()
         .remove("kind");
     sb.write("v1.json", &v.to_string());
-    let new = rpb::experiment::io::Checkpoint::load(&sb.path("results/quick/best.json")).unwrap();
+    let new = rpb::experiment::io::Checkpoint::load(&sb.path("runs/quick/best.json")).unwrap();
     let old = rpb::experiment::io::Checkpoint::load(&sb.path("v1.json")).unwrap();
     assert_eq!(old.controller, new.controller);
     assert_eq!(old.version, rpb::experiment::io::CHECKPOINT_VERSION);
@@ -1039,7 +1038,7 @@ fn linear_and_pendulum_plants_train_evaluate_compare_certify_and_plot() {
         let cfg = cfg.to_str().unwrap();
         let o = sb.rpb(&["train", cfg, "--quiet"]);
         assert_eq!(code(&o), 0, "{name}: {}", stderr(&o));
-        let run = format!("results/{name}");
+        let run = format!("runs/{name}");
         let o = sb.rpb(&["eval", "--checkpoint", &run]);
         assert_eq!(code(&o), 0, "{name}: {}", stderr(&o));
         let metrics: serde_json::Value =
@@ -1171,7 +1170,7 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
     let o = sb.rpb(&[
         "eval",
         "--checkpoint",
-        "results/quick",
+        "runs/quick",
         "--scenarios",
         "8",
         "--horizon",
@@ -1247,7 +1246,7 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
 
     // compare: compare.md is the table of the metrics files; --mismatch changes the plant.
     for (out, extra) in [("cmp", None), ("cmp_mm", Some("b2=+30%"))] {
-        let mut args = vec!["compare", "results/quick", "--scenarios", "4", "--out", out];
+        let mut args = vec!["compare", "runs/quick", "--scenarios", "4", "--out", out];
         if let Some(spec) = extra {
             args.extend(["--mismatch", spec]);
         }
@@ -1280,7 +1279,7 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
     }
 
     // plot: SVG figures of the run and of the comparison.
-    for dir in ["results/quick", "cmp"] {
+    for dir in ["runs/quick", "cmp"] {
         let o = sb.rpb(&["plot", dir]);
         assert_eq!(code(&o), 0, "{dir}: {}", stderr(&o));
         let svgs: Vec<PathBuf> = std::fs::read_dir(sb.path(dir))
@@ -1297,7 +1296,7 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
             );
         }
     }
-    assert!(sb.path("results/quick/loss_curve.svg").is_file());
+    assert!(sb.path("runs/quick/loss_curve.svg").is_file());
 
     // bench: every case with a finite positive median.
     let o = sb.rpb(&[
@@ -1362,7 +1361,7 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
     let o = sb.rpb(&[
         "eval",
         "--checkpoint",
-        "results/quick",
+        "runs/quick",
         "--scenarios",
         "2",
         "--out",
@@ -1400,7 +1399,7 @@ fn checkpoints_with_non_finite_parameters_or_a_wrong_adam_length_are_refused() {
     let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--quiet"]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     let good: serde_json::Value =
-        serde_json::from_str(&sb.read("results/quick/checkpoint.json")).unwrap();
+        serde_json::from_str(&sb.read("runs/quick/checkpoint.json")).unwrap();
     let load = |name: &str, v: &serde_json::Value| {
         let p = sb.write(name, &v.to_string());
         rpb::experiment::io::Checkpoint::load(&p)
@@ -1452,4 +1451,280 @@ fn true_plant_train_trains_against_the_true_plant() {
     assert_ne!(nominal, trained, "true_plant.train = true was ignored");
     assert_ne!(heavy, trained, "the model must stay the nominal one");
     assert!(sb.read("trained/config.toml").contains("train = true"));
+}
+
+/// Issue 23, item 7: an input that is not a regular file of bounded size (a device, a FIFO,
+/// a file above the cap) is refused at once with exit 2 and a message naming it — before
+/// this, `eval /dev/zero` read until the kernel killed it and a FIFO hung for ever.
+#[test]
+fn inputs_are_regular_files_of_bounded_size() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", &quick_with(1));
+    let fifo = sb.path("pipe");
+    let made = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap();
+    assert!(made.success(), "mkfifo");
+    let fifo = fifo.to_str().unwrap();
+    for (args, needle) in [
+        (
+            vec!["eval", "/dev/zero"],
+            "/dev/zero: cannot read: it is a device",
+        ),
+        (
+            vec!["eval", fifo],
+            "it is a FIFO (named pipe), not a regular file",
+        ),
+        (
+            vec!["train", fifo],
+            "it is a FIFO (named pipe), not a regular file",
+        ),
+        (
+            vec!["compare", fifo],
+            "it is a FIFO (named pipe), not a regular file",
+        ),
+    ] {
+        let start = std::time::Instant::now();
+        let o = sb.rpb(&args);
+        assert_eq!(code(&o), 2, "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(needle), "{args:?}: {}", stderr(&o));
+        assert!(
+            start.elapsed().as_secs() < 60,
+            "{args:?} took {:?}",
+            start.elapsed()
+        );
+    }
+    // Above the cap (lowered here to 100 bytes): refused, with the way to raise it.
+    let o = sb
+        .command(&["train", cfg.to_str().unwrap(), "--quiet"])
+        .env("RPB_MAX_INPUT_BYTES", "100")
+        .output()
+        .unwrap();
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("more than the 100 rpb reads"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(stderr(&o).contains("RPB_MAX_INPUT_BYTES"), "{}", stderr(&o));
+    assert!(!sb.path("runs").exists());
+}
+
+/// Issue 23, item 12: a run whose loss explodes (learning rate 1e50) is divergence, not a
+/// result: it stops at the first epoch whose loss exceeds 10⁶ × the best validation loss,
+/// exits 1 naming the epoch, and keeps its last good checkpoint and best.json (epoch 0).
+#[test]
+fn an_exploding_loss_stops_training_with_exit_1() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", &quick_with(5));
+    let o = sb.rpb(&[
+        "train",
+        cfg.to_str().unwrap(),
+        "--quiet",
+        "--set",
+        "training.learning_rate=1e50",
+    ]);
+    let err = stderr(&o);
+    assert_eq!(code(&o), 1, "{err}");
+    assert!(err.contains("diverged"), "{err}");
+    assert!(
+        err.contains("more than 1e6 × the best") || err.contains("not finite"),
+        "{err}"
+    );
+    let best: serde_json::Value = serde_json::from_str(&sb.read("runs/quick/best.json")).unwrap();
+    assert_eq!(best["epoch"], 0, "best.json is the untrained controller's");
+    assert!(
+        sb.read("runs/quick/train.log")
+            .contains("diverged in epoch")
+    );
+}
+
+/// Issue 23, item 8: `..` in `--out` names the same folder as without it — before, `train
+/// --out a/run1/../run1 --force` failed with "cannot flush folder …/run1/.." and left the
+/// run renamed aside.
+#[test]
+fn dot_dot_in_out_is_the_folder_it_names() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", &quick_with(1));
+    let cfg = cfg.to_str().unwrap();
+    sb.ok(&["train", cfg, "--quiet", "--out", "a/run1"]);
+    sb.ok(&[
+        "train",
+        cfg,
+        "--quiet",
+        "--out",
+        "a/run1/../run1",
+        "--force",
+    ]);
+    sb.ok(&[
+        "eval",
+        "a/./run1/../run1",
+        "--scenarios",
+        "2",
+        "--out",
+        "a/run1/../run1/eval",
+    ]);
+    let names: Vec<String> = std::fs::read_dir(sb.path("a"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| !n.ends_with(".rpb-lock"))
+        .collect();
+    assert_eq!(names, ["run1"], "only the run is left in a/");
+    assert!(sb.path("a/run1/best.json").is_file());
+    assert!(sb.path("a/run1/eval/metrics.json").is_file());
+}
+
+/// Issue 23, item 11: an output inside another run's folder is refused (only the run's own
+/// `eval/` goes there) — before, `train --out RUN/eval` was accepted and RUN could then be
+/// neither resumed nor replaced.
+#[test]
+fn outputs_do_not_nest_inside_runs() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", &quick_with(1));
+    let cfg = cfg.to_str().unwrap();
+    sb.ok(&["train", cfg, "--quiet", "--out", "run"]);
+    for args in [
+        vec!["train", cfg, "--quiet", "--out", "run/eval"],
+        vec!["train", cfg, "--quiet", "--out", "run/inner"],
+        vec!["eval", "run", "--scenarios", "2", "--out", "run/other"],
+        vec!["compare", "run", "--scenarios", "2", "--out", "run/cmp"],
+    ] {
+        let o = sb.rpb(&args);
+        assert_eq!(code(&o), 2, "{args:?}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains("is inside run, a run written by rpb"),
+            "{}",
+            stderr(&o)
+        );
+    }
+    sb.ok(&["eval", "run", "--scenarios", "2"]);
+    sb.ok(&[
+        "train", cfg, "--quiet", "--out", "run", "--resume", "--epochs", "2",
+    ]);
+    sb.ok(&["train", cfg, "--quiet", "--out", "run", "--force"]);
+}
+
+/// Issue 23, item 9: keys that the given kind would ignore, and an extended horizon below the
+/// training horizon (which the metrics silently replaced), are errors at file:line:column —
+/// before, each trained with exit 0 and recorded the key in config.toml.
+#[test]
+fn keys_without_effect_are_errors() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", &quick_with(1));
+    let cfg = cfg.to_str().unwrap();
+    for (set, needle) in [
+        (
+            "data.reference.targets=[[0.0,0.0],[1.0,1.0]]",
+            "data.reference.targets: belongs to kind = \"fixed\" of the robots, not to kind = \"box\"",
+        ),
+        (
+            "data.reference.value=[1.0]",
+            "data.reference.value: belongs to kind = \"fixed\" of the other plants",
+        ),
+        (
+            "data.eval_horizon=10",
+            "data.eval_horizon: is 10, below data.horizon = 60",
+        ),
+    ] {
+        let o = sb.rpb(&["train", cfg, "--quiet", "--set", set]);
+        assert_eq!(code(&o), 2, "{set}: {}", stderr(&o));
+        assert!(stderr(&o).contains(needle), "{set}: {}", stderr(&o));
+    }
+    // configs/mountain_waypoints.toml switches at random (switch_range): with switch =
+    // "steps", its switch_range would be ignored.
+    let w = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/mountain_waypoints.toml");
+    let o = sb.rpb(&[
+        "train",
+        w.to_str().unwrap(),
+        "--quiet",
+        "--set",
+        "data.reference.switch=\"steps\"",
+        "--set",
+        "data.reference.switch_steps=[100]",
+    ]);
+    let err = stderr(&o);
+    assert_eq!(code(&o), 2, "{err}");
+    assert!(
+        err.contains("switch_range: belongs to switch = \"random\", not to switch = \"steps\""),
+        "{err}"
+    );
+}
+
+/// Issue 23, item 5: a hidden folder that only looks like rpb's staging folder (a copied
+/// marker and an empty seal, a user's file, no checkpoint) is never promoted over a run —
+/// before, even a read-only `eval` deleted the run and moved the fake folder in.
+#[test]
+fn a_forged_staging_folder_is_left_alone() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", &quick_with(1));
+    sb.ok(&["train", cfg.to_str().unwrap(), "--quiet", "--out", "run"]);
+    let best = sb.read("run/best.json");
+    let fake = ".run.rpb-staging-12345-678";
+    sb.write(&format!("{fake}/.rpb-output"), &sb.read("run/.rpb-output"));
+    sb.write(&format!("{fake}/.rpb-sealed"), "");
+    sb.write(&format!("{fake}/notes.txt"), "mine\n");
+    let o = sb.rpb(&["eval", "run", "--scenarios", "2"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(stderr(&o).contains("it was left alone"), "{}", stderr(&o));
+    assert_eq!(sb.read("run/best.json"), best, "the run is intact");
+    assert!(!sb.path("run/notes.txt").exists());
+    assert_eq!(sb.read(&format!("{fake}/notes.txt")), "mine\n");
+    // A checkpoint alone does not make it rpb's output either when a user's file is in it.
+    sb.write(
+        &format!("{fake}/checkpoint.json"),
+        &sb.read("run/checkpoint.json"),
+    );
+    let o = sb.rpb(&[
+        "train",
+        cfg.to_str().unwrap(),
+        "--quiet",
+        "--out",
+        "run",
+        "--force",
+    ]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert_eq!(sb.read(&format!("{fake}/notes.txt")), "mine\n");
+}
+
+/// Issue 23, item 6: `eval` of a run that `train --force` is replacing fails at once naming
+/// the writer — before, it printed "wrote RUN/eval" while RUN/eval was being deleted.
+#[test]
+fn eval_of_a_run_being_replaced_waits_for_nobody_and_says_who_writes_it() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", &quick_with(1));
+    let cfg = cfg.to_str().unwrap();
+    sb.ok(&["train", cfg, "--quiet", "--out", "run"]);
+    let mut writer = sb
+        .command(&[
+            "train", cfg, "--quiet", "--out", "run", "--force", "--epochs", "100000",
+        ])
+        .spawn()
+        .unwrap();
+    // Wait until the replacement has started (its staging folder exists).
+    let started = std::time::Instant::now();
+    while !std::fs::read_dir(sb.root()).unwrap().flatten().any(|e| {
+        e.file_name()
+            .to_string_lossy()
+            .starts_with(".run.rpb-staging-")
+    }) {
+        assert!(
+            started.elapsed().as_secs() < 120,
+            "train --force did not start"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let o = sb.rpb(&["eval", "run", "--scenarios", "2"]);
+    writer.kill().unwrap();
+    writer.wait().unwrap();
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains(&format!(
+            "run is being written by another rpb (pid {})",
+            writer.id()
+        )),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!sb.path("run/eval").exists());
 }

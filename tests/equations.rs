@@ -28,7 +28,7 @@ fn train(text: &str) -> Output {
         .output()
         .expect("run rpb");
     assert!(
-        !dir.path().join("results").exists(),
+        !dir.path().join("runs").exists(),
         "a refused config must not create a run folder"
     );
     o

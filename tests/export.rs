@@ -140,9 +140,9 @@ fn a_trained_controller_replays_outside_rpb() {
     let out = rpb(dir, &["export", "quick"]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("loads with strict=True"), "{stdout}");
-    rpb(dir, &["export", "results/quick", "--format", "json"]);
-    let st = dir.join("results/quick/controller.safetensors");
-    let js = dir.join("results/quick/controller.json");
+    rpb(dir, &["export", "runs/quick", "--format", "json"]);
+    let st = dir.join("runs/quick/controller.safetensors");
+    let js = dir.join("runs/quick/controller.json");
     let e = read_export(&st).unwrap();
     assert_eq!(e.metadata["naming"], "paper");
     assert_eq!(e.metadata["paper_compatible"], "true");
@@ -157,7 +157,7 @@ fn a_trained_controller_replays_outside_rpb() {
     rpb(dir, &["export", "quick"]);
     rpb(
         dir,
-        &["export", "quick", "--out", "results/quick/controller.json"],
+        &["export", "quick", "--out", "runs/quick/controller.json"],
     );
 
     // Twice the training horizon, so that the extended horizon is replayed too.
@@ -175,10 +175,10 @@ fn a_trained_controller_replays_outside_rpb() {
         ],
     );
     for file in [
-        "results/quick/controller.safetensors",
-        "results/quick/controller.json",
+        "runs/quick/controller.safetensors",
+        "runs/quick/controller.json",
     ] {
-        assert_replays(&py, "rpb_numpy.py", dir, &[file, "results/quick/eval"]);
+        assert_replays(&py, "rpb_numpy.py", dir, &[file, "runs/quick/eval"]);
     }
     // Trajectories of 8 digits are compared to their precision, and say so.
     rpb(
@@ -189,7 +189,7 @@ fn a_trained_controller_replays_outside_rpb() {
         &py,
         "rpb_numpy.py",
         dir,
-        &["results/quick/controller.json", "eval8"],
+        &["runs/quick/controller.json", "eval8"],
     );
     assert!(out.contains("8 significant digits"), "{out}");
 
@@ -206,7 +206,7 @@ fn a_trained_controller_replays_outside_rpb() {
         &py,
         "rpb_numpy.py",
         dir,
-        &["perturbed.json", "results/quick/eval"],
+        &["perturbed.json", "runs/quick/eval"],
     );
     assert_eq!(code, Some(1), "{out}");
     assert!(out.contains("FAILED"), "{out}");
@@ -216,7 +216,7 @@ fn a_trained_controller_replays_outside_rpb() {
             &tpy,
             "rpb_torch.py",
             dir,
-            &["results/quick/controller.safetensors"],
+            &["runs/quick/controller.safetensors"],
         );
         assert_eq!(code, Some(0), "{out}");
         assert!(
@@ -228,7 +228,7 @@ fn a_trained_controller_replays_outside_rpb() {
             &tpy,
             "rpb_torch.py",
             dir,
-            &["results/quick/controller.safetensors", "results/quick/eval"],
+            &["runs/quick/controller.safetensors", "runs/quick/eval"],
         );
         assert!(out.contains("torch replay"), "{out}");
     }
@@ -286,12 +286,7 @@ fn every_controller_kind_replays_outside_rpb() {
     for (name, config, sets, naming) in cases {
         train(dir, config, name, "2", &sets);
         rpb(dir, &["export", name]);
-        let e = read_export(
-            &dir.join("results")
-                .join(name)
-                .join("controller.safetensors"),
-        )
-        .unwrap();
+        let e = read_export(&dir.join("runs").join(name).join("controller.safetensors")).unwrap();
         assert_eq!(e.metadata["naming"], naming, "{name}");
         assert_eq!(e.metadata["paper_compatible"], "false", "{name}");
         assert!(!e.metadata["paper_incompatible"].is_empty(), "{name}");
@@ -299,8 +294,8 @@ fn every_controller_kind_replays_outside_rpb() {
             dir,
             &["eval", name, "--precision", "17", "--trajectories", "3"],
         );
-        let file = format!("results/{name}/controller.safetensors");
-        let eval = format!("results/{name}/eval");
+        let file = format!("runs/{name}/controller.safetensors");
+        let eval = format!("runs/{name}/eval");
         assert_replays(&py, "rpb_numpy.py", dir, &[&file, &eval]);
         if let Some(tpy) = &torch {
             assert_replays(tpy, "rpb_torch.py", dir, &[&file, &eval]);

@@ -9,7 +9,7 @@ use std::path::PathBuf;
 #[derive(Parser, Debug)]
 #[command(
     name = "rpb",
-    version,
+    version = env!("RPB_VERSION_LINE"),
     about = "Reference-tracking Performance Boosting: train neural-network controllers that keep a base controller's tracking while improving its transients",
     long_about = "Reference-tracking Performance Boosting (rPB).\n\nA base controller already makes the plant track references; rPB adds an offset to the reference, produced by a contractive REN times a bounded MLP of the disturbance reconstructed by an internal model. Tracking is kept for any parameter values; training (backpropagation through time, Adam) only shapes the transient.\n\nExit codes: 0 success, 1 the run failed (e.g. training diverged), 2 bad usage, config, checkpoint or input.",
     after_help = "Examples:\n  rpb train configs/quick.toml\n  rpb eval quick\n  rpb export quick\n  rpb compare corridor_bpb corridor --config configs/corridor.toml\n  rpb bench"
@@ -56,7 +56,8 @@ pub enum Command {
 pub struct TrainArgs {
     /// The experiment config (see configs/example.toml for every key).
     pub config: PathBuf,
-    /// Run folder (default: results/<experiment.name>).
+    /// Run folder (default: runs/<experiment.name>; the environment variable RPB_RUNS moves
+    /// runs/).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Override training.epochs.
@@ -85,8 +86,9 @@ pub struct TrainArgs {
 /// `rpb eval`.
 #[derive(Args, Debug)]
 pub struct EvalArgs {
-    /// The run: a name under results/, a run folder (its best.json is used) or a checkpoint
-    /// file.
+    /// The run: a run folder (its best.json is used), a checkpoint file, a name (runs/NAME,
+    /// else the shipped results/NAME), or `rpb` / `bpb` (your run of that variant under runs/
+    /// trained last).
     #[arg(
         value_name = "RUN",
         required_unless_present = "checkpoint",
@@ -102,7 +104,8 @@ pub struct EvalArgs {
     pub config: Option<PathBuf>,
     #[command(flatten)]
     pub test: TestArgs,
-    /// Output folder (default: <run folder>/eval).
+    /// Output folder (default: <run folder>/eval; for a shipped result named by name,
+    /// runs/results/NAME/eval).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Replace an existing evaluation folder (only one rpb wrote; kept until the new one is
@@ -114,8 +117,10 @@ pub struct EvalArgs {
 /// `rpb compare`.
 #[derive(Args, Debug)]
 pub struct CompareArgs {
-    /// Runs: names under results/, run folders, checkpoint files, sweep folders, or `rpb` /
-    /// `bpb` (the run of that variant under results/ trained last).
+    /// Runs: run folders, checkpoint files, sweep folders, names (runs/NAME, else the shipped
+    /// results/NAME), or `rpb` / `bpb` (your run of that variant under runs/ trained last).
+    /// The base controller alone is always compared (`base` may be named, and adds nothing).
+    /// Columns are labelled by run folder name.
     #[arg(required = true, value_name = "RUN")]
     pub runs: Vec<String>,
     /// Take the scenarios from this config (default: the first run's config).
@@ -123,7 +128,7 @@ pub struct CompareArgs {
     pub config: Option<PathBuf>,
     #[command(flatten)]
     pub test: TestArgs,
-    /// Output folder (default: results/compare_<runs>).
+    /// Output folder (default: runs/compare_<labels>, or a sweep folder's compare/).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Replace an existing comparison folder (only one rpb wrote; kept until the new one is
@@ -144,7 +149,14 @@ pub struct SweepArgs {
     /// separate list values by `;`).
     #[arg(long = "grid", value_name = "KEY=V1,V2,…")]
     pub grid: Vec<String>,
-    /// Sweep folder (default: results/sweep_<experiment.name>).
+    /// Override a config key for every run, e.g. `--set loss.alpha_col=1000` (repeatable; not
+    /// a grid axis, so not in the runs' labels).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Override training.epochs for every run (the same as `--set training.epochs=N`).
+    #[arg(long, value_name = "N")]
+    pub epochs: Option<usize>,
+    /// Sweep folder (default: runs/sweep_<experiment.name>).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Runs trained side by side (default: all cores when a batch is small, else 1).
@@ -174,8 +186,9 @@ pub struct BenchArgs {
 /// `rpb certify`.
 #[derive(Args, Debug)]
 pub struct CertifyArgs {
-    /// The run: a name under results/, a run folder (its best.json is used) or a checkpoint
-    /// file.
+    /// The run: a run folder (its best.json is used), a checkpoint file, a name (runs/NAME,
+    /// else the shipped results/NAME), or `rpb` / `bpb` (your run of that variant under runs/
+    /// trained last).
     #[arg(value_name = "RUN")]
     pub checkpoint: PathBuf,
     /// α_Δ: a bound on the incremental ℓ2 gain of the model mismatch, to check Theorem 2
@@ -201,7 +214,8 @@ pub struct CertifyArgs {
     /// Random starts of each empirical search.
     #[arg(long, value_name = "N", default_value_t = 8)]
     pub restarts: usize,
-    /// Where to write the certificate (default: certificate.json next to the checkpoint).
+    /// Where to write the certificate (default: certificate.json next to the checkpoint; for a
+    /// shipped result named by name, in runs/results/NAME).
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
 }
@@ -227,12 +241,13 @@ pub struct PlotArgs {
 /// `rpb export`.
 #[derive(Args, Debug)]
 pub struct ExportArgs {
-    /// The run: a name under results/, a run folder (its best.json is used) or a checkpoint
-    /// file.
+    /// The run: a run folder (its best.json is used), a checkpoint file, a name (runs/NAME,
+    /// else the shipped results/NAME), or `rpb` / `bpb` (your run of that variant under runs/
+    /// trained last).
     #[arg(value_name = "RUN_OR_CHECKPOINT")]
     pub run: String,
     /// Where to write (default: controller.safetensors, or controller.json, in the run
-    /// folder).
+    /// folder; for a shipped result named by name, in runs/results/NAME).
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
     /// `safetensors` (default; `.json` in --out means json) or `json` (the same tensors and

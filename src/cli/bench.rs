@@ -10,7 +10,6 @@ use crate::experiment::error::{Error, Result};
 use crate::experiment::io::layout;
 use crate::experiment::io::output_file::{create_out_folder, prepare_file_output};
 use crate::experiment::io::{read_config, write_own_file};
-use std::path::PathBuf;
 
 pub(super) fn run(a: BenchArgs) -> Result<()> {
     let suite = match &a.config {
@@ -18,7 +17,7 @@ pub(super) fn run(a: BenchArgs) -> Result<()> {
             .map_err(|e| Error::input(e, "check the [data] section"))?,
         None => Suite::paper_default(),
     };
-    let dir = a.out.unwrap_or_else(|| PathBuf::from("."));
+    let dir = a.out.unwrap_or_else(layout::runs_root);
     let path = dir.join(layout::bench::CSV);
     prepare_file_output(&path, "a bench.csv", is_bench_csv)?;
     let mut rows = run_all(&suite);

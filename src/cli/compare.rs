@@ -13,11 +13,15 @@ pub(super) fn run(a: CompareArgs) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| lineup.default_out(a.runs.len()));
-    let setup = a.test.setup(lineup.experiment)?;
+    let setup = a.test.setup(lineup.experiment.clone())?;
     let dir = OutputDir::create(&out, a.force, OutputKind::Comparison)?;
+    lineup
+        .provenance(&setup, a.config.as_deref())?
+        .write_into(dir.path())?;
+    let sources = lineup.sources_markdown(setup.mismatch.as_deref());
     let cmp = compare(&setup, lineup.entries, a.test.trajectories);
     let title = format!("{} — {} test scenarios", setup.exp.name, setup.set.len());
-    let md = cmp.markdown(&title);
+    let md = cmp.markdown(&title) + &sources;
     cmp.write(&dir, &md, &setup, usize::from(a.test.precision))?;
     let path = dir.commit()?;
     emit(&md)?;

@@ -7,16 +7,25 @@ use crate::experiment::error::Result;
 use crate::experiment::eval::{TestSetup, evaluate, summary};
 use crate::experiment::io::OutputKind;
 use crate::experiment::io::layout;
+use crate::experiment::io::provenance::Provenance;
 use crate::experiment::io::resolve::{resolve_checkpoint, resolve_run};
 use crate::experiment::io::schema::{write_metrics, write_rollouts, write_scenarios};
+use crate::experiment::io::staging::hold_run;
 use crate::experiment::io::{Checkpoint, OutputDir, read_config};
+use crate::experiment::scenario::SetKind;
 
 pub(super) fn run(a: EvalArgs) -> Result<()> {
-    let (ckpt_path, run_dir) = match (&a.run, &a.checkpoint) {
+    let found = match (&a.run, &a.checkpoint) {
         (Some(run), _) => resolve_run(run)?,
         (None, Some(path)) => resolve_checkpoint(path)?,
         (None, None) => unreachable!("clap requires RUN or --checkpoint"),
     };
+    // Writing into the run folder: no other rpb may replace the run meanwhile.
+    let _run = match &a.out {
+        None => hold_run(&found.derived)?,
+        Some(_) => None,
+    };
+    let ckpt_path = found.checkpoint.clone();
     let checkpoint = Checkpoint::load(&ckpt_path)?;
     let exp = match &a.config {
         Some(c) => read_config(c, &Overrides::default())?,
@@ -28,11 +37,12 @@ pub(super) fn run(a: EvalArgs) -> Result<()> {
         set,
         eval_horizon,
         plant,
+        mismatch,
     } = a.test.setup(exp)?;
     let dir = OutputDir::create(
         &a.out
             .clone()
-            .unwrap_or_else(|| run_dir.join(layout::run::EVAL_DIR)),
+            .unwrap_or_else(|| found.derived.join(layout::run::EVAL_DIR)),
         a.force,
         OutputKind::Evaluation,
     )?;
@@ -45,6 +55,18 @@ pub(super) fn run(a: EvalArgs) -> Result<()> {
         eval_horizon,
         a.test.trajectories,
     );
+    Provenance::now("evaluation")
+        .input("run", &found.folder, &ckpt_path, None)?
+        .config(&exp, a.config.as_deref())
+        .scenarios(
+            SetKind::Test.label(),
+            exp.data.test_seed,
+            set.len(),
+            exp.data.horizon,
+            Some(eval_horizon),
+        )
+        .mismatch(mismatch.as_deref())
+        .write_into(dir.path())?;
     write_metrics(dir.path(), &m)?;
     write_scenarios(&dir.file(layout::evaluation::SCENARIOS), &set)?;
     let precision = usize::from(a.test.precision);

@@ -6,11 +6,18 @@ use crate::experiment::error::{Error, Result};
 use crate::experiment::io::is_export;
 use crate::experiment::io::layout;
 use crate::experiment::io::output_file::prepare_file_output;
+use crate::experiment::io::provenance::Provenance;
 use crate::experiment::io::resolve::resolve_run;
+use crate::experiment::io::staging::hold_run;
 use crate::report::export::Export;
 
 pub(super) fn run(a: ExportArgs) -> Result<()> {
-    let (ckpt_path, run_dir) = resolve_run(&a.run)?;
+    let found = resolve_run(&a.run)?;
+    let _run = match &a.out {
+        None => hold_run(&found.derived)?,
+        Some(_) => None,
+    };
+    let ckpt_path = found.checkpoint.clone();
     let (checkpoint, exp) = load_trained(&ckpt_path)?;
     let json = match (a.format.as_deref(), &a.out) {
         (Some(f), _) => f == "json",
@@ -18,7 +25,7 @@ pub(super) fn run(a: ExportArgs) -> Result<()> {
         (None, None) => false,
     };
     let path = a.out.clone().unwrap_or_else(|| {
-        run_dir.join(if json {
+        found.derived.join(if json {
             layout::export::JSON
         } else {
             layout::export::SAFETENSORS
@@ -33,6 +40,13 @@ pub(super) fn run(a: ExportArgs) -> Result<()> {
             ckpt_path
                 .file_name()
                 .map_or(String::new(), |n| n.to_string_lossy().into_owned()),
+        )
+        .with_meta(
+            "provenance",
+            Provenance::now("export")
+                .input("run", &found.folder, &ckpt_path, None)?
+                .config(&exp, None)
+                .to_json(),
         );
     if json {
         export.write_json(&path)

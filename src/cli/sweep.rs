@@ -6,7 +6,12 @@ use crate::experiment::error::Result;
 use crate::experiment::sweep::Sweep;
 
 pub(super) fn run(a: SweepArgs) -> Result<()> {
-    let sweep = Sweep::prepare(&a.config, &a.seeds, &a.grid, a.out.clone())?;
+    // `--epochs N` is `--set training.epochs=N`, for every run.
+    let mut sets = a.sets.clone();
+    if let Some(n) = a.epochs {
+        sets.push(format!("training.epochs={n}"));
+    }
+    let sweep = Sweep::prepare(&a.config, &a.seeds, &a.grid, &sets, a.out.clone())?;
     let program = std::env::args().next().unwrap_or_else(|| "rpb".into());
     if a.list {
         for command in sweep.task_commands(&program) {

@@ -1,12 +1,12 @@
 //! `rpb train CONFIG`: the config with its command-line overrides → [`train`] → one line.
+//! The run goes to `runs/<experiment.name>/` unless `--out` says ([`layout::runs_root`]).
 
 use super::{TrainArgs, emit};
 use crate::experiment::config::Overrides;
 use crate::experiment::config::overrides::Set;
 use crate::experiment::error::{Error, Result};
-use crate::experiment::io::read_config;
+use crate::experiment::io::{layout, read_config};
 use crate::experiment::train::{TrainOptions, train};
-use std::path::Path;
 
 pub(super) fn run(a: TrainArgs) -> Result<()> {
     let sets = a
@@ -24,9 +24,7 @@ pub(super) fn run(a: TrainArgs) -> Result<()> {
     };
     let exp = read_config(&a.config, &overrides)?;
     let options = TrainOptions {
-        out: a
-            .out
-            .unwrap_or_else(|| Path::new("results").join(&exp.name)),
+        out: a.out.unwrap_or_else(|| layout::runs_root().join(&exp.name)),
         resume: a.resume,
         force: a.force,
         quiet: a.quiet,

@@ -689,9 +689,10 @@ pub fn summary(m: &Metrics) -> String {
             s.push_str(&format!("  {k:<28} n/a\n"));
             continue;
         };
-        let val = if v.fract() == 0.0 && v.abs() < 1e15 {
+        // Scientific notation beyond 10⁶ (a diverged controller's 6.5e96 is not 97 digits).
+        let val = if v.fract() == 0.0 && v.abs() < 1e6 {
             format!("{v:.0}")
-        } else if v.abs() < 1e-3 {
+        } else if v.abs() < 1e-3 || v.abs() >= 1e6 {
             format!("{v:.3e}")
         } else {
             format!("{v:.6}")
@@ -721,6 +722,8 @@ pub struct TestSetup {
     pub set: Vec<Scenario>,
     pub eval_horizon: usize,
     pub plant: BuiltinPlant,
+    /// The `--mismatch` of the true plant (`None`: the config's plant).
+    pub mismatch: Option<String>,
 }
 
 impl TestSetup {
@@ -770,6 +773,7 @@ impl TestSetup {
             set,
             eval_horizon,
             plant,
+            mismatch: mismatch.map(str::to_string),
         })
     }
 }

@@ -58,6 +58,12 @@ pub struct Group {
 }
 
 impl Group {
+    /// Whether this is one controller that has no training seed of a sweep (the base
+    /// controller, a run named alone): it has no "k of n seeds".
+    pub(crate) fn untrained_or_single(&self) -> bool {
+        matches!(self.members.as_slice(), [(None, _)])
+    }
+
     /// Statistics of a metric over the members (`None`: not defined for any).
     pub(crate) fn stats(&self, metric: &str) -> Option<Stats> {
         let values: Vec<f64> = self
@@ -72,6 +78,8 @@ impl Group {
 /// The evaluation of every entry (the base controller first).
 pub struct Comparison {
     pub groups: Vec<Group>,
+    /// The `--mismatch` of the true plant the controllers ran on (`None`: the nominal one).
+    pub mismatch: Option<String>,
 }
 
 /// Statistics of one metric over seeds.
@@ -118,7 +126,7 @@ impl Stats {
 
 /// Metrics shown in the table, in order, where the plant defines them (all are in
 /// compare.csv).
-const TABLE: [(&str, &str); 18] = [
+const TABLE: [(&str, &str); 20] = [
     ("mean_loss", "loss"),
     ("loss_obstacle", "obstacle term"),
     ("loss_collision", "collision term"),
@@ -134,6 +142,8 @@ const TABLE: [(&str, &str); 18] = [
     ("final_tracking_error", "tracking error at T"),
     ("extended_tracking_error", "tracking error at end"),
     ("extended_max_abs_delta", "max ‖δ‖ at end"),
+    ("tail_tracking_error", "tail tracking error (last quarter)"),
+    ("tail_max_abs_delta", "tail max ‖δ‖ (last quarter)"),
     ("mean_path_length", "path length, all robots [m]"),
     ("segment_settled_fraction", "segments settled"),
     (
@@ -141,6 +151,10 @@ const TABLE: [(&str, &str); 18] = [
         "settling time per segment (s)",
     ),
 ];
+
+/// A single value smaller than this (but not 0) is shown as `< 1e-12` in the table: the
+/// rounding floor of a metre-sized state, not a difference between controllers.
+const TINY: f64 = 1e-12;
 
 /// Count metrics whose zero is a claim ("no collisions"): reported as k of n seeds.
 const ZERO_COUNTS: [(&str, &str); 3] = [
@@ -186,7 +200,10 @@ pub fn compare(setup: &TestSetup, entries: Vec<Entry>, keep: usize) -> Compariso
             }
         })
         .collect();
-    Comparison { groups }
+    Comparison {
+        groups,
+        mismatch: setup.mismatch.clone(),
+    }
 }
 
 /// Metrics that count events or scenarios: shown as integers (a mean over seeds that is
@@ -260,7 +277,11 @@ impl Comparison {
         if seeds {
             s.push_str("| training seeds |");
             for g in &self.groups {
-                s.push_str(&format!(" {} |", g.members.len()));
+                if g.untrained_or_single() {
+                    s.push_str(" – |");
+                } else {
+                    s.push_str(&format!(" {} |", g.members.len()));
+                }
             }
             s.push('\n');
         }
@@ -272,13 +293,18 @@ impl Comparison {
                 .any(|(_, m)| m.rows().iter().any(|(k, _)| *k == key))
         };
         for (key, name) in TABLE {
-            if !defined(key) {
+            // The tail shows whether tracking survived a mismatch; nominally it is ≈ 0.
+            let tail = key.starts_with("tail_");
+            if !defined(key) || tail && self.mismatch.is_none() {
                 continue;
             }
             s.push_str(&format!("| {name} |"));
             for g in &self.groups {
                 let cell = match g.stats(key) {
                     None => "–".to_string(),
+                    Some(st) if st.n == 1 && st.mean != 0.0 && st.mean.abs() < TINY => {
+                        format!("< {TINY:e}")
+                    }
                     Some(st) if st.n == 1 => fmt_metric(key, st.mean),
                     Some(st) => format!("{} ± {}", fmt_metric(key, st.mean), fmt(st.std)),
                 };
@@ -293,6 +319,10 @@ impl Comparison {
                 }
                 s.push_str(&format!("| seeds with {name} |"));
                 for g in &self.groups {
+                    if g.untrained_or_single() {
+                        s.push_str(" – |");
+                        continue;
+                    }
                     let zero = g
                         .members
                         .iter()
@@ -314,8 +344,16 @@ impl Comparison {
                 "\n{} scenarios; {counted} over the training horizon T = {} steps; \"end\" is the extended horizon of {} steps.",
                 m.scenarios, m.horizon, m.eval_horizon
             ));
+            s.push_str(&format!(
+                " Values below {TINY:e} are shown as < {TINY:e} (compare.csv has them exactly)."
+            ));
+            if let Some(mm) = &self.mismatch {
+                s.push_str(&format!(
+                    " Run on a true plant with the mismatch {mm}; the tail is the last quarter of the extended horizon."
+                ));
+            }
             if seeds {
-                s.push_str(" Mean ± sample standard deviation over training seeds, every seed on the same test scenarios; aggregate.csv has n, min, max and the 95 % confidence interval of each mean.");
+                s.push_str(" Mean ± sample standard deviation over training seeds, every seed on the same test scenarios; aggregate.csv has n, min, max and the 95 % confidence interval of each mean. A column of one controller without training seeds (the base controller, a single run) has – in the seed rows.");
             }
             s.push('\n');
         }

@@ -163,6 +163,18 @@ impl RawData {
         self.refuse_foreign_keys(checker, plant);
         let horizon = checker.count(&d.horizon, "data.horizon", 1);
         let eval_horizon = checker.count(&d.eval_horizon, "data.eval_horizon", 1);
+        if eval_horizon < horizon
+            && let Some(s) = d.eval_horizon.as_ref()
+        {
+            checker.push(
+                Some(s.span()),
+                "data.eval_horizon",
+                format!(
+                    "is {eval_horizon}, below data.horizon = {horizon}: the metrics would run over the training horizon instead"
+                ),
+                Some("omit it (default 4 × horizon) or set it to at least data.horizon"),
+            );
+        }
         let n_train = checker.count(&d.train, "data.train", 1);
         let n_validation = checker.count(&d.validation, "data.validation", 1);
         let n_test = checker.count(&d.test, "data.test", 1);
@@ -408,6 +420,12 @@ fn reference_spec(
         refuse_waypoint_keys(checker, r, key);
     }
     match kind.get_ref().as_str() {
+        "fixed" => refuse_other_keys(checker, r, key, "fixed", &["targets"]),
+        "box" => refuse_other_keys(checker, r, key, "box", &["x", "y", "min_separation"]),
+        "start" => refuse_other_keys(checker, r, key, "start", &[]),
+        _ => {}
+    }
+    match kind.get_ref().as_str() {
         "start" if segment => ReferenceSpec::Fixed(starts.to_vec()),
         "waypoints" if !segment => waypoints_spec(checker, r, key, plant, starts),
         "fixed" => fixed_targets(checker, r, key, agents).map_or(fallback, ReferenceSpec::Fixed),
@@ -530,6 +548,69 @@ fn refuse_kind(
         format!("is {other:?}, expected {expected}"),
         Some(help),
     );
+}
+
+/// The keys of a constant reference that `kind` does not take (it would ignore them):
+/// every one given is an error naming the kind it belongs to. (The waypoints' own keys are
+/// [`refuse_waypoint_keys`]'s.)
+fn refuse_other_keys(
+    checker: &mut Checker,
+    r: &RawReference,
+    key: &str,
+    kind: &str,
+    takes: &[&str],
+) {
+    let given = [
+        (
+            "targets",
+            r.targets.as_ref().map(|s| s.span()),
+            "kind = \"fixed\" of the robots",
+        ),
+        (
+            "x",
+            r.x.as_ref().map(|s| s.span()),
+            "kind = \"box\" of the robots",
+        ),
+        (
+            "y",
+            r.y.as_ref().map(|s| s.span()),
+            "kind = \"box\" of the robots",
+        ),
+        (
+            "min_separation",
+            r.min_separation.as_ref().map(|s| s.span()),
+            "kind = \"box\" of the robots",
+        ),
+        (
+            "value",
+            r.value.as_ref().map(|s| s.span()),
+            "kind = \"fixed\" of the other plants",
+        ),
+        (
+            "low",
+            r.low.as_ref().map(|s| s.span()),
+            "kind = \"uniform\" of the other plants",
+        ),
+        (
+            "high",
+            r.high.as_ref().map(|s| s.span()),
+            "kind = \"uniform\" of the other plants",
+        ),
+    ];
+    for (name, span, belongs) in given {
+        if let Some(span) = span
+            && !takes.contains(&name)
+        {
+            checker.push(
+                Some(span),
+                &format!("{key}.{name}"),
+                format!("belongs to {belongs}, not to kind = {kind:?}: it would have no effect"),
+                Some(&format!(
+                    "remove `{name}`, or set {key}.kind to the kind it belongs to"
+                )),
+            );
+        }
+    }
 }
 
 /// The keys of waypoints, given with another kind of reference.
@@ -660,6 +741,37 @@ fn switching(
 ) -> Option<Switching> {
     let skey = format!("{key}.switch");
     let switch = checker.get(&r.switch, &skey)?;
+    for (name, span, rule) in [
+        (
+            "switch_steps",
+            r.switch_steps.as_ref().map(|s| s.span()),
+            "steps",
+        ),
+        (
+            "switch_range",
+            r.switch_range.as_ref().map(|s| s.span()),
+            "random",
+        ),
+        (
+            "switch_tolerance",
+            r.switch_tolerance.as_ref().map(|s| s.span()),
+            "reached",
+        ),
+    ] {
+        if let Some(span) = span
+            && switch.get_ref() != rule
+        {
+            checker.push(
+                Some(span),
+                &format!("{key}.{name}"),
+                format!(
+                    "belongs to switch = {rule:?}, not to switch = {:?}: it would have no effect",
+                    switch.get_ref()
+                ),
+                Some(&format!("remove `{name}`, or set {key}.switch = {rule:?}")),
+            );
+        }
+    }
     match switch.get_ref().as_str() {
         "steps" => Some(Switching::Steps(switch_steps(
             checker, r, key, switch, segments,
@@ -772,6 +884,11 @@ fn state_reference_spec(
         }
         Some(x.clone())
     };
+    match kind.get_ref().as_str() {
+        "fixed" => refuse_other_keys(checker, r, key, "fixed", &["value"]),
+        "uniform" => refuse_other_keys(checker, r, key, "uniform", &["low", "high"]),
+        _ => {}
+    }
     match kind.get_ref().as_str() {
         "fixed" => vector(checker, &r.value, "value").map_or(fallback, ReferenceSpec::Value),
         "uniform" => {

@@ -98,12 +98,14 @@ impl Checkpoint {
     /// Reads and checks a checkpoint; every failure is an [`Error::Checkpoint`] saying what is
     /// wrong and how to fix it.
     pub fn load(path: &Path) -> Result<Checkpoint> {
-        let text = std::fs::read_to_string(path).map_err(|e| {
-            Error::checkpoint(
-                path,
-                format!("cannot read: {e}"),
-                "pass the checkpoint.json or best.json of a run folder",
-            )
+        let text = super::read_input(path).map_err(|e| {
+            let help = match e {
+                super::InputError::Io(_) | super::InputError::NotText => {
+                    "pass the checkpoint.json or best.json of a run folder".to_string()
+                }
+                _ => e.help(),
+            };
+            Error::checkpoint(path, format!("cannot read: {e}"), help)
         })?;
         let mut value: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
             let what = if e.is_eof() {

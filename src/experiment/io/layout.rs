@@ -6,9 +6,9 @@
 //!
 //! | output | folder | files |
 //! |---|---|---|
-//! | [`run`] | a run folder (`OutputKind::Run`) | `config.toml`, `checkpoint.json`, `best.json`, `loss_curve.csv`, `train.log`; the [`certificate`] and [`export`] files; figures; `eval/` |
-//! | [`evaluation`] | `eval/` of a run, or `--out` (`OutputKind::Evaluation`) | `metrics.json`, `metrics.csv`, `trajectories.csv`, `states.csv`, `obstacles.csv`, `limits.csv`, `scenarios.csv`; figures |
-//! | [`comparison`] | `OutputKind::Comparison` | `compare.md`, `compare.csv`, `per_seed.csv`, `aggregate.csv`, `obstacles.csv`, `limits.csv`, `scenarios.csv`, and per controller `trajectories_<label>.csv`, `states_<label>.csv`, `metrics_<label>.json`; figures |
+//! | [`run`] | a run folder (`OutputKind::Run`) | `provenance.json`, `config.toml`, `checkpoint.json`, `best.json`, `loss_curve.csv`, `train.log`; the [`certificate`] and [`export`] files; figures; `eval/` |
+//! | [`evaluation`] | `eval/` of a run, or `--out` (`OutputKind::Evaluation`) | `provenance.json`, `metrics.json`, `metrics.csv`, `trajectories.csv`, `states.csv`, `obstacles.csv`, `limits.csv`, `scenarios.csv`; figures |
+//! | [`comparison`] | `OutputKind::Comparison` | `provenance.json`, `compare.md`, `compare.csv`, `per_seed.csv`, `aggregate.csv`, `obstacles.csv`, `limits.csv`, `scenarios.csv`, and per controller `trajectories_<label>.csv`, `states_<label>.csv`, `metrics_<label>.json`; figures |
 //! | [`sweep`] | `OutputKind::Sweep` | `sweep.toml`, `sbatch.sh`, `compare/`, `<point>/seed<k>/` (runs) |
 //! | [`certificate`] | a run folder, or `--out` | `certificate.json` |
 //! | [`export`] | a run folder, or `--out` | `controller.safetensors`, `controller.json` |
@@ -27,8 +27,34 @@
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// The folder of named runs: `rpb eval NAME` reads `results/NAME` when NAME is not a path.
+/// The folder of the results shipped with rpb (the paper's experiments): read by name
+/// (`rpb eval corridor` reads `results/corridor` when the user has no run of that name), and
+/// written only when a user names a path in it.
 pub const RESULTS: &str = "results";
+
+/// The default folder of the user's outputs (`rpb train` writes `runs/<experiment>/`), unless
+/// the environment variable [`RUNS_ENV`] names another.
+pub const RUNS: &str = "runs";
+
+/// The environment variable that moves the folder of the user's outputs.
+pub const RUNS_ENV: &str = "RPB_RUNS";
+
+/// The folder of the user's outputs: `$RPB_RUNS` if set and not empty, else `runs`.
+pub fn runs_root() -> PathBuf {
+    match std::env::var_os(RUNS_ENV) {
+        Some(v) if !v.is_empty() => PathBuf::from(v),
+        _ => PathBuf::from(RUNS),
+    }
+}
+
+/// Where the outputs derived from a shipped result `results/NAME` go when the result is
+/// named rather than given as a path (shipped results stay unchanged): `runs/results/NAME`.
+pub fn derived_of_shipped(name: &str) -> PathBuf {
+    runs_root().join(RESULTS).join(name)
+}
+
+/// What made an output ([`super::provenance`]), in every output folder.
+pub const PROVENANCE: &str = "provenance.json";
 
 /// A training run (`rpb train`).
 pub mod run {
@@ -199,6 +225,7 @@ impl OutputKind {
         use evaluation as e;
         match self {
             OutputKind::Run => &[
+                PROVENANCE,
                 run::CONFIG,
                 run::CHECKPOINT,
                 run::BEST,
@@ -209,6 +236,7 @@ impl OutputKind {
                 export::JSON,
             ],
             OutputKind::Evaluation => &[
+                PROVENANCE,
                 e::METRICS_JSON,
                 e::METRICS_CSV,
                 e::TRAJECTORIES,
@@ -218,6 +246,7 @@ impl OutputKind {
                 e::SCENARIOS,
             ],
             OutputKind::Comparison => &[
+                PROVENANCE,
                 comparison::TABLE_MD,
                 comparison::TABLE_CSV,
                 e::OBSTACLES,

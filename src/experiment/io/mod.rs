@@ -12,12 +12,14 @@
 //! - [`schema`] holds the layout of every CSV rpb writes, for its writers and its readers;
 //!   [`run_files`] appends to and cuts back a run's `loss_curve.csv` and appends to its
 //!   `train.log`.
+//! - [`provenance`] records what made every output (version, commit, command, inputs).
 //! - [`machine_memory`] reads what this process may allocate (for [`crate::experiment::budget`]).
 
 pub mod checkpoint;
 pub mod layout;
 pub mod output_file;
 pub(crate) mod ownership;
+pub mod provenance;
 pub(crate) mod resolve;
 pub(crate) mod run_files;
 pub mod schema;
@@ -54,10 +56,10 @@ use std::path::Path;
 /// # }
 /// ```
 pub fn read_config(path: &Path, overrides: &Overrides) -> Result<Experiment> {
-    let text = std::fs::read_to_string(path).map_err(|e| {
+    let text = read_input(path).map_err(|e| {
         Error::input(
             format!("cannot read config {}: {e}", path.display()),
-            "check the path; example configs are in configs/",
+            e.help(),
         )
     })?;
     let stem = path
@@ -239,6 +241,119 @@ pub(crate) fn write_csv(path: &Path, header: &[&str], rows: &[Vec<String>]) -> a
     }
     let bytes = w.into_inner().map_err(|e| anyhow::anyhow!("csv: {e}"))?;
     write_atomic(path, &bytes)
+}
+
+/// The largest input file rpb reads (a config, checkpoint or export), unless the
+/// environment variable [`MAX_INPUT_ENV`] (bytes) raises it: 256 MiB, far above any file rpb
+/// writes (the paper's checkpoints are about 100 kB).
+pub const MAX_INPUT_BYTES: u64 = 256 << 20;
+
+/// The environment variable that raises [`MAX_INPUT_BYTES`].
+pub const MAX_INPUT_ENV: &str = "RPB_MAX_INPUT_BYTES";
+
+/// Why an input file cannot be read ([`read_input`]).
+#[derive(Debug)]
+pub enum InputError {
+    /// A FIFO, device, socket or folder: reading it could block or never end.
+    NotRegular(&'static str),
+    /// Larger than the cap.
+    TooLarge {
+        size: u64,
+        cap: u64,
+    },
+    Io(std::io::Error),
+    NotText,
+}
+
+impl std::fmt::Display for InputError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            InputError::NotRegular(kind) => write!(f, "it is a {kind}, not a regular file"),
+            InputError::TooLarge { size, cap } => {
+                write!(f, "it has {size} bytes, more than the {cap} rpb reads")
+            }
+            InputError::Io(e) => write!(f, "{e}"),
+            InputError::NotText => write!(f, "it is not UTF-8 text"),
+        }
+    }
+}
+
+impl InputError {
+    /// How to fix it.
+    pub fn help(&self) -> String {
+        match self {
+            InputError::NotRegular(_) => "pass the path of a regular file".into(),
+            InputError::TooLarge { .. } => format!(
+                "pass the right file; if it really is this large, raise the cap with {MAX_INPUT_ENV}=BYTES"
+            ),
+            InputError::Io(_) => "check the path; example configs are in configs/".into(),
+            InputError::NotText => "pass a text file written by rpb or by you".into(),
+        }
+    }
+}
+
+/// The cap on input files: [`MAX_INPUT_ENV`] when set to a number, else [`MAX_INPUT_BYTES`].
+fn input_cap() -> u64 {
+    std::env::var(MAX_INPUT_ENV)
+        .ok()
+        .and_then(|v| v.trim().parse::<u64>().ok())
+        .unwrap_or(MAX_INPUT_BYTES)
+}
+
+/// What kind of non-regular file `ft` is, in words.
+fn special_kind(ft: std::fs::FileType) -> &'static str {
+    if ft.is_dir() {
+        return "folder";
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if ft.is_fifo() {
+            return "FIFO (named pipe)";
+        }
+        if ft.is_char_device() || ft.is_block_device() {
+            return "device";
+        }
+        if ft.is_socket() {
+            return "socket";
+        }
+    }
+    "special file"
+}
+
+/// Reads an input file's bytes: only a regular file (a FIFO or device is refused before it
+/// is opened, so nothing blocks), of at most the cap ([`MAX_INPUT_BYTES`]; a file that grows
+/// while it is read is cut at the cap and refused).
+pub fn read_input_bytes(path: &Path) -> std::result::Result<Vec<u8>, InputError> {
+    use std::io::Read;
+    let meta = std::fs::metadata(path).map_err(InputError::Io)?;
+    if !meta.file_type().is_file() {
+        return Err(InputError::NotRegular(special_kind(meta.file_type())));
+    }
+    let cap = input_cap();
+    if meta.len() > cap {
+        return Err(InputError::TooLarge {
+            size: meta.len(),
+            cap,
+        });
+    }
+    let file = std::fs::File::open(path).map_err(InputError::Io)?;
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    file.take(cap + 1)
+        .read_to_end(&mut bytes)
+        .map_err(InputError::Io)?;
+    if bytes.len() as u64 > cap {
+        return Err(InputError::TooLarge {
+            size: bytes.len() as u64,
+            cap,
+        });
+    }
+    Ok(bytes)
+}
+
+/// [`read_input_bytes`] as text.
+pub fn read_input(path: &Path) -> std::result::Result<String, InputError> {
+    String::from_utf8(read_input_bytes(path)?).map_err(|_| InputError::NotText)
 }
 
 /// Writes a value as pretty JSON (atomically).

@@ -53,6 +53,15 @@ pub(super) fn read_marker(dir: &Path) -> Option<Marker> {
         .filter(|m| m.format == MARKER_FORMAT)
 }
 
+/// Whether the key file of `dir` (a run's checkpoint, an evaluation's metrics, …) is one rpb
+/// wrote, by its content.
+pub(super) fn key_file_is_rpbs(dir: &Path, kind: OutputKind) -> bool {
+    match kind {
+        OutputKind::Sweep => dir.join(layout::sweep::PLAN).is_file(),
+        _ => legacy_key_file(dir, kind),
+    }
+}
+
 /// Whether a file of a folder without a marker is the key file rpb wrote.
 fn legacy_key_file(dir: &Path, kind: OutputKind) -> bool {
     let key = dir.join(kind.key_file());

@@ -21,7 +21,8 @@
 
 use super::layout::{OLD, OutputKind, SEALED, STAGING, aside_sibling, hidden_sibling, lock_file};
 use super::ownership::{
-    foreign_reason, own_siblings, read_marker, remove_marker_last, remove_own, write_marker,
+    foreign_reason, key_file_is_rpbs, own_siblings, read_marker, remove_marker_last, remove_own,
+    write_marker,
 };
 use super::{parent_of, sync_dir};
 use crate::experiment::error::{Error, Result};
@@ -29,8 +30,9 @@ use anyhow::Context;
 use std::fs::File;
 use std::path::{Component, Path, PathBuf};
 
-/// `path` without a trailing `/` (which would follow a link) and without `.` components;
-/// refused when it names no folder (`..`, empty).
+/// `path` without a trailing `/` (which would follow a link), without `.` components, and
+/// with `..` resolved (`a/run1/../run1` is `a/run1`, so that the same folder has one name
+/// for the lock and the staging protocol); refused when it names no folder (`..`, empty).
 pub(crate) fn clean_path(path: &Path) -> Result<PathBuf> {
     let mut out = PathBuf::new();
     for c in path.components() {
@@ -41,6 +43,31 @@ pub(crate) fn clean_path(path: &Path) -> Result<PathBuf> {
     }
     let last = out.components().next_back();
     match last {
+        Some(Component::Normal(name)) if out.components().any(|c| c == Component::ParentDir) => {
+            // `a/run1/../run1` is `a/run1`: the parent resolved by the filesystem (which
+            // knows what a `..` after a symbolic link means), kept relative to the working
+            // folder when it lies inside it.
+            let name = name.to_os_string();
+            let parent = parent_of(&out);
+            let real = std::fs::canonicalize(parent).map_err(|e| {
+                Error::input(
+                    format!(
+                        "{}: cannot resolve {} ({e})",
+                        path.display(),
+                        parent.display()
+                    ),
+                    "pass a path whose folders exist",
+                )
+            })?;
+            let here = std::env::current_dir()
+                .ok()
+                .and_then(|d| std::fs::canonicalize(d).ok());
+            let real = match here.as_deref().and_then(|h| real.strip_prefix(h).ok()) {
+                Some(rel) => rel.to_path_buf(),
+                None => real,
+            };
+            Ok(real.join(name))
+        }
         Some(Component::Normal(_)) => Ok(out),
         _ => Err(Error::input(
             format!(
@@ -50,6 +77,45 @@ pub(crate) fn clean_path(path: &Path) -> Result<PathBuf> {
             "pass a path that ends in a folder name, e.g. --out results/run1",
         )),
     }
+}
+
+/// Refuses a `target` inside another output of rpb's where outputs do not nest: only a run's
+/// `eval/`, and anything inside a sweep folder (its runs, its `compare/`) are. (A run inside
+/// another run's folder could then be neither resumed nor replaced: the outer one would hold
+/// files it does not know.)
+fn check_not_nested(target: &Path, kind: OutputKind) -> Result<()> {
+    let abs = std::path::absolute(target).unwrap_or_else(|_| target.to_path_buf());
+    for outer in abs.ancestors().skip(1) {
+        let Some(marker) = super::ownership::read_marker(outer) else {
+            continue;
+        };
+        let allowed = match marker.kind {
+            OutputKind::Sweep => true,
+            OutputKind::Run => {
+                kind == OutputKind::Evaluation
+                    && abs.parent() == Some(outer)
+                    && abs.file_name() == Some(std::ffi::OsStr::new(super::layout::run::EVAL_DIR))
+            }
+            OutputKind::Evaluation | OutputKind::Comparison => false,
+        };
+        if !allowed {
+            let shown = std::env::current_dir()
+                .ok()
+                .and_then(|d| outer.strip_prefix(d).ok().map(Path::to_path_buf))
+                .unwrap_or_else(|| outer.to_path_buf());
+            return Err(Error::input(
+                format!(
+                    "{} is inside {}, {} written by rpb: {} cannot go there (the outer folder could then be neither resumed nor replaced)",
+                    target.display(),
+                    shown.display(),
+                    marker.kind.article(),
+                    kind.article()
+                ),
+                "choose an --out outside it",
+            ));
+        }
+    }
+    Ok(())
 }
 
 fn rename(from: &Path, to: &Path) -> Result<()> {
@@ -94,12 +160,48 @@ impl WriteLock {
             .open(&path)
             .with_context(|| format!("cannot open {}", path.display()))?;
         match file.try_lock() {
-            Ok(()) => Ok(Some(WriteLock { _file: file })),
+            Ok(()) => {
+                // Who holds it, for the message of another rpb that finds it taken.
+                use std::io::Write;
+                let mut f = &file;
+                let _ = file.set_len(0);
+                let _ = write!(f, "{}", std::process::id());
+                Ok(Some(WriteLock { _file: file }))
+            }
             Err(std::fs::TryLockError::WouldBlock) => Ok(None),
             Err(std::fs::TryLockError::Error(e)) => Err(Error::Run(
                 anyhow::Error::from(e).context(format!("cannot lock {}", path.display())),
             )),
         }
+    }
+}
+
+/// The write lock of the run folder `folder`, held while a command reads its checkpoint and
+/// writes into it (`eval` writing `RUN/eval`, `certify`, `export`), so that a `train --force`
+/// or `--resume` of the same run cannot replace it in between; `None` when `folder` is not a
+/// run folder of rpb's or cannot be locked here (read-only results are read as they are).
+/// Fails, exit 1, while another rpb writes the run.
+pub(crate) fn hold_run(folder: &Path) -> Result<Option<WriteLock>> {
+    let Some(marker) = read_marker(folder) else {
+        return Ok(None);
+    };
+    if marker.kind != OutputKind::Run {
+        return Ok(None);
+    }
+    match WriteLock::try_take(folder) {
+        Ok(Some(lock)) => Ok(Some(lock)),
+        Ok(None) => {
+            let pid = std::fs::read_to_string(lock_file(folder)).unwrap_or_default();
+            let who = match pid.trim() {
+                "" => String::new(),
+                p => format!(" (pid {p})"),
+            };
+            Err(Error::Run(anyhow::anyhow!(
+                "{} is being written by another rpb{who}: wait for it to finish, then run this again",
+                folder.display()
+            )))
+        }
+        Err(_) => Ok(None),
     }
 }
 
@@ -117,7 +219,21 @@ pub(super) fn repair(target: &Path, kind: OutputKind, _lock: &WriteLock) -> Resu
     if let Some((staging, _)) = sealed {
         let kind = read_marker(staging).map_or(kind, |m| m.kind);
         let exists = std::fs::symlink_metadata(target).is_ok();
-        if exists && foreign_reason(target, kind).is_some() {
+        // Only rpb's own complete output is promoted: nothing but its files, and its key
+        // file (a run's checkpoint, an evaluation's metrics) readable as rpb writes it. A
+        // folder that merely looks like a staging folder is left alone.
+        let not_ours = foreign_reason(staging, kind).or_else(|| {
+            (!key_file_is_rpbs(staging, kind))
+                .then(|| format!("has no readable {} of rpb's", kind.key_file()))
+        });
+        if let Some(why) = not_ours {
+            done.push(format!(
+                "{} looks like the staging folder of an interrupted replacement of {}, but {why}: it was left alone, and {} was not changed",
+                staging.display(),
+                target.display(),
+                target.display()
+            ));
+        } else if exists && foreign_reason(target, kind).is_some() {
             done.push(format!(
                 "the complete results of an interrupted replacement are in {}: {} was not replaced ({})",
                 staging.display(),
@@ -179,6 +295,7 @@ impl OutputDir {
     /// until then).
     pub fn create(target: &Path, force: bool, kind: OutputKind) -> Result<OutputDir> {
         let target = clean_path(target)?;
+        check_not_nested(&target, kind)?;
         let parent = parent_of(&target);
         check_parent(parent)?;
         // A folder that is not rpb's is refused before anything is written next to it.

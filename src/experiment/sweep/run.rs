@@ -40,8 +40,13 @@ impl Sweep {
         config: &Path,
         seeds: &[u64],
         grid: &[String],
+        sets: &[String],
         out: Option<PathBuf>,
     ) -> Result<Sweep> {
+        for s in sets {
+            crate::experiment::config::overrides::Set::parse(s)
+                .map_err(|e| Error::input(format!("--set {e}"), "e.g. --set training.epochs=60"))?;
+        }
         let axes = grid
             .iter()
             .map(|g| {
@@ -49,14 +54,19 @@ impl Sweep {
                     .map_err(|e| Error::input(e, "e.g. --grid loss.alpha_col=100,1000"))
             })
             .collect::<Result<Vec<_>>>()?;
-        let plan = SweepPlan::new(config, seeds, &axes)?;
+        let mut plan = SweepPlan::new(config, seeds, &axes)?;
+        // Settings of every run (`--set`, `--epochs`): before the grid point's, and not in
+        // the points' labels.
+        for r in &mut plan.runs {
+            r.sets.splice(0..0, sets.iter().cloned());
+        }
         let experiments = plan
             .runs
             .iter()
             .map(|r| plan.experiment(r))
             .collect::<Result<Vec<_>>>()?;
         let dir = out
-            .unwrap_or_else(|| Path::new("results").join(format!("sweep_{}", experiments[0].name)));
+            .unwrap_or_else(|| layout::runs_root().join(format!("sweep_{}", experiments[0].name)));
         let mut args = vec![config.display().to_string(), "--seeds".into()];
         args.push(
             seeds
@@ -65,6 +75,10 @@ impl Sweep {
                 .collect::<Vec<_>>()
                 .join(","),
         );
+        for s in sets {
+            args.push("--set".into());
+            args.push(s.clone());
+        }
         for g in grid {
             args.push("--grid".into());
             args.push(g.clone());

@@ -138,6 +138,12 @@ pub(crate) enum Termination {
     Diverged { epoch: usize, what: String },
 }
 
+/// A loss above this many times the best validation loss so far is divergence, not
+/// training: the run stops there (exit 1) and keeps its last checkpoint and best.json. (The
+/// untrained controller's validation loss is the first best; a healthy run's losses stay
+/// within a few times of it.)
+pub const DIVERGENCE_FACTOR: f64 = 1e6;
+
 /// How a run ended: why, and the mean training loss terms of each epoch this run trained.
 #[derive(Clone, Debug)]
 pub(crate) struct Outcome {
@@ -195,6 +201,19 @@ impl<P: Plant, M: Plant> Executor<'_, '_, P, M> {
                     });
                 }
             };
+            if train.total() > DIVERGENCE_FACTOR * state.best_val {
+                return Ok(Outcome {
+                    termination: Termination::Diverged {
+                        epoch,
+                        what: format!(
+                            "the training loss grew to {:.3e}, more than {DIVERGENCE_FACTOR:e} × the best validation loss so far ({:.3e})",
+                            train.total(),
+                            state.best_val
+                        ),
+                    },
+                    train_curve,
+                });
+            }
             state.epoch = epoch;
             train_curve.push(train);
             let validated = self.problem.logs(epoch) && self.problem.validation.is_some();
@@ -311,6 +330,16 @@ impl<P: Plant, M: Plant> Executor<'_, '_, P, M> {
             return Err(Termination::Diverged {
                 epoch: state.epoch,
                 what: format!("the validation loss is {}", val.total()),
+            });
+        }
+        if val.total() > DIVERGENCE_FACTOR * state.best_val {
+            return Err(Termination::Diverged {
+                epoch: state.epoch,
+                what: format!(
+                    "the validation loss grew to {:.3e}, more than {DIVERGENCE_FACTOR:e} × the best so far ({:.3e})",
+                    val.total(),
+                    state.best_val
+                ),
             });
         }
         // Only the epochs of the log interval compete for the best snapshot: the last epoch

@@ -8,7 +8,9 @@
 //! training set, one Adam step per batch of the mean closed-loop loss (BPTT) → at every log
 //! epoch: validation loss on the separate validation set, a row of `loss_curve.csv`, the last
 //! checkpoint, and the best snapshot when the validation loss improves. A non-finite loss or
-//! gradient stops the run with [`Error::Diverged`] and leaves the last good checkpoint.
+//! gradient, or a loss above [`executor::DIVERGENCE_FACTOR`] (10⁶) times the best validation
+//! loss so far, stops the run with [`Error::Diverged`] (exit 1) and leaves the last good
+//! checkpoint.
 //!
 //! Everything random is drawn from streams derived from the experiment seed ("init",
 //! "shuffle", the scenario sets), and the shuffling stream is saved in checkpoints, so that a
@@ -30,6 +32,7 @@ use crate::experiment::config::Experiment;
 use crate::experiment::error::{Error, Result};
 use crate::experiment::io::layout::run;
 use crate::experiment::io::ownership::remove_stale_outputs;
+use crate::experiment::io::provenance::Provenance;
 use crate::experiment::io::run_files::truncate_curve;
 use crate::experiment::io::schema::loss_curve_columns;
 use crate::experiment::io::{OutputDir, OutputKind, memory_limit, write_atomic};
@@ -115,6 +118,21 @@ pub struct TrainReport {
 pub fn train(exp: &Experiment, opts: &TrainOptions) -> Result<TrainReport> {
     budget::training(exp, rayon::current_num_threads()).check(memory_limit(), "training")?;
     let out = open_run_folder(opts)?;
+    Provenance::now("run")
+        .config(exp, None)
+        .scenarios(
+            SetKind::Validation.label(),
+            exp.data.test_seed,
+            exp.data.n_validation,
+            exp.data.horizon,
+            None,
+        )
+        .mismatch(
+            exp.true_plant
+                .as_ref()
+                .map(|_| "[true_plant] of the config"),
+        )
+        .write_into(out.path())?;
     let train_set = scenarios(exp, SetKind::Train)?;
     let val_set = scenarios(exp, SetKind::Validation)?;
     let bar = Bar::new(exp.training.epochs, opts.quiet);

@@ -97,6 +97,10 @@ pub struct Certificate {
     /// Why the verdict is what it is.
     pub theorem2_reason: String,
     pub notes: Vec<String>,
+    /// What made it: rpb's version and commit, the command, the run and the hash of its
+    /// checkpoint (set by the command that writes the file).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<crate::experiment::io::provenance::Provenance>,
 }
 
 /// The `format` field of certificate.json, and what recognises one (in the io layer, which
@@ -197,6 +201,7 @@ pub fn certify<P: Plant>(
         theorem2_holds: t2.verdict == Verdict::Certified,
         theorem2_reason: t2.reason,
         notes,
+        provenance: None,
     }
 }
 

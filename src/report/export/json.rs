@@ -38,8 +38,9 @@ pub fn write_json(
 
 /// Reads a JSON export ([`write_json`]).
 pub fn read_json(path: &Path) -> anyhow::Result<Export> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text = crate::experiment::io::read_input(path).map_err(|e| {
+        crate::experiment::error::BadInput(format!("cannot read {}: {e}", path.display()))
+    })?;
     let e: Export = serde_json::from_str(&text)
         .with_context(|| format!("{} is not an rpb export", path.display()))?;
     for t in &e.tensors {

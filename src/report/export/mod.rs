@@ -76,7 +76,6 @@ pub use safetensors::{read_safetensors, safetensors_bytes, write_safetensors};
 use crate::core::controller::{Controller, Variant};
 use crate::core::plant::BuiltinPlant;
 use crate::experiment::error::Error;
-use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -145,7 +144,9 @@ impl Export {
 
 /// Reads an export of either format, by its content.
 pub fn read_export(path: &Path) -> anyhow::Result<Export> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let bytes = crate::experiment::io::read_input_bytes(path).map_err(|e| {
+        crate::experiment::error::BadInput(format!("cannot read {}: {e}", path.display()))
+    })?;
     if serde_json::from_slice::<serde_json::Value>(&bytes).is_ok() {
         read_json(path)
     } else {

@@ -47,7 +47,9 @@ pub fn write_safetensors(
 
 /// Reads a `.safetensors` file of F64 tensors back (tensors in file order: by name).
 pub fn read_safetensors(path: &Path) -> anyhow::Result<Export> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let bytes = crate::experiment::io::read_input_bytes(path).map_err(|e| {
+        crate::experiment::error::BadInput(format!("cannot read {}: {e}", path.display()))
+    })?;
     let st = safetensors::SafeTensors::deserialize(&bytes)
         .map_err(|e| anyhow::anyhow!("{} is not a safetensors file: {e}", path.display()))?;
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)

@@ -1,0 +1,53 @@
+//! Records the git commit rpb is built from (`RPB_GIT_COMMIT`), for the provenance every
+//! output carries and for `rpb --version`. Outside a git checkout (a crates.io package, a
+//! tarball) the commit is unknown, unless the builder sets `RPB_GIT_COMMIT` itself. Local
+//! changes to the checked-out commit are not detected.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn git(args: &[&str]) -> Option<String> {
+    let out = Command::new("git").args(args).output().ok()?;
+    if !out.status.success() {
+        return None;
+    }
+    let s = String::from_utf8(out.stdout).ok()?.trim().to_string();
+    (!s.is_empty()).then_some(s)
+}
+
+fn main() {
+    println!("cargo:rerun-if-changed=build.rs");
+    println!("cargo:rerun-if-env-changed=RPB_GIT_COMMIT");
+    let commit = std::env::var("RPB_GIT_COMMIT")
+        .ok()
+        .filter(|c| !c.is_empty())
+        .or_else(|| {
+            // Rebuild when HEAD moves: HEAD itself, the branch it names, the packed refs.
+            if let Some(dir) = git(&["rev-parse", "--git-dir"]) {
+                let dir = PathBuf::from(dir);
+                println!("cargo:rerun-if-changed={}", dir.join("HEAD").display());
+                if let Some(common) = git(&["rev-parse", "--git-common-dir"]) {
+                    let common = PathBuf::from(common);
+                    println!(
+                        "cargo:rerun-if-changed={}",
+                        common.join("packed-refs").display()
+                    );
+                    if let Some(branch) = git(&["symbolic-ref", "-q", "HEAD"]) {
+                        println!("cargo:rerun-if-changed={}", common.join(branch).display());
+                    }
+                }
+            }
+            git(&["rev-parse", "HEAD"])
+        })
+        .unwrap_or_default();
+    println!("cargo:rustc-env=RPB_GIT_COMMIT={commit}");
+    let shown = if commit.is_empty() {
+        "unknown"
+    } else {
+        &commit
+    };
+    println!(
+        "cargo:rustc-env=RPB_VERSION_LINE={} (commit {shown})",
+        std::env::var("CARGO_PKG_VERSION").unwrap_or_default()
+    );
+}
