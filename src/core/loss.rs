@@ -215,7 +215,7 @@ impl LossTerms {
     }
 
     /// The values of the terms called `names`, in that order.
-    pub(crate) fn values_of(&self, names: &[&str]) -> Vec<f64> {
+    pub fn values_of(&self, names: &[&str]) -> Vec<f64> {
         let all = self.named();
         names
             .iter()
@@ -272,7 +272,7 @@ impl LossConfig {
     /// The names of the terms that are defined for this loss ([`LossTerms::named`]): the
     /// quadratic ones always, collision and obstacle for planar agents, limit when there are
     /// limits.
-    pub(crate) fn term_names(&self) -> Vec<&'static str> {
+    pub fn term_names(&self) -> Vec<&'static str> {
         let mut names = vec!["tracking", "speed", "control"];
         if self.planar_agents {
             names.extend(["collision", "obstacle"]);

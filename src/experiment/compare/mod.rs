@@ -59,7 +59,7 @@ pub struct Group {
 
 impl Group {
     /// Statistics of a metric over the members (`None`: not defined for any).
-    pub(crate) fn stats(&self, metric: &str) -> Option<Stats> {
+    pub fn stats(&self, metric: &str) -> Option<Stats> {
         let values: Vec<f64> = self
             .members
             .iter()
@@ -76,7 +76,7 @@ pub struct Comparison {
 
 /// Statistics of one metric over seeds.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub(crate) struct Stats {
+pub struct Stats {
     pub n: usize,
     pub mean: f64,
     /// Sample standard deviation (n − 1); 0 for a single value.

@@ -18,7 +18,7 @@ pub mod checkpoint;
 pub mod layout;
 pub mod output_file;
 pub(crate) mod ownership;
-pub(crate) mod resolve;
+pub mod resolve;
 pub(crate) mod run_files;
 pub mod schema;
 pub mod staging;

@@ -292,7 +292,7 @@ impl OutputDir {
     }
 
     /// Moves the complete results into place (replacing the old folder, if any).
-    pub(crate) fn commit(self) -> Result<PathBuf> {
+    pub fn commit(self) -> Result<PathBuf> {
         if self.current == self.target {
             return Ok(self.target.clone());
         }

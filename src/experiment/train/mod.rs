@@ -22,6 +22,7 @@ pub mod state;
 pub mod step;
 
 pub use fit::{FitOptions, fit};
+pub use observe::EpochProgress;
 
 use crate::core::plant::BuiltinPlant;
 use crate::core::rollout::Scenario;
@@ -36,7 +37,7 @@ use crate::experiment::io::{OutputDir, OutputKind, memory_limit, write_atomic};
 use crate::experiment::scenario::{SetKind, scenario_set};
 use bar::Bar;
 use executor::{Executor, Problem, SaveCheckpoint, Start, Termination, Visit};
-use observe::{Log, LossCurve, Progress};
+use observe::{Log, LossCurve, Progress, Watch};
 use state::State;
 use std::path::PathBuf;
 
@@ -113,6 +114,41 @@ pub struct TrainReport {
 /// # }
 /// ```
 pub fn train(exp: &Experiment, opts: &TrainOptions) -> Result<TrainReport> {
+    train_watched(exp, opts, &mut |_| Ok(()))
+}
+
+/// [`train`] with a watcher called after every epoch (and epoch 0) with the epoch's
+/// [`EpochProgress`], before that epoch's loss-curve row and checkpoint are written: an
+/// error it returns stops the run there and is returned (the run folder is then resumable
+/// from its last checkpoint, or, if it had none yet, not left behind). The Python package
+/// reports progress and stops on Ctrl-C through it.
+///
+/// # Example
+///
+/// ```
+/// use rpb::experiment::train::train_watched;
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// let dir = tempfile::tempdir()?;
+/// let exp = Experiment::from_str_with(text, "quick.toml", "quick", &Overrides { epochs: Some(2), ..Overrides::default() })?;
+/// let opts = TrainOptions { out: dir.path().join("quick"), resume: false, force: false, quiet: true };
+/// let mut seen = Vec::new();
+/// let report = train_watched(&exp, &opts, &mut |p| {
+///     seen.push((p.epoch, p.train.total()));
+///     Ok(())
+/// })?;
+/// assert_eq!(seen.iter().map(|s| s.0).collect::<Vec<_>>(), vec![0, 1, 2]);
+/// assert_eq!(report.epochs, 2);
+/// # Ok(())
+/// # }
+/// ```
+pub fn train_watched(
+    exp: &Experiment,
+    opts: &TrainOptions,
+    watcher: &mut dyn FnMut(&EpochProgress) -> Result<()>,
+) -> Result<TrainReport> {
     budget::training(exp, rayon::current_num_threads()).check(memory_limit(), "training")?;
     let out = open_run_folder(opts)?;
     let train_set = scenarios(exp, SetKind::Train)?;
@@ -129,7 +165,13 @@ pub fn train(exp: &Experiment, opts: &TrainOptions) -> Result<TrainReport> {
         train: &train_set,
         validation: &val_set,
     };
-    let result = run_epochs(exp, opts.resume, sets, &mut folder, &mut log, &bar);
+    let mut watch = Watch { watcher };
+    let observers = Observers {
+        log: &mut log,
+        bar: &bar,
+        watch: &mut watch,
+    };
+    let result = run_epochs(exp, opts.resume, sets, &mut folder, observers);
     bar.finish();
     let RunFolder { out, saved, .. } = folder;
     match result {
@@ -169,6 +211,10 @@ pub fn train(exp: &Experiment, opts: &TrainOptions) -> Result<TrainReport> {
         }
         Err(e) => {
             let _ = log.line(&format!("stopped: {e}"));
+            // A new folder that never became resumable is not left behind.
+            if out.path() != out.target() {
+                out.discard();
+            }
             Err(e)
         }
     }
@@ -186,6 +232,14 @@ struct Sets<'a> {
     validation: &'a [Scenario],
 }
 
+/// The observers of a run besides its loss curve: the log, the progress bar and the
+/// caller's watcher.
+struct Observers<'a, 'w> {
+    log: &'a mut Log,
+    bar: &'a Bar,
+    watch: &'a mut Watch<'w>,
+}
+
 /// The problem of `exp`, its start (fresh or resumed), then the executor's epochs. Returns
 /// the final state; a divergence is [`Error::Diverged`].
 fn run_epochs(
@@ -193,9 +247,9 @@ fn run_epochs(
     resume: bool,
     sets: Sets<'_>,
     folder: &mut RunFolder<'_>,
-    log: &mut Log,
-    bar: &Bar,
+    observers: Observers<'_, '_>,
 ) -> Result<State> {
+    let Observers { log, bar, watch } = observers;
     // The plant the rollouts run on: the true plant if the config trains against it, else
     // the nominal one (the same object as the controller's model, so that the rollout
     // evaluates the step once).
@@ -241,7 +295,7 @@ fn run_epochs(
     let mut progress = Progress { bar: bar.clone() };
     let mut executor = Executor {
         problem: &problem,
-        observers: vec![&mut progress, &mut curve, log],
+        observers: vec![watch, &mut progress, &mut curve, log],
         checkpoints: Some(folder),
     };
     let start = if resume { Start::Resumed } else { Start::Fresh };

@@ -171,3 +171,47 @@ pub(crate) fn curve_row(
     row.push(format!("{wall:.3}"));
     row
 }
+
+/// What a run's watcher ([`super::train_watched`]) sees after an epoch (epoch 0: the untrained
+/// controller of a fresh run).
+#[derive(Clone, Debug)]
+pub struct EpochProgress {
+    pub epoch: usize,
+    pub epochs: usize,
+    /// The learning rate the epoch trained with (epoch 0: that of epoch 1).
+    pub lr: f64,
+    /// The epoch's mean training loss terms.
+    pub train: LossTerms,
+    /// The validation loss terms, at epoch 0 and the log epochs.
+    pub validation: Option<LossTerms>,
+    /// Whether this epoch's validation loss is the new best.
+    pub best: bool,
+    /// The best validation loss so far.
+    pub best_val: f64,
+    /// Training wall time so far, in seconds.
+    pub wall: f64,
+}
+
+/// The caller's watcher as an observer, every epoch.
+pub(crate) struct Watch<'w> {
+    pub watcher: &'w mut dyn FnMut(&EpochProgress) -> Result<()>,
+}
+
+impl Observe for Watch<'_> {
+    fn schedule(&self) -> Schedule {
+        Schedule::EveryEpoch
+    }
+
+    fn observe(&mut self, r: &EpochReport<'_>) -> Result<()> {
+        (self.watcher)(&EpochProgress {
+            epoch: r.epoch,
+            epochs: r.epochs,
+            lr: r.lr,
+            train: *r.train,
+            validation: r.validation.copied(),
+            best: r.best,
+            best_val: r.best_val,
+            wall: r.wall,
+        })
+    }
+}
