@@ -1,0 +1,1 @@
+../../scripts/rpb_torch.py

@@ -1,0 +1,41 @@
+"""Ctrl-C (SIGINT) while rpb.train runs with the GIL released: the run stops after the
+epoch it is in, raises KeyboardInterrupt and resumes to the uninterrupted result."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import rpb
+from conftest import QUICK, cli, load_json
+
+EPOCHS = 400
+
+CHILD = """
+import sys, rpb
+try:
+    rpb.train(sys.argv[1], out=sys.argv[2], epochs=int(sys.argv[3]), progress=False)
+except KeyboardInterrupt:
+    sys.exit(130)
+sys.exit(0)
+"""
+
+
+def test_sigint_stops_training_resumably(tmp_path):
+    out = tmp_path / "run"
+    child = subprocess.Popen([sys.executable, "-c", CHILD, str(QUICK), str(out), str(EPOCHS)])
+    log = out / "train.log"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if log.exists() and f"epoch 10/{EPOCHS}" in log.read_text():
+            break
+        time.sleep(0.005)
+    os.kill(child.pid, signal.SIGINT)
+    assert child.wait(timeout=60) == 130, "the child finished before the signal, or failed"
+    stopped = load_json(out / "checkpoint.json")["epoch"]
+    assert 10 <= stopped < EPOCHS
+    assert "stopped: interrupted" in log.read_text()
+    run = rpb.train(QUICK, out=out, epochs=EPOCHS, resume=True, progress=False)
+    cli("train", QUICK, "--out", tmp_path / "whole", "--epochs", EPOCHS, "--quiet")
+    assert load_json(run.best)["controller"] == load_json(tmp_path / "whole" / "best.json")["controller"]
