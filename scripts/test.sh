@@ -51,9 +51,8 @@ done
 step "the generic-plant example (examples/custom_plant.rs), run so that it keeps working"
 cargo run --release --locked --example custom_plant
 
-if [[ -x python/run_tests.sh ]]; then
-    step "the Python package (python/): built into a fresh venv, then pytest"
-    python/run_tests.sh
-fi
+step "the Python package (python/): built into a fresh venv (python/.venv-test), then pytest"
+# Against the binary the tests above built (the same release profile).
+RPB_BIN="$PWD/target/release/rpb" python/run_tests.sh
 
 step "all tests passed"

@@ -20,7 +20,7 @@ pub mod layout;
 pub mod output_file;
 pub(crate) mod ownership;
 pub mod provenance;
-pub(crate) mod resolve;
+pub mod resolve;
 pub(crate) mod run_files;
 pub mod schema;
 pub mod staging;
