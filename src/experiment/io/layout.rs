@@ -9,7 +9,7 @@
 //! | [`run`] | a run folder (`OutputKind::Run`) | `config.toml`, `checkpoint.json`, `best.json`, `loss_curve.csv`, `train.log`; the [`certificate`] and [`export`] files; figures; `eval/` |
 //! | [`evaluation`] | `eval/` of a run, or `--out` (`OutputKind::Evaluation`) | `metrics.json`, `metrics.csv`, `trajectories.csv`, `states.csv`, `obstacles.csv`, `limits.csv`, `scenarios.csv`; figures |
 //! | [`comparison`] | `OutputKind::Comparison` | `compare.md`, `compare.csv`, `per_seed.csv`, `aggregate.csv`, `obstacles.csv`, `limits.csv`, `scenarios.csv`, and per controller `trajectories_<label>.csv`, `states_<label>.csv`, `metrics_<label>.json`; figures |
-//! | [`sweep`] | `OutputKind::Sweep` | `sweep.toml`, `sbatch.sh`, `compare/`, `<point>/seed<k>/` (runs) |
+//! | [`sweep`] | `OutputKind::Sweep` | `sweep.toml`, `sbatch.sh`, `compare.sh`, `compare/`, `<point>/seed<k>/` (runs); a scheduler's logs `*.out`, `*.err`, `*.log` at the top level (not rpb's: never deleted) |
 //! | [`certificate`] | a run folder, or `--out` | `certificate.json` |
 //! | [`export`] | a run folder, or `--out` | `controller.safetensors`, `controller.json` |
 //! | [`figures`] | beside what they draw | `loss_curve.svg`, `trajectories[_<label>].svg`, … |
@@ -78,6 +78,12 @@ pub mod sweep {
     pub(crate) const PLAN: &str = "sweep.toml";
     /// The Slurm array script (`--emit slurm`).
     pub const SBATCH: &str = "sbatch.sh";
+    /// The Slurm script of the `rpb compare` job that runs after the array (`--emit slurm`).
+    pub const COMPARE_SCRIPT: &str = "compare.sh";
+    /// The extensions of the log files a job scheduler writes into a sweep folder (Slurm's
+    /// `slurm-<job>_<task>.out`, `.err`; others' `*.log`): allowed at the sweep folder's top
+    /// level only, never written, replaced or deleted by rpb.
+    pub const SCHEDULER_LOG_EXTS: [&str; 3] = ["out", "err", "log"];
     /// The sub-folder of the sweep's comparison.
     pub(crate) const COMPARE_DIR: &str = "compare";
     /// The prefix of a seed's run folder, `seed<k>`.
@@ -86,6 +92,14 @@ pub mod sweep {
     /// The run folder of training seed `k` in a grid point's folder.
     pub(crate) fn seed_dir(k: u64) -> String {
         format!("{SEED_PREFIX}{k}")
+    }
+
+    /// Whether `name` is a scheduler's log file ([`SCHEDULER_LOG_EXTS`]; not a hidden name).
+    pub(crate) fn is_scheduler_log(name: &str) -> bool {
+        !name.starts_with('.')
+            && name
+                .rsplit_once('.')
+                .is_some_and(|(stem, ext)| !stem.is_empty() && SCHEDULER_LOG_EXTS.contains(&ext))
     }
 }
 
@@ -226,7 +240,7 @@ impl OutputKind {
                 comparison::PER_SEED,
                 comparison::AGGREGATE,
             ],
-            OutputKind::Sweep => &[sweep::PLAN, sweep::SBATCH],
+            OutputKind::Sweep => &[sweep::PLAN, sweep::SBATCH, sweep::COMPARE_SCRIPT],
         }
     }
 
@@ -246,7 +260,9 @@ impl OutputKind {
     /// Whether rpb writes a regular file of this name into a folder of this kind (figures
     /// aside: those are recognised by their content).
     pub(crate) fn allows_file(self, name: &str) -> bool {
-        self.files().contains(&name) || self.labelled_files().iter().any(|f| is_labelled(name, f))
+        self.files().contains(&name)
+            || self.labelled_files().iter().any(|f| is_labelled(name, f))
+            || (self == OutputKind::Sweep && sweep::is_scheduler_log(name))
     }
 
     /// The kind of a sub-folder of this name that rpb writes into a folder of this kind
@@ -417,5 +433,13 @@ mod tests {
             Some(("run", "rpb-staging-1-2"))
         );
         assert!(is_seed_dir("seed12") && !is_seed_dir("seed") && !is_seed_dir("seedx"));
+        for name in ["slurm-12_3.out", "slurm-12_3.err", "job.log"] {
+            assert!(sweep::is_scheduler_log(name), "{name}");
+            assert!(OutputKind::Sweep.allows_file(name), "{name}");
+            assert!(!OutputKind::Run.allows_file(name), "{name}");
+        }
+        for name in [".out", ".slurm.out", "notes.txt", "out"] {
+            assert!(!sweep::is_scheduler_log(name), "{name}");
+        }
     }
 }

@@ -5,6 +5,11 @@
 //!   the names of [`super::layout`]); a folder with anything else — a file of the user's, a
 //!   link, a device — is not rpb's and is never replaced or deleted. (Folders of rpb versions
 //!   before the marker are recognised by their contents, under the same rule.)
+//! - A sweep folder also admits, at its top level only, the log files a job scheduler
+//!   writes there ([`layout::sweep::is_scheduler_log`]: `*.out`, `*.err`, `*.log`, such
+//!   as Slurm's `slurm-<job>_<task>.out`); they are not rpb's, and rpb never deletes a sweep
+//!   folder, so they stay. Entries that vanish while a folder is checked (moved by another
+//!   rpb writing beside it) are not held against it.
 //! - A single file rpb writes into a folder of the user's (a certificate, an export, a
 //!   figure) is recognised by its content ([`is_certificate`], [`is_export`],
 //!   [`super::schema::is_rpb_svg`]).
@@ -152,15 +157,22 @@ fn foreign_entry(dir: &Path, allowed: &dyn Fn(&str, bool) -> Option<SubDir>) -> 
         if let Some((base, rest)) = hidden_of(&name) {
             // rpb's own hidden files and folders next to an entry it writes here.
             let base_ok = if is_tmp_tag(rest) {
-                allowed(base, false).is_some() || figures::is_figure(base)
+                allowed(base, false).is_some() || figures::is_figure(base) || base == MARKER
             } else {
                 allowed(base, false).is_some() || allowed(base, true).is_some()
             };
+            // A staging or old folder is rpb's as `own_siblings` sees it: with its marker,
+            // or (killed before the marker was written) holding only temporary files. In
+            // this order: rpb writes the marker first, so a folder that no longer holds only
+            // temporary files has its marker from then on.
             let ours = match rest {
                 r if is_tmp_tag(r) || is_lock_tag(r) => t.is_file(),
-                _ => t.is_dir() && read_marker(&entry.path()).is_some(),
+                _ => {
+                    t.is_dir()
+                        && (only_temporary(&entry.path()) || read_marker(&entry.path()).is_some())
+                }
             };
-            if base_ok && ours {
+            if base_ok && (ours || vanished(&entry.path())) {
                 continue;
             }
             return Some(format!("holds {name:?}, which rpb did not write"));
@@ -168,14 +180,17 @@ fn foreign_entry(dir: &Path, allowed: &dyn Fn(&str, bool) -> Option<SubDir>) -> 
         match (t.is_dir(), allowed(&name, t.is_dir())) {
             (false, Some(_)) => {}
             (true, Some(SubDir::Output(kind))) => {
-                if let Some(why) = foreign_reason(&entry.path(), kind) {
+                if let Some(why) = foreign_reason(&entry.path(), kind)
+                    && !vanished(&entry.path())
+                {
                     return Some(format!("holds {name}/, which {why}"));
                 }
             }
             (true, Some(SubDir::Point)) => {
                 if let Some(why) = foreign_entry(&entry.path(), &|n, d| {
                     (d && is_seed_dir(n)).then_some(SubDir::Output(OutputKind::Run))
-                }) {
+                }) && !vanished(&entry.path())
+                {
                     return Some(format!("holds {name}/, which {why}"));
                 }
             }
@@ -183,6 +198,13 @@ fn foreign_entry(dir: &Path, allowed: &dyn Fn(&str, bool) -> Option<SubDir>) -> 
         }
     }
     None
+}
+
+/// Whether an entry seen in a listing is gone (another rpb moved or removed it meanwhile:
+/// the tasks of a sweep write its folder side by side), so that it is not held against the
+/// folder.
+fn vanished(path: &Path) -> bool {
+    std::fs::symlink_metadata(path).is_err_and(|e| e.kind() == std::io::ErrorKind::NotFound)
 }
 
 /// The hidden staging and old siblings of `target` that rpb wrote (they carry its marker,

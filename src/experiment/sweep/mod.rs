@@ -13,7 +13,7 @@
 mod commands;
 mod run;
 
-pub use commands::{shell_quote, slurm_script, task_command};
+pub use commands::{shell_quote, slurm_scripts, submit_commands, task_command};
 pub use run::{RunState, Schedule, Sweep, default_jobs, run_all, run_one, run_state};
 
 use crate::experiment::config::overrides::Set;
@@ -79,7 +79,8 @@ pub struct PlannedRun {
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SweepPlan {
     pub format: String,
-    /// The config file, as given on the command line.
+    /// The config file, its absolute path (plans written before were as given on the
+    /// command line: relative to the folder the sweep was started in).
     pub config: String,
     pub seeds: Vec<u64>,
     pub grid: Vec<GridAxis>,
@@ -162,6 +163,8 @@ impl SweepPlan {
                 });
             }
         }
+        // Absolute, so that a task started in another working folder reads the same file.
+        let config = std::path::absolute(config).unwrap_or_else(|_| config.to_path_buf());
         Ok(SweepPlan {
             format: SWEEP_FORMAT.into(),
             config: config.display().to_string(),
@@ -207,8 +210,12 @@ impl SweepPlan {
     /// Reads `DIR/sweep.toml`.
     pub fn load(dir: &Path) -> Result<SweepPlan> {
         let text = sweep_dir::read_plan(dir)?;
-        let path = sweep_dir::plan_path(dir);
-        let plan: SweepPlan = toml::from_str(&text).map_err(|e| {
+        SweepPlan::parse(&text, &sweep_dir::plan_path(dir))
+    }
+
+    /// A plan from the text of `path` (a sweep.toml).
+    fn parse(text: &str, path: &Path) -> Result<SweepPlan> {
+        let plan: SweepPlan = toml::from_str(text).map_err(|e| {
             Error::input(
                 format!(
                     "{} is not an rpb sweep plan: {}",
@@ -230,24 +237,70 @@ impl SweepPlan {
 
 pub use sweep_dir::is_sweep;
 
-/// Opens (or creates) the sweep folder for `plan`: a new one gets its marker and sweep.toml;
-/// an existing one must be this sweep (the same plan), else it is refused.
+/// Opens (or creates) the sweep folder for `plan`: a new one (or one holding only a
+/// scheduler's log files) gets its marker and sweep.toml, atomically even when many tasks of
+/// the sweep start at once; an existing one must hold the same plan (compared by meaning:
+/// the config file, the seeds, the grid), else it is refused naming the difference.
 pub fn open(dir: &Path, plan: &SweepPlan) -> Result<()> {
-    if !sweep_dir::exists(dir) {
-        return sweep_dir::create(dir, &plan.to_toml());
+    if let Some(text) = sweep_dir::open(dir, &plan.to_toml())? {
+        let old = SweepPlan::parse(&text, &sweep_dir::plan_path(dir))?;
+        if let Some(difference) = plan.difference(&old) {
+            return Err(Error::input(
+                format!(
+                    "{} holds another sweep: {difference} (this command vs its {})",
+                    dir.display(),
+                    layout::sweep::PLAN
+                ),
+                "run the same sweep command to resume it, or choose another --out",
+            ));
+        }
     }
-    sweep_dir::check_ours(dir)?;
-    let old = SweepPlan::load(dir)?;
-    if old != *plan {
-        return Err(Error::input(
-            format!(
-                "{} holds another sweep (its sweep.toml differs: config, seeds or grid)",
-                dir.display()
-            ),
-            "run the same sweep command to resume it, or choose another --out",
-        ));
+    sweep_dir::check_ours(dir)
+}
+
+/// Whether two config paths name the same file (as written, made absolute, or resolved: a
+/// plan of an earlier version holds the path as given, relative to where it was started).
+fn same_config(a: &str, b: &str) -> bool {
+    let same =
+        |f: fn(&str) -> std::io::Result<PathBuf>| matches!((f(a), f(b)), (Ok(x), Ok(y)) if x == y);
+    a == b || same(|p| std::path::absolute(p)) || same(|p| std::fs::canonicalize(p))
+}
+
+fn join<T: ToString>(items: &[T]) -> String {
+    items.iter().map(T::to_string).collect::<Vec<_>>().join(",")
+}
+
+impl SweepPlan {
+    /// How `self` differs from `other` in meaning (`None`: the same plan): the first of the
+    /// config file, the seeds, the grid and the runs that differ, `self`'s first.
+    pub fn difference(&self, other: &SweepPlan) -> Option<String> {
+        if !same_config(&self.config, &other.config) {
+            return Some(format!("config {} vs {}", self.config, other.config));
+        }
+        if self.seeds != other.seeds {
+            return Some(format!(
+                "seeds {} vs {}",
+                join(&self.seeds),
+                join(&other.seeds)
+            ));
+        }
+        if self.grid != other.grid {
+            let axes = |p: &SweepPlan| {
+                if p.grid.is_empty() {
+                    return "no grid".to_string();
+                }
+                p.grid
+                    .iter()
+                    .map(|a| format!("--grid {}={}", a.key, a.values.join(",")))
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            };
+            return Some(format!("{} vs {}", axes(self), axes(other)));
+        }
+        let mut a = self.clone();
+        a.config.clone_from(&other.config);
+        (a != *other).then(|| "the runs differ".to_string())
     }
-    Ok(())
 }
 
 /// Where a finished run's best checkpoint is, if the run is complete.
@@ -291,6 +344,41 @@ mod tests {
         assert_eq!(axis.values, ["[-1,1]", "[-2,2]"]);
         let plan = SweepPlan::new(Path::new("c.toml"), &[1], &[axis]).unwrap();
         assert_eq!(plan.runs[0].dir, "x-~-1~1~/seed1");
+    }
+
+    #[test]
+    fn plans_are_compared_by_meaning_and_their_difference_is_named() {
+        let grid = vec![GridAxis::parse("loss.alpha_col=100,1000").unwrap()];
+        let a = SweepPlan::new(Path::new("c.toml"), &[1, 2], &grid).unwrap();
+        assert_eq!(a.difference(&a.clone()), None);
+        // Written twice, read back: the same plan.
+        let back: SweepPlan = toml::from_str(&a.to_toml()).unwrap();
+        assert_eq!(a.difference(&back), None);
+        let b = SweepPlan::new(Path::new("c.toml"), &[1, 2, 3], &grid).unwrap();
+        assert_eq!(a.difference(&b).unwrap(), "seeds 1,2 vs 1,2,3");
+        let c = SweepPlan::new(Path::new("c.toml"), &[1, 2], &[]).unwrap();
+        assert_eq!(
+            a.difference(&c).unwrap(),
+            "--grid loss.alpha_col=100,1000 vs no grid"
+        );
+        let d = SweepPlan::new(Path::new("d.toml"), &[1, 2], &grid).unwrap();
+        let here = std::env::current_dir().unwrap();
+        assert_eq!(
+            a.difference(&d).unwrap(),
+            format!(
+                "config {} vs {}",
+                here.join("c.toml").display(),
+                here.join("d.toml").display()
+            )
+        );
+        // A plan written before the config was made absolute: resolved here.
+        let mut old = a.clone();
+        old.config = "c.toml".into();
+        assert_eq!(a.difference(&old), None);
+        // The config file by another name (resolved): the same plan.
+        let e = SweepPlan::new(Path::new("Cargo.toml"), &[1], &[]).unwrap();
+        let f = SweepPlan::new(&here.join("src/../Cargo.toml"), &[1], &[]).unwrap();
+        assert_eq!(e.difference(&f), None);
     }
 
     #[test]
