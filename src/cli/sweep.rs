@@ -3,7 +3,7 @@
 
 use super::{SweepArgs, emit, note_line};
 use crate::experiment::error::Result;
-use crate::experiment::sweep::Sweep;
+use crate::experiment::sweep::{Sweep, submit_commands};
 
 pub(super) fn run(a: SweepArgs) -> Result<()> {
     let sweep = Sweep::prepare(&a.config, &a.seeds, &a.grid, a.out.clone())?;
@@ -16,12 +16,18 @@ pub(super) fn run(a: SweepArgs) -> Result<()> {
     }
     sweep.open()?;
     if a.emit.is_some() {
-        let path = sweep.write_slurm_script(&program)?;
+        let [array, compare] = sweep.write_slurm_script(&program)?;
         emit(&format!(
-            "wrote {} ({} array tasks): sbatch {}\n",
-            path.display(),
+            "wrote {} ({} array tasks) and {} (its `rpb compare`); submit both with:\n  {}\n",
+            array.display(),
             sweep.plan.runs.len(),
-            path.display()
+            compare.display(),
+            submit_commands(
+                &std::path::absolute(&sweep.dir)
+                    .map_err(anyhow::Error::from)?
+                    .display()
+                    .to_string()
+            )
         ))?;
         return Ok(());
     }
@@ -37,5 +43,5 @@ pub(super) fn run(a: SweepArgs) -> Result<()> {
             sweep.run_all(schedule)
         }
     };
-    emit(&sweep.outcome(&failed)?)
+    emit(&sweep.outcome(&failed, a.task)?)
 }

@@ -2,7 +2,7 @@
 //! arguments of its tasks) with its commands, one task or every run side by side, and the
 //! state of each run's folder (absent, partial or complete) that makes running resumable.
 
-use super::commands::{slurm_script, task_command};
+use super::commands::{slurm_scripts, task_command};
 use super::{GridAxis, PlannedRun, SweepPlan, open};
 use crate::experiment::config::Experiment;
 use crate::experiment::error::{Error, Result};
@@ -93,12 +93,23 @@ impl Sweep {
         open(&self.dir, &self.plan)
     }
 
-    /// Writes the Slurm batch script of the sweep into its folder; returns its path.
-    pub fn write_slurm_script(&self, program: &str) -> Result<PathBuf> {
-        let path = self.dir.join(layout::sweep::SBATCH);
-        let script = slurm_script(program, &self.args, &self.plan, &self.dir);
-        write_atomic(&path, script.as_bytes())?;
-        Ok(path)
+    /// Writes the Slurm scripts of the sweep into its folder — the array job and the
+    /// `rpb compare` job to run after it, every path in them absolute — and returns their
+    /// paths.
+    pub fn write_slurm_script(&self, program: &str) -> Result<[PathBuf; 2]> {
+        let cwd = std::env::current_dir().map_err(anyhow::Error::from)?;
+        // The running binary (a bare `rpb` found on PATH here may not be on the nodes' PATH).
+        let program = std::env::current_exe()
+            .map_or_else(|_| program.to_string(), |p| p.display().to_string());
+        let scripts = slurm_scripts(&program, &self.args, &self.plan, &self.dir, &cwd);
+        let paths = [
+            self.dir.join(layout::sweep::SBATCH),
+            self.dir.join(layout::sweep::COMPARE_SCRIPT),
+        ];
+        for (path, script) in paths.iter().zip(&scripts) {
+            write_atomic(path, script.as_bytes())?;
+        }
+        Ok(paths)
     }
 
     /// Runs run `i` alone (`--task i`) with the current thread pool; returns what happened.
@@ -153,14 +164,35 @@ impl Sweep {
         )
     }
 
-    /// What the sweep ends with: the line to print when no run failed, else the error that
-    /// lists the failed runs.
-    pub fn outcome(&self, failed: &[(usize, Error)]) -> Result<String> {
+    /// How many runs of the plan are complete now (other tasks may be running beside).
+    pub fn complete_runs(&self) -> usize {
+        self.plan
+            .runs
+            .iter()
+            .zip(&self.experiments)
+            .filter(|(r, e)| run_state(&self.dir.join(&r.dir), e) == RunState::Complete)
+            .count()
+    }
+
+    /// What the sweep (or its `task`) ends with: the line to print when no run failed —
+    /// "N runs complete" only when every run of the plan is, else "k of N" (with the task's
+    /// own outcome first) — else the error that lists the failed runs.
+    pub fn outcome(&self, failed: &[(usize, Error)], task: Option<usize>) -> Result<String> {
         if failed.is_empty() {
+            let (n, k) = (self.plan.runs.len(), self.complete_runs());
+            let task = task.map_or(String::new(), |i| {
+                format!("task {i} ({}) complete; ", self.plan.runs[i].dir)
+            });
+            if k == n {
+                let runs = if n == 1 { "run" } else { "runs" };
+                return Ok(format!(
+                    "{}: {task}{n} {runs} complete; `rpb compare {}` aggregates them\n",
+                    self.dir.display(),
+                    self.dir.display()
+                ));
+            }
             return Ok(format!(
-                "{}: {} runs complete; `rpb compare {}` aggregates them\n",
-                self.dir.display(),
-                self.plan.runs.len(),
+                "{}: {task}{k} of {n} runs complete\n",
                 self.dir.display()
             ));
         }
