@@ -646,7 +646,7 @@ fn sweep(
         sweep.open()?;
         let schedule = sweep.schedule(jobs, rayon::current_num_threads());
         let failed = sweep.run_all(schedule);
-        let text = sweep.outcome(&failed)?;
+        let text = sweep.outcome(&failed, None)?;
         let runs = sweep
             .plan
             .runs
