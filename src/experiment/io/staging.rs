@@ -593,9 +593,15 @@ mod tests {
     fn interrupted_swaps_are_repaired() {
         let tmp = tempfile::tempdir().unwrap();
         let target = tmp.path().join("out");
+        // metrics.json as rpb writes it (only rpb's complete output is promoted), tagged.
+        let metrics = |tag: &str| {
+            format!(
+                "{{\"scenarios\": 1, \"horizon\": 1, \"eval_horizon\": 1, \"mean_loss\": 0.0, \"tag\": \"{tag}\"}}"
+            )
+        };
         let make = |content: &str| {
             let d = OutputDir::create(&target, true, OutputKind::Evaluation).unwrap();
-            std::fs::write(d.file("metrics.json"), content).unwrap();
+            std::fs::write(d.file("metrics.json"), metrics(content)).unwrap();
             d
         };
         make("old").commit().unwrap();
@@ -611,7 +617,7 @@ mod tests {
         assert_eq!(done.len(), 2, "completed, old one removed: {done:?}");
         assert_eq!(
             std::fs::read_to_string(target.join("metrics.json")).unwrap(),
-            "new"
+            metrics("new")
         );
         // Killed while the new results were written: the old folder stays, the staging goes.
         let d = make("half");
@@ -623,7 +629,7 @@ mod tests {
         assert_eq!(listing(tmp.path()), ["out"]);
         assert_eq!(
             std::fs::read_to_string(target.join("metrics.json")).unwrap(),
-            "new"
+            metrics("new")
         );
         // Killed after moving the old folder aside, before the new one was sealed: restored.
         let d = make("lost");
@@ -634,7 +640,7 @@ mod tests {
         drop(lock);
         assert_eq!(
             std::fs::read_to_string(target.join("metrics.json")).unwrap(),
-            "new"
+            metrics("new")
         );
         assert_eq!(listing(tmp.path()), ["out"]);
     }
