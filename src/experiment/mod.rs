@@ -6,7 +6,7 @@
 //! [`compare`] roll trained controllers out on the test set and reduce the trajectories to
 //! metrics; [`bench`] times the training step; [`budget`] refuses what would not fit in memory; [`io`] owns the filesystem (run folders,
 //! checkpoints, CSV layouts); [`error`] is the error type with its exit codes; [`text`] formats numbers and
-//! messages.
+//! messages; [`signals`] names the plant's signals and their units.
 
 pub mod bench;
 pub(crate) mod budget;
@@ -16,6 +16,7 @@ pub mod error;
 pub mod eval;
 pub mod io;
 pub mod scenario;
+pub mod signals;
 pub mod sweep;
 pub mod text;
 pub mod train;

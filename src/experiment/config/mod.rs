@@ -134,6 +134,10 @@ impl RawConfig {
         let raw_base = self.base_controller.clone().unwrap_or_default();
         let shape = raw_plant.shape();
         let plant = plant::validate(&mut checker, &raw_plant, &raw_base);
+        let signals = plant
+            .as_ref()
+            .map(|p| plant::signals::validate(&mut checker, &raw_plant, p))
+            .unwrap_or_default();
         let controller = self
             .controller
             .clone()
@@ -196,6 +200,7 @@ impl RawConfig {
             training,
             true_plant,
             train_on_true_plant,
+            signals,
             resolved_toml: self.to_toml(),
         })
     }
@@ -232,6 +237,9 @@ pub struct Experiment {
     pub true_plant: Option<BuiltinPlant>,
     /// Whether training rollouts run on the true plant.
     pub train_on_true_plant: bool,
+    /// The names and units of the plant's states, outputs and inputs (`[plant]
+    /// state_names` …, else the kind's defaults): labels only.
+    pub signals: crate::experiment::signals::SignalNames,
     /// The resolved config as TOML (defaults filled in).
     pub resolved_toml: String,
 }

@@ -10,6 +10,9 @@
 //! | `"pendulum"` | [`pendulum`] | `links`, `h`, `mass`, `length`, `b`, `g` | `"poles"` (`poles`, `about`), `"explicit"` |
 //! | `"equations"` | [`equations`] | `states`, `inputs`, `params`, `equations`, `outputs`, `h`, `integrator`, `substeps`, `velocities`, `planar_agents` | `"lqr"`, `"poles"`, `"explicit"` (with `x_op`, `u_op`), `"equations"` (`states`, `equations`) |
 //!
+//! Every kind also has the names and units of its signals ([`signals`]: `state_names`,
+//! `state_units`, `output_names`, `output_units`, `input_names`, `input_units`).
+//!
 //! A key of another kind is an error that names the kinds it belongs to. A robots config
 //! that does not write `kind` resolves to exactly the TOML it did before kinds existed, so
 //! that its runs are unchanged.
@@ -18,6 +21,7 @@ pub mod equations;
 pub mod linear;
 pub mod pendulum;
 pub mod robots;
+pub(crate) mod signals;
 #[cfg(test)]
 mod tests;
 
@@ -57,6 +61,12 @@ pub(crate) struct RawPlant {
     pub integrator: S<String>,
     pub substeps: S<usize>,
     pub planar_agents: S<bool>,
+    pub state_names: equations::Strings,
+    pub state_units: equations::Strings,
+    pub output_names: equations::Strings,
+    pub output_units: equations::Strings,
+    pub input_names: equations::Strings,
+    pub input_units: equations::Strings,
 }
 
 #[derive(Clone, Debug, Default, Deserialize, Serialize)]
@@ -99,7 +109,7 @@ pub(crate) enum Weights {
 }
 
 /// The kinds, and which of them have each `[plant]` key.
-const PLANT_KEYS: [(&str, &[&str]); 22] = [
+const PLANT_KEYS: [(&str, &[&str]); 28] = [
     ("kind", &["robots", "linear", "pendulum", "equations"]),
     ("agents", &["robots"]),
     ("h", &["robots", "linear", "pendulum", "equations"]),
@@ -122,6 +132,12 @@ const PLANT_KEYS: [(&str, &[&str]); 22] = [
     ("integrator", &["equations"]),
     ("substeps", &["equations"]),
     ("planar_agents", &["equations"]),
+    signals::KEYS[0],
+    signals::KEYS[1],
+    signals::KEYS[2],
+    signals::KEYS[3],
+    signals::KEYS[4],
+    signals::KEYS[5],
 ];
 
 /// Which kinds have each `[base_controller]` key.
@@ -186,7 +202,7 @@ impl RawPlant {
     }
 
     /// The keys that are set, with their spans, in [`PLANT_KEYS`] order.
-    fn present(&self) -> [(&'static str, Option<Range<usize>>); 22] {
+    fn present(&self) -> [(&'static str, Option<Range<usize>>); 28] {
         [
             ("kind", span(&self.kind)),
             ("agents", span(&self.agents)),
@@ -210,6 +226,12 @@ impl RawPlant {
             ("integrator", span(&self.integrator)),
             ("substeps", span(&self.substeps)),
             ("planar_agents", span(&self.planar_agents)),
+            ("state_names", span(&self.state_names)),
+            ("state_units", span(&self.state_units)),
+            ("output_names", span(&self.output_names)),
+            ("output_units", span(&self.output_units)),
+            ("input_names", span(&self.input_names)),
+            ("input_units", span(&self.input_units)),
         ]
     }
 

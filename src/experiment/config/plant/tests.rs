@@ -299,3 +299,74 @@ fn limits_are_checked_against_the_plant() {
         ]
     );
 }
+
+#[test]
+fn every_kind_names_its_signals_with_units_and_a_config_can_rename_them() {
+    use crate::experiment::signals::Signal;
+    let robots = parse("").unwrap().signals;
+    assert_eq!(robots.states[2], Signal::new("vx0", "m/s"));
+    assert_eq!(robots.inputs[1], Signal::new("Fy0", "N"));
+    let pendulum = parse("[plant]\nkind = \"pendulum\"\n").unwrap().signals;
+    assert_eq!(pendulum.outputs, [Signal::new("θ0", "rad")]);
+    let linear = parse(&format!(
+        "{LINEAR}state_names = [\"p\", \"v\"]\nstate_units = [\"m\", \"m/s\"]\noutput_names = [\"position\"]\noutput_units = [\"m\"]\ninput_names = [\"F\"]\ninput_units = [\"N\"]\n"
+    ))
+    .unwrap();
+    assert_eq!(
+        linear.signals.states,
+        [Signal::new("p", "m"), Signal::new("v", "m/s")]
+    );
+    assert_eq!(linear.signals.outputs, [Signal::new("position", "m")]);
+    assert_eq!(linear.signals.inputs, [Signal::new("F", "N")]);
+    // Given keys are recorded; absent ones are not (the resolved config of before).
+    assert!(
+        linear
+            .resolved_toml
+            .contains("state_units = [\"m\", \"m/s\"]")
+    );
+    assert!(!parse(LINEAR).unwrap().resolved_toml.contains("units"));
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("configs/cartpole_equations.toml")).unwrap();
+    let e = parse(&text).unwrap();
+    let BuiltinPlant::Equations(_) = &e.plant else {
+        panic!()
+    };
+    assert_eq!(e.signals.states.len(), e.plant.state_dim());
+    assert!(
+        e.signals
+            .states
+            .iter()
+            .all(|s| !s.name.is_empty() && s.unit.is_empty())
+    );
+}
+
+#[test]
+fn signal_names_of_the_wrong_length_or_repeated_are_refused_at_their_place() {
+    let msg = refused(&format!("{LINEAR}state_units = [\"m\"]\n"));
+    has(
+        &msg,
+        &[
+            "test.toml:7:15",
+            "plant.state_units",
+            "has 1 entries, expected 2",
+        ],
+    );
+    let msg = refused(&format!("{LINEAR}output_names = [\"\"]\n"));
+    has(
+        &msg,
+        &["test.toml:7:17", "plant.output_names[0]", "is empty"],
+    );
+    let msg = refused("[plant]\nagents = 1\ninput_names = [\"F\", \"F\"]\n");
+    has(
+        &msg,
+        &[
+            "test.toml:3:21",
+            "plant.input_names[1]",
+            "the name of entry 0 too",
+        ],
+    );
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("configs/cartpole_equations.toml")).unwrap();
+    let msg = refused(&text.replace("[plant]\n", "[plant]\nstate_names = [\"a\"]\n"));
+    has(&msg, &["plant.state_names", "not of kind equations"]);
+}
