@@ -48,7 +48,15 @@ pub(super) fn run(a: EvalArgs) -> Result<()> {
     write_metrics(dir.path(), &m)?;
     write_scenarios(&dir.file(layout::evaluation::SCENARIOS), &set)?;
     let precision = usize::from(a.test.precision);
-    write_rollouts(dir.path(), "", &plant, &exp.loss, &trs, precision)?;
+    write_rollouts(
+        dir.path(),
+        "",
+        &plant,
+        &exp.signals,
+        &exp.loss,
+        &trs,
+        precision,
+    )?;
     let path = dir.commit()?;
     emit(&format!(
         "{} ({} controller, epoch {}) on {} test scenarios of {}:\n",

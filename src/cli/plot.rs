@@ -1,6 +1,6 @@
 //! `rpb plot PATH`: the `--label` options → [`plot_with`] → the figures written.
 
-use super::{PlotArgs, emit};
+use super::{PlotArgs, emit, note_line};
 use crate::experiment::error::{Error, Result};
 use crate::report::plot::{PlotOptions, plot_with};
 
@@ -32,7 +32,10 @@ pub(super) fn run(a: PlotArgs) -> Result<()> {
         ),
         other => other,
     })?;
-    for w in written {
+    for note in &written.notes {
+        note_line(&format!("note: {note}"));
+    }
+    for w in written.files {
         emit(&format!("wrote {}\n", w.display()))?;
     }
     Ok(())

@@ -274,7 +274,7 @@ struct ScenarioFacts {
 
 /// The tracking error at step t: the largest robot-to-target distance for planar agents,
 /// else the largest |rᵢ − yᵢ|. `y` is scratch of the reference's length.
-fn tracking_error<P: Plant>(
+pub(crate) fn tracking_error<P: Plant>(
     plant: &P,
     planar: bool,
     tr: &Trajectory,

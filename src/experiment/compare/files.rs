@@ -35,6 +35,7 @@ impl Comparison {
                 dir.path(),
                 &format!("_{}", g.label),
                 &setup.plant,
+                &setup.exp.signals,
                 &setup.exp.loss,
                 &g.trajectories,
                 precision,

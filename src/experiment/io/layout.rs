@@ -58,6 +58,11 @@ pub mod evaluation {
     pub(crate) const STATES: &str = "states.csv";
     pub(crate) const OBSTACLES: &str = "obstacles.csv";
     pub(crate) const LIMITS: &str = "limits.csv";
+    /// ‖δₜ‖ and the tracking error of the plotted scenarios at full precision (the decay
+    /// figures).
+    pub(crate) const DECAY: &str = "decay.csv";
+    /// The names and units of the plant's states, outputs and inputs.
+    pub(crate) const SIGNALS: &str = "signals.csv";
     /// Every test scenario at full precision.
     pub(crate) const SCENARIOS: &str = "scenarios.csv";
 }
@@ -216,12 +221,15 @@ impl OutputKind {
                 e::OBSTACLES,
                 e::LIMITS,
                 e::SCENARIOS,
+                e::DECAY,
+                e::SIGNALS,
             ],
             OutputKind::Comparison => &[
                 comparison::TABLE_MD,
                 comparison::TABLE_CSV,
                 e::OBSTACLES,
                 e::LIMITS,
+                e::SIGNALS,
                 e::SCENARIOS,
                 comparison::PER_SEED,
                 comparison::AGGREGATE,
@@ -237,6 +245,7 @@ impl OutputKind {
             OutputKind::Comparison => &[
                 evaluation::TRAJECTORIES,
                 evaluation::STATES,
+                evaluation::DECAY,
                 evaluation::METRICS_JSON,
             ],
             _ => &[],

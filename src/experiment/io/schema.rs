@@ -8,6 +8,8 @@
 //! | `states*.csv` (other plants) | [`STATE_COLUMNS`]: long format, one row per scenario, step and state component |
 //! | `scenarios.csv` | [`SCENARIO_COLUMNS`]: every test scenario's initial state, references and disturbances, 17 significant digits |
 //! | `limits.csv` | [`LIMIT_COLUMNS`]: the soft box constraints on states (written when there are some) |
+//! | `decay*.csv` | [`DECAY_COLUMNS`]: ‖δₜ‖ and the tracking error of the plotted scenarios, 17 significant digits |
+//! | `signals.csv` | [`SIGNAL_COLUMNS`]: the name and unit of every state, output and input component |
 //! | `obstacles.csv` | [`OBSTACLE_COLUMNS`] |
 //! | `loss_curve.csv` | [`loss_curve_columns`] (the robots': [`LOSS_CURVE_COLUMNS`]): one row per logged epoch |
 //! | `metrics.csv` | `metric,value` (the metrics the plant defines) |
@@ -18,7 +20,8 @@ use super::write_csv;
 use crate::core::loss::LossConfig;
 use crate::core::plant::{BuiltinPlant, Plant};
 use crate::core::rollout::{Scenario, Trajectory};
-use crate::experiment::eval::Metrics;
+use crate::experiment::eval::{Metrics, tracking_error};
+use crate::experiment::signals::{Signal, SignalNames};
 use crate::experiment::text::num;
 use std::path::Path;
 
@@ -29,19 +32,35 @@ use std::path::Path;
 /// δ₋₁ = 0 and (xₜ, vₜ) = f(xₜ₋₁, vₜ₋₁, δₜ₋₁, rₜ) + (wₜ, 0) with w₀ = x₀, so row t = 0 is
 /// **not** the initial state x₀ but x₀ + f(0, 0, 0, r₀): the positions of x₀ (a step moves
 /// them by h·velocity = 0) and the velocities of x₀ plus the first push of the integrator
-/// (h/m · K_i r₀ for the robots). δ₀ is the controller's first output.
+/// (−(h/m) · K_i r₀ for the robots: F = −K_p·0 − K_i v⁺ with v⁺ = r₀). δ₀ is the
+/// controller's first output.
 pub(crate) const TRAJECTORY_COLUMNS: [&str; 12] = [
     "scenario", "t", "time", "agent", "px", "py", "vx", "vy", "ref_x", "ref_y", "delta_x",
     "delta_y",
 ];
 
 /// `trajectories.csv` of a plant other than the robots: per scenario, step and output
-/// channel i, the output yᵢ = h(x)ᵢ, its reference rᵢ and the offset δᵢ.
-pub(crate) const OUTPUT_TRAJECTORY_COLUMNS: [&str; 7] =
-    ["scenario", "t", "time", "channel", "output", "ref", "delta"];
+/// channel i (its `name` and `unit`: [`SignalNames`]), the output yᵢ = h(x)ᵢ, its reference
+/// rᵢ and the offset δᵢ (in the output's unit).
+pub(crate) const OUTPUT_TRAJECTORY_COLUMNS: [&str; 9] = [
+    "scenario", "t", "time", "channel", "name", "unit", "output", "ref", "delta",
+];
 
-/// `states.csv`: per scenario, step and state component, its value.
-pub(crate) const STATE_COLUMNS: [&str; 5] = ["scenario", "t", "time", "state", "value"];
+/// `states.csv`: per scenario, step and state component (with its `name` and `unit`), its
+/// value.
+pub(crate) const STATE_COLUMNS: [&str; 7] =
+    ["scenario", "t", "time", "state", "name", "unit", "value"];
+
+/// `decay.csv`: per plotted scenario and step, ‖δₜ‖ (the Euclidean norm of the whole offset)
+/// and the tracking error eₜ of the metrics ([`tracking_error`]), with 17 significant
+/// digits whatever `--precision` says: the decay figures draw them on log axes down to
+/// 10⁻¹⁶ of their start, below the resolution of 8-digit positions.
+pub(crate) const DECAY_COLUMNS: [&str; 5] =
+    ["scenario", "t", "time", "delta_norm", "tracking_error"];
+
+/// `signals.csv`: one row per component of x (`signal` = `state`), y (`output`) and u
+/// (`input`): its index, name and unit (empty: none).
+pub(crate) const SIGNAL_COLUMNS: [&str; 4] = ["signal", "index", "name", "unit"];
 
 /// `scenarios.csv`: one row per scenario, signal, step and component, long format.
 /// `signal` is `x0` (the initial state, `t` = 0), `reference` (entry k of the scenario's
@@ -55,8 +74,9 @@ pub const DEFAULT_DIGITS: usize = 8;
 /// Significant digits that read back the exact f64 (`--precision 17`).
 pub(crate) const FULL_DIGITS: usize = 17;
 
-/// `limits.csv`: one soft box constraint per row (an empty cell: no bound on that side).
-pub(crate) const LIMIT_COLUMNS: [&str; 3] = ["state", "min", "max"];
+/// `limits.csv`: one soft box constraint per row, the state's index, name and unit, its
+/// bounds (an empty cell: no bound on that side).
+pub(crate) const LIMIT_COLUMNS: [&str; 5] = ["state", "name", "unit", "min", "max"];
 
 /// `obstacles.csv`: one Gaussian bump per row.
 pub(crate) const OBSTACLE_COLUMNS: [&str; 5] = ["center_x", "center_y", "cov_x", "cov_y", "radius"];
@@ -162,11 +182,12 @@ pub(crate) fn sig(v: f64, digits: usize) -> String {
 pub(crate) fn write_trajectories(
     path: &Path,
     plant: &BuiltinPlant,
+    names: &SignalNames,
     trs: &[Trajectory],
     digits: usize,
 ) -> anyhow::Result<()> {
     let Some(robots) = plant.as_robots() else {
-        return write_output_trajectories(path, plant, plant.time_step(), trs, digits);
+        return write_output_trajectories(path, plant, plant.time_step(), names, trs, digits);
     };
     let cell = |v: f64| sig(v, digits);
     let agents = robots.agents();
@@ -202,17 +223,30 @@ fn time_cell(t: usize, h: f64) -> String {
     format!("{}", (t as f64 * h * 1e9).round() / 1e9)
 }
 
+/// The name and unit of component `i` of `list` (`fallback<i>` past its end: a list that
+/// does not fit the plant is a caller's mistake, not a reason to lose the trajectories).
+fn signal_of(list: &[Signal], i: usize, fallback: &str) -> (String, String) {
+    list.get(i).map_or_else(
+        || (format!("{fallback}{i}"), String::new()),
+        |s| (s.name.clone(), s.unit.clone()),
+    )
+}
+
 /// Writes the outputs yₜ = h(xₜ) of any plant with their references and offsets
-/// ([`OUTPUT_TRAJECTORY_COLUMNS`]); `h` is the duration of a step in seconds.
+/// ([`OUTPUT_TRAJECTORY_COLUMNS`]), each channel named by `names.outputs`; `h` is the
+/// duration of a step in seconds.
 pub(crate) fn write_output_trajectories<P: Plant>(
     path: &Path,
     plant: &P,
     h: f64,
+    names: &SignalNames,
     trs: &[Trajectory],
     digits: usize,
 ) -> anyhow::Result<()> {
     let cell = |v: f64| sig(v, digits);
     let nr = plant.reference_dim();
+    let labels: Vec<(String, String)> =
+        (0..nr).map(|i| signal_of(&names.outputs, i, "y")).collect();
     let mut y = vec![0.0; nr];
     stream_csv(path, &OUTPUT_TRAJECTORY_COLUMNS, |row| {
         for (s, tr) in trs.iter().enumerate() {
@@ -226,6 +260,8 @@ pub(crate) fn write_output_trajectories<P: Plant>(
                         t.to_string(),
                         time.clone(),
                         i.to_string(),
+                        labels[i].0.clone(),
+                        labels[i].1.clone(),
                         cell(y[i]),
                         cell(r[i]),
                         cell(d[i]),
@@ -237,25 +273,34 @@ pub(crate) fn write_output_trajectories<P: Plant>(
     })
 }
 
-/// Writes every state component of the trajectories ([`STATE_COLUMNS`]) with `digits`
-/// significant digits.
+/// Writes every state component of the trajectories ([`STATE_COLUMNS`]), named by
+/// `names.states`, with `digits` significant digits.
 pub(crate) fn write_states(
     path: &Path,
     h: f64,
+    names: &SignalNames,
     trs: &[Trajectory],
     digits: usize,
 ) -> anyhow::Result<()> {
     let cell = |v: f64| sig(v, digits);
+    let n = trs.first().map_or(0, |tr| tr.x_at(0).len());
+    let labels: Vec<(String, String)> = (0..n).map(|i| signal_of(&names.states, i, "x")).collect();
     stream_csv(path, &STATE_COLUMNS, |row| {
         for (s, tr) in trs.iter().enumerate() {
             for t in 0..tr.horizon {
                 let time = time_cell(t, h);
                 for (i, x) in tr.x_at(t).iter().enumerate() {
+                    let (name, unit) = labels
+                        .get(i)
+                        .cloned()
+                        .unwrap_or_else(|| signal_of(&names.states, i, "x"));
                     row(&[
                         s.to_string(),
                         t.to_string(),
                         time.clone(),
                         i.to_string(),
+                        name,
+                        unit,
                         cell(*x),
                     ])?;
                 }
@@ -265,15 +310,74 @@ pub(crate) fn write_states(
     })
 }
 
-/// Writes the soft box constraints ([`LIMIT_COLUMNS`]).
-pub(crate) fn write_limits(path: &Path, loss: &LossConfig) -> anyhow::Result<()> {
+/// Writes the soft box constraints ([`LIMIT_COLUMNS`]), each state named by `names.states`.
+pub(crate) fn write_limits(
+    path: &Path,
+    loss: &LossConfig,
+    names: &SignalNames,
+) -> anyhow::Result<()> {
     let bound = |b: Option<f64>| b.map_or(String::new(), num);
     let rows: Vec<Vec<String>> = loss
         .limits
         .iter()
-        .map(|l| vec![l.state.to_string(), bound(l.min), bound(l.max)])
+        .map(|l| {
+            let (name, unit) = signal_of(&names.states, l.state, "x");
+            vec![l.state.to_string(), name, unit, bound(l.min), bound(l.max)]
+        })
         .collect();
     write_csv(path, &LIMIT_COLUMNS, &rows)
+}
+
+/// Writes `signals.csv` ([`SIGNAL_COLUMNS`]): every state, output and input component's
+/// name and unit.
+pub(crate) fn write_signal_names(path: &Path, names: &SignalNames) -> anyhow::Result<()> {
+    let rows: Vec<Vec<String>> = [
+        ("state", &names.states),
+        ("output", &names.outputs),
+        ("input", &names.inputs),
+    ]
+    .into_iter()
+    .flat_map(|(signal, list)| {
+        list.iter().enumerate().map(move |(i, s)| {
+            vec![
+                signal.to_string(),
+                i.to_string(),
+                s.name.clone(),
+                s.unit.clone(),
+            ]
+        })
+    })
+    .collect();
+    write_csv(path, &SIGNAL_COLUMNS, &rows)
+}
+
+/// Writes the decay of the trajectories ([`DECAY_COLUMNS`]) at full precision: ‖δₜ‖ and the
+/// tracking error of the metrics (robot-to-target distances for planar agents, `planar`).
+pub(crate) fn write_decay<P: Plant>(
+    path: &Path,
+    plant: &P,
+    h: f64,
+    planar: bool,
+    trs: &[Trajectory],
+) -> anyhow::Result<()> {
+    let full = |v: f64| sig(v, FULL_DIGITS);
+    let mut y = vec![0.0; plant.reference_dim()];
+    stream_csv(path, &DECAY_COLUMNS, |row| {
+        for (s, tr) in trs.iter().enumerate() {
+            for t in 0..tr.horizon {
+                let delta = tr.delta_at(t).iter().map(|d| d * d).sum::<f64>().sqrt();
+                let error = tracking_error(plant, planar, tr, t, &mut y);
+                row(&[
+                    s.to_string(),
+                    t.to_string(),
+                    time_cell(t, h),
+                    full(delta),
+                    full(error),
+                ])?;
+            }
+        }
+        Ok(())
+    })
 }
 
 /// Writes `scenarios.csv` ([`SCENARIO_COLUMNS`]): every scenario, at full precision.
@@ -362,37 +466,48 @@ pub fn read_scenarios(path: &Path) -> anyhow::Result<Vec<Scenario>> {
 }
 
 /// What `rpb eval` writes of the trajectories of a plant into `dir`: `trajectories.csv` and
-/// `obstacles.csv` for the robots, [`write_signal_rollouts`] for other plants, with `digits`
-/// significant digits; `suffix` (e.g. `_rpb`) names the files of one controller of a
-/// comparison.
+/// `obstacles.csv` for the robots, [`write_signal_rollouts_named`] for other plants, with
+/// `digits` significant digits; and for every plant `decay.csv` (full precision),
+/// `signals.csv` (`names`) and `limits.csv` when the loss has limits. `suffix` (e.g.
+/// `_rpb`) names the files of one controller of a comparison.
 pub(crate) fn write_rollouts(
     dir: &Path,
     suffix: &str,
     plant: &BuiltinPlant,
+    names: &SignalNames,
     loss: &LossConfig,
     trs: &[Trajectory],
     digits: usize,
 ) -> anyhow::Result<()> {
+    let h = plant.time_step();
     if plant.as_robots().is_none() {
-        return write_signal_rollouts(dir, suffix, plant, plant.time_step(), loss, trs, digits);
+        return write_signal_rollouts_named(dir, suffix, plant, h, names, loss, trs, digits);
     }
     write_trajectories(
         &dir.join(with_suffix(evaluation::TRAJECTORIES, suffix)),
         plant,
+        names,
         trs,
         digits,
     )?;
+    write_decay(
+        &dir.join(with_suffix(evaluation::DECAY, suffix)),
+        plant,
+        h,
+        loss.planar_agents,
+        trs,
+    )?;
+    write_signal_names(&dir.join(evaluation::SIGNALS), names)?;
     write_obstacles(&dir.join(evaluation::OBSTACLES), loss)?;
     if !loss.limits.is_empty() {
-        write_limits(&dir.join(evaluation::LIMITS), loss)?;
+        write_limits(&dir.join(evaluation::LIMITS), loss, names)?;
     }
     Ok(())
 }
 
-/// The trajectories of any plant (a user's own too) into `dir`, as `rpb plot` reads them:
-/// `trajectories{suffix}.csv` (outputs, references, offsets per channel),
-/// `states{suffix}.csv`, and `limits.csv` when the loss has limits; `h` is the duration of a
-/// step in seconds, `digits` the significant digits ([`DEFAULT_DIGITS`]).
+/// The trajectories of any plant (a user's own too) into `dir`, as `rpb plot` reads them,
+/// its signals numbered `x0…`, `y0…` without units ([`SignalNames::numbered`]): see
+/// [`write_signal_rollouts_named`].
 #[allow(clippy::too_many_arguments)]
 pub fn write_signal_rollouts<P: Plant>(
     dir: &Path,
@@ -403,21 +518,52 @@ pub fn write_signal_rollouts<P: Plant>(
     trs: &[Trajectory],
     digits: usize,
 ) -> anyhow::Result<()> {
+    let names = SignalNames::numbered(plant.state_dim(), plant.reference_dim(), 0);
+    write_signal_rollouts_named(dir, suffix, plant, h, &names, loss, trs, digits)
+}
+
+/// The trajectories of any plant into `dir`, as `rpb plot` reads them:
+/// `trajectories{suffix}.csv` (outputs, references, offsets per channel),
+/// `states{suffix}.csv`, `decay{suffix}.csv` (‖δ‖ and the tracking error at full precision),
+/// `signals.csv` (`names`), and `limits.csv` when the loss has limits; `h` is the duration
+/// of a step in seconds, `digits` the significant digits of the trajectories
+/// ([`DEFAULT_DIGITS`]).
+#[allow(clippy::too_many_arguments)]
+pub fn write_signal_rollouts_named<P: Plant>(
+    dir: &Path,
+    suffix: &str,
+    plant: &P,
+    h: f64,
+    names: &SignalNames,
+    loss: &LossConfig,
+    trs: &[Trajectory],
+    digits: usize,
+) -> anyhow::Result<()> {
     write_output_trajectories(
         &dir.join(with_suffix(evaluation::TRAJECTORIES, suffix)),
         plant,
         h,
+        names,
         trs,
         digits,
     )?;
     write_states(
         &dir.join(with_suffix(evaluation::STATES, suffix)),
         h,
+        names,
         trs,
         digits,
     )?;
+    write_decay(
+        &dir.join(with_suffix(evaluation::DECAY, suffix)),
+        plant,
+        h,
+        loss.planar_agents,
+        trs,
+    )?;
+    write_signal_names(&dir.join(evaluation::SIGNALS), names)?;
     if !loss.limits.is_empty() {
-        write_limits(&dir.join(evaluation::LIMITS), loss)?;
+        write_limits(&dir.join(evaluation::LIMITS), loss, names)?;
     }
     Ok(())
 }

@@ -6,8 +6,15 @@
 //! the robots, else the largest |rᵢ − yᵢ|. Values ≤ 0 (an offset that is exactly 0, as the base
 //! controller's) cannot be drawn on a log axis; such a controller is named in the panel
 //! instead.
+//!
+//! The values come from `decay*.csv`, which `rpb eval` and `rpb compare` write at full
+//! precision. Without one (folders of older rpb versions) they are computed from the
+//! trajectories, whose positions have 8 significant digits by default: a difference of two
+//! such numbers is rounding noise below about 10^(1−digits) times their size, so the tracking
+//! error is drawn only above that floor, which the panel shows as a dashed line and names
+//! ([`Decay::error_floor`]).
 
-use super::read::{ScenarioPaths, SignalScenario};
+use super::read::{DecayRows, ScenarioPaths, SignalScenario};
 use super::style::*;
 use anyhow::Result;
 use plotters::prelude::*;
@@ -20,9 +27,41 @@ pub(crate) struct Decay {
     pub time: Vec<f64>,
     pub delta: Vec<f64>,
     pub error: Vec<f64>,
+    /// The largest magnitude of the positions (outputs) and targets the error is computed
+    /// from (0 for values read at full precision).
+    pub scale: f64,
+    /// The precision floor of the tracking error, when it was computed from rounded
+    /// trajectories: errors below it are NaN (not drawn). `None`: full precision.
+    pub error_floor: Option<f64>,
+    /// The significant digits of those trajectories (with `error_floor`).
+    pub digits: usize,
 }
 
 impl Decay {
+    /// From the rows of a decay CSV (full precision).
+    pub(crate) fn of_rows(rows: &DecayRows) -> Decay {
+        Decay {
+            time: rows.time.clone(),
+            delta: rows.delta.clone(),
+            error: rows.error.clone(),
+            ..Decay::default()
+        }
+    }
+
+    /// Marks the tracking error of trajectories with `digits` significant digits: below
+    /// 10^(1−digits) · [`Self::scale`] it is rounding noise, not drawn.
+    pub(crate) fn with_precision(mut self, digits: usize) -> Decay {
+        let floor = 10f64.powi(1 - digits as i32) * self.scale;
+        for e in &mut self.error {
+            if *e < floor {
+                *e = f64::NAN;
+            }
+        }
+        self.error_floor = Some(floor);
+        self.digits = digits;
+        self
+    }
+
     /// From the robots' trajectories (δ of every robot, distance of the farthest one).
     pub(crate) fn of_paths(s: &ScenarioPaths) -> Decay {
         let steps = s.agents.iter().map(|a| a.steps.len()).max().unwrap_or(0);
@@ -35,6 +74,11 @@ impl Decay {
                 t = if seconds { st.time } else { st.t };
                 sq += st.delta.0 * st.delta.0 + st.delta.1 * st.delta.1;
                 err = err.max((st.position.0 - st.target.0).hypot(st.position.1 - st.target.1));
+                for v in [st.position.0, st.position.1, st.target.0, st.target.1] {
+                    if v.is_finite() {
+                        d.scale = d.scale.max(v.abs());
+                    }
+                }
             }
             d.time.push(t);
             d.delta.push(sq.sqrt());
@@ -54,6 +98,11 @@ impl Decay {
                 t = if st.time.is_finite() { st.time } else { st.t };
                 sq += st.values[2] * st.values[2];
                 err = err.max((st.values[1] - st.values[0]).abs());
+                for v in [st.values[0], st.values[1]] {
+                    if v.is_finite() {
+                        d.scale = d.scale.max(v.abs());
+                    }
+                }
             }
             d.time.push(t);
             d.delta.push(sq.sqrt());
@@ -88,12 +137,22 @@ pub(crate) fn draw_decay_figure(
         } else {
             format!(" [{unit}]")
         };
-        draw_log_panel(&top, runs, seconds, &format!("offset ‖δ‖{u}"), |d| {
-            &d.delta
-        })?;
-        draw_log_panel(&bottom, runs, seconds, &format!("tracking error{u}"), |d| {
-            &d.error
-        })?;
+        draw_log_panel(
+            &top,
+            runs,
+            seconds,
+            &format!("offset ‖δ‖{u}"),
+            false,
+            |d| &d.delta,
+        )?;
+        draw_log_panel(
+            &bottom,
+            runs,
+            seconds,
+            &format!("tracking error{u}"),
+            true,
+            |d| &d.error,
+        )?;
         finish(&canvas)
     })();
     drawn.map_err(|e| draw_error(file, e))?;
@@ -117,13 +176,30 @@ pub(crate) fn log_range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)>
     Some((10f64.powf(bottom), 10f64.powf(top)))
 }
 
+/// The highest precision floor of the scenarios drawn, with their digits (see the module
+/// doc), if any was computed from rounded trajectories.
+fn precision_floor(runs: &[DecayRun]) -> Option<(f64, usize)> {
+    runs.iter()
+        .flat_map(|r| r.scenarios.iter())
+        .filter_map(|d| d.error_floor.map(|f| (f, d.digits)))
+        .filter(|(f, _)| *f > 0.0 && f.is_finite())
+        .max_by(|a, b| a.0.total_cmp(&b.0))
+}
+
+/// One panel; `with_floor`: the tracking error's, which shows the precision floor.
 fn draw_log_panel(
     area: &Area,
     runs: &[DecayRun],
     seconds: bool,
     y_desc: &str,
+    with_floor: bool,
     values: impl Fn(&Decay) -> &Vec<f64>,
 ) -> Result<()> {
+    let floor = if with_floor {
+        precision_floor(runs)
+    } else {
+        None
+    };
     let t_end = runs
         .iter()
         .flat_map(|r| r.scenarios.iter())
@@ -139,7 +215,8 @@ fn draw_log_panel(
     let all = runs
         .iter()
         .flat_map(|r| r.scenarios.iter())
-        .flat_map(|d| values(d).iter().copied());
+        .flat_map(|d| values(d).iter().copied())
+        .chain(floor.map(|f| f.0));
     let Some((lo, hi)) = log_range(all) else {
         let style = text_style(16.0).pos(Pos::new(HPos::Center, VPos::Center));
         let (w, h) = area.dim_in_pixel();
@@ -193,6 +270,24 @@ fn draw_log_panel(
         if !labelled {
             silent.push(run.label.clone());
         }
+    }
+    if let Some((f, digits)) = floor {
+        chart
+            .draw_series(DashedLineSeries::new(
+                [(x.0, f), (x.1, f)],
+                px(6),
+                px(5),
+                BLACK.mix(0.6).stroke_width(pxu(1)),
+            ))?
+            .label(format!(
+                "precision floor of the {digits}-digit trajectories (not drawn below)"
+            ))
+            .legend(|(x, y)| {
+                PathElement::new(
+                    vec![(x, y), (x + px(22), y)],
+                    BLACK.mix(0.6).stroke_width(pxu(1)),
+                )
+            });
     }
     if !silent.is_empty() {
         let style = text_style(14.0).pos(Pos::new(HPos::Left, VPos::Bottom));

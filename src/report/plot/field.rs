@@ -27,6 +27,7 @@ pub(crate) fn draw_field_figure(
     title: &str,
     panels: &[FieldPanel],
     obstacles: &[Obstacle],
+    axes: (&str, &str),
 ) -> Result<()> {
     let n = panels.len().max(1) as u32;
     let caption_height = if panels.iter().any(|p| !p.caption.is_empty()) {
@@ -45,7 +46,7 @@ pub(crate) fn draw_field_figure(
         let (plots, legend) = canvas.split_horizontally(size_px.0);
         let bounds = field_bounds(panels, obstacles);
         for (area, panel) in plots.split_evenly((1, n as usize)).iter().zip(panels) {
-            draw_field_panel(area, panel, obstacles, bounds)?;
+            draw_field_panel(area, panel, obstacles, bounds, axes)?;
         }
         draw_legend(&legend, &field_legend(panels, !obstacles.is_empty()))?;
         finish(&canvas)
@@ -108,6 +109,7 @@ pub(crate) fn draw_field_panel(
     panel: &FieldPanel,
     obstacles: &[Obstacle],
     bounds: Bounds,
+    axes: (&str, &str),
 ) -> Result<()> {
     let area = if panel.caption.is_empty() {
         area.clone()
@@ -119,7 +121,7 @@ pub(crate) fn draw_field_panel(
     let probe = builder.build_cartesian_2d(0.0..1.0, 0.0..1.0)?;
     let b = bounds.fit_aspect(probe.plotting_area().dim_in_pixel());
     let mut chart = builder.build_cartesian_2d(b.x.0..b.x.1, b.y.0..b.y.1)?;
-    draw_mesh(&mut chart, "x [m]", "y [m]")?;
+    draw_mesh(&mut chart, axes.0, axes.1)?;
     draw_obstacles(&mut chart, obstacles)?;
     match panel.scenarios.as_slice() {
         [] if !panel.caption.is_empty() => {

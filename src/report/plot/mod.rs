@@ -39,16 +39,21 @@ use crate::experiment::error::BadInput;
 use crate::experiment::io::layout::{
     comparison, evaluation, figures, is_suffixed, labelled, run, sweep, with_suffix,
 };
+use crate::experiment::io::schema::{DECAY_COLUMNS, SIGNAL_COLUMNS};
+use crate::experiment::signals::{Signal, SignalNames};
 use anyhow::{Result, anyhow, bail, ensure};
 use delta::{Decay, DecayRun, draw_decay_figure};
 use field::{FieldPanel, draw_field_figure};
 use loss_curve::draw_loss_figure;
 use read::{
-    LOSS_READ, ScenarioPaths, TRAJECTORY_READ, read_controllers, read_header, read_loss_curve,
-    read_obstacles, read_obstacles_if_any, read_trajectories,
+    LIMIT_READ, LOSS_READ, OUTPUT_READ, STATE_READ, ScenarioPaths, TRAJECTORY_READ,
+    read_controllers, read_decay, read_header, read_loss_curve, read_obstacles,
+    read_obstacles_if_any, read_signal_labels, read_signal_names_if_any, read_trajectories,
+    written_digits,
 };
 use read::{SignalScenario, read_limits_if_any, read_outputs, read_states};
 use signals::{SignalRun, draw_compare_signals, draw_outputs_figure, draw_states_figure};
+use std::cell::RefCell;
 use std::path::{Path, PathBuf};
 
 /// How many scenarios are overlaid when none are asked for (at most; a trajectories file
@@ -75,23 +80,40 @@ pub fn plot_path(input: &Path, out_dir: Option<&Path>) -> Result<Vec<PathBuf>> {
         out_dir: out_dir.map(Path::to_path_buf),
         ..PlotOptions::default()
     };
-    plot_with(input, &options)
+    plot_with(input, &options).map(|p| p.files)
+}
+
+/// What [`plot_with`] did: the SVG files written, and what the user must know about them
+/// (e.g. a tracking error drawn only above the precision of its file).
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Plotted {
+    pub files: Vec<PathBuf>,
+    pub notes: Vec<String>,
 }
 
 /// [`plot_path`] with the scenarios to plot chosen by the caller. A failure to draw or write
 /// a figure is an error of its own ([`style::DrawError`]); every other error (a missing or
 /// damaged input) is [`BadInput`].
-pub(crate) fn plot_with(input: &Path, options: &PlotOptions) -> Result<Vec<PathBuf>> {
-    plot_inner(input, options).map_err(|e| {
+pub(crate) fn plot_with(input: &Path, options: &PlotOptions) -> Result<Plotted> {
+    let notes = RefCell::new(Vec::new());
+    let files = plot_inner(input, options, &notes).map_err(|e| {
         if e.downcast_ref::<style::DrawError>().is_some() {
             e
         } else {
             anyhow::Error::new(BadInput(format!("{e:#}")))
         }
+    })?;
+    Ok(Plotted {
+        files,
+        notes: notes.into_inner(),
     })
 }
 
-fn plot_inner(input: &Path, options: &PlotOptions) -> Result<Vec<PathBuf>> {
+fn plot_inner(
+    input: &Path,
+    options: &PlotOptions,
+    notes: &RefCell<Vec<String>>,
+) -> Result<Vec<PathBuf>> {
     let input_dir = if input.is_dir() {
         input
     } else {
@@ -105,6 +127,7 @@ fn plot_inner(input: &Path, options: &PlotOptions) -> Result<Vec<PathBuf>> {
         out,
         scenarios: &options.scenarios,
         labels: &options.labels,
+        notes,
     };
     ensure!(
         input.exists(),
@@ -129,14 +152,23 @@ fn plot_inner(input: &Path, options: &PlotOptions) -> Result<Vec<PathBuf>> {
     }
 }
 
-/// Where figures go, which scenarios they show, and the labels asked for.
+/// Where figures go, which scenarios they show, the labels asked for, and the notes for the
+/// user collected on the way.
 struct Job<'a> {
     out: &'a Path,
     scenarios: &'a [u64],
     labels: &'a [(String, String)],
+    notes: &'a RefCell<Vec<String>>,
 }
 
 impl Job<'_> {
+    fn note(&self, text: String) {
+        let mut notes = self.notes.borrow_mut();
+        if !notes.contains(&text) {
+            notes.push(text);
+        }
+    }
+
     fn file(&self, name: &str) -> PathBuf {
         self.out.join(name)
     }
@@ -208,6 +240,8 @@ enum CsvKind {
     Outputs,
     States,
     Limits,
+    Decay,
+    Signals,
     Obstacles,
     LossCurve,
     Compare,
@@ -222,12 +256,16 @@ fn classify(header: &[String]) -> Option<CsvKind> {
         Some(CsvKind::Compare)
     } else if has(&TRAJECTORY_READ) {
         Some(CsvKind::Trajectories)
-    } else if has(&crate::experiment::io::schema::OUTPUT_TRAJECTORY_COLUMNS) {
+    } else if has(&OUTPUT_READ) {
         Some(CsvKind::Outputs)
-    } else if has(&crate::experiment::io::schema::STATE_COLUMNS) {
+    } else if has(&STATE_READ) {
         Some(CsvKind::States)
-    } else if has(&crate::experiment::io::schema::LIMIT_COLUMNS) {
+    } else if has(&LIMIT_READ) {
         Some(CsvKind::Limits)
+    } else if has(&DECAY_COLUMNS) {
+        Some(CsvKind::Decay)
+    } else if has(&SIGNAL_COLUMNS) {
+        Some(CsvKind::Signals)
     } else if has(&LOSS_READ) {
         Some(CsvKind::LossCurve)
     } else if has(&crate::experiment::io::schema::OBSTACLE_COLUMNS) {
@@ -245,6 +283,12 @@ fn plot_csv(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
         Some(CsvKind::States) => plot_state_file(path, job),
         Some(CsvKind::Limits) => bail!(
             "{}: limits are drawn with the states they bound; plot the folder or its states CSV",
+            path.display()
+        ),
+        Some(CsvKind::Decay) => plot_decay_file(path, job),
+        Some(CsvKind::Signals) => bail!(
+            "{}: the names and units of a plant's signals label the other figures; plot the \
+             folder",
             path.display()
         ),
         Some(CsvKind::LossCurve) => plot_loss_file(path, job),
@@ -268,6 +312,8 @@ fn kind_from_name(path: &Path) -> Option<CsvKind> {
         evaluation::OBSTACLES => Some(CsvKind::Obstacles),
         comparison::TABLE_CSV => Some(CsvKind::Compare),
         evaluation::LIMITS => Some(CsvKind::Limits),
+        evaluation::SIGNALS => Some(CsvKind::Signals),
+        _ if is_suffixed(name, evaluation::DECAY) => Some(CsvKind::Decay),
         _ if is_suffixed(name, evaluation::STATES) => Some(CsvKind::States),
         _ if is_suffixed(name, evaluation::TRAJECTORIES) => Some(CsvKind::Trajectories),
         _ => None,
@@ -346,6 +392,7 @@ fn plot_sweep(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
             out: &compare,
             scenarios: job.scenarios,
             labels: job.labels,
+            notes: job.notes,
         };
         written.extend(plot_folder(&compare, &sub)?);
     }
@@ -382,12 +429,200 @@ fn file_method(path: &Path, job: &Job) -> (String, String) {
     (shown, method.unwrap_or_default())
 }
 
-fn scenario_count(n: usize) -> String {
-    if n == 1 {
-        "1 test scenario".into()
-    } else {
-        format!("{n} test scenarios")
+/// "test scenario 3", "test scenarios 0–9" (consecutive ids), "test scenarios 0, 4, 7".
+fn scenario_list(ids: &[u64]) -> String {
+    match ids {
+        [] => "no test scenario".into(),
+        [one] => format!("test scenario {one}"),
+        [first, .., last] if ids.windows(2).all(|w| w[1] == w[0] + 1) => {
+            format!("test scenarios {first}–{last}")
+        }
+        _ => format!(
+            "test scenarios {}",
+            ids.iter()
+                .map(u64::to_string)
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
     }
+}
+
+/// The folder a file of an evaluation or comparison is in, as a figure's caption names it:
+/// `RUN/eval` for a run's evaluation, else the folder's own name.
+fn source_name(file: &Path) -> String {
+    let dir = file.parent().filter(|p| !p.as_os_str().is_empty());
+    let dir = dir
+        .and_then(|d| std::fs::canonicalize(d).ok())
+        .or_else(|| dir.map(Path::to_path_buf))
+        .unwrap_or_else(|| PathBuf::from("."));
+    let name = |p: &Path| {
+        p.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| p.display().to_string())
+    };
+    match dir.parent() {
+        Some(parent) if name(&dir) == run::EVAL_DIR => {
+            format!("{}/{}", name(parent), run::EVAL_DIR)
+        }
+        _ => name(&dir),
+    }
+}
+
+/// A figure's title and, on its second line, the caption: which file of which folder and
+/// which scenarios it draws.
+fn titled(what: &str, file: &Path, ids: &[u64]) -> String {
+    let name = file
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    format!(
+        "{what}\n{} of {}, {}",
+        name,
+        source_name(file),
+        scenario_list(ids)
+    )
+}
+
+/// The title of a comparison's figure: its controllers by method with the runs they came
+/// from, the folder and the scenarios.
+fn compare_title(
+    what: &str,
+    dir: &Path,
+    names: &[(String, String)],
+    labels: &[String],
+    ids: &[u64],
+) -> String {
+    let runs: Vec<String> = names
+        .iter()
+        .zip(labels)
+        .map(|((shown, _), label)| {
+            // A bare method name gets the run it is of (the label that names its files).
+            if ["base", "bPB", "rPB"].contains(&shown.as_str()) && shown != label {
+                format!("{shown} ({label})")
+            } else {
+                shown.clone()
+            }
+        })
+        .collect();
+    format!(
+        "{what}: {}\n{} of {}, {}",
+        runs.join(" vs "),
+        comparison::TABLE_CSV,
+        source_name(&dir.join(comparison::TABLE_CSV)),
+        scenario_list(ids)
+    )
+}
+
+/// `trajectories_rpb.csv` → `decay_rpb.csv` next to it (`None` for a file of another name).
+fn decay_path(trajectories: &Path) -> Option<PathBuf> {
+    let name = trajectories.file_name()?.to_str()?;
+    let rest = name.strip_prefix("trajectories")?;
+    Some(trajectories.with_file_name(format!("decay{rest}")))
+}
+
+/// The decay of the scenarios `ids` of a trajectories file: from the decay CSV beside it
+/// (full precision) when there is one, else `computed` from the trajectories themselves, the
+/// tracking error then drawn only above the precision floor of their digits (read from
+/// `value_column`), with a note saying so.
+fn decays_of(
+    job: &Job,
+    trajectories: &Path,
+    value_column: &str,
+    ids: &[u64],
+    computed: Vec<Decay>,
+) -> Result<Vec<Decay>> {
+    let decay = decay_path(trajectories);
+    if let Some(decay) = decay.as_ref().filter(|d| d.is_file()) {
+        let rows = read_decay(decay)?;
+        return ids
+            .iter()
+            .map(|id| {
+                rows.iter()
+                    .find(|r| r.id == *id)
+                    .map(Decay::of_rows)
+                    .ok_or_else(|| {
+                        anyhow!(
+                            "{}: there is no scenario {id}, which {} has",
+                            decay.display(),
+                            trajectories.display()
+                        )
+                    })
+            })
+            .collect();
+    }
+    let Some(digits) = written_digits(trajectories, value_column, 200)? else {
+        return Ok(computed);
+    };
+    if digits >= 15 {
+        return Ok(computed);
+    }
+    job.note(format!(
+        "{}: no {} beside it (written by an older rpb), so the tracking error of the decay \
+         figure is computed from its {digits}-digit values and drawn only above their \
+         precision floor (10^{} of the positions, a dashed line); evaluate again for the \
+         full-precision decay",
+        trajectories.display(),
+        decay
+            .as_ref()
+            .and_then(|d| d.file_name())
+            .map_or("decay file".into(), |n| n.to_string_lossy().into_owned()),
+        1 - digits as i32
+    ));
+    Ok(computed
+        .into_iter()
+        .map(|d| d.with_precision(digits))
+        .collect())
+}
+
+/// The names and units of the plant's signals written beside `file` (`signals.csv`), if any.
+fn signal_names_near(file: &Path) -> Result<Option<SignalNames>> {
+    read_signal_names_if_any(&file.with_file_name(evaluation::SIGNALS))
+}
+
+/// One label per signal (`count` of them): the file's own `name`/`unit` columns, else
+/// `fallback` (signals.csv), else `prefix<i>` without a unit.
+fn labels_for(
+    from_file: &[Option<Signal>],
+    fallback: Option<&[Signal]>,
+    count: usize,
+    prefix: &str,
+) -> Vec<Signal> {
+    (0..count)
+        .map(|i| {
+            from_file
+                .get(i)
+                .cloned()
+                .flatten()
+                .or_else(|| fallback.and_then(|f| f.get(i).cloned()))
+                .unwrap_or_else(|| Signal::new(format!("{prefix}{i}"), ""))
+        })
+        .collect()
+}
+
+/// The unit all of `signals` share (empty when they differ or have none).
+fn common_unit(signals: &[Signal]) -> String {
+    SignalNames {
+        outputs: signals.to_vec(),
+        ..SignalNames::default()
+    }
+    .output_unit()
+    .unwrap_or("")
+    .to_string()
+}
+
+/// The robots' position unit and axis titles (`signals.csv`, else metres).
+fn robot_axes(file: &Path) -> Result<(String, String, String)> {
+    let names = signal_names_near(file)?;
+    let outputs = names.map(|n| n.outputs).unwrap_or_default();
+    let unit_of = |i: usize| outputs.get(i).map_or("m".to_string(), |s| s.unit.clone());
+    let x = crate::experiment::signals::with_unit("x", &unit_of(0));
+    let y = crate::experiment::signals::with_unit("y", &unit_of(1));
+    let common = if outputs.is_empty() {
+        "m".to_string()
+    } else {
+        common_unit(&outputs)
+    };
+    Ok((common, x, y))
 }
 
 fn plot_trajectory_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
@@ -396,44 +631,50 @@ fn plot_trajectory_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     let obstacles = read_obstacles_if_any(&path.with_file_name(evaluation::OBSTACLES))?;
     let all = read_trajectories(path)?;
     let selected = select_scenarios(&all, job.scenarios, path)?;
+    let ids: Vec<u64> = selected.iter().map(|s| s.id).collect();
+    let (unit, x_axis, y_axis) = robot_axes(path)?;
     let suffix = label.as_deref().map_or(String::new(), |l| format!("_{l}"));
     let prefix = title_prefix(&shown);
     let mut written = Vec::new();
     let file = job.file(&with_suffix(figures::TRAJECTORIES, &suffix));
-    let title = format!(
-        "{prefix}closed-loop trajectories, {}",
-        scenario_count(selected.len())
-    );
+    let title = titled(&format!("{prefix}closed-loop trajectories"), path, &ids);
     let panel = FieldPanel {
         caption: String::new(),
         scenarios: selected.clone(),
     };
-    draw_field_figure(&file, &title, &[panel], &obstacles)?;
+    draw_field_figure(&file, &title, &[panel], &obstacles, (&x_axis, &y_axis))?;
     written.push(file);
     let seconds = selected.iter().all(|s| s.in_seconds());
-    let decays = selected.iter().map(|s| Decay::of_paths(s)).collect();
+    let computed = selected.iter().map(|s| Decay::of_paths(s)).collect();
+    let decays = decays_of(job, path, "px", &ids, computed)?;
     written.push(decay_figure(
-        job, &suffix, &shown, &method, decays, seconds, "m",
+        job, path, &suffix, &shown, &method, &ids, decays, seconds, &unit,
     )?);
     Ok(written)
 }
 
 /// `delta{suffix}.svg`: the decay figure of one file's plotted scenarios, named as the
 /// file's other figures.
+#[allow(clippy::too_many_arguments)]
 fn decay_figure(
     job: &Job,
+    source: &Path,
     suffix: &str,
     shown: &str,
     method: &str,
+    ids: &[u64],
     scenarios: Vec<Decay>,
     seconds: bool,
     unit: &str,
 ) -> Result<PathBuf> {
     let file = job.file(&with_suffix(figures::DELTA, suffix));
-    let title = format!(
-        "{}decay of the offset and of the tracking error, {}",
-        title_prefix(shown),
-        scenario_count(scenarios.len())
+    let title = titled(
+        &format!(
+            "{}decay of the offset and of the tracking error",
+            title_prefix(shown)
+        ),
+        source,
+        ids,
     );
     let run = DecayRun {
         label: if shown.is_empty() {
@@ -446,6 +687,24 @@ fn decay_figure(
     };
     draw_decay_figure(&file, &title, &[run], seconds, unit)?;
     Ok(file)
+}
+
+/// A lone decay CSV: its decay figure.
+fn plot_decay_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
+    let rows = read_decay(path)?;
+    let selected = select_by_id(&rows, |r| r.id, job.scenarios, path)?;
+    let ids: Vec<u64> = selected.iter().map(|r| r.id).collect();
+    let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("decay");
+    let suffix = stem.strip_prefix("decay").unwrap_or("");
+    let trajectories = path.with_file_name(format!("trajectories{suffix}.csv"));
+    let (shown, method) = file_method(&trajectories, job);
+    let unit = signal_names_near(path)?
+        .map(|n| common_unit(&n.outputs))
+        .unwrap_or_default();
+    let decays = selected.iter().map(|r| Decay::of_rows(r)).collect();
+    Ok(vec![decay_figure(
+        job, path, suffix, &shown, &method, &ids, decays, true, &unit,
+    )?])
 }
 
 /// "NAME: " before a figure's title, or nothing without a name.
@@ -472,6 +731,36 @@ fn states_path(trajectories: &Path) -> PathBuf {
     trajectories.with_file_name(format!("states{rest}"))
 }
 
+/// The labels of a plant's outputs and states: the files' name and unit columns, else
+/// `signals.csv` beside them, else numbered.
+fn signal_labels(
+    outputs_file: &Path,
+    outputs: &[SignalScenario],
+    states_file: &Path,
+    states: &[SignalScenario],
+) -> Result<(Vec<Signal>, Vec<Signal>)> {
+    let names = signal_names_near(outputs_file)?;
+    let count = |s: &[SignalScenario]| s.iter().map(|s| s.signals.len()).max().unwrap_or(0);
+    let outputs = labels_for(
+        &read_signal_labels(outputs_file, "channel")?,
+        names.as_ref().map(|n| n.outputs.as_slice()),
+        count(outputs),
+        "y",
+    );
+    let from_states = if states_file.is_file() {
+        read_signal_labels(states_file, "state")?
+    } else {
+        Vec::new()
+    };
+    let states = labels_for(
+        &from_states,
+        names.as_ref().map(|n| n.states.as_slice()),
+        count(states),
+        "x",
+    );
+    Ok((outputs, states))
+}
+
 /// The outputs, states (when written) and decay figures of the plotted scenarios.
 fn plot_output_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     let label = trajectory_label(path);
@@ -480,20 +769,22 @@ fn plot_output_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     let prefix = title_prefix(&shown);
     let all = read_outputs(path)?;
     let selected = select_by_id(&all, |s| s.id, job.scenarios, path)?;
+    let ids: Vec<u64> = selected.iter().map(|s| s.id).collect();
     let states_file = states_path(path);
     let states = if states_file.is_file() {
         read_states(&states_file)?
     } else {
         Vec::new()
     };
+    let (output_labels, state_labels) = signal_labels(path, &all, &states_file, &states)?;
     let limits = read_limits_if_any(&path.with_file_name(evaluation::LIMITS))?;
-    let count = scenario_count(selected.len());
     let mut written = Vec::new();
     let file = job.file(&with_suffix(figures::OUTPUTS, &suffix));
     draw_outputs_figure(
         &file,
-        &format!("{prefix}outputs and offset δ, {count}"),
+        &titled(&format!("{prefix}outputs and offset δ"), path, &ids),
         &selected,
+        &output_labels,
     )?;
     written.push(file);
     let shown_states: Vec<&SignalScenario> = selected
@@ -504,18 +795,28 @@ fn plot_output_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
         let file = job.file(&with_suffix(figures::STATES, &suffix));
         draw_states_figure(
             &file,
-            &format!("{prefix}states, {count}"),
+            &titled(&format!("{prefix}states"), &states_file, &ids),
             &shown_states,
             &limits,
+            &state_labels,
         )?;
         written.push(file);
     }
     let seconds = selected
         .iter()
         .all(|s| s.signals.iter().flatten().all(|st| st.time.is_finite()));
-    let decays = selected.iter().map(|s| Decay::of_signals(s)).collect();
+    let computed = selected.iter().map(|s| Decay::of_signals(s)).collect();
+    let decays = decays_of(job, path, "output", &ids, computed)?;
     written.push(decay_figure(
-        job, &suffix, &shown, &method, decays, seconds, "",
+        job,
+        path,
+        &suffix,
+        &shown,
+        &method,
+        &ids,
+        decays,
+        seconds,
+        &common_unit(&output_labels),
     )?);
     Ok(written)
 }
@@ -528,12 +829,22 @@ fn plot_state_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     let all = read_states(path)?;
     let limits = read_limits_if_any(&path.with_file_name(evaluation::LIMITS))?;
     let selected = select_by_id(&all, |s| s.id, job.scenarios, path)?;
+    let ids: Vec<u64> = selected.iter().map(|s| s.id).collect();
+    let names = signal_names_near(path)?;
+    let count = all.iter().map(|s| s.signals.len()).max().unwrap_or(0);
+    let labels = labels_for(
+        &read_signal_labels(path, "state")?,
+        names.as_ref().map(|n| n.states.as_slice()),
+        count,
+        "x",
+    );
     let file = job.file(&figures::of_stem(stem));
     draw_states_figure(
         &file,
-        &format!("states, {}", scenario_count(selected.len())),
+        &titled("states", path, &ids),
         &selected,
         &limits,
+        &labels,
     )?;
     Ok(vec![file])
 }
@@ -560,6 +871,8 @@ fn plot_signal_compare(dir: &Path, labels: Vec<String>, job: &Job) -> Result<Vec
         .iter()
         .map(|s| s.id)
         .collect();
+    let (output_labels, state_labels) =
+        signal_labels(&runs[0].0, &runs[0].1, &states_path(&runs[0].0), &runs[0].2)?;
     let shown: Vec<SignalRun> = runs
         .iter()
         .zip(&names)
@@ -577,23 +890,24 @@ fn plot_signal_compare(dir: &Path, labels: Vec<String>, job: &Job) -> Result<Vec
                 .collect(),
         })
         .collect();
-    let all: Vec<&str> = names.iter().map(|(n, _)| n.as_str()).collect();
-    let count = scenario_count(ids.len());
     let file = job.file(figures::COMPARE);
     draw_compare_signals(
         &file,
-        &format!("{}, {count}", all.join(" vs ")),
+        &compare_title("outputs and states", dir, &names, &labels, &ids),
         &shown,
         &limits,
+        &output_labels,
+        &state_labels,
     )?;
-    let decay: Vec<DecayRun> = shown
-        .iter()
-        .map(|r| DecayRun {
+    let mut decay: Vec<DecayRun> = Vec::new();
+    for (r, (path, _, _)) in shown.iter().zip(&runs) {
+        let computed = r.outputs.iter().map(|s| Decay::of_signals(s)).collect();
+        decay.push(DecayRun {
             label: r.label.clone(),
             color: r.color,
-            scenarios: r.outputs.iter().map(|s| Decay::of_signals(s)).collect(),
-        })
-        .collect();
+            scenarios: decays_of(job, path, "output", &ids, computed)?,
+        });
+    }
     let seconds = shown
         .iter()
         .flat_map(|r| r.outputs.iter())
@@ -601,10 +915,16 @@ fn plot_signal_compare(dir: &Path, labels: Vec<String>, job: &Job) -> Result<Vec
     let delta = job.file(figures::DELTA);
     draw_decay_figure(
         &delta,
-        &format!("decay of the offset and of the tracking error, {count}"),
+        &compare_title(
+            "decay of the offset and of the tracking error",
+            dir,
+            &names,
+            &labels,
+            &ids,
+        ),
         &decay,
         seconds,
-        "",
+        &common_unit(&output_labels),
     )?;
     Ok(vec![file, delta])
 }
@@ -612,7 +932,15 @@ fn plot_signal_compare(dir: &Path, labels: Vec<String>, job: &Job) -> Result<Vec
 fn plot_loss_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     let curve = read_loss_curve(path)?;
     let file = job.file(figures::LOSS_CURVE);
-    draw_loss_figure(&file, &curve)?;
+    let title = format!(
+        "{}\n{} of {}",
+        "training and validation loss",
+        path.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+        source_name(path)
+    );
+    draw_loss_figure(&file, &curve, &title)?;
     Ok(vec![file])
 }
 
@@ -623,7 +951,8 @@ fn plot_obstacle_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
         caption: String::new(),
         scenarios: Vec::new(),
     };
-    draw_field_figure(&file, "obstacle field", &[panel], &obstacles)?;
+    let title = format!("obstacle field\nobstacles.csv of {}", source_name(path));
+    draw_field_figure(&file, &title, &[panel], &obstacles, ("x [m]", "y [m]"))?;
     Ok(vec![file])
 }
 
@@ -672,7 +1001,7 @@ fn plot_compare(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
         .iter()
         .map(|s| s.id)
         .collect();
-    let count = scenario_count(ids.len());
+    let (unit, x_axis, y_axis) = robot_axes(&runs[0].path)?;
     let panels: Vec<FieldPanel> = runs
         .iter()
         .zip(&names)
@@ -681,28 +1010,27 @@ fn plot_compare(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
             scenarios: ids.iter().filter_map(|id| run.scenario(*id)).collect(),
         })
         .collect();
-    let all: Vec<&str> = names.iter().map(|(n, _)| n.as_str()).collect();
     let file = job.file(figures::COMPARE);
     draw_field_figure(
         &file,
-        &format!("{}, {count}", all.join(" vs ")),
+        &compare_title("closed-loop trajectories", dir, &names, &labels, &ids),
         &panels,
         &obstacles,
+        (&x_axis, &y_axis),
     )?;
-    let decay: Vec<DecayRun> = runs
-        .iter()
-        .zip(&names)
-        .enumerate()
-        .map(|(k, (run, (name, method)))| DecayRun {
+    let mut decay: Vec<DecayRun> = Vec::new();
+    for (k, (run, (name, method))) in runs.iter().zip(&names).enumerate() {
+        let computed = ids
+            .iter()
+            .filter_map(|id| run.scenario(*id))
+            .map(Decay::of_paths)
+            .collect();
+        decay.push(DecayRun {
             label: name.clone(),
             color: style::method_color(method, k),
-            scenarios: ids
-                .iter()
-                .filter_map(|id| run.scenario(*id))
-                .map(Decay::of_paths)
-                .collect(),
-        })
-        .collect();
+            scenarios: decays_of(job, &run.path, "px", &ids, computed)?,
+        });
+    }
     let seconds = runs
         .iter()
         .flat_map(|r| r.scenarios.iter())
@@ -710,10 +1038,16 @@ fn plot_compare(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     let delta = job.file(figures::DELTA);
     draw_decay_figure(
         &delta,
-        &format!("decay of the offset and of the tracking error, {count}"),
+        &compare_title(
+            "decay of the offset and of the tracking error",
+            dir,
+            &names,
+            &labels,
+            &ids,
+        ),
         &decay,
         seconds,
-        "m",
+        &unit,
     )?;
     Ok(vec![file, delta])
 }

@@ -2,11 +2,10 @@
 //! [`crate::experiment::io::schema`], the same layout the writers use. Errors name the file
 //! and, for a bad cell, its line and column.
 
-use crate::experiment::io::schema::{
-    LIMIT_COLUMNS, OBSTACLE_COLUMNS, OUTPUT_TRAJECTORY_COLUMNS, STATE_COLUMNS,
-};
+use crate::experiment::io::schema::{DECAY_COLUMNS, OBSTACLE_COLUMNS, SIGNAL_COLUMNS};
 #[cfg(test)]
 use crate::experiment::io::schema::{LOSS_CURVE_COLUMNS, TRAJECTORY_COLUMNS};
+use crate::experiment::signals::{Signal, SignalNames};
 use anyhow::{Context, Result, anyhow, ensure};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -16,6 +15,14 @@ use std::path::{Path, PathBuf};
 pub(crate) const TRAJECTORY_READ: [&str; 9] = [
     "scenario", "t", "agent", "px", "py", "ref_x", "ref_y", "delta_x", "delta_y",
 ];
+/// The columns of [`crate::experiment::io::schema::OUTPUT_TRAJECTORY_COLUMNS`] a plant's output file must have (`name` and
+/// `unit` are read when present: files of older rpb versions lack them).
+pub(crate) const OUTPUT_READ: [&str; 7] =
+    ["scenario", "t", "time", "channel", "output", "ref", "delta"];
+/// The columns of [`crate::experiment::io::schema::STATE_COLUMNS`] a states file must have (`name`, `unit` optional).
+pub(crate) const STATE_READ: [&str; 5] = ["scenario", "t", "time", "state", "value"];
+/// The columns of [`crate::experiment::io::schema::LIMIT_COLUMNS`] a limits file must have (`name`, `unit` optional).
+pub(crate) const LIMIT_READ: [&str; 3] = ["state", "min", "max"];
 /// The columns of [`LOSS_CURVE_COLUMNS`] the loss figure reads.
 pub(crate) const LOSS_READ: [&str; 4] = ["epoch", "train_loss", "val_loss", "best"];
 /// More agents than this in a trajectories CSV is taken as a corrupt file.
@@ -295,15 +302,167 @@ fn read_signals(
     Ok(scenarios)
 }
 
-/// A trajectories CSV of a plant other than the robots ([`OUTPUT_TRAJECTORY_COLUMNS`]):
+/// A trajectories CSV of a plant other than the robots ([`crate::experiment::io::schema::OUTPUT_TRAJECTORY_COLUMNS`]):
 /// values (output, reference, offset) per channel.
 pub(crate) fn read_outputs(path: &Path) -> Result<Vec<SignalScenario>> {
-    read_signals(path, "channel", &OUTPUT_TRAJECTORY_COLUMNS[4..])
+    read_signals(path, "channel", &OUTPUT_READ[4..])
 }
 
-/// A states CSV ([`STATE_COLUMNS`]): the value of each state component.
+/// A states CSV ([`crate::experiment::io::schema::STATE_COLUMNS`]): the value of each state component.
 pub(crate) fn read_states(path: &Path) -> Result<Vec<SignalScenario>> {
-    read_signals(path, "state", &STATE_COLUMNS[4..])
+    read_signals(path, "state", &STATE_READ[4..])
+}
+
+/// The name and unit of each signal of a long-format file (`index_column` its index), from
+/// its `name` and `unit` columns: `labels[i]` is signal i's; empty for a file without them
+/// (older rpb versions).
+pub(crate) fn read_signal_labels(path: &Path, index_column: &str) -> Result<Vec<Option<Signal>>> {
+    let mut reader = csv_reader(path)?;
+    let header = header_of(&mut reader, path)?;
+    let col = |name: &str| header.iter().position(|h| h == name);
+    let (Some(index), Some(name)) = (col(index_column), col("name")) else {
+        return Ok(Vec::new());
+    };
+    let unit = col("unit");
+    let mut labels: Vec<Option<Signal>> = Vec::new();
+    for record in reader.records() {
+        let record = record.with_context(|| format!("{}: malformed CSV", path.display()))?;
+        let Ok(i) = record[index].parse::<usize>() else {
+            continue; // reported by the numeric reader
+        };
+        if i >= MAX_SIGNALS as usize {
+            continue;
+        }
+        if labels.len() <= i {
+            labels.resize(i + 1, None);
+        }
+        if labels[i].is_none() {
+            labels[i] = Some(Signal::new(&record[name], unit.map_or("", |u| &record[u])));
+        }
+    }
+    Ok(labels)
+}
+
+/// `signals.csv` ([`SIGNAL_COLUMNS`]) if there is one: the names and units of the plant's
+/// states, outputs and inputs.
+pub(crate) fn read_signal_names_if_any(path: &Path) -> Result<Option<SignalNames>> {
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let mut reader = csv_reader(path)?;
+    let header = header_of(&mut reader, path)?;
+    ensure!(
+        header == SIGNAL_COLUMNS,
+        "{}: expected the columns {}, found `{}`",
+        path.display(),
+        SIGNAL_COLUMNS.join(","),
+        header.join(",")
+    );
+    let mut names = SignalNames::default();
+    for record in reader.records() {
+        let record = record.with_context(|| format!("{}: malformed CSV", path.display()))?;
+        let line = record.position().map_or(0, |p| p.line());
+        let list = match &record[0] {
+            "state" => &mut names.states,
+            "output" => &mut names.outputs,
+            "input" => &mut names.inputs,
+            other => anyhow::bail!(
+                "{}: line {line}: unknown signal `{other}` (expected state, output or input)",
+                path.display()
+            ),
+        };
+        ensure!(
+            record[1].parse::<usize>().ok() == Some(list.len()),
+            "{}: line {line}: index `{}` out of order",
+            path.display(),
+            &record[1]
+        );
+        list.push(Signal::new(&record[2], &record[3]));
+    }
+    Ok(Some(names))
+}
+
+/// One scenario's decay of `decay.csv` ([`DECAY_COLUMNS`]): its id, and per step the time
+/// (seconds), ‖δ‖ and the tracking error.
+pub(crate) struct DecayRows {
+    pub id: u64,
+    pub time: Vec<f64>,
+    pub delta: Vec<f64>,
+    pub error: Vec<f64>,
+}
+
+/// Reads a decay CSV, scenarios in the order they first appear, steps sorted by t.
+pub(crate) fn read_decay(path: &Path) -> Result<Vec<DecayRows>> {
+    let table = read_table(path, &DECAY_COLUMNS)?;
+    let mut out: Vec<(DecayRows, Vec<u64>)> = Vec::new();
+    let mut position_of: HashMap<u64, usize> = HashMap::new();
+    for row in &table.rows {
+        let id = table.index(row, 0, "scenario")?;
+        let t = table.index(row, 1, "t")?;
+        let k = *position_of.entry(id).or_insert_with(|| {
+            out.push((
+                DecayRows {
+                    id,
+                    time: Vec::new(),
+                    delta: Vec::new(),
+                    error: Vec::new(),
+                },
+                Vec::new(),
+            ));
+            out.len() - 1
+        });
+        let (d, steps) = &mut out[k];
+        let v = &row.values;
+        d.time.push(if v[2].is_finite() { v[2] } else { t as f64 });
+        d.delta.push(v[3]);
+        d.error.push(v[4]);
+        steps.push(t);
+    }
+    Ok(out
+        .into_iter()
+        .map(|(mut d, steps)| {
+            let mut order: Vec<usize> = (0..steps.len()).collect();
+            order.sort_by_key(|&i| steps[i]);
+            let pick = |v: &[f64]| order.iter().map(|&i| v[i]).collect::<Vec<f64>>();
+            d.time = pick(&d.time);
+            d.delta = pick(&d.delta);
+            d.error = pick(&d.error);
+            d
+        })
+        .collect())
+}
+
+/// The fewest significant digits of the first `rows` cells of `column` of a CSV in
+/// scientific notation (the precision rpb wrote the file with: it writes trajectories as
+/// `d.ddde±x`), if it has that column and such cells.
+pub(crate) fn written_digits(path: &Path, column: &str, rows: usize) -> Result<Option<usize>> {
+    let mut reader = csv_reader(path)?;
+    let header = header_of(&mut reader, path)?;
+    let Some(col) = header.iter().position(|h| h == column) else {
+        return Ok(None);
+    };
+    let mut digits: Option<usize> = None;
+    for record in reader.records().take(rows) {
+        let record = record.with_context(|| format!("{}: malformed CSV", path.display()))?;
+        let text = &record[col];
+        if !text.contains(['e', 'E']) {
+            continue;
+        }
+        let mantissa = text
+            .trim_start_matches(['-', '+'])
+            .split(['e', 'E'])
+            .next()
+            .unwrap_or("");
+        let d = mantissa
+            .trim_start_matches(['0', '.'])
+            .chars()
+            .filter(char::is_ascii_digit)
+            .count();
+        if d > 0 {
+            digits = Some(digits.map_or(d, |m| m.min(d)));
+        }
+    }
+    Ok(digits)
 }
 
 /// A soft box constraint: state index and bounds (NaN: none on that side).
@@ -319,7 +478,7 @@ pub(crate) fn read_limits_if_any(path: &Path) -> Result<Vec<Limit>> {
     if !path.is_file() {
         return Ok(Vec::new());
     }
-    let table = read_table(path, &LIMIT_COLUMNS)?;
+    let table = read_table(path, &LIMIT_READ)?;
     table
         .rows
         .iter()

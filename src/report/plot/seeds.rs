@@ -2,7 +2,7 @@
 //! sweep (thin) with the mean over seeds (thick), and, from a comparison's `per_seed.csv`,
 //! the spread of key metrics (one dot per seed, a bar at the mean).
 
-use super::loss_curve::wants_log_scale;
+use super::loss_curve::{draw_log_mesh, log_ticks, wants_log_scale};
 use super::read::{LossCurve, csv_reader, header_of};
 use super::style::*;
 use anyhow::{Context, Result, ensure};
@@ -58,9 +58,10 @@ pub(crate) fn draw_sweep_losses(file: &Path, curves: &SweepCurves) -> Result<()>
         let mut builder = chart_builder(&canvas, 80);
         if log {
             let (lo, hi) = value_range(values.iter().map(|v| v.log10()), 0.05);
-            let y = (10f64.powf(lo)..10f64.powf(hi)).log_scale();
+            let (lo, hi) = (10f64.powf(lo), 10f64.powf(hi));
+            let y = (lo..hi).log_scale().with_key_points(log_ticks(lo, hi));
             let mut chart = builder.build_cartesian_2d(x.0..x.1, y)?;
-            draw_mesh(&mut chart, "epoch", "validation loss")?;
+            draw_log_mesh(&mut chart, "epoch", "validation loss (log scale)")?;
             draw_sweep_series(&mut chart, curves)?;
         } else {
             let y = value_range(values.iter().copied(), 0.05);

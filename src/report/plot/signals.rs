@@ -10,6 +10,7 @@
 
 use super::read::{Limit, SignalScenario, SignalStep};
 use super::style::*;
+use crate::experiment::signals::{Signal, with_unit};
 use anyhow::Result;
 use plotters::prelude::*;
 use std::path::Path;
@@ -212,11 +213,14 @@ fn shown_states(count: usize, limits: &[Limit]) -> Vec<usize> {
 
 /// Outputs yᵢ (solid, one colour per channel) with their references (dashed, black), and
 /// the offsets δᵢ, of every plotted scenario overlaid.
+/// `labels[i]` names output i (its unit is that of rᵢ and δᵢ).
 pub(crate) fn draw_outputs_figure(
     file: &Path,
     title: &str,
     scenarios: &[&SignalScenario],
+    labels: &[Signal],
 ) -> Result<()> {
+    let name = |i: usize| labels.get(i).map_or(format!("y{i}"), |s| s.name.clone());
     let thin = scenarios.len() > 1;
     let mut outputs = Vec::new();
     let mut offsets = Vec::new();
@@ -226,7 +230,7 @@ pub(crate) fn draw_outputs_figure(
             let color = agent_color(i);
             let first = k == 0;
             outputs.push(Series::new(
-                first.then(|| format!("output y{i}")),
+                first.then(|| labels.get(i).map_or(format!("y{i}"), Signal::label)),
                 color,
                 false,
                 thin,
@@ -240,7 +244,7 @@ pub(crate) fn draw_outputs_figure(
                 series_of(steps, 1),
             ));
             offsets.push(Series::new(
-                first.then(|| format!("δ{i}")),
+                first.then(|| format!("δ of {}", name(i))),
                 color,
                 false,
                 thin,
@@ -249,14 +253,19 @@ pub(crate) fn draw_outputs_figure(
         }
     }
     outputs.extend(refs);
+    let unit = shared_unit(labels);
     let panels = [
         Panel {
-            y_desc: "output y and reference r".into(),
+            y_desc: with_unit("output y and reference r", &unit),
             series: outputs,
             limits: Vec::new(),
         },
         Panel {
-            y_desc: "offset δ (units of y)".into(),
+            y_desc: if unit.is_empty() {
+                "offset δ (units of its output)".into()
+            } else {
+                with_unit("offset δ", &unit)
+            },
             series: offsets,
             limits: Vec::new(),
         },
@@ -265,27 +274,43 @@ pub(crate) fn draw_outputs_figure(
     draw_panels(file, title, 320, seconds, &panels)
 }
 
+/// The unit every signal of `labels` shares, else empty.
+fn shared_unit(labels: &[Signal]) -> String {
+    match labels.first() {
+        Some(first) if labels.iter().all(|s| s.unit == first.unit) => first.unit.clone(),
+        _ => String::new(),
+    }
+}
+
+/// `labels[i]`'s `name [unit]`, or `x<i>` past their end.
+fn state_label(labels: &[Signal], i: usize, prefix: &str) -> String {
+    labels
+        .get(i)
+        .map_or_else(|| format!("{prefix}{i}"), Signal::label)
+}
+
 /// The states of every plotted scenario, one panel each (the limited ones first), with their
-/// limits.
+/// limits; `labels[i]` names state i.
 pub(crate) fn draw_states_figure(
     file: &Path,
     title: &str,
     scenarios: &[&SignalScenario],
     limits: &[Limit],
+    labels: &[Signal],
 ) -> Result<()> {
     let count = scenarios.iter().map(|s| s.signals.len()).max().unwrap_or(0);
     let thin = scenarios.len() > 1;
     let panels: Vec<Panel> = shown_states(count, limits)
         .into_iter()
         .map(|i| Panel {
-            y_desc: format!("state x{i}"),
+            y_desc: state_label(labels, i, "x"),
             series: scenarios
                 .iter()
                 .filter_map(|s| s.signals.get(i))
                 .enumerate()
                 .map(|(k, steps)| {
                     Series::new(
-                        (k == 0).then(|| format!("x{i}")),
+                        (k == 0).then(|| labels.get(i).map_or(format!("x{i}"), |s| s.name.clone())),
                         agent_color(i),
                         false,
                         thin,
@@ -357,6 +382,8 @@ pub(crate) fn draw_compare_signals(
     title: &str,
     runs: &[SignalRun],
     limits: &[Limit],
+    outputs: &[Signal],
+    state_labels: &[Signal],
 ) -> Result<()> {
     let channels = runs
         .iter()
@@ -408,7 +435,7 @@ pub(crate) fn draw_compare_signals(
             }
         }
         panels.push(Panel {
-            y_desc: format!("output y{ch}"),
+            y_desc: state_label(outputs, ch, "y"),
             series,
             limits: Vec::new(),
         });
@@ -429,7 +456,7 @@ pub(crate) fn draw_compare_signals(
             }
         }
         panels.push(Panel {
-            y_desc: format!("state x{i}"),
+            y_desc: state_label(state_labels, i, "x"),
             series,
             limits: limit_lines(limits, i),
         });

@@ -60,7 +60,12 @@ pub(crate) fn text_style(size: f64) -> TextStyle<'static> {
     TextStyle::from((FONT, size * SCALE as f64).into_font())
 }
 
+/// The colour of a figure's caption line (which runs and scenarios it draws).
+const CAPTION_COLOR: RGBColor = RGBColor(90, 90, 90);
+
 /// A white SVG canvas of nominal size `size` with a title; returns the area below the title.
+/// A second line of `title` (after a newline) is drawn smaller, in grey, below the first: the
+/// caption saying which runs and scenarios the figure draws.
 pub(crate) fn titled_canvas<'a>(
     svg: &'a mut String,
     size: (u32, u32),
@@ -68,7 +73,12 @@ pub(crate) fn titled_canvas<'a>(
 ) -> Result<Area<'a>> {
     let root = SVGBackend::with_string(svg, (pxu(size.0), pxu(size.1))).into_drawing_area();
     root.fill(&WHITE)?;
-    Ok(root.titled(title, text_style(20.0))?)
+    let (main, caption) = title.split_once('\n').unwrap_or((title, ""));
+    let area = root.titled(main, text_style(20.0))?;
+    if caption.is_empty() {
+        return Ok(area);
+    }
+    Ok(area.titled(caption, text_style(14.0).color(&CAPTION_COLOR))?)
 }
 
 /// The SVG's declared size made nominal (its viewBox keeps the drawn size, see [`SCALE`]).

@@ -1,6 +1,6 @@
 //! `rpb plot` end to end on hand-written CSVs and on a rollout of the library.
 
-use super::loss_curve::wants_log_scale;
+use super::loss_curve::{log_tick, log_ticks, wants_log_scale};
 use super::style::{Bounds, format_tick, format_value};
 use super::*;
 use crate::experiment::io::schema::TRAJECTORY_COLUMNS;
@@ -127,7 +127,14 @@ fn eval_folder_overlays_its_scenarios_and_draws_their_decay() {
         "{}",
         &svg[..120]
     );
-    assert!(svg.contains("rPB: closed-loop trajectories, 6 test scenarios"));
+    assert!(svg.contains("rPB: closed-loop trajectories"));
+    // The caption names the file, its folder and the scenarios drawn.
+    let folder = std::fs::canonicalize(dir.path()).unwrap();
+    let folder = folder.file_name().unwrap().to_string_lossy();
+    assert!(
+        svg.contains(&format!("trajectories.csv of {folder}, test scenarios 0–5")),
+        "{svg:.2000}"
+    );
     for label in [
         "robot 1",
         "robot 2",
@@ -266,7 +273,8 @@ fn compare_folder_gives_one_panel_per_controller_in_compare_order() {
     assert_eq!(names(&files), ["compare.svg", "delta.svg"]);
     let svg = read(&files[0]);
     assert!(
-        svg.contains("base vs rPB vs bPB, 2 test scenarios"),
+        svg.contains("closed-loop trajectories: base vs rPB (corridor) vs bPB (corridor_bpb)")
+            && svg.contains("test scenarios 0–1"),
         "{svg:.600}"
     );
     let at = |label: &str| svg.find(&format!(">\n{label}\n<")).unwrap();
@@ -289,7 +297,7 @@ fn compare_folder_gives_one_panel_per_controller_in_compare_order() {
         ..PlotOptions::default()
     };
     plot_with(dir.path(), &options).unwrap();
-    assert!(read(&files[0]).contains("base vs rPB, corridor vs bPB"));
+    assert!(read(&files[0]).contains("base vs rPB, corridor vs bPB (corridor_bpb)"));
     write(
         dir.path(),
         "compare.csv",
@@ -315,7 +323,9 @@ fn single_csv_files_are_dispatched_on_their_header() {
     );
     let files = plot_path(&rpb, Some(&out)).unwrap();
     assert_eq!(names(&files), ["trajectories_rpb.svg", "delta_rpb.svg"]);
-    assert!(read(&files[0]).contains("rpb: closed-loop trajectories, 1 test scenario"));
+    assert!(read(&files[0]).contains("rpb: closed-loop trajectories"));
+    assert!(read(&files[0]).contains("trajectories_rpb.csv of "));
+    assert!(read(&files[0]).contains(", test scenario 3\n"));
     let odd = write(dir.path(), "mine.csv", &trajectories(&[0], 5, 0.0));
     let files = plot_path(&odd, Some(&out)).unwrap();
     assert_eq!(names(&files), ["trajectories_mine.svg", "delta_mine.svg"]);
@@ -333,17 +343,17 @@ fn chosen_scenarios_are_plotted_in_order_and_unknown_ones_rejected() {
         scenarios: vec![5, 2],
         ..PlotOptions::default()
     };
-    let files = plot_with(dir.path(), &options).unwrap();
+    let files = plot_with(dir.path(), &options).unwrap().files;
     assert_eq!(names(&files), ["trajectories.svg", "delta.svg"]);
     let svg = read(&files[0]);
-    assert!(svg.contains("2 test scenarios"));
+    assert!(svg.contains("test scenarios 5, 2"));
     // Without obstacles.csv the paths are still drawn, and no obstacle legend entry.
     assert!(!svg.contains("obstacle (radius)"));
     let options = PlotOptions {
         scenarios: vec![9],
         ..PlotOptions::default()
     };
-    let message = error_text(plot_with(dir.path(), &options));
+    let message = error_text(plot_with(dir.path(), &options).map(|p| p.files));
     assert!(message.contains("trajectories.csv") && message.contains("no scenario 9"));
     assert!(message.contains("present: 0, 2, 5"), "{message}");
 }
@@ -520,9 +530,30 @@ fn equal_aspect_gives_one_scale_on_both_axes() {
 #[test]
 fn log_scale_and_tick_text() {
     assert!(wants_log_scale(&[0.5, 1.0, 60.0]));
+    // A log axis for every positive loss, also within a decade ...
     assert!(wants_log_scale(&[0.5, 1.0, 5.1]));
-    assert!(!wants_log_scale(&[0.5, 1.0, 4.9]));
+    assert!(wants_log_scale(&[0.5, 1.0, 4.9]));
+    assert!(wants_log_scale(&[0.61, 0.6]));
     assert!(!wants_log_scale(&[0.0, 1.0, 1e6]));
+    // ... with at least four ticks, of 1, 2, 5 or finer steps.
+    assert_eq!(
+        log_ticks(0.9, 120.0),
+        [1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0]
+    );
+    let ticks = log_ticks(0.15, 0.45);
+    assert_eq!(
+        ticks.iter().map(|t| log_tick(*t)).collect::<Vec<_>>(),
+        ["0.2", "0.3", "0.4"]
+    );
+    let fine = log_ticks(0.601, 0.648);
+    assert!(
+        fine.len() >= 4 && fine.iter().all(|t| (0.601..=0.648).contains(t)),
+        "{fine:?}"
+    );
+    assert_eq!(log_tick(0.025), "0.025");
+    assert_eq!(log_tick(0.0025), "2.5e-3");
+    assert_eq!(log_tick(2.5e-5), "2.5e-5");
+    assert_eq!(log_tick(0.62000000001), "0.62");
     assert!(!wants_log_scale(&[f64::NAN]));
     assert_eq!(format_tick(3.0), "3");
     assert_eq!(format_tick(-0.5), "-0.5");
@@ -545,7 +576,9 @@ fn plants_other_than_the_robots_plot_their_outputs_states_and_limits() {
     use crate::core::rollout::Scenario;
     use crate::experiment::eval::{EvalSettings, evaluate_plant};
     use crate::experiment::io::schema::{write_rollouts, write_signal_rollouts};
+    use crate::experiment::signals::{KindSignals, SignalNames};
     let plant = BuiltinPlant::Pendulum(Pendulums::with_default_gains(2).unwrap());
+    let pendulum_names = SignalNames::defaults(KindSignals::Pendulum { links: 2 });
     let mut loss = LossConfig::quadratic(1.0, 0.0, 0.0);
     loss.limits.push(StateLimit {
         state: 0,
@@ -575,21 +608,45 @@ fn plants_other_than_the_robots_plot_their_outputs_states_and_limits() {
     let mut rows = String::from("controller,variant,mean_loss\n");
     for (label, c) in [("base", Controller::base()), ("rpb", rpb)] {
         let (m, trs) = evaluate_plant(&plant, &plant, &c, &loss, &set, 100, 200, 2, &settings);
-        write_rollouts(&cmp, &format!("_{label}"), &plant, &loss, &trs, 8).unwrap();
+        write_rollouts(
+            &cmp,
+            &format!("_{label}"),
+            &plant,
+            &pendulum_names,
+            &loss,
+            &trs,
+            8,
+        )
+        .unwrap();
         writeln!(rows, "{label},{label},{}", m.mean_loss.unwrap()).unwrap();
         if label == "rpb" {
             write_signal_rollouts(&eval, "", &plant, 0.01, &loss, &trs, 8).unwrap();
         }
     }
     write(&cmp, "compare.csv", &rows);
+    // A plant rpb knows nothing of has numbered signals without units ...
     assert!(
         read(&eval.join("trajectories.csv"))
-            .starts_with("scenario,t,time,channel,output,ref,delta\n")
+            .starts_with("scenario,t,time,channel,name,unit,output,ref,delta\n0,0,0,0,y0,,")
     );
-    assert!(read(&eval.join("states.csv")).starts_with("scenario,t,time,state,value\n"));
+    assert!(
+        read(&eval.join("states.csv"))
+            .starts_with("scenario,t,time,state,name,unit,value\n0,0,0,0,x0,,")
+    );
     assert_eq!(
         read(&eval.join("limits.csv")),
-        "state,min,max\n0,-0.6,1.1\n"
+        "state,name,unit,min,max\n0,x0,,-0.6,1.1\n"
+    );
+    // ... the pendulum's are its angles and rates.
+    assert_eq!(
+        read(&cmp.join("limits.csv")),
+        "state,name,unit,min,max\n0,θ0,rad,-0.6,1.1\n"
+    );
+    assert!(read(&cmp.join("states_rpb.csv")).contains("\n0,0,0,1,ω0,rad/s,"));
+    assert!(read(&cmp.join("signals.csv")).contains("\ninput,1,τ1,N·m\n"));
+    assert!(
+        read(&cmp.join("decay_rpb.csv"))
+            .starts_with("scenario,t,time,delta_norm,tracking_error\n0,0,0,")
     );
     let files = plot_path(dir.path(), None).unwrap();
     assert_eq!(names(&files), ["outputs.svg", "states.svg", "delta.svg"]);
@@ -598,13 +655,19 @@ fn plants_other_than_the_robots_plot_their_outputs_states_and_limits() {
         states.contains("limit 1.100") && states.contains("limit -0.600"),
         "the limits are drawn"
     );
-    assert!(states.contains("2 test scenarios"));
+    assert!(states.contains("test scenarios 0–1"));
     let outputs = read(&dir.path().join("outputs.svg"));
-    assert!(outputs.contains("δ1") && outputs.contains("reference"));
+    assert!(outputs.contains("δ of y1") && outputs.contains("reference"));
     let files = plot_path(&cmp, None).unwrap();
     assert_eq!(names(&files), ["compare.svg", "delta.svg"]);
     let svg = read(&cmp.join("compare.svg"));
-    assert!(svg.contains("base vs rPB") && svg.contains("limit 1.100"));
+    assert!(svg.contains("base vs rPB (rpb)") && svg.contains("limit 1.100"));
+    // The pendulum's comparison names its angles in radians.
+    assert!(
+        svg.contains("θ0 [rad]") && svg.contains("θ1 [rad]"),
+        "{svg:.3000}"
+    );
+    assert!(read(&cmp.join("delta.svg")).contains("tracking error [rad]"));
     // Single files: the states CSV alone is plotted, limits alone are refused clearly.
     let files = plot_path(&eval.join("states.csv"), Some(&dir.path().join("single"))).unwrap();
     assert_eq!(names(&files), ["states.svg"]);
