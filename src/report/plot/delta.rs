@@ -11,7 +11,7 @@
 //! precision. Without one (folders of older rpb versions) they are computed from the
 //! trajectories, whose positions have 8 significant digits by default: a difference of two
 //! such numbers is rounding noise below about 10^(1−digits) times their size, so the tracking
-//! error is drawn only above that floor, which the panel shows as a dashed line and names
+//! error is drawn only above ten times that, 10^(2−digits) of the largest position, which the panel shows as a dashed line and names
 //! ([`Decay::error_floor`]).
 
 use super::read::{DecayRows, ScenarioPaths, SignalScenario};
@@ -48,10 +48,11 @@ impl Decay {
         }
     }
 
-    /// Marks the tracking error of trajectories with `digits` significant digits: below
-    /// 10^(1−digits) · [`Self::scale`] it is rounding noise, not drawn.
+    /// Marks the tracking error of trajectories with `digits` significant digits: the
+    /// rounding of two such values is up to 10^(1−digits) · [`Self::scale`], and below ten
+    /// times that the error is a staircase of rounding steps, not drawn.
     pub(crate) fn with_precision(mut self, digits: usize) -> Decay {
-        let floor = 10f64.powi(1 - digits as i32) * self.scale;
+        let floor = 10f64.powi(2 - digits as i32) * self.scale;
         for e in &mut self.error {
             if *e < floor {
                 *e = f64::NAN;

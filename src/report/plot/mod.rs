@@ -384,7 +384,8 @@ fn plot_sweep(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
         dir.display()
     );
     let file = job.file(figures::LOSS_CURVES);
-    seeds::draw_sweep_losses(&file, &curves)?;
+    let caption = format!("the runs of sweep {}", source_name(&dir.join(sweep::PLAN)));
+    seeds::draw_sweep_losses(&file, &curves, &caption)?;
     let mut written = vec![file];
     let compare = dir.join(sweep::COMPARE_DIR);
     if compare.join(comparison::TABLE_CSV).is_file() {
@@ -566,7 +567,7 @@ fn decays_of(
             .as_ref()
             .and_then(|d| d.file_name())
             .map_or("decay file".into(), |n| n.to_string_lossy().into_owned()),
-        1 - digits as i32
+        2 - digits as i32
     ));
     Ok(computed
         .into_iter()

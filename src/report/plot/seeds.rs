@@ -1,5 +1,6 @@
 //! Figures over training seeds: the validation loss of every seed of every grid point of a
-//! sweep (thin) with the mean over seeds (thick), and, from a comparison's `per_seed.csv`,
+//! sweep (one shade of the point's colour per seed, each in the legend) with the mean over
+//! seeds (dashed black), and, from a comparison's `per_seed.csv`,
 //! the spread of key metrics (one dot per seed, a bar at the mean).
 
 use super::loss_curve::{draw_log_mesh, log_ticks, wants_log_scale};
@@ -36,7 +37,8 @@ fn mean_curve(curves: &[(u64, LossCurve)]) -> Vec<(f64, f64)> {
         .collect()
 }
 
-pub(crate) fn draw_sweep_losses(file: &Path, curves: &SweepCurves) -> Result<()> {
+/// `caption`: the title's second line (which sweep).
+pub(crate) fn draw_sweep_losses(file: &Path, curves: &SweepCurves, caption: &str) -> Result<()> {
     let values: Vec<f64> = curves
         .iter()
         .flat_map(|(_, cs)| cs.iter().flat_map(|(_, c)| c.val.iter().copied()))
@@ -49,7 +51,7 @@ pub(crate) fn draw_sweep_losses(file: &Path, curves: &SweepCurves) -> Result<()>
     let x = (x.0.min(0.0), x.1);
     let log = wants_log_scale(&values);
     let title = format!(
-        "validation loss per epoch: every training seed (thin) and their mean (thick){}",
+        "validation loss per epoch: every training seed and their mean (dashed){}\n{caption}",
         if log { ", log scale" } else { "" }
     );
     let mut svg = String::new();
@@ -79,9 +81,11 @@ fn draw_sweep_series<Y>(chart: &mut Chart<Y>, curves: &SweepCurves) -> Result<()
 where
     Y: Ranged<ValueType = f64>,
 {
+    let labelled_seeds = curves.iter().map(|(_, cs)| cs.len()).sum::<usize>() <= MAX_SEED_LEGEND;
     for (k, (label, cs)) in curves.iter().enumerate() {
         let color = agent_color(k);
-        for (_, c) in cs {
+        let name = if label.is_empty() { "all seeds" } else { label };
+        for (j, (seed, c)) in cs.iter().enumerate() {
             let pts: Vec<(f64, f64)> = c
                 .epoch
                 .iter()
@@ -89,17 +93,62 @@ where
                 .filter(|(_, v)| plottable(**v))
                 .map(|(&e, &v)| (e, v))
                 .collect();
-            chart.draw_series(LineSeries::new(pts, color.mix(0.35).stroke_width(pxu(1))))?;
+            // Each seed a shade of its point's colour (from the full colour to a light
+            // tint), opaque and 2 px wide: readable, and told apart in the legend.
+            // One grid point: a colour of its own per seed.
+            let shade = if curves.len() == 1 {
+                agent_color(j)
+            } else {
+                seed_shade(color, j, cs.len())
+            };
+            let series = chart.draw_series(LineSeries::new(pts, shade.stroke_width(pxu(2))))?;
+            if labelled_seeds {
+                let text = if label.is_empty() {
+                    format!("seed {seed}")
+                } else {
+                    format!("{label}, seed {seed}")
+                };
+                series.label(text).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + px(22), y)], shade.stroke_width(pxu(2)))
+                });
+            }
         }
-        let name = if label.is_empty() { "all seeds" } else { label };
         chart
-            .draw_series(LineSeries::new(mean_curve(cs), color.stroke_width(pxu(3))))?
+            .draw_series(DashedLineSeries::new(
+                mean_curve(cs),
+                px(10),
+                px(5),
+                BLACK.mix(0.8).stroke_width(pxu(3)),
+            ))?
             .label(format!("{name} (mean of {} seeds)", cs.len()))
             .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + px(22), y)], color.stroke_width(pxu(3)))
+                EmptyElement::at((0, 0))
+                    + PathElement::new(
+                        vec![(x, y), (x + px(9), y)],
+                        BLACK.mix(0.8).stroke_width(pxu(3)),
+                    )
+                    + PathElement::new(
+                        vec![(x + px(13), y), (x + px(22), y)],
+                        BLACK.mix(0.8).stroke_width(pxu(3)),
+                    )
             });
     }
     draw_series_legend(chart)
+}
+
+/// More seed curves than this get no legend entry each (the mean's entry stays).
+const MAX_SEED_LEGEND: usize = 12;
+
+/// Seed `j` of `n`: from the point's full colour (j = 0) to a light tint of it (j = n − 1),
+/// mixed with white, so that every seed stays visible on a white background.
+fn seed_shade(color: RGBColor, j: usize, n: usize) -> RGBColor {
+    let t = if n > 1 {
+        0.55 * j as f64 / (n - 1) as f64
+    } else {
+        0.0
+    };
+    let mix = |c: u8| (c as f64 + (255.0 - c as f64) * t).round() as u8;
+    RGBColor(mix(color.0), mix(color.1), mix(color.2))
 }
 
 /// `per_seed.csv`: (controller, seed, metric, value) rows.
