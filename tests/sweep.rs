@@ -133,7 +133,7 @@ fn compare_aggregates_a_sweep_over_seeds_on_one_test_set() {
         md.contains("| metric | base | alpha_col-100 | alpha_col-1000 |"),
         "{md}"
     );
-    assert!(md.contains("| training seeds | 1 | 2 | 2 |"), "{md}");
+    assert!(md.contains("| training seeds | – | 2 | 2 |"), "{md}");
     assert!(md.contains(" ± "), "{md}");
     assert!(md.contains("seeds with 0 robot collisions"), "{md}");
     // The per-seed values are those of evaluating each run alone on the same scenarios (a

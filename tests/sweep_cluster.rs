@@ -179,7 +179,7 @@ fn an_array_job_started_at_once_with_two_tasks_killed_and_rerun_equals_the_local
         let left = leftovers(&sb.path(&out));
         assert!(left.is_empty(), "round {round}: {left:?}");
         let md = stdout(&sb.ok(&["compare", &out, "--scenarios", "3"]));
-        assert!(md.contains("| training seeds | 1 | 3 | 3 |"), "{md}");
+        assert!(md.contains("| training seeds | – | 3 | 3 |"), "{md}");
         let per_seed = sb.read(&format!("{out}/compare/per_seed.csv"));
         for run in RUNS {
             let (point, seed) = run.split_once("/seed").unwrap();
@@ -225,7 +225,7 @@ fn a_sweep_killed_at_start_up_or_while_staging_a_run_resumes_with_the_same_comma
     let left = leftovers(&sb.path("c"));
     assert!(left.is_empty(), "{left:?}");
     let md = stdout(&sb.ok(&["compare", "c", "--scenarios", "3"]));
-    assert!(md.contains("| training seeds | 1 | 3 | 3 |"), "{md}");
+    assert!(md.contains("| training seeds | – | 3 | 3 |"), "{md}");
     // "k of n" until the last run is complete.
     let o = sb.ok(&[plan(cfg, "d"), vec!["--task", "2"]].concat());
     assert!(
