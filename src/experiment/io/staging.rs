@@ -181,6 +181,7 @@ impl WriteLock {
 /// or `--resume` of the same run cannot replace it in between; `None` when `folder` is not a
 /// run folder of rpb's or cannot be locked here (read-only results are read as they are).
 /// Fails, exit 1, while another rpb writes the run.
+#[cfg_attr(not(feature = "cli"), allow(dead_code))] // The command line's recipes use it.
 pub(crate) fn hold_run(folder: &Path) -> Result<Option<WriteLock>> {
     let Some(marker) = read_marker(folder) else {
         return Ok(None);
