@@ -1062,12 +1062,12 @@ fn linear_and_pendulum_plants_train_evaluate_compare_certify_and_plot() {
         assert!(!stdout(&o).contains("robot_collisions"));
         let traj = sb.read(&format!("{run}/eval/trajectories.csv"));
         assert!(
-            traj.starts_with("scenario,t,time,channel,output,ref,delta\n"),
+            traj.starts_with("scenario,t,time,channel,name,unit,output,ref,delta\n"),
             "{name}"
         );
         assert!(
             sb.read(&format!("{run}/eval/states.csv"))
-                .starts_with("scenario,t,time,state,value\n")
+                .starts_with("scenario,t,time,state,name,unit,value\n")
         );
         assert!(
             sb.read(&format!("{run}/eval/limits.csv"))
