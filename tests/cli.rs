@@ -1071,7 +1071,7 @@ fn linear_and_pendulum_plants_train_evaluate_compare_certify_and_plot() {
         );
         assert!(
             sb.read(&format!("{run}/eval/limits.csv"))
-                .starts_with("state,min,max\n")
+                .starts_with("state,name,unit,min,max\n")
         );
         assert!(!sb.path(&format!("{run}/eval/obstacles.csv")).exists());
         // Model mismatch by named constants of the kind; another kind's constant is refused.
