@@ -12,12 +12,13 @@ from conftest import QUICK, cli, load_json
 def test_compare_gives_the_cli_table(runs, tmp_path):
     cmp = rpb.compare([runs["py"]], out=tmp_path / "cmp", precision=17)
     cli("compare", runs["cli"], "--out", tmp_path / "cmp_cli", "--precision", "17")
-    assert set(cmp["controllers"]) == {"base", "quick"}
-    assert cmp["controllers"]["quick"]["metrics"] == load_json(tmp_path / "cmp_cli" / "metrics_quick.json")
+    # Columns are labelled by run folder: "py" here, "cli" from the command line.
+    assert set(cmp["controllers"]) == {"base", "py"}
+    assert cmp["controllers"]["py"]["metrics"] == load_json(tmp_path / "cmp_cli" / "metrics_cli.json")
     assert cmp["controllers"]["base"]["metrics"] == load_json(tmp_path / "cmp_cli" / "metrics_base.json")
     assert (tmp_path / "cmp" / "compare.md").read_text() == cmp["markdown"]
     m = rpb.evaluate(runs["py"])
-    assert cmp["controllers"]["quick"]["stats"]["final_tracking_error"]["mean"] == m["final_tracking_error"]
+    assert cmp["controllers"]["py"]["stats"]["final_tracking_error"]["mean"] == m["final_tracking_error"]
     # In memory without out.
     assert rpb.compare([runs["py"]])["path"] is None
 
@@ -42,8 +43,8 @@ def test_certify_gives_the_cli_certificate(runs, tmp_path):
     cli("certify", runs["cli"], "--mismatch-gain", "0", "--restarts", "1", "--horizon", "10",
         "--plant-horizon", "50", "--out", tmp_path / "cert.json")
     expected = load_json(tmp_path / "cert.json")
-    # Everything but the solvers' timings.
-    timing = {"seconds", "solver_seconds"}
+    # Everything but the solvers' timings and the provenance (the command and date differ).
+    timing = {"seconds", "solver_seconds", "provenance"}
 
     def untimed(d):
         if isinstance(d, dict):
@@ -54,6 +55,8 @@ def test_certify_gives_the_cli_certificate(runs, tmp_path):
 
     assert untimed(dict(cert)) == untimed(expected)
     assert cert["format"] == "rpb-certificate"
+    # The command line's certificate records what made it: the run and its checkpoint.
+    assert expected["provenance"]["inputs"][0]["folder"].endswith("cli")
 
 
 def test_to_torch(runs):
