@@ -148,7 +148,22 @@ fn a_trained_controller_replays_outside_rpb() {
     assert_eq!(e.metadata["paper_compatible"], "true");
     assert_eq!(e.metadata["experiment"], "quick");
     assert_eq!(e.metadata["checkpoint"], "best.json");
-    assert_eq!(read_export(&js).unwrap().metadata, e.metadata);
+    // Both exports describe the same controller; only their provenance (the
+    // command that wrote each one, and when) differs.
+    let mut st_meta = e.metadata.clone();
+    let mut js_meta = read_export(&js).unwrap().metadata;
+    let st_prov = st_meta
+        .remove("provenance")
+        .expect("provenance in metadata");
+    let js_prov = js_meta
+        .remove("provenance")
+        .expect("provenance in metadata");
+    assert_eq!(js_meta, st_meta);
+    assert!(st_prov.contains(r#""export","quick"]"#), "{st_prov}");
+    assert!(
+        js_prov.contains(r#""export","runs/quick","--format","json"]"#),
+        "{js_prov}"
+    );
     // The run folder still belongs to rpb alone: it can be replaced.
     rpb(
         dir,
