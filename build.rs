@@ -22,19 +22,19 @@ fn main() {
         .ok()
         .filter(|c| !c.is_empty())
         .or_else(|| {
-            // Rebuild when HEAD moves: HEAD itself, the branch it names, the packed refs.
+            // Rebuild when HEAD moves: HEAD itself, the branch refs, the packed refs. Only
+            // paths that exist are named: cargo reruns the script on every build for a
+            // missing one (a repository whose refs were never packed has no packed-refs).
             if let Some(dir) = git(&["rev-parse", "--git-dir"]) {
-                let dir = PathBuf::from(dir);
-                println!("cargo:rerun-if-changed={}", dir.join("HEAD").display());
+                let mut watched = vec![PathBuf::from(dir).join("HEAD")];
                 if let Some(common) = git(&["rev-parse", "--git-common-dir"]) {
                     let common = PathBuf::from(common);
-                    println!(
-                        "cargo:rerun-if-changed={}",
-                        common.join("packed-refs").display()
-                    );
-                    if let Some(branch) = git(&["symbolic-ref", "-q", "HEAD"]) {
-                        println!("cargo:rerun-if-changed={}", common.join(branch).display());
-                    }
+                    // The folder, so that a branch ref written loose after being packed is seen.
+                    watched.push(common.join("refs").join("heads"));
+                    watched.push(common.join("packed-refs"));
+                }
+                for path in watched.iter().filter(|p| p.exists()) {
+                    println!("cargo:rerun-if-changed={}", path.display());
                 }
             }
             git(&["rev-parse", "HEAD"])
