@@ -11,7 +11,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-step() { printf '\n== %s\n' "$*" >&2; }
+start=$SECONDS
+# Each step is announced with the minutes and seconds since the script started.
+step() { printf '\n== [%dm%02ds] %s\n' $(((SECONDS - start) / 60)) $(((SECONDS - start) % 60)) "$*" >&2; }
 
 step "a Python venv with numpy, for the export tests' replays (scripts/requirements-export.txt)"
 venv=target/test-venv
