@@ -90,39 +90,30 @@ impl SignalNames {
 
     /// The defaults of a kind (the module's table).
     pub(crate) fn defaults(kind: KindSignals) -> Self {
+        // Each part (name, unit) once per agent or link: px0, py0, vx0, vy0, px1, …
+        let repeated = |count: usize, parts: &[(&str, &str)]| -> Vec<Signal> {
+            (0..count)
+                .flat_map(|i| {
+                    parts
+                        .iter()
+                        .map(move |(n, u)| Signal::new(format!("{n}{i}"), *u))
+                })
+                .collect()
+        };
         match kind {
-            KindSignals::Robots { agents } => {
-                let per_agent = |parts: &[(&str, &str)]| -> Vec<Signal> {
-                    (0..agents)
-                        .flat_map(|i| {
-                            parts
-                                .iter()
-                                .map(move |(n, u)| Signal::new(format!("{n}{i}"), *u))
-                        })
-                        .collect()
-                };
-                SignalNames {
-                    states: per_agent(&[("px", "m"), ("py", "m"), ("vx", "m/s"), ("vy", "m/s")]),
-                    outputs: per_agent(&[("px", "m"), ("py", "m")]),
-                    inputs: per_agent(&[("Fx", "N"), ("Fy", "N")]),
-                }
-            }
-            KindSignals::Pendulum { links } => {
-                let per_link = |parts: &[(&str, &str)]| -> Vec<Signal> {
-                    (0..links)
-                        .flat_map(|i| {
-                            parts
-                                .iter()
-                                .map(move |(n, u)| Signal::new(format!("{n}{i}"), *u))
-                        })
-                        .collect()
-                };
-                SignalNames {
-                    states: per_link(&[("θ", "rad"), ("ω", "rad/s")]),
-                    outputs: per_link(&[("θ", "rad")]),
-                    inputs: per_link(&[("τ", "N·m")]),
-                }
-            }
+            KindSignals::Robots { agents } => SignalNames {
+                states: repeated(
+                    agents,
+                    &[("px", "m"), ("py", "m"), ("vx", "m/s"), ("vy", "m/s")],
+                ),
+                outputs: repeated(agents, &[("px", "m"), ("py", "m")]),
+                inputs: repeated(agents, &[("Fx", "N"), ("Fy", "N")]),
+            },
+            KindSignals::Pendulum { links } => SignalNames {
+                states: repeated(links, &[("θ", "rad"), ("ω", "rad/s")]),
+                outputs: repeated(links, &[("θ", "rad")]),
+                inputs: repeated(links, &[("τ", "N·m")]),
+            },
             KindSignals::Linear { n, p, m } => Self::numbered(n, p, m),
             KindSignals::Equations {
                 states,

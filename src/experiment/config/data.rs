@@ -57,6 +57,7 @@ use crate::experiment::scenario::{
     DataSpec, InitialSpec, ReferenceSpec, Switching, Waypoints, sample_separated,
 };
 use serde::{Deserialize, Serialize};
+use std::ops::Range;
 
 /// The default seed of the validation and test sets: the paper code's seed, so that the
 /// paper's configs (experiment.seed = 5) keep their test scenarios.
@@ -550,6 +551,46 @@ fn refuse_kind(
     );
 }
 
+/// Whom a key of `[data.reference]` that only some kinds take belongs to, as the errors say.
+const ROBOTS_FIXED: &str = "kind = \"fixed\" of the robots";
+const ROBOTS_BOX: &str = "kind = \"box\" of the robots";
+const OTHER_FIXED: &str = "kind = \"fixed\" of the other plants";
+const OTHER_UNIFORM: &str = "kind = \"uniform\" of the other plants";
+const WAYPOINTS: &str = "kind = \"waypoints\"";
+
+/// Every key of a reference that only some kinds take: its name, where it was given (None
+/// when it was not) and whom it belongs to. The one table the checks below read.
+fn kind_keys(r: &RawReference) -> [(&'static str, Option<Range<usize>>, &'static str); 12] {
+    fn at<T>(v: &S<T>) -> Option<Range<usize>> {
+        v.as_ref().map(|s| s.span())
+    }
+    [
+        ("targets", at(&r.targets), ROBOTS_FIXED),
+        ("x", at(&r.x), ROBOTS_BOX),
+        ("y", at(&r.y), ROBOTS_BOX),
+        ("min_separation", at(&r.min_separation), ROBOTS_BOX),
+        ("value", at(&r.value), OTHER_FIXED),
+        ("low", at(&r.low), OTHER_UNIFORM),
+        ("high", at(&r.high), OTHER_UNIFORM),
+        ("segments", at(&r.segments), WAYPOINTS),
+        ("switch", at(&r.switch), WAYPOINTS),
+        ("switch_steps", at(&r.switch_steps), WAYPOINTS),
+        ("switch_range", at(&r.switch_range), WAYPOINTS),
+        ("switch_tolerance", at(&r.switch_tolerance), WAYPOINTS),
+    ]
+}
+
+/// The given keys of `r` that belong to one of `owners`, with their spans.
+fn given_keys(
+    r: &RawReference,
+    owners: &[&str],
+) -> impl Iterator<Item = (&'static str, Range<usize>, &'static str)> {
+    kind_keys(r)
+        .into_iter()
+        .filter(|(_, _, belongs)| owners.contains(belongs))
+        .filter_map(|(name, span, belongs)| Some((name, span?, belongs)))
+}
+
 /// The keys of a constant reference that `kind` does not take (it would ignore them):
 /// every one given is an error naming the kind it belongs to. (The waypoints' own keys are
 /// [`refuse_waypoint_keys`]'s.)
@@ -560,47 +601,9 @@ fn refuse_other_keys(
     kind: &str,
     takes: &[&str],
 ) {
-    let given = [
-        (
-            "targets",
-            r.targets.as_ref().map(|s| s.span()),
-            "kind = \"fixed\" of the robots",
-        ),
-        (
-            "x",
-            r.x.as_ref().map(|s| s.span()),
-            "kind = \"box\" of the robots",
-        ),
-        (
-            "y",
-            r.y.as_ref().map(|s| s.span()),
-            "kind = \"box\" of the robots",
-        ),
-        (
-            "min_separation",
-            r.min_separation.as_ref().map(|s| s.span()),
-            "kind = \"box\" of the robots",
-        ),
-        (
-            "value",
-            r.value.as_ref().map(|s| s.span()),
-            "kind = \"fixed\" of the other plants",
-        ),
-        (
-            "low",
-            r.low.as_ref().map(|s| s.span()),
-            "kind = \"uniform\" of the other plants",
-        ),
-        (
-            "high",
-            r.high.as_ref().map(|s| s.span()),
-            "kind = \"uniform\" of the other plants",
-        ),
-    ];
-    for (name, span, belongs) in given {
-        if let Some(span) = span
-            && !takes.contains(&name)
-        {
+    let constant = [ROBOTS_FIXED, ROBOTS_BOX, OTHER_FIXED, OTHER_UNIFORM];
+    for (name, span, belongs) in given_keys(r, &constant) {
+        if !takes.contains(&name) {
             checker.push(
                 Some(span),
                 &format!("{key}.{name}"),
@@ -615,27 +618,15 @@ fn refuse_other_keys(
 
 /// The keys of waypoints, given with another kind of reference.
 fn refuse_waypoint_keys(checker: &mut Checker, r: &RawReference, key: &str) {
-    let spans = [
-        ("segments", r.segments.as_ref().map(|s| s.span())),
-        ("switch", r.switch.as_ref().map(|s| s.span())),
-        ("switch_steps", r.switch_steps.as_ref().map(|s| s.span())),
-        ("switch_range", r.switch_range.as_ref().map(|s| s.span())),
-        (
-            "switch_tolerance",
-            r.switch_tolerance.as_ref().map(|s| s.span()),
-        ),
-    ];
-    for (name, span) in spans {
-        if let Some(span) = span {
-            checker.push(
-                Some(span),
-                &format!("{key}.{name}"),
-                "belongs to waypoints only",
-                Some(&format!(
-                    "set {key}.kind = \"waypoints\" (outside a segment), or remove `{name}`"
-                )),
-            );
-        }
+    for (name, span, _) in given_keys(r, &[WAYPOINTS]) {
+        checker.push(
+            Some(span),
+            &format!("{key}.{name}"),
+            "belongs to waypoints only",
+            Some(&format!(
+                "set {key}.kind = \"waypoints\" (outside a segment), or remove `{name}`"
+            )),
+        );
     }
 }
 
@@ -664,25 +655,15 @@ fn waypoints_spec(
 
 /// The keys of a constant reference, given to the waypoints: they belong in the segments.
 fn refuse_segment_keys(checker: &mut Checker, r: &RawReference, key: &str) {
-    for (name, span) in [
-        ("targets", r.targets.as_ref().map(|s| s.span())),
-        ("x", r.x.as_ref().map(|s| s.span())),
-        ("y", r.y.as_ref().map(|s| s.span())),
-        (
-            "min_separation",
-            r.min_separation.as_ref().map(|s| s.span()),
-        ),
-    ] {
-        if let Some(span) = span {
-            checker.push(
-                Some(span),
-                &format!("{key}.{name}"),
-                "is a key of a segment, not of the waypoints",
-                Some(&format!(
-                    "move it into a [[{key}.segments]] table (one per target)"
-                )),
-            );
-        }
+    for (name, span, _) in given_keys(r, &[ROBOTS_FIXED, ROBOTS_BOX]) {
+        checker.push(
+            Some(span),
+            &format!("{key}.{name}"),
+            "is a key of a segment, not of the waypoints",
+            Some(&format!(
+                "move it into a [[{key}.segments]] table (one per target)"
+            )),
+        );
     }
 }
 

@@ -490,14 +490,7 @@ pub(crate) fn write_rollouts(
         trs,
         digits,
     )?;
-    write_decay(
-        &dir.join(with_suffix(evaluation::DECAY, suffix)),
-        plant,
-        h,
-        loss.planar_agents,
-        trs,
-    )?;
-    write_signal_names(&dir.join(evaluation::SIGNALS), names)?;
+    write_decay_and_signals(dir, suffix, plant, h, names, loss, trs)?;
     write_obstacles(&dir.join(evaluation::OBSTACLES), loss)?;
     if !loss.limits.is_empty() {
         write_limits(&dir.join(evaluation::LIMITS), loss, names)?;
@@ -554,6 +547,24 @@ pub fn write_signal_rollouts_named<P: Plant>(
         trs,
         digits,
     )?;
+    write_decay_and_signals(dir, suffix, plant, h, names, loss, trs)?;
+    if !loss.limits.is_empty() {
+        write_limits(&dir.join(evaluation::LIMITS), loss, names)?;
+    }
+    Ok(())
+}
+
+/// What every plant's evaluation writes beside its trajectories: `decay{suffix}.csv` and
+/// `signals.csv`.
+fn write_decay_and_signals<P: Plant>(
+    dir: &Path,
+    suffix: &str,
+    plant: &P,
+    h: f64,
+    names: &SignalNames,
+    loss: &LossConfig,
+    trs: &[Trajectory],
+) -> anyhow::Result<()> {
     write_decay(
         &dir.join(with_suffix(evaluation::DECAY, suffix)),
         plant,
@@ -561,11 +572,7 @@ pub fn write_signal_rollouts_named<P: Plant>(
         loss.planar_agents,
         trs,
     )?;
-    write_signal_names(&dir.join(evaluation::SIGNALS), names)?;
-    if !loss.limits.is_empty() {
-        write_limits(&dir.join(evaluation::LIMITS), loss, names)?;
-    }
-    Ok(())
+    write_signal_names(&dir.join(evaluation::SIGNALS), names)
 }
 
 /// Writes the obstacles (for plotting).

@@ -229,19 +229,13 @@ fn draw_log_panel(
         return Ok(());
     };
     let mut chart = chart_builder(area, 76).build_cartesian_2d(x.0..x.1, (lo..hi).log_scale())?;
-    chart
-        .configure_mesh()
-        .x_label_formatter(&|v| format_tick(*v))
-        .y_label_formatter(&|v| format!("{v:.0e}"))
-        .x_desc(if seconds { "time [s]" } else { "step" })
-        .y_desc(y_desc)
-        .bold_line_style(GRID_COLOR.stroke_width(pxu(1)))
-        .light_line_style(TRANSPARENT)
-        .axis_style(BLACK.mix(0.7).stroke_width(pxu(1)))
-        .set_all_tick_mark_size(px(4))
-        .label_style(text_style(14.0))
-        .axis_desc_style(text_style(16.0))
-        .draw()?;
+    draw_mesh_with(
+        &mut chart,
+        if seconds { "time [s]" } else { "step" },
+        y_desc,
+        &|v| format_tick(*v),
+        &|v| format!("{v:.0e}"),
+    )?;
     let mut silent = Vec::new();
     for run in runs {
         let color = run.color;

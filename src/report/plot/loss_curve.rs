@@ -86,20 +86,9 @@ pub(crate) fn draw_log_mesh<Y>(chart: &mut Chart<Y>, x_desc: &str, y_desc: &str)
 where
     Y: Ranged<ValueType = f64> + ValueFormatter<f64>,
 {
-    chart
-        .configure_mesh()
-        .x_label_formatter(&|v| format_tick(*v))
-        .y_label_formatter(&|v| log_tick(*v))
-        .x_desc(x_desc)
-        .y_desc(y_desc)
-        .bold_line_style(GRID_COLOR.stroke_width(pxu(1)))
-        .light_line_style(TRANSPARENT)
-        .axis_style(BLACK.mix(0.7).stroke_width(pxu(1)))
-        .set_all_tick_mark_size(px(4))
-        .label_style(text_style(14.0))
-        .axis_desc_style(text_style(16.0))
-        .draw()?;
-    Ok(())
+    draw_mesh_with(chart, x_desc, y_desc, &|v| format_tick(*v), &|v| {
+        log_tick(*v)
+    })
 }
 
 /// `caption`: the second line of the title (which file of which run).

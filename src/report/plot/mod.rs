@@ -913,20 +913,8 @@ fn plot_signal_compare(dir: &Path, labels: Vec<String>, job: &Job) -> Result<Vec
         .iter()
         .flat_map(|r| r.outputs.iter())
         .all(|s| s.signals.iter().flatten().all(|st| st.time.is_finite()));
-    let delta = job.file(figures::DELTA);
-    draw_decay_figure(
-        &delta,
-        &compare_title(
-            "decay of the offset and of the tracking error",
-            dir,
-            &names,
-            &labels,
-            &ids,
-        ),
-        &decay,
-        seconds,
-        &common_unit(&output_labels),
-    )?;
+    let title = compare_title(DECAY_TITLE, dir, &names, &labels, &ids);
+    let delta = compare_decay(job, &title, &decay, seconds, &common_unit(&output_labels))?;
     Ok(vec![file, delta])
 }
 
@@ -1036,21 +1024,24 @@ fn plot_compare(dir: &Path, job: &Job) -> Result<Vec<PathBuf>> {
         .iter()
         .flat_map(|r| r.scenarios.iter())
         .all(|s| s.in_seconds());
-    let delta = job.file(figures::DELTA);
-    draw_decay_figure(
-        &delta,
-        &compare_title(
-            "decay of the offset and of the tracking error",
-            dir,
-            &names,
-            &labels,
-            &ids,
-        ),
-        &decay,
-        seconds,
-        &unit,
-    )?;
+    let title = compare_title(DECAY_TITLE, dir, &names, &labels, &ids);
+    let delta = compare_decay(job, &title, &decay, seconds, &unit)?;
     Ok(vec![file, delta])
+}
+
+const DECAY_TITLE: &str = "decay of the offset and of the tracking error";
+
+/// A comparison's decay figure (delta.svg), every run's scenarios on one pair of axes.
+fn compare_decay(
+    job: &Job,
+    title: &str,
+    decay: &[DecayRun],
+    seconds: bool,
+    unit: &str,
+) -> Result<PathBuf> {
+    let delta = job.file(figures::DELTA);
+    draw_decay_figure(&delta, title, decay, seconds, unit)?;
+    Ok(delta)
 }
 
 fn select_scenarios<'a>(

@@ -118,19 +118,13 @@ fn draw_panel(
     let y = value_range(values, 0.06);
     let mut chart = chart_builder(area, 70).build_cartesian_2d(x.0..x.1, y.0..y.1)?;
     let (x_span, y_span) = (x.1 - x.0, y.1 - y.0);
-    chart
-        .configure_mesh()
-        .x_label_formatter(&|v| tick(*v, x_span))
-        .y_label_formatter(&|v| tick(*v, y_span))
-        .x_desc(if seconds { "time [s]" } else { "step" })
-        .y_desc(y_desc)
-        .bold_line_style(GRID_COLOR.stroke_width(pxu(1)))
-        .light_line_style(TRANSPARENT)
-        .axis_style(BLACK.mix(0.7).stroke_width(pxu(1)))
-        .set_all_tick_mark_size(px(4))
-        .label_style(text_style(14.0))
-        .axis_desc_style(text_style(16.0))
-        .draw()?;
+    draw_mesh_with(
+        &mut chart,
+        if seconds { "time [s]" } else { "step" },
+        y_desc,
+        &|v| tick(*v, x_span),
+        &|v| tick(*v, y_span),
+    )?;
     for &l in limits {
         chart
             .draw_series(DashedLineSeries::new(

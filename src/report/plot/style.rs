@@ -311,10 +311,27 @@ pub(crate) fn draw_mesh<Y>(chart: &mut Chart<Y>, x_desc: &str, y_desc: &str) -> 
 where
     Y: Ranged<ValueType = f64> + ValueFormatter<f64>,
 {
+    draw_mesh_with(chart, x_desc, y_desc, &|v| format_tick(*v), &|v| {
+        format_tick(*v)
+    })
+}
+
+/// [`draw_mesh`] with the tick labels written by `x_tick` and `y_tick`: the one place the
+/// figures' grid, axes and label sizes are set.
+pub(crate) fn draw_mesh_with<Y>(
+    chart: &mut Chart<Y>,
+    x_desc: &str,
+    y_desc: &str,
+    x_tick: &dyn Fn(&f64) -> String,
+    y_tick: &dyn Fn(&f64) -> String,
+) -> Result<()>
+where
+    Y: Ranged<ValueType = f64> + ValueFormatter<f64>,
+{
     chart
         .configure_mesh()
-        .x_label_formatter(&|v| format_tick(*v))
-        .y_label_formatter(&|v| format_tick(*v))
+        .x_label_formatter(x_tick)
+        .y_label_formatter(y_tick)
         .x_desc(x_desc)
         .y_desc(y_desc)
         .bold_line_style(GRID_COLOR.stroke_width(pxu(1)))
