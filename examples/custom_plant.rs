@@ -1,6 +1,6 @@
-//! A plant that is not one of rpb's built-in kinds, trained and evaluated through the
-//! library: a cart with viscous and (smoothed) Coulomb friction under PI-D position control,
-//! whose speed must stay below a limit.
+//! A plant that is not one of rpb's built-in kinds, trained through the library into a run
+//! folder the command line reads: a cart with viscous and (smoothed) Coulomb friction under
+//! PI-D position control, whose speed must stay below a limit.
 //!
 //!   p⁺ = p + h q,   q⁺ = q + (h/m)(F − b q − F_c tanh(q/ε)),
 //!   v⁺ = v + (r + δ − p),   F = −k_p p − k_d q − k_i v⁺.
@@ -9,19 +9,24 @@
 //! traces them into a tape that gives the exact vector–Jacobian product (no derivative is
 //! written by hand) and runs the lockstep blocks. At rest the friction vanishes, so the
 //! integrator holds p = r for any constant r: the base controller tracks, and rPB keeps that
-//! for any parameters. Run with `cargo run --release --example custom_plant`; it writes
-//! metrics and trajectories to `target/custom_plant/` (`rpb plot target/custom_plant` draws
-//! them).
+//! for any parameters.
+//!
+//! The data, loss and training settings are examples/custom_plant.toml's, which also
+//! describes the same cart as equations: the command line cannot run this program's Rust,
+//! so `rpb eval`, `rpb compare` and `rpb plot` rebuild the plant from that description, and
+//! [`train_plant`] checks that it agrees with the Rust plant before training. Run with
+//! `cargo run --release --example custom_plant`; it writes the run folder
+//! `runs/custom_plant` (replacing an earlier one of that name, which only rpb writes), then
+//!
+//! ```text
+//! rpb eval custom_plant && rpb compare base custom_plant && rpb plot runs/compare_custom_plant
+//! ```
+//!
+//! evaluates it, compares it with the base controller and draws the two.
 
-use rpb::core::controller::{Controller, ControllerSpec, Variant};
-use rpb::core::loss::{LossConfig, StateLimit};
-use rpb::core::plant::check::{VjpCheck, check_vjp};
-use rpb::core::plant::{Derived, GenericPlant, Plant, Scalar};
-use rpb::core::rng::Rng;
-use rpb::core::rollout::Scenario;
-use rpb::experiment::eval::{EvalSettings, evaluate_plant};
-use rpb::experiment::io::schema::{write_metrics, write_signal_rollouts};
-use rpb::experiment::train::{FitOptions, fit};
+use rpb::core::plant::{Derived, GenericPlant, Scalar};
+use rpb::experiment::io::layout::runs_root;
+use rpb::prelude::*;
 
 struct Cart {
     h: f64,
@@ -59,9 +64,8 @@ impl GenericPlant for Cart {
 }
 
 fn main() -> anyhow::Result<()> {
-    let h = 0.02;
     let cart = Derived::new(&Cart {
-        h,
+        h: 0.02,
         mass: 1.0,
         b: 0.5,
         coulomb: 0.3,
@@ -74,67 +78,45 @@ fn main() -> anyhow::Result<()> {
         report.worst_relative_error
     );
 
-    // Start somewhere in [−1, 1], go to a set-point in [0.5, 1.5], never faster than 2 m/s.
-    let mut rng = Rng::seed_from_u64(7);
-    let mut draw = |n: usize| -> Vec<Scenario> {
-        (0..n)
-            .map(|_| {
-                Scenario::constant(
-                    vec![rng.uniform_in(-1.0, 1.0), 0.0],
-                    vec![rng.uniform_in(0.5, 1.5)],
-                )
-            })
-            .collect()
+    // The settings, and the cart as equations for the command line.
+    let exp = Experiment::from_str(
+        include_str!("custom_plant.toml"),
+        "examples/custom_plant.toml",
+        "custom_plant",
+    )?;
+    let opts = TrainOptions {
+        out: runs_root().join(&exp.name),
+        resume: false,
+        force: true,
+        quiet: true,
     };
-    let (train_set, test_set) = (draw(64), draw(200));
-    let mut loss = LossConfig::quadratic(10.0, 0.1, 1e-3);
-    loss.limits.push(StateLimit {
-        state: 1,
-        min: Some(-2.0),
-        max: Some(2.0),
-        weight: 1000.0,
-        margin: 0.0,
-    });
-
-    let spec = ControllerSpec::paper(Variant::Rpb);
-    let untrained = Controller::random(
-        &spec,
-        cart.state_dim(),
-        cart.reference_dim(),
-        &mut Rng::seed_from_u64(1),
-    );
-    let horizon = 150;
-    let options = FitOptions {
-        epochs: 100,
-        batch_size: 8,
-        ..FitOptions::default()
-    };
-    let (trained, curve) = fit(
-        &cart, &cart, &loss, untrained, &train_set, horizon, &options,
-    )
-    .map_err(|d| anyhow::anyhow!("training diverged: {}", d.what))?;
+    let run = train_plant(&exp, &cart, &opts)?;
     println!(
-        "training loss {:.4} → {:.4}",
-        curve[0].total(),
-        curve[curve.len() - 1].total()
+        "trained {} epochs in {:.1} s into {}: best validation loss {:.4} at epoch {}",
+        run.epochs,
+        run.wall_seconds,
+        run.out.display(),
+        run.best_val_loss,
+        run.best_epoch
     );
 
+    // The base controller and the best trained one on the test set, on the Rust plant.
+    let best = Checkpoint::load(&run.out.join("best.json"))?;
+    let test_set = scenario_set(&exp.data, exp.seed, SetKind::Test).map_err(anyhow::Error::msg)?;
     let settings = EvalSettings {
-        target_tolerance: 0.01,
-        time_step: h,
+        target_tolerance: exp.data.target_tolerance,
+        time_step: exp.plant.time_step(),
     };
-    let out = std::path::Path::new("target/custom_plant");
-    std::fs::create_dir_all(out)?;
-    for (name, controller) in [("base", Controller::base()), ("rpb", trained)] {
-        let (m, trs) = evaluate_plant(
+    for (name, controller) in [("base", Controller::base()), ("rpb", best.controller)] {
+        let (m, _) = evaluate_plant(
             &cart,
             &cart,
             &controller,
-            &loss,
+            &exp.loss,
             &test_set,
-            horizon,
-            4 * horizon,
-            5,
+            exp.data.horizon,
+            exp.data.eval_horizon,
+            0,
             &settings,
         );
         // A diverged rollout leaves the statistics undefined: an error, never a number.
@@ -153,11 +135,11 @@ fn main() -> anyhow::Result<()> {
             defined(m.max_extended_tracking_error),
             defined(m.extended_max_abs_delta)
         );
-        let dir = out.join(name);
-        std::fs::create_dir_all(&dir)?;
-        write_metrics(&dir, &m)?;
-        write_signal_rollouts(&dir, "", &cart, h, &loss, &trs, 8)?;
     }
-    println!("wrote {}/base and {}/rpb", out.display(), out.display());
+    println!(
+        "next: rpb eval {0} && rpb compare base {0} && rpb plot {1}",
+        exp.name,
+        runs_root().join(format!("compare_{}", exp.name)).display()
+    );
     Ok(())
 }

@@ -39,8 +39,9 @@ step "a crate that depends on rpb as others would (tests/dependent)"
 # Its own workspace and Cargo.lock, rpb by path without default features, a plant of its own:
 # it builds, trains, and fails unless the loss decreased; its dependency tree has no
 # command-line, plotting, terminal or SDP crates.
-cargo run --release --locked --manifest-path tests/dependent/Cargo.toml \
-    --target-dir target/dependent
+# In the dev profile and the workspace's target/: it reuses the dependencies that .ci/run's
+# `cargo build --no-default-features` built (a release build of its own took 5 minutes).
+cargo run --locked --manifest-path tests/dependent/Cargo.toml --target-dir target
 tree=$(cargo tree --locked -e normal --prefix none --manifest-path tests/dependent/Cargo.toml)
 for crate in clap indicatif plotters console r-src clarabel; do
     if grep -q "^$crate v" <<<"$tree"; then
@@ -50,8 +51,16 @@ for crate in clap indicatif plotters console r-src clarabel; do
     fi
 done
 
-step "the generic-plant example (examples/custom_plant.rs), run so that it keeps working"
-cargo run --release --locked --example custom_plant
+step "the generic-plant example (examples/custom_plant.rs), then the command line on its run folder"
+# Into a folder of its own: the run folder it writes (runs/custom_plant by default) is then
+# evaluated, compared with the base controller and drawn by the command line, as it says.
+example_runs="$PWD/target/example-runs"
+rm -rf "$example_runs"
+RPB_RUNS="$example_runs" cargo run --release --locked --example custom_plant
+RPB_RUNS="$example_runs" target/release/rpb eval custom_plant
+RPB_RUNS="$example_runs" target/release/rpb compare base custom_plant
+RPB_RUNS="$example_runs" target/release/rpb plot "$example_runs/compare_custom_plant"
+test -s "$example_runs/compare_custom_plant/compare.svg" && test -s "$example_runs/compare_custom_plant/delta.svg"
 
 step "the Python package (python/): built into a fresh venv (python/.venv-test), then pytest"
 # Against the binary the tests above built (the same release profile).

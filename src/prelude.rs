@@ -60,6 +60,8 @@ pub use crate::experiment::config::{Experiment, Overrides};
 pub use crate::experiment::eval::{EvalSettings, Metrics, evaluate_plant};
 pub use crate::experiment::io::{Checkpoint, read_config};
 pub use crate::experiment::scenario::{SetKind, scenario_set};
-pub use crate::experiment::train::{FitOptions, TrainOptions, TrainReport, fit, train};
+pub use crate::experiment::train::{
+    FitOptions, TrainOptions, TrainReport, fit, train, train_plant,
+};
 #[cfg(feature = "certify")]
 pub use crate::report::certify::{Certificate, Request, certify_run, test_references};

@@ -26,7 +26,7 @@ pub mod step;
 pub use fit::{FitOptions, fit};
 pub use observe::EpochProgress;
 
-use crate::core::plant::BuiltinPlant;
+use crate::core::plant::{BuiltinPlant, Plant};
 use crate::core::rollout::Scenario;
 use crate::experiment::budget;
 use crate::experiment::config::Experiment;
@@ -152,7 +152,63 @@ pub fn train_watched(
     opts: &TrainOptions,
     watcher: &mut dyn FnMut(&EpochProgress) -> Result<()>,
 ) -> Result<TrainReport> {
+    train_on::<BuiltinPlant>(exp, None, opts, watcher)
+}
+
+/// [`train`] on a plant of the program's own (a [`GenericPlant`](crate::core::plant::GenericPlant)
+/// through [`Derived`](crate::core::plant::Derived), or any [`Plant`]) with `exp`'s data,
+/// loss and training settings, into a run folder that `rpb eval`, `rpb compare` and
+/// `rpb plot` read like any other. Those commands rebuild the plant from the run's
+/// config.toml, so `exp`'s `[plant]` must describe the same plant (as equations, say): before
+/// training, the two are stepped from every state of the base controller's rollouts of the
+/// training set, and a difference above [`TWIN_TOLERANCE`] (relative) in any component of
+/// x⁺, v⁺ or the output is an input error naming the first one. A plant family and
+/// `[true_plant]` are refused (the plant is trained as given).
+///
+/// # Example
+///
+/// ```
+/// use rpb::prelude::*;
+///
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// # let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+/// let exp = Experiment::from_str_with(text, "quick.toml", "quick", &Overrides { epochs: Some(1), ..Overrides::default() })?;
+/// // Here the "own" plant is the config's; in practice it is a type of the program's.
+/// let own = exp.plant.clone();
+/// let dir = tempfile::tempdir()?;
+/// let opts = TrainOptions { out: dir.path().join("quick"), resume: false, force: false, quiet: true };
+/// let report = train_plant(&exp, &own, &opts)?;
+/// assert_eq!(report.epochs, 1);
+/// # Ok(())
+/// # }
+/// ```
+pub fn train_plant<P: Plant>(
+    exp: &Experiment,
+    plant: &P,
+    opts: &TrainOptions,
+) -> Result<TrainReport> {
+    train_on(exp, Some(plant), opts, &mut |_| Ok(()))
+}
+
+/// The largest relative difference ([`train_plant`]) between a plant of the program's own
+/// and the config's description of it: rounding differences (another order of the same
+/// operations) stay far below it.
+pub const TWIN_TOLERANCE: f64 = 1e-9;
+
+/// [`train_watched`] on the config's plant (`own` = None) or on a plant of the program's own.
+fn train_on<P: Plant>(
+    exp: &Experiment,
+    own: Option<&P>,
+    opts: &TrainOptions,
+    watcher: &mut dyn FnMut(&EpochProgress) -> Result<()>,
+) -> Result<TrainReport> {
     budget::training(exp, rayon::current_num_threads()).check(memory_limit(), "training")?;
+    let train_set = scenarios(exp, SetKind::Train)?;
+    let val_set = scenarios(exp, SetKind::Validation)?;
+    let twin = match own {
+        Some(plant) => Some(check_twin(exp, plant, &train_set)?),
+        None => None,
+    };
     let out = open_run_folder(opts)?;
     Provenance::now("run")
         .config(exp, None)
@@ -169,10 +225,14 @@ pub fn train_watched(
                 .map(|_| "[true_plant] of the config"),
         )
         .write_into(out.path())?;
-    let train_set = scenarios(exp, SetKind::Train)?;
-    let val_set = scenarios(exp, SetKind::Validation)?;
     let bar = Bar::new(exp.training.epochs, opts.quiet);
     let mut log = Log::open(&out.file(run::LOG), bar.clone(), opts.quiet)?;
+    if let Some(worst) = twin {
+        log.line(&format!(
+            "trained on a plant of the program's own; the config's [plant] ({}) describes it to {worst:.1e} (relative) on the training set's base rollouts",
+            exp.plant.kind()
+        ))?;
+    }
     let mut folder = RunFolder {
         exp,
         out,
@@ -189,7 +249,7 @@ pub fn train_watched(
         bar: &bar,
         watch: &mut watch,
     };
-    let result = run_epochs(exp, opts.resume, sets, &mut folder, observers);
+    let result = run_epochs(exp, own, opts.resume, sets, &mut folder, observers);
     bar.finish();
     let RunFolder { out, saved, .. } = folder;
     match result {
@@ -258,16 +318,21 @@ struct Observers<'a, 'w> {
     watch: &'a mut Watch<'w>,
 }
 
-/// The problem of `exp`, its start (fresh or resumed), then the executor's epochs. Returns
-/// the final state; a divergence is [`Error::Diverged`].
-fn run_epochs(
+/// The problem of `exp` (on the config's plant, or on the program's own), its start (fresh
+/// or resumed), then the executor's epochs. Returns the final state; a divergence is
+/// [`Error::Diverged`].
+fn run_epochs<P: Plant>(
     exp: &Experiment,
+    own: Option<&P>,
     resume: bool,
     sets: Sets<'_>,
     folder: &mut RunFolder<'_>,
     observers: Observers<'_, '_>,
 ) -> Result<State> {
-    let Observers { log, bar, watch } = observers;
+    if let Some(plant) = own {
+        let problem = problem(exp, plant, plant, sets, None);
+        return run_problem(exp, resume, &problem, folder, observers);
+    }
     // The plant the rollouts run on: the true plant if the config trains against it, else
     // the nominal one (the same object as the controller's model, so that the rollout
     // evaluates the step once).
@@ -282,9 +347,24 @@ fn run_epochs(
             f.draw(&exp.plant, exp.seed, epoch, step)
         }
     });
-    let problem = Problem {
+    let family = draw
+        .as_ref()
+        .map(|d| d as &(dyn Fn(usize, usize) -> BuiltinPlant + Sync));
+    let problem = problem(exp, plant, &exp.plant, sets, family);
+    run_problem(exp, resume, &problem, folder, observers)
+}
+
+/// What a run of `exp` trains on, with `plant` and `model`.
+fn problem<'a, P: Plant, M: Plant>(
+    exp: &'a Experiment,
+    plant: &'a P,
+    model: &'a M,
+    sets: Sets<'a>,
+    family: Option<&'a (dyn Fn(usize, usize) -> P + Sync)>,
+) -> Problem<'a, P, M> {
+    Problem {
         plant,
-        model: &exp.plant,
+        model,
         loss: &exp.loss,
         train_set: sets.train,
         validation: Some(sets.validation),
@@ -298,12 +378,22 @@ fn run_epochs(
         } else {
             Visit::InOrder
         },
-        family: draw
-            .as_ref()
-            .map(|d| d as &(dyn Fn(usize, usize) -> BuiltinPlant + Sync)),
-    };
+        family,
+    }
+}
+
+/// The start (fresh or resumed), then the executor's epochs, with the run's observers and
+/// checkpoints.
+fn run_problem<P: Plant, M: Plant>(
+    exp: &Experiment,
+    resume: bool,
+    problem: &Problem<'_, P, M>,
+    folder: &mut RunFolder<'_>,
+    observers: Observers<'_, '_>,
+) -> Result<State> {
+    let Observers { log, bar, watch } = observers;
     let header = loss_curve_columns(&exp.loss.term_names());
-    let mut state = start(exp, resume, &problem, folder, &header, log)?;
+    let mut state = start(exp, resume, problem, folder, &header, log)?;
     let mut curve = LossCurve::open(
         &folder.out.file(run::LOSS_CURVE),
         &header,
@@ -312,7 +402,7 @@ fn run_epochs(
     bar.set(state.epoch, None);
     let mut progress = Progress { bar: bar.clone() };
     let mut executor = Executor {
-        problem: &problem,
+        problem,
         observers: vec![watch, &mut progress, &mut curve, log],
         checkpoints: Some(folder),
     };
@@ -327,12 +417,82 @@ fn run_epochs(
     }
 }
 
+/// [`train_plant`]'s check that the config's plant is the program's: both stepped from every
+/// state of the base controller's rollouts (δ = 0) of `set` on `own`, at the training
+/// horizon. Returns the largest relative difference; above [`TWIN_TOLERANCE`], or with other
+/// dimensions, tracked components or velocities, an input error.
+fn check_twin<P: Plant>(exp: &Experiment, own: &P, set: &[Scenario]) -> Result<f64> {
+    let fix = "describe the same plant in the config's [plant] (e.g. as equations), or train it with `fit`, which needs no config";
+    if exp.training.plant_family.is_some() || exp.true_plant.is_some() {
+        return Err(Error::input(
+            "a plant of the program's own is trained as given: the config's plant family or [true_plant] would not apply to it",
+            "remove [training.plant_family] and [true_plant] from the config",
+        ));
+    }
+    let cfg = &exp.plant;
+    let dims = |p: &dyn Plant| (p.state_dim(), p.controller_dim(), p.reference_dim());
+    if dims(own) != dims(cfg)
+        || own.tracked() != cfg.tracked()
+        || own.velocities() != cfg.velocities()
+    {
+        return Err(Error::input(
+            format!(
+                "the config's [plant] is not the program's plant: (states, controller states, references) {:?} against the program's {:?}, tracked {:?} against {:?}, velocities {:?} against {:?}",
+                dims(cfg),
+                dims(own),
+                cfg.tracked(),
+                own.tracked(),
+                cfg.velocities(),
+                own.velocities()
+            ),
+            fix,
+        ));
+    }
+    let (n, m, p) = dims(own);
+    let delta = vec![0.0; p];
+    let (mut xa, mut va, mut xb, mut vb) = (vec![0.0; n], vec![0.0; m], vec![0.0; n], vec![0.0; m]);
+    let (mut ya, mut yb) = (vec![0.0; p], vec![0.0; p]);
+    let mut worst = 0.0f64;
+    for (k, sc) in set.iter().enumerate() {
+        let (mut x, mut v) = (sc.x0.clone(), vec![0.0; m]);
+        for t in 0..exp.data.horizon {
+            let r = sc.reference_at(t);
+            own.step(&x, &v, &delta, r, &mut xa, &mut va);
+            cfg.step(&x, &v, &delta, r, &mut xb, &mut vb);
+            own.output(&x, &mut ya);
+            cfg.output(&x, &mut yb);
+            let pairs = [("x⁺", &xa, &xb), ("v⁺", &va, &vb), ("y", &ya, &yb)];
+            for (what, a, b) in pairs {
+                for (i, (a, b)) in a.iter().zip(b.iter()).enumerate() {
+                    let rel = (a - b).abs() / a.abs().max(b.abs()).max(1.0);
+                    // A NaN (a non-finite step) fails too.
+                    if rel.is_nan() || rel > TWIN_TOLERANCE {
+                        return Err(Error::input(
+                            format!(
+                                "the config's [plant] is not the program's plant: {what}[{i}] is {b:e} by the config and {a:e} by the program (training scenario {k}, step {t})"
+                            ),
+                            fix,
+                        ));
+                    }
+                    worst = worst.max(rel);
+                }
+            }
+            x.clone_from(&xa);
+            v.clone_from(&va);
+            if let Some(w) = sc.disturbance_at(t + 1) {
+                x.iter_mut().zip(w).for_each(|(x, w)| *x += w);
+            }
+        }
+    }
+    Ok(worst)
+}
+
 /// The state to start from: a resumed run's (its curve cut back to its checkpoint), or a
 /// fresh controller; then the run's config.toml and its first lines in the log.
-fn start(
+fn start<P: Plant, M: Plant>(
     exp: &Experiment,
     resume: bool,
-    problem: &Problem<'_, BuiltinPlant, BuiltinPlant>,
+    problem: &Problem<'_, P, M>,
     folder: &mut RunFolder<'_>,
     curve_header: &[String],
     log: &mut Log,
@@ -446,4 +606,89 @@ fn open_run_folder(opts: &TrainOptions) -> Result<OutputDir> {
         ));
     }
     Ok(dir)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiment::config::Overrides;
+    use crate::experiment::config::overrides::Set;
+
+    fn quick(sets: &[&str]) -> Experiment {
+        let text = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quick.toml"));
+        let overrides = Overrides {
+            epochs: Some(2),
+            sets: sets.iter().map(|s| Set::parse(s).unwrap()).collect(),
+            ..Overrides::default()
+        };
+        Experiment::from_str_with(text, "quick.toml", "quick", &overrides).unwrap()
+    }
+
+    fn opts(dir: &std::path::Path) -> TrainOptions {
+        TrainOptions {
+            out: dir.join("run"),
+            resume: false,
+            force: false,
+            quiet: true,
+        }
+    }
+
+    /// The config's own plant passes the check and trains the config's run to the bit.
+    #[test]
+    fn the_configs_own_plant_trains_the_same_run() {
+        let exp = quick(&[]);
+        let dir = tempfile::tempdir().unwrap();
+        let own = train_plant(&exp, &exp.plant.clone(), &opts(dir.path())).unwrap();
+        let cli = train(
+            &exp,
+            &TrainOptions {
+                out: dir.path().join("cli"),
+                ..opts(dir.path())
+            },
+        )
+        .unwrap();
+        // Everything but the wall-clock time the run took.
+        let read = |p: &std::path::Path| {
+            let text = std::fs::read_to_string(p.join(run::BEST)).unwrap();
+            let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+            v.as_object_mut().unwrap().remove("wall_seconds").unwrap();
+            v
+        };
+        assert_eq!(read(&own.out), read(&cli.out));
+        let log = std::fs::read_to_string(own.out.join(run::LOG)).unwrap();
+        assert!(log.contains("a plant of the program's own"), "{log}");
+    }
+
+    /// Another mass: the config does not describe the plant, refused before anything is written.
+    #[test]
+    fn a_config_that_describes_another_plant_is_refused() {
+        let exp = quick(&[]);
+        let heavier = quick(&["plant.mass=1.1"]);
+        let dir = tempfile::tempdir().unwrap();
+        let err = train_plant(&exp, &heavier.plant, &opts(dir.path()))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("is not the program's plant: x⁺["), "{err}");
+        assert!(!dir.path().join("run").exists());
+        // Other dimensions: a single robot against the config's two.
+        let one = quick(&["plant.agents=1", "data.initial_positions=[[1.0, 1.0]]"]);
+        let err = train_plant(&exp, &one.plant, &opts(dir.path()))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("(states, controller states, references)"),
+            "{err}"
+        );
+    }
+
+    /// A plant family would not apply to the program's plant: refused.
+    #[test]
+    fn a_plant_family_is_refused() {
+        let exp = quick(&["training.plant_family.mass_change=[-0.1, 0.1]"]);
+        let dir = tempfile::tempdir().unwrap();
+        let err = train_plant(&exp, &exp.plant.clone(), &opts(dir.path()))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("plant family"), "{err}");
+    }
 }
