@@ -921,15 +921,15 @@ fn plot_signal_compare(dir: &Path, labels: Vec<String>, job: &Job) -> Result<Vec
 fn plot_loss_file(path: &Path, job: &Job) -> Result<Vec<PathBuf>> {
     let curve = read_loss_curve(path)?;
     let file = job.file(figures::LOSS_CURVE);
-    let title = format!(
-        "{}\n{} of {}",
-        "training and validation loss",
+    // The second line of the title (the first is the figure's own: its scale decides it).
+    let caption = format!(
+        "{} of {}",
         path.file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default(),
         source_name(path)
     );
-    draw_loss_figure(&file, &curve, &title)?;
+    draw_loss_figure(&file, &curve, &caption)?;
     Ok(vec![file])
 }
 

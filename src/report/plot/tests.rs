@@ -211,6 +211,10 @@ fn run_folder_gives_log_scale_loss_curve_and_eval_figures() {
     ] {
         assert!(svg.contains(label), "missing {label:?}");
     }
+    // The caption is a line of its own, after the title.
+    assert!(svg.contains("loss_curve.csv of "), "no caption");
+    // The title once (an earlier caption repeated it, joined to the file name).
+    assert_eq!(svg.matches("training and validation loss").count(), 1);
     // The last flagged row is the overall best.
     assert!(svg.contains("best: epoch 17"));
     assert!(
