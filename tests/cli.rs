@@ -2,7 +2,7 @@
 //! train → eval → compare, the error messages and exit codes of bad input, thread-count
 //! independence, resume = uninterrupted run, checkpoint round trip, divergence handling.
 
-mod common;
+use crate::common;
 
 use common::{Sandbox, code, stderr, stdout};
 use std::path::{Path, PathBuf};

@@ -4,7 +4,7 @@
 //! afterwards: rpb deletes or replaces only what it wrote, a run killed at any instant
 //! leaves nothing or a complete run, and a non-finite number is an error, never a metric.
 
-mod common;
+use crate::common;
 
 use common::{Sandbox, code, stderr};
 use std::collections::BTreeMap;

@@ -5,7 +5,7 @@
 //! metrics.json key must be documented and every documented one written by some plant, and
 //! the document's formula for row t = 0 of the trajectories must reproduce the file.
 
-mod common;
+use crate::common;
 
 use common::Sandbox;
 use std::collections::BTreeSet;

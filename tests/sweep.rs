@@ -2,7 +2,7 @@
 //! a half-done sweep resumes to the same runs, `compare` aggregates over seeds on one test
 //! set, `--set` and `--grid` keys are checked like config keys.
 
-mod common;
+use crate::common;
 
 use common::{Sandbox, stdout};
 use std::path::Path;

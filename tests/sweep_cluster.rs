@@ -4,7 +4,7 @@
 //! the same command (for every `--task`); another plan in the same folder is refused naming
 //! the difference; the Slurm scripts run from anywhere and chain `rpb compare`.
 
-mod common;
+use crate::common;
 
 use common::{Sandbox, code, stderr, stdout};
 use std::path::Path;
