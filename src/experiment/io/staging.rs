@@ -577,6 +577,13 @@ impl OutputDir {
         Ok(self.target.clone())
     }
 
+    /// What a kill leaves: the staging folder as it is (a killed rpb runs no clean-up), its
+    /// lock released.
+    #[cfg(test)]
+    pub(crate) fn killed(mut self) {
+        self.finished = true;
+    }
+
     /// Abandons the staged results (the target stays as it was).
     pub(crate) fn discard(mut self) {
         if self.current != self.target && read_marker(&self.current).is_some() {
@@ -683,8 +690,14 @@ mod tests {
     fn output_dir_refuses_then_replaces_only_when_committed() {
         let tmp = tempfile::tempdir().unwrap();
         let target = tmp.path().join("run");
+        // metrics.json as rpb writes it (its content is checked), tagged.
+        let metrics = |tag: &str| {
+            format!(
+                "{{\"scenarios\": 1, \"horizon\": 1, \"eval_horizon\": 1, \"mean_loss\": 0.0, \"tag\": \"{tag}\"}}"
+            )
+        };
         let d = OutputDir::create(&target, false, OutputKind::Evaluation).unwrap();
-        std::fs::write(d.file("metrics.json"), "good").unwrap();
+        std::fs::write(d.file("metrics.json"), metrics("good")).unwrap();
         // Staged: the target does not exist before the commit.
         assert!(!target.exists());
         d.commit().unwrap();
@@ -694,16 +707,16 @@ mod tests {
         assert_eq!(err.exit_code(), 2);
         assert!(err.to_string().contains("--force"));
         let d = OutputDir::create(&target, true, OutputKind::Evaluation).unwrap();
-        std::fs::write(d.file("metrics.json"), "new").unwrap();
+        std::fs::write(d.file("metrics.json"), metrics("new")).unwrap();
         // Before commit the old result is intact.
         assert_eq!(
             std::fs::read_to_string(target.join("metrics.json")).unwrap(),
-            "good"
+            metrics("good")
         );
         d.commit().unwrap();
         assert_eq!(
             std::fs::read_to_string(target.join("metrics.json")).unwrap(),
-            "new"
+            metrics("new")
         );
         // Nothing else is left next to it.
         assert_eq!(listing(tmp.path()), ["run"]);
@@ -782,7 +795,7 @@ mod tests {
         );
         // Killed while the new results were written: the old folder stays, the staging goes.
         let d = make("half");
-        drop(d);
+        d.killed();
         assert_eq!(listing(tmp.path()).len(), 2);
         let lock = WriteLock::take(&target).unwrap();
         repair(&target, OutputKind::Evaluation, &lock).unwrap();
@@ -795,7 +808,7 @@ mod tests {
         // Killed after moving the old folder aside, before the new one was sealed: restored.
         let d = make("lost");
         std::fs::rename(&target, hidden_sibling(&target, "old")).unwrap();
-        drop(d);
+        d.killed();
         let lock = WriteLock::take(&target).unwrap();
         repair(&target, OutputKind::Evaluation, &lock).unwrap();
         drop(lock);
