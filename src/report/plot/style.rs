@@ -1,5 +1,6 @@
 //! Drawing helpers shared by every figure: canvas, colours, axes, legends, number formats.
 
+use crate::experiment::io::provenance::Provenance;
 use anyhow::Result;
 use plotters::coord::Shift;
 use plotters::coord::ranged1d::ValueFormatter;
@@ -120,6 +121,13 @@ pub(crate) fn draw_error(file: &Path, e: anyhow::Error) -> anyhow::Error {
     anyhow::Error::new(DrawError(format!("drawing {}: {e:#}", file.display())))
 }
 
+/// `text` with the characters XML gives a meaning escaped.
+fn xml_text(text: &str) -> String {
+    text.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+}
+
 /// Writes an SVG atomically, marked as rpb's; an existing file of that name is replaced only
 /// if it is one of rpb's figures.
 pub(crate) fn write_svg(file: &Path, mut svg: String) -> Result<()> {
@@ -133,9 +141,17 @@ pub(crate) fn write_svg(file: &Path, mut svg: String) -> Result<()> {
         );
     }
     if let Some(end) = svg.find('>') {
+        // rpb's mark, then what drew the figure: a line a viewer shows as the description,
+        // and the full provenance record (version, commit, command, date) as JSON.
+        let record = Provenance::now("figure");
         svg.insert_str(
             end + 1,
-            &format!("\n{}", crate::experiment::io::schema::SVG_MARK),
+            &format!(
+                "\n{}\n<desc>{}</desc>\n<metadata id=\"rpb-provenance\">{}</metadata>",
+                crate::experiment::io::schema::SVG_MARK,
+                xml_text(&record.short()),
+                xml_text(&record.to_json())
+            ),
         );
     }
     crate::experiment::io::write_atomic(file, svg.as_bytes())

@@ -211,6 +211,17 @@ fn run_folder_gives_log_scale_loss_curve_and_eval_figures() {
     ] {
         assert!(svg.contains(label), "missing {label:?}");
     }
+    // What drew it: version, commit and command, as the other outputs' provenance.
+    assert!(
+        svg.contains(
+            "<metadata id=\"rpb-provenance\">{\"format\":\"rpb-provenance\",\"output\":\"figure\""
+        ),
+        "no provenance"
+    );
+    assert!(
+        svg.contains(&format!("<desc>rpb {}", env!("CARGO_PKG_VERSION"))),
+        "no description"
+    );
     // The caption is a line of its own, after the title.
     assert!(svg.contains("loss_curve.csv of "), "no caption");
     // The title once (an earlier caption repeated it, joined to the file name).
