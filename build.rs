@@ -29,8 +29,14 @@ fn main() {
                 let mut watched = vec![PathBuf::from(dir).join("HEAD")];
                 if let Some(common) = git(&["rev-parse", "--git-common-dir"]) {
                     let common = PathBuf::from(common);
-                    // The folder, so that a branch ref written loose after being packed is seen.
-                    watched.push(common.join("refs").join("heads"));
+                    // The checked-out branch's own ref when it is a loose file, so that a
+                    // commit on another branch (or worktree) does not rebuild rpb; else the
+                    // folder, so that the branch's ref written loose after being packed is seen.
+                    let branch = git(&["symbolic-ref", "-q", "HEAD"]).map(|r| common.join(r));
+                    match branch {
+                        Some(r) if r.is_file() => watched.push(r),
+                        _ => watched.push(common.join("refs").join("heads")),
+                    }
                     watched.push(common.join("packed-refs"));
                 }
                 for path in watched.iter().filter(|p| p.exists()) {
