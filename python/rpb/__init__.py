@@ -283,7 +283,8 @@ def evaluate(run, *, scenarios: Optional[int] = None, horizon: Optional[int] = N
     mismatch      a true plant that differs from the model, e.g. "mass=+10%,b2=-30%"
     trajectories  return the first K rollouts too, under "trajectories": a dict of arrays
                   (K, T, dim) with T = the extended horizon: states (n), controller_states,
-                  outputs (p), references (p), delta (p), w_hat (n) — eval's trajectories
+                  outputs (p), references (p), delta (p), w_hat (n) — eval's trajectories —
+                  and inputs (m), the base controller's u_t
 
     Returns the numbers of metrics.json (a dict; `.to_pandas()` gives a one-row frame) and
     "checkpoint", the file evaluated.
@@ -343,7 +344,10 @@ class Controller:
         Returns numpy arrays: states (B, T, n), controller_states (B, T, base-controller
         dim), outputs (B, T, p) (the tracked outputs y_t), references (B, T, p), delta
         (B, T, p) (the offset added to the reference), w_hat (B, T, n) (the reconstructed
-        disturbance) and loss (B,) (each rollout's loss, mean over the horizon).
+        disturbance), inputs (B, T, m) (the base controller's input u_t, with which the step
+        from t moves the state: the robots' forces, the pendulum's torques, a linear or an
+        equations plant's u; m = 0 for a plant that does not report it) and loss (B,) (each
+        rollout's loss, mean over the horizon).
         """
         h = self.horizon if horizon is None else int(horizon)
         x = _bytes_of("x0", x0, (2,))

@@ -213,7 +213,8 @@ fn load_trained(run: &str) -> Result<(Checkpoint, Experiment, PathBuf, PathBuf)>
 }
 
 /// The arrays of recorded rollouts, each (B, T, dim): states, controller_states, outputs,
-/// references, delta, w_hat.
+/// references, delta, w_hat, and inputs (the base controller's u_t, `Plant::input`; dim 0
+/// for a plant that does not report it).
 fn trajectory_arrays<P: Plant>(plant: &P, trs: &[Trajectory]) -> Vec<(&'static str, Array)> {
     let b = trs.len();
     let t = trs.first().map_or(0, |tr| tr.horizon);
@@ -228,12 +229,17 @@ fn trajectory_arrays<P: Plant>(plant: &P, trs: &[Trajectory]) -> Vec<(&'static s
     let cat = |f: &dyn Fn(&Trajectory) -> &[f64]| -> Vec<f64> {
         trs.iter().flat_map(|tr| f(tr).iter().copied()).collect()
     };
-    let mut y = vec![0.0; nr];
+    let nu = plant.input_dim();
+    let (mut y, mut u) = (vec![0.0; nr], vec![0.0; nu]);
     let mut outputs = Vec::with_capacity(b * t * nr);
+    let mut inputs = Vec::with_capacity(b * t * nu);
     for tr in trs {
         for s in 0..tr.horizon {
             plant.output(tr.x_at(s), &mut y);
             outputs.extend_from_slice(&y);
+            let v = &tr.v[s * nv..(s + 1) * nv];
+            plant.input(tr.x_at(s), v, tr.delta_at(s), tr.r_at(s), &mut u);
+            inputs.extend_from_slice(&u);
         }
     }
     vec![
@@ -246,6 +252,7 @@ fn trajectory_arrays<P: Plant>(plant: &P, trs: &[Trajectory]) -> Vec<(&'static s
         ("references", Array::new(cat(&|tr| &tr.r), vec![b, t, nr])),
         ("delta", Array::new(cat(&|tr| &tr.delta), vec![b, t, nr])),
         ("w_hat", Array::new(cat(&|tr| &tr.w_hat), vec![b, t, nx])),
+        ("inputs", Array::new(inputs, vec![b, t, nu])),
     ]
 }
 

@@ -73,7 +73,7 @@ def test_rollouts_equal_eval_trajectories(runs):
     np.testing.assert_array_equal(out["delta"], d)
     # The trajectories of rpb.evaluate are the same rollouts.
     ev = rpb.evaluate(runs["py"], trajectories=k)["trajectories"]
-    for key in ("states", "controller_states", "outputs", "references", "delta", "w_hat"):
+    for key in ("states", "controller_states", "outputs", "references", "delta", "w_hat", "inputs"):
         np.testing.assert_array_equal(ev[key], out[key], err_msg=key)
     assert out["loss"].shape == (k,) and np.all(np.isfinite(out["loss"]))
 
@@ -87,6 +87,16 @@ def test_rollout_shapes_and_inputs(runs):
     a = ctl.rollout(x0, r, horizon=7)
     assert a["states"].shape == (3, 7, n) and a["delta"].shape == (3, 7, p)
     assert a["outputs"].shape == (3, 7, p) and a["w_hat"].shape == (3, 7, n)
+    # inputs: the force on each robot's axis with which the step from t moves it, by the
+    # paper's robot dynamics (the quick config's plant: h = 0.05, m = k = b = 1, b2 = 0.1).
+    u, x = a["inputs"], a["states"]
+    assert u.shape == (3, 7, p) and np.all(np.isfinite(u)) and np.any(u != 0.0)
+    h, m, k, b, b2 = 0.05, 1.0, 1.0, 1.0, 0.1
+    for i in range(p):
+        pos, vel = x[:, :, 4 * (i // 2) + i % 2], x[:, :, 4 * (i // 2) + i % 2 + 2]
+        vel_next = vel + h * (-k / m * pos - b / m * vel) - h * b2 / m * np.tanh(vel) + h / m * u[:, :, i]
+        np.testing.assert_allclose(x[:, 1:, 4 * (i // 2) + i % 2 + 2], vel_next[:, :-1],
+                                   rtol=1e-12, atol=1e-12, err_msg=f"axis {i}")
     # A constant reference equals the same reference given per step; lists work too.
     b = ctl.rollout(x0.tolist(), np.repeat(r[:, None, :], 7, axis=1), horizon=7)
     np.testing.assert_array_equal(a["states"], b["states"])

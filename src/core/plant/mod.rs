@@ -164,6 +164,18 @@ pub trait Plant: Send + Sync {
         gv: &mut [f64],
         gdelta: &mut [f64],
     );
+    /// Dimension of the input u that the base controller applies to the plant, as
+    /// [`Plant::input`] reports it; 0 (the default) when the plant does not say (a plant
+    /// written as one step function, whose input stays inside it).
+    fn input_dim(&self) -> usize {
+        0
+    }
+    /// The base controller's input uₜ at the point of a [`Plant::step`] (length
+    /// [`Plant::input_dim`]): the u with which that step moves x. Reported only (a rollout's
+    /// `inputs`), never differentiated. The default, for `input_dim` 0, writes nothing.
+    fn input(&self, x: &[f64], v: &[f64], delta: &[f64], r: &[f64], u: &mut [f64]) {
+        let _ = (x, v, delta, r, u);
+    }
     /// Length of what [`Plant::step_recorded`] keeps for [`Plant::step_vjp_recorded`]: values
     /// of the step that its VJP would otherwise recompute (0, the default: nothing).
     fn record_len(&self) -> usize {
@@ -406,6 +418,14 @@ impl Plant for BuiltinPlant {
         gdelta: &mut [f64],
     ) {
         dispatch!(self, p => p.step_vjp(x, v, delta, r, gx_next, gv_next, gx, gv, gdelta))
+    }
+    #[inline]
+    fn input_dim(&self) -> usize {
+        dispatch!(self, p => p.input_dim())
+    }
+    #[inline]
+    fn input(&self, x: &[f64], v: &[f64], delta: &[f64], r: &[f64], u: &mut [f64]) {
+        dispatch!(self, p => p.input(x, v, delta, r, u))
     }
     #[inline]
     fn record_len(&self) -> usize {

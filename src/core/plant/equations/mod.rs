@@ -93,6 +93,8 @@ pub struct EquationsPlant {
     u_op: Vec<f64>,
     /// (x, v, δ, r) ↦ (x⁺, v⁺).
     step: Tape,
+    /// (x, v, δ, r) ↦ u (reported only: [`Plant::input`]).
+    input: Tape,
     /// x ↦ y.
     output: Tape,
     tracked: Vec<usize>,
@@ -185,6 +187,7 @@ impl EquationsPlant {
             u_op: options.u_op.clone().unwrap_or_else(|| vec![0.0; m]),
             x_op,
             step: Graph::new(1).compile(&[]),
+            input: Graph::new(1).compile(&[]),
             output: Graph::new(1).compile(&[]),
             tracked: model.output_states().unwrap_or_default(),
             velocities: options.velocities.clone(),
@@ -243,6 +246,7 @@ impl EquationsPlant {
             };
         }
         plant.step = plant.build_step();
+        plant.input = plant.build_input();
         plant.check_base_loop()?;
         Ok(plant)
     }
@@ -258,6 +262,7 @@ impl EquationsPlant {
         }
         p.output = p.build_output();
         p.step = p.build_step();
+        p.input = p.build_input();
         p
     }
 
@@ -319,7 +324,10 @@ impl EquationsPlant {
         g.compile(&xn)
     }
 
-    fn build_step(&self) -> Tape {
+    /// The graph of the base law on the step's inputs (x, v, δ, r): it and the ids of x, v⁺
+    /// and u. [`Self::build_step`] continues it with the model's step; [`Self::build_input`]
+    /// stops at u.
+    fn lower_law(&self) -> (Graph, Vec<Id>, Vec<Id>, Vec<Id>) {
         let model = &self.model;
         let (n, p) = (model.state_dim(), model.output_dim());
         let nv = self.controller_dim();
@@ -384,11 +392,24 @@ impl EquationsPlant {
                 (c.next, c.inputs)
             }
         };
-        let xn = model
+        (g, x, vn, u)
+    }
+
+    /// (x, v, δ, r) ↦ (x⁺, v⁺).
+    fn build_step(&self) -> Tape {
+        let (mut g, x, vn, u) = self.lower_law();
+        let xn = self
+            .model
             .lower_step(&mut g, &self.params, self.h, &x, &u)
             .expect("a resolved model lowers");
         let outs: Vec<Id> = xn.into_iter().chain(vn).collect();
         g.compile(&outs)
+    }
+
+    /// (x, v, δ, r) ↦ u, the input the step applies.
+    fn build_input(&self) -> Tape {
+        let (g, _, _, u) = self.lower_law();
+        g.compile(&u)
     }
 
     /// ∂(outputs)/∂(inputs) of a tape at one point, by one reverse sweep per output.
@@ -683,6 +704,22 @@ impl Plant for EquationsPlant {
     #[inline]
     fn output_vjp(&self, x: &[f64], gy: &[f64], gx: &mut [f64]) {
         self.output_vjp_lanes::<1>(lanes(x), lanes(gy), lanes_mut(gx));
+    }
+
+    /// The model's `inputs`, as the base law gives them.
+    fn input_dim(&self) -> usize {
+        self.model.input_dim()
+    }
+
+    fn input(&self, x: &[f64], v: &[f64], delta: &[f64], r: &[f64], u: &mut [f64]) {
+        let tape = &self.input;
+        with_scratch::<1, _>(tape.slots(), |vals, _| {
+            load_inputs(vals, [lanes(x), lanes(v), lanes(delta), lanes(r)]);
+            tape.forward(vals);
+            for (d, &o) in u.iter_mut().zip(tape.outputs()) {
+                *d = vals[o as usize][0];
+            }
+        });
     }
 
     #[inline]

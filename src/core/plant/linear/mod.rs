@@ -448,6 +448,23 @@ impl Plant for LinearPlant {
         gemv_rm_t(gx, &self.c_rm, gy);
     }
 
+    /// u = −K x − K_i v⁺, v⁺ = v + (r + δ − C x): what the step's x⁺ = A x + B u applies.
+    fn input_dim(&self) -> usize {
+        self.k.rows()
+    }
+
+    fn input(&self, x: &[f64], v: &[f64], delta: &[f64], r: &[f64], u: &mut [f64]) {
+        let p = self.c.rows();
+        let mut y = vec![0.0; p];
+        gemv_cm_set(&mut y, &self.c_cm, x);
+        let v_next: Vec<f64> = (0..p).map(|i| v[i] + (r[i] + delta[i] - y[i])).collect();
+        for (j, uj) in u.iter_mut().enumerate().take(self.k.rows()) {
+            let kx: f64 = (0..x.len()).map(|l| self.k[(j, l)] * x[l]).sum();
+            let kv: f64 = (0..p).map(|l| self.k_i[(j, l)] * v_next[l]).sum();
+            *uj = -kx - kv;
+        }
+    }
+
     #[inline]
     fn step(
         &self,

@@ -462,6 +462,20 @@ impl Plant for Pendulums {
         self.step_vjp_impl(x, None, gx_next, gv_next, gx, gv, gdelta);
     }
 
+    /// The torque on each link, τ = −k_p θ − k_d ω − k_i v⁺.
+    fn input_dim(&self) -> usize {
+        self.links
+    }
+
+    fn input(&self, x: &[f64], v: &[f64], delta: &[f64], r: &[f64], u: &mut [f64]) {
+        let LinkGains { kp, kd, ki } = self.gains;
+        for (i, tau) in u.iter_mut().enumerate().take(self.links) {
+            let (theta, omega) = (x[2 * i], x[2 * i + 1]);
+            let vn = v[i] + (r[i] + delta[i] - theta);
+            *tau = -kp * theta - kd * omega - ki * vn;
+        }
+    }
+
     /// cos θ of every link (the VJP's derivative of sin θ).
     fn record_len(&self) -> usize {
         self.links

@@ -292,6 +292,25 @@ impl Plant for Robots {
         );
     }
 
+    /// The force on each robot's axes, u = −(K_p x + K_i v⁺) (the step's velocity update
+    /// adds (h/m)·u): the paper's F with the sign with which it enters the dynamics.
+    fn input_dim(&self) -> usize {
+        2 * self.agents
+    }
+
+    fn input(&self, x: &[f64], v: &[f64], delta: &[f64], r: &[f64], u: &mut [f64]) {
+        let nr = 2 * self.agents;
+        let v_next: Vec<f64> = (0..nr)
+            .map(|i| v[i] + (r[i] + delta[i] - x[4 * (i / 2) + i % 2]))
+            .collect();
+        let (nx, kp, ki) = (x.len(), &self.kp_cm, &self.ki_cm);
+        for (i, ui) in u.iter_mut().enumerate().take(nr) {
+            let f: f64 = (0..nx).map(|j| kp[j * nr + i] * x[j]).sum::<f64>()
+                + (0..nr).map(|j| ki[j * nr + i] * v_next[j]).sum::<f64>();
+            *ui = -f;
+        }
+    }
+
     /// tanh(q) of every axis: the drag term's, reused by the VJP (its derivative 1 − tanh²).
     fn record_len(&self) -> usize {
         2 * self.agents

@@ -365,6 +365,79 @@ fn the_corridor_as_equations_is_the_corridor() {
     }
 }
 
+/// `Plant::input` is the u that each kind's step applies: x⁺ recomputed from the reported u
+/// by the kind's own dynamics equals the step's x⁺ (to rounding), for the robots, the
+/// pendulum, a linear plant and the robots written as equations (whose u equals the
+/// robots').
+#[test]
+fn every_kind_reports_the_input_its_step_applies() {
+    use crate::core::plant::robots::RobotPhysics;
+    use crate::core::rng::Rng;
+    let mut rng = Rng::seed_from_u64(3);
+    let mut random = |n: usize| -> Vec<f64> { (0..n).map(|_| rng.normal()).collect() };
+    let close = |a: f64, b: f64, what: &str| {
+        assert!(
+            (a - b).abs() <= 1e-12 * (1.0 + b.abs()),
+            "{what}: {a} against {b}"
+        );
+    };
+    let eq = config("corridor_equations");
+    for name in ["corridor", "pendulum", "linear"] {
+        let plant = config(name).plant;
+        let (nx, nv, nr, nu) = (
+            plant.state_dim(),
+            plant.controller_dim(),
+            plant.reference_dim(),
+            plant.input_dim(),
+        );
+        assert!(nu > 0, "{name}: no input");
+        for _ in 0..20 {
+            let (x, v, d, r) = (random(nx), random(nv), random(nr), random(nr));
+            let (mut xn, mut vn, mut u) = (vec![0.0; nx], vec![0.0; nv], vec![f64::NAN; nu]);
+            plant.step(&x, &v, &d, &r, &mut xn, &mut vn);
+            plant.input(&x, &v, &d, &r, &mut u);
+            match &plant {
+                BuiltinPlant::Robots(_) => {
+                    let RobotPhysics { h, mass, k, b, b2 } = RobotPhysics::PAPER;
+                    for i in 0..nu {
+                        let (p, q) = (x[4 * (i / 2) + i % 2], x[4 * (i / 2) + i % 2 + 2]);
+                        let q_next = q + h * (-k / mass * p - b / mass * q)
+                            - h * b2 / mass * q.tanh()
+                            + h / mass * u[i];
+                        close(xn[4 * (i / 2) + i % 2 + 2], q_next, "robots q⁺");
+                    }
+                    let mut ue = vec![f64::NAN; nu];
+                    assert_eq!(eq.plant.input_dim(), nu);
+                    eq.plant.input(&x, &v, &d, &r, &mut ue);
+                    for (a, b) in ue.iter().zip(&u) {
+                        close(*a, *b, "the corridor as equations: u");
+                    }
+                }
+                BuiltinPlant::Pendulum(pend) => {
+                    let ph = pend.physics();
+                    for i in 0..nu {
+                        let (th, om) = (x[2 * i], x[2 * i + 1]);
+                        let om_next = om
+                            + ph.h
+                                * (-(ph.g / ph.length) * th.sin() - ph.b / ph.inertia() * om
+                                    + u[i] / ph.inertia());
+                        close(xn[2 * i + 1], om_next, "pendulum ω⁺");
+                    }
+                }
+                BuiltinPlant::Linear(lin) => {
+                    let (a, bm) = (lin.a(), lin.b());
+                    for i in 0..nx {
+                        let ax: f64 = (0..nx).map(|j| a[(i, j)] * x[j]).sum();
+                        let bu: f64 = (0..nu).map(|j| bm[(i, j)] * u[j]).sum();
+                        close(xn[i], ax + bu, "linear x⁺");
+                    }
+                }
+                BuiltinPlant::Equations(_) => unreachable!(),
+            }
+        }
+    }
+}
+
 /// The whole closed loop of the corridor (a random rPB controller, the corridor's loss, 13
 /// training scenarios: blocks of 8, 4 and 1) on the robots as equations against the built-in
 /// robots: the same loss to the bit, the gradient to rounding.
