@@ -1728,3 +1728,217 @@ fn eval_of_a_run_being_replaced_waits_for_nobody_and_says_who_writes_it() {
     );
     assert!(!sb.path("run/eval").exists());
 }
+
+/// Issue 23, item 10: a grid value that makes a run folder's name longer than a file name may
+/// be is refused before anything is written, naming the folder and how to shorten it —
+/// before, the sweep wrote sweep.toml and then failed with exit 1 "File name too long (os
+/// error 36)", naming no path. A `--out` whose name leaves no room for rpb's staging folder
+/// beside it is refused the same way.
+#[test]
+fn a_folder_name_too_long_for_the_filesystem_is_refused_before_anything_is_written() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", &quick_with(1));
+    let cfg = cfg.to_str().unwrap();
+    let long = format!("0.00{}1", "0".repeat(300));
+    let o = sb.rpb(&[
+        "sweep",
+        cfg,
+        "--seeds",
+        "1",
+        "--grid",
+        &format!("training.learning_rate={long},0.001"),
+        "--out",
+        "SW",
+    ]);
+    assert_refused(&o, "SW/learning_rate-0.000");
+    assert!(
+        stderr(&o).contains("has 319 bytes, more than the"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(
+        stderr(&o).contains("sweep over shorter values"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!sb.path("SW").exists(), "nothing is written");
+    let names: Vec<String> = std::fs::read_dir(sb.root())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, ["quick.toml"]);
+    let out = "r".repeat(240);
+    let o = sb.rpb(&["train", cfg, "--quiet", "--out", &out]);
+    assert_refused(&o, "has 240 bytes, more than the");
+    assert!(
+        stderr(&o).contains("choose a shorter --out"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+/// Issue 23, item 10: a write that fails (here: the file-size limit, as a full disk would)
+/// names the file, exits 1 and leaves no staging folder behind, for a new evaluation, a new
+/// run and a replacement (`--force`, which keeps the old run) — before, the message was
+/// "File too large (os error 27)" with no path and the staging folder stayed.
+#[test]
+fn a_failed_write_names_its_file_and_leaves_no_staging_folder() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", &quick_with(1));
+    let cfg = cfg.to_str().unwrap();
+    sb.ok(&["train", cfg, "--quiet", "--out", "run"]);
+    let best = sb.read("run/best.json");
+    let limited = |blocks: u32, args: &str| {
+        // `ulimit -f` in 512-byte blocks; SIGXFSZ ignored, so that a write beyond it fails
+        // with EFBIG instead of killing rpb.
+        Command::new("sh")
+            .arg("-c")
+            .arg(format!(
+                "trap '' XFSZ; ulimit -f {blocks}; exec \"$0\" {args}"
+            ))
+            .arg(env!("CARGO_BIN_EXE_rpb"))
+            .current_dir(sb.root())
+            .output()
+            .unwrap()
+    };
+    let hidden = || -> Vec<String> {
+        std::fs::read_dir(sb.root())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with('.'))
+            .collect()
+    };
+    for (blocks, args, file) in [
+        (8, "eval run --scenarios 2 --out ev", "trajectories.csv"),
+        (
+            16,
+            &format!("train {cfg} --quiet --out new") as &str,
+            "best.json",
+        ),
+        (
+            16,
+            &format!("train {cfg} --quiet --out run --force"),
+            "best.json",
+        ),
+    ] {
+        let o = limited(blocks, args);
+        let err = stderr(&o);
+        assert_eq!(code(&o), 1, "{args}: {err}");
+        assert!(
+            err.contains(&format!("/{file}: File too large")),
+            "{args}: {err}"
+        );
+        assert!(err.contains("cannot write "), "{args}: {err}");
+        assert_eq!(hidden(), Vec::<String>::new(), "{args}: {err}");
+    }
+    assert!(!sb.path("ev").exists() && !sb.path("new").exists());
+    assert_eq!(sb.read("run/best.json"), best, "the replaced run is kept");
+}
+
+/// Issue 23, item 10: a plant whose pair (A, B) is not stabilisable (A = 1.1·I, one input
+/// that reaches one state) is refused at plant.A, naming the pair — before, the LQR design's
+/// failure was blamed on base_controller.Q.
+#[test]
+fn a_pair_that_is_not_stabilisable_is_blamed_on_a_and_b() {
+    let sb = Sandbox::new();
+    let mut text = String::new();
+    let mut skipping = false;
+    for line in LINEAR.lines() {
+        if line.starts_with("A = [") {
+            text.push_str("A = [[1.1, 0.0, 0.0, 0.0], [0.0, 1.1, 0.0, 0.0], [0.0, 0.0, 1.1, 0.0], [0.0, 0.0, 0.0, 1.1]]\n");
+            skipping = true;
+            continue;
+        }
+        if skipping {
+            skipping = line != "]";
+            continue;
+        }
+        let line = if line.starts_with("B = ") {
+            "B = [[1.0], [0.0], [0.0], [0.0]]"
+        } else if line.starts_with("C = ") {
+            "C = [[1.0, 0.0, 0.0, 0.0]]"
+        } else {
+            line
+        };
+        text.push_str(line);
+        text.push('\n');
+    }
+    let cfg = sb.write("unstab.toml", &text);
+    let o = sb.rpb(&["train", cfg.to_str().unwrap(), "--quiet"]);
+    assert_refused(
+        &o,
+        "unstab.toml:18:5: plant.A: the pair (A, B) is not stabilisable",
+    );
+    let err = stderr(&o);
+    assert!(err.contains("λ = 1.100000"), "{err}");
+    assert!(err.contains("plant.B is at line 19, column 5"), "{err}");
+    assert!(!err.contains("base_controller.Q"), "{err}");
+}
+
+/// Issue 23, item 10: a folder given with a trailing `/` (in `RPB_RUNS`, in `--out`) is shown
+/// with one separator before what follows — before, "no run under runs// has variant rpb" and
+/// "SW//sbatch.sh".
+#[test]
+fn messages_join_paths_with_one_slash() {
+    let sb = Sandbox::new();
+    let o = sb
+        .command(&["eval", "rpb"])
+        .env("RPB_RUNS", "runs/")
+        .output()
+        .unwrap();
+    assert_refused(&o, "no run under runs/ has variant rpb");
+    assert!(!stderr(&o).contains("//"), "{}", stderr(&o));
+    let cfg = sb.write("quick.toml", &quick_with(1));
+    let o = sb.ok(&[
+        "sweep",
+        cfg.to_str().unwrap(),
+        "--seeds",
+        "1,2",
+        "--out",
+        "SW/",
+        "--emit",
+        "slurm",
+    ]);
+    let printed = format!("{}{}", stdout(&o), stderr(&o));
+    assert!(printed.contains("SW/sbatch.sh"), "{printed}");
+    assert!(!printed.contains("//"), "{printed}");
+    for script in ["SW/sbatch.sh", "SW/compare.sh"] {
+        let text = sb.read(script);
+        assert!(!text.contains("//"), "{script}:\n{text}");
+    }
+}
+
+/// Issue 23, item 11: `--force` replaces a run only if every file in it under one of rpb's
+/// names holds what rpb writes there — before, a user's own controller.json in a run folder
+/// was deleted with the run.
+#[test]
+fn force_keeps_a_users_file_under_an_rpb_name() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", &quick_with(1));
+    let cfg = cfg.to_str().unwrap();
+    sb.ok(&["train", cfg, "--quiet", "--out", "run"]);
+    for (name, mine) in [
+        ("controller.json", "{\"mine\": true}\n"),
+        ("certificate.json", "{\"format\": \"my-own\"}\n"),
+        ("eval/metrics.csv", "my,own\n1,2\n"),
+    ] {
+        if name.starts_with("eval/") {
+            sb.ok(&["eval", "run", "--scenarios", "2"]);
+        }
+        sb.write(&format!("run/{name}"), mine);
+        let o = sb.rpb(&["train", cfg, "--quiet", "--out", "run", "--force"]);
+        assert_refused(&o, name.rsplit('/').next().unwrap());
+        assert!(
+            stderr(&o).contains("whose content is not what rpb writes under that name"),
+            "{}",
+            stderr(&o)
+        );
+        assert!(stderr(&o).contains("move"), "{}", stderr(&o));
+        assert_eq!(sb.read(&format!("run/{name}")), mine, "{name} is kept");
+        std::fs::remove_file(sb.path(&format!("run/{name}"))).unwrap();
+    }
+    // rpb's own outputs under those names are replaced as before.
+    sb.ok(&["export", "run", "--format", "json"]);
+    sb.ok(&["train", cfg, "--quiet", "--out", "run", "--force"]);
+    assert!(!sb.path("run/controller.json").exists());
+}

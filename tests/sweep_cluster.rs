@@ -478,3 +478,57 @@ fn the_slurm_scripts_run_from_anywhere_with_the_tasks_threads_and_chain_compare(
             .is_none()
     );
 }
+
+/// The hidden lock files (`.NAME.rpb-lock`) under `dir`, at any depth, relative to it.
+fn lock_files(dir: &Path) -> Vec<String> {
+    let mut found = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.ends_with(".rpb-lock") {
+                let rel = e.path().strip_prefix(dir).unwrap().display().to_string();
+                found.push(rel);
+            }
+            if e.file_type().unwrap().is_dir() {
+                stack.push(e.path());
+            }
+        }
+    }
+    found.sort();
+    found
+}
+
+/// Issue 23, item 10: a complete sweep leaves no lock files — neither those its runs took
+/// (released, they are removed) nor those a killed task left (removed when the sweep is
+/// complete, when no rpb holds them), run locally or task by task — before, every run left
+/// its `.seedN.rpb-lock`. The comparison leaves none either.
+#[test]
+fn a_complete_sweep_leaves_no_lock_files() {
+    let sb = Sandbox::new();
+    let cfg = sb.write("quick.toml", &QUICK.replace("epochs = 20", "epochs = 1"));
+    let cfg = cfg.to_str().unwrap();
+    sb.ok(&plan(cfg, "local"));
+    assert_eq!(lock_files(sb.root()), Vec::<String>::new());
+    sb.ok(&["compare", "local", "--scenarios", "2"]);
+    assert_eq!(lock_files(sb.root()), Vec::<String>::new());
+    // Task by task, with the lock files of killed tasks (empty, as the operating system
+    // leaves them) already there.
+    let task = |i: usize| sb.ok(&[plan(cfg, "SW"), vec!["--task", &i.to_string()]].concat());
+    for i in 0..RUNS.len() - 1 {
+        let o = task(i);
+        let said = format!("{}{}", stdout(&o), stderr(&o));
+        assert!(
+            said.contains(&format!("{} of 6 runs complete", i + 1)),
+            "{said}"
+        );
+    }
+    // Left by an rpb killed while it held the lock of a run that is complete (an `eval`, a
+    // `train --resume`): nothing re-uses them, so the sweep removes them once it is complete.
+    sb.write("SW/alpha_col-100/.seed2.rpb-lock", "");
+    sb.write("SW/alpha_col-1000/.seed1.rpb-lock", "12345");
+    let o = task(RUNS.len() - 1);
+    let said = format!("{}{}", stdout(&o), stderr(&o));
+    assert!(said.contains("6 runs complete"), "{said}");
+    assert_eq!(lock_files(sb.root()), Vec::<String>::new());
+}

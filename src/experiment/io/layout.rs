@@ -388,9 +388,18 @@ pub(crate) fn tmp_file(dir: &Path, name: &str, tag: &str) -> PathBuf {
     dir.join(format!(".{name}.{TMP_TAG}{}-{tag}", std::process::id()))
 }
 
+/// The longest file or folder name the filesystems rpb runs on allow, in bytes (Linux's
+/// `NAME_MAX`; a longer one fails with "File name too long").
+pub(crate) const NAME_MAX: usize = 255;
+
+/// The longest name of a folder rpb creates: [`NAME_MAX`] less what its longest hidden
+/// sibling adds to it (`.<name>.rpb-staging-<pid>-<nanos>`: a dot, the tag, a pid of up to
+/// 10 digits, a dash and 20 digits of nanoseconds).
+pub(crate) const FOLDER_NAME_MAX: usize = NAME_MAX - 1 - ".rpb-staging-".len() - 10 - 1 - 20;
+
 /// The write lock of `target`: `.<name>.rpb-lock` next to it.
 pub(crate) fn lock_file(target: &Path) -> PathBuf {
-    super::parent_of(target).join(format!(".{}.{LOCK_TAG}", file_name(target)))
+    target.with_file_name(format!(".{}.{LOCK_TAG}", file_name(target)))
 }
 
 /// A unique hidden sibling of `target`: `.<name>.rpb-<what>-<pid>-<nanos>`.
@@ -398,7 +407,7 @@ pub(super) fn hidden_sibling(target: &Path, what: &str) -> PathBuf {
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos());
-    super::parent_of(target).join(format!(
+    target.with_file_name(format!(
         ".{}.rpb-{what}-{}-{nanos}",
         file_name(target),
         std::process::id()
@@ -416,7 +425,7 @@ pub(super) fn aside_sibling(target: &Path) -> PathBuf {
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos());
-    super::parent_of(target).join(format!("{}.rpb-new-{nanos}", file_name(target)))
+    target.with_file_name(format!("{}.rpb-new-{nanos}", file_name(target)))
 }
 
 /// The last component of `path` ("out" if none).

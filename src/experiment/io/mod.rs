@@ -92,10 +92,10 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     let tmp = layout::tmp_file(dir, name, &n.to_string());
     let written = (|| -> anyhow::Result<()> {
         let mut f = std::fs::File::create(&tmp)
-            .with_context(|| format!("cannot write {}", tmp.display()))?;
+            .with_context(|| format!("cannot write {}", path.display()))?;
         f.write_all(bytes)
             .and_then(|()| f.sync_all())
-            .with_context(|| format!("cannot write {}", tmp.display()))?;
+            .with_context(|| format!("cannot write {}", path.display()))?;
         std::fs::rename(&tmp, path)
             .with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))?;
         sync_dir(dir)
@@ -214,14 +214,14 @@ pub(crate) fn write_atomic_with(
     let tmp = layout::tmp_file(dir, name, &format!("s{n}"));
     let written = (|| -> anyhow::Result<()> {
         let file = std::fs::File::create(&tmp)
-            .with_context(|| format!("cannot write {}", tmp.display()))?;
+            .with_context(|| format!("cannot write {}", path.display()))?;
         let mut w = std::io::BufWriter::new(file);
-        fill(&mut w)?;
+        fill(&mut w).with_context(|| format!("cannot write {}", path.display()))?;
         let file = w
             .into_inner()
-            .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", tmp.display()))?;
+            .map_err(|e| anyhow::anyhow!("cannot write {}: {}", path.display(), e.error()))?;
         file.sync_all()
-            .with_context(|| format!("cannot write {}", tmp.display()))?;
+            .with_context(|| format!("cannot write {}", path.display()))?;
         std::fs::rename(&tmp, path)
             .with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))?;
         sync_dir(dir)

@@ -123,7 +123,7 @@ pub(crate) fn foreign_reason(dir: &Path, kind: OutputKind) -> Option<String> {
             ));
         }
     }
-    foreign_entry(dir, &|name, is_dir| {
+    if let Some(why) = foreign_entry(dir, &|name, is_dir| {
         if is_dir {
             kind.allows_dir(name)
         } else if kind.allows_file(name) || is_rpb_figure(dir, name) {
@@ -131,7 +131,104 @@ pub(crate) fn foreign_reason(dir: &Path, kind: OutputKind) -> Option<String> {
         } else {
             None
         }
+    }) {
+        return Some(why);
+    }
+    // Names are not trusted: a file under a name rpb writes must hold what rpb writes.
+    let entries = std::fs::read_dir(dir).ok()?;
+    let mut names: Vec<String> = entries
+        .flatten()
+        .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| kind.allows_file(n))
+        .collect();
+    names.sort();
+    names.into_iter().find_map(|name| {
+        let path = dir.join(&name);
+        (!file_content_is_rpbs(&path, &name) && !vanished(&path)).then(|| {
+            format!("holds {name:?}, whose content is not what rpb writes under that name (a file of yours? move it elsewhere first)")
+        })
     })
+}
+
+/// The `format` field of a JSON document, if it is one (the other fields are skipped, not
+/// kept).
+fn json_format(bytes: &[u8]) -> Option<String> {
+    #[derive(Deserialize)]
+    struct Format {
+        format: Option<String>,
+    }
+    serde_json::from_slice::<Format>(bytes).ok()?.format
+}
+
+/// Whether `path`, a file named `name` as rpb names one of its outputs, holds what rpb
+/// writes under that name: a checkpoint, provenance, certificate or export with rpb's
+/// `format`, metrics of rpb's fields, a CSV with rpb's first column. Files whose content
+/// rpb does not mark (config.toml, train.log, compare.md, the sweep's plan and scripts) are
+/// known by their name (the plan is checked where it is read).
+fn file_content_is_rpbs(path: &Path, name: &str) -> bool {
+    use super::schema;
+    use layout::{PROVENANCE, certificate, comparison as c, evaluation as e, export, run};
+    // The first `limit` bytes (a CSV's header, a safetensors header), or all of them.
+    let head = |limit: u64| -> Option<Vec<u8>> {
+        use std::io::Read;
+        let mut bytes = Vec::new();
+        std::fs::File::open(path)
+            .and_then(|f| f.take(limit).read_to_end(&mut bytes))
+            .ok()?;
+        Some(bytes)
+    };
+    let whole = || std::fs::read(path).ok();
+    let first_column = |expected: &[&str]| {
+        let Some(bytes) = head(4096) else {
+            return false;
+        };
+        let first = bytes.split(|&b| b == b'\n').next().unwrap_or_default();
+        let first = String::from_utf8_lossy(first);
+        let column = first
+            .trim_end_matches('\r')
+            .split(',')
+            .next()
+            .unwrap_or_default();
+        expected.contains(&column)
+    };
+    let csv_of = |base: &str| name == base || layout::is_labelled(name, base);
+    match name {
+        run::CHECKPOINT | run::BEST => {
+            whole().is_some_and(|b| json_format(&b).as_deref() == Some(super::CHECKPOINT_FORMAT))
+        }
+        PROVENANCE => whole().is_some_and(|b| {
+            json_format(&b).as_deref() == Some(super::provenance::PROVENANCE_FORMAT)
+        }),
+        certificate::FILE => whole().is_some_and(|b| is_certificate(&b)),
+        export::JSON => whole().is_some_and(|b| is_export(&b)),
+        // Its header (the format is in its metadata) is at the start, far below 16 MiB.
+        export::SAFETENSORS => head(16 << 20).is_some_and(|b| is_export(&b)),
+        n if csv_of(e::METRICS_JSON) => {
+            let dir = parent_of(path);
+            n != e::METRICS_JSON || legacy_key_file(dir, OutputKind::Evaluation)
+        }
+        run::LOSS_CURVE => first_column(&[schema::LOSS_CURVE_COLUMNS[0]]),
+        e::METRICS_CSV => first_column(&[schema::METRIC_COLUMNS[0]]),
+        n if csv_of(e::TRAJECTORIES)
+            || csv_of(e::STATES)
+            || csv_of(e::DECAY)
+            || n == e::SCENARIOS =>
+        {
+            first_column(&[
+                schema::TRAJECTORY_COLUMNS[0],
+                schema::OUTPUT_TRAJECTORY_COLUMNS[0],
+                schema::STATE_COLUMNS[0],
+                schema::DECAY_COLUMNS[0],
+                schema::SCENARIO_COLUMNS[0],
+            ])
+        }
+        e::SIGNALS => first_column(&[schema::SIGNAL_COLUMNS[0]]),
+        e::LIMITS => first_column(&[schema::LIMIT_COLUMNS[0]]),
+        e::OBSTACLES => first_column(&[schema::OBSTACLE_COLUMNS[0]]),
+        c::TABLE_CSV | c::PER_SEED | c::AGGREGATE => first_column(&[schema::COMPARE_KEY]),
+        _ => true,
+    }
 }
 
 /// An SVG that `rpb plot` drew.

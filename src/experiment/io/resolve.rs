@@ -115,16 +115,17 @@ pub fn resolve_run(run: &str) -> Result<RunRef> {
     }
     if let Some(dir) = latest_of_variant(&runs, run) {
         crate::experiment::text::note(&format!(
-            "{run}: the {run} run under {}/ trained last is {}",
-            runs.display(),
+            "{run}: the {run} run under {} trained last is {}",
+            folder_display(&runs),
             dir.display()
         ));
         return resolve_checkpoint(&dir);
     }
     let hint = if matches!(run, "rpb" | "bpb" | "base") {
         format!(
-            "no run under {}/ has variant {run}: train one (`rpb train CONFIG`), or name a run; shipped results are named, not guessed (e.g. {RESULTS}/corridor)",
-            runs.display()
+            "no run under {} has variant {run}: train one (`rpb train CONFIG`), or name a run; shipped results are named, not guessed (e.g. {})",
+            folder_display(&runs),
+            Path::new(RESULTS).join("corridor").display()
         )
     } else {
         "train it first (`rpb train CONFIG`), or pass the path of its run folder".to_string()
@@ -139,6 +140,13 @@ pub fn resolve_run(run: &str) -> Result<RunRef> {
         format!("no run {run:?}: there is no such file or folder")
     };
     Err(Error::input(what, hint))
+}
+
+/// A folder as a message shows it: with one trailing `/` (`runs/`, also when `RPB_RUNS`
+/// ends in one).
+fn folder_display(dir: &Path) -> String {
+    let shown = dir.display().to_string();
+    format!("{}/", shown.trim_end_matches('/'))
 }
 
 /// A name without separators, `.` or `..` (what may name a run under runs/ or results/).

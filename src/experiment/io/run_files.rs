@@ -12,6 +12,7 @@ use std::path::Path;
 /// `train.log`, opened for appending.
 pub(crate) struct TrainLog {
     file: std::fs::File,
+    path: std::path::PathBuf,
 }
 
 impl TrainLog {
@@ -22,13 +23,16 @@ impl TrainLog {
             .append(true)
             .open(path)
             .with_context(|| format!("cannot open {}", path.display()))?;
-        Ok(Self { file })
+        Ok(Self {
+            file,
+            path: path.to_path_buf(),
+        })
     }
 
     /// Appends one line.
     pub fn line(&mut self, msg: &str) -> anyhow::Result<()> {
         writeln!(self.file, "{msg}")
-            .with_context(|| format!("cannot write {}", super::layout::run::LOG))
+            .with_context(|| format!("cannot write {}", self.path.display()))
     }
 }
 
@@ -37,6 +41,7 @@ impl TrainLog {
 /// is moved (a new run's staging folder is moved into place while it trains).
 pub(crate) struct CurveFile {
     writer: csv::Writer<std::fs::File>,
+    path: std::path::PathBuf,
 }
 
 impl CurveFile {
@@ -49,18 +54,28 @@ impl CurveFile {
             .open(path)
             .with_context(|| format!("cannot open {}", path.display()))?;
         let mut writer = csv::Writer::from_writer(file);
-        if new {
+        let write = |writer: &mut csv::Writer<std::fs::File>| -> anyhow::Result<()> {
             writer.write_record(header)?;
             writer.flush()?;
+            Ok(())
+        };
+        if new {
+            write(&mut writer).with_context(|| format!("cannot write {}", path.display()))?;
         }
-        Ok(Self { writer })
+        Ok(Self {
+            writer,
+            path: path.to_path_buf(),
+        })
     }
 
     /// Appends one row, flushed.
     pub(crate) fn append(&mut self, row: &[String]) -> anyhow::Result<()> {
-        self.writer.write_record(row)?;
-        self.writer.flush()?;
-        Ok(())
+        let written = self
+            .writer
+            .write_record(row)
+            .map_err(anyhow::Error::from)
+            .and_then(|()| Ok(self.writer.flush()?));
+        written.with_context(|| format!("cannot write {}", self.path.display()))
     }
 }
 

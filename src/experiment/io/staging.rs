@@ -19,16 +19,55 @@
 //! What may be replaced is decided by [`super::ownership`]; the names are
 //! [`super::layout`]'s.
 
-use super::layout::{OLD, OutputKind, SEALED, STAGING, aside_sibling, hidden_sibling, lock_file};
+use super::layout::{
+    FOLDER_NAME_MAX, NAME_MAX, OLD, OutputKind, SEALED, STAGING, aside_sibling, hidden_sibling,
+    lock_file,
+};
 use super::ownership::{
-    foreign_reason, key_file_is_rpbs, own_siblings, read_marker, remove_marker_last, remove_own,
-    write_marker,
+    foreign_reason, key_file_is_rpbs, only_temporary, own_siblings, read_marker,
+    remove_marker_last, remove_own, write_marker,
 };
 use super::{parent_of, sync_dir};
 use crate::experiment::error::{Error, Result};
 use anyhow::Context;
 use std::fs::File;
 use std::path::{Component, Path, PathBuf};
+
+/// Refuses a folder name in `path` that the filesystem would refuse ("File name too long",
+/// after a part of the output was written): `new` are the trailing components rpb creates,
+/// each at most [`FOLDER_NAME_MAX`] bytes (room for its hidden siblings); the others, at most
+/// [`NAME_MAX`]. `how` says how to make them shorter.
+pub(crate) fn check_name_lengths(path: &Path, new: usize, how: &str) -> Result<()> {
+    let names: Vec<&std::ffi::OsStr> = path
+        .components()
+        .filter_map(|c| match c {
+            Component::Normal(n) => Some(n),
+            _ => None,
+        })
+        .collect();
+    let first_new = names.len().saturating_sub(new);
+    for (i, name) in names.iter().enumerate() {
+        let cap = if i >= first_new {
+            FOLDER_NAME_MAX
+        } else {
+            NAME_MAX
+        };
+        let len = name.len();
+        if len > cap {
+            let text = name.to_string_lossy();
+            let start: String = text.chars().take(40).collect();
+            return Err(Error::input(
+                format!(
+                    "{}: the folder name \"{start}…\" has {len} bytes, more than the {cap} rpb can create (a file name may have at most {NAME_MAX} bytes, and rpb's hidden staging folder beside it adds {})",
+                    path.display(),
+                    NAME_MAX - FOLDER_NAME_MAX
+                ),
+                how,
+            ));
+        }
+    }
+    Ok(())
+}
 
 /// `path` without a trailing `/` (which would follow a link), without `.` components, and
 /// with `..` resolved (`a/run1/../run1` is `a/run1`, so that the same folder has one name
@@ -41,6 +80,11 @@ pub(crate) fn clean_path(path: &Path) -> Result<PathBuf> {
             other => out.push(other.as_os_str()),
         }
     }
+    check_name_lengths(
+        &out,
+        1,
+        &format!("choose a shorter --out (folder names of at most {FOLDER_NAME_MAX} bytes)"),
+    )?;
     let last = out.components().next_back();
     match last {
         Some(Component::Normal(name)) if out.components().any(|c| c == Component::ParentDir) => {
@@ -125,9 +169,21 @@ fn rename(from: &Path, to: &Path) -> Result<()> {
     Ok(())
 }
 
-/// The exclusive write lock of `target`, on `.<name>.rpb-lock` next to it.
+/// The exclusive write lock of `target`, on `.<name>.rpb-lock` next to it. The lock file is
+/// removed when the lock is released (while it is still held: an rpb that opened it
+/// meanwhile finds it gone once it gets the lock, and takes a new one), so that rpb leaves
+/// no lock files behind but those of a killed rpb, which the next one re-uses.
 pub(crate) struct WriteLock {
-    _file: File,
+    file: File,
+    path: PathBuf,
+}
+
+impl Drop for WriteLock {
+    fn drop(&mut self) {
+        if is_at(&self.file, &self.path) {
+            let _ = std::fs::remove_file(&self.path);
+        }
+    }
 }
 
 impl WriteLock {
@@ -142,6 +198,20 @@ impl WriteLock {
         }
     }
 
+    /// The lock, waited for while another process holds it.
+    pub(crate) fn wait(target: &Path) -> Result<WriteLock> {
+        let path = lock_file(target);
+        loop {
+            let file = open_lock_file(&path)?;
+            file.lock()
+                .with_context(|| format!("cannot lock {}", path.display()))?;
+            // Removed by the rpb that held it: lock the new file.
+            if is_at(&file, &path) {
+                return Ok(WriteLock { file, path });
+            }
+        }
+    }
+
     /// The lock if no other process holds it.
     pub(crate) fn try_take(target: &Path) -> Result<Option<WriteLock>> {
         let path = lock_file(target);
@@ -153,27 +223,68 @@ impl WriteLock {
                 "remove it (rpb keeps its write lock there)",
             ));
         }
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .truncate(false)
-            .write(true)
-            .open(&path)
-            .with_context(|| format!("cannot open {}", path.display()))?;
-        match file.try_lock() {
-            Ok(()) => {
-                // Who holds it, for the message of another rpb that finds it taken.
-                use std::io::Write;
-                let mut f = &file;
-                let _ = file.set_len(0);
-                let _ = write!(f, "{}", std::process::id());
-                Ok(Some(WriteLock { _file: file }))
+        loop {
+            let file = open_lock_file(&path)?;
+            match file.try_lock() {
+                // Removed by the clean-up of a complete sweep after it was opened here: the
+                // lock of an unlinked file locks nothing, so take the new file's.
+                Ok(()) if !is_at(&file, &path) => continue,
+                Ok(()) => {
+                    // Who holds it, for the message of another rpb that finds it taken.
+                    use std::io::Write;
+                    let mut f = &file;
+                    let _ = file.set_len(0);
+                    let _ = write!(f, "{}", std::process::id());
+                    return Ok(Some(WriteLock { file, path }));
+                }
+                Err(std::fs::TryLockError::WouldBlock) => return Ok(None),
+                Err(std::fs::TryLockError::Error(e)) => {
+                    return Err(Error::Run(
+                        anyhow::Error::from(e).context(format!("cannot lock {}", path.display())),
+                    ));
+                }
             }
-            Err(std::fs::TryLockError::WouldBlock) => Ok(None),
-            Err(std::fs::TryLockError::Error(e)) => Err(Error::Run(
-                anyhow::Error::from(e).context(format!("cannot lock {}", path.display())),
-            )),
         }
     }
+}
+
+/// Opens (creating it if need be) the lock file `path`.
+fn open_lock_file(path: &Path) -> Result<File> {
+    Ok(std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(path)
+        .with_context(|| format!("cannot open {}", path.display()))?)
+}
+
+/// Whether the open `file` is still the file at `path` (not unlinked or replaced since it
+/// was opened): a lock taken on it is then the lock of `path`.
+fn is_at(file: &File, path: &Path) -> bool {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        match (file.metadata(), std::fs::symlink_metadata(path)) {
+            (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+            _ => false,
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = (file, path);
+        true
+    }
+}
+
+/// Deletes the lock file of `target` that a killed rpb left, if no rpb holds it (taken and
+/// released, which removes it, [`WriteLock`]); returns whether it was removed. A lock file
+/// another rpb holds is left.
+pub(crate) fn remove_idle_lock(target: &Path) -> Result<bool> {
+    let path = lock_file(target);
+    if !std::fs::symlink_metadata(&path).is_ok_and(|m| m.is_file()) {
+        return Ok(false);
+    }
+    Ok(WriteLock::try_take(target)?.is_some())
 }
 
 /// The write lock of the run folder `folder`, held while a command reads its checkpoint and
@@ -287,7 +398,24 @@ pub struct OutputDir {
     kind: OutputKind,
     /// Whether an old folder at `target` is to be replaced on commit (`--force`).
     replacing: bool,
+    /// Committed or discarded: nothing is left to clean up when it is dropped.
+    finished: bool,
     _lock: WriteLock,
+}
+
+impl Drop for OutputDir {
+    /// A staging folder that was neither committed nor discarded — a command that failed
+    /// part-way (a full disk, a write refused) — is deleted, so that a failure leaves the
+    /// target as it was and nothing beside it. One that is sealed (complete, its swap under
+    /// way) is kept for [`repair`].
+    fn drop(&mut self) {
+        if self.finished || self.current == self.target || self.current.join(SEALED).exists() {
+            return;
+        }
+        if read_marker(&self.current).is_some() || only_temporary(&self.current) {
+            let _ = remove_own(&self.current, self.kind);
+        }
+    }
 }
 
 impl OutputDir {
@@ -309,7 +437,7 @@ impl OutputDir {
                     target.display(),
                     kind.article()
                 ),
-                "choose another --out (rpb never deletes what it did not write)",
+                "move your files out of it, or choose another --out (rpb never deletes what it did not write)",
             ));
         }
         std::fs::create_dir_all(parent)
@@ -325,7 +453,7 @@ impl OutputDir {
                         target.display(),
                         kind.article()
                     ),
-                    "choose another --out (rpb never deletes what it did not write)",
+                    "move your files out of it, or choose another --out (rpb never deletes what it did not write)",
                 ));
             }
             if !force {
@@ -348,6 +476,7 @@ impl OutputDir {
             current: staging,
             kind,
             replacing: exists,
+            finished: false,
             _lock: lock,
         })
     }
@@ -379,6 +508,7 @@ impl OutputDir {
             target,
             kind,
             replacing: false,
+            finished: false,
             _lock: lock,
         })
     }
@@ -410,7 +540,7 @@ impl OutputDir {
     }
 
     /// Moves the complete results into place (replacing the old folder, if any).
-    pub fn commit(self) -> Result<PathBuf> {
+    pub fn commit(mut self) -> Result<PathBuf> {
         if self.current == self.target {
             return Ok(self.target.clone());
         }
@@ -421,6 +551,7 @@ impl OutputDir {
             // go next to it, under a visible name.
             let aside = aside_sibling(&self.target);
             rename(&self.current, &aside)?;
+            self.finished = true;
             return Err(Error::input(
                 format!(
                     "{} {why}, so it was not replaced; the new results are in {}",
@@ -438,6 +569,7 @@ impl OutputDir {
             rename(&self.target, old)?;
         }
         rename(&self.current, &self.target)?;
+        self.finished = true;
         std::fs::remove_file(self.target.join(SEALED)).ok();
         if let Some(old) = &old {
             remove_own(old, self.kind)?;
@@ -445,11 +577,19 @@ impl OutputDir {
         Ok(self.target.clone())
     }
 
+    /// What a kill leaves: the staging folder as it is (a killed rpb runs no clean-up), its
+    /// lock released.
+    #[cfg(test)]
+    pub(crate) fn killed(mut self) {
+        self.finished = true;
+    }
+
     /// Abandons the staged results (the target stays as it was).
-    pub(crate) fn discard(self) {
+    pub(crate) fn discard(mut self) {
         if self.current != self.target && read_marker(&self.current).is_some() {
             let _ = remove_marker_last(&self.current);
         }
+        self.finished = true;
     }
 }
 
@@ -520,11 +660,44 @@ mod tests {
     }
 
     #[test]
+    fn a_released_lock_removes_its_file_and_an_idle_one_is_removed_only_when_free() {
+        let tmp = tempfile::tempdir().unwrap();
+        let target = tmp.path().join("run");
+        let lock = WriteLock::try_take(&target).unwrap().unwrap();
+        assert!(lock_file(&target).is_file());
+        // Held: another taker sees it busy, and the clean-up leaves it.
+        assert!(WriteLock::try_take(&target).unwrap().is_none());
+        assert!(!remove_idle_lock(&target).unwrap());
+        assert!(lock_file(&target).is_file());
+        drop(lock);
+        assert!(!lock_file(&target).exists());
+        // Left by a killed rpb (nobody holds it): removed.
+        std::fs::write(lock_file(&target), "12345").unwrap();
+        assert!(remove_idle_lock(&target).unwrap());
+        assert!(!lock_file(&target).exists());
+        // Opened by one rpb, removed by the holder meanwhile: the late one locks a new file,
+        // so that two rpb never both hold the lock of one folder.
+        let holder = WriteLock::try_take(&target).unwrap().unwrap();
+        let late = open_lock_file(&lock_file(&target)).unwrap();
+        drop(holder);
+        late.try_lock().unwrap();
+        assert!(!is_at(&late, &lock_file(&target)));
+        let now = WriteLock::try_take(&target).unwrap().unwrap();
+        assert!(is_at(&now.file, &lock_file(&target)));
+    }
+
+    #[test]
     fn output_dir_refuses_then_replaces_only_when_committed() {
         let tmp = tempfile::tempdir().unwrap();
         let target = tmp.path().join("run");
+        // metrics.json as rpb writes it (its content is checked), tagged.
+        let metrics = |tag: &str| {
+            format!(
+                "{{\"scenarios\": 1, \"horizon\": 1, \"eval_horizon\": 1, \"mean_loss\": 0.0, \"tag\": \"{tag}\"}}"
+            )
+        };
         let d = OutputDir::create(&target, false, OutputKind::Evaluation).unwrap();
-        std::fs::write(d.file("metrics.json"), "good").unwrap();
+        std::fs::write(d.file("metrics.json"), metrics("good")).unwrap();
         // Staged: the target does not exist before the commit.
         assert!(!target.exists());
         d.commit().unwrap();
@@ -534,16 +707,16 @@ mod tests {
         assert_eq!(err.exit_code(), 2);
         assert!(err.to_string().contains("--force"));
         let d = OutputDir::create(&target, true, OutputKind::Evaluation).unwrap();
-        std::fs::write(d.file("metrics.json"), "new").unwrap();
+        std::fs::write(d.file("metrics.json"), metrics("new")).unwrap();
         // Before commit the old result is intact.
         assert_eq!(
             std::fs::read_to_string(target.join("metrics.json")).unwrap(),
-            "good"
+            metrics("good")
         );
         d.commit().unwrap();
         assert_eq!(
             std::fs::read_to_string(target.join("metrics.json")).unwrap(),
-            "new"
+            metrics("new")
         );
         // Nothing else is left next to it.
         assert_eq!(listing(tmp.path()), ["run"]);
@@ -622,7 +795,7 @@ mod tests {
         );
         // Killed while the new results were written: the old folder stays, the staging goes.
         let d = make("half");
-        drop(d);
+        d.killed();
         assert_eq!(listing(tmp.path()).len(), 2);
         let lock = WriteLock::take(&target).unwrap();
         repair(&target, OutputKind::Evaluation, &lock).unwrap();
@@ -635,7 +808,7 @@ mod tests {
         // Killed after moving the old folder aside, before the new one was sealed: restored.
         let d = make("lost");
         std::fs::rename(&target, hidden_sibling(&target, "old")).unwrap();
-        drop(d);
+        d.killed();
         let lock = WriteLock::take(&target).unwrap();
         repair(&target, OutputKind::Evaluation, &lock).unwrap();
         drop(lock);

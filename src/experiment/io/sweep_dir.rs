@@ -4,9 +4,9 @@
 //! [`crate::experiment::sweep`]'s; this file only stores its text.
 
 use super::layout;
-use super::layout::{MARKER, OutputKind, lock_file};
+use super::layout::{MARKER, OutputKind};
 use super::ownership::{foreign_reason, read_marker, write_marker};
-use super::staging::clean_path;
+use super::staging::{WriteLock, clean_path};
 use super::{parent_of, sync_dir, write_atomic};
 use crate::experiment::error::{Error, Result};
 use anyhow::Context;
@@ -73,15 +73,7 @@ pub(crate) fn open(dir: &Path, plan_toml: &str) -> Result<Option<String>> {
             "choose another --out",
         )
     })?;
-    let lock = lock_file(&dir);
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .write(true)
-        .open(&lock)
-        .with_context(|| format!("cannot open {}", lock.display()))?;
-    file.lock()
-        .with_context(|| format!("cannot lock {}", lock.display()))?;
+    let lock = WriteLock::wait(&dir)?;
     if plan_path(&dir).is_file() {
         return read_plan(&dir).map(Some);
     }
@@ -106,7 +98,7 @@ pub(crate) fn open(dir: &Path, plan_toml: &str) -> Result<Option<String>> {
     }
     write_atomic(&plan_path(&dir), plan_toml.as_bytes())?;
     remove_stale_temporaries(&dir)?;
-    drop(file);
+    drop(lock);
     Ok(None)
 }
 
@@ -170,7 +162,8 @@ fn not_adoptable(dir: &Path) -> Option<String> {
 /// Creates the folders above a run folder `out` of a sweep (the grid point's).
 pub(crate) fn create_run_parent(out: &Path) -> Result<()> {
     if let Some(parent) = out.parent() {
-        std::fs::create_dir_all(parent).map_err(anyhow::Error::from)?;
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("cannot create {}", parent.display()))?;
     }
     Ok(())
 }

@@ -3,7 +3,7 @@
 
 use super::SweepPlan;
 use crate::experiment::io::layout;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// One POSIX shell word.
 pub fn shell_quote(s: &str) -> String {
@@ -32,9 +32,14 @@ fn task_words(args: &[String], index: &str) -> String {
     words.join(" ")
 }
 
-/// `path` made absolute against `cwd` (left as it is if it already is).
+/// `path` made absolute against `cwd` (left as it is if it already is), without a trailing
+/// `/` (so that a file joined to it has one separator).
 fn absolute(path: &str, cwd: &Path) -> String {
-    cwd.join(path).display().to_string()
+    cwd.join(path)
+        .components()
+        .collect::<PathBuf>()
+        .display()
+        .to_string()
 }
 
 /// The sweep's arguments with its paths (the config, `--out`) made absolute.
@@ -104,8 +109,13 @@ pub fn slurm_scripts(
 /// The shell line that submits a sweep's array job and then its comparison, to run when every
 /// task of the array succeeded.
 pub fn submit_commands(dir: &str) -> String {
-    let sbatch = shell_quote(&format!("{dir}/{}", layout::sweep::SBATCH));
-    let compare = shell_quote(&format!("{dir}/{}", layout::sweep::COMPARE_SCRIPT));
+    let dir = Path::new(dir);
+    let sbatch = shell_quote(&dir.join(layout::sweep::SBATCH).display().to_string());
+    let compare = shell_quote(
+        &dir.join(layout::sweep::COMPARE_SCRIPT)
+            .display()
+            .to_string(),
+    );
     format!(
         "jobid=$(sbatch --parsable {sbatch}) && sbatch --dependency=afterok:\"${{jobid%%;*}}\" {compare}"
     )

@@ -7,6 +7,7 @@ use super::{GridAxis, PlannedRun, SweepPlan, open};
 use crate::experiment::config::Experiment;
 use crate::experiment::error::{Error, Result};
 use crate::experiment::io::layout;
+use crate::experiment::io::staging::{check_name_lengths, remove_idle_lock};
 use crate::experiment::io::{Checkpoint, sweep_dir, write_atomic};
 use crate::experiment::train::{TrainOptions, train};
 use std::path::{Path, PathBuf};
@@ -65,8 +66,21 @@ impl Sweep {
             .iter()
             .map(|r| plan.experiment(r))
             .collect::<Result<Vec<_>>>()?;
-        let dir = out
-            .unwrap_or_else(|| layout::runs_root().join(format!("sweep_{}", experiments[0].name)));
+        // Without a trailing `/` or `.` components: the folder's one name in every message.
+        let dir: PathBuf = out
+            .unwrap_or_else(|| layout::runs_root().join(format!("sweep_{}", experiments[0].name)))
+            .components()
+            .collect();
+        // A run folder whose name the filesystem refuses would fail after the plan is
+        // written: refused now, before anything is.
+        for r in &plan.runs {
+            let new = Path::new(&r.dir).components().count() + 1;
+            check_name_lengths(
+                &dir.join(&r.dir),
+                new,
+                "a grid point's folder is named after its values (the last part of each --grid key, a dash, the value, `_` between axes): sweep over shorter values (e.g. 1e-3, not 0.0010000000) or fewer axes, or choose a shorter --out",
+            )?;
+        }
         let mut args = vec![config.display().to_string(), "--seeds".into()];
         args.push(
             seeds
@@ -188,8 +202,18 @@ impl Sweep {
             .count()
     }
 
+    /// Removes the write locks of the runs (`.seed<k>.rpb-lock`) that no rpb holds: a
+    /// complete sweep leaves only its runs. Best effort: a lock that cannot be removed is left
+    /// (it is re-used by the next rpb that writes the run).
+    fn remove_idle_locks(&self) {
+        for r in &self.plan.runs {
+            let _ = remove_idle_lock(&self.dir.join(&r.dir));
+        }
+    }
+
     /// What the sweep (or its `task`) ends with: the line to print when no run failed —
-    /// "N runs complete" only when every run of the plan is, else "k of N" (with the task's
+    /// "N runs complete" only when every run of the plan is (the runs' idle locks are then
+    /// removed), else "k of N" (with the task's
     /// own outcome first) — else the error that lists the failed runs.
     pub fn outcome(&self, failed: &[(usize, Error)], task: Option<usize>) -> Result<String> {
         if failed.is_empty() {
@@ -198,6 +222,7 @@ impl Sweep {
                 format!("task {i} ({}) complete; ", self.plan.runs[i].dir)
             });
             if k == n {
+                self.remove_idle_locks();
                 let runs = if n == 1 { "run" } else { "runs" };
                 return Ok(format!(
                     "{}: {task}{n} {runs} complete; `rpb compare {}` aggregates them\n",

@@ -12,7 +12,9 @@
 //! matrix or its diagonal), `"poles"` (`poles`: the n + p poles of the loop, for one input,
 //! each a real number or `[re, im]`, complex ones in conjugate pairs) or `"explicit"` (`k_p` =
 //! K, m × n, and `k_i` = K_i, m × p). Refused: mis-sized or non-finite matrices, an untrackable
-//! C (rank [[A − I, B], [C, 0]] < n + p), a base loop that is not Schur stable.
+//! C (rank [[A − I, B], [C, 0]] < n + p), a pair (A, B) that is not stabilisable (a mode of
+//! A with |λ| ≥ 1 that no input reaches: no gains can help, so the error is A's and B's,
+//! whatever the gains), a base loop that is not Schur stable.
 
 use super::{Pole, RawBaseController, RawPlant, Weights, matrix, matrix_of};
 use crate::core::linalg::Matrix;
@@ -115,6 +117,32 @@ pub(super) fn validate(
             "plant.C",
             e.message,
             Some("track fewer outputs, or outputs the inputs can hold at any constant value"),
+        );
+        return None;
+    }
+    if let Some(mode) = unstabilisable_mode(&sys.a, &sys.b) {
+        let b_at = plant
+            .b_matrix
+            .as_ref()
+            .map(|s| {
+                let (line, col) =
+                    super::super::diagnostics::line_col(&checker.text, s.span().start);
+                format!(" (plant.B is at line {line}, column {col})")
+            })
+            .unwrap_or_default();
+        let lambda = if mode.im.abs() <= 1e-12 * mode.norm() {
+            format!("{:.6}", mode.re)
+        } else {
+            format!("{:.6} {:+.6}i", mode.re, mode.im)
+        };
+        checker.push(
+            plant.a_matrix.as_ref().map(|s| s.span()),
+            "plant.A",
+            format!(
+                "the pair (A, B) is not stabilisable: A has the eigenvalue λ = {lambda} (|λ| = {:.6} ≥ 1), a mode that no input of B reaches (rank [A − λI, B] < n), so no gains of any base controller can stabilise the loop{b_at}",
+                mode.norm()
+            ),
+            Some("change plant.A or plant.B so that the inputs reach every mode of A with |λ| ≥ 1"),
         );
         return None;
     }
@@ -231,6 +259,31 @@ fn refuse(
 ) -> Option<LinearPlant> {
     checker.push(span, key, e.message, Some(help));
     None
+}
+
+/// An eigenvalue λ of `a` with |λ| ≥ 1 that the inputs `b` do not reach (the Hautus test:
+/// rank [A − λI, B] < n), if any: then (A, B) is not stabilisable and no gains are. `None`
+/// also when the eigenvalues or singular values cannot be computed (the design reports it).
+fn unstabilisable_mode(a: &Matrix, b: &Matrix) -> Option<c64> {
+    use crate::core::plant::linear::design::RANK_TOL;
+    let (n, m) = (a.rows(), b.cols());
+    let eigenvalues = a.to_faer().eigenvalues().ok()?;
+    eigenvalues.into_iter().find(|&lambda| {
+        if lambda.norm() < 1.0 {
+            return false;
+        }
+        let pbh = faer::Mat::<c64>::from_fn(n, n + m, |i, j| {
+            if j < n {
+                c64::new(a[(i, j)], 0.0) - if i == j { lambda } else { c64::new(0.0, 0.0) }
+            } else {
+                c64::new(b[(i, j - n)], 0.0)
+            }
+        });
+        pbh.singular_values().is_ok_and(|s| {
+            let top = s.first().copied().unwrap_or(0.0);
+            s.iter().filter(|&&x| x > RANK_TOL * top).count() < n
+        })
+    })
 }
 
 /// `gains = "lqr"`: the discrete LQR of the augmented model with the weights Q and R.
