@@ -45,25 +45,21 @@ pub(crate) struct CurveFile {
 }
 
 impl CurveFile {
-    /// Opens `path` for appending, creating it with its `header` if it does not exist.
+    /// Opens `path` for appending; if it does not exist, it is first written with its
+    /// `header` atomically ([`write_csv`]), so that a kill at any instant leaves no curve or a
+    /// curve with rpb's header — never an empty file, which would not be recognisably rpb's
+    /// and would keep a killed run's staging folder from being cleaned up.
     pub fn open(path: &Path, header: &[String]) -> anyhow::Result<Self> {
-        let new = !path.exists();
+        if !path.exists() {
+            let header: Vec<&str> = header.iter().map(String::as_str).collect();
+            write_csv(path, &header, &[])?;
+        }
         let file = std::fs::OpenOptions::new()
-            .create(true)
             .append(true)
             .open(path)
             .with_context(|| format!("cannot open {}", path.display()))?;
-        let mut writer = csv::Writer::from_writer(file);
-        let write = |writer: &mut csv::Writer<std::fs::File>| -> anyhow::Result<()> {
-            writer.write_record(header)?;
-            writer.flush()?;
-            Ok(())
-        };
-        if new {
-            write(&mut writer).with_context(|| format!("cannot write {}", path.display()))?;
-        }
         Ok(Self {
-            writer,
+            writer: csv::Writer::from_writer(file),
             path: path.to_path_buf(),
         })
     }
