@@ -787,3 +787,220 @@ fn hostile_review_cases_stay_fixed() {
     let o = sb.rpb(&["eval", "--checkpoint", "rho0.json", "--out", "e10"]);
     assert_refused(&o, "contraction_rate_lb");
 }
+
+/// What the same command must leave after any fault and a re-run: every file under `dir`
+/// (hidden ones too) with its bytes, but rpb's write locks (a killed rpb leaves its lock
+/// file, which the next one re-uses) and what differs between two uninterrupted runs — the
+/// date and working folder in provenance.json (and its `earlier` invocations, which a
+/// resumed run records), a checkpoint's wall clock, loss_curve.csv's
+/// wall-clock column, train.log (its timings, and the lines of a resumed run); train.log
+/// must be there — and with the folder `base` the command ran in written `BASE` (the
+/// sweep's plan records its config's absolute path).
+fn outputs(base: &Path, dir: &Path) -> BTreeMap<PathBuf, Option<Vec<u8>>> {
+    let mut all = snapshot(dir);
+    let base = base.display().to_string();
+    all.retain(|p, _| !p.to_string_lossy().ends_with(".rpb-lock"));
+    for (path, bytes) in all.iter_mut() {
+        let Some(b) = bytes else { continue };
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        let drop_keys = |b: &[u8], keys: &[&str]| {
+            let mut v: serde_json::Value =
+                serde_json::from_slice(b).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            for k in keys {
+                v.as_object_mut().unwrap().remove(*k);
+            }
+            v.to_string().into_bytes()
+        };
+        *b = match name.as_str() {
+            "provenance.json" => drop_keys(b, &["date", "working_dir", "earlier"]),
+            "checkpoint.json" | "best.json" => drop_keys(b, &["wall_seconds"]),
+            "loss_curve.csv" => String::from_utf8_lossy(b)
+                .lines()
+                .map(|l| l.rsplit_once(',').map_or(l, |(a, _)| a).to_string() + "\n")
+                .collect::<String>()
+                .into_bytes(),
+            "train.log" => Vec::new(),
+            _ => match std::str::from_utf8(b) {
+                Ok(text) if text.contains(&base) => text.replace(&base, "BASE").into_bytes(),
+                _ => continue,
+            },
+        };
+    }
+    all
+}
+
+/// Copies the folder `from` to `to` (made), recursively.
+fn copy_folder(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap().flatten() {
+        let target = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_folder(&e.path(), &target);
+        } else {
+            std::fs::copy(e.path(), &target).unwrap();
+        }
+    }
+}
+
+/// How the runs of one command stopped at each of its filesystem steps in turn ended.
+#[derive(Debug, Default)]
+struct FaultOutcomes {
+    /// The steps of the uninterrupted command (each was a fault point).
+    points: usize,
+    /// The re-run finished (exit 0) with the uninterrupted run's outputs.
+    rerun_finished: usize,
+    /// The fault came after the outputs were complete and in place (at the release of the
+    /// write lock): the re-run said "already exists" (exit 2), as it does after an
+    /// uninterrupted run, and the outputs are the uninterrupted run's.
+    already_complete: usize,
+}
+
+/// Runs `rpb args` in a fresh folder `root/k<k>` (made by `setup`) with the fault hook
+/// `RPB_FAULT_AT=k` for k = 1, 2, … until a run finishes without reaching step k; after
+/// each fault, runs the same command again without the hook and asserts that it finishes
+/// and leaves exactly the outputs (under `out`, relative to the folder) of an uninterrupted
+/// run in `root/reference`.
+fn fault_every_step(
+    sb: &Sandbox,
+    root: &str,
+    setup: &dyn Fn(&Path),
+    args: &[&str],
+    out: &str,
+) -> FaultOutcomes {
+    use std::os::unix::process::ExitStatusExt;
+    // Run from `dir`, without core dumps (the hook aborts).
+    let run = |dir: &Path, fault: Option<usize>| -> Output {
+        let mut c = Command::new("sh");
+        c.arg("-c")
+            .arg("ulimit -c 0; exec \"$0\" \"$@\"")
+            .arg(env!("CARGO_BIN_EXE_rpb"))
+            .args(["--threads", "1"])
+            .args(args)
+            .current_dir(dir)
+            .env_remove("RPB_FAULT_AT");
+        if let Some(k) = fault {
+            c.env("RPB_FAULT_AT", k.to_string());
+        }
+        c.output().expect("run rpb")
+    };
+    let reference = sb.path(&format!("{root}/reference"));
+    setup(&reference);
+    let o = run(&reference, None);
+    assert_eq!(code(&o), 0, "{args:?}: {}", stderr(&o));
+    let expected = outputs(&reference, &reference.join(out));
+    let before = hidden(&reference);
+    let mut outcomes = FaultOutcomes::default();
+    for k in 1.. {
+        let dir = sb.path(&format!("{root}/k{k}"));
+        setup(&dir);
+        let o = run(&dir, Some(k));
+        if o.status.success() {
+            outcomes.points = k - 1;
+            assert_eq!(
+                outputs(&dir, &dir.join(out)),
+                expected,
+                "{args:?} with no fault"
+            );
+            std::fs::remove_dir_all(&dir).unwrap();
+            break;
+        }
+        assert_eq!(
+            o.status.signal(),
+            Some(6),
+            "{args:?}, fault at step {k}: rpb failed before the fault: {}",
+            stderr(&o)
+        );
+        let again = run(&dir, None);
+        let said = stderr(&again);
+        let finished = match code(&again) {
+            0 => true,
+            2 if said.contains("already exists") => false,
+            c => panic!("{args:?} after a fault at step {k}: exit {c}: {said}"),
+        };
+        let got = outputs(&dir, &dir.join(out));
+        if got != expected {
+            let differ: Vec<_> = got
+                .keys()
+                .chain(expected.keys())
+                .filter(|p| got.get(*p) != expected.get(*p))
+                .collect();
+            panic!(
+                "{args:?} after a fault at step {k} and a re-run (exit {}): the outputs differ from an uninterrupted run's in {differ:?}\n{said}",
+                code(&again)
+            );
+        }
+        assert_eq!(
+            hidden(&dir),
+            before,
+            "{args:?}: left beside the output after a fault at step {k}"
+        );
+        if finished {
+            outcomes.rerun_finished += 1;
+        } else {
+            outcomes.already_complete += 1;
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+    outcomes
+}
+
+/// Issue 23: `rpb sweep`, `rpb eval RUN` and `rpb compare SWEEP` each stopped at every one
+/// of their filesystem steps in turn (the fault hook `RPB_FAULT_AT` aborts the process
+/// just before its k-th mkdir, file creation, write, fsync, rename or removal, as a kill at
+/// that instant would), and each time followed by the same command: it finishes and leaves
+/// the uninterrupted command's outputs, byte for byte (but for dates and wall clocks). No
+/// state the hook can leave is one the same command cannot finish.
+#[test]
+fn sweep_eval_and_compare_stopped_at_every_filesystem_step_finish_when_run_again() {
+    let sb = Sandbox::new();
+    let cfg = QUICK
+        .replace("epochs = 20", "epochs = 2")
+        .replace("test = 20", "test = 2");
+    let seeded = |dir: &Path| {
+        std::fs::create_dir_all(dir).unwrap();
+        std::fs::write(dir.join("quick.toml"), &cfg).unwrap();
+    };
+    let sweep = [
+        "sweep",
+        "quick.toml",
+        "--seeds",
+        "1,2",
+        "--jobs",
+        "1",
+        "--out",
+        "S",
+    ];
+    let swept = fault_every_step(&sb, "sweep", &seeded, &sweep, "S");
+    // The trained sweep, the input of eval and compare.
+    let trained = sb.path("sweep/reference");
+    let with_sweep = |dir: &Path| {
+        seeded(dir);
+        copy_folder(&trained.join("S"), &dir.join("S"));
+    };
+    let eval = fault_every_step(
+        &sb,
+        "eval",
+        &with_sweep,
+        &["eval", "S/seed1", "--scenarios", "2", "--trajectories", "2"],
+        "S",
+    );
+    let compare = fault_every_step(
+        &sb,
+        "compare",
+        &with_sweep,
+        &["compare", "S", "--scenarios", "2", "--trajectories", "2"],
+        "S",
+    );
+    for (what, o) in [
+        ("sweep (2 seeds, 2 epochs)", &swept),
+        ("eval RUN", &eval),
+        ("compare SWEEP", &compare),
+    ] {
+        eprintln!(
+            "{what}: {} fault points; the same command then finished {} times, found the output complete {} times",
+            o.points, o.rerun_finished, o.already_complete
+        );
+        assert!(o.points > 10, "{what}: {o:?}");
+        assert_eq!(o.rerun_finished + o.already_complete, o.points, "{what}");
+    }
+}

@@ -16,6 +16,7 @@
 //! - [`machine_memory`] reads what this process may allocate (for [`crate::experiment::budget`]).
 
 pub mod checkpoint;
+pub(crate) mod fs_step;
 pub mod layout;
 pub mod output_file;
 pub(crate) mod ownership;
@@ -79,7 +80,6 @@ pub fn read_config(path: &Path, overrides: &Overrides) -> Result<Experiment> {
 /// new one, never a mix. `path` must be absent or a regular file (a device, a folder or a
 /// link is refused, not replaced).
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    use std::io::Write;
     if let Ok(meta) = std::fs::symlink_metadata(path)
         && !meta.file_type().is_file()
     {
@@ -91,17 +91,17 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let tmp = layout::tmp_file(dir, name, &n.to_string());
     let written = (|| -> anyhow::Result<()> {
-        let mut f = std::fs::File::create(&tmp)
+        let f = fs_step::create_file(&tmp)
             .with_context(|| format!("cannot write {}", path.display()))?;
-        f.write_all(bytes)
-            .and_then(|()| f.sync_all())
+        fs_step::write_all(&f, bytes)
+            .and_then(|()| fs_step::sync_file(&f))
             .with_context(|| format!("cannot write {}", path.display()))?;
-        std::fs::rename(&tmp, path)
+        fs_step::rename(&tmp, path)
             .with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))?;
         sync_dir(dir)
     })();
     if written.is_err() {
-        let _ = std::fs::remove_file(&tmp);
+        let _ = fs_step::remove_file(&tmp);
     }
     written
 }
@@ -152,9 +152,7 @@ pub(crate) fn parent_of(path: &Path) -> &Path {
 
 /// Flushes a folder's entries (a rename or a new file in it) to disk.
 pub(crate) fn sync_dir(dir: &Path) -> anyhow::Result<()> {
-    std::fs::File::open(dir)
-        .and_then(|d| d.sync_all())
-        .with_context(|| format!("cannot flush folder {}", dir.display()))
+    fs_step::sync_folder(dir).with_context(|| format!("cannot flush folder {}", dir.display()))
 }
 
 /// Writes `bytes` to `path` (atomically) only if `path` is absent or a file rpb wrote, as
@@ -213,21 +211,20 @@ pub(crate) fn write_atomic_with(
     let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let tmp = layout::tmp_file(dir, name, &format!("s{n}"));
     let written = (|| -> anyhow::Result<()> {
-        let file = std::fs::File::create(&tmp)
+        let file = fs_step::create_file(&tmp)
             .with_context(|| format!("cannot write {}", path.display()))?;
         let mut w = std::io::BufWriter::new(file);
-        fill(&mut w).with_context(|| format!("cannot write {}", path.display()))?;
-        let file = w
-            .into_inner()
-            .map_err(|e| anyhow::anyhow!("cannot write {}: {}", path.display(), e.error()))?;
-        file.sync_all()
+        fs_step::writing(|| fill(&mut w))
             .with_context(|| format!("cannot write {}", path.display()))?;
-        std::fs::rename(&tmp, path)
+        let file = fs_step::writing(|| w.into_inner())
+            .map_err(|e| anyhow::anyhow!("cannot write {}: {}", path.display(), e.error()))?;
+        fs_step::sync_file(&file).with_context(|| format!("cannot write {}", path.display()))?;
+        fs_step::rename(&tmp, path)
             .with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))?;
         sync_dir(dir)
     })();
     if written.is_err() {
-        let _ = std::fs::remove_file(&tmp);
+        let _ = fs_step::remove_file(&tmp);
     }
     written
 }

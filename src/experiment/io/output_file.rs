@@ -23,7 +23,7 @@ pub fn prepare_file_output(path: &Path, what: &str, is_ours: impl Fn(&[u8]) -> b
         }
         p = dir.parent();
     }
-    std::fs::create_dir_all(parent).map_err(|e| {
+    super::fs_step::create_dir_all(parent).map_err(|e| {
         Error::input(
             format!("cannot create {}: {e}", parent.display()),
             "choose another output path",
@@ -34,7 +34,7 @@ pub fn prepare_file_output(path: &Path, what: &str, is_ours: impl Fn(&[u8]) -> b
 
 /// Creates the `--out` folder `dir` (and its parents) if it is missing.
 pub fn create_out_folder(dir: &Path) -> Result<()> {
-    std::fs::create_dir_all(dir).map_err(|e| {
+    super::fs_step::create_dir_all(dir).map_err(|e| {
         Error::input(
             format!("cannot create {}: {e}", dir.display()),
             "choose another --out",

@@ -21,7 +21,7 @@ use super::layout::{
     self, MARKER, OLD, OutputKind, SEALED, STAGING, SubDir, figures, hidden_of, is_lock_tag,
     is_seed_dir, is_tmp_tag,
 };
-use super::{Checkpoint, parent_of};
+use super::{Checkpoint, fs_step, parent_of};
 use crate::experiment::error::{Error, Result};
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
@@ -86,8 +86,16 @@ fn legacy_key_file(dir: &Path, kind: OutputKind) -> bool {
             }),
         OutputKind::Comparison => {
             dir.join(layout::comparison::TABLE_MD).is_file()
-                && std::fs::read_to_string(&key)
-                    .is_ok_and(|t| t.starts_with("controller,scenarios,"))
+                && std::fs::read_to_string(&key).is_ok_and(|t| {
+                    // With the variant column (this version), or without it (earlier).
+                    use super::schema::{COMPARE_KEY, COMPARE_VARIANT};
+                    [
+                        format!("{COMPARE_KEY},{COMPARE_VARIANT},scenarios,"),
+                        format!("{COMPARE_KEY},scenarios,"),
+                    ]
+                    .iter()
+                    .any(|h| t.starts_with(h.as_str()))
+                })
         }
         OutputKind::Sweep => false,
     }
@@ -352,6 +360,33 @@ pub(super) fn only_temporary(dir: &Path) -> bool {
     })
 }
 
+/// Removes the temporary files (`.NAME.tmp-*`, of a file NAME rpb writes in a folder of
+/// `kind`, its marker or a figure) that an rpb killed while writing a file of `dir` left in
+/// it; the caller holds the folder's write lock, so none is being written. Returns the
+/// paths removed.
+pub(super) fn remove_stale_temporaries(dir: &Path, kind: OutputKind) -> Result<Vec<PathBuf>> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(Vec::new());
+    };
+    let mut stale: Vec<PathBuf> = entries
+        .flatten()
+        .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+        .filter(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            hidden_of(&name).is_some_and(|(base, rest)| {
+                is_tmp_tag(rest)
+                    && (kind.allows_file(base) || figures::is_figure(base) || base == MARKER)
+            })
+        })
+        .map(|e| e.path())
+        .collect();
+    stale.sort();
+    for p in &stale {
+        fs_step::remove_file(p).with_context(|| format!("cannot remove {}", p.display()))?;
+    }
+    Ok(stale)
+}
+
 /// Deletes a folder rpb wrote — checked to hold nothing rpb did not write — its marker
 /// last, so that a kill in the middle leaves a folder that is still recognisably rpb's.
 pub(super) fn remove_own(dir: &Path, kind: OutputKind) -> Result<()> {
@@ -389,15 +424,15 @@ pub(super) fn remove_marker_last(dir: &Path) -> Result<()> {
         if entry.file_type().is_ok_and(|t| t.is_dir()) {
             remove_marker_last(&p)?;
         } else {
-            std::fs::remove_file(&p).with_context(|| format!("cannot remove {}", p.display()))?;
+            fs_step::remove_file(&p).with_context(|| format!("cannot remove {}", p.display()))?;
         }
     }
     let marker = dir.join(MARKER);
     if marker.exists() {
-        std::fs::remove_file(&marker)
+        fs_step::remove_file(&marker)
             .with_context(|| format!("cannot remove {}", marker.display()))?;
     }
-    std::fs::remove_dir(dir).with_context(|| format!("cannot remove {}", dir.display()))?;
+    fs_step::remove_dir(dir).with_context(|| format!("cannot remove {}", dir.display()))?;
     Ok(())
 }
 
@@ -492,7 +527,7 @@ pub(crate) fn remove_stale_outputs(run: &Path) -> Result<Vec<String>> {
         };
         let path = run.join(&name);
         if std::fs::read(&path).is_ok_and(|b| ours(&b)) {
-            std::fs::remove_file(&path).map_err(|e| {
+            fs_step::remove_file(&path).map_err(|e| {
                 Error::Run(anyhow::anyhow!("cannot remove {}: {e}", path.display()))
             })?;
             removed.push(name);

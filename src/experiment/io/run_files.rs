@@ -6,7 +6,6 @@
 use super::write_csv;
 use crate::experiment::error::BadInput;
 use anyhow::Context;
-use std::io::Write;
 use std::path::Path;
 
 /// `train.log`, opened for appending.
@@ -18,10 +17,7 @@ pub(crate) struct TrainLog {
 impl TrainLog {
     /// Opens `path` for appending (creating it).
     pub fn open(path: &Path) -> anyhow::Result<Self> {
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(path)
+        let file = super::fs_step::open_append(path, true)
             .with_context(|| format!("cannot open {}", path.display()))?;
         Ok(Self {
             file,
@@ -31,7 +27,7 @@ impl TrainLog {
 
     /// Appends one line.
     pub fn line(&mut self, msg: &str) -> anyhow::Result<()> {
-        writeln!(self.file, "{msg}")
+        super::fs_step::write_all(&self.file, format!("{msg}\n").as_bytes())
             .with_context(|| format!("cannot write {}", self.path.display()))
     }
 }
@@ -54,9 +50,7 @@ impl CurveFile {
             let header: Vec<&str> = header.iter().map(String::as_str).collect();
             write_csv(path, &header, &[])?;
         }
-        let file = std::fs::OpenOptions::new()
-            .append(true)
-            .open(path)
+        let file = super::fs_step::open_append(path, false)
             .with_context(|| format!("cannot open {}", path.display()))?;
         Ok(Self {
             writer: csv::Writer::from_writer(file),
@@ -70,7 +64,7 @@ impl CurveFile {
             .writer
             .write_record(row)
             .map_err(anyhow::Error::from)
-            .and_then(|()| Ok(self.writer.flush()?));
+            .and_then(|()| Ok(super::fs_step::writing(|| self.writer.flush())?));
         written.with_context(|| format!("cannot write {}", self.path.display()))
     }
 }

@@ -25,9 +25,9 @@ use super::layout::{
 };
 use super::ownership::{
     foreign_reason, key_file_is_rpbs, only_temporary, own_siblings, read_marker,
-    remove_marker_last, remove_own, write_marker,
+    remove_marker_last, remove_own, remove_stale_temporaries, write_marker,
 };
-use super::{parent_of, sync_dir};
+use super::{fs_step, parent_of, sync_dir};
 use crate::experiment::error::{Error, Result};
 use anyhow::Context;
 use std::fs::File;
@@ -163,7 +163,7 @@ fn check_not_nested(target: &Path, kind: OutputKind) -> Result<()> {
 }
 
 fn rename(from: &Path, to: &Path) -> Result<()> {
-    std::fs::rename(from, to)
+    fs_step::rename(from, to)
         .with_context(|| format!("cannot move {} to {}", from.display(), to.display()))?;
     sync_dir(parent_of(to))?;
     Ok(())
@@ -181,7 +181,7 @@ pub(crate) struct WriteLock {
 impl Drop for WriteLock {
     fn drop(&mut self) {
         if is_at(&self.file, &self.path) {
-            let _ = std::fs::remove_file(&self.path);
+            let _ = fs_step::remove_file(&self.path);
         }
     }
 }
@@ -231,10 +231,8 @@ impl WriteLock {
                 Ok(()) if !is_at(&file, &path) => continue,
                 Ok(()) => {
                     // Who holds it, for the message of another rpb that finds it taken.
-                    use std::io::Write;
-                    let mut f = &file;
-                    let _ = file.set_len(0);
-                    let _ = write!(f, "{}", std::process::id());
+                    let _ = fs_step::set_len(&file, 0);
+                    let _ = fs_step::write_all(&file, std::process::id().to_string().as_bytes());
                     return Ok(Some(WriteLock { file, path }));
                 }
                 Err(std::fs::TryLockError::WouldBlock) => return Ok(None),
@@ -250,12 +248,7 @@ impl WriteLock {
 
 /// Opens (creating it if need be) the lock file `path`.
 fn open_lock_file(path: &Path) -> Result<File> {
-    Ok(std::fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .write(true)
-        .open(path)
-        .with_context(|| format!("cannot open {}", path.display()))?)
+    Ok(fs_step::open_or_create(path).with_context(|| format!("cannot open {}", path.display()))?)
 }
 
 /// Whether the open `file` is still the file at `path` (not unlinked or replaced since it
@@ -357,7 +350,7 @@ pub(super) fn repair(target: &Path, kind: OutputKind, _lock: &WriteLock) -> Resu
                 rename(target, &hidden_sibling(target, OLD))?;
             }
             rename(staging, target)?;
-            std::fs::remove_file(target.join(SEALED)).ok();
+            fs_step::remove_file(&target.join(SEALED)).ok();
             done.push(format!(
                 "completed an interrupted replacement of {}",
                 target.display()
@@ -386,6 +379,22 @@ pub(super) fn repair(target: &Path, kind: OutputKind, _lock: &WriteLock) -> Resu
         }
     }
     Ok(done)
+}
+
+/// Whether the folder at `target` is (or [`repair`] is about to make it) the output of a
+/// write that was interrupted after its results were complete and sealed: a fresh write
+/// killed after sealing its staging folder (no folder at `target` yet, no old one beside
+/// it), or any write killed after moving the sealed folder into place (it still holds the
+/// seal). Checked before [`repair`].
+fn completes_an_interrupted_write(target: &Path) -> bool {
+    if std::fs::symlink_metadata(target).is_ok() {
+        return target.join(SEALED).is_file();
+    }
+    let siblings = own_siblings(target);
+    siblings.iter().all(|(_, what)| *what != OLD)
+        && siblings
+            .iter()
+            .any(|(p, what)| *what == STAGING && p.join(SEALED).is_file())
 }
 
 /// An output folder being written: new results go to a hidden staging folder and are moved
@@ -440,9 +449,10 @@ impl OutputDir {
                 "move your files out of it, or choose another --out (rpb never deletes what it did not write)",
             ));
         }
-        std::fs::create_dir_all(parent)
+        fs_step::create_dir_all(parent)
             .with_context(|| format!("cannot create {}", parent.display()))?;
         let lock = WriteLock::take(&target)?;
+        let interrupted = completes_an_interrupted_write(&target);
         report_repairs(repair(&target, kind, &lock)?);
         let exists = std::fs::symlink_metadata(&target).is_ok();
         if exists {
@@ -456,7 +466,10 @@ impl OutputDir {
                     "move your files out of it, or choose another --out (rpb never deletes what it did not write)",
                 ));
             }
-            if !force {
+            // Completed by the repair (or holding the seal of a move that was under way),
+            // the folder is the output of a command that was interrupted before it finished:
+            // the command run again replaces it, as if it had not been interrupted.
+            if !force && !interrupted {
                 return Err(Error::input(
                     format!(
                         "{} already exists and holds {}",
@@ -468,7 +481,7 @@ impl OutputDir {
             }
         }
         let staging = hidden_sibling(&target, STAGING);
-        std::fs::create_dir(&staging)
+        fs_step::create_dir(&staging)
             .with_context(|| format!("cannot create {}", staging.display()))?;
         write_marker(&staging, kind)?;
         Ok(OutputDir {
@@ -498,6 +511,12 @@ impl OutputDir {
             return Err(Error::input(
                 format!("{} {why}", target.display()),
                 format!("pass {} written by rpb", kind.article()),
+            ));
+        }
+        for stale in remove_stale_temporaries(&target, kind)? {
+            crate::experiment::text::note(&format!(
+                "removed {} (left by an interrupted rpb)",
+                stale.display()
             ));
         }
         if read_marker(&target).is_none() {
@@ -561,7 +580,7 @@ impl OutputDir {
                 "move your files out of it, or use the new folder",
             ));
         }
-        std::fs::write(self.current.join(SEALED), b"")
+        fs_step::write_file(&self.current.join(SEALED), b"")
             .with_context(|| format!("cannot write {}", self.current.display()))?;
         sync_dir(&self.current)?;
         let old = self.replacing.then(|| hidden_sibling(&self.target, OLD));
@@ -570,7 +589,7 @@ impl OutputDir {
         }
         rename(&self.current, &self.target)?;
         self.finished = true;
-        std::fs::remove_file(self.target.join(SEALED)).ok();
+        fs_step::remove_file(&self.target.join(SEALED)).ok();
         if let Some(old) = &old {
             remove_own(old, self.kind)?;
         }

@@ -7,7 +7,7 @@ use super::layout;
 use super::layout::{MARKER, OutputKind};
 use super::ownership::{foreign_reason, read_marker, write_marker};
 use super::staging::{WriteLock, clean_path};
-use super::{parent_of, sync_dir, write_atomic};
+use super::{fs_step, parent_of, sync_dir, write_atomic};
 use crate::experiment::error::{Error, Result};
 use anyhow::Context;
 use std::path::{Path, PathBuf};
@@ -67,7 +67,7 @@ pub(crate) fn open(dir: &Path, plan_toml: &str) -> Result<Option<String>> {
     }
     let dir = clean_path(dir)?;
     let parent = parent_of(&dir);
-    std::fs::create_dir_all(parent).map_err(|e| {
+    fs_step::create_dir_all(parent).map_err(|e| {
         Error::input(
             format!("cannot create {}: {e}", parent.display()),
             "choose another --out",
@@ -85,7 +85,7 @@ pub(crate) fn open(dir: &Path, plan_toml: &str) -> Result<Option<String>> {
             ));
         }
     } else {
-        std::fs::create_dir(&dir).map_err(|e| {
+        fs_step::create_dir(&dir).map_err(|e| {
             Error::input(
                 format!("cannot create {}: {e}", dir.display()),
                 "choose another --out",
@@ -114,7 +114,7 @@ fn remove_stale_temporaries(dir: &Path) -> Result<()> {
             (base == MARKER || base == layout::sweep::PLAN) && layout::is_tmp_tag(rest)
         });
         if stale && entry.file_type().is_ok_and(|t| t.is_file()) {
-            std::fs::remove_file(entry.path())
+            fs_step::remove_file(&entry.path())
                 .with_context(|| format!("cannot remove {}", entry.path().display()))?;
         }
     }
@@ -162,7 +162,7 @@ fn not_adoptable(dir: &Path) -> Option<String> {
 /// Creates the folders above a run folder `out` of a sweep (the grid point's).
 pub(crate) fn create_run_parent(out: &Path) -> Result<()> {
     if let Some(parent) = out.parent() {
-        std::fs::create_dir_all(parent)
+        fs_step::create_dir_all(parent)
             .with_context(|| format!("cannot create {}", parent.display()))?;
     }
     Ok(())

@@ -139,7 +139,7 @@ fn plot_inner(
         "{}: not a folder (--out takes the folder the figures go to)",
         out.display()
     );
-    std::fs::create_dir_all(out).map_err(|e| {
+    crate::experiment::io::fs_step::create_dir_all(out).map_err(|e| {
         anyhow::Error::new(style::DrawError(format!(
             "cannot create output folder {}: {e}",
             out.display()
