@@ -80,17 +80,18 @@ fn assert_same_runs(sb: &Sandbox, out: &str, local: &str) {
     }
 }
 
-/// What rpb leaves only while it writes: staging and old folders at any depth, and hidden
-/// files at the sweep folder's top level (its marker's and plan's temporary files); its write
-/// locks stay by design. (A run folder resumed after a kill may keep the temporary file of
-/// the checkpoint write that was killed, as `train --resume` does.)
+/// What rpb leaves only while it writes: staging and old folders and the temporary files of
+/// atomic writes (`.NAME.tmp-…`, which a resumed run removes) at any depth, and hidden files
+/// at the sweep folder's top level; its write locks stay by design.
 fn leftovers(dir: &Path) -> Vec<String> {
     let mut found = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
         for e in std::fs::read_dir(&d).unwrap().flatten() {
             let name = e.file_name().to_string_lossy().into_owned();
-            let staging = name.contains(".rpb-staging-") || name.contains(".rpb-old-");
+            let staging = name.contains(".rpb-staging-")
+                || name.contains(".rpb-old-")
+                || (name.starts_with('.') && name.contains(".tmp-"));
             let top = d == dir
                 && name.starts_with('.')
                 && !name.ends_with(".rpb-lock")
