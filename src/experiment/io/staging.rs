@@ -382,19 +382,22 @@ pub(super) fn repair(target: &Path, kind: OutputKind, _lock: &WriteLock) -> Resu
 }
 
 /// Whether the folder at `target` is (or [`repair`] is about to make it) the output of a
-/// write that was interrupted after its results were complete and sealed: a fresh write
-/// killed after sealing its staging folder (no folder at `target` yet, no old one beside
-/// it), or any write killed after moving the sealed folder into place (it still holds the
-/// seal). Checked before [`repair`].
+/// fresh write (not a replacement) that was interrupted after its results were complete and
+/// sealed: killed after sealing its staging folder (no folder at `target` yet), or after
+/// moving the sealed folder into place (it still holds the seal). A replacement (`--force`)
+/// leaves the old folder beside it until after the seal is removed, and its re-run
+/// replaces anyway. Checked before [`repair`].
 fn completes_an_interrupted_write(target: &Path) -> bool {
+    let siblings = own_siblings(target);
+    if siblings.iter().any(|(_, what)| *what == OLD) {
+        return false;
+    }
     if std::fs::symlink_metadata(target).is_ok() {
         return target.join(SEALED).is_file();
     }
-    let siblings = own_siblings(target);
-    siblings.iter().all(|(_, what)| *what != OLD)
-        && siblings
-            .iter()
-            .any(|(p, what)| *what == STAGING && p.join(SEALED).is_file())
+    siblings
+        .iter()
+        .any(|(p, what)| *what == STAGING && p.join(SEALED).is_file())
 }
 
 /// An output folder being written: new results go to a hidden staging folder and are moved
