@@ -21,7 +21,7 @@ use super::layout::{
     self, MARKER, OLD, OutputKind, SEALED, STAGING, SubDir, figures, hidden_of, is_lock_tag,
     is_seed_dir, is_tmp_tag,
 };
-use super::{Checkpoint, parent_of};
+use super::{Checkpoint, fs_step, parent_of};
 use crate::experiment::error::{Error, Result};
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
@@ -86,8 +86,16 @@ fn legacy_key_file(dir: &Path, kind: OutputKind) -> bool {
             }),
         OutputKind::Comparison => {
             dir.join(layout::comparison::TABLE_MD).is_file()
-                && std::fs::read_to_string(&key)
-                    .is_ok_and(|t| t.starts_with("controller,scenarios,"))
+                && std::fs::read_to_string(&key).is_ok_and(|t| {
+                    // With the variant column (this version), or without it (earlier).
+                    use super::schema::{COMPARE_KEY, COMPARE_VARIANT};
+                    [
+                        format!("{COMPARE_KEY},{COMPARE_VARIANT},scenarios,"),
+                        format!("{COMPARE_KEY},scenarios,"),
+                    ]
+                    .iter()
+                    .any(|h| t.starts_with(h.as_str()))
+                })
         }
         OutputKind::Sweep => false,
     }
@@ -123,7 +131,7 @@ pub(crate) fn foreign_reason(dir: &Path, kind: OutputKind) -> Option<String> {
             ));
         }
     }
-    foreign_entry(dir, &|name, is_dir| {
+    if let Some(why) = foreign_entry(dir, &|name, is_dir| {
         if is_dir {
             kind.allows_dir(name)
         } else if kind.allows_file(name) || is_rpb_figure(dir, name) {
@@ -131,7 +139,104 @@ pub(crate) fn foreign_reason(dir: &Path, kind: OutputKind) -> Option<String> {
         } else {
             None
         }
+    }) {
+        return Some(why);
+    }
+    // Names are not trusted: a file under a name rpb writes must hold what rpb writes.
+    let entries = std::fs::read_dir(dir).ok()?;
+    let mut names: Vec<String> = entries
+        .flatten()
+        .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| kind.allows_file(n))
+        .collect();
+    names.sort();
+    names.into_iter().find_map(|name| {
+        let path = dir.join(&name);
+        (!file_content_is_rpbs(&path, &name) && !vanished(&path)).then(|| {
+            format!("holds {name:?}, whose content is not what rpb writes under that name (a file of yours? move it elsewhere first)")
+        })
     })
+}
+
+/// The `format` field of a JSON document, if it is one (the other fields are skipped, not
+/// kept).
+fn json_format(bytes: &[u8]) -> Option<String> {
+    #[derive(Deserialize)]
+    struct Format {
+        format: Option<String>,
+    }
+    serde_json::from_slice::<Format>(bytes).ok()?.format
+}
+
+/// Whether `path`, a file named `name` as rpb names one of its outputs, holds what rpb
+/// writes under that name: a checkpoint, provenance, certificate or export with rpb's
+/// `format`, metrics of rpb's fields, a CSV with rpb's first column. Files whose content
+/// rpb does not mark (config.toml, train.log, compare.md, the sweep's plan and scripts) are
+/// known by their name (the plan is checked where it is read).
+fn file_content_is_rpbs(path: &Path, name: &str) -> bool {
+    use super::schema;
+    use layout::{PROVENANCE, certificate, comparison as c, evaluation as e, export, run};
+    // The first `limit` bytes (a CSV's header, a safetensors header), or all of them.
+    let head = |limit: u64| -> Option<Vec<u8>> {
+        use std::io::Read;
+        let mut bytes = Vec::new();
+        std::fs::File::open(path)
+            .and_then(|f| f.take(limit).read_to_end(&mut bytes))
+            .ok()?;
+        Some(bytes)
+    };
+    let whole = || std::fs::read(path).ok();
+    let first_column = |expected: &[&str]| {
+        let Some(bytes) = head(4096) else {
+            return false;
+        };
+        let first = bytes.split(|&b| b == b'\n').next().unwrap_or_default();
+        let first = String::from_utf8_lossy(first);
+        let column = first
+            .trim_end_matches('\r')
+            .split(',')
+            .next()
+            .unwrap_or_default();
+        expected.contains(&column)
+    };
+    let csv_of = |base: &str| name == base || layout::is_labelled(name, base);
+    match name {
+        run::CHECKPOINT | run::BEST => {
+            whole().is_some_and(|b| json_format(&b).as_deref() == Some(super::CHECKPOINT_FORMAT))
+        }
+        PROVENANCE => whole().is_some_and(|b| {
+            json_format(&b).as_deref() == Some(super::provenance::PROVENANCE_FORMAT)
+        }),
+        certificate::FILE => whole().is_some_and(|b| is_certificate(&b)),
+        export::JSON => whole().is_some_and(|b| is_export(&b)),
+        // Its header (the format is in its metadata) is at the start, far below 16 MiB.
+        export::SAFETENSORS => head(16 << 20).is_some_and(|b| is_export(&b)),
+        n if csv_of(e::METRICS_JSON) => {
+            let dir = parent_of(path);
+            n != e::METRICS_JSON || legacy_key_file(dir, OutputKind::Evaluation)
+        }
+        run::LOSS_CURVE => first_column(&[schema::LOSS_CURVE_COLUMNS[0]]),
+        e::METRICS_CSV => first_column(&[schema::METRIC_COLUMNS[0]]),
+        n if csv_of(e::TRAJECTORIES)
+            || csv_of(e::STATES)
+            || csv_of(e::DECAY)
+            || n == e::SCENARIOS =>
+        {
+            first_column(&[
+                schema::TRAJECTORY_COLUMNS[0],
+                schema::OUTPUT_TRAJECTORY_COLUMNS[0],
+                schema::STATE_COLUMNS[0],
+                schema::DECAY_COLUMNS[0],
+                schema::SCENARIO_COLUMNS[0],
+            ])
+        }
+        e::SIGNALS => first_column(&[schema::SIGNAL_COLUMNS[0]]),
+        e::LIMITS => first_column(&[schema::LIMIT_COLUMNS[0]]),
+        e::OBSTACLES => first_column(&[schema::OBSTACLE_COLUMNS[0]]),
+        c::TABLE_CSV | c::PER_SEED | c::AGGREGATE => first_column(&[schema::COMPARE_KEY]),
+        _ => true,
+    }
 }
 
 /// An SVG that `rpb plot` drew.
@@ -255,6 +360,33 @@ pub(super) fn only_temporary(dir: &Path) -> bool {
     })
 }
 
+/// Removes the temporary files (`.NAME.tmp-*`, of a file NAME rpb writes in a folder of
+/// `kind`, its marker or a figure) that an rpb killed while writing a file of `dir` left in
+/// it; the caller holds the folder's write lock, so none is being written. Returns the
+/// paths removed.
+pub(super) fn remove_stale_temporaries(dir: &Path, kind: OutputKind) -> Result<Vec<PathBuf>> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(Vec::new());
+    };
+    let mut stale: Vec<PathBuf> = entries
+        .flatten()
+        .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+        .filter(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            hidden_of(&name).is_some_and(|(base, rest)| {
+                is_tmp_tag(rest)
+                    && (kind.allows_file(base) || figures::is_figure(base) || base == MARKER)
+            })
+        })
+        .map(|e| e.path())
+        .collect();
+    stale.sort();
+    for p in &stale {
+        fs_step::remove_file(p).with_context(|| format!("cannot remove {}", p.display()))?;
+    }
+    Ok(stale)
+}
+
 /// Deletes a folder rpb wrote — checked to hold nothing rpb did not write — its marker
 /// last, so that a kill in the middle leaves a folder that is still recognisably rpb's.
 pub(super) fn remove_own(dir: &Path, kind: OutputKind) -> Result<()> {
@@ -292,15 +424,15 @@ pub(super) fn remove_marker_last(dir: &Path) -> Result<()> {
         if entry.file_type().is_ok_and(|t| t.is_dir()) {
             remove_marker_last(&p)?;
         } else {
-            std::fs::remove_file(&p).with_context(|| format!("cannot remove {}", p.display()))?;
+            fs_step::remove_file(&p).with_context(|| format!("cannot remove {}", p.display()))?;
         }
     }
     let marker = dir.join(MARKER);
     if marker.exists() {
-        std::fs::remove_file(&marker)
+        fs_step::remove_file(&marker)
             .with_context(|| format!("cannot remove {}", marker.display()))?;
     }
-    std::fs::remove_dir(dir).with_context(|| format!("cannot remove {}", dir.display()))?;
+    fs_step::remove_dir(dir).with_context(|| format!("cannot remove {}", dir.display()))?;
     Ok(())
 }
 
@@ -395,7 +527,7 @@ pub(crate) fn remove_stale_outputs(run: &Path) -> Result<Vec<String>> {
         };
         let path = run.join(&name);
         if std::fs::read(&path).is_ok_and(|b| ours(&b)) {
-            std::fs::remove_file(&path).map_err(|e| {
+            fs_step::remove_file(&path).map_err(|e| {
                 Error::Run(anyhow::anyhow!("cannot remove {}: {e}", path.display()))
             })?;
             removed.push(name);

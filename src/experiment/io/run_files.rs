@@ -6,29 +6,29 @@
 use super::write_csv;
 use crate::experiment::error::BadInput;
 use anyhow::Context;
-use std::io::Write;
 use std::path::Path;
 
 /// `train.log`, opened for appending.
 pub(crate) struct TrainLog {
     file: std::fs::File,
+    path: std::path::PathBuf,
 }
 
 impl TrainLog {
     /// Opens `path` for appending (creating it).
     pub fn open(path: &Path) -> anyhow::Result<Self> {
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(path)
+        let file = super::fs_step::open_append(path, true)
             .with_context(|| format!("cannot open {}", path.display()))?;
-        Ok(Self { file })
+        Ok(Self {
+            file,
+            path: path.to_path_buf(),
+        })
     }
 
     /// Appends one line.
     pub fn line(&mut self, msg: &str) -> anyhow::Result<()> {
-        writeln!(self.file, "{msg}")
-            .with_context(|| format!("cannot write {}", super::layout::run::LOG))
+        super::fs_step::write_all(&self.file, format!("{msg}\n").as_bytes())
+            .with_context(|| format!("cannot write {}", self.path.display()))
     }
 }
 
@@ -37,30 +37,35 @@ impl TrainLog {
 /// is moved (a new run's staging folder is moved into place while it trains).
 pub(crate) struct CurveFile {
     writer: csv::Writer<std::fs::File>,
+    path: std::path::PathBuf,
 }
 
 impl CurveFile {
-    /// Opens `path` for appending, creating it with its `header` if it does not exist.
+    /// Opens `path` for appending; if it does not exist, it is first written with its
+    /// `header` atomically ([`write_csv`]), so that a kill at any instant leaves no curve or a
+    /// curve with rpb's header — never an empty file, which would not be recognisably rpb's
+    /// and would keep a killed run's staging folder from being cleaned up.
     pub fn open(path: &Path, header: &[String]) -> anyhow::Result<Self> {
-        let new = !path.exists();
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(path)
-            .with_context(|| format!("cannot open {}", path.display()))?;
-        let mut writer = csv::Writer::from_writer(file);
-        if new {
-            writer.write_record(header)?;
-            writer.flush()?;
+        if !path.exists() {
+            let header: Vec<&str> = header.iter().map(String::as_str).collect();
+            write_csv(path, &header, &[])?;
         }
-        Ok(Self { writer })
+        let file = super::fs_step::open_append(path, false)
+            .with_context(|| format!("cannot open {}", path.display()))?;
+        Ok(Self {
+            writer: csv::Writer::from_writer(file),
+            path: path.to_path_buf(),
+        })
     }
 
     /// Appends one row, flushed.
     pub(crate) fn append(&mut self, row: &[String]) -> anyhow::Result<()> {
-        self.writer.write_record(row)?;
-        self.writer.flush()?;
-        Ok(())
+        let written = self
+            .writer
+            .write_record(row)
+            .map_err(anyhow::Error::from)
+            .and_then(|()| Ok(super::fs_step::writing(|| self.writer.flush())?));
+        written.with_context(|| format!("cannot write {}", self.path.display()))
     }
 }
 
