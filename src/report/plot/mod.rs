@@ -96,7 +96,7 @@ pub(crate) struct Plotted {
 /// damaged input) is [`BadInput`].
 pub(crate) fn plot_with(input: &Path, options: &PlotOptions) -> Result<Plotted> {
     let notes = RefCell::new(Vec::new());
-    let files = plot_inner(input, options, &notes).map_err(|e| {
+    let files = style::drawing_from(input, || plot_inner(input, options, &notes)).map_err(|e| {
         if e.downcast_ref::<style::DrawError>().is_some() {
             e
         } else {

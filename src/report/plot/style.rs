@@ -128,6 +128,48 @@ fn xml_text(text: &str) -> String {
         .replace('>', "&gt;")
 }
 
+thread_local! {
+    /// The folder the figures being drawn come from ([`drawing_from`]).
+    static DRAWN_FROM: std::cell::RefCell<Option<std::path::PathBuf>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+/// Names `dir` as the folder the figures written by `f` draw (a run, an evaluation, a
+/// comparison, a sweep): their provenance records its inputs, config, scenarios and mismatch.
+pub(crate) fn drawing_from<R>(dir: &Path, f: impl FnOnce() -> R) -> R {
+    let before = DRAWN_FROM.with(|d| d.replace(Some(dir.to_path_buf())));
+    let out = f();
+    DRAWN_FROM.with(|d| *d.borrow_mut() = before);
+    out
+}
+
+/// This command's provenance for a figure, with what its folder's own records (its
+/// provenance.json, and for a run also its evaluation's) say was drawn: the input runs and
+/// their checkpoints' hashes, the config, the scenario set and the mismatch.
+fn figure_record() -> Provenance {
+    use crate::experiment::io::{layout::PROVENANCE, provenance};
+    let mut record = Provenance::now("figure");
+    let Some(mut dir) = DRAWN_FROM.with(|d| d.borrow().clone()) else {
+        return record;
+    };
+    if dir.is_file()
+        && let Some(parent) = dir.parent()
+    {
+        dir = parent.to_path_buf();
+    }
+    for file in [dir.join("eval").join(PROVENANCE), dir.join(PROVENANCE)] {
+        if let Some(src) = provenance::read(&file) {
+            if record.inputs.is_empty() {
+                record.inputs = src.inputs;
+            }
+            record.config = record.config.or(src.config);
+            record.scenarios = record.scenarios.or(src.scenarios);
+            record.mismatch = record.mismatch.or(src.mismatch);
+        }
+    }
+    record
+}
+
 /// Writes an SVG atomically, marked as rpb's; an existing file of that name is replaced only
 /// if it is one of rpb's figures.
 pub(crate) fn write_svg(file: &Path, mut svg: String) -> Result<()> {
@@ -143,7 +185,7 @@ pub(crate) fn write_svg(file: &Path, mut svg: String) -> Result<()> {
     if let Some(end) = svg.find('>') {
         // rpb's mark, then what drew the figure: a line a viewer shows as the description,
         // and the full provenance record (version, commit, command, date) as JSON.
-        let record = Provenance::now("figure");
+        let record = figure_record();
         svg.insert_str(
             end + 1,
             &format!(

@@ -194,6 +194,24 @@ fn run_folder_gives_log_scale_loss_curve_and_eval_figures() {
         &trajectories(&[7], 10, 0.0),
     );
     write(dir.path(), "eval/obstacles.csv", OBSTACLES);
+    // The evaluation's record of what it evaluated, which the figures repeat.
+    let mut evaluated = crate::experiment::io::provenance::Provenance::now("evaluation").scenarios(
+        "test",
+        5,
+        1,
+        10,
+        Some(10),
+    );
+    evaluated
+        .inputs
+        .push(crate::experiment::io::provenance::InputRun {
+            label: "run".into(),
+            folder: "runs/some_run".into(),
+            checkpoint: "runs/some_run/best.json".into(),
+            checkpoint_sha256: "ab".repeat(32),
+            seed: None,
+        });
+    evaluated.write_into(&dir.path().join("eval")).unwrap();
     let out = dir.path().join("figures");
     let files = plot_path(dir.path(), Some(&out)).unwrap();
     assert_eq!(
@@ -222,6 +240,22 @@ fn run_folder_gives_log_scale_loss_curve_and_eval_figures() {
         svg.contains(&format!("<desc>rpb {}", env!("CARGO_PKG_VERSION"))),
         "no description"
     );
+    // ... and what it draws: the evaluated run's checkpoint and hash, the scenario set.
+    for f in &files {
+        let svg = read(f);
+        let meta = svg
+            .split("<metadata id=\"rpb-provenance\">")
+            .nth(1)
+            .and_then(|m| m.split("</metadata>").next())
+            .unwrap();
+        let record: serde_json::Value = serde_json::from_str(meta).unwrap();
+        assert_eq!(
+            record["inputs"][0]["checkpoint"], "runs/some_run/best.json",
+            "{f:?}"
+        );
+        assert_eq!(record["inputs"][0]["checkpoint_sha256"], "ab".repeat(32));
+        assert_eq!(record["scenarios"]["seed"], 5);
+    }
     // The caption is a line of its own, after the title.
     assert!(svg.contains("loss_curve.csv of "), "no caption");
     // The title once (an earlier caption repeated it, joined to the file name).
