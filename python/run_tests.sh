@@ -32,9 +32,10 @@ rm -rf "$venv"
 "$python" -m venv "$venv"
 "$venv/bin/python" -m pip install --quiet --upgrade pip
 "$venv/bin/python" -m pip install --quiet "maturin>=1.7,<2" pytest numpy matplotlib
-# The package itself, built by maturin from this folder (the crate is compiled in release,
-# into the workspace's target/, so a second run reuses it).
-"$venv/bin/python" -m pip install --quiet "$here"
+# The package itself, built by maturin from this folder into the workspace's target/ (a
+# second run reuses it), in the profile python-test (Cargo.toml: release, in parallel
+# codegen units; a user's `pip install ./python` builds in release).
+MATURIN_PEP517_ARGS="--profile python-test" "$venv/bin/python" -m pip install --quiet "$here"
 
 cd "$here/tests"
 exec "$venv/bin/pytest" -q -p no:cacheprovider "$@" .
