@@ -163,5 +163,6 @@ def test_a_run_stopped_before_its_first_checkpoint_leaves_nothing(tmp_path):
 
     with pytest.raises(KeyboardInterrupt):
         rpb.train(QUICK, out=tmp_path / "none", progress=stop)
-    # Only the lock file every run leaves beside its folder (as the command line's).
-    assert [p.name for p in tmp_path.iterdir()] == [".none.rpb-lock"]
+    # Nothing at all: no run folder, no staging folder, and no lock file beside it (a lock
+    # whose run was never made is removed, as the command line's).
+    assert [p.name for p in tmp_path.iterdir()] == []
