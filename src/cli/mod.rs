@@ -114,8 +114,29 @@ fn note_line(text: &str) {
 }
 
 /// Exit 1 when some rollouts diverged: their metrics are written (counted in
-/// `non_finite_rollouts`), but a non-finite number is a failure, never a result.
+/// `non_finite_rollouts`), but a non-finite number is a failure, never a result. Rollouts
+/// that left the envelope (finite, but diverging: `rollouts_outside_envelope`) are a
+/// warning: a true plant far from the model may legitimately lose tracking.
 fn non_finite_is_failure(metrics: &[(&str, &Metrics)]) -> Result<()> {
+    let outside: Vec<String> = metrics
+        .iter()
+        .filter(|(_, m)| m.rollouts_outside_envelope > 0)
+        .map(|(label, m)| {
+            let who = if label.is_empty() {
+                String::new()
+            } else {
+                format!("{label}: ")
+            };
+            format!("{who}{} of {}", m.rollouts_outside_envelope, m.scenarios)
+        })
+        .collect();
+    if !outside.is_empty() {
+        note_line(&format!(
+            "warning: rollouts left the envelope |x|∞ ≤ {:.0e} · max(1, |x₀|∞, |r|∞) ({}): the controller diverges on them; they are counted in rollouts_outside_envelope and in every statistic",
+            crate::experiment::eval::ENVELOPE_FACTOR,
+            outside.join(", ")
+        ));
+    }
     let bad: Vec<String> = metrics
         .iter()
         .filter(|(_, m)| m.non_finite_rollouts > 0)

@@ -11,6 +11,12 @@
 //! are not finite (it diverged) is counted in `non_finite_rollouts` and contributes to
 //! nothing else. With no finite rollout, no statistic is defined.
 //!
+//! **The envelope.** A finite rollout whose plant state leaves the box
+//! |xₜ|∞ ≤ [`ENVELOPE_FACTOR`] · max(1, |x₀|∞, maxₜ |rₜ|∞) at some step (10³ times the
+//! largest initial state or reference of its scenario) is counted in
+//! `rollouts_outside_envelope`: the controller diverges on it, even if its numbers are
+//! still finite. It still counts in every statistic; `rpb eval` and `rpb compare` warn.
+//!
 //! The tracking error at a step is the largest robot-to-target distance for planar agents
 //! (the robots), else the largest |rᵢ − yᵢ| over the outputs. Metrics that a plant does not
 //! define — collisions, obstacles, robot distances and path lengths without planar agents,
@@ -164,6 +170,8 @@ metrics! {
     scenarios: usize, Always, "", "Test scenarios evaluated.";
     non_finite_rollouts: usize, Always, "",
         "Rollouts with a non-finite state, offset or loss: excluded from every statistic.";
+    rollouts_outside_envelope: usize, Always, "",
+        "Finite rollouts whose state leaves |xₜ|∞ ≤ 10³ · max(1, |x₀|∞, maxₜ |rₜ|∞): the controller diverges on them (counted in every statistic).";
     horizon: usize, Always, "steps", "The training horizon T.";
     eval_horizon: usize, Always, "steps", "The simulated (extended) horizon T_e ≥ T.";
     mean_loss: Option<f64>, Always, "",
@@ -253,6 +261,8 @@ struct ScenarioFacts {
     /// Whether every state, offset and loss term of the rollout is finite; if not, nothing
     /// else below is meaningful.
     finite: bool,
+    /// Whether the state leaves the envelope (the module doc).
+    outside_envelope: bool,
     terms: LossTerms,
     collisions: usize,
     intrusions: usize,
@@ -315,11 +325,28 @@ fn facts<P: Plant>(
     if !f.finite {
         return f;
     }
+    f.outside_envelope = leaves_envelope(tr);
     training_horizon_facts(&mut f, plant, loss, tr, t_train);
     tracking_facts(&mut f, plant, loss.planar_agents, tr, t_train, tol);
     segment_facts(&mut f, plant, loss.planar_agents, tr, tol);
     f.switches.sort_unstable();
     f
+}
+
+/// The envelope's size relative to a scenario's largest initial state or reference (the
+/// module doc).
+pub const ENVELOPE_FACTOR: f64 = 1e3;
+
+/// Whether some state of `tr` leaves |x|∞ ≤ [`ENVELOPE_FACTOR`] · max(1, |x₀|∞, maxₜ |rₜ|∞).
+fn leaves_envelope(tr: &Trajectory) -> bool {
+    let largest = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    let x0 = if tr.horizon > 0 {
+        largest(tr.x_at(0))
+    } else {
+        0.0
+    };
+    let bound = ENVELOPE_FACTOR * 1f64.max(x0).max(largest(&tr.r));
+    tr.x.iter().any(|x| x.abs() > bound)
 }
 
 /// Over the first `t_train` steps: the mean loss terms, the limit violations, and for planar
@@ -572,6 +599,7 @@ fn reduce(m: &mut Metrics, finite: &[&ScenarioFacts], time_step: f64) {
     let (mut violations, mut with_violation, mut max_violation) = (0, 0, 0.0f64);
     let (mut min_dist, mut path) = (f64::INFINITY, 0.0);
     let mut terms = LossTerms::default();
+    m.rollouts_outside_envelope = finite.iter().filter(|f| f.outside_envelope).count();
     let (mut settled, mut settle_time) = (0usize, 0.0);
     let (mut final_err, mut ext_err) = (0.0, 0.0);
     let (mut max_final, mut max_ext, mut ext_delta, mut tail_err, mut tail_delta) =
@@ -821,7 +849,26 @@ mod tests {
                 "docs/FORMATS.md documents {d}, which is no metric"
             );
         }
-        assert_eq!(names.len(), 33);
+        assert_eq!(names.len(), 34);
+    }
+
+    #[test]
+    fn a_state_beyond_the_envelope_is_flagged() {
+        // One state, reference 2: the bound is 10³ · max(1, |x₀|, 2).
+        let tr = |xs: &[f64]| Trajectory {
+            horizon: xs.len(),
+            state_dim: 1,
+            reference_dim: 1,
+            x: xs.to_vec(),
+            r: vec![2.0; xs.len()],
+            ..Default::default()
+        };
+        assert!(!leaves_envelope(&tr(&[0.5, 3.0, 2000.0])));
+        assert!(leaves_envelope(&tr(&[0.5, 3.0, 2000.5])));
+        // A larger initial state widens it; the sign does not matter.
+        assert!(!leaves_envelope(&tr(&[-3.0, -3000.0])));
+        assert!(leaves_envelope(&tr(&[-3.0, 10.0, -3000.5])));
+        assert_eq!(ENVELOPE_FACTOR, 1e3);
     }
 
     #[test]
@@ -836,7 +883,7 @@ mod tests {
         let json = serde_json::to_string(&m).unwrap();
         assert_eq!(
             json,
-            r#"{"variant":"rpb","scenarios":3,"non_finite_rollouts":0,"horizon":0,"eval_horizon":0,"mean_loss":0.5,"robot_collisions":2}"#
+            r#"{"variant":"rpb","scenarios":3,"non_finite_rollouts":0,"rollouts_outside_envelope":0,"horizon":0,"eval_horizon":0,"mean_loss":0.5,"robot_collisions":2}"#
         );
         // Not planar: the collision count is not a row.
         let rows: Vec<&str> = m.rows().iter().map(|(k, _)| *k).collect();

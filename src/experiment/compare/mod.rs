@@ -208,9 +208,10 @@ pub fn compare(setup: &TestSetup, entries: Vec<Entry>, keep: usize) -> Compariso
 
 /// Metrics that count events or scenarios: shown as integers (a mean over seeds that is
 /// not one has four significant digits like every other number).
-const COUNTS: [&str; 10] = [
+const COUNTS: [&str; 11] = [
     "scenarios",
     "non_finite_rollouts",
+    "rollouts_outside_envelope",
     "horizon",
     "eval_horizon",
     "robot_collisions",
