@@ -392,6 +392,37 @@ fn non_finite_rollouts_are_errors_and_never_tracking() {
         assert_eq!(code(&o), 1, "{spec}: {}", stderr(&o));
         assert!(!String::from_utf8_lossy(&o.stdout).contains("| tracking error at end | 0 |"));
     }
+    // A true plant that the base controller destabilises (a mass 85% below the model's):
+    // every rollout stays finite but grows far beyond its scenario's scale. It is flagged
+    // (counted, with a warning), not reported as plain tracking; the nominal plant is not.
+    for (spec, outside) in [("mass=-85%", true), ("mass=-10%", false)] {
+        let out = format!("env_{}", spec.replace(['=', '-', '%'], "_"));
+        let o = sb.rpb(&[
+            "eval",
+            "--checkpoint",
+            "run",
+            "--mismatch",
+            spec,
+            "--scenarios",
+            "4",
+            "--out",
+            &out,
+        ]);
+        assert_eq!(code(&o), 0, "{spec}: {}", stderr(&o));
+        assert_eq!(
+            stderr(&o).contains("left the envelope"),
+            outside,
+            "{spec}: {}",
+            stderr(&o)
+        );
+        let m: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(sb.path(&format!("{out}/metrics.json"))).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(m["non_finite_rollouts"], 0, "{spec}: {m}");
+        let expected = if outside { 4 } else { 0 };
+        assert_eq!(m["rollouts_outside_envelope"], expected, "{spec}: {m}");
+    }
     // A checkpoint whose parameters are finite but huge diverges the same way.
     let mut ck: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(sb.path("run/best.json")).unwrap()).unwrap();
