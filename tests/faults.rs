@@ -422,6 +422,24 @@ fn non_finite_rollouts_are_errors_and_never_tracking() {
         assert_eq!(m["non_finite_rollouts"], 0, "{spec}: {m}");
         let expected = if outside { 4 } else { 0 };
         assert_eq!(m["rollouts_outside_envelope"], expected, "{spec}: {m}");
+        // compare's table shows the flag, where some rollout left the envelope.
+        let o = sb.rpb(&[
+            "compare",
+            "run",
+            "--mismatch",
+            spec,
+            "--scenarios",
+            "4",
+            "--out",
+            &format!("c{out}"),
+        ]);
+        assert_eq!(code(&o), 0, "{spec}: {}", stderr(&o));
+        let table = std::fs::read_to_string(sb.path(&format!("c{out}/compare.md"))).unwrap();
+        assert_eq!(
+            table.contains("| rollouts outside the envelope (diverging) |"),
+            outside,
+            "{spec}: {table}"
+        );
     }
     // A checkpoint whose parameters are finite but huge diverges the same way.
     let mut ck: serde_json::Value =

@@ -126,7 +126,11 @@ impl Stats {
 
 /// Metrics shown in the table, in order, where the plant defines them (all are in
 /// compare.csv).
-const TABLE: [(&str, &str); 20] = [
+const TABLE: [(&str, &str); 21] = [
+    (
+        "rollouts_outside_envelope",
+        "rollouts outside the envelope (diverging)",
+    ),
     ("mean_loss", "loss"),
     ("loss_obstacle", "obstacle term"),
     ("loss_collision", "collision term"),
@@ -297,6 +301,16 @@ impl Comparison {
             // The tail shows whether tracking survived a mismatch; nominally it is ≈ 0.
             let tail = key.starts_with("tail_");
             if !defined(key) || tail && self.mismatch.is_none() {
+                continue;
+            }
+            // The envelope flag only where some rollout left it.
+            if key == "rollouts_outside_envelope"
+                && !self
+                    .groups
+                    .iter()
+                    .flat_map(|g| &g.members)
+                    .any(|(_, m)| m.rollouts_outside_envelope > 0)
+            {
                 continue;
             }
             s.push_str(&format!("| {name} |"));
