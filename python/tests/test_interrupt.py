@@ -10,7 +10,10 @@ import time
 import rpb
 from conftest import QUICK, cli, load_json
 
-EPOCHS = 400
+# Long enough that the signal, sent once epoch 10 is logged, lands well before the end even
+# on a fast machine (400 epochs of the quick config take under a second here: the run
+# once finished before the signal arrived).
+EPOCHS = 4000
 
 CHILD = """
 import sys, rpb
