@@ -113,23 +113,28 @@ fn note_line(text: &str) {
     let _ = writeln!(std::io::stderr(), "{text}");
 }
 
-/// Exit 1 when some rollouts diverged: their metrics are written (counted in
-/// `non_finite_rollouts`), but a non-finite number is a failure, never a result. Rollouts
-/// that left the envelope (finite, but diverging: `rollouts_outside_envelope`) are a
-/// warning: a true plant far from the model may legitimately lose tracking.
-fn non_finite_is_failure(metrics: &[(&str, &Metrics)]) -> Result<()> {
-    let outside: Vec<String> = metrics
+/// `label: k of n` for every labelled metrics whose `count` is not 0 (no label: `k of n`).
+fn counted(metrics: &[(&str, &Metrics)], count: impl Fn(&Metrics) -> usize) -> Vec<String> {
+    metrics
         .iter()
-        .filter(|(_, m)| m.rollouts_outside_envelope > 0)
+        .filter(|(_, m)| count(m) > 0)
         .map(|(label, m)| {
             let who = if label.is_empty() {
                 String::new()
             } else {
                 format!("{label}: ")
             };
-            format!("{who}{} of {}", m.rollouts_outside_envelope, m.scenarios)
+            format!("{who}{} of {}", count(m), m.scenarios)
         })
-        .collect();
+        .collect()
+}
+
+/// Exit 1 when some rollouts diverged: their metrics are written (counted in
+/// `non_finite_rollouts`), but a non-finite number is a failure, never a result. Rollouts
+/// that left the envelope (finite, but diverging: `rollouts_outside_envelope`) are a
+/// warning: a true plant far from the model may legitimately lose tracking.
+fn non_finite_is_failure(metrics: &[(&str, &Metrics)]) -> Result<()> {
+    let outside = counted(metrics, |m| m.rollouts_outside_envelope);
     if !outside.is_empty() {
         note_line(&format!(
             "warning: rollouts left the envelope |x|∞ ≤ {:.0e} · max(1, |x₀|∞, |r|∞) ({}): the controller diverges on them; they are counted in rollouts_outside_envelope and in every statistic",
@@ -137,18 +142,7 @@ fn non_finite_is_failure(metrics: &[(&str, &Metrics)]) -> Result<()> {
             outside.join(", ")
         ));
     }
-    let bad: Vec<String> = metrics
-        .iter()
-        .filter(|(_, m)| m.non_finite_rollouts > 0)
-        .map(|(label, m)| {
-            let who = if label.is_empty() {
-                String::new()
-            } else {
-                format!("{label}: ")
-            };
-            format!("{who}{} of {}", m.non_finite_rollouts, m.scenarios)
-        })
-        .collect();
+    let bad = counted(metrics, |m| m.non_finite_rollouts);
     if bad.is_empty() {
         return Ok(());
     }
