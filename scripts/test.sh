@@ -15,16 +15,52 @@ start=$SECONDS
 # Each step is announced with the minutes and seconds since the script started.
 step() { printf '\n== [%dm%02ds] %s\n' $(((SECONDS - start) / 60)) $(((SECONDS - start) % 60)) "$*" >&2; }
 
-step "a Python venv with numpy, for the export tests' replays (scripts/requirements-export.txt)"
+# Two jobs run in the background while the Rust tests build (that build is one long compile
+# of rpb's own unit tests on one core most of the time, so the second core is free): the
+# Python venvs (numpy for the export tests' replays, scripts/requirements-export.txt; the
+# Python package's test venv, python/run_tests.sh --prepare), and the build of the
+# dependent crate (tests/dependent, in target/dependent). Each writes to a log in
+# target/test-logs/, which is shown if it fails.
+logs=target/test-logs
+mkdir -p "$logs"
+# A failure in the foreground stops the background jobs too.
+trap 'kill $(jobs -p) 2>/dev/null || true' EXIT
 venv=target/test-venv
-[[ -x $venv/bin/python ]] || python3 -m venv "$venv"
-"$venv/bin/pip" install --quiet --disable-pip-version-check -r scripts/requirements-export.txt
+background() { # background NAME COMMAND...: runs COMMAND, its output into $logs/NAME.log
+    local name=$1
+    shift
+    "$@" >"$logs/$name.log" 2>&1 &
+    eval "pid_$name=$!"
+}
+await() { # await NAME: waits for the job NAME, and fails with its log if it failed
+    local name=$1 pid_var="pid_$1"
+    if ! wait "${!pid_var}"; then
+        echo "test.sh: the background job '$name' failed; its output ($logs/$name.log):" >&2
+        cat "$logs/$name.log" >&2
+        exit 1
+    fi
+}
+venvs() {
+    [[ -x $venv/bin/python ]] || python3 -m venv "$venv"
+    "$venv/bin/pip" install --quiet --disable-pip-version-check -r scripts/requirements-export.txt
+    python/run_tests.sh --prepare
+}
+step "in the background: the Python venvs, and the dependent crate's build (logs in $logs/)"
+background venvs venvs
+# tests/dependent: its own workspace and Cargo.lock, rpb by path without default features
+# (so it cannot share target/release), in the dev profile in a target folder of its own.
+background dependent cargo build --locked --manifest-path tests/dependent/Cargo.toml --target-dir target/dependent
+
+step "build: unit, golden (paper code parity), numerics, CLI, export, fault and sweep tests, doctests; rpb-lapack's routines"
+# The workspace's default members: rpb and crates/rpb-lapack (the BLAS/LAPACK routines
+# clarabel's SDPs run on, against naive implementations). In the release profile, as
+# `cargo install --path .` builds: the library and its dependencies are reused from there.
+cargo test --release --locked --no-run
+
+step "run them"
+await venvs
 # Naming the interpreter makes the export tests fail, rather than skip, if it does not work.
 export RPB_PYTHON="$PWD/$venv/bin/python"
-
-step "unit, golden (paper code parity), numerics, CLI, export, fault and sweep tests, doctests; rpb-lapack's routines"
-# The workspace's default members: rpb and crates/rpb-lapack (the BLAS/LAPACK routines
-# clarabel's SDPs run on, against naive implementations).
 cargo test --release --locked
 
 step "the golden and numerical tests again on the generic kernels (a CPU without AVX2)"
@@ -36,12 +72,10 @@ step "golden files with other sizes, seeds and horizons alone (tests/golden_extr
 RPB_GOLDEN_DIR=tests/golden_extra cargo test --release --locked --test golden
 
 step "a crate that depends on rpb as others would (tests/dependent)"
-# Its own workspace and Cargo.lock, rpb by path without default features, a plant of its own:
-# it builds, trains, and fails unless the loss decreased; its dependency tree has no
+# It builds (above), trains, and fails unless the loss decreased; its dependency tree has no
 # command-line, plotting, terminal or SDP crates.
-# In the dev profile and the workspace's target/: it reuses the dependencies that .ci/run's
-# `cargo build --no-default-features` built (a release build of its own took 5 minutes).
-cargo run --locked --manifest-path tests/dependent/Cargo.toml --target-dir target
+await dependent
+cargo run --locked --manifest-path tests/dependent/Cargo.toml --target-dir target/dependent
 tree=$(cargo tree --locked -e normal --prefix none --manifest-path tests/dependent/Cargo.toml)
 for crate in clap indicatif plotters console r-src clarabel; do
     if grep -q "^$crate v" <<<"$tree"; then
@@ -62,8 +96,8 @@ RPB_RUNS="$example_runs" target/release/rpb compare base custom_plant
 RPB_RUNS="$example_runs" target/release/rpb plot "$example_runs/compare_custom_plant"
 test -s "$example_runs/compare_custom_plant/compare.svg" && test -s "$example_runs/compare_custom_plant/delta.svg"
 
-step "the Python package (python/): built into a fresh venv (python/.venv-test), then pytest"
+step "the Python package (python/): built into the venv prepared above (python/.venv-test), then pytest"
 # Against the binary the tests above built (the same release profile).
-RPB_BIN="$PWD/target/release/rpb" python/run_tests.sh
+RPB_BIN="$PWD/target/release/rpb" python/run_tests.sh --prepared
 
 step "all tests passed"
