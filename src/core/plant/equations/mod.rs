@@ -93,6 +93,9 @@ pub struct EquationsPlant {
     u_op: Vec<f64>,
     /// (x, v, δ, r) ↦ (x⁺, v⁺).
     step: Tape,
+    /// With integral gains and discrete time, the step's VJP as a tape of its own (see
+    /// [`Self::build_vjp`]); otherwise the VJP is the step tape's reverse sweep.
+    vjp: Option<Tape>,
     /// (x, v, δ, r) ↦ u (reported only: [`Plant::input`]).
     input: Tape,
     /// x ↦ y.
@@ -187,6 +190,7 @@ impl EquationsPlant {
             u_op: options.u_op.clone().unwrap_or_else(|| vec![0.0; m]),
             x_op,
             step: Graph::new(1).compile(&[]),
+            vjp: None,
             input: Graph::new(1).compile(&[]),
             output: Graph::new(1).compile(&[]),
             tracked: model.output_states().unwrap_or_default(),
@@ -246,6 +250,7 @@ impl EquationsPlant {
             };
         }
         plant.step = plant.build_step();
+        plant.vjp = plant.build_vjp();
         plant.input = plant.build_input();
         plant.check_base_loop()?;
         Ok(plant)
@@ -262,6 +267,7 @@ impl EquationsPlant {
         }
         p.output = p.build_output();
         p.step = p.build_step();
+        p.vjp = p.build_vjp();
         p.input = p.build_input();
         p
     }
@@ -327,11 +333,12 @@ impl EquationsPlant {
     /// The graph of the base law on the step's inputs (x, v, δ, r): it and the ids of x, v⁺
     /// and u. [`Self::build_step`] continues it with the model's step; [`Self::build_input`]
     /// stops at u.
-    fn lower_law(&self) -> (Graph, Vec<Id>, Vec<Id>, Vec<Id>) {
+    /// `extra` more inputs follow (x, v, δ, r).
+    fn lower_law(&self, extra: usize) -> (Graph, Vec<Id>, Vec<Id>, Vec<Id>) {
         let model = &self.model;
         let (n, p) = (model.state_dim(), model.output_dim());
         let nv = self.controller_dim();
-        let mut g = Graph::new(n + nv + 2 * p);
+        let mut g = Graph::new(n + nv + 2 * p + extra);
         let x: Vec<Id> = (0..n).map(|i| g.input(i)).collect();
         let v: Vec<Id> = (0..nv).map(|i| g.input(n + i)).collect();
         let d: Vec<Id> = (0..p).map(|i| g.input(n + nv + i)).collect();
@@ -397,7 +404,7 @@ impl EquationsPlant {
 
     /// (x, v, δ, r) ↦ (x⁺, v⁺).
     fn build_step(&self) -> Tape {
-        let (mut g, x, vn, u) = self.lower_law();
+        let (mut g, x, vn, u) = self.lower_law(0);
         let xn = self
             .model
             .lower_step(&mut g, &self.params, self.h, &x, &u)
@@ -408,8 +415,125 @@ impl EquationsPlant {
 
     /// (x, v, δ, r) ↦ u, the input the step applies.
     fn build_input(&self) -> Tape {
-        let (g, _, _, u) = self.lower_law();
+        let (g, _, _, u) = self.lower_law(0);
         g.compile(&u)
+    }
+
+    /// With integral gains and discrete time: the step's VJP compiled as a tape that runs
+    /// forward, (x, v, δ, r, ḡx⁺, ḡv⁺, gx, gv, gδ) ↦ (gx, gv, gδ) after adding. It is the
+    /// chain rule in the order of the step's three parts — v⁺ = v + (r + δ − y(x)), the law
+    /// u = u_op − K (x − x_op) − K_i v⁺, the equations x⁺ = f(x, u) — with each part's
+    /// partial derivatives preaccumulated (derived from its expressions by
+    /// [`Graph::tangents`], so a constant factor such as h·(−k/m) is one constant and
+    /// ∂x⁺ᵢ/∂xⱼ one expression):
+    ///  1. ḡuⱼ = Σᵢ (∂x⁺ᵢ/∂uⱼ) ḡx⁺ᵢ, summed over the equations i in order;
+    ///  2. the law transposed, fused multiply-adds over K's rows in order (K's zeros
+    ///     skipped): the total cotangent of v⁺, ḡv⁺ₗ + Σⱼ K_i[j, l] (−ḡuⱼ), and
+    ///     gxₗ + Σⱼ K[j, l] (−ḡuⱼ);
+    ///  3. the partial derivatives of (x⁺, v⁺) at fixed u, each input's terms
+    ///     (∂x⁺ᵢ/∂xₗ) ḡx⁺ᵢ, then (∂v⁺ᵢ/∂xₗ) times v⁺ᵢ's total cotangent, summed over i in
+    ///     output order (x⁺ then v⁺), and that sum added to the input's cotangent.
+    ///
+    /// A product with a partial 1 is not formed and one with −1 subtracts. This is the
+    /// order of operations of the built-in robots' hand-written VJP (their gains enter the
+    /// same way), so an equations plant that computes their step gives their gradients to
+    /// the bit. Continuous time keeps the reverse sweep: an integrator's ∂x⁺/∂x is a
+    /// product through every stage, dearer to preaccumulate than to sweep; and so do
+    /// equations with min, max or a variable exponent (see [`Graph::tangents`]).
+    fn build_vjp(&self) -> Option<Tape> {
+        let BaseLaw::Gains { k, k_i, .. } = &self.law else {
+            return None;
+        };
+        if !matches!(self.model.time, model::Time::Discrete) {
+            return None;
+        }
+        let (n, p, m) = (
+            self.model.state_dim(),
+            self.model.output_dim(),
+            self.model.input_dim(),
+        );
+        let nv = p;
+        let base = n + nv + 2 * p;
+        let (mut g, x, vn, u) = self.lower_law(2 * n + 2 * nv + p);
+        let xn = self
+            .model
+            .lower_step(&mut g, &self.params, self.h, &x, &u)
+            .expect("a resolved model lowers");
+        let input = |g: &Graph, i: usize| g.input(base + i);
+        let gxn: Vec<Id> = (0..n).map(|i| input(&g, i)).collect();
+        let gvn: Vec<Id> = (0..nv).map(|i| input(&g, n + i)).collect();
+        let seeds: Vec<Id> = (0..n + nv + p).map(|i| input(&g, n + nv + i)).collect();
+        // The vars: x, v, δ (inputs 0 … n + nv + p − 1), then u.
+        let vars: Vec<Id> = (0..n + nv + p)
+            .map(|i| g.input(i))
+            .chain(u.iter().copied())
+            .collect();
+        let outs: Vec<Id> = xn.iter().chain(&vn).copied().collect();
+        let jac = g.tangents(&vars, &outs)?;
+        let nin = n + nv + p;
+        // 1. ḡu
+        let neg_gu: Vec<Option<Id>> = (0..m)
+            .map(|j| {
+                let mut s: Option<Id> = None;
+                for (i, row) in jac[..n].iter().enumerate() {
+                    if let Some(&(_, d)) = row.iter().find(|(w, _)| *w == nin + j) {
+                        let t = g.mul(d, gxn[i]);
+                        s = Some(match s {
+                            None => t,
+                            Some(a) => g.add(a, t),
+                        });
+                    }
+                }
+                s.map(|s| g.neg(s))
+            })
+            .collect();
+        // 2. The law transposed.
+        let transposed = |g: &mut Graph, gains: &Matrix, l: usize, start: Id| {
+            let mut acc = start;
+            for (j, gu) in neg_gu.iter().enumerate() {
+                if let Some(gu) = *gu
+                    && gains[(j, l)] != 0.0
+                {
+                    let c = g.constant(gains[(j, l)]);
+                    acc = g.fma(c, gu, acc);
+                }
+            }
+            acc
+        };
+        let gv_total: Vec<Id> = (0..p).map(|l| transposed(&mut g, k_i, l, gvn[l])).collect();
+        let mut result: Vec<Id> = seeds.clone();
+        for (l, r) in result.iter_mut().enumerate().take(n) {
+            *r = transposed(&mut g, k, l, *r);
+        }
+        // 3. The partial derivatives at fixed u, in output order.
+        let cot: Vec<Id> = gxn.iter().chain(&gv_total).copied().collect();
+        let mut local: Vec<Option<Id>> = vec![None; nin];
+        for (row, &c) in jac.iter().zip(&cot) {
+            for &(w, d) in row {
+                if w >= nin {
+                    continue;
+                }
+                let one = g.as_const(d) == Some(1.0);
+                let minus = g.as_const(d) == Some(-1.0);
+                local[w] = Some(match (local[w], one, minus) {
+                    (None, true, _) => c,
+                    (None, _, true) => g.neg(c),
+                    (None, _, _) => g.mul(d, c),
+                    (Some(s), true, _) => g.add(s, c),
+                    (Some(s), _, true) => g.sub(s, c),
+                    (Some(s), _, _) => {
+                        let t = g.mul(d, c);
+                        g.add(s, t)
+                    }
+                });
+            }
+        }
+        for (r, l) in result.iter_mut().zip(local) {
+            if let Some(l) = l {
+                *r = g.add(*r, l);
+            }
+        }
+        Some(g.compile(&result))
     }
 
     /// ∂(outputs)/∂(inputs) of a tape at one point, by one reverse sweep per output.
@@ -798,14 +922,33 @@ impl Plant for EquationsPlant {
         gv: &mut [Lane<L>],
         gdelta: &mut [Lane<L>],
     ) {
-        tape_step_vjp_lanes(
-            &self.step,
-            [x, v, delta, r],
-            [gx_next, gv_next],
-            gx,
-            gv,
-            gdelta,
-        );
+        match &self.vjp {
+            Some(tape) => {
+                with_scratch::<L, _>(tape.slots(), |vals, _| {
+                    load_inputs(
+                        vals,
+                        [x, v, delta, r, gx_next, gv_next, &*gx, &*gv, &*gdelta],
+                    );
+                    tape.forward(vals);
+                    let outs = tape.outputs();
+                    let (ox, rest) = outs.split_at(gx.len());
+                    let (ov, od) = rest.split_at(gv.len());
+                    for (dst, o) in [(gx, ox), (gv, ov), (gdelta, od)] {
+                        for (d, &o) in dst.iter_mut().zip(o) {
+                            *d = vals[o as usize];
+                        }
+                    }
+                });
+            }
+            None => tape_step_vjp_lanes(
+                &self.step,
+                [x, v, delta, r],
+                [gx_next, gv_next],
+                gx,
+                gv,
+                gdelta,
+            ),
+        }
     }
 
     #[inline]

@@ -183,6 +183,17 @@ pub fn powi(a: f64, n: i32) -> f64 {
     if n < 0 { 1.0 / acc } else { acc }
 }
 
+/// How an operand's tangent d enters a node's (see [`Graph::tangents`]).
+#[derive(Clone, Copy)]
+enum Partial {
+    /// d
+    One,
+    /// p·d
+    Times(Id),
+    /// d / p
+    Over(Id),
+}
+
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum GNode {
     Input(u32),
@@ -308,6 +319,197 @@ impl Graph {
     /// a·b + c, one rounding.
     pub(crate) fn fma(&mut self, a: Id, b: Id, c: Id) -> Id {
         self.apply(Fun::Fma, &[a, b, c])
+    }
+
+    /// The partial derivatives of `outputs` with respect to `vars`, as nodes of this graph,
+    /// by forward-mode differentiation of the expressions (done once, when a plant is
+    /// built): for each output, its nonzero ∂output/∂vars[w] as (w, node), w ascending. A var
+    /// may be any node: it is then a leaf (its own operands are not looked through, so an
+    /// input computed in the graph is held fixed). Each node's tangent is the sum, over its
+    /// operands in order, of the operand's partial times the operand's tangent, summed left
+    /// to right; a partial or tangent 1 is not multiplied, −1 subtracts, and constants fold as
+    /// everywhere in the graph, so a chain of constant factors becomes one constant (e.g.
+    /// ∂(q + h·(−p − q))/∂q is the constant 1 + h·(−1)). `None` if an expression uses min,
+    /// max or a power with a variable exponent (whose derivatives need a branch).
+    pub(crate) fn tangents(
+        &mut self,
+        vars: &[Id],
+        outputs: &[Id],
+    ) -> Option<Vec<Vec<(usize, Id)>>> {
+        let end = outputs.iter().map(|&o| o as usize + 1).max().unwrap_or(0);
+        let mut var_of = vec![usize::MAX; end];
+        for (w, &v) in vars.iter().enumerate() {
+            if (v as usize) < end {
+                var_of[v as usize] = w;
+            }
+        }
+        let one = self.constant(1.0);
+        let mut tan: Vec<Vec<(usize, Id)>> = vec![Vec::new(); end];
+        for id in 0..end {
+            if var_of[id] != usize::MAX {
+                tan[id] = vec![(var_of[id], one)];
+                continue;
+            }
+            let GNode::Op(f, args) = self.nodes[id] else {
+                continue;
+            };
+            let o = id as Id;
+            let (a, b) = (args[0], args[1]);
+            // (operand, sign, its partial: None = 1, or the term as a function of the
+            // operand's tangent d)
+            let mut terms: Vec<(usize, bool, Partial)> = Vec::new();
+            let mut push = |i: usize, neg: bool, p: Partial| terms.push((i, neg, p));
+            match f {
+                Fun::Add => {
+                    push(0, false, Partial::One);
+                    push(1, false, Partial::One);
+                }
+                Fun::Sub => {
+                    push(0, false, Partial::One);
+                    push(1, true, Partial::One);
+                }
+                Fun::Neg => push(0, true, Partial::One),
+                Fun::Mul => {
+                    push(0, false, Partial::Times(b));
+                    push(1, false, Partial::Times(a));
+                }
+                Fun::Fma => {
+                    push(0, false, Partial::Times(b));
+                    push(1, false, Partial::Times(a));
+                    push(2, false, Partial::One);
+                }
+                Fun::Div => {
+                    push(0, false, Partial::Over(b));
+                    let q = self.div(o, b);
+                    push(1, true, Partial::Times(q));
+                }
+                Fun::Pow => {
+                    let k = self.as_const(b)?;
+                    let km1 = self.constant(k - 1.0);
+                    let pw = self.apply(Fun::Pow, &[a, km1]);
+                    let kc = self.constant(k);
+                    let p = self.mul(kc, pw);
+                    push(0, false, Partial::Times(p));
+                }
+                Fun::Min | Fun::Max => return None,
+                Fun::Atan2 => {
+                    // atan2(y, x): ∂/∂y = x/(x² + y²), ∂/∂x = −y/(x² + y²)
+                    let (xx, yy) = (self.mul(b, b), self.mul(a, a));
+                    let r2 = self.add(xx, yy);
+                    let py = self.div(b, r2);
+                    let px = self.div(a, r2);
+                    push(0, false, Partial::Times(py));
+                    push(1, true, Partial::Times(px));
+                }
+                Fun::Hypot => {
+                    let pa = self.div(a, o);
+                    let pb = self.div(b, o);
+                    push(0, false, Partial::Times(pa));
+                    push(1, false, Partial::Times(pb));
+                }
+                Fun::Sign => {}
+                _ => {
+                    let p = self.unary_partial(f, a, o);
+                    push(0, false, Partial::Times(p));
+                }
+            }
+            let mut acc: Vec<(usize, Id)> = Vec::new();
+            // Per var, the terms in operand order.
+            let mut by_var: std::collections::BTreeMap<usize, Vec<(bool, Id)>> = Default::default();
+            for (i, neg, p) in terms {
+                for &(w, d) in &tan[args[i] as usize].clone() {
+                    let t = match p {
+                        Partial::One => d,
+                        Partial::Times(p) => self.mul(p, d),
+                        Partial::Over(p) => self.div(d, p),
+                    };
+                    by_var.entry(w).or_default().push((neg, t));
+                }
+            }
+            for (w, ts) in by_var {
+                let mut sum: Option<Id> = None;
+                for (neg, t) in ts {
+                    sum = Some(match (sum, neg) {
+                        (None, false) => t,
+                        (None, true) => self.neg(t),
+                        (Some(s), false) => self.add(s, t),
+                        (Some(s), true) => self.sub(s, t),
+                    });
+                }
+                let s = sum.expect("a term");
+                if self.as_const(s) != Some(0.0) {
+                    acc.push((w, s));
+                }
+            }
+            tan[id] = acc;
+        }
+        Some(outputs.iter().map(|&o| tan[o as usize].clone()).collect())
+    }
+
+    /// ∂f(a)/∂a as a node, for a one-operand `f` whose value at a is the node `o` (the
+    /// derivatives of [`Tape::backward`]).
+    fn unary_partial(&mut self, f: Fun, a: Id, o: Id) -> Id {
+        let c = |g: &mut Self, v: f64| g.constant(v);
+        match f {
+            Fun::Sin => self.apply(Fun::Cos, &[a]),
+            Fun::Cos => {
+                let s = self.apply(Fun::Sin, &[a]);
+                self.neg(s)
+            }
+            Fun::Tan => {
+                let (one, sq) = (c(self, 1.0), self.mul(o, o));
+                self.add(one, sq)
+            }
+            Fun::Asin | Fun::Acos => {
+                let (one, sq) = (c(self, 1.0), self.mul(a, a));
+                let d = self.sub(one, sq);
+                let r = self.apply(Fun::Sqrt, &[d]);
+                let num = c(self, if f == Fun::Asin { 1.0 } else { -1.0 });
+                self.div(num, r)
+            }
+            Fun::Atan => {
+                let (one, sq) = (c(self, 1.0), self.mul(a, a));
+                let d = self.add(one, sq);
+                self.div(one, d)
+            }
+            Fun::Sinh => self.apply(Fun::Cosh, &[a]),
+            Fun::Cosh => self.apply(Fun::Sinh, &[a]),
+            Fun::Tanh => {
+                let (one, sq) = (c(self, 1.0), self.mul(o, o));
+                self.sub(one, sq)
+            }
+            Fun::Exp => o,
+            Fun::Expm1 => {
+                let one = c(self, 1.0);
+                self.add(o, one)
+            }
+            Fun::Log => {
+                let one = c(self, 1.0);
+                self.div(one, a)
+            }
+            Fun::Log1p => {
+                let one = c(self, 1.0);
+                let d = self.add(one, a);
+                self.div(one, d)
+            }
+            Fun::Log10 => {
+                let (one, ln10) = (c(self, 1.0), c(self, std::f64::consts::LN_10));
+                let d = self.mul(a, ln10);
+                self.div(one, d)
+            }
+            Fun::Sqrt => {
+                let half = c(self, 0.5);
+                self.div(half, o)
+            }
+            Fun::Abs => self.apply(Fun::Sign, &[a]),
+            Fun::Sigmoid => {
+                let one = c(self, 1.0);
+                let d = self.sub(one, o);
+                self.mul(o, d)
+            }
+            Fun::Softplus => self.apply(Fun::Sigmoid, &[a]),
+            _ => unreachable!("{f:?} has its own rule"),
+        }
     }
 
     /// The tape computing `outputs` (node ids) from the inputs.

@@ -110,19 +110,95 @@ fn the_robots_as_equations_step_like_the_built_in_robots_bit_for_bit() {
             eq.step(&x, &v, &d, &r, &mut x1, &mut v1);
             robots.step(&x, &v, &d, &r, &mut x2, &mut v2);
             assert_eq!((&x1, &v1), (&x2, &v2), "{agents} agents");
+            // The VJP adds into the cotangents it is given: start from zero and from others.
             let (cx, cv) = (rand(nx), rand(nr));
-            let (mut g1, mut h1, mut d1) = (vec![0.0; nx], vec![0.0; nr], vec![0.0; nr]);
-            let (mut g2, mut h2, mut d2) = (vec![0.0; nx], vec![0.0; nr], vec![0.0; nr]);
-            eq.step_vjp(&x, &v, &d, &r, &cx, &cv, &mut g1, &mut h1, &mut d1);
-            robots.step_vjp(&x, &v, &d, &r, &cx, &cv, &mut g2, &mut h2, &mut d2);
-            for (a, b) in g1
-                .iter()
-                .chain(&h1)
-                .chain(&d1)
-                .zip(g2.iter().chain(&h2).chain(&d2))
-            {
-                assert!((a - b).abs() <= 1e-13 * (1.0 + b.abs()), "{a} vs {b}");
+            for seeds in [
+                (vec![0.0; nx], vec![0.0; nr], vec![0.0; nr]),
+                (rand(nx), rand(nr), rand(nr)),
+            ] {
+                let (mut g1, mut h1, mut d1) = seeds.clone();
+                let (mut g2, mut h2, mut d2) = seeds;
+                eq.step_vjp(&x, &v, &d, &r, &cx, &cv, &mut g1, &mut h1, &mut d1);
+                robots.step_vjp(&x, &v, &d, &r, &cx, &cv, &mut g2, &mut h2, &mut d2);
+                assert_eq!((&g1, &h1, &d1), (&g2, &h2, &d2), "{agents} agents");
             }
+        }
+    }
+}
+
+/// The lockstep step and VJP (what training runs) give the built-in robots' bits too, on
+/// every lane.
+#[test]
+fn the_robots_as_equations_step_and_differentiate_lanes_like_the_built_in_robots() {
+    use crate::core::lanes::{Lane, lanes, lanes_mut};
+    const L: usize = 8;
+    for agents in [1, 2, 3] {
+        let eq = robots_as_equations(agents);
+        assert!(eq.vjp.is_some(), "the preaccumulated VJP");
+        let robots = Robots::paper(agents);
+        let (nx, nr) = (4 * agents, 2 * agents);
+        let mut rng = Rng::seed_from_u64(4);
+        for _ in 0..20 {
+            let mut rand =
+                |n: usize| -> Vec<f64> { (0..n * L).map(|_| 3.0 * rng.normal()).collect() };
+            let (x, v, d, r) = (rand(nx), rand(nr), rand(nr), rand(nr));
+            let (cx, cv) = (rand(nx), rand(nr));
+            let (sx, sv, sd) = (rand(nx), rand(nr), rand(nr));
+            let run = |p: &dyn Fn(
+                &[Lane<L>],
+                &[Lane<L>],
+                &mut [Lane<L>],
+                &mut [Lane<L>],
+                &mut [Lane<L>],
+                &mut [Lane<L>],
+                &mut [Lane<L>],
+            )| {
+                let (mut xn, mut vn) = (vec![0.0; nx * L], vec![0.0; nr * L]);
+                let (mut gx, mut gv, mut gd) = (sx.clone(), sv.clone(), sd.clone());
+                p(
+                    lanes(&x),
+                    lanes(&v),
+                    lanes_mut(&mut xn),
+                    lanes_mut(&mut vn),
+                    lanes_mut(&mut gx),
+                    lanes_mut(&mut gv),
+                    lanes_mut(&mut gd),
+                );
+                (xn, vn, gx, gv, gd)
+            };
+            let a = run(&|x, v, xn, vn, gx, gv, gd| {
+                let mut rec = vec![[0.0; L]; eq.record_len()];
+                eq.step_lanes(x, v, lanes(&d), lanes(&r), xn, vn, &mut rec);
+                eq.step_vjp_lanes(
+                    x,
+                    v,
+                    lanes(&d),
+                    lanes(&r),
+                    &rec,
+                    lanes(&cx),
+                    lanes(&cv),
+                    gx,
+                    gv,
+                    gd,
+                );
+            });
+            let b = run(&|x, v, xn, vn, gx, gv, gd| {
+                let mut rec = vec![[0.0; L]; robots.record_len()];
+                robots.step_lanes(x, v, lanes(&d), lanes(&r), xn, vn, &mut rec);
+                robots.step_vjp_lanes(
+                    x,
+                    v,
+                    lanes(&d),
+                    lanes(&r),
+                    &rec,
+                    lanes(&cx),
+                    lanes(&cv),
+                    gx,
+                    gv,
+                    gd,
+                );
+            });
+            assert_eq!(a, b, "{agents} agents");
         }
     }
 }
