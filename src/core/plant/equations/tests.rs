@@ -209,7 +209,8 @@ fn the_robots_as_equations_pass_the_vjp_check() {
     assert!(r.worst_relative_error < 1e-7, "{r:?}");
 }
 
-/// Every function's derivative (the tape's reverse sweep) against central differences, at
+/// Every function's derivative (the tape's reverse sweep, and the derived partials of
+/// [`Graph::tangents`] that the preaccumulated VJP uses) against central differences, at
 /// points inside its domain, with the lanes giving the one-lane bits.
 #[test]
 fn every_function_has_the_derivative_of_central_differences() {
@@ -265,6 +266,31 @@ fn every_function_has_the_derivative_of_central_differences() {
             let e = (adj[j][0] - central).abs() / (1.0 + central.abs());
             worst = worst.max(e);
             assert!(e < 1e-8, "{name} d/d{j}: {} vs {central}", adj[j][0]);
+            // The forward-mode partial, compiled and run.
+            let mut gt = g.clone();
+            match gt.tangents(&ins, &[out]) {
+                Some(tan) => {
+                    let d = tan[0]
+                        .iter()
+                        .find(|(w, _)| *w == j)
+                        .map(|&(_, d)| d)
+                        .unwrap_or_else(|| gt.constant(0.0));
+                    let td = gt.compile(&[d]);
+                    let mut v = vec![[0.0]; td.slots()];
+                    for (s, x) in v.iter_mut().zip(point) {
+                        *s = [*x];
+                    }
+                    td.forward(&mut v);
+                    let got = v[td.outputs()[0] as usize][0];
+                    let e = (got - central).abs() / (1.0 + central.abs());
+                    worst = worst.max(e);
+                    assert!(e < 1e-8, "{name} tangent d/d{j}: {got} vs {central}");
+                }
+                None => assert!(
+                    ["Min", "Max", "Pow", "min(x, c)", "max(x, c)"].contains(&name),
+                    "{name} has no tangent"
+                ),
+            }
         }
         // Four lanes give each lane the one-lane bits.
         let mut v4 = vec![[0.0; 4]; t.slots()];
@@ -570,4 +596,80 @@ fn a_parameter_change_changes_the_step_as_the_equations_say() {
     reference = Robots::paper(1);
     reference.step(&x, &v, &d, &r, &mut c, &mut vc);
     assert_eq!(a, c);
+}
+
+/// A discrete-time cart-pole (Euler written out as x⁺ = …) whose output is an expression of
+/// the states: its preaccumulated VJP passes the VJP check and agrees with the step tape's
+/// reverse sweep to rounding, from zero and from other cotangents.
+#[test]
+fn a_discrete_plant_with_gains_has_the_preaccumulated_vjp_of_the_reverse_sweep() {
+    let m = model(
+        &["p", "theta", "v", "omega"],
+        &["F"],
+        &[("M", 1.0), ("mp", 0.1), ("l", 0.5), ("g", 9.81)],
+        &[
+            "s = sin(theta)",
+            "c = cos(theta)",
+            "den = M + mp*s^2",
+            "p⁺ = p + h*v",
+            "theta⁺ = theta + h*omega",
+            "v⁺ = v + h*(F + mp*s*(l*omega^2 - g*c)) / den",
+            "omega⁺ = omega + h*(-F*c - mp*l*omega^2*c*s + (M + mp)*g*s) / (l*den)",
+        ],
+        &["p + 0.1*tanh(theta)"],
+        Integrator::Euler,
+        1,
+        None,
+    )
+    .unwrap();
+    let plant = EquationsPlant::new(
+        Arc::new(m),
+        &PlantOptions {
+            params: vec![
+                ("M".into(), 1.0),
+                ("mp".into(), 0.1),
+                ("l".into(), 0.5),
+                ("g".into(), 9.81),
+            ],
+            h: 0.02,
+            velocities: vec![2, 3],
+            x_op: Some(vec![0.2, 0.0, 0.0, 0.0]),
+            u_op: None,
+        },
+        Some(&GainDesign::Lqr {
+            q: Matrix::from_fn(5, 5, |i, j| {
+                if i == j {
+                    [10.0, 10.0, 1.0, 1.0, 1.0][i]
+                } else {
+                    0.0
+                }
+            }),
+            r: Matrix::identity(1),
+        }),
+    )
+    .unwrap();
+    assert!(plant.vjp.is_some() && plant.tracked.is_empty());
+    let r = check_vjp(&plant, &VjpCheck::default()).unwrap();
+    assert!(r.worst_relative_error < 1e-7, "{r:?}");
+    let mut rng = Rng::seed_from_u64(8);
+    for _ in 0..20 {
+        let mut rand = |n: usize| -> Vec<f64> { (0..n).map(|_| 0.5 * rng.normal()).collect() };
+        let (x, v, d, r) = (rand(4), rand(1), rand(1), rand(1));
+        let (cx, cv) = (rand(4), rand(1));
+        let seeds = (rand(4), rand(1), rand(1));
+        let (mut g1, mut h1, mut d1) = seeds.clone();
+        let (mut g2, mut h2, mut d2) = seeds;
+        plant.step_vjp(&x, &v, &d, &r, &cx, &cv, &mut g1, &mut h1, &mut d1);
+        tape_step_vjp_lanes::<1>(
+            &plant.step,
+            [lanes(&x), lanes(&v), lanes(&d), lanes(&r)],
+            [lanes(&cx), lanes(&cv)],
+            lanes_mut(&mut g2),
+            lanes_mut(&mut h2),
+            lanes_mut(&mut d2),
+        );
+        for (a, b) in g1.iter().chain(&h1).chain(&d1).zip(g2.iter().chain(&h2).chain(&d2)) {
+            assert!((a - b).abs() <= 1e-12 * (1.0 + b.abs()), "{a} vs {b}");
+        }
+    }
 }
