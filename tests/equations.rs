@@ -464,7 +464,8 @@ fn tensors(v: &serde_json::Value, path: String, out: &mut Vec<(String, Vec<f64>)
     }
 }
 
-/// The controller tensors of the checkpoint that `rpb train config --epochs 1 extra…` writes.
+/// The controller's and the optimiser's tensors of the checkpoint.json and best.json that
+/// `rpb train config extra…` writes (the config's 300 epochs unless `extra` says otherwise).
 fn trained(config: &str, extra: &[&str]) -> Vec<(String, Vec<f64>)> {
     let dir = tempfile::tempdir().expect("temp dir");
     let cfg = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -475,8 +476,6 @@ fn trained(config: &str, extra: &[&str]) -> Vec<(String, Vec<f64>)> {
         "1",
         "train",
         cfg.to_str().unwrap(),
-        "--epochs",
-        "1",
         "--quiet",
         "--out",
         "run",
@@ -488,51 +487,50 @@ fn trained(config: &str, extra: &[&str]) -> Vec<(String, Vec<f64>)> {
         .output()
         .expect("run rpb");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let text = std::fs::read_to_string(dir.path().join("run/checkpoint.json")).unwrap();
-    let ck: serde_json::Value = serde_json::from_str(&text).unwrap();
     let mut out = Vec::new();
-    tensors(&ck["controller"], String::new(), &mut out);
-    assert!(out.iter().map(|(_, t)| t.len()).sum::<usize>() > 1000);
+    for file in ["checkpoint.json", "best.json"] {
+        let text = std::fs::read_to_string(dir.path().join("run").join(file)).unwrap();
+        let ck: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let before = out.len();
+        tensors(&ck["controller"], format!("{file}: controller"), &mut out);
+        let n: usize = out[before..].iter().map(|(_, t)| t.len()).sum();
+        assert!(n > 1000, "{file}: {n} numbers");
+        tensors(&ck["adam"], format!("{file}: adam"), &mut out);
+        for key in ["epoch", "best_epoch", "best_val_loss"] {
+            out.push((format!("{file}: {key}"), vec![ck[key].as_f64().unwrap()]));
+        }
+    }
     out
 }
 
-/// Training configs/corridor_equations.toml gives configs/corridor.toml's controller: after
-/// 5 Adam steps every parameter to 1e-9 relative, after the first epoch (40 steps) every
-/// tensor to 1e-9 relative to its largest entry. (Not after many epochs: the training
-/// amplifies the last-bit differences of the derived VJP, see results/README.md.)
+/// Training configs/corridor_equations.toml gives configs/corridor.toml's checkpoint and best
+/// controller to the bit, over the full 300 epochs: the equations plant's step and VJP are
+/// the built-in robots' operations in their order (src/core/plant/equations/mod.rs,
+/// `build_vjp`), and any last-bit difference would be amplified by the training (before the
+/// VJP followed the robots' order, 2 epochs left 1.1e-5 and 300 epochs 9e-3 relative).
 #[test]
-fn the_corridor_as_equations_trains_to_the_corridors_parameters() {
-    let rel = |a: f64, b: f64| (a - b).abs() / a.abs().max(b.abs()).max(f64::MIN_POSITIVE);
-    // 25 training scenarios in batches of 5: 5 Adam steps.
-    let few = ["--set", "data.train=25"];
-    let (a, b) = (
-        trained("corridor.toml", &few),
-        trained("corridor_equations.toml", &few),
-    );
-    assert_eq!(a.len(), b.len());
-    for ((name, x), (_, y)) in a.iter().zip(&b) {
-        assert_eq!(x.len(), y.len(), "{name}");
-        for (i, (&p, &q)) in x.iter().zip(y).enumerate() {
-            assert!(rel(p, q) <= 1e-9, "{name}[{i}]: {p} vs {q}");
-        }
-    }
+fn the_corridor_as_equations_trains_to_the_corridors_checkpoint_bit_for_bit() {
     let (a, b) = (
         trained("corridor.toml", &[]),
         trained("corridor_equations.toml", &[]),
     );
-    for ((name, x), (_, y)) in a.iter().zip(&b) {
-        let scale = x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        let diff = x
-            .iter()
-            .zip(y)
-            .fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
-        assert!(diff <= 1e-9 * scale, "{name}: {diff:e} of {scale:e}");
+    assert_eq!(a.len(), b.len());
+    for ((name, x), (other, y)) in a.iter().zip(&b) {
+        assert_eq!(name, other);
+        assert_eq!(x.len(), y.len(), "{name}");
+        for (i, (&p, &q)) in x.iter().zip(y).enumerate() {
+            assert_eq!(p.to_bits(), q.to_bits(), "{name}[{i}]: {p} vs {q}");
+        }
     }
     // The comparison can fail: another seed's controller is far from this one.
-    let other = trained("corridor_equations.toml", &["--seed", "6"]);
+    let rel = |a: f64, b: f64| (a - b).abs() / a.abs().max(b.abs()).max(f64::MIN_POSITIVE);
+    let other = trained("corridor_equations.toml", &["--seed", "6", "--epochs", "1"]);
+    let first = trained("corridor_equations.toml", &["--epochs", "1"]);
     assert!(
-        a.iter()
+        first
+            .iter()
             .zip(&other)
+            .filter(|(n, _)| n.0.contains("controller"))
             .any(|((_, x), (_, y))| x.iter().zip(y).any(|(&p, &q)| rel(p, q) > 1e-3))
     );
 }
