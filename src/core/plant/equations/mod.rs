@@ -7,9 +7,12 @@
 //!
 //! The step (x, v, δ, r) ↦ (x⁺, v⁺) is compiled once into a flat [`tape::Tape`] (shared
 //! subexpressions, constants and parameters folded in) that runs the L lanes of a lockstep
-//! block together; its VJP is the tape's reverse sweep, so every derivative is exact and
-//! none is written by hand ([`check::check_vjp`](super::check::check_vjp) passes for any
-//! equations). With integral gains the base controller is the linear kind's:
+//! block together. Its VJP is derived from the same expressions, so every derivative is
+//! exact and none is written by hand ([`check::check_vjp`](super::check::check_vjp) passes
+//! for any equations): in discrete time with integral gains, a second tape of preaccumulated
+//! partial derivatives that does the built-in robots' hand-written operations in their order
+//! ([`EquationsPlant::build_vjp`]); otherwise the step tape's reverse sweep. With integral
+//! gains the base controller is the linear kind's:
 //!   v⁺ = v + (r + δ − y),   u = u_op − K (x − x_op) − K_i v⁺,
 //! each component of u summed as K's row in column order with fused multiply-adds (what the
 //! built-in robots compute), and x⁺ = f(x, u).

@@ -13,7 +13,10 @@
 //! slots, constants folded into the instructions that use them (x + c, c / x, k·x + y, xⁿ).
 //! [`Tape::forward`] runs the instructions over lane vectors; [`Tape::backward`] sweeps them
 //! in reverse, each instruction adding its operands' cotangents from its output's (the
-//! partial derivatives of every function are below, next to its forward). Lane q of both
+//! partial derivatives of every function are below, next to its forward).
+//! [`Graph::tangents`] derives the partial derivatives of outputs as nodes of the graph
+//! itself (forward mode, once), for a VJP compiled as a tape of its own (the equations
+//! plant's in discrete time with gains). Lane q of both
 //! computes exactly what a one-lane call computes on lane q's values: tanh, exp and the
 //! logistic are rpb's own ([`crate::core::fastmath`]), whose lane kernels give the scalar
 //! bits; the other functions are the standard library's, lane by lane.
@@ -417,7 +420,7 @@ impl Graph {
             // Per var, the terms in operand order.
             let mut by_var: std::collections::BTreeMap<usize, Vec<(bool, Id)>> = Default::default();
             for (i, neg, p) in terms {
-                for &(w, d) in &tan[args[i] as usize].clone() {
+                for &(w, d) in &tan[args[i] as usize] {
                     let t = match p {
                         Partial::One => d,
                         Partial::Times(p) => self.mul(p, d),

@@ -132,6 +132,16 @@ fn the_robots_as_equations_step_like_the_built_in_robots_bit_for_bit() {
 fn the_robots_as_equations_step_and_differentiate_lanes_like_the_built_in_robots() {
     use crate::core::lanes::{Lane, lanes, lanes_mut};
     const L: usize = 8;
+    /// (x, v) ↦ (x⁺, v⁺), then the VJP adding into (gx, gv, gδ).
+    type StepAndVjp<'a> = dyn Fn(
+            &[Lane<L>],
+            &[Lane<L>],
+            &mut [Lane<L>],
+            &mut [Lane<L>],
+            &mut [Lane<L>],
+            &mut [Lane<L>],
+            &mut [Lane<L>],
+        ) + 'a;
     for agents in [1, 2, 3] {
         let eq = robots_as_equations(agents);
         assert!(eq.vjp.is_some(), "the preaccumulated VJP");
@@ -144,15 +154,7 @@ fn the_robots_as_equations_step_and_differentiate_lanes_like_the_built_in_robots
             let (x, v, d, r) = (rand(nx), rand(nr), rand(nr), rand(nr));
             let (cx, cv) = (rand(nx), rand(nr));
             let (sx, sv, sd) = (rand(nx), rand(nr), rand(nr));
-            let run = |p: &dyn Fn(
-                &[Lane<L>],
-                &[Lane<L>],
-                &mut [Lane<L>],
-                &mut [Lane<L>],
-                &mut [Lane<L>],
-                &mut [Lane<L>],
-                &mut [Lane<L>],
-            )| {
+            let run = |p: &StepAndVjp<'_>| {
                 let (mut xn, mut vn) = (vec![0.0; nx * L], vec![0.0; nr * L]);
                 let (mut gx, mut gv, mut gd) = (sx.clone(), sv.clone(), sd.clone());
                 p(
@@ -668,7 +670,12 @@ fn a_discrete_plant_with_gains_has_the_preaccumulated_vjp_of_the_reverse_sweep()
             lanes_mut(&mut h2),
             lanes_mut(&mut d2),
         );
-        for (a, b) in g1.iter().chain(&h1).chain(&d1).zip(g2.iter().chain(&h2).chain(&d2)) {
+        for (a, b) in g1
+            .iter()
+            .chain(&h1)
+            .chain(&d1)
+            .zip(g2.iter().chain(&h2).chain(&d2))
+        {
             assert!((a - b).abs() <= 1e-12 * (1.0 + b.abs()), "{a} vs {b}");
         }
     }
