@@ -317,3 +317,76 @@ fn every_controller_kind_replays_outside_rpb() {
         }
     }
 }
+
+/// `rpb import` of an export gives back the run's controller bit for bit, in a run folder
+/// that eval accepts (the same metrics as the original's) and whose provenance names the
+/// file; a file without the MLP is refused with exit 2 and the reason.
+#[test]
+fn an_exported_controller_imports_back_into_a_run_bit_for_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let config = copy_config(d, "quick.toml");
+    train(d, &config, "q", "2", &[]);
+    rpb(d, &["export", "runs/q"]);
+    rpb(
+        d,
+        &["export", "runs/q", "--format", "json", "--out", "q.json"],
+    );
+    for (file, out) in [
+        ("runs/q/controller.safetensors", "runs/from_safetensors"),
+        ("q.json", "runs/from_json"),
+    ] {
+        rpb(
+            d,
+            &[
+                "import",
+                file,
+                "--config",
+                "runs/q/config.toml",
+                "--out",
+                out,
+            ],
+        );
+        let controller = |run: &str| -> serde_json::Value {
+            let text = std::fs::read_to_string(d.join(run).join("best.json")).unwrap();
+            serde_json::from_str::<serde_json::Value>(&text).unwrap()["controller"].clone()
+        };
+        assert_eq!(controller(out), controller("runs/q"), "{file}");
+        let provenance: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(d.join(out).join("provenance.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(provenance["inputs"][0]["label"], "imported");
+        assert_eq!(provenance["inputs"][0]["checkpoint"], file);
+        rpb(d, &["eval", out, "--scenarios", "8"]);
+    }
+    rpb(d, &["eval", "runs/q", "--scenarios", "8"]);
+    let metrics = |run: &str| -> serde_json::Value {
+        let text = std::fs::read_to_string(d.join(run).join("eval/metrics.json")).unwrap();
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v.as_object_mut().unwrap().remove("provenance");
+        v
+    };
+    assert_eq!(metrics("runs/from_safetensors"), metrics("runs/q"));
+    assert_eq!(metrics("runs/from_json"), metrics("runs/q"));
+    // The REN alone, as the paper authors' best_model.pth holds it.
+    let text = std::fs::read_to_string(d.join("q.json")).unwrap();
+    let mut e: serde_json::Value = serde_json::from_str(&text).unwrap();
+    e["tensors"]
+        .as_array_mut()
+        .unwrap()
+        .retain(|t| !t["name"].as_str().unwrap().starts_with("MLP."));
+    std::fs::write(d.join("ren_only.json"), e.to_string()).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_rpb"))
+        .args(["import", "ren_only.json", "--config", "runs/q/config.toml"])
+        .current_dir(d)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("holds M1 (the REN) but not M2 (the MLP"),
+        "{err}"
+    );
+    assert!(!d.join("runs/q_imported").exists());
+}

@@ -49,6 +49,10 @@ pub enum Command {
     /// JSON): the paper code's state_dict keys where it can express the controller
     /// (scripts/rpb_torch.py loads either; docs/FORMATS.md describes both).
     Export(ExportArgs),
+    /// Make a run folder from a controller's state_dict (an `rpb export`, or the paper code's
+    /// PerfBoostController saved as safetensors) and the config it was trained with, so that
+    /// eval, compare, certify, plot and export take it like a trained run.
+    Import(ImportArgs),
 }
 
 /// `rpb train`.
@@ -254,6 +258,29 @@ pub struct ExportArgs {
     /// metadata, readable with no library).
     #[arg(long, value_name = "FORMAT", value_parser = ["safetensors", "json"])]
     pub format: Option<String>,
+}
+
+/// `rpb import`.
+#[derive(Args, Debug)]
+pub struct ImportArgs {
+    /// The state_dict: a .safetensors file (rpb export, or
+    /// `safetensors.torch.save_file(model.state_dict(), …)`; F64 or F32) or rpb's JSON export.
+    #[arg(value_name = "FILE")]
+    pub file: PathBuf,
+    /// The experiment the controller belongs to: its [controller] section gives the
+    /// architecture (and so the keys and shapes the file must hold), the rest the plant, data
+    /// and loss of the run.
+    #[arg(long, value_name = "CONFIG")]
+    pub config: PathBuf,
+    /// Run folder (default: runs/<experiment.name>_imported).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Override any config key, as `rpb train --set` (recorded in the run's config.toml).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Replace an existing run folder (only one rpb wrote).
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// The test scenarios of `eval` and `compare`.

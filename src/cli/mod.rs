@@ -11,13 +11,14 @@ mod certify;
 mod compare;
 mod eval;
 mod export;
+mod import;
 mod plot;
 mod sweep;
 mod train;
 
 pub use args::{
-    BenchArgs, CertifyArgs, Cli, Command, CompareArgs, EvalArgs, ExportArgs, PlotArgs, SweepArgs,
-    TestArgs, TrainArgs,
+    BenchArgs, CertifyArgs, Cli, Command, CompareArgs, EvalArgs, ExportArgs, ImportArgs, PlotArgs,
+    SweepArgs, TestArgs, TrainArgs,
 };
 
 use crate::experiment::config::Experiment;
@@ -64,6 +65,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Certify(a) => certify::run(a),
         Command::Plot(a) => plot::run(a),
         Command::Export(a) => export::run(a),
+        Command::Import(a) => import::run(a),
     })
 }
 

@@ -26,11 +26,13 @@ pub mod step;
 pub use fit::{FitOptions, fit};
 pub use observe::EpochProgress;
 
+use crate::core::controller::Controller;
 use crate::core::plant::{BuiltinPlant, Plant};
 use crate::core::rollout::Scenario;
 use crate::experiment::budget;
 use crate::experiment::config::Experiment;
 use crate::experiment::error::{Error, Result};
+use crate::experiment::io::checkpoint::check_fits;
 use crate::experiment::io::layout::run;
 use crate::experiment::io::ownership::remove_stale_outputs;
 use crate::experiment::io::provenance::Provenance;
@@ -42,7 +44,7 @@ use bar::Bar;
 use executor::{Executor, Problem, SaveCheckpoint, Start, Termination, Visit};
 use observe::{Log, LossCurve, Progress, Watch};
 use state::State;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// How a run is started and reported.
 ///
@@ -152,7 +154,41 @@ pub fn train_watched(
     opts: &TrainOptions,
     watcher: &mut dyn FnMut(&EpochProgress) -> Result<()>,
 ) -> Result<TrainReport> {
-    train_on::<BuiltinPlant>(exp, None, opts, watcher)
+    train_on::<BuiltinPlant>(exp, None, None, opts, watcher)
+}
+
+/// [`train`] from `controller` (read from `source`) instead of the experiment's random
+/// initialisation: epoch 0's parameters. With `training.epochs = 0` the run holds the
+/// controller as given, with its validation loss — what `rpb import` writes, so that eval,
+/// compare, certify and export take an imported controller like a trained one; resuming that
+/// run with more epochs (`rpb train CONFIG --out RUN --resume --epochs N`) fine-tunes it.
+/// The run's provenance names `source` and its SHA-256. The controller must fit `exp`
+/// (dimensions and architecture), as a checkpoint must.
+pub fn train_from(
+    exp: &Experiment,
+    controller: &Controller,
+    source: &Path,
+    opts: &TrainOptions,
+) -> Result<TrainReport> {
+    check_fits(controller, exp, source)?;
+    let initial = Initial { controller, source };
+    train_on::<BuiltinPlant>(exp, None, Some(initial), opts, &mut |_| Ok(()))
+}
+
+/// A run's first controller when it is not the experiment's random one ([`train_from`]).
+#[derive(Clone, Copy)]
+struct Initial<'a> {
+    controller: &'a Controller,
+    source: &'a Path,
+}
+
+/// How a run begins: from the experiment's random initialisation, from a given controller,
+/// or from its own checkpoint (`--resume`).
+#[derive(Clone, Copy)]
+enum Begin<'a> {
+    Fresh,
+    From(&'a Controller),
+    Resume,
 }
 
 /// [`train`] on a plant of the program's own (a [`GenericPlant`](crate::core::plant::GenericPlant)
@@ -187,7 +223,7 @@ pub fn train_plant<P: Plant>(
     plant: &P,
     opts: &TrainOptions,
 ) -> Result<TrainReport> {
-    train_on(exp, Some(plant), opts, &mut |_| Ok(()))
+    train_on(exp, Some(plant), None, opts, &mut |_| Ok(()))
 }
 
 /// The largest relative difference ([`train_plant`]) between a plant of the program's own
@@ -195,10 +231,12 @@ pub fn train_plant<P: Plant>(
 /// operations) stay far below it.
 pub const TWIN_TOLERANCE: f64 = 1e-9;
 
-/// [`train_watched`] on the config's plant (`own` = None) or on a plant of the program's own.
+/// [`train_watched`] on the config's plant (`own` = None) or on a plant of the program's own,
+/// from the experiment's random initialisation or from `initial`.
 fn train_on<P: Plant>(
     exp: &Experiment,
     own: Option<&P>,
+    initial: Option<Initial<'_>>,
     opts: &TrainOptions,
     watcher: &mut dyn FnMut(&EpochProgress) -> Result<()>,
 ) -> Result<TrainReport> {
@@ -210,7 +248,12 @@ fn train_on<P: Plant>(
         None => None,
     };
     let out = open_run_folder(opts)?;
-    Provenance::now("run")
+    let mut provenance = Provenance::now("run");
+    if let Some(i) = initial {
+        let folder = i.source.parent().unwrap_or(Path::new("."));
+        provenance = provenance.input("imported", folder, i.source, None)?;
+    }
+    provenance
         .config(exp, None)
         .scenarios(
             SetKind::Validation.label(),
@@ -233,6 +276,17 @@ fn train_on<P: Plant>(
             exp.plant.kind()
         ))?;
     }
+    let begin = match (opts.resume, initial) {
+        (true, _) => Begin::Resume,
+        (false, Some(i)) => Begin::From(i.controller),
+        (false, None) => Begin::Fresh,
+    };
+    if let Some(i) = initial {
+        log.line(&format!(
+            "epoch 0's controller: imported from {}",
+            i.source.display()
+        ))?;
+    }
     let mut folder = RunFolder {
         exp,
         out,
@@ -249,7 +303,7 @@ fn train_on<P: Plant>(
         bar: &bar,
         watch: &mut watch,
     };
-    let result = run_epochs(exp, own, opts.resume, sets, &mut folder, observers);
+    let result = run_epochs(exp, own, begin, sets, &mut folder, observers);
     bar.finish();
     let RunFolder { out, saved, .. } = folder;
     match result {
@@ -324,14 +378,14 @@ struct Observers<'a, 'w> {
 fn run_epochs<P: Plant>(
     exp: &Experiment,
     own: Option<&P>,
-    resume: bool,
+    begin: Begin<'_>,
     sets: Sets<'_>,
     folder: &mut RunFolder<'_>,
     observers: Observers<'_, '_>,
 ) -> Result<State> {
     if let Some(plant) = own {
         let problem = problem(exp, plant, plant, sets, None);
-        return run_problem(exp, resume, &problem, folder, observers);
+        return run_problem(exp, begin, &problem, folder, observers);
     }
     // The plant the rollouts run on: the true plant if the config trains against it, else
     // the nominal one (the same object as the controller's model, so that the rollout
@@ -351,7 +405,7 @@ fn run_epochs<P: Plant>(
         .as_ref()
         .map(|d| d as &(dyn Fn(usize, usize) -> BuiltinPlant + Sync));
     let problem = problem(exp, plant, &exp.plant, sets, family);
-    run_problem(exp, resume, &problem, folder, observers)
+    run_problem(exp, begin, &problem, folder, observers)
 }
 
 /// What a run of `exp` trains on, with `plant` and `model`.
@@ -386,14 +440,14 @@ fn problem<'a, P: Plant, M: Plant>(
 /// checkpoints.
 fn run_problem<P: Plant, M: Plant>(
     exp: &Experiment,
-    resume: bool,
+    begin: Begin<'_>,
     problem: &Problem<'_, P, M>,
     folder: &mut RunFolder<'_>,
     observers: Observers<'_, '_>,
 ) -> Result<State> {
     let Observers { log, bar, watch } = observers;
     let header = loss_curve_columns(&exp.loss.term_names());
-    let mut state = start(exp, resume, problem, folder, &header, log)?;
+    let mut state = start(exp, begin, problem, folder, &header, log)?;
     let mut curve = LossCurve::open(
         &folder.out.file(run::LOSS_CURVE),
         &header,
@@ -406,7 +460,10 @@ fn run_problem<P: Plant, M: Plant>(
         observers: vec![watch, &mut progress, &mut curve, log],
         checkpoints: Some(folder),
     };
-    let start = if resume { Start::Resumed } else { Start::Fresh };
+    let start = match begin {
+        Begin::Resume => Start::Resumed,
+        Begin::Fresh | Begin::From(_) => Start::Fresh,
+    };
     match executor.run(&mut state, start)?.termination {
         Termination::EpochsDone => Ok(state),
         Termination::Diverged { epoch, what } => Err(Error::Diverged {
@@ -491,14 +548,17 @@ fn check_twin<P: Plant>(exp: &Experiment, own: &P, set: &[Scenario]) -> Result<f
 /// fresh controller; then the run's config.toml and its first lines in the log.
 fn start<P: Plant, M: Plant>(
     exp: &Experiment,
-    resume: bool,
+    begin: Begin<'_>,
     problem: &Problem<'_, P, M>,
     folder: &mut RunFolder<'_>,
     curve_header: &[String],
     log: &mut Log,
 ) -> Result<State> {
     let epochs = exp.training.epochs;
-    let state = if resume {
+    let resume = matches!(begin, Begin::Resume);
+    let state = if let Begin::From(c) = begin {
+        State::starting_from(exp, c.clone())
+    } else if resume {
         let state = State::resume(exp, folder.out.path())?;
         // Rows beyond the checkpoint (a crash after the row) are not the uninterrupted
         // run's, nor is the validation of an epoch this schedule does not log (the last

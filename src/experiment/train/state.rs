@@ -37,6 +37,12 @@ impl State {
             exp.reference_dim(),
             &mut init,
         );
+        Self::starting_from(exp, controller)
+    }
+
+    /// Epoch 0 with a given controller (an imported one), fresh Adam moments and the
+    /// experiment's shuffling stream.
+    pub fn starting_from(exp: &Experiment, controller: Controller) -> State {
         State {
             epoch: 0,
             best_controller: controller.clone(),

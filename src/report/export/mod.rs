@@ -59,12 +59,14 @@
 //! is how [`crate::core::mlp::Layer`] already stores it). The file stores exactly the f64
 //! values rpb holds: reading it back gives them bit for bit.
 
+pub mod import;
 pub mod json;
 pub mod metadata;
 pub mod naming;
 pub mod safetensors;
 
 pub use crate::experiment::io::{EXPORT_FORMAT, is_export};
+pub use import::{controller_from_tensors, read_state_dict};
 pub use json::{read_json, write_json};
 pub use metadata::metadata;
 pub use naming::{

@@ -45,7 +45,8 @@ pub fn write_safetensors(
     write_atomic(path, &safetensors_bytes(tensors, metadata)?)
 }
 
-/// Reads a `.safetensors` file of F64 tensors back (tensors in file order: by name).
+/// Reads a `.safetensors` file of F64 (or F32, widened exactly) tensors back (tensors in
+/// file order: by name).
 pub fn read_safetensors(path: &Path) -> anyhow::Result<Export> {
     let bytes = crate::experiment::io::read_input_bytes(path).map_err(|e| {
         crate::experiment::error::BadInput(format!("cannot read {}: {e}", path.display()))
@@ -65,14 +66,20 @@ pub fn read_safetensors(path: &Path) -> anyhow::Result<Export> {
         let view = st
             .tensor(&name)
             .map_err(|e| anyhow::anyhow!("{}: tensor {name}: {e}", path.display()))?;
-        if view.dtype() != safetensors::Dtype::F64 {
-            bail!("tensor {name} is {:?}, expected F64", view.dtype());
-        }
-        let data = view
-            .data()
-            .chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
-            .collect();
+        // F32 (PyTorch's default dtype) is widened to f64, exactly.
+        let data = match view.dtype() {
+            safetensors::Dtype::F64 => view
+                .data()
+                .chunks_exact(8)
+                .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+                .collect(),
+            safetensors::Dtype::F32 => view
+                .data()
+                .chunks_exact(4)
+                .map(|c| f64::from(f32::from_le_bytes(c.try_into().expect("4 bytes"))))
+                .collect(),
+            other => bail!("tensor {name} is {other:?}, expected F64 or F32"),
+        };
         tensors.push(NamedTensor::new(name, view.shape().to_vec(), data));
     }
     Ok(Export {

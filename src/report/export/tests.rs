@@ -213,3 +213,137 @@ fn refuses_duplicates_and_non_finite_json() {
     let err = write_json(&tmp.path().join("n.json"), &[bad], &BTreeMap::new());
     assert!(err.unwrap_err().to_string().contains("non-finite"));
 }
+
+/// The controllers of every naming and kind (paper names: rPB; rpb's names: a Lipschitz M1
+/// with a bound and a Lipschitz tanh MLP; bPB, paper names) come back from their export bit
+/// for bit.
+#[test]
+fn import_inverts_the_export_for_every_naming() {
+    let paper = ControllerSpec::paper(Variant::Rpb);
+    let mut own = ControllerSpec::paper(Variant::Rpb);
+    own.m1 = M1Kind::Lipschitz;
+    own.gamma = 0.5;
+    own.m1_bound = Some(2.0);
+    own.m2_lipschitz = Some(3.0);
+    own.mlp_activation = Activation::Tanh;
+    let bpb = ControllerSpec::paper(Variant::Bpb);
+    let plant = robots(2);
+    for (spec, paper_names) in [(&paper, true), (&own, false), (&bpb, true)] {
+        let c = controller(spec, 2, 11);
+        assert_eq!(uses_paper_names(&c), paper_names);
+        let template = controller(spec, 2, 12);
+        assert_ne!(template, c);
+        let export = Export::new(&c, &plant).unwrap();
+        let back =
+            controller_from_tensors(&template, &plant, &export.tensors, Path::new("f")).unwrap();
+        assert_eq!(back, c, "{spec:?}");
+        // Through both files too.
+        let dir = tempfile::tempdir().unwrap();
+        for name in ["c.safetensors", "c.json"] {
+            let path = dir.path().join(name);
+            if name.ends_with(".json") {
+                export.write_json(&path).unwrap();
+            } else {
+                export.write_safetensors(&path).unwrap();
+            }
+            let tensors = read_state_dict(&path).unwrap();
+            let back = controller_from_tensors(&template, &plant, &tensors, &path).unwrap();
+            assert_eq!(back, c, "{name}");
+        }
+    }
+}
+
+/// What does not describe the config's controller is refused, saying what: the MLP missing
+/// (the authors' best_model.pth), a missing or unexpected key, a shape, a buffer, a setting,
+/// a base controller of another plant, a non-finite value; and a torch pickle.
+#[test]
+fn import_refuses_what_does_not_fit_and_says_what() {
+    let plant = robots(2);
+    let c = controller(&ControllerSpec::paper(Variant::Rpb), 2, 21);
+    let tensors = Export::new(&c, &plant).unwrap().tensors;
+    let refusal = |edit: &dyn Fn(&mut Vec<NamedTensor>)| {
+        let mut ts = tensors.clone();
+        edit(&mut ts);
+        controller_from_tensors(&c, &plant, &ts, Path::new("f.safetensors"))
+            .unwrap_err()
+            .to_string()
+    };
+    let e = refusal(&|ts| ts.retain(|t| !t.name.starts_with("MLP.")));
+    assert!(e.contains("holds M1 (the REN) but not M2 (the MLP"), "{e}");
+    let e = refusal(&|ts| ts.retain(|t| t.name != "c_ren.D12"));
+    assert!(e.contains("missing keys c_ren.D12;"), "{e}");
+    let e = refusal(&|ts| ts.push(NamedTensor::scalar("c_ren.extra", 1.0)));
+    assert!(e.contains("unexpected keys c_ren.extra;"), "{e}");
+    let e = refusal(&|ts| ts[1] = NamedTensor::new("c_ren.Y", vec![4, 16], ts[1].data.clone()));
+    assert!(
+        e.contains("c_ren.Y has shape [4, 16], the config's controller [8, 8]"),
+        "{e}"
+    );
+    let e = refusal(&|ts| {
+        let t = ts
+            .iter_mut()
+            .find(|t| t.name == "c_ren.eye_mask_w")
+            .unwrap();
+        t.data[1] = 1.0;
+    });
+    assert!(
+        e.contains("c_ren.eye_mask_w[1] is 1e0 in the file, 0e0 in the config"),
+        "{e}"
+    );
+    let e = refusal(&|ts| ts.last_mut().unwrap().data[0] += 1e-9);
+    assert!(
+        e.contains("plant.K_i[0]") && e.contains("another base controller"),
+        "{e}"
+    );
+    let e = refusal(&|ts| ts[0].data[3] = f64::NAN);
+    assert!(e.contains("c_ren.X[3] is NaN"), "{e}");
+    // Without the plant tensors (the paper's state_dict has none) it is accepted.
+    let mut ts = tensors.clone();
+    ts.retain(|t| !t.name.starts_with("plant."));
+    assert_eq!(
+        controller_from_tensors(&c, &plant, &ts, Path::new("f")).unwrap(),
+        c
+    );
+    // A setting stored as a tensor must be the config's.
+    let mut spec = ControllerSpec::paper(Variant::Rpb);
+    spec.m1_bound = Some(2.0);
+    let bounded = controller(&spec, 2, 22);
+    let mut ts = Export::new(&bounded, &plant).unwrap().tensors;
+    ts.iter_mut().find(|t| t.name == "m1.bound").unwrap().data[0] = 3.0;
+    let e = controller_from_tensors(&bounded, &plant, &ts, Path::new("f"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("m1.bound[0] is 3e0 in the file, 2e0 in the config"),
+        "{e}"
+    );
+    // A torch.save archive.
+    let dir = tempfile::tempdir().unwrap();
+    let pth = dir.path().join("best_model.pth");
+    std::fs::write(&pth, b"PK\x03\x04 archive/data.pkl").unwrap();
+    let e = read_state_dict(&pth).unwrap_err().to_string();
+    assert!(
+        e.contains("is a PyTorch pickle") && e.contains("save_file"),
+        "{e}"
+    );
+}
+
+/// A state_dict in float32 (PyTorch's default dtype), written as safetensors.torch would:
+/// read with its values widened exactly.
+#[test]
+fn float32_state_dicts_are_widened_exactly() {
+    let values = [0.1f32, -2.5, 3.0e-8, 7.0];
+    let bytes: Vec<u8> = values.iter().flat_map(|x| x.to_le_bytes()).collect();
+    let view =
+        ::safetensors::tensor::TensorView::new(::safetensors::Dtype::F32, vec![2, 2], &bytes)
+            .unwrap();
+    let file = ::safetensors::serialize([("MLP.mlp.0.bias", view)], None).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("sd.safetensors");
+    std::fs::write(&path, file).unwrap();
+    let ts = read_state_dict(&path).unwrap();
+    assert_eq!(ts.len(), 1);
+    assert_eq!(ts[0].shape, [2, 2]);
+    let want: Vec<f64> = values.iter().map(|&x| f64::from(x)).collect();
+    assert_eq!(ts[0].data, want);
+}
