@@ -50,7 +50,7 @@ pub enum Command {
     /// (scripts/rpb_torch.py loads either; docs/FORMATS.md describes both).
     Export(ExportArgs),
     /// Make a run folder from a controller's state_dict (an `rpb export`, or the paper code's
-    /// PerfBoostController saved as safetensors) and the config it was trained with, so that
+    /// PerfBoostController saved by torch.save or as safetensors) and the config it was trained with, so that
     /// eval, compare, certify, plot and export take it like a trained run.
     Import(ImportArgs),
 }
@@ -263,8 +263,8 @@ pub struct ExportArgs {
 /// `rpb import`.
 #[derive(Args, Debug)]
 pub struct ImportArgs {
-    /// The state_dict: a .safetensors file (rpb export, or
-    /// `safetensors.torch.save_file(model.state_dict(), …)`; F64 or F32) or rpb's JSON export.
+    /// The state_dict: a .pth (`torch.save(model.state_dict(), …)`), a .safetensors file (rpb
+    /// export, or `safetensors.torch.save_file`), float64 or float32, or rpb's JSON export.
     #[arg(value_name = "FILE")]
     pub file: PathBuf,
     /// The experiment the controller belongs to: its [controller] section gives the

@@ -6,6 +6,7 @@
 //! buffers at their fixed values, the settings stored as tensors (`m1.gamma`, `m1.bound`,
 //! `m2.lipschitz`) equal to the config's, and the `plant.` tensors of an rpb export equal to
 //! the config's base controller. F64 tensors are taken bit for bit, F32 ones widened (exactly).
+//! A ContractiveREN's state_dict alone (keys `X`, `Y`, …) is read as the controller's `c_ren`.
 
 use super::naming::{NamedTensor, controller_tensors, plant_tensors};
 use crate::core::controller::Controller;
@@ -25,6 +26,20 @@ const NOT_PARAMETERS: [&str; 6] = [
     "m2.lipschitz",
 ];
 
+/// The keys of the paper code's `ContractiveREN.state_dict()`.
+const REN_KEYS: [&str; 10] = [
+    "X",
+    "Y",
+    "B2",
+    "C2",
+    "D21",
+    "D22",
+    "D12",
+    "init_x",
+    "eye_mask_H",
+    "eye_mask_w",
+];
+
 /// `template` (the config's controller: its architecture and settings) with its parameters
 /// replaced by those of `tensors`, read from `file` (named in the errors). An input error
 /// says what does not match: a missing key (with the reason when the MLP is missing
@@ -38,6 +53,22 @@ pub fn controller_from_tensors(
 ) -> Result<Controller, Error> {
     let refuse = |what: String, help: &str| {
         Error::input(format!("cannot import {}: {what}", file.display()), help)
+    };
+    // A ContractiveREN's own state_dict (the paper code's `c_ren` saved alone, as the
+    // authors' experiments/robots/best_model.pth): its keys lack the `c_ren.` prefix.
+    let prefixed: Vec<NamedTensor>;
+    let alone = |t: &NamedTensor| REN_KEYS.contains(&t.name.as_str());
+    let tensors = if !tensors.is_empty() && tensors.iter().all(alone) {
+        prefixed = tensors
+            .iter()
+            .map(|t| NamedTensor {
+                name: format!("c_ren.{}", t.name),
+                ..t.clone()
+            })
+            .collect();
+        &prefixed[..]
+    } else {
+        tensors
     };
     let expected = controller_tensors(template);
     let plant_expected = plant_tensors(plant);
@@ -170,22 +201,31 @@ pub fn controller_from_tensors(
 }
 
 /// The tensors of a state_dict file: safetensors or JSON (both as `rpb export` writes them;
-/// safetensors also as `safetensors.torch.save_file` does). A PyTorch pickle (`torch.save`,
-/// `.pth`) is refused with the line that converts it.
+/// safetensors also as `safetensors.torch.save_file` does), or a `torch.save` archive
+/// (`.pth`, read by [`super::torch_pickle`]). The pickle format before PyTorch 1.6 is refused
+/// with the line that converts it.
 pub fn read_state_dict(path: &Path) -> Result<Vec<NamedTensor>, Error> {
     let bytes = crate::experiment::io::read_input_bytes(path).map_err(|e| {
         Error::input(
             format!("cannot read {}: {e}", path.display()),
-            "give the path of a .safetensors or JSON file",
+            "give the path of a .pth, .safetensors or JSON file",
         )
     })?;
-    // torch.save writes a zip archive (or, before PyTorch 1.6, a bare pickle: 0x80 is the
-    // pickle protocol opcode).
-    if bytes.starts_with(b"PK\x03\x04") || bytes.first() == Some(&0x80) {
-        let p = path.display();
+    let p = path.display();
+    // torch.save writes a zip archive (since PyTorch 1.6) ...
+    if bytes.starts_with(b"PK\x03\x04") {
+        return super::torch_pickle::read_torch_archive(&bytes).map_err(|e| {
+            Error::input(
+                format!("cannot import {p}: {e}"),
+                "give a state_dict saved by torch.save(model.state_dict(), …) (float64 or float32 tensors), or the same as safetensors",
+            )
+        });
+    }
+    // ... or, before, a bare pickle (0x80 is the pickle protocol opcode).
+    if bytes.first() == Some(&0x80) {
         return Err(Error::input(
             format!(
-                "{p} is a PyTorch pickle (torch.save, .pth): rpb reads state_dicts as safetensors (or rpb's JSON export), not pickles"
+                "{p} is a PyTorch pickle in the format before PyTorch 1.6 (or torch.save with _use_new_zipfile_serialization=False), which rpb does not read"
             ),
             format!(
                 "convert it with PyTorch and the safetensors package: python -c \"import torch; from safetensors.torch import save_file; sd = torch.load('{p}', map_location='cpu'); save_file({{k: v.contiguous() for k, v in sd.items()}}, '{p}.safetensors')\", then import {p}.safetensors"
@@ -194,8 +234,8 @@ pub fn read_state_dict(path: &Path) -> Result<Vec<NamedTensor>, Error> {
     }
     super::read_export(path).map(|e| e.tensors).map_err(|e| {
         Error::input(
-            format!("cannot import {}: {e:#}", path.display()),
-            "give a .safetensors file (rpb export, or safetensors.torch.save_file(model.state_dict(), …)) or rpb's JSON export",
+            format!("cannot import {p}: {e:#}"),
+            "give a .pth (torch.save of a state_dict), a .safetensors file (rpb export, or safetensors.torch.save_file(model.state_dict(), …)) or rpb's JSON export",
         )
     })
 }

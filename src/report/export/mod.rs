@@ -64,6 +64,7 @@ pub mod json;
 pub mod metadata;
 pub mod naming;
 pub mod safetensors;
+pub mod torch_pickle;
 
 pub use crate::experiment::io::{EXPORT_FORMAT, is_export};
 pub use import::{controller_from_tensors, read_state_dict};

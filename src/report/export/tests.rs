@@ -317,15 +317,46 @@ fn import_refuses_what_does_not_fit_and_says_what() {
         e.contains("m1.bound[0] is 3e0 in the file, 2e0 in the config"),
         "{e}"
     );
-    // A torch.save archive.
+    // A damaged torch.save archive, and the pickle format before PyTorch 1.6.
     let dir = tempfile::tempdir().unwrap();
     let pth = dir.path().join("best_model.pth");
     std::fs::write(&pth, b"PK\x03\x04 archive/data.pkl").unwrap();
     let e = read_state_dict(&pth).unwrap_err().to_string();
+    assert!(e.contains("not a torch.save zip archive"), "{e}");
+    std::fs::write(&pth, b"\x80\x02}q\x00.").unwrap();
+    let e = read_state_dict(&pth).unwrap_err().to_string();
     assert!(
-        e.contains("is a PyTorch pickle") && e.contains("save_file"),
+        e.contains("before PyTorch 1.6") && e.contains("save_file"),
         "{e}"
     );
+}
+
+/// A ContractiveREN's state_dict alone (the paper code's `c_ren`, keys without the prefix,
+/// as the authors' best_model.pth): refused for rPB (no MLP), read as the REN for bPB.
+#[test]
+fn a_ren_state_dict_alone_is_the_controllers_ren() {
+    let plant = robots(2);
+    let bpb = controller(&ControllerSpec::paper(Variant::Bpb), 2, 31);
+    let alone: Vec<NamedTensor> = Export::new(&bpb, &plant)
+        .unwrap()
+        .tensors
+        .into_iter()
+        .filter_map(|t| {
+            let name = t.name.strip_prefix("c_ren.")?.to_string();
+            Some(NamedTensor { name, ..t })
+        })
+        .collect();
+    assert_eq!(alone.len(), 10);
+    let template = controller(&ControllerSpec::paper(Variant::Bpb), 2, 32);
+    assert_eq!(
+        controller_from_tensors(&template, &plant, &alone, Path::new("ren.pth")).unwrap(),
+        bpb
+    );
+    let rpb = controller(&ControllerSpec::paper(Variant::Rpb), 2, 33);
+    let e = controller_from_tensors(&rpb, &plant, &alone, Path::new("best_model.pth"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("holds M1 (the REN) but not M2 (the MLP"), "{e}");
 }
 
 /// A state_dict in float32 (PyTorch's default dtype), written as safetensors.torch would:
