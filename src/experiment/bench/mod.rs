@@ -153,12 +153,16 @@ fn epoch_case(s: &Suite, prefix: &str) -> String {
 }
 
 /// Median epoch times over `reps` epochs on one thread, then on all threads (the current
-/// rayon pool).
+/// rayon pool) when that is more than one (`--threads 1` gives the one row, not a repeat).
 fn epoch_timings(s: &Suite, reps: usize, one: &rayon::ThreadPool) -> Vec<(usize, Timing)> {
     let epoch = || one_epoch(&s.problem, s.batch_size);
     let t1 = one.install(|| measure(epoch(), Duration::ZERO, Duration::ZERO, reps));
+    let all = rayon::current_num_threads();
+    if all == 1 {
+        return vec![(1, t1)];
+    }
     let tn = measure(epoch(), Duration::ZERO, Duration::ZERO, reps);
-    vec![(1, t1), (rayon::current_num_threads(), tn)]
+    vec![(1, t1), (all, tn)]
 }
 
 /// The epoch of another config (`rpb bench` without a config adds the built-in mountain
