@@ -1324,20 +1324,28 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
         )
     );
     let cases: Vec<String> = lines.map(str::to_string).collect();
-    assert_eq!(cases.len(), 9, "{bench}");
-    assert!(cases[6].contains("a disturbance every step"), "{bench}");
-    // The training step and the one-thread epoch again with the reference-aware M1.
-    assert!(
-        cases[7].starts_with("\"training step, batch 5, reference-aware M1\""),
+    // One thread: the epoch once (not again "at all threads", which is the same one).
+    assert_eq!(cases.len(), 8, "{bench}");
+    assert_eq!(
+        cases
+            .iter()
+            .filter(|c| c.starts_with("\"epoch: 20 rollouts, batch 5\","))
+            .count(),
+        1,
         "{bench}"
     );
-    assert!(cases[8].contains(", reference-aware M1\",1,"), "{bench}");
+    assert!(cases[5].contains("a disturbance every step"), "{bench}");
+    // The training step and the one-thread epoch again with the reference-aware M1.
+    assert!(
+        cases[6].starts_with("\"training step, batch 5, reference-aware M1\""),
+        "{bench}"
+    );
+    assert!(cases[7].contains(", reference-aware M1\",1,"), "{bench}");
     for (case, want) in cases.iter().zip([
         "forward rollout",
         "rollout + gradient",
         "lockstep 8 + gradients",
         "\"training step, batch 5\"",
-        "\"epoch",
         "\"epoch",
         "\"epoch",
         "\"training step, batch 5, reference-aware M1\"",
