@@ -2,25 +2,17 @@
 //! architecture ([`controller_from_tensors`]) → a run of 0 epochs from it ([`train_from`]) →
 //! one line. The run goes to `runs/<experiment.name>_imported/` unless `--out` says.
 
-use super::{ImportArgs, emit};
+use super::{ImportArgs, emit, parse_sets};
 use crate::core::controller::Controller;
 use crate::core::rng::Rng;
 use crate::experiment::config::Overrides;
-use crate::experiment::config::overrides::Set;
-use crate::experiment::error::{Error, Result};
+use crate::experiment::error::Result;
 use crate::experiment::io::{layout, read_config};
 use crate::experiment::train::{TrainOptions, train_from};
 use crate::report::export::{controller_from_tensors, read_state_dict};
 
 pub(super) fn run(a: ImportArgs) -> Result<()> {
-    let sets = a
-        .sets
-        .iter()
-        .map(|s| {
-            Set::parse(s)
-                .map_err(|e| Error::input(format!("--set {e}"), "e.g. --set data.n_validation=100"))
-        })
-        .collect::<Result<Vec<_>>>()?;
+    let sets = parse_sets(&a.sets, "data.n_validation=100")?;
     // No training: the run holds the imported controller at epoch 0.
     let overrides = Overrides {
         epochs: Some(0),

@@ -153,3 +153,17 @@ fn non_finite_is_failure(metrics: &[(&str, &Metrics)]) -> Result<()> {
         bad.join(", ")
     )))
 }
+
+/// The `--set KEY=VALUE` flags of `train` and `import`, parsed; a malformed one is an input
+/// error showing `example`.
+fn parse_sets(
+    sets: &[String],
+    example: &str,
+) -> Result<Vec<crate::experiment::config::overrides::Set>> {
+    sets.iter()
+        .map(|s| {
+            crate::experiment::config::overrides::Set::parse(s)
+                .map_err(|e| Error::input(format!("--set {e}"), format!("e.g. --set {example}")))
+        })
+        .collect()
+}

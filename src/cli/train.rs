@@ -1,22 +1,14 @@
 //! `rpb train CONFIG`: the config with its command-line overrides → [`train`] → one line.
 //! The run goes to `runs/<experiment.name>/` unless `--out` says ([`layout::runs_root`]).
 
-use super::{TrainArgs, emit};
+use super::{TrainArgs, emit, parse_sets};
 use crate::experiment::config::Overrides;
-use crate::experiment::config::overrides::Set;
-use crate::experiment::error::{Error, Result};
+use crate::experiment::error::Result;
 use crate::experiment::io::{layout, read_config};
 use crate::experiment::train::{TrainOptions, train};
 
 pub(super) fn run(a: TrainArgs) -> Result<()> {
-    let sets = a
-        .sets
-        .iter()
-        .map(|s| {
-            Set::parse(s)
-                .map_err(|e| Error::input(format!("--set {e}"), "e.g. --set loss.alpha_col=1000"))
-        })
-        .collect::<Result<Vec<_>>>()?;
+    let sets = parse_sets(&a.sets, "loss.alpha_col=1000")?;
     let overrides = Overrides {
         epochs: a.epochs,
         seed: a.seed,
