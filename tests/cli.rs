@@ -1325,7 +1325,7 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
     );
     let cases: Vec<String> = lines.map(str::to_string).collect();
     // One thread: the epoch once (not again "at all threads", which is the same one).
-    assert_eq!(cases.len(), 8, "{bench}");
+    assert_eq!(cases.len(), 10, "{bench}");
     assert_eq!(
         cases
             .iter()
@@ -1364,6 +1364,30 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
             assert!(g > 0.0 && g.is_finite(), "{case}");
         }
     }
+    // Last, a step beside its serial parts (what the scaling model starts from), timed
+    // without a throughput, and the model's lines in the report: batch 5 is blocks of 4 and 1.
+    assert!(
+        cases[8].starts_with("\"training step, batch 5, beside its serial parts\",1,"),
+        "{bench}"
+    );
+    assert!(
+        cases[9].starts_with("\"serial parts of a training step, batch 5\",1,"),
+        "{bench}"
+    );
+    let serial: f64 = cases[9].rsplit(',').nth(6).unwrap().parse().unwrap();
+    let step: f64 = cases[8].rsplit(',').nth(6).unwrap().parse().unwrap();
+    assert!(serial > 0.0 && serial < step, "{bench}");
+    let report = stdout(&o);
+    assert!(
+        report.contains(
+            "parallel units per step: 2 (the lockstep blocks of a batch of 5: widths 4, 1)"
+        ),
+        "{report}"
+    );
+    assert!(
+        report.contains("scaling model (an estimate, not a measurement)"),
+        "{report}"
+    );
 
     // An I/O error (a folder that cannot be created) is exit code 1, not bad input.
     let o = sb.rpb(&[

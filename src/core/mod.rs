@@ -6,7 +6,8 @@
 //! behind the [`plant::Plant`] trait); [`controller`] (the operator M of rPB/bPB); [`loss`]
 //! (the training cost and the collision count); [`lurie`] (certified incremental-gain bounds
 //! of Lur'e systems by an SDP verified in f64); [`rollout`] (the closed loop under IMC and its
-//! exact gradient by backpropagation through time); [`optim`] (Adam and the learning-rate
+//! exact gradient by backpropagation through time; [`parallel`], how a batch's blocks share
+//! the threads); [`optim`] (Adam and the learning-rate
 //! schedule); [`gain`] (empirical lower estimates of incremental gains).
 //!
 //! Every differentiable piece has a forward step that records what its backward needs and a
@@ -24,6 +25,7 @@ pub mod lurie;
 pub mod mlp;
 pub(crate) mod names;
 pub mod optim;
+pub mod parallel;
 pub mod plant;
 pub mod ren;
 pub mod rng;

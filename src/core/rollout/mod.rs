@@ -28,10 +28,11 @@
 //! [`block_widths`]): the plant and the loss step rollout by rollout, the controller steps
 //! all rollouts of a block at once with its weights loaded once per block
 //! ([`crate::core::lanes`]). A rollout's forward pass and cotangents are the same bits in any
-//! block; the weight-gradient sums of a block mix its lanes in a fixed order. Blocks run in
-//! parallel with rayon, each with its own tape and gradient buffers (on the calling thread
-//! when rayon has only one), and the block gradients are summed in block order, so the
-//! result is bit-identical whatever the number of threads.
+//! block; the weight-gradient sums of a block mix its lanes in a fixed order. Blocks are the
+//! units of the parallel split ([`crate::core::parallel::map_units`]), each with its own tape
+//! and gradient buffers (on the calling thread when rayon has only one), and the block
+//! gradients are summed in block order, so the result is bit-identical whatever the number
+//! of threads.
 //!
 //! The entry points of a block ([`ClosedLoop::gradient_block`], [`ClosedLoop::simulate_block`],
 //! [`ClosedLoop::simulate`]) are compiled once per build of the kernels
@@ -53,11 +54,11 @@ pub mod tape;
 pub use tape::{Tape, with_thread_tape};
 
 use crate::core::controller::{CompiledController, Controller, ControllerGrads};
-use crate::core::lanes::{Kernels, Lane, kernels, lanes, lanes_mut};
+use crate::core::lanes::{Lane, kernels, lanes, lanes_mut};
 use crate::core::loss::{LossConfig, LossGradLanes, LossTerms};
+use crate::core::parallel::map_units;
 use crate::core::plant::Plant;
 use crate::core::plant::lanes::set_lane;
-use rayon::prelude::*;
 
 /// One closed-loop experiment: initial state, reference and disturbances.
 ///
@@ -391,7 +392,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
     kernels::multiversion! {
         /// Simulates one rollout without a gradient. Returns the loss (mean over the horizon)
         /// and collision count; fills `record` if given. Runs the build of the kernels that
-        /// [`Kernels::active`] names (the same bits in every build).
+        /// [`crate::core::lanes::Kernels::active`] names (the same bits in every build).
         pub fn simulate as [simulate_generic, simulate_avx2, simulate_avx512] => simulate_body
             (&self, sc: &Scenario, horizon: usize, record: Option<&mut Trajectory>)
             -> RolloutSummary;
@@ -442,7 +443,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
     kernels::multiversion! {
         /// Simulates a block of L rollouts in lockstep, without a gradient or a record: each
         /// rollout's summary, the same bits as [`Self::simulate`] of it alone. Runs the build
-        /// of the kernels that [`Kernels::active`] names.
+        /// of the kernels that [`crate::core::lanes::Kernels::active`] names.
         pub(crate) fn simulate_block
             as [simulate_block_generic, simulate_block_avx2, simulate_block_avx512]
             => simulate_block_body<const L: usize>
@@ -489,7 +490,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
     kernels::multiversion! {
         /// Losses of a block of L rollouts in lockstep and the gradient of their sum: the
         /// explicit-form gradients are *added* into `grads`. `tape` is resized if it does not
-        /// fit. Runs the build of the kernels that [`Kernels::active`] names (the same bits in
+        /// fit. Runs the build of the kernels that [`crate::core::lanes::Kernels::active`] names (the same bits in
         /// every build).
         pub(crate) fn gradient_block
             as [gradient_block_generic, gradient_block_avx2, gradient_block_avx512]
@@ -671,9 +672,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         let mut total = ControllerGrads::zeros(controller);
         let mut summaries = Vec::with_capacity(scenarios.len());
         if rayon::current_num_threads() <= 1 || blocks.len() <= 1 {
-            // One thread: run here. Handing the batch to a one-thread pool from outside it
-            // costs two thread wake-ups per call (~60 µs for a 5-rollout batch on the
-            // benchmark machine).
+            // One thread: one gradient buffer, reused block after block.
             let mut g = ControllerGrads::zeros(controller);
             for block in &blocks {
                 g.fill_zero();
@@ -681,19 +680,12 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
                 total.add(&g);
             }
         } else {
-            // The worker threads run the caller's build of the kernels.
-            let kernels = Kernels::active();
-            let per_block: Vec<(Vec<RolloutSummary>, ControllerGrads)> = blocks
-                .par_iter()
-                .map(|block| {
-                    kernels.scope_unchecked(|| {
-                        let mut g = ControllerGrads::zeros(controller);
-                        let mut out = Vec::with_capacity(block.len());
-                        self.run_block(block, horizon, &mut g, &mut out);
-                        (out, g)
-                    })
-                })
-                .collect();
+            let per_block = map_units(blocks.len(), |b| {
+                let mut g = ControllerGrads::zeros(controller);
+                let mut out = Vec::with_capacity(blocks[b].len());
+                self.run_block(blocks[b], horizon, &mut g, &mut out);
+                (out, g)
+            });
             for (out, g) in &per_block {
                 total.add(g);
                 summaries.extend_from_slice(out);
@@ -723,20 +715,11 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
     /// alone, summed in scenario order.
     pub fn batch_loss(&self, scenarios: &[Scenario], horizon: usize) -> RolloutSummary {
         let blocks = blocks(scenarios);
-        let per: Vec<RolloutSummary> = if rayon::current_num_threads() <= 1 || blocks.len() <= 1 {
-            // As in `batch_gradient`: no hand-over to a one-thread pool.
-            blocks
-                .iter()
-                .flat_map(|block| self.simulate_run(block, horizon))
-                .collect()
-        } else {
-            let kernels = Kernels::active();
-            let per_block: Vec<Vec<RolloutSummary>> = blocks
-                .par_iter()
-                .map(|block| kernels.scope_unchecked(|| self.simulate_run(block, horizon)))
+        let per: Vec<RolloutSummary> =
+            map_units(blocks.len(), |b| self.simulate_run(blocks[b], horizon))
+                .into_iter()
+                .flatten()
                 .collect();
-            per_block.into_iter().flatten().collect()
-        };
         mean_summary(&per)
     }
 }

@@ -16,7 +16,7 @@ use cases::{
     train_step, trainer, training_step,
 };
 use std::time::Duration;
-use timing::{Timing, measure};
+use timing::{Timing, measure, measure_interleaved, timed_on};
 
 /// A problem plus the batch size of a training epoch.
 pub struct Suite {
@@ -109,37 +109,47 @@ pub struct Row {
     pub kernels: Kernels,
 }
 
-/// Two independent one-thread workers side by side, each running `reps` epochs on its own
-/// trainer: the throughput two threads could reach on this machine if nothing were shared
-/// but the hardware. Returns (seconds for both to finish, rollouts done).
-fn two_independent_workers(p: &Problem, batch: usize, reps: usize) -> (f64, usize) {
-    let start = std::time::Instant::now();
-    std::thread::scope(|scope| {
-        for _ in 0..2 {
-            scope.spawn(|| {
-                let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(1)
-                    .build()
-                    .expect("thread pool");
-                pool.install(|| {
-                    let mut epoch = one_epoch(p, batch);
-                    for _ in 0..reps {
-                        epoch();
-                    }
-                });
-            });
-        }
-    });
-    (start.elapsed().as_secs_f64(), 2 * reps * p.scenarios.len())
+/// Thread pools of 1, 2, …, `max` threads: the thread counts the bench compares.
+fn pools(max: usize) -> Vec<rayon::ThreadPool> {
+    (1..=max.max(1)).map(pools_of).collect()
 }
 
 /// One epoch: training steps over all scenarios in chunks of `batch`.
-fn one_epoch(p: &Problem, batch: usize) -> impl FnMut() + '_ {
+fn one_epoch(p: &Problem, batch: usize) -> impl FnMut() + Send + '_ {
     let mut t = trainer(p);
     move || {
         for chunk in p.scenarios.chunks(batch) {
             train_step(&mut t, p, chunk);
         }
+    }
+}
+
+/// Two independent one-thread workers side by side (`pair`: two one-thread pools), each
+/// running an epoch on its own trainer from a common start: the seconds until both are done,
+/// the time two threads take for an epoch each when nothing is shared but the hardware (this
+/// machine's own limit for two threads: vCPUs may share execution units).
+fn independent_workers<'a>(
+    p: &'a Problem,
+    batch: usize,
+    pair: &'a [rayon::ThreadPool; 2],
+) -> impl FnMut() -> timing::Seconds + 'a {
+    let mut epochs = [one_epoch(p, batch), one_epoch(p, batch)];
+    move || {
+        let barrier = std::sync::Barrier::new(2);
+        let run = |pool: &rayon::ThreadPool, epoch: &mut (dyn FnMut() + Send)| {
+            pool.install(|| {
+                barrier.wait();
+                let t = std::time::Instant::now();
+                epoch();
+                t.elapsed().as_secs_f64()
+            })
+        };
+        let [a, b] = &mut epochs;
+        std::thread::scope(|scope| {
+            let other = scope.spawn(|| run(&pair[1], b));
+            let mine = run(&pair[0], a);
+            mine.max(other.join().expect("an independent worker panicked"))
+        })
     }
 }
 
@@ -152,29 +162,18 @@ fn epoch_case(s: &Suite, prefix: &str) -> String {
     )
 }
 
-/// Median epoch times over `reps` epochs on one thread, then on all threads (the current
-/// rayon pool) when that is more than one (`--threads 1` gives the one row, not a repeat).
-fn epoch_timings(s: &Suite, reps: usize, one: &rayon::ThreadPool) -> Vec<(usize, Timing)> {
-    let epoch = || one_epoch(&s.problem, s.batch_size);
-    let t1 = one.install(|| measure(epoch(), Duration::ZERO, Duration::ZERO, reps));
-    let all = rayon::current_num_threads();
-    if all == 1 {
-        return vec![(1, t1)];
-    }
-    let tn = measure(epoch(), Duration::ZERO, Duration::ZERO, reps);
-    vec![(1, t1), (all, tn)]
-}
-
 /// The epoch of another config (`rpb bench` without a config adds the built-in mountain
-/// range): its rows at one and at all threads, named `"{label} epoch: …"`.
+/// range): its rows at one and at all threads of the current pool, named
+/// `"{label} epoch: …"`, measured in turn.
 pub fn run_epochs(s: &Suite, label: &str) -> Vec<Row> {
-    let one = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .expect("thread pool");
+    let pools = pools(rayon::current_num_threads());
     let flops = counted_flops(&s.problem);
     let n = s.problem.scenarios.len();
-    epoch_timings(s, 3, &one)
+    let cases = ends(&pools)
+        .into_iter()
+        .map(|pool| case(pool, Duration::ZERO, one_epoch(&s.problem, s.batch_size)))
+        .collect();
+    interleaved(cases, 5)
         .into_iter()
         .map(|(threads, timing)| Row {
             case: epoch_case(s, &format!("{label} ")),
@@ -185,6 +184,15 @@ pub fn run_epochs(s: &Suite, label: &str) -> Vec<Row> {
             kernels: Kernels::active(),
         })
         .collect()
+}
+
+/// The pools of one and of all threads (the one pool when all is one).
+fn ends(pools: &[rayon::ThreadPool]) -> Vec<&rayon::ThreadPool> {
+    match pools {
+        [one] => vec![one],
+        [one, .., all] => vec![one, all],
+        [] => Vec::new(),
+    }
 }
 
 /// What the epoch rows of [`run_epochs`] say about training the whole config: its epochs at
@@ -202,14 +210,50 @@ pub fn epochs_summary(s: &Suite, label: &str, rows: &[Row]) -> String {
     )
 }
 
-/// Runs every case: single-thread latencies, then epoch throughput at 1 and at all threads.
+/// The case name of a training step timed beside its serial parts.
+fn step_case(batch: usize) -> String {
+    format!("training step, batch {batch}, beside its serial parts")
+}
+
+/// The case name of a training step's serial parts alone.
+fn serial_case(batch: usize) -> String {
+    format!("serial parts of a training step, batch {batch}")
+}
+
+/// What a training step on `batch` rollouts does outside its blocks (on the thread that runs
+/// it): compile the controller, sum the blocks' gradients in order, pull the sum back to the
+/// free parameters, take the Adam update.
+fn serial_parts(p: &Problem, batch: usize) -> impl FnMut() + Send + '_ {
+    use crate::core::controller::ControllerGrads;
+    let units = crate::core::rollout::block_widths(batch).len();
+    let per_block: Vec<ControllerGrads> = (0..units)
+        .map(|_| ControllerGrads::zeros(&p.controller))
+        .collect();
+    let mut params = p.controller.flat_params();
+    let mut adam =
+        crate::core::optim::Adam::new(crate::core::optim::AdamConfig::default(), params.len());
+    move || {
+        let compiled = p.controller.compile();
+        let mut total = ControllerGrads::zeros(&p.controller);
+        for g in &per_block {
+            total.add(g);
+        }
+        let grad = total.to_flat(&p.controller, &compiled);
+        adam.update(&mut params, &grad, 1e-9);
+        std::hint::black_box((&params, &compiled));
+    }
+}
+
+/// Runs every case: single-thread latencies; the training steps at one and at all threads;
+/// the epoch at every thread count from 1 to the current pool's, beside two independent
+/// one-thread workers; the disturbed epoch at one and all threads; the step's blocks alone
+/// (for its serial part); the other choice of M1's inputs. Cases compared with each other
+/// are measured in turn, repeat by repeat.
 pub fn run_all(s: &Suite) -> Vec<Row> {
     let p = &s.problem;
-    let one = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .expect("thread pool");
     let all_threads = rayon::current_num_threads();
+    let pools = pools(all_threads);
+    let one = &pools[0];
     let (warm, sample, reps) = (Duration::from_millis(300), Duration::from_millis(100), 15);
     let mut rows = Vec::new();
     let flops = counted_flops(p);
@@ -247,54 +291,48 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
         t,
         Some(8),
     );
+    let sample_of_steps = Duration::from_millis(20);
     for b in [5usize, 64] {
         if b <= p.scenarios.len() {
-            let t = one.install(|| measure(training_step(p, b), warm, sample, reps));
-            push(format!("training step, batch {b}"), 1, t, Some(b));
+            let cases = ends(&pools)
+                .into_iter()
+                .map(|pool| case(pool, sample_of_steps, training_step(p, b)))
+                .collect();
+            for (threads, t) in interleaved(cases, 3 * reps) {
+                push(format!("training step, batch {b}"), threads, t, Some(b));
+            }
         }
     }
-    let epoch_reps = 5;
-    for (threads, timing) in epoch_timings(s, epoch_reps, &one) {
-        push(epoch_case(s, ""), threads, timing, Some(p.scenarios.len()));
+    let (epochs, workers) = epoch_scaling(s, &pools, 15);
+    for (threads, t) in epochs {
+        push(epoch_case(s, ""), threads, t, Some(p.scenarios.len()));
     }
-    if all_threads >= 2 {
-        // The same epochs as two independent one-thread workers: the machine's own limit for
-        // two threads (vCPUs may share execution units).
-        let (secs, rollouts) = two_independent_workers(p, s.batch_size, epoch_reps);
-        let per = secs / (rollouts / p.scenarios.len()) as f64 * 2.0;
-        let timing = Timing {
-            median: per,
-            min: per,
-            max: per,
-            repeats: epoch_reps,
-        };
+    if let Some(t) = workers {
         push(
             "2 independent workers, an epoch each".to_string(),
             2,
-            timing,
+            t,
             Some(2 * p.scenarios.len()),
         );
     }
     // The same epoch with a disturbance at every step: M2's input never repeats, so every
     // step evaluates it (what the lockstep kernels alone give).
     let disturbed = p.with_disturbances(0.01, 2);
-    let t = one.install(|| {
-        measure(
-            one_epoch(&disturbed, s.batch_size),
-            Duration::ZERO,
-            Duration::ZERO,
-            epoch_reps,
-        )
-    });
     let n = disturbed.scenarios.len();
-    rows.push(Row {
-        case: format!("{}, a disturbance every step", epoch_case(s, "")),
-        threads: 1,
-        throughput: Some(n as f64 / t.median),
-        gflops: Some(n as f64 * counted_flops(&disturbed) / t.median / 1e9),
-        timing: t,
-        kernels: Kernels::active(),
-    });
+    let cases = ends(&pools)
+        .into_iter()
+        .map(|pool| case(pool, Duration::ZERO, one_epoch(&disturbed, s.batch_size)))
+        .collect();
+    for (threads, t) in interleaved(cases, 7) {
+        rows.push(Row {
+            case: format!("{}, a disturbance every step", epoch_case(s, "")),
+            threads,
+            throughput: Some(n as f64 / t.median),
+            gflops: Some(n as f64 * counted_flops(&disturbed) / t.median / 1e9),
+            timing: t,
+            kernels: Kernels::active(),
+        });
+    }
     // The same training steps and one-thread epoch with the other choice of M1's inputs
     // (the reference-aware M1 next to the default): the same plant, loss and scenarios.
     if let Some((label, controller)) = &s.m1_counterpart {
@@ -321,7 +359,7 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
                 one_epoch(&q, s.batch_size),
                 Duration::ZERO,
                 Duration::ZERO,
-                epoch_reps,
+                5,
             )
         });
         push(
@@ -330,7 +368,82 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
             q.scenarios.len(),
         );
     }
+    // A training step at the epoch's batch size beside its serial parts alone, on one thread:
+    // what the scaling model of [`table`] starts from.
+    let b = s.batch_size.min(p.scenarios.len());
+    let pair = vec![
+        case(one, sample_of_steps, training_step(p, b)),
+        case(one, sample_of_steps, serial_parts(p, b)),
+    ];
+    for ((_, timing), name) in interleaved(pair, 3 * reps)
+        .into_iter()
+        .zip([step_case(b), serial_case(b)])
+    {
+        rows.push(Row {
+            case: name,
+            threads: 1,
+            throughput: None,
+            gflops: None,
+            kernels: Kernels::active(),
+            timing,
+        });
+    }
     rows
+}
+
+/// A case of [`interleaved`]: its thread count and its timed run ([`timed_on`]).
+type Case<'a> = (usize, Box<dyn FnMut() -> timing::Seconds + 'a>);
+
+/// `f` on `pool` as a [`Case`], each sample about `sample` long.
+fn case<'a>(
+    pool: &'a rayon::ThreadPool,
+    sample: Duration,
+    f: impl FnMut() + Send + 'a,
+) -> Case<'a> {
+    (
+        pool.current_num_threads(),
+        Box::new(timed_on(pool, sample, f)),
+    )
+}
+
+/// Cases measured in turn, repeat by repeat ([`measure_interleaved`]): each one's thread
+/// count and timing, in order.
+fn interleaved(mut cases: Vec<Case<'_>>, repeats: usize) -> Vec<(usize, Timing)> {
+    let mut runs: Vec<&mut dyn FnMut() -> timing::Seconds> =
+        cases.iter_mut().map(|(_, f)| f.as_mut() as _).collect();
+    let timings = measure_interleaved(&mut runs, repeats);
+    cases.iter().map(|(k, _)| *k).zip(timings).collect()
+}
+
+/// The epoch at every thread count of `pools` and, with two or more threads, as two
+/// independent one-thread workers ([`independent_workers`]; its timing is the time for an
+/// epoch each): all measured in turn, repeat by repeat, so that the ratios are fair on a
+/// machine whose speed drifts.
+fn epoch_scaling(
+    s: &Suite,
+    pools: &[rayon::ThreadPool],
+    repeats: usize,
+) -> (Vec<(usize, Timing)>, Option<Timing>) {
+    let p = &s.problem;
+    let pair = [pools_of(1), pools_of(1)];
+    let mut cases: Vec<Case<'_>> = pools
+        .iter()
+        .map(|pool| case(pool, Duration::ZERO, one_epoch(p, s.batch_size)))
+        .collect();
+    if pools.len() >= 2 {
+        cases.push((2, Box::new(independent_workers(p, s.batch_size, &pair))));
+    }
+    let mut timings = interleaved(cases, repeats);
+    let workers = (pools.len() >= 2).then(|| timings.pop().expect("the workers' case").1);
+    (timings, workers)
+}
+
+/// A pool of `threads` threads.
+fn pools_of(threads: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("thread pool")
 }
 
 /// The rows of [`table`] alone, aligned with its header.
@@ -369,42 +482,115 @@ pub fn table(s: &Suite, rows: &[Row]) -> String {
         "case", "threads", "median", "[min – max]", "rollouts/s", "GFLOP/s"
     ));
     out.push_str(&table_rows(rows));
-    let epoch = |threads: usize| {
-        rows.iter()
-            .find(|r| r.case.starts_with("epoch") && r.threads == threads)
-            .and_then(|r| r.throughput)
-    };
-    let limit = rows
-        .iter()
-        .find(|r| r.case.starts_with("2 independent"))
-        .and_then(|r| r.throughput);
-    if let Some(one) = epoch(1)
-        && let Some(t) = rows
-            .iter()
-            .rev()
-            .find(|r| r.case.starts_with("epoch") && r.threads > 1)
-    {
-        let many = t.throughput.unwrap_or(0.0);
-        out.push_str(&format!(
-            "epoch throughput, {} threads vs 1: {:.2}×",
-            t.threads,
-            many / one
-        ));
-        if let Some(lim) = limit {
-            out.push_str(&format!(
-                "; two independent 1-thread workers reach {:.2}× (this machine's limit), so the \
-                 epoch gets {:.0} % of it",
-                lim / one,
-                100.0 * (many / one) / (lim / one)
-            ));
-        }
-        out.push('\n');
-    }
+    out.push_str(&scaling_lines(s, rows));
     out.push_str(&format!(
         "counted FLOPs per rollout with gradient: {:.3} M (the controller's multiply-adds: forward, \
          VJP, gradient sums)\n",
         counted_flops(&s.problem) / 1e6
     ));
+    out
+}
+
+/// The speed-up of a step on `p` threads by the scaling model: a step whose serial part is
+/// the fraction `serial` of its one-thread time, the rest `units` equal units of which each
+/// thread runs ⌈units/p⌉, on cores that do not slow each other. A model, not a measurement.
+pub fn modelled_speedup(serial: f64, units: usize, p: usize) -> f64 {
+    let units = units.max(1);
+    let rounds = units.div_ceil(p.max(1)) as f64;
+    1.0 / (serial + (1.0 - serial) * rounds / units as f64)
+}
+
+/// What the rows say about threads: the epoch's speed-up at each thread count against two
+/// independent workers, every case's speed-up at all threads, the parallel units per step and
+/// the measured serial part, and the model's speed-up on 16 and 64 cores (labelled as one).
+fn scaling_lines(s: &Suite, rows: &[Row]) -> String {
+    let mut out = String::new();
+    let median = |case: &str, threads: usize| {
+        rows.iter()
+            .find(|r| r.case == case && r.threads == threads)
+            .map(|r| r.timing.median)
+    };
+    let epoch = epoch_case(s, "");
+    let Some(one) = median(&epoch, 1) else {
+        return out;
+    };
+    let most = rows
+        .iter()
+        .filter(|r| r.case == epoch)
+        .map(|r| r.threads)
+        .max()
+        .unwrap_or(1);
+    if most > 1 {
+        let speedups: Vec<String> = (2..=most)
+            .filter_map(|k| median(&epoch, k).map(|t| format!("{k} threads {:.2}×", one / t)))
+            .collect();
+        out.push_str(&format!(
+            "epoch speed-up over 1 thread: {}",
+            speedups.join(", ")
+        ));
+        if let (Some(two), Some(workers)) = (
+            median(&epoch, 2),
+            median("2 independent workers, an epoch each", 2),
+        ) {
+            let limit = 2.0 * one / workers;
+            out.push_str(&format!(
+                "; two independent 1-thread workers reach {limit:.2}× (this machine's limit), so \
+                 the epoch on 2 threads gets {:.0} % of it",
+                100.0 * (one / two) / limit
+            ));
+        }
+        out.push('\n');
+        let mut compared: Vec<(String, f64)> = Vec::new();
+        for r in rows.iter().filter(|r| r.threads == most) {
+            if compared.iter().any(|(c, _)| *c == r.case) {
+                continue;
+            }
+            if let Some(t1) = median(&r.case, 1) {
+                compared.push((r.case.clone(), t1 / r.timing.median));
+            }
+        }
+        if let Some((case, worst)) = compared.iter().min_by(|a, b| a.1.total_cmp(&b.1)) {
+            out.push_str(&format!(
+                "every case measured on {most} threads and on 1: {} ({} slower on {most} threads \
+                 than on 1; the slowest gain: {case}, {worst:.2}×); the one-rollout and one-block \
+                 cases are one unit of work, run on one thread whatever the pool\n",
+                compared
+                    .iter()
+                    .map(|(c, x)| format!("{c} {x:.2}×"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                match compared.iter().filter(|(_, x)| *x < 1.0).count() {
+                    0 => "none".to_string(),
+                    k => format!("{k}"),
+                }
+            ));
+        }
+    }
+    let b = s.batch_size.min(s.problem.scenarios.len());
+    let widths = crate::core::rollout::block_widths(b);
+    if let (Some(step), Some(serial)) = (median(&step_case(b), 1), median(&serial_case(b), 1)) {
+        let serial = (serial / step).clamp(0.0, 1.0);
+        let units = widths.len();
+        out.push_str(&format!(
+            "parallel units per step: {units} (the lockstep blocks of a batch of {b}: widths {}); \
+             serial part of a 1-thread step: {:.1} % (compile, the sum over blocks, its pull-back, Adam; timed beside the step)\n",
+            widths
+                .iter()
+                .map(usize::to_string)
+                .collect::<Vec<_>>()
+                .join(", "),
+            100.0 * serial
+        ));
+        out.push_str(&format!(
+            "scaling model (an estimate, not a measurement): a step's serial part plus its \
+             {units} units, ⌈{units}/p⌉ per thread, on cores that do not slow each other, gives a \
+             step speed-up of {:.2}× on 2 cores, {:.2}× on 16 and {:.2}× on 64 (at most {units} \
+             units run at once, so cores beyond {units} add nothing; a larger batch adds units)\n",
+            modelled_speedup(serial, units, 2),
+            modelled_speedup(serial, units, 16),
+            modelled_speedup(serial, units, 64),
+        ));
+    }
     out
 }
 
@@ -501,6 +687,89 @@ mod tests {
         assert!(!back.m1_inputs.reference_change);
         let base = ControllerSpec::paper(Variant::Base);
         assert!(m1_counterpart(&base, 8, 4, &mut rng).is_none());
+    }
+
+    /// Every case the bench times trains to the same bits at 1, 2, 3 and 7 threads: two
+    /// Adam steps (each a batch gradient of several lockstep blocks, summed in block order)
+    /// and a batch loss, on the paper's sizes (batches of 64 and of 5), with a disturbance at
+    /// every step, with the reference-aware M1, on the mountain config (batches of 50) and on
+    /// the robots written as equations.
+    #[test]
+    fn every_case_has_the_same_bits_at_1_2_3_and_7_threads() {
+        let paper = Suite::paper_default();
+        let p = &paper.problem;
+        let disturbed = p.with_disturbances(0.01, 2);
+        let aware = p.with_controller(paper.m1_counterpart.clone().unwrap().1);
+        let mountain = Suite::mountain();
+        let equations = Suite::from_experiment(
+            &Experiment::from_str(
+                include_str!("../../../configs/corridor_equations.toml"),
+                "corridor_equations.toml",
+                "corridor_equations",
+            )
+            .unwrap(),
+        )
+        .unwrap();
+        let cases: [(&str, &Problem, usize, usize); 6] = [
+            ("paper sizes, batch 64", p, 64, 128),
+            ("paper sizes, batch 5", p, 5, 10),
+            ("a disturbance every step", &disturbed, 64, 128),
+            ("reference-aware M1", &aware, 64, 128),
+            ("mountain", &mountain.problem, 50, 100),
+            ("robots as equations", &equations.problem, 5, 13),
+        ];
+        for (what, problem, batch, n) in cases {
+            let set = &problem.scenarios[..n];
+            let run = |threads: usize| {
+                pools_of(threads).install(|| {
+                    let mut t = trainer(problem);
+                    let mut bits = Vec::new();
+                    for chunk in set.chunks(batch).take(2) {
+                        let s = t
+                            .step(
+                                &problem.plant,
+                                &problem.plant,
+                                &problem.loss,
+                                chunk,
+                                problem.horizon,
+                                1e-3,
+                            )
+                            .unwrap();
+                        bits.push(s.terms.total().to_bits());
+                        bits.push(s.collisions as u64);
+                    }
+                    bits.extend(t.controller.flat_params().iter().map(|x| x.to_bits()));
+                    let compiled = t.controller.compile();
+                    let l = problem
+                        .closed_loop(&compiled)
+                        .batch_loss(set, problem.horizon);
+                    bits.push(l.terms.total().to_bits());
+                    bits.push(l.collisions as u64);
+                    bits
+                })
+            };
+            let one = run(1);
+            assert!(one.len() > 100, "{what}: {} values", one.len());
+            for threads in [2, 3, 7] {
+                assert!(
+                    run(threads) == one,
+                    "{what}: {threads} threads differ from 1"
+                );
+            }
+        }
+    }
+
+    /// The scaling model: no serial part and units enough gives p×; at most `units` units
+    /// run at once; a serial part caps the speed-up at its inverse.
+    #[test]
+    fn the_scaling_model_is_amdahl_over_whole_units() {
+        assert!((modelled_speedup(0.0, 8, 2) - 2.0).abs() < 1e-12);
+        assert!((modelled_speedup(0.0, 8, 16) - 8.0).abs() < 1e-12);
+        assert!((modelled_speedup(0.0, 8, 3) - 8.0 / 3.0).abs() < 1e-12);
+        assert!((modelled_speedup(0.0, 7, 2) - 7.0 / 4.0).abs() < 1e-12);
+        assert!((modelled_speedup(0.1, 8, 64) - 1.0 / (0.1 + 0.9 / 8.0)).abs() < 1e-12);
+        assert!((modelled_speedup(0.2, 1, 64) - 1.0).abs() < 1e-12);
+        assert!((modelled_speedup(0.5, 1000, 1000) - 1.0 / (0.5 + 0.5 / 1000.0)).abs() < 1e-12);
     }
 
     /// The built-in mountain config is the paper's second experiment at its sizes, and the
