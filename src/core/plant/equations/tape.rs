@@ -22,6 +22,7 @@
 //! bits; the other functions are the standard library's, lane by lane.
 
 use crate::core::fastmath::{exp, exp_lanes, sigmoid, sigmoid_slice, tanh, tanh_slice};
+use crate::core::lanes::kernels;
 use std::collections::HashMap;
 
 /// A node of a [`Graph`].
@@ -774,10 +775,25 @@ impl Tape {
         &self.ins
     }
 
-    /// Runs every instruction: `vals[..inputs()]` must hold the inputs, and every further
-    /// slot is written (`vals.len() ≥ slots()`).
-    #[inline]
-    pub fn forward<const L: usize>(&self, vals: &mut [[f64; L]]) {
+    kernels::multiversion! {
+        /// Runs every instruction: `vals[..inputs()]` must hold the inputs, and every further
+        /// slot is written (`vals.len() ≥ slots()`). Compiled once per build of the kernels
+        /// ([`crate::core::lanes::Kernels`]), as the built-in plants' steps are: the lanes of
+        /// an instruction are one vector operation, and a fused multiply-add one instruction.
+        pub fn forward as [forward_generic, forward_avx2, forward_avx512]
+            => forward_body<const L: usize>(&self, vals: &mut [[f64; L]]);
+    }
+
+    kernels::multiversion! {
+        /// The reverse sweep: given the forward's `vals` and the outputs' cotangents already
+        /// added into `adj` (zero elsewhere), adds every slot's cotangent, the inputs'
+        /// included. Compiled once per build of the kernels, as [`Self::forward`].
+        pub fn backward as [backward_generic, backward_avx2, backward_avx512]
+            => backward_body<const L: usize>(&self, vals: &[[f64; L]], adj: &mut [[f64; L]]);
+    }
+
+    #[inline(always)]
+    fn forward_body<const L: usize>(&self, vals: &mut [[f64; L]]) {
         let n_in = self.n_in;
         debug_assert!(vals.len() >= self.slots());
         for (i, ins) in self.ins.iter().enumerate() {
@@ -855,10 +871,8 @@ impl Tape {
         }
     }
 
-    /// The reverse sweep: given the forward's `vals` and the outputs' cotangents already
-    /// added into `adj` (zero elsewhere), adds every slot's cotangent, the inputs' included.
-    #[inline]
-    pub fn backward<const L: usize>(&self, vals: &[[f64; L]], adj: &mut [[f64; L]]) {
+    #[inline(always)]
+    fn backward_body<const L: usize>(&self, vals: &[[f64; L]], adj: &mut [[f64; L]]) {
         let n_in = self.n_in;
         for (i, ins) in self.ins.iter().enumerate().rev() {
             let o = n_in + i;
