@@ -11,8 +11,10 @@
 //! [`Graph::compile`] keeps the nodes the outputs need, in creation order (a topological
 //! order), as a [`Tape`]: one instruction per node writing its own slot after the input
 //! slots, constants folded into the instructions that use them (x + c, c / x, k·x + y, xⁿ).
-//! [`Tape::forward`] runs the instructions over lane vectors; [`Tape::backward`] sweeps them
-//! in reverse, each instruction adding its operands' cotangents from its output's (the
+//! [`Tape::forward`] runs the instructions over lane vectors, in runs of one operation (an
+//! order by level, which computes the same values: see [`Tape`]'s `schedule`), so that it
+//! dispatches on the operation once per run; [`Tape::backward`] sweeps them in reverse slot
+//! order, each instruction adding its operands' cotangents from its output's (the
 //! partial derivatives of every function are below, next to its forward).
 //! [`Graph::tangents`] derives the partial derivatives of outputs as nodes of the graph
 //! itself (forward mode, once), for a VJP compiled as a tape of its own (the equations
@@ -562,6 +564,7 @@ impl Graph {
             let s = |j: usize| if j < arity { map(operands[j]) } else { 0 };
             ins.push(Ins {
                 op,
+                out: (n_in + ins.len()) as u32,
                 a: s(0),
                 b: s(1),
                 c: s(2),
@@ -569,10 +572,13 @@ impl Graph {
             });
             slot[id] = (n_in + ins.len() - 1) as u32;
         }
+        let (schedule, runs) = schedule(n_in, &ins);
         Tape {
             n_in,
             outputs: outputs.iter().map(|&o| slot[o as usize]).collect(),
             ins,
+            schedule,
+            runs,
         }
     }
 
@@ -727,10 +733,12 @@ impl Op {
     }
 }
 
-/// One instruction: `op` on slots a, b, c (and the constant k), written to its own slot.
+/// One instruction: `op` on slots a, b, c (and the constant k), written to its own slot
+/// `out`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Ins {
     pub op: Op,
+    pub out: u32,
     pub a: u32,
     pub b: u32,
     pub c: u32,
@@ -742,8 +750,45 @@ pub struct Ins {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Tape {
     n_in: usize,
+    /// In slot order (instruction i writes slot `n_in + i`): the reverse sweep's order.
     ins: Vec<Ins>,
     outputs: Vec<u32>,
+    /// The forward's order: the instructions by level (1 + the largest level of their
+    /// operands, the inputs' being 0), each level's grouped by operation, so that the
+    /// forward dispatches on the operation once per run of one operation
+    /// (see [`schedule`]).
+    schedule: Vec<Ins>,
+    /// The runs of `schedule`: each one's operation and end.
+    runs: Vec<(Op, u32)>,
+}
+
+/// The forward schedule of instructions in slot order (the first writing slot `n_in`) and
+/// its runs of one operation ([`Tape`]'s `schedule` and `runs`). Every instruction comes
+/// after those writing its operands, so the order computes every slot as the slot order
+/// does: each instruction is the same operations on the same operand values, and only
+/// independent instructions change places (no value depends on it).
+fn schedule(n_in: usize, ins: &[Ins]) -> (Vec<Ins>, Vec<(Op, u32)>) {
+    let mut level = vec![0u32; n_in + ins.len()];
+    for i in ins {
+        let operands = [i.a, i.b, i.c];
+        let deepest = operands[..i.op.operands()]
+            .iter()
+            .map(|&s| level[s as usize])
+            .max()
+            .unwrap_or(0);
+        level[i.out as usize] = deepest + 1;
+    }
+    let mut order: Vec<Ins> = ins.to_vec();
+    // Stable: within a level and operation, slot order.
+    order.sort_by_key(|i| (level[i.out as usize], i.op as u8));
+    let mut runs: Vec<(Op, u32)> = Vec::new();
+    for (end, i) in order.iter().enumerate() {
+        match runs.last_mut() {
+            Some((op, e)) if *op == i.op => *e = end as u32 + 1,
+            _ => runs.push((i.op, end as u32 + 1)),
+        }
+    }
+    (order, runs)
 }
 
 #[inline(always)]
@@ -794,88 +839,98 @@ impl Tape {
 
     #[inline(always)]
     fn forward_body<const L: usize>(&self, vals: &mut [[f64; L]]) {
-        let n_in = self.n_in;
         debug_assert!(vals.len() >= self.slots());
-        for (i, ins) in self.ins.iter().enumerate() {
-            let a = vals[ins.a as usize];
-            let k = ins.k;
-            let out: [f64; L] = match ins.op {
-                Op::Const => [k; L],
-                Op::Add => zip(a, vals[ins.b as usize], |a, b| a + b),
-                Op::Sub => zip(a, vals[ins.b as usize], |a, b| a - b),
-                Op::Mul => zip(a, vals[ins.b as usize], |a, b| a * b),
-                Op::Div => zip(a, vals[ins.b as usize], |a, b| a / b),
-                Op::Neg => map(a, |a| -a),
-                Op::Fma => {
-                    let (b, c) = (vals[ins.b as usize], vals[ins.c as usize]);
+        let mut start = 0;
+        for &(op, end) in &self.runs {
+            let run = &self.schedule[start..end as usize];
+            start = end as usize;
+            // Every instruction i of the run, `out` computed from the slot values v.
+            macro_rules! each {
+                (|$i:ident, $v:ident| $out:expr) => {
+                    for $i in run {
+                        let $v: &[[f64; L]] = vals;
+                        let out: [f64; L] = $out;
+                        vals[$i.out as usize] = out;
+                    }
+                };
+            }
+            match op {
+                Op::Const => each!(|i, _v| [i.k; L]),
+                Op::Add => each!(|i, v| zip(v[i.a as usize], v[i.b as usize], |a, b| a + b)),
+                Op::Sub => each!(|i, v| zip(v[i.a as usize], v[i.b as usize], |a, b| a - b)),
+                Op::Mul => each!(|i, v| zip(v[i.a as usize], v[i.b as usize], |a, b| a * b)),
+                Op::Div => each!(|i, v| zip(v[i.a as usize], v[i.b as usize], |a, b| a / b)),
+                Op::Neg => each!(|i, v| map(v[i.a as usize], |a| -a)),
+                Op::Fma => each!(|i, v| {
+                    let (a, b, c) = (v[i.a as usize], v[i.b as usize], v[i.c as usize]);
                     std::array::from_fn(|q| a[q].mul_add(b[q], c[q]))
+                }),
+                Op::AddC => each!(|i, v| map(v[i.a as usize], |a| a + i.k)),
+                Op::SubC => each!(|i, v| map(v[i.a as usize], |a| a - i.k)),
+                Op::CSub => each!(|i, v| map(v[i.a as usize], |a| i.k - a)),
+                Op::MulC => each!(|i, v| map(v[i.a as usize], |a| a * i.k)),
+                Op::DivC => each!(|i, v| map(v[i.a as usize], |a| a / i.k)),
+                Op::CDiv => each!(|i, v| map(v[i.a as usize], |a| i.k / a)),
+                Op::FmaC => {
+                    each!(|i, v| zip(v[i.a as usize], v[i.b as usize], |a, b| i.k.mul_add(a, b)))
                 }
-                Op::AddC => map(a, |a| a + k),
-                Op::SubC => map(a, |a| a - k),
-                Op::CSub => map(a, |a| k - a),
-                Op::MulC => map(a, |a| a * k),
-                Op::DivC => map(a, |a| a / k),
-                Op::CDiv => map(a, |a| k / a),
-                Op::FmaC => zip(a, vals[ins.b as usize], |a, b| k.mul_add(a, b)),
-                Op::Square => map(a, |a| a * a),
-                Op::Powi => map(a, |a| powi(a, k as i32)),
-                Op::PowC => map(a, |a| a.powf(k)),
-                Op::MinC => map(a, |a| a.min(k)),
-                Op::MaxC => map(a, |a| a.max(k)),
-                Op::Sin => map(a, f64::sin),
-                Op::Cos => map(a, f64::cos),
-                Op::Tan => map(a, f64::tan),
-                Op::Asin => map(a, f64::asin),
-                Op::Acos => map(a, f64::acos),
-                Op::Atan => map(a, f64::atan),
-                Op::Sinh => map(a, f64::sinh),
-                Op::Cosh => map(a, f64::cosh),
-                Op::Tanh => {
-                    let mut t = a;
+                Op::Square => each!(|i, v| map(v[i.a as usize], |a| a * a)),
+                Op::Powi => each!(|i, v| map(v[i.a as usize], |a| powi(a, i.k as i32))),
+                Op::PowC => each!(|i, v| map(v[i.a as usize], |a| a.powf(i.k))),
+                Op::MinC => each!(|i, v| map(v[i.a as usize], |a| a.min(i.k))),
+                Op::MaxC => each!(|i, v| map(v[i.a as usize], |a| a.max(i.k))),
+                Op::Sin => each!(|i, v| map(v[i.a as usize], f64::sin)),
+                Op::Cos => each!(|i, v| map(v[i.a as usize], f64::cos)),
+                Op::Tan => each!(|i, v| map(v[i.a as usize], f64::tan)),
+                Op::Asin => each!(|i, v| map(v[i.a as usize], f64::asin)),
+                Op::Acos => each!(|i, v| map(v[i.a as usize], f64::acos)),
+                Op::Atan => each!(|i, v| map(v[i.a as usize], f64::atan)),
+                Op::Sinh => each!(|i, v| map(v[i.a as usize], f64::sinh)),
+                Op::Cosh => each!(|i, v| map(v[i.a as usize], f64::cosh)),
+                Op::Tanh => each!(|i, v| {
+                    let mut t = v[i.a as usize];
                     if L == 1 {
                         t[0] = tanh(t[0]);
                     } else {
                         tanh_slice(&mut t);
                     }
                     t
-                }
-                Op::Exp => {
-                    let mut t = a;
+                }),
+                Op::Exp => each!(|i, v| {
+                    let mut t = v[i.a as usize];
                     exp_lanes(&mut t);
                     t
-                }
-                Op::Expm1 => map(a, f64::exp_m1),
-                Op::Log => map(a, f64::ln),
-                Op::Log1p => map(a, f64::ln_1p),
-                Op::Log10 => map(a, f64::log10),
-                Op::Sqrt => map(a, f64::sqrt),
-                Op::Abs => map(a, f64::abs),
-                Op::Sign => map(a, sign),
-                Op::Sigmoid => {
-                    let mut t = a;
+                }),
+                Op::Expm1 => each!(|i, v| map(v[i.a as usize], f64::exp_m1)),
+                Op::Log => each!(|i, v| map(v[i.a as usize], f64::ln)),
+                Op::Log1p => each!(|i, v| map(v[i.a as usize], f64::ln_1p)),
+                Op::Log10 => each!(|i, v| map(v[i.a as usize], f64::log10)),
+                Op::Sqrt => each!(|i, v| map(v[i.a as usize], f64::sqrt)),
+                Op::Abs => each!(|i, v| map(v[i.a as usize], f64::abs)),
+                Op::Sign => each!(|i, v| map(v[i.a as usize], sign)),
+                Op::Sigmoid => each!(|i, v| {
+                    let mut t = v[i.a as usize];
                     if L == 1 {
                         t[0] = sigmoid(t[0]);
                     } else {
                         sigmoid_slice(&mut t);
                     }
                     t
-                }
-                Op::Softplus => map(a, softplus),
-                Op::Pow => zip(a, vals[ins.b as usize], pow),
-                Op::Min => zip(a, vals[ins.b as usize], f64::min),
-                Op::Max => zip(a, vals[ins.b as usize], f64::max),
-                Op::Atan2 => zip(a, vals[ins.b as usize], f64::atan2),
-                Op::Hypot => zip(a, vals[ins.b as usize], f64::hypot),
-            };
-            vals[n_in + i] = out;
+                }),
+                Op::Softplus => each!(|i, v| map(v[i.a as usize], softplus)),
+                Op::Pow => each!(|i, v| zip(v[i.a as usize], v[i.b as usize], pow)),
+                Op::Min => each!(|i, v| zip(v[i.a as usize], v[i.b as usize], f64::min)),
+                Op::Max => each!(|i, v| zip(v[i.a as usize], v[i.b as usize], f64::max)),
+                Op::Atan2 => each!(|i, v| zip(v[i.a as usize], v[i.b as usize], f64::atan2)),
+                Op::Hypot => each!(|i, v| zip(v[i.a as usize], v[i.b as usize], f64::hypot)),
+            }
         }
     }
 
     #[inline(always)]
     fn backward_body<const L: usize>(&self, vals: &[[f64; L]], adj: &mut [[f64; L]]) {
-        let n_in = self.n_in;
-        for (i, ins) in self.ins.iter().enumerate().rev() {
-            let o = n_in + i;
+        for ins in self.ins.iter().rev() {
+            let o = ins.out as usize;
             let g = adj[o];
             let (ia, ib, ic) = (ins.a as usize, ins.b as usize, ins.c as usize);
             let a = vals[ia];
@@ -1030,6 +1085,30 @@ mod tests {
         t.forward(&mut v);
         let want = 0.7f64.sin() * 6.0 + 0.7f64.sin();
         assert_eq!(v[t.outputs()[0] as usize][0], want);
+    }
+
+    #[test]
+    fn the_forward_runs_each_level_by_operation_and_computes_the_slot_orders_values() {
+        let mut g = Graph::new(2);
+        let (x, y) = (g.input(0), g.input(1));
+        let sx = g.apply(Fun::Sin, &[x]);
+        let s = g.add(x, y);
+        let sy = g.apply(Fun::Sin, &[y]);
+        let b = g.mul(sx, s);
+        let c = g.mul(sy, s);
+        let t = g.compile(&[b, c]);
+        // Level 1: sin x, x + y, sin y (the two sines one run); level 2: the products.
+        let ops: Vec<Op> = t.runs.iter().map(|r| r.0).collect();
+        assert_eq!(ops, [Op::Add, Op::Sin, Op::Mul]);
+        let mut v = vec![[0.0; 2]; t.slots()];
+        v[0] = [0.3, -1.1];
+        v[1] = [0.7, 2.5];
+        t.forward(&mut v);
+        for q in 0..2 {
+            let (x, y) = (v[0][q], v[1][q]);
+            assert_eq!(v[t.outputs()[0] as usize][q], x.sin() * (x + y));
+            assert_eq!(v[t.outputs()[1] as usize][q], y.sin() * (x + y));
+        }
     }
 
     #[test]
