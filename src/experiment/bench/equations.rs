@@ -37,13 +37,27 @@ pub fn rows() -> Vec<Row> {
         timing,
         kernels: Kernels::active(),
     };
-    for (name, text) in [
-        ("corridor", CORRIDOR),
-        ("corridor_equations", CORRIDOR_EQUATIONS),
-    ] {
-        let suite = Suite::from_experiment(&experiment(text, name)).expect("a training set");
-        let p = &suite.problem;
-        let t = one.install(|| measure(training_step(p, 5), warm, sample, reps));
+    // The two steps measured in turn, repeat by repeat, so that their ratio is fair on a
+    // machine whose speed drifts.
+    let names = ["corridor", "corridor_equations"];
+    let suites = [CORRIDOR, CORRIDOR_EQUATIONS]
+        .into_iter()
+        .zip(names)
+        .map(|(text, name)| {
+            Suite::from_experiment(&experiment(text, name)).expect("a training set")
+        })
+        .collect::<Vec<_>>();
+    let steps = suites
+        .iter()
+        .map(|s| {
+            super::case(
+                &one,
+                Duration::from_millis(20),
+                training_step(&s.problem, 5),
+            )
+        })
+        .collect();
+    for ((_, t), name) in super::interleaved(steps, 3 * reps).into_iter().zip(names) {
         rows.push(row(format!("{name}: training step, batch 5"), t, Some(5)));
     }
     let cart = experiment(CARTPOLE, "cartpole_equations").plant;

@@ -323,7 +323,7 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
         .into_iter()
         .map(|pool| case(pool, Duration::ZERO, one_epoch(&disturbed, s.batch_size)))
         .collect();
-    for (threads, t) in interleaved(cases, 7) {
+    for (threads, t) in interleaved(cases, 15) {
         rows.push(Row {
             case: format!("{}, a disturbance every step", epoch_case(s, "")),
             threads,
