@@ -15,8 +15,11 @@ from conftest import QUICK, cli, load_json
 # once finished before the signal arrived).
 EPOCHS = 4000
 
+# The child restores Python's own Ctrl-C handler first: a parent started in the background
+# of a non-interactive shell passes SIGINT on as ignored, and Python then installs none.
 CHILD = """
-import sys, rpb
+import signal, sys, rpb
+signal.signal(signal.SIGINT, signal.default_int_handler)
 try:
     rpb.train(sys.argv[1], out=sys.argv[2], epochs=int(sys.argv[3]), progress=False)
 except KeyboardInterrupt:
