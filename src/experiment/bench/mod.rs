@@ -166,7 +166,13 @@ fn epoch_case(s: &Suite, prefix: &str) -> String {
 /// range): its rows at one and at all threads of the current pool, named
 /// `"{label} epoch: …"`, measured in turn.
 pub fn run_epochs(s: &Suite, label: &str) -> Vec<Row> {
-    let pools = pools(rayon::current_num_threads());
+    let all = rayon::current_num_threads();
+    // The pools of one and of all threads only (not every count between).
+    let pools = if all > 1 {
+        vec![pools_of(1), pools_of(all)]
+    } else {
+        vec![pools_of(1)]
+    };
     let flops = counted_flops(&s.problem);
     let n = s.problem.scenarios.len();
     let cases = ends(&pools)
@@ -425,16 +431,16 @@ fn epoch_scaling(
     repeats: usize,
 ) -> (Vec<(usize, Timing)>, Option<Timing>) {
     let p = &s.problem;
-    let pair = [pools_of(1), pools_of(1)];
+    let pair = (pools.len() >= 2).then(|| [pools_of(1), pools_of(1)]);
     let mut cases: Vec<Case<'_>> = pools
         .iter()
         .map(|pool| case(pool, Duration::ZERO, one_epoch(p, s.batch_size)))
         .collect();
-    if pools.len() >= 2 {
-        cases.push((2, Box::new(independent_workers(p, s.batch_size, &pair))));
+    if let Some(pair) = &pair {
+        cases.push((2, Box::new(independent_workers(p, s.batch_size, pair))));
     }
     let mut timings = interleaved(cases, repeats);
-    let workers = (pools.len() >= 2).then(|| timings.pop().expect("the workers' case").1);
+    let workers = pair.map(|_| timings.pop().expect("the workers' case").1);
     (timings, workers)
 }
 
