@@ -19,7 +19,7 @@
 //! differentiable everywhere; [`LossConfig::violation`] is the largest excess over the box
 //! itself, for metrics.
 
-use crate::core::lanes::{kernels, lanes, lanes_mut};
+use crate::core::lanes::{kernels, lanes, lanes_mut, per_element};
 use serde::{Deserialize, Serialize};
 
 /// A Gaussian obstacle bump. `radius` is used only by the metrics (obstacle intrusions).
@@ -378,16 +378,19 @@ impl LossConfig {
         let au = self.alpha_u.unwrap_or(0.0);
         let (mut e2, mut v2, mut d2) = ([0.0; L], [0.0; L], [0.0; L]);
         for (p, rr) in pos.iter().zip(r) {
+            per_element();
             for l in 0..L {
                 e2[l] += (rr[l] - p[l]) * (rr[l] - p[l]);
             }
         }
         for v in vel {
+            per_element();
             for l in 0..L {
                 v2[l] += v[l] * v[l];
             }
         }
         for d in delta {
+            per_element();
             for l in 0..L {
                 d2[l] += d[l] * d[l];
             }
@@ -403,16 +406,19 @@ impl LossConfig {
         if let Some(g) = grad.as_mut() {
             let s = g.scale;
             for (gp, (p, rr)) in g.pos.iter_mut().zip(pos.iter().zip(r)) {
+                per_element();
                 for l in 0..L {
                     gp[l] += s * 2.0 * q * (p[l] - rr[l]);
                 }
             }
             for (gv, v) in g.vel.iter_mut().zip(vel) {
+                per_element();
                 for l in 0..L {
                     gv[l] += s * 2.0 * qs * v[l];
                 }
             }
             for (gd, d) in g.delta.iter_mut().zip(delta) {
+                per_element();
                 for l in 0..L {
                     gd[l] += s * 2.0 * au * d[l];
                 }
@@ -421,6 +427,7 @@ impl LossConfig {
         if let Some(ac) = self.alpha_col {
             for i in 0..agents {
                 for j in i + 1..agents {
+                    per_element();
                     for l in 0..L {
                         let dx = pos[2 * i][l] - pos[2 * j][l];
                         let dy = pos[2 * i + 1][l] - pos[2 * j + 1][l];
@@ -442,35 +449,55 @@ impl LossConfig {
             }
         }
         if let Some(ao) = self.alpha_obst {
-            // (obstacle, agent) pairs in order; each pair is one vectorised loop over the
-            // lanes (the exponential included), with the covariance's reciprocals once per
-            // pair: divisions are the slowest vector operation here.
+            // (obstacle, agent) pairs in order, in chunks: the exponents of a chunk's pairs
+            // first, then one exponential over the whole chunk (full vectors, independent
+            // work for the processor to overlap), then the densities and their gradients;
+            // the covariance's reciprocals once per obstacle: divisions are the slowest vector
+            // operation here.
             let s = grad.as_ref().map_or(0.0, |g| g.scale);
             // Summed here and stored once: a lane vector, not a field of L structs.
             let mut total = [0.0; L];
-            for ob in &self.obstacles {
-                let (i0, i1) = (1.0 / ob.cov[0], 1.0 / ob.cov[1]);
-                // N(p; c, diag(σ²)) = e^{…} / (2π √(σ²ₓ σ²ᵧ)).
-                let inv_norm = (i0 * i1).sqrt() * (1.0 / std::f64::consts::TAU);
-                for i in 0..agents {
-                    let (mut dens, mut gx, mut gy) = ([0.0; L], [0.0; L], [0.0; L]);
-                    let (mut dx, mut dy) = ([0.0; L], [0.0; L]);
+            const CHUNK: usize = 16;
+            let pairs = self.obstacles.len() * agents;
+            let mut first = 0;
+            while first < pairs {
+                let n = (pairs - first).min(CHUNK);
+                let mut dens = [[0.0; L]; CHUNK];
+                // Per pair: the obstacle's 1/σ²ₓ, 1/σ²ᵧ and normalisation.
+                let mut inv = [[0.0; 3]; CHUNK];
+                for k in 0..n {
+                    per_element();
+                    let (ob, i) = (&self.obstacles[(first + k) / agents], (first + k) % agents);
+                    let (i0, i1) = if k > 0 && (first + k) % agents != 0 {
+                        (inv[k - 1][0], inv[k - 1][1])
+                    } else {
+                        (1.0 / ob.cov[0], 1.0 / ob.cov[1])
+                    };
+                    // N(p; c, diag(σ²)) = e^{…} / (2π √(σ²ₓ σ²ᵧ)).
+                    inv[k] = [i0, i1, (i0 * i1).sqrt() * (1.0 / std::f64::consts::TAU)];
+                    let d = &mut dens[k];
                     for l in 0..L {
-                        dx[l] = pos[2 * i][l] - ob.center[0];
-                        dy[l] = pos[2 * i + 1][l] - ob.center[1];
-                        dens[l] = -0.5 * (dx[l] * dx[l] * i0 + dy[l] * dy[l] * i1);
+                        let dx = pos[2 * i][l] - ob.center[0];
+                        let dy = pos[2 * i + 1][l] - ob.center[1];
+                        d[l] = -0.5 * (dx * dx * i0 + dy * dy * i1);
                     }
-                    crate::core::fastmath::exp_lanes(&mut dens);
+                }
+                crate::core::fastmath::exp_slice(dens[..n].as_flattened_mut());
+                for k in 0..n {
+                    per_element();
+                    let (ob, i) = (&self.obstacles[(first + k) / agents], (first + k) % agents);
+                    let [i0, i1, inv_norm] = inv[k];
+                    let d = &mut dens[k];
+                    let (mut gx, mut gy) = ([0.0; L], [0.0; L]);
                     for l in 0..L {
-                        let (dx, dy) = (dx[l], dy[l]);
-                        dens[l] *= inv_norm;
+                        let dx = pos[2 * i][l] - ob.center[0];
+                        let dy = pos[2 * i + 1][l] - ob.center[1];
+                        d[l] *= inv_norm;
                         // ∂/∂p of ao·N is −ao·N·(p − c)/σ².
-                        let g = s * ao * dens[l];
+                        let g = s * ao * d[l];
                         gx[l] = g * dx * i0;
                         gy[l] = g * dy * i1;
-                    }
-                    for l in 0..L {
-                        total[l] += ao * dens[l];
+                        total[l] += ao * d[l];
                     }
                     if let Some(gr) = grad.as_mut() {
                         for l in 0..L {
@@ -479,6 +506,7 @@ impl LossConfig {
                         }
                     }
                 }
+                first += n;
             }
             for l in 0..L {
                 terms[l].obstacle = total[l];
@@ -505,6 +533,7 @@ impl LossConfig {
         let md2 = self.min_dist * self.min_dist;
         for i in 0..agents {
             for j in i + 1..agents {
+                per_element();
                 for q in 0..L {
                     let dd = (pos[2 * i][q] - pos[2 * j][q]).powi(2)
                         + (pos[2 * i + 1][q] - pos[2 * j + 1][q]).powi(2);

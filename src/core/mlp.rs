@@ -47,6 +47,22 @@ impl Activation {
         }
     }
 
+    /// `g ← g · σ'` elementwise, σ' from the outputs `a` ([`Self::slope_from_output`]), for
+    /// lane vectors: the activation chosen once, outside the loop, and each element one
+    /// straight-line lane operation (with the choice inside, LLVM vectorised the loop across
+    /// elements with gathers and scatters).
+    #[inline(always)]
+    fn scale_by_slope<const L: usize>(self, g: &mut [[f64; L]], a: &[[f64; L]]) {
+        match self {
+            Activation::Sigmoid => {
+                lanes::map2_assign(g, a, |g, a| g * Activation::Sigmoid.slope_from_output(a))
+            }
+            Activation::Tanh => {
+                lanes::map2_assign(g, a, |g, a| g * Activation::Tanh.slope_from_output(a))
+            }
+        }
+    }
+
     /// sup |σ| and sup |σ'|, for bounds.
     pub fn sup_abs(self) -> f64 {
         1.0
@@ -419,11 +435,8 @@ impl CompiledMlp {
             // The previous layer's pre-activation cotangent: Wᵀ g, through the activation.
             let gprev = &mut before[gz_off - w_in..];
             gemv(gprev, Init::Zero, &self.weight_rm[k], g_out);
-            for (g, a) in gprev.iter_mut().zip(&acts[act_off..act_off + w_in]) {
-                for q in 0..L {
-                    g[q] *= self.activation.slope_from_output(a[q]);
-                }
-            }
+            self.activation
+                .scale_by_slope(gprev, &acts[act_off..act_off + w_in]);
             gz_off -= w_in;
         }
     }

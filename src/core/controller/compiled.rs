@@ -7,7 +7,7 @@
 //! searches of `rpb certify` use the same tape.
 
 use super::{ControllerGrads, Variant};
-use crate::core::lanes::{LaneView, lanes, lanes_mut};
+use crate::core::lanes::{LaneView, lanes, lanes_mut, per_element};
 use crate::core::linalg::TapeView;
 use crate::core::mlp::CompiledMlp;
 use crate::core::ren::{CompiledRen, RenLaneTape, RenTape};
@@ -153,6 +153,7 @@ impl ControllerWork {
 fn equal_lanes<const L: usize>(a: &[[f64; L]], b: &[[f64; L]]) -> u8 {
     let mut differ = 0u8;
     for (x, y) in a.iter().zip(b) {
+        per_element();
         for q in 0..L {
             differ |= u8::from(x[q].to_bits() != y[q].to_bits()) << q;
         }
@@ -233,12 +234,14 @@ impl CompiledController {
                 if self.mlp.is_some() {
                     let m = &cur.acts[cur.acts.len() - delta.len()..];
                     for ((d, y), mi) in delta.iter_mut().zip(cur.y.iter()).zip(m) {
+                        per_element();
                         for q in 0..L {
                             d[q] = a * y[q] * mi[q];
                         }
                     }
                 } else {
                     for (d, y) in delta.iter_mut().zip(cur.y.iter()) {
+                        per_element();
                         for q in 0..L {
                             d[q] = a * y[q];
                         }
@@ -282,6 +285,7 @@ impl CompiledController {
                 let m = &rec.acts[rec.acts.len() - g_delta.len()..];
                 let gm = lanes_mut::<L>(&mut work.gm);
                 for i in 0..g_delta.len() {
+                    per_element();
                     for q in 0..L {
                         cot.gy[i][q] = a * g_delta[i][q] * m[i][q];
                         gm[i][q] = a * g_delta[i][q] * rec.y[i][q];
@@ -293,12 +297,14 @@ impl CompiledController {
                         let bit = 1u8 << q;
                         if m2_repeat & bit != 0 {
                             for (s, g) in run.iter_mut().zip(gm.iter_mut()) {
+                                per_element();
                                 s[q] += g[q];
                                 g[q] = 0.0;
                             }
                             work.m2_pending |= bit;
                         } else if work.m2_pending & bit != 0 {
                             for (s, g) in run.iter_mut().zip(gm.iter_mut()) {
+                                per_element();
                                 g[q] += s[q];
                                 s[q] = 0.0;
                             }
@@ -313,6 +319,7 @@ impl CompiledController {
                     mlp.backward_lanes(rec.acts, gm, want_in.then_some(&mut *g_in), cot.mlp_gz);
                     if let Some(g_w_hat) = g_w_hat.as_deref_mut() {
                         for (g, gi) in g_w_hat.iter_mut().zip(g_in.iter()) {
+                            per_element();
                             for q in 0..L {
                                 g[q] += gi[q];
                             }
@@ -322,6 +329,7 @@ impl CompiledController {
                         // M2's input is [ŵ, r, extra]: the extra block is the last.
                         let off = n_in - g_extra.len();
                         for (g, gi) in g_extra.iter_mut().zip(&g_in[off..]) {
+                            per_element();
                             for q in 0..L {
                                 g[q] += gi[q];
                             }
@@ -331,6 +339,7 @@ impl CompiledController {
             }
             None => {
                 for (gy, gd) in cot.gy.iter_mut().zip(g_delta) {
+                    per_element();
                     for q in 0..L {
                         gy[q] = a * gd[q];
                     }
@@ -350,6 +359,7 @@ impl CompiledController {
         if let Some(g_w_hat) = g_w_hat {
             let nx = g_w_hat.len();
             for (g, gi) in g_w_hat.iter_mut().zip(&g_s[n..n + nx]) {
+                per_element();
                 for q in 0..L {
                     g[q] += gi[q];
                 }
@@ -546,6 +556,7 @@ impl ControllerTape {
             } else {
                 let prev = (t - 1) % self.slots;
                 for ((d, now), before) in dr.iter_mut().zip(r).zip(&r_slots[prev * q..]) {
+                    per_element();
                     for l in 0..L {
                         d[l] = now[l] - before[l];
                     }

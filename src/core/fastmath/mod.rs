@@ -119,6 +119,12 @@ pub(crate) fn tanh_slice(v: &mut [f64]) {
     dispatch!(tanh_slice(v))
 }
 
+/// `v ← eᵛ` elementwise; the same values as [`exp`].
+#[inline]
+pub(crate) fn exp_slice(v: &mut [f64]) {
+    dispatch!(exp_slice(v))
+}
+
 /// `v ← eᵛ` for the L lanes of one element ([`crate::core::lanes`]); the same values as
 /// [`exp`]. Eight lanes are one block kernel.
 #[inline]
@@ -208,6 +214,26 @@ kernels::builds! {
     #[inline]
     pub(super) fn tanh_slice(v: &mut [f64]) {
         map_slice!(v, tanh8, tanh4);
+    }
+
+    #[inline(never)]
+    fn exp8(a: &mut [f64; 8]) {
+        #[cfg(target_arch = "x86_64")]
+        if AVX512 {
+            // SAFETY: as in `sigmoid8`.
+            return unsafe { avx512::exp8(a) };
+        }
+        a.iter_mut().for_each(|z| *z = exp(*z));
+    }
+
+    #[inline(never)]
+    fn exp4(a: &mut [f64; 4]) {
+        a.iter_mut().for_each(|z| *z = exp(*z));
+    }
+
+    #[inline]
+    pub(super) fn exp_slice(v: &mut [f64]) {
+        map_slice!(v, exp8, exp4);
     }
 
     #[inline]
@@ -350,10 +376,16 @@ mod tests {
                 .collect();
             let run = |k: Kernels| {
                 k.scope(|| {
-                    let (mut s, mut t) = (x.clone(), x.clone());
+                    let (mut s, mut t, mut es) = (x.clone(), x.clone(), x.clone());
                     sigmoid_slice(&mut s);
                     tanh_slice(&mut t);
-                    let e = [lanes_exp::<1>(&x), lanes_exp::<2>(&x), lanes_exp::<4>(&x)];
+                    exp_slice(&mut es);
+                    let e = [
+                        lanes_exp::<1>(&x),
+                        lanes_exp::<2>(&x),
+                        lanes_exp::<4>(&x),
+                        es,
+                    ];
                     (s, t, e, lanes_exp::<8>(&x))
                 })
                 .unwrap()
@@ -405,6 +437,14 @@ mod tests {
             sigmoid_slice(&mut s);
             let mut t = x.clone();
             tanh_slice(&mut t);
+            let mut e = x.clone();
+            exp_slice(&mut e);
+            for (got, &xi) in e.iter().zip(&x) {
+                assert!(
+                    got.to_bits() == exp(xi).to_bits() || (got.is_nan() && xi.is_nan()),
+                    "exp_slice, exp({xi}): {got}"
+                );
+            }
             for chunk in x.chunks_exact(8) {
                 let mut e: [f64; 8] = chunk.try_into().unwrap();
                 exp_lanes(&mut e);

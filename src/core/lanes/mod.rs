@@ -43,6 +43,43 @@ pub(crate) fn lanes_mut<const L: usize>(v: &mut [f64]) -> &mut [[f64; L]] {
     chunks
 }
 
+/// Marks the body of a loop over the elements of lane vectors as one element at a time: call
+/// it first in the body.
+///
+/// Such a loop is meant to run element by element, the L lanes of each element one vector
+/// operation (LLVM's straight-line vectoriser does that once the lane loop is unrolled). But
+/// LLVM's loop vectoriser, which runs first, sees the unrolled body as L scalar operations
+/// on data L apart and, in the AVX-512 builds, vectorises *across elements* with gathers and
+/// scatters: in the disturbed epoch, 288 of them in the block gradient alone, in the REN's
+/// chain, M2's backward pass, the offset products. An empty `asm!` block in the body is an
+/// instruction it cannot widen, so it leaves the loop alone; the block emits no instruction,
+/// touches no memory, stack or flags, and the lane operations around it are vectorised as
+/// before (the same operations: the same bits).
+#[inline(always)]
+pub(crate) fn per_element() {
+    #[cfg(any(target_arch = "x86_64", target_arch = "x86", target_arch = "aarch64"))]
+    // SAFETY: an empty instruction sequence: it reads and writes nothing.
+    unsafe {
+        std::arch::asm!("", options(nomem, nostack, preserves_flags));
+    }
+}
+
+/// `x ← f(x, y)` lane by lane for every element: one straight-line lane operation per element.
+#[inline(always)]
+pub(crate) fn map2_assign<const L: usize>(
+    x: &mut [[f64; L]],
+    y: &[[f64; L]],
+    f: impl Fn(f64, f64) -> f64,
+) {
+    debug_assert_eq!(x.len(), y.len());
+    for (xi, yi) in x.iter_mut().zip(y) {
+        per_element();
+        for q in 0..L {
+            xi[q] = f(xi[q], yi[q]);
+        }
+    }
+}
+
 /// What the accumulators of a [`gemv`] start from.
 #[derive(Clone, Copy)]
 pub(crate) enum Init<'a> {

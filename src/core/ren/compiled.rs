@@ -13,7 +13,7 @@
 //!   batch; each parametrization then maps them to its free parameters.
 
 use super::{ImplicitGrads, ImplicitModel, OutputConvention, RenDims};
-use crate::core::lanes::{self, Init, LaneView, gemv, lanes, lanes_mut};
+use crate::core::lanes::{self, Init, LaneView, gemv, lanes, lanes_mut, per_element};
 use crate::core::linalg::{Matrix, TapeView, add_gt_a, add_gt_a_block, axpy};
 use faer::linalg::solvers::{PartialPivLu, Solve};
 
@@ -227,6 +227,7 @@ impl CompiledRen {
         w[j] = wj;
         let col = &self.d11_cm[j * l + j + 1..(j + 1) * l];
         for (wi, &dij) in w[j + 1..].iter_mut().zip(col) {
+            per_element();
             for q in 0..L {
                 wi[q] = dij.mul_add(wj[q], wi[q]);
             }
@@ -297,6 +298,7 @@ impl CompiledRen {
         gemv(g_s, Init::Zero, &self.out_rm, gy);
         if self.convention == OutputConvention::UpdatedState {
             for (g, gs) in g_xi_next.iter_mut().zip(&mut g_s[..n]) {
+                per_element();
                 for q in 0..L {
                     g[q] += gs[q];
                 }
@@ -316,6 +318,7 @@ impl CompiledRen {
             gz[i] = gzi;
             let row = &self.d11[i * l..i * l + i];
             for (gwj, &dij) in g_w[..i].iter_mut().zip(row) {
+                per_element();
                 for q in 0..L {
                     gwj[q] = dij.mul_add(gzi[q], gwj[q]);
                 }

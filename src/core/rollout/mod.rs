@@ -54,11 +54,10 @@ pub mod tape;
 pub use tape::{Tape, with_thread_tape};
 
 use crate::core::controller::{CompiledController, Controller, ControllerGrads};
-use crate::core::lanes::{Lane, kernels, lanes, lanes_mut};
+use crate::core::lanes::{Lane, kernels, lanes, lanes_mut, per_element};
 use crate::core::loss::{LossConfig, LossGradLanes, LossTerms};
 use crate::core::parallel::map_units;
 use crate::core::plant::Plant;
-use crate::core::plant::lanes::set_lane;
 
 /// One closed-loop experiment: initial state, reference and disturbances.
 ///
@@ -211,6 +210,7 @@ fn prev_and_cur<T>(buf: &mut [T], width: usize, prev: usize, cur: usize) -> (&[T
 fn add_lanes<const L: usize>(acc: &mut [f64], src: &[f64], off: usize, width: usize) {
     let src = &lanes::<L>(src)[off..off + width];
     for (a, s) in lanes_mut::<L>(acc).iter_mut().zip(src) {
+        per_element();
         for q in 0..L {
             a[q] += s[q];
         }
@@ -238,7 +238,8 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
     }
 
     /// Closed-loop step t (steps 1–4 of the module doc) of a block of L rollouts in lockstep
-    /// (`scs[q]` is lane q) on `tape`: reads slot t − 1 (zeros at t = 0) and writes slot t:
+    /// on `tape`, whose references and disturbances [`Tape::pack_block`] laid out: reads
+    /// slot t − 1 (zeros at t = 0) and writes slot t:
     /// rₜ, xₜ, vₜ, δₜ, the plant's (and the model's) record, the controller's records and ŵₜ.
     /// Plant, controller and loss run on all lanes at once. With `grad_scale`, also records
     /// scale × the loss gradient at t with respect to (xₜ, δₜ). Returns each rollout's loss
@@ -250,7 +251,6 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
     #[inline(always)]
     pub(crate) fn forward_step<const L: usize>(
         &self,
-        scs: &[&Scenario; L],
         t: usize,
         tape: &mut Tape,
         grad_scale: Option<f64>,
@@ -260,11 +260,9 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         let (nx, nv, nr, rl, ml) = (tape.nx, tape.nv, tape.nr, tape.rec_len, tape.model_rec_len);
         // Lane-vector offsets of slots t and t − 1 (the latter unused at t = 0).
         let (c, p) = (tape.slot(t), tape.slot(t.max(1) - 1));
-        let r_all = lanes_mut::<L>(&mut tape.r);
-        let rt = &mut r_all[c * nr..(c + 1) * nr];
-        for (q, sc) in scs.iter().enumerate() {
-            set_lane(rt, sc.reference_at(t), q);
-        }
+        // rₜ, as laid out before the block ran (Tape::pack_block).
+        lanes_mut::<L>(&mut tape.r)[c * nr..(c + 1) * nr]
+            .copy_from_slice(&lanes::<L>(&tape.references)[t * nr..(t + 1) * nr]);
         let rt = &lanes::<L>(&tape.r)[c * nr..(c + 1) * nr];
         {
             let x_all = lanes_mut::<L>(&mut tape.x);
@@ -298,15 +296,19 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
                 self.model
                     .step_lanes(xp, vp, dp, rt, model_x, model_v, mrec);
             }
-            for (q, sc) in scs.iter().enumerate() {
-                if let Some(w) = sc.disturbance_at(t) {
-                    for (xi, wi) in xt.iter_mut().zip(w) {
-                        xi[q] += wi;
+            // wₜ, as laid out before the block ran (Tape::pack_block).
+            if tape.disturbed[t] {
+                let w = &lanes::<L>(&tape.disturbances)[t * nx..(t + 1) * nx];
+                for (xi, wi) in xt.iter_mut().zip(w) {
+                    per_element();
+                    for q in 0..L {
+                        xi[q] += wi[q];
                     }
                 }
             }
             let w_hat = lanes_mut::<L>(&mut tape.w_hat);
             for ((w, x), m) in w_hat.iter_mut().zip(xt.iter()).zip(model_x.iter()) {
+                per_element();
                 for q in 0..L {
                     w[q] = x[q] - m[q];
                 }
@@ -372,6 +374,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
                 gxt.fill([0.0; L]);
                 plant.output_vjp_lanes(xt, lanes(&tape.gpos), gxt);
                 for (g, &i) in lanes::<L>(&tape.gvel).iter().zip(plant.velocities()) {
+                    per_element();
                     for q in 0..L {
                         gxt[i][q] += g[q];
                     }
@@ -407,6 +410,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
     ) -> RolloutSummary {
         let mut tape = Tape::new(self.plant, self.controller, 2, false, 1);
         tape.fit_model(self.model.record_len());
+        tape.pack_block::<1>(&[sc], horizon);
         let (nx, nv, nr) = (tape.nx, tape.nv, tape.nr);
         if let Some(rec) = record.as_deref_mut() {
             *rec = Trajectory {
@@ -420,7 +424,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         let mut total = LossTerms::default();
         let mut collisions = 0;
         for t in 0..horizon {
-            let [(terms, c)] = self.forward_step::<1>(&[sc], t, &mut tape, None);
+            let [(terms, c)] = self.forward_step::<1>(t, &mut tape, None);
             total.add(&terms);
             collisions += c;
             if let Some(rec) = record.as_deref_mut() {
@@ -458,10 +462,11 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
     ) -> [RolloutSummary; L] {
         let mut tape = Tape::new(self.plant, self.controller, 2, false, L);
         tape.fit_model(self.model.record_len());
+        tape.pack_block::<L>(scs, horizon);
         let mut totals = [LossTerms::default(); L];
         let mut collisions = [0; L];
         for t in 0..horizon {
-            let step = self.forward_step::<L>(scs, t, &mut tape, None);
+            let step = self.forward_step::<L>(t, &mut tape, None);
             for (q, (terms, c)) in step.iter().enumerate() {
                 totals[q].add(terms);
                 collisions[q] += c;
@@ -517,6 +522,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
             *tape = Tape::new(plant, self.controller, horizon, true, L);
         }
         tape.fit_model(self.model.record_len());
+        tape.pack_block::<L>(scs, horizon);
         // With the model the plant, the backward sweep needs no cotangent of ŵ (ŵ = w is
         // data), so M2's evaluations can be shared between steps with the same input.
         tape.controller.share_m2(self.model_is_plant());
@@ -524,7 +530,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         let mut totals = [LossTerms::default(); L];
         let mut collisions = [0; L];
         for t in 0..horizon {
-            let step = self.forward_step::<L>(scs, t, tape, Some(scale));
+            let step = self.forward_step::<L>(t, tape, Some(scale));
             for (q, (terms, c)) in step.iter().enumerate() {
                 totals[q].add(terms);
                 collisions[q] += c;
@@ -607,6 +613,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
             if !same_model {
                 let neg = lanes_mut::<L>(&mut tape.neg_g_w_hat);
                 for ((g, n), gw) in gx.iter_mut().zip(neg).zip(lanes::<L>(&tape.g_w_hat)) {
+                    per_element();
                     for q in 0..L {
                         g[q] += gw[q];
                         n[q] = -gw[q];
@@ -732,6 +739,7 @@ pub fn relative_positions<const L: usize>(pos: &[[f64; L]], out: &mut [[f64; L]]
     let mut k = 0;
     for i in 0..agents {
         for j in i + 1..agents {
+            per_element();
             for c in 0..2 {
                 for q in 0..L {
                     out[k][q] = pos[2 * i + c][q] - pos[2 * j + c][q];
@@ -750,6 +758,7 @@ fn relative_positions_vjp<const L: usize>(g_rel: &[[f64; L]], g_pos: &mut [[f64;
     let mut k = 0;
     for i in 0..agents {
         for j in i + 1..agents {
+            per_element();
             for c in 0..2 {
                 for q in 0..L {
                     g_pos[2 * i + c][q] += g_rel[k][q];

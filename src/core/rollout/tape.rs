@@ -9,6 +9,8 @@
 
 use crate::core::controller::{CompiledController, ControllerTape, ControllerWork};
 use crate::core::plant::Plant;
+use crate::core::plant::lanes::set_lane;
+use crate::core::rollout::Scenario;
 
 /// The memory of a block of `lanes` rollouts. Step t of the plant state x, the base
 /// controller's state v, the offset δ, the reference r, the plant's and the model's records
@@ -64,6 +66,13 @@ pub struct Tape {
     pub(super) m2_extra: Vec<f64>,
     pub(super) g_m2_extra: Vec<f64>,
     pub(super) g_pos_extra: Vec<f64>,
+    /// The block's references rₜ and disturbances wₜ as lane vectors, for every step of the
+    /// horizon ([`Self::pack_block`]): nr and nx per step, the disturbances −0 where a
+    /// rollout has none (x + (−0) = x for every x, so adding it is no operation); and per
+    /// step, whether any lane has one.
+    pub(super) references: Vec<f64>,
+    pub(super) disturbances: Vec<f64>,
+    pub(super) disturbed: Vec<bool>,
 }
 
 impl Tape {
@@ -134,6 +143,45 @@ impl Tape {
             m2_extra: one(extra),
             g_m2_extra: one(extra),
             g_pos_extra: with_extra(nr),
+            references: Vec::new(),
+            disturbances: Vec::new(),
+            disturbed: Vec::new(),
+        }
+    }
+
+    /// Lays out the references and disturbances of the block `scs` (lane q: `scs[q]`) for
+    /// steps 0..`horizon` as lane vectors, before the block runs: the closed-loop step then
+    /// takes a step's reference and adds its disturbances with whole-vector operations.
+    /// Written lane by lane here, long before they are read; written lane by lane within the
+    /// step, each store of one lane would stall the vector load that follows it.
+    pub(super) fn pack_block<const L: usize>(&mut self, scs: &[&Scenario; L], horizon: usize) {
+        let (nx, nr) = (self.nx, self.nr);
+        self.references.resize(horizon * nr * L, 0.0);
+        let refs = crate::core::lanes::lanes_mut::<L>(&mut self.references);
+        for t in 0..horizon {
+            for (q, sc) in scs.iter().enumerate() {
+                set_lane(&mut refs[t * nr..(t + 1) * nr], sc.reference_at(t), q);
+            }
+        }
+        self.disturbed.clear();
+        self.disturbed.resize(horizon, false);
+        self.disturbances.resize(horizon * nx * L, -0.0);
+        let all = crate::core::lanes::lanes_mut::<L>(&mut self.disturbances);
+        for t in 0..horizon {
+            let step = &mut all[t * nx..(t + 1) * nx];
+            let mut any = false;
+            for (q, sc) in scs.iter().enumerate() {
+                match sc.disturbance_at(t) {
+                    Some(w) => {
+                        any = true;
+                        for (i, lane) in step.iter_mut().enumerate() {
+                            lane[q] = w.get(i).copied().unwrap_or(-0.0);
+                        }
+                    }
+                    None => step.iter_mut().for_each(|lane| lane[q] = -0.0),
+                }
+            }
+            self.disturbed[t] = any;
         }
     }
 

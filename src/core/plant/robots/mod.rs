@@ -15,7 +15,7 @@ pub use poles::{AxisGains, PolePlacement, place_axis};
 use super::Plant;
 use super::lanes::{output_tracked, output_vjp_tracked};
 use crate::core::fastmath::{tanh, tanh_slice};
-use crate::core::lanes::{Init, Lane, gemv, kernels, lanes, lanes_mut};
+use crate::core::lanes::{Init, Lane, gemv, kernels, lanes, lanes_mut, per_element};
 use crate::core::linalg::Matrix;
 use serde::{Deserialize, Serialize};
 
@@ -456,6 +456,7 @@ impl Robots {
         let RobotPhysics { h, mass, k, b, b2 } = self.phys;
         // v⁺ = v + (r + δ − p)
         for i in 0..nr {
+            per_element();
             let p = &x[4 * (i / 2) + i % 2];
             for q in 0..L {
                 v_next[i][q] = v[i][q] + (r[i][q] + delta[i][q] - p[q]);
@@ -467,10 +468,12 @@ impl Robots {
         gemv(force, Init::Add, &self.ki_cm, v_next);
         // tanh(q) of every axis and lane at once, in block kernels.
         for (i, th) in tanh_q.iter_mut().enumerate() {
+            per_element();
             *th = x[4 * (i / 2) + i % 2 + 2];
         }
         tanh_slice(tanh_q.as_flattened_mut());
         for i in 0..nr {
+            per_element();
             let base = 4 * (i / 2) + i % 2;
             let th = tanh_q[i];
             for l in 0..L {
@@ -499,6 +502,7 @@ impl Robots {
         let (g_force, gv_total) = buf.split_at_mut(nr);
         // x⁺ depends on F through −h/m F (the sign of F = −K… is carried by the gains).
         for i in 0..nr {
+            per_element();
             let base = 4 * (i / 2) + i % 2;
             for q in 0..L {
                 g_force[i][q] = -h / mass * gx_next[base + 2][q];
@@ -509,6 +513,7 @@ impl Robots {
         gemv(gv_total, Init::Add, &self.ki_rm, g_force);
         gemv(gx, Init::Add, &self.kp_rm, g_force);
         for i in 0..nr {
+            per_element();
             let base = 4 * (i / 2) + i % 2;
             for q in 0..L {
                 let (gp_next, gq_next) = (gx_next[base][q], gx_next[base + 2][q]);
