@@ -407,31 +407,35 @@ impl LossConfig {
             let s = g.scale;
             for (gp, (p, rr)) in g.pos.iter_mut().zip(pos.iter().zip(r)) {
                 per_element();
-                for l in 0..L {
-                    gp[l] += s * 2.0 * q * (p[l] - rr[l]);
-                }
+                let (gv, pv, rv) = (*gp, *p, *rr);
+                *gp = std::array::from_fn(|l| gv[l] + s * 2.0 * q * (pv[l] - rv[l]));
             }
             for (gv, v) in g.vel.iter_mut().zip(vel) {
                 per_element();
-                for l in 0..L {
-                    gv[l] += s * 2.0 * qs * v[l];
-                }
+                let (g, vv) = (*gv, *v);
+                *gv = std::array::from_fn(|l| g[l] + s * 2.0 * qs * vv[l]);
             }
             for (gd, d) in g.delta.iter_mut().zip(delta) {
                 per_element();
-                for l in 0..L {
-                    gd[l] += s * 2.0 * au * d[l];
-                }
+                let (g, dv) = (*gd, *d);
+                *gd = std::array::from_fn(|l| g[l] + s * 2.0 * au * dv[l]);
             }
         }
         if let Some(ac) = self.alpha_col {
             for i in 0..agents {
                 for j in i + 1..agents {
                     per_element();
+                    // The distances in whole lane vectors; the rare lanes within the
+                    // threshold one by one.
+                    let (xi, yi, xj, yj) = (pos[2 * i], pos[2 * i + 1], pos[2 * j], pos[2 * j + 1]);
+                    let dxs: [f64; L] = std::array::from_fn(|l| xi[l] - xj[l]);
+                    let dys: [f64; L] = std::array::from_fn(|l| yi[l] - yj[l]);
+                    let dds: [f64; L] = std::array::from_fn(|l| dxs[l] * dxs[l] + dys[l] * dys[l]);
+                    if !dds.iter().any(|&dd| dd < col_thresh) {
+                        continue;
+                    }
                     for l in 0..L {
-                        let dx = pos[2 * i][l] - pos[2 * j][l];
-                        let dy = pos[2 * i + 1][l] - pos[2 * j + 1][l];
-                        let dd = dx * dx + dy * dy;
+                        let (dx, dy, dd) = (dxs[l], dys[l], dds[l]);
                         if dd < col_thresh {
                             let inv = 1.0 / (dd + COLLISION_EPS);
                             terms[l].collision += ac * inv;
@@ -475,23 +479,22 @@ impl LossConfig {
                     };
                     // N(p; c, diag(σ²)) = e^{…} / (2π √(σ²ₓ σ²ᵧ)).
                     inv[k] = [i0, i1, (i0 * i1).sqrt() * (1.0 / std::f64::consts::TAU)];
-                    let d = &mut dens[k];
-                    for l in 0..L {
-                        let dx = pos[2 * i][l] - ob.center[0];
-                        let dy = pos[2 * i + 1][l] - ob.center[1];
-                        d[l] = -0.5 * (dx * dx * i0 + dy * dy * i1);
-                    }
+                    let (px, py) = (pos[2 * i], pos[2 * i + 1]);
+                    dens[k] = std::array::from_fn(|l| {
+                        let (dx, dy) = (px[l] - ob.center[0], py[l] - ob.center[1]);
+                        -0.5 * (dx * dx * i0 + dy * dy * i1)
+                    });
                 }
                 crate::core::fastmath::exp_slice(dens[..n].as_flattened_mut());
                 for k in 0..n {
                     per_element();
                     let (ob, i) = (&self.obstacles[(first + k) / agents], (first + k) % agents);
                     let [i0, i1, inv_norm] = inv[k];
+                    let (px, py) = (pos[2 * i], pos[2 * i + 1]);
                     let d = &mut dens[k];
                     let (mut gx, mut gy) = ([0.0; L], [0.0; L]);
                     for l in 0..L {
-                        let dx = pos[2 * i][l] - ob.center[0];
-                        let dy = pos[2 * i + 1][l] - ob.center[1];
+                        let (dx, dy) = (px[l] - ob.center[0], py[l] - ob.center[1]);
                         d[l] *= inv_norm;
                         // ∂/∂p of ao·N is −ao·N·(p − c)/σ².
                         let g = s * ao * d[l];
@@ -500,10 +503,9 @@ impl LossConfig {
                         total[l] += ao * d[l];
                     }
                     if let Some(gr) = grad.as_mut() {
-                        for l in 0..L {
-                            gr.pos[2 * i][l] -= gx[l];
-                            gr.pos[2 * i + 1][l] -= gy[l];
-                        }
+                        let (gpx, gpy) = (gr.pos[2 * i], gr.pos[2 * i + 1]);
+                        gr.pos[2 * i] = std::array::from_fn(|l| gpx[l] - gx[l]);
+                        gr.pos[2 * i + 1] = std::array::from_fn(|l| gpy[l] - gy[l]);
                     }
                 }
                 first += n;

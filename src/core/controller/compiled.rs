@@ -7,7 +7,7 @@
 //! searches of `rpb certify` use the same tape.
 
 use super::{ControllerGrads, Variant};
-use crate::core::lanes::{LaneView, lanes, lanes_mut, per_element};
+use crate::core::lanes::{LaneView, lanes, lanes_mut, map1, map2, map2_assign, per_element};
 use crate::core::linalg::TapeView;
 use crate::core::mlp::CompiledMlp;
 use crate::core::ren::{CompiledRen, RenLaneTape, RenTape};
@@ -233,19 +233,9 @@ impl CompiledController {
                 }
                 if self.mlp.is_some() {
                     let m = &cur.acts[cur.acts.len() - delta.len()..];
-                    for ((d, y), mi) in delta.iter_mut().zip(cur.y.iter()).zip(m) {
-                        per_element();
-                        for q in 0..L {
-                            d[q] = a * y[q] * mi[q];
-                        }
-                    }
+                    map2(delta, cur.y, m, |y, mi| a * y * mi);
                 } else {
-                    for (d, y) in delta.iter_mut().zip(cur.y.iter()) {
-                        per_element();
-                        for q in 0..L {
-                            d[q] = a * y[q];
-                        }
-                    }
+                    map1(delta, cur.y, |y| a * y);
                 }
             }
         }
@@ -286,10 +276,9 @@ impl CompiledController {
                 let gm = lanes_mut::<L>(&mut work.gm);
                 for i in 0..g_delta.len() {
                     per_element();
-                    for q in 0..L {
-                        cot.gy[i][q] = a * g_delta[i][q] * m[i][q];
-                        gm[i][q] = a * g_delta[i][q] * rec.y[i][q];
-                    }
+                    let (gd, mi, yi) = (g_delta[i], m[i], rec.y[i]);
+                    cot.gy[i] = std::array::from_fn(|q| a * gd[q] * mi[q]);
+                    gm[i] = std::array::from_fn(|q| a * gd[q] * yi[q]);
                 }
                 if m2_repeat | work.m2_pending != 0 {
                     let run = lanes_mut::<L>(&mut work.m2_run);
@@ -318,32 +307,17 @@ impl CompiledController {
                     let want_in = g_w_hat.is_some() || g_m2_extra.is_some();
                     mlp.backward_lanes(rec.acts, gm, want_in.then_some(&mut *g_in), cot.mlp_gz);
                     if let Some(g_w_hat) = g_w_hat.as_deref_mut() {
-                        for (g, gi) in g_w_hat.iter_mut().zip(g_in.iter()) {
-                            per_element();
-                            for q in 0..L {
-                                g[q] += gi[q];
-                            }
-                        }
+                        map2_assign(g_w_hat, g_in, |g, gi| g + gi);
                     }
                     if let Some(g_extra) = g_m2_extra {
                         // M2's input is [ŵ, r, extra]: the extra block is the last.
                         let off = n_in - g_extra.len();
-                        for (g, gi) in g_extra.iter_mut().zip(&g_in[off..]) {
-                            per_element();
-                            for q in 0..L {
-                                g[q] += gi[q];
-                            }
-                        }
+                        map2_assign(g_extra, &g_in[off..], |g, gi| g + gi);
                     }
                 }
             }
             None => {
-                for (gy, gd) in cot.gy.iter_mut().zip(g_delta) {
-                    per_element();
-                    for q in 0..L {
-                        gy[q] = a * gd[q];
-                    }
-                }
+                map1(cot.gy, g_delta, |gd| a * gd);
             }
         }
         if let Some(bound) = self.m1_bound {
@@ -358,12 +332,7 @@ impl CompiledController {
         let n = ren.dims().state;
         if let Some(g_w_hat) = g_w_hat {
             let nx = g_w_hat.len();
-            for (g, gi) in g_w_hat.iter_mut().zip(&g_s[n..n + nx]) {
-                per_element();
-                for q in 0..L {
-                    g[q] += gi[q];
-                }
-            }
+            map2_assign(g_w_hat, &g_s[n..n + nx], |g, gi| g + gi);
         }
         g_xi.copy_from_slice(&g_s[..n]);
     }
@@ -555,12 +524,7 @@ impl ControllerTape {
                 dr.copy_from_slice(r);
             } else {
                 let prev = (t - 1) % self.slots;
-                for ((d, now), before) in dr.iter_mut().zip(r).zip(&r_slots[prev * q..]) {
-                    per_element();
-                    for l in 0..L {
-                        d[l] = now[l] - before[l];
-                    }
-                }
+                map2(dr, r, &r_slots[prev * q..], |now, before| now - before);
             }
             // After reading step t − 1's slot (the same one when slots = 1).
             r_slots[cur * q..(cur + 1) * q].copy_from_slice(r);

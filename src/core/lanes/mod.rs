@@ -64,7 +64,10 @@ pub(crate) fn per_element() {
     }
 }
 
-/// `x ← f(x, y)` lane by lane for every element: one straight-line lane operation per element.
+/// `x ← f(x, y)` lane by lane for every element: one straight-line lane operation per element
+/// ([`per_element`]). Each element's lanes are read before any is written: the stores of x
+/// may alias y as far as LLVM knows, and reads and writes interleaved lane by lane would
+/// stay scalar.
 #[inline(always)]
 pub(crate) fn map2_assign<const L: usize>(
     x: &mut [[f64; L]],
@@ -74,9 +77,35 @@ pub(crate) fn map2_assign<const L: usize>(
     debug_assert_eq!(x.len(), y.len());
     for (xi, yi) in x.iter_mut().zip(y) {
         per_element();
-        for q in 0..L {
-            xi[q] = f(xi[q], yi[q]);
-        }
+        let (xv, yv) = (*xi, *yi);
+        *xi = std::array::from_fn(|q| f(xv[q], yv[q]));
+    }
+}
+
+/// `out ← f(a, b)` lane by lane for every element, as [`map2_assign`].
+#[inline(always)]
+pub(crate) fn map2<const L: usize>(
+    out: &mut [[f64; L]],
+    a: &[[f64; L]],
+    b: &[[f64; L]],
+    f: impl Fn(f64, f64) -> f64,
+) {
+    debug_assert!(a.len() >= out.len() && b.len() >= out.len());
+    for ((o, ai), bi) in out.iter_mut().zip(a).zip(b) {
+        per_element();
+        let (av, bv) = (*ai, *bi);
+        *o = std::array::from_fn(|q| f(av[q], bv[q]));
+    }
+}
+
+/// `out ← f(a)` lane by lane for every element, as [`map2_assign`].
+#[inline(always)]
+pub(crate) fn map1<const L: usize>(out: &mut [[f64; L]], a: &[[f64; L]], f: impl Fn(f64) -> f64) {
+    debug_assert!(a.len() >= out.len());
+    for (o, ai) in out.iter_mut().zip(a) {
+        per_element();
+        let av = *ai;
+        *o = std::array::from_fn(|q| f(av[q]));
     }
 }
 

@@ -228,9 +228,8 @@ impl CompiledRen {
         let col = &self.d11_cm[j * l + j + 1..(j + 1) * l];
         for (wi, &dij) in w[j + 1..].iter_mut().zip(col) {
             per_element();
-            for q in 0..L {
-                wi[q] = dij.mul_add(wj[q], wi[q]);
-            }
+            let wv = *wi;
+            *wi = std::array::from_fn(|q| dij.mul_add(wj[q], wv[q]));
         }
     }
 
@@ -299,9 +298,8 @@ impl CompiledRen {
         if self.convention == OutputConvention::UpdatedState {
             for (g, gs) in g_xi_next.iter_mut().zip(&mut g_s[..n]) {
                 per_element();
-                for q in 0..L {
-                    g[q] += gs[q];
-                }
+                let (gv, gsv) = (*g, *gs);
+                *g = std::array::from_fn(|q| gv[q] + gsv[q]);
                 *gs = [0.0; L];
             }
         }
@@ -319,9 +317,8 @@ impl CompiledRen {
             let row = &self.d11[i * l..i * l + i];
             for (gwj, &dij) in g_w[..i].iter_mut().zip(row) {
                 per_element();
-                for q in 0..L {
-                    gwj[q] = dij.mul_add(gzi[q], gwj[q]);
-                }
+                let gv = *gwj;
+                *gwj = std::array::from_fn(|q| dij.mul_add(gzi[q], gv[q]));
             }
         }
         gemv(g_xu, Init::Add, &self.pre_rm, gz);

@@ -54,7 +54,7 @@ pub mod tape;
 pub use tape::{Tape, with_thread_tape};
 
 use crate::core::controller::{CompiledController, Controller, ControllerGrads};
-use crate::core::lanes::{Lane, kernels, lanes, lanes_mut, per_element};
+use crate::core::lanes::{Lane, kernels, lanes, lanes_mut, map2, map2_assign, per_element};
 use crate::core::loss::{LossConfig, LossGradLanes, LossTerms};
 use crate::core::parallel::map_units;
 use crate::core::plant::Plant;
@@ -209,12 +209,7 @@ fn prev_and_cur<T>(buf: &mut [T], width: usize, prev: usize, cur: usize) -> (&[T
 #[inline]
 fn add_lanes<const L: usize>(acc: &mut [f64], src: &[f64], off: usize, width: usize) {
     let src = &lanes::<L>(src)[off..off + width];
-    for (a, s) in lanes_mut::<L>(acc).iter_mut().zip(src) {
-        per_element();
-        for q in 0..L {
-            a[q] += s[q];
-        }
-    }
+    map2_assign(lanes_mut::<L>(acc), src, |a, s| a + s);
 }
 
 /// Widths of the lockstep blocks a batch of `n` rollouts runs in, in order: as many blocks of
@@ -299,20 +294,10 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
             // wₜ, as laid out before the block ran (Tape::pack_block).
             if tape.disturbed[t] {
                 let w = &lanes::<L>(&tape.disturbances)[t * nx..(t + 1) * nx];
-                for (xi, wi) in xt.iter_mut().zip(w) {
-                    per_element();
-                    for q in 0..L {
-                        xi[q] += wi[q];
-                    }
-                }
+                map2_assign(xt, w, |x, w| x + w);
             }
             let w_hat = lanes_mut::<L>(&mut tape.w_hat);
-            for ((w, x), m) in w_hat.iter_mut().zip(xt.iter()).zip(model_x.iter()) {
-                per_element();
-                for q in 0..L {
-                    w[q] = x[q] - m[q];
-                }
-            }
+            map2(w_hat, xt, model_x, |x, m| x - m);
         }
         // 3. δₜ = M(ŵₜ:₀, rₜ), the REN state carried over from step t − 1; an M2 that sees
         //    the relative positions gets them from the outputs yₜ = h(xₜ).
@@ -375,9 +360,8 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
                 plant.output_vjp_lanes(xt, lanes(&tape.gpos), gxt);
                 for (g, &i) in lanes::<L>(&tape.gvel).iter().zip(plant.velocities()) {
                     per_element();
-                    for q in 0..L {
-                        gxt[i][q] += g[q];
-                    }
+                    let (gv, cur) = (*g, gxt[i]);
+                    gxt[i] = std::array::from_fn(|q| cur[q] + gv[q]);
                 }
                 if !self.loss.limits.is_empty() {
                     let lim = self.loss.limits_step_lanes::<L>(xt, Some((gxt, scale)));
@@ -614,10 +598,9 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
                 let neg = lanes_mut::<L>(&mut tape.neg_g_w_hat);
                 for ((g, n), gw) in gx.iter_mut().zip(neg).zip(lanes::<L>(&tape.g_w_hat)) {
                     per_element();
-                    for q in 0..L {
-                        g[q] += gw[q];
-                        n[q] = -gw[q];
-                    }
+                    let (gv, gwv) = (*g, *gw);
+                    *g = std::array::from_fn(|q| gv[q] + gwv[q]);
+                    *n = std::array::from_fn(|q| -gwv[q]);
                 }
             }
             let (gxp, gvp, gdp) = (
@@ -741,9 +724,8 @@ pub fn relative_positions<const L: usize>(pos: &[[f64; L]], out: &mut [[f64; L]]
         for j in i + 1..agents {
             per_element();
             for c in 0..2 {
-                for q in 0..L {
-                    out[k][q] = pos[2 * i + c][q] - pos[2 * j + c][q];
-                }
+                let (pi, pj) = (pos[2 * i + c], pos[2 * j + c]);
+                out[k] = std::array::from_fn(|q| pi[q] - pj[q]);
                 k += 1;
             }
         }
@@ -760,10 +742,9 @@ fn relative_positions_vjp<const L: usize>(g_rel: &[[f64; L]], g_pos: &mut [[f64;
         for j in i + 1..agents {
             per_element();
             for c in 0..2 {
-                for q in 0..L {
-                    g_pos[2 * i + c][q] += g_rel[k][q];
-                    g_pos[2 * j + c][q] -= g_rel[k][q];
-                }
+                let (g, gi, gj) = (g_rel[k], g_pos[2 * i + c], g_pos[2 * j + c]);
+                g_pos[2 * i + c] = std::array::from_fn(|q| gi[q] + g[q]);
+                g_pos[2 * j + c] = std::array::from_fn(|q| gj[q] - g[q]);
                 k += 1;
             }
         }

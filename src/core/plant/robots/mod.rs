@@ -457,10 +457,8 @@ impl Robots {
         // v⁺ = v + (r + δ − p)
         for i in 0..nr {
             per_element();
-            let p = &x[4 * (i / 2) + i % 2];
-            for q in 0..L {
-                v_next[i][q] = v[i][q] + (r[i][q] + delta[i][q] - p[q]);
-            }
+            let (p, vi, ri, di) = (x[4 * (i / 2) + i % 2], v[i], r[i], delta[i]);
+            v_next[i] = std::array::from_fn(|q| vi[q] + (ri[q] + di[q] - p[q]));
         }
         zeroed_lanes!(force, nr, L);
         // F = −K_p x − K_i v⁺ (the sign is carried by the gains)
@@ -475,14 +473,13 @@ impl Robots {
         for i in 0..nr {
             per_element();
             let base = 4 * (i / 2) + i % 2;
-            let th = tanh_q[i];
-            for l in 0..L {
-                let (p, q, th) = (x[base][l], x[base + 2][l], th[l]);
-                x_next[base][l] = p + h * q;
-                x_next[base + 2][l] = q + h * (-k / mass * p - b / mass * q)
-                    - h * b2 / mass * th
-                    - h / mass * force[i][l];
-            }
+            let (p, q, th, f) = (x[base], x[base + 2], tanh_q[i], force[i]);
+            x_next[base] = std::array::from_fn(|l| p[l] + h * q[l]);
+            x_next[base + 2] = std::array::from_fn(|l| {
+                q[l] + h * (-k / mass * p[l] - b / mass * q[l])
+                    - h * b2 / mass * th[l]
+                    - h / mass * f[l]
+            });
         }
     }
 
@@ -503,10 +500,8 @@ impl Robots {
         // x⁺ depends on F through −h/m F (the sign of F = −K… is carried by the gains).
         for i in 0..nr {
             per_element();
-            let base = 4 * (i / 2) + i % 2;
-            for q in 0..L {
-                g_force[i][q] = -h / mass * gx_next[base + 2][q];
-            }
+            let gq = gx_next[4 * (i / 2) + i % 2 + 2];
+            g_force[i] = std::array::from_fn(|q| -h / mass * gq[q]);
         }
         // F = K_p x + K_i v⁺ up to the sign folded above: gx += K_pᵀ gF, gv⁺ += K_iᵀ gF.
         gv_total.copy_from_slice(gv_next);
@@ -515,15 +510,19 @@ impl Robots {
         for i in 0..nr {
             per_element();
             let base = 4 * (i / 2) + i % 2;
-            for q in 0..L {
-                let (gp_next, gq_next) = (gx_next[base][q], gx_next[base + 2][q]);
-                let th = tanh_q[i][q];
-                gx[base][q] += gp_next - h * k / mass * gq_next - gv_total[i][q];
-                gx[base + 2][q] +=
-                    h * gp_next + gq_next * (1.0 - h * b / mass - h * b2 / mass * (1.0 - th * th));
-                gv[i][q] += gv_total[i][q];
-                gdelta[i][q] += gv_total[i][q];
-            }
+            let (gp_next, gq_next, th, gt) =
+                (gx_next[base], gx_next[base + 2], tanh_q[i], gv_total[i]);
+            let (gp, gq, gvi, gdi) = (gx[base], gx[base + 2], gv[i], gdelta[i]);
+            gx[base] =
+                std::array::from_fn(|q| gp[q] + (gp_next[q] - h * k / mass * gq_next[q] - gt[q]));
+            gx[base + 2] = std::array::from_fn(|q| {
+                let th = th[q];
+                gq[q]
+                    + (h * gp_next[q]
+                        + gq_next[q] * (1.0 - h * b / mass - h * b2 / mass * (1.0 - th * th)))
+            });
+            gv[i] = std::array::from_fn(|q| gvi[q] + gt[q]);
+            gdelta[i] = std::array::from_fn(|q| gdi[q] + gt[q]);
         }
     }
 }
