@@ -257,7 +257,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         let (c, p) = (tape.slot(t), tape.slot(t.max(1) - 1));
         // rₜ, as laid out before the block ran (Tape::pack_block).
         lanes_mut::<L>(&mut tape.r)[c * nr..(c + 1) * nr]
-            .copy_from_slice(&lanes::<L>(&tape.references)[t * nr..(t + 1) * nr]);
+            .copy_from_slice(&lanes::<L>(&tape.references)[tape.reference_at[t] * nr..][..nr]);
         let rt = &lanes::<L>(&tape.r)[c * nr..(c + 1) * nr];
         {
             let x_all = lanes_mut::<L>(&mut tape.x);
@@ -292,8 +292,8 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
                     .step_lanes(xp, vp, dp, rt, model_x, model_v, mrec);
             }
             // wₜ, as laid out before the block ran (Tape::pack_block).
-            if tape.disturbed[t] {
-                let w = &lanes::<L>(&tape.disturbances)[t * nx..(t + 1) * nx];
+            if let Some(k) = tape.disturbance_at[t] {
+                let w = &lanes::<L>(&tape.disturbances)[k * nx..(k + 1) * nx];
                 map2_assign(xt, w, |x, w| x + w);
             }
             let w_hat = lanes_mut::<L>(&mut tape.w_hat);

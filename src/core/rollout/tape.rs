@@ -66,13 +66,15 @@ pub struct Tape {
     pub(super) m2_extra: Vec<f64>,
     pub(super) g_m2_extra: Vec<f64>,
     pub(super) g_pos_extra: Vec<f64>,
-    /// The block's references rₜ and disturbances wₜ as lane vectors, for every step of the
-    /// horizon ([`Self::pack_block`]): nr and nx per step, the disturbances −0 where a
-    /// rollout has none (x + (−0) = x for every x, so adding it is no operation); and per
-    /// step, whether any lane has one.
+    /// The block's references rₜ and disturbances wₜ as lane vectors ([`Self::pack_block`]):
+    /// the distinct references (nr lane vectors each) and, per step, which one holds; the
+    /// disturbances of the steps where some rollout has one (nx lane vectors each, −0 where
+    /// a rollout has none: x + (−0) = x for every x, so adding it is no operation) and, per
+    /// step, which one holds, if any.
     pub(super) references: Vec<f64>,
+    pub(super) reference_at: Vec<usize>,
     pub(super) disturbances: Vec<f64>,
-    pub(super) disturbed: Vec<bool>,
+    pub(super) disturbance_at: Vec<Option<usize>>,
 }
 
 impl Tape {
@@ -144,8 +146,9 @@ impl Tape {
             g_m2_extra: one(extra),
             g_pos_extra: with_extra(nr),
             references: Vec::new(),
+            reference_at: Vec::new(),
             disturbances: Vec::new(),
-            disturbed: Vec::new(),
+            disturbance_at: Vec::new(),
         }
     }
 
@@ -153,35 +156,47 @@ impl Tape {
     /// steps 0..`horizon` as lane vectors, before the block runs: the closed-loop step then
     /// takes a step's reference and adds its disturbances with whole-vector operations.
     /// Written lane by lane here, long before they are read; written lane by lane within the
-    /// step, each store of one lane would stall the vector load that follows it.
+    /// step, each store of one lane would stall the vector load that follows it. A reference
+    /// that every rollout holds from the step before is laid out once.
     pub(super) fn pack_block<const L: usize>(&mut self, scs: &[&Scenario; L], horizon: usize) {
         let (nx, nr) = (self.nx, self.nr);
-        self.references.resize(horizon * nr * L, 0.0);
-        let refs = crate::core::lanes::lanes_mut::<L>(&mut self.references);
+        self.references.clear();
+        self.reference_at.clear();
         for t in 0..horizon {
-            for (q, sc) in scs.iter().enumerate() {
-                set_lane(&mut refs[t * nr..(t + 1) * nr], sc.reference_at(t), q);
+            let held = t > 0
+                && scs
+                    .iter()
+                    .all(|sc| std::ptr::eq(sc.reference_at(t), sc.reference_at(t - 1)));
+            if held {
+                let k = self.reference_at[t - 1];
+                self.reference_at.push(k);
+                continue;
             }
-        }
-        self.disturbed.clear();
-        self.disturbed.resize(horizon, false);
-        self.disturbances.resize(horizon * nx * L, -0.0);
-        let all = crate::core::lanes::lanes_mut::<L>(&mut self.disturbances);
-        for t in 0..horizon {
-            let step = &mut all[t * nx..(t + 1) * nx];
-            let mut any = false;
+            let k = self.references.len() / (nr * L);
+            self.references.resize((k + 1) * nr * L, 0.0);
+            let slot = &mut crate::core::lanes::lanes_mut::<L>(&mut self.references)[k * nr..];
             for (q, sc) in scs.iter().enumerate() {
-                match sc.disturbance_at(t) {
-                    Some(w) => {
-                        any = true;
-                        for (i, lane) in step.iter_mut().enumerate() {
-                            lane[q] = w.get(i).copied().unwrap_or(-0.0);
-                        }
-                    }
-                    None => step.iter_mut().for_each(|lane| lane[q] = -0.0),
+                set_lane(slot, sc.reference_at(t), q);
+            }
+            self.reference_at.push(k);
+        }
+        self.disturbances.clear();
+        self.disturbance_at.clear();
+        for t in 0..horizon {
+            if scs.iter().all(|sc| sc.disturbance_at(t).is_none()) {
+                self.disturbance_at.push(None);
+                continue;
+            }
+            let k = self.disturbances.len() / (nx * L);
+            self.disturbances.resize((k + 1) * nx * L, -0.0);
+            let slot = &mut crate::core::lanes::lanes_mut::<L>(&mut self.disturbances)[k * nx..];
+            for (q, sc) in scs.iter().enumerate() {
+                if let Some(w) = sc.disturbance_at(t) {
+                    // Entries past w's length stay −0 (no disturbance there).
+                    set_lane(slot, w, q);
                 }
             }
-            self.disturbed[t] = any;
+            self.disturbance_at.push(Some(k));
         }
     }
 

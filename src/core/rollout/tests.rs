@@ -129,3 +129,71 @@ fn simulation_and_gradient_report_the_same_loss() {
         .total();
     assert!((bg - batch).abs() <= 1e-12 * batch);
 }
+
+/// What a block's step reads (`Tape::pack_block`): lane q of step t's reference and
+/// disturbance is scenario q's, −0 (the sign bit set: adding it changes nothing) where a
+/// scenario has no disturbance or a shorter one; a reference every lane holds from the step
+/// before is laid out once, and a step without any disturbance has none.
+#[test]
+fn a_block_lays_out_each_lanes_references_and_disturbances() {
+    let mut rng = Rng::seed_from_u64(4);
+    let plant = BuiltinPlant::Robots(Robots::paper(2));
+    let ctrl = Controller::random(&ControllerSpec::paper(Variant::Rpb), 8, 4, &mut rng);
+    let compiled = ctrl.compile();
+    let mut scs: Vec<Scenario> = (0..4).map(|_| scenario(&mut rng)).collect();
+    // Lane 0: a constant reference, no disturbance after x₀; lane 1: its reference switches
+    // at t = 1 (two entries); lane 2: a disturbance at t = 2 only, of 3 entries; lane 3: a
+    // constant reference and disturbances at t = 1..=7.
+    scs[0].reference.truncate(1);
+    scs[0].disturbances.clear();
+    scs[2].reference.truncate(1);
+    scs[2].disturbances = vec![Vec::new(), vec![0.5, -0.25, 0.125]];
+    scs[3].reference.truncate(1);
+    let horizon = 12;
+    let mut tape = Tape::new(&plant, &compiled, horizon, true, 4);
+    let refs: [&Scenario; 4] = std::array::from_fn(|q| &scs[q]);
+    tape.pack_block::<4>(&refs, horizon);
+    let (nx, nr) = (8, 4);
+    // References: laid out at t = 0 and at lane 1's switch, held after.
+    assert_eq!(tape.reference_at, [0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]);
+    assert_eq!(tape.references.len(), 2 * nr * 4);
+    for t in 0..horizon {
+        let slot = &lanes::<4>(&tape.references)[tape.reference_at[t] * nr..][..nr];
+        for (q, sc) in scs.iter().enumerate() {
+            for i in 0..nr {
+                assert_eq!(
+                    slot[i][q].to_bits(),
+                    sc.reference_at(t)[i].to_bits(),
+                    "t {t}"
+                );
+            }
+        }
+    }
+    // Disturbances: x₀ at t = 0, lane 3's at t = 1..=7 (lane 2's at t = 2 too), none after.
+    let want: Vec<bool> = (0..horizon).map(|t| t <= 7).collect();
+    let got: Vec<bool> = tape.disturbance_at.iter().map(Option::is_some).collect();
+    assert_eq!(got, want);
+    for t in 0..horizon {
+        let Some(k) = tape.disturbance_at[t] else {
+            continue;
+        };
+        let slot = &lanes::<4>(&tape.disturbances)[k * nx..][..nx];
+        for (q, sc) in scs.iter().enumerate() {
+            let w = sc.disturbance_at(t).unwrap_or(&[]);
+            for i in 0..nx {
+                let want = w.get(i).copied().unwrap_or(-0.0);
+                assert_eq!(slot[i][q].to_bits(), want.to_bits(), "t {t}, lane {q}, {i}");
+            }
+        }
+    }
+    // Laid out again for another block, the tape keeps nothing of the first.
+    let others: Vec<Scenario> = (0..4)
+        .map(|_| Scenario::constant(vec![1.0; 8], vec![2.0; 4]))
+        .collect();
+    let refs: [&Scenario; 4] = std::array::from_fn(|q| &others[q]);
+    tape.pack_block::<4>(&refs, horizon);
+    assert_eq!(tape.reference_at, [0; 12]);
+    let got: Vec<bool> = tape.disturbance_at.iter().map(Option::is_some).collect();
+    assert_eq!(got, (0..horizon).map(|t| t == 0).collect::<Vec<_>>());
+    assert_eq!(tape.disturbances.len(), nx * 4);
+}
