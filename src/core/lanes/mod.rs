@@ -50,11 +50,12 @@ pub(crate) fn lanes_mut<const L: usize>(v: &mut [f64]) -> &mut [[f64; L]] {
 /// operation (LLVM's straight-line vectoriser does that once the lane loop is unrolled). But
 /// LLVM's loop vectoriser, which runs first, sees the unrolled body as L scalar operations
 /// on data L apart and, in the AVX-512 builds, vectorises *across elements* with gathers and
-/// scatters: in the disturbed epoch, 288 of them in the block gradient alone, in the REN's
-/// chain, M2's backward pass, the offset products. An empty `asm!` block in the body is an
-/// instruction it cannot widen, so it leaves the loop alone; the block emits no instruction,
-/// touches no memory, stack or flags, and the lane operations around it are vectorised as
-/// before (the same operations: the same bits).
+/// scatters: 280 of them in the 8-lane block gradient alone, in the REN's chain, M2's
+/// backward pass, the offset products. An empty `asm!` block in the body is an
+/// instruction it cannot widen, so it leaves the loop alone; the block emits no instruction
+/// and touches no memory, stack or flags. The straight-line vectoriser then makes each
+/// element's lanes one vector operation, provided they are all read before any is written
+/// ([`map2_assign`]); the same operations either way, so the same bits.
 #[inline(always)]
 pub(crate) fn per_element() {
     #[cfg(any(target_arch = "x86_64", target_arch = "x86", target_arch = "aarch64"))]
