@@ -378,19 +378,19 @@ impl LossConfig {
         let au = self.alpha_u.unwrap_or(0.0);
         let (mut e2, mut v2, mut d2) = ([0.0; L], [0.0; L], [0.0; L]);
         for (p, rr) in pos.iter().zip(r) {
-            per_element();
+            per_element::<L>();
             for l in 0..L {
                 e2[l] += (rr[l] - p[l]) * (rr[l] - p[l]);
             }
         }
         for v in vel {
-            per_element();
+            per_element::<L>();
             for l in 0..L {
                 v2[l] += v[l] * v[l];
             }
         }
         for d in delta {
-            per_element();
+            per_element::<L>();
             for l in 0..L {
                 d2[l] += d[l] * d[l];
             }
@@ -406,17 +406,17 @@ impl LossConfig {
         if let Some(g) = grad.as_mut() {
             let s = g.scale;
             for (gp, (p, rr)) in g.pos.iter_mut().zip(pos.iter().zip(r)) {
-                per_element();
+                per_element::<L>();
                 let (gv, pv, rv) = (*gp, *p, *rr);
                 *gp = std::array::from_fn(|l| gv[l] + s * 2.0 * q * (pv[l] - rv[l]));
             }
             for (gv, v) in g.vel.iter_mut().zip(vel) {
-                per_element();
+                per_element::<L>();
                 let (g, vv) = (*gv, *v);
                 *gv = std::array::from_fn(|l| g[l] + s * 2.0 * qs * vv[l]);
             }
             for (gd, d) in g.delta.iter_mut().zip(delta) {
-                per_element();
+                per_element::<L>();
                 let (g, dv) = (*gd, *d);
                 *gd = std::array::from_fn(|l| g[l] + s * 2.0 * au * dv[l]);
             }
@@ -424,7 +424,7 @@ impl LossConfig {
         if let Some(ac) = self.alpha_col {
             for i in 0..agents {
                 for j in i + 1..agents {
-                    per_element();
+                    per_element::<L>();
                     // The distances in whole lane vectors; the rare lanes within the
                     // threshold one by one.
                     let (xi, yi, xj, yj) = (pos[2 * i], pos[2 * i + 1], pos[2 * j], pos[2 * j + 1]);
@@ -470,7 +470,7 @@ impl LossConfig {
                 // Per pair: the obstacle's 1/σ²ₓ, 1/σ²ᵧ and normalisation.
                 let mut inv = [[0.0; 3]; CHUNK];
                 for k in 0..n {
-                    per_element();
+                    per_element::<L>();
                     let (ob, i) = (&self.obstacles[(first + k) / agents], (first + k) % agents);
                     let (i0, i1) = if k > 0 && (first + k) % agents != 0 {
                         (inv[k - 1][0], inv[k - 1][1])
@@ -487,7 +487,7 @@ impl LossConfig {
                 }
                 crate::core::fastmath::exp_slice(dens[..n].as_flattened_mut());
                 for k in 0..n {
-                    per_element();
+                    per_element::<L>();
                     let (ob, i) = (&self.obstacles[(first + k) / agents], (first + k) % agents);
                     let [i0, i1, inv_norm] = inv[k];
                     let (px, py) = (pos[2 * i], pos[2 * i + 1]);
@@ -535,7 +535,7 @@ impl LossConfig {
         let md2 = self.min_dist * self.min_dist;
         for i in 0..agents {
             for j in i + 1..agents {
-                per_element();
+                per_element::<L>();
                 for q in 0..L {
                     let dd = (pos[2 * i][q] - pos[2 * j][q]).powi(2)
                         + (pos[2 * i + 1][q] - pos[2 * j + 1][q]).powi(2);

@@ -153,7 +153,7 @@ impl ControllerWork {
 fn equal_lanes<const L: usize>(a: &[[f64; L]], b: &[[f64; L]]) -> u8 {
     let mut differ = 0u8;
     for (x, y) in a.iter().zip(b) {
-        per_element();
+        per_element::<L>();
         for q in 0..L {
             differ |= u8::from(x[q].to_bits() != y[q].to_bits()) << q;
         }
@@ -275,7 +275,7 @@ impl CompiledController {
                 let m = &rec.acts[rec.acts.len() - g_delta.len()..];
                 let gm = lanes_mut::<L>(&mut work.gm);
                 for i in 0..g_delta.len() {
-                    per_element();
+                    per_element::<L>();
                     let (gd, mi, yi) = (g_delta[i], m[i], rec.y[i]);
                     cot.gy[i] = std::array::from_fn(|q| a * gd[q] * mi[q]);
                     gm[i] = std::array::from_fn(|q| a * gd[q] * yi[q]);
@@ -286,14 +286,14 @@ impl CompiledController {
                         let bit = 1u8 << q;
                         if m2_repeat & bit != 0 {
                             for (s, g) in run.iter_mut().zip(gm.iter_mut()) {
-                                per_element();
+                                per_element::<L>();
                                 s[q] += g[q];
                                 g[q] = 0.0;
                             }
                             work.m2_pending |= bit;
                         } else if work.m2_pending & bit != 0 {
                             for (s, g) in run.iter_mut().zip(gm.iter_mut()) {
-                                per_element();
+                                per_element::<L>();
                                 g[q] += s[q];
                                 s[q] = 0.0;
                             }

@@ -56,12 +56,17 @@ pub(crate) fn lanes_mut<const L: usize>(v: &mut [f64]) -> &mut [[f64; L]] {
 /// and touches no memory, stack or flags. The straight-line vectoriser then makes each
 /// element's lanes one vector operation, provided they are all read before any is written
 /// ([`map2_assign`]); the same operations either way, so the same bits.
+///
+/// With one lane there is nothing to gather: the elements are contiguous, and vectorising
+/// across them is what a one-rollout loop wants, so the mark is nothing then.
 #[inline(always)]
-pub(crate) fn per_element() {
+pub(crate) fn per_element<const L: usize>() {
     #[cfg(any(target_arch = "x86_64", target_arch = "x86", target_arch = "aarch64"))]
-    // SAFETY: an empty instruction sequence: it reads and writes nothing.
-    unsafe {
-        std::arch::asm!("", options(nomem, nostack, preserves_flags));
+    if L > 1 {
+        // SAFETY: an empty instruction sequence: it reads and writes nothing.
+        unsafe {
+            std::arch::asm!("", options(nomem, nostack, preserves_flags));
+        }
     }
 }
 
@@ -77,7 +82,7 @@ pub(crate) fn map2_assign<const L: usize>(
 ) {
     debug_assert_eq!(x.len(), y.len());
     for (xi, yi) in x.iter_mut().zip(y) {
-        per_element();
+        per_element::<L>();
         let (xv, yv) = (*xi, *yi);
         *xi = std::array::from_fn(|q| f(xv[q], yv[q]));
     }
@@ -93,7 +98,7 @@ pub(crate) fn map2<const L: usize>(
 ) {
     debug_assert!(a.len() >= out.len() && b.len() >= out.len());
     for ((o, ai), bi) in out.iter_mut().zip(a).zip(b) {
-        per_element();
+        per_element::<L>();
         let (av, bv) = (*ai, *bi);
         *o = std::array::from_fn(|q| f(av[q], bv[q]));
     }
@@ -104,7 +109,7 @@ pub(crate) fn map2<const L: usize>(
 pub(crate) fn map1<const L: usize>(out: &mut [[f64; L]], a: &[[f64; L]], f: impl Fn(f64) -> f64) {
     debug_assert!(a.len() >= out.len());
     for (o, ai) in out.iter_mut().zip(a) {
-        per_element();
+        per_element::<L>();
         let av = *ai;
         *o = std::array::from_fn(|q| f(av[q]));
     }

@@ -28,7 +28,7 @@ fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f64]) -> R) -> R {
 #[inline]
 pub(crate) fn get_lane<const L: usize>(dst: &mut [f64], src: &[Lane<L>], q: usize) {
     for (d, s) in dst.iter_mut().zip(src) {
-        crate::core::lanes::per_element();
+        crate::core::lanes::per_element::<L>();
         *d = s[q];
     }
 }
@@ -37,7 +37,7 @@ pub(crate) fn get_lane<const L: usize>(dst: &mut [f64], src: &[Lane<L>], q: usiz
 #[inline]
 pub(crate) fn set_lane<const L: usize>(dst: &mut [Lane<L>], src: &[f64], q: usize) {
     for (d, s) in dst.iter_mut().zip(src) {
-        crate::core::lanes::per_element();
+        crate::core::lanes::per_element::<L>();
         d[q] = *s;
     }
 }

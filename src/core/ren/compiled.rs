@@ -227,7 +227,7 @@ impl CompiledRen {
         w[j] = wj;
         let col = &self.d11_cm[j * l + j + 1..(j + 1) * l];
         for (wi, &dij) in w[j + 1..].iter_mut().zip(col) {
-            per_element();
+            per_element::<L>();
             let wv = *wi;
             *wi = std::array::from_fn(|q| dij.mul_add(wj[q], wv[q]));
         }
@@ -297,7 +297,7 @@ impl CompiledRen {
         gemv(g_s, Init::Zero, &self.out_rm, gy);
         if self.convention == OutputConvention::UpdatedState {
             for (g, gs) in g_xi_next.iter_mut().zip(&mut g_s[..n]) {
-                per_element();
+                per_element::<L>();
                 let (gv, gsv) = (*g, *gs);
                 *g = std::array::from_fn(|q| gv[q] + gsv[q]);
                 *gs = [0.0; L];
@@ -316,7 +316,7 @@ impl CompiledRen {
             gz[i] = gzi;
             let row = &self.d11[i * l..i * l + i];
             for (gwj, &dij) in g_w[..i].iter_mut().zip(row) {
-                per_element();
+                per_element::<L>();
                 let gv = *gwj;
                 *gwj = std::array::from_fn(|q| dij.mul_add(gzi[q], gv[q]));
             }

@@ -359,7 +359,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
                 gxt.fill([0.0; L]);
                 plant.output_vjp_lanes(xt, lanes(&tape.gpos), gxt);
                 for (g, &i) in lanes::<L>(&tape.gvel).iter().zip(plant.velocities()) {
-                    per_element();
+                    per_element::<L>();
                     let (gv, cur) = (*g, gxt[i]);
                     gxt[i] = std::array::from_fn(|q| cur[q] + gv[q]);
                 }
@@ -597,7 +597,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
             if !same_model {
                 let neg = lanes_mut::<L>(&mut tape.neg_g_w_hat);
                 for ((g, n), gw) in gx.iter_mut().zip(neg).zip(lanes::<L>(&tape.g_w_hat)) {
-                    per_element();
+                    per_element::<L>();
                     let (gv, gwv) = (*g, *gw);
                     *g = std::array::from_fn(|q| gv[q] + gwv[q]);
                     *n = std::array::from_fn(|q| -gwv[q]);
@@ -722,7 +722,7 @@ pub fn relative_positions<const L: usize>(pos: &[[f64; L]], out: &mut [[f64; L]]
     let mut k = 0;
     for i in 0..agents {
         for j in i + 1..agents {
-            per_element();
+            per_element::<L>();
             for c in 0..2 {
                 let (pi, pj) = (pos[2 * i + c], pos[2 * j + c]);
                 out[k] = std::array::from_fn(|q| pi[q] - pj[q]);
@@ -740,7 +740,7 @@ fn relative_positions_vjp<const L: usize>(g_rel: &[[f64; L]], g_pos: &mut [[f64;
     let mut k = 0;
     for i in 0..agents {
         for j in i + 1..agents {
-            per_element();
+            per_element::<L>();
             for c in 0..2 {
                 let (g, gi, gj) = (g_rel[k], g_pos[2 * i + c], g_pos[2 * j + c]);
                 g_pos[2 * i + c] = std::array::from_fn(|q| gi[q] + g[q]);

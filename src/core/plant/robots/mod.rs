@@ -456,7 +456,7 @@ impl Robots {
         let RobotPhysics { h, mass, k, b, b2 } = self.phys;
         // v⁺ = v + (r + δ − p)
         for i in 0..nr {
-            per_element();
+            per_element::<L>();
             let (p, vi, ri, di) = (x[4 * (i / 2) + i % 2], v[i], r[i], delta[i]);
             v_next[i] = std::array::from_fn(|q| vi[q] + (ri[q] + di[q] - p[q]));
         }
@@ -466,12 +466,12 @@ impl Robots {
         gemv(force, Init::Add, &self.ki_cm, v_next);
         // tanh(q) of every axis and lane at once, in block kernels.
         for (i, th) in tanh_q.iter_mut().enumerate() {
-            per_element();
+            per_element::<L>();
             *th = x[4 * (i / 2) + i % 2 + 2];
         }
         tanh_slice(tanh_q.as_flattened_mut());
         for i in 0..nr {
-            per_element();
+            per_element::<L>();
             let base = 4 * (i / 2) + i % 2;
             let (p, q, th, f) = (x[base], x[base + 2], tanh_q[i], force[i]);
             x_next[base] = std::array::from_fn(|l| p[l] + h * q[l]);
@@ -499,7 +499,7 @@ impl Robots {
         let (g_force, gv_total) = buf.split_at_mut(nr);
         // x⁺ depends on F through −h/m F (the sign of F = −K… is carried by the gains).
         for i in 0..nr {
-            per_element();
+            per_element::<L>();
             let gq = gx_next[4 * (i / 2) + i % 2 + 2];
             g_force[i] = std::array::from_fn(|q| -h / mass * gq[q]);
         }
@@ -508,7 +508,7 @@ impl Robots {
         gemv(gv_total, Init::Add, &self.ki_rm, g_force);
         gemv(gx, Init::Add, &self.kp_rm, g_force);
         for i in 0..nr {
-            per_element();
+            per_element::<L>();
             let base = 4 * (i / 2) + i % 2;
             let (gp_next, gq_next, th, gt) =
                 (gx_next[base], gx_next[base + 2], tanh_q[i], gv_total[i]);
