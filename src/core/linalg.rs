@@ -10,6 +10,7 @@
 //! once-per-update linear algebra (LU solves, eigenvalues) goes through faer via
 //! [`Matrix::to_faer`] / [`Matrix::from_faer`]; small products are plain loops.
 
+use crate::core::lanes::kernels::{self, dispatch};
 use serde::de::Error as _;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
@@ -46,10 +47,13 @@ impl Matrix {
     }
 
     pub fn from_fn(rows: usize, cols: usize, mut f: impl FnMut(usize, usize) -> f64) -> Self {
-        let mut data = Vec::with_capacity(rows * cols);
-        for i in 0..rows {
-            for j in 0..cols {
-                data.push(f(i, j));
+        // Called row by row, left to right (what a closure that draws numbers relies on).
+        let mut data = vec![0.0; rows * cols];
+        if cols > 0 {
+            for (i, row) in data.chunks_exact_mut(cols).enumerate() {
+                for (j, v) in row.iter_mut().enumerate() {
+                    *v = f(i, j);
+                }
             }
         }
         Self { rows, cols, data }
@@ -93,7 +97,19 @@ impl Matrix {
     }
 
     pub(crate) fn transpose(&self) -> Self {
-        Self::from_fn(self.cols, self.rows, |i, j| self[(j, i)])
+        let mut data = vec![0.0; self.data.len()];
+        if self.cols > 0 {
+            for (i, row) in self.data.chunks_exact(self.cols).enumerate() {
+                for (j, &v) in row.iter().enumerate() {
+                    data[j * self.rows + i] = v;
+                }
+            }
+        }
+        Self {
+            rows: self.cols,
+            cols: self.rows,
+            data,
+        }
     }
 
     /// The column-major copy of the data (= the row-major data of the transpose).
@@ -103,7 +119,19 @@ impl Matrix {
 
     /// A copy of the block `rows r0..r0+nr`, `cols c0..c0+nc`.
     pub fn block(&self, r0: usize, c0: usize, nr: usize, nc: usize) -> Self {
-        Self::from_fn(nr, nc, |i, j| self[(r0 + i, c0 + j)])
+        assert!(
+            r0 + nr <= self.rows && c0 + nc <= self.cols,
+            "block out of range"
+        );
+        let mut data = Vec::with_capacity(nr * nc);
+        for i in r0..r0 + nr {
+            data.extend_from_slice(&self.data[i * self.cols + c0..][..nc]);
+        }
+        Self {
+            rows: nr,
+            cols: nc,
+            data,
+        }
     }
 
     /// Adds `m` into the block starting at (`r0`, `c0`).
@@ -158,6 +186,19 @@ impl Matrix {
             rows: n,
             cols: p,
             data,
+        }
+    }
+}
+
+// The sums of the once-per-update linear algebra (summing the blocks' gradients), once per
+// build of the kernels: only the vector width differs, so the bits are the same in every
+// build.
+kernels::builds! {
+    /// `y += a x`.
+    #[inline(never)]
+    pub(super) fn axpy_all(y: &mut [f64], a: f64, x: &[f64]) {
+        for (yi, &xi) in y.iter_mut().zip(x) {
+            *yi += a * xi;
         }
     }
 }
@@ -486,9 +527,7 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
 #[inline]
 pub fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
     debug_assert_eq!(x.len(), y.len());
-    for (yi, &xi) in y.iter_mut().zip(x) {
-        *yi += a * xi;
-    }
+    dispatch!(axpy_all(y, a, x));
 }
 
 /// Euclidean norm.

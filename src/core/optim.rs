@@ -3,6 +3,7 @@
 //!   θ ← θ − (lr / (1 − β1ᵏ)) · m / (√v / √(1 − β2ᵏ) + ε)      at step k = 1, 2, …
 //! The state (moments and step count) is plain data so that checkpoints resume exactly.
 
+use crate::core::lanes::kernels::{self, dispatch};
 use serde::{Deserialize, Serialize};
 
 /// Hyper-parameters; the defaults are PyTorch's.
@@ -91,12 +92,40 @@ impl Adam {
         let bias1 = 1.0 - beta1.powi(k);
         let bias2_sqrt = (1.0 - beta2.powi(k)).sqrt();
         let step_size = lr / bias1;
-        for i in 0..params.len() {
+        let c = Coefficients {
+            beta1,
+            beta2,
+            eps,
+            bias2_sqrt,
+            step_size,
+        };
+        dispatch!(update_all(params, &mut self.m, &mut self.v, grad, &c));
+    }
+}
+
+/// The constants of one Adam update.
+struct Coefficients {
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+    bias2_sqrt: f64,
+    step_size: f64,
+}
+
+// The update of every parameter, once per build of the kernels: the vector width is the
+// only difference (each parameter's operations are the same, IEEE-rounded, in every build),
+// and the square roots and divisions, the update's cost, run 8 (or 4) at a time.
+kernels::builds! {
+    #[inline(never)]
+    pub(super) fn update_all(params: &mut [f64], m: &mut [f64], v: &mut [f64], grad: &[f64], c: &Coefficients) {
+        let n = params.len();
+        let (m, v, grad) = (&mut m[..n], &mut v[..n], &grad[..n]);
+        for i in 0..n {
             let g = grad[i];
-            self.m[i] = beta1 * self.m[i] + (1.0 - beta1) * g;
-            self.v[i] = beta2 * self.v[i] + (1.0 - beta2) * g * g;
-            let denom = self.v[i].sqrt() / bias2_sqrt + eps;
-            params[i] -= step_size * self.m[i] / denom;
+            m[i] = c.beta1 * m[i] + (1.0 - c.beta1) * g;
+            v[i] = c.beta2 * v[i] + (1.0 - c.beta2) * g * g;
+            let denom = v[i].sqrt() / c.bias2_sqrt + c.eps;
+            params[i] -= c.step_size * m[i] / denom;
         }
     }
 }
@@ -127,6 +156,54 @@ impl LrSchedule {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::core::lanes::Kernels;
+    use crate::core::rng::Rng;
+
+    /// Every build of the update gives the generic build's bits, over lengths that end in a
+    /// partial vector and over gradients with signed zeros, subnormals and large magnitudes,
+    /// for a few steps (the bias corrections change with the step).
+    #[test]
+    fn every_build_gives_the_generic_bits() {
+        let builds =
+            crate::core::lanes::tests::other_builds("optim::every_build_gives_the_generic_bits");
+        let mut rng = Rng::seed_from_u64(5);
+        let special = [0.0, -0.0, 5e-324, -2.2e-308, 1e150, -1e-300, 3.0];
+        for len in [0, 1, 3, 7, 8, 9, 17, 1733] {
+            let grads: Vec<Vec<f64>> = (0..4)
+                .map(|_| {
+                    (0..len)
+                        .map(|i| {
+                            if i % 5 == 0 {
+                                special[i % special.len()]
+                            } else {
+                                rng.normal()
+                            }
+                        })
+                        .collect()
+                })
+                .collect();
+            let start: Vec<f64> = (0..len).map(|_| rng.normal()).collect();
+            let run = |k: Kernels| {
+                k.scope(|| {
+                    let mut adam = Adam::new(AdamConfig::default(), len);
+                    let mut p = start.clone();
+                    for g in &grads {
+                        adam.update(&mut p, g, 0.01);
+                    }
+                    (p, adam)
+                })
+                .unwrap()
+            };
+            let (want_p, want_adam) = run(Kernels::Generic);
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            for &k in &builds {
+                let (p, adam) = run(k);
+                assert_eq!(bits(&p), bits(&want_p), "{k}: parameters, length {len}");
+                assert_eq!(bits(&adam.m), bits(&want_adam.m), "{k}: m, length {len}");
+                assert_eq!(bits(&adam.v), bits(&want_adam.v), "{k}: v, length {len}");
+            }
+        }
+    }
 
     #[test]
     fn matches_hand_computed_first_steps() {

@@ -104,7 +104,6 @@ pub fn tanh(x: f64) -> f64 {
 #[cfg(target_arch = "x86_64")]
 mod avx512;
 
-use crate::core::lanes::Kernels;
 use crate::core::lanes::kernels;
 
 /// `v ← 1/(1 + e⁻ᵛ)` elementwise; the same values as [`sigmoid`].
@@ -132,21 +131,7 @@ pub(crate) fn exp_lanes<const L: usize>(v: &mut [f64; L]) {
     dispatch!(exp_lanes::<L>(v))
 }
 
-/// Calls function `f` of the build [`Kernels::active`] names (as in [`crate::core::lanes`]).
-macro_rules! dispatch {
-    ($f:ident $(:: <$($g:tt),*>)? ($($arg:expr),*)) => {
-        match Kernels::active() {
-            // SAFETY: `Kernels::active` names only builds whose instructions the CPU has.
-            #[cfg(target_arch = "x86_64")]
-            Kernels::Avx512 => unsafe { build_avx512::$f $(::<$($g),*>)? ($($arg),*) },
-            // SAFETY: as above.
-            #[cfg(target_arch = "x86_64")]
-            Kernels::Avx2 => unsafe { build_avx2::$f $(::<$($g),*>)? ($($arg),*) },
-            _ => build_generic::$f $(::<$($g),*>)? ($($arg),*),
-        }
-    };
-}
-use dispatch;
+use kernels::dispatch;
 
 /// Applies the block kernels `$f8` and `$f4` to every element of `$v`, in straight-line
 /// blocks of 8 and 4 (the last block padded; see the module notes).
@@ -251,6 +236,7 @@ kernels::builds! {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::core::lanes::Kernels;
     use crate::core::rng::Rng;
 
     #[test]

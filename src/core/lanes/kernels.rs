@@ -292,6 +292,7 @@ macro_rules! builds {
     ($($item:item)*) => {
         /// For the target's baseline.
         mod build_generic {
+            #[allow(unused_imports)]
             use super::*;
             #[allow(dead_code)]
             const AVX512: bool = false;
@@ -300,14 +301,18 @@ macro_rules! builds {
         /// For x86-64-v3 (AVX2, FMA).
         #[cfg(target_arch = "x86_64")]
         mod build_avx2 {
+            #[allow(unused_imports)]
             use super::*;
+            #[allow(dead_code)]
             const AVX512: bool = false;
             $($crate::core::lanes::kernels::avx2_build! { $item })*
         }
         /// For x86-64-v4 (AVX-512).
         #[cfg(target_arch = "x86_64")]
         mod build_avx512 {
+            #[allow(unused_imports)]
             use super::*;
+            #[allow(dead_code)]
             const AVX512: bool = true;
             $($crate::core::lanes::kernels::avx512_build! { $item })*
         }
@@ -315,6 +320,29 @@ macro_rules! builds {
 }
 
 pub(crate) use builds;
+
+/// Calls function `f` (with its generic arguments, if any) of the module that [`builds!`]
+/// made for the build [`Kernels::active`] names: `dispatch!(f(args))`,
+/// `dispatch!(f::<L>(args))`.
+macro_rules! dispatch {
+    ($f:ident $(:: <$($g:tt),*>)? ($($arg:expr),*)) => {
+        match $crate::core::lanes::Kernels::active() {
+            // SAFETY: `Kernels::active` names only builds whose instructions the CPU has.
+            #[cfg(target_arch = "x86_64")]
+            $crate::core::lanes::Kernels::Avx512 => unsafe {
+                build_avx512::$f $(::<$($g),*>)? ($($arg),*)
+            },
+            // SAFETY: as above.
+            #[cfg(target_arch = "x86_64")]
+            $crate::core::lanes::Kernels::Avx2 => unsafe {
+                build_avx2::$f $(::<$($g),*>)? ($($arg),*)
+            },
+            _ => build_generic::$f $(::<$($g),*>)? ($($arg),*),
+        }
+    };
+}
+
+pub(crate) use dispatch;
 
 /// A method compiled once per build: `fn NAME as [GENERIC, AVX2, AVX512] => BODY<const …>(&self,
 /// args) -> R;` defines method `NAME`, which calls the wrapper of the build

@@ -259,21 +259,7 @@ pub(crate) fn add_col_sums<const L: usize>(out: &mut [f64], g: LaneView<'_, L>) 
     dispatch!(add_col_sums::<L>(out, g))
 }
 
-/// Calls kernel `f` of the build [`Kernels::active`] names.
-macro_rules! dispatch {
-    ($f:ident :: <$($g:tt),*> ($($arg:expr),*)) => {
-        match Kernels::active() {
-            // SAFETY: `Kernels::active` names only builds whose instructions the CPU has.
-            #[cfg(target_arch = "x86_64")]
-            Kernels::Avx512 => unsafe { build_avx512::$f::<$($g),*>($($arg),*) },
-            // SAFETY: as above.
-            #[cfg(target_arch = "x86_64")]
-            Kernels::Avx2 => unsafe { build_avx2::$f::<$($g),*>($($arg),*) },
-            _ => build_generic::$f::<$($g),*>($($arg),*),
-        }
-    };
-}
-use dispatch;
+use kernels::dispatch;
 
 // The kernels, once per build (one module each).
 kernels::builds! {
