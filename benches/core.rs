@@ -16,13 +16,13 @@ fn main() {
     print!("{}", rpb::experiment::bench::kernels_line());
     let (warm, sample, reps) = (Duration::from_millis(300), Duration::from_millis(100), 21);
     println!(
-        "{:<34} {:>12} {:>12} {:>12}",
+        "{:<38} {:>12} {:>12} {:>12}",
         "case (1 thread, T = 100)", "median", "min", "max"
     );
     let row = |name: &str, f: &mut dyn FnMut()| {
         let t = measure(f, warm, sample, reps);
         println!(
-            "{name:<34} {:>9.1} µs {:>9.1} µs {:>9.1} µs",
+            "{name:<38} {:>9.1} µs {:>9.1} µs {:>9.1} µs",
             t.median * 1e6,
             t.min * 1e6,
             t.max * 1e6

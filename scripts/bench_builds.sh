@@ -13,14 +13,23 @@
 #   scripts/bench_builds.sh /tmp/builds.csv 6 old=/tmp/old/target/release/rpb \
 #       new=target/release/rpb
 set -euo pipefail
-[ $# -ge 3 ] || { sed -n 2,13p "$0" >&2; exit 2; }
+[ $# -ge 4 ] || { sed -n 2,14p "$0" >&2; exit 2; }
 out=$1 rounds=$2
+case $rounds in
+    '' | *[!0-9]* | 0) echo "ROUNDS must be a positive whole number, not '$rounds'" >&2; exit 2 ;;
+esac
 shift 2
+names=()
 for b in "$@"; do
     case $b in
         *=*) ;;
         *) echo "expected NAME=BINARY, got '$b'" >&2; exit 2 ;;
     esac
+    name=${b%%=*}
+    for n in "${names[@]}"; do
+        [ "$n" != "$name" ] || { echo "two builds are called '$name'" >&2; exit 2; }
+    done
+    names+=("$name")
 done
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT

@@ -119,8 +119,10 @@ impl Matrix {
 
     /// A copy of the block `rows r0..r0+nr`, `cols c0..c0+nc`.
     pub fn block(&self, r0: usize, c0: usize, nr: usize, nc: usize) -> Self {
+        let fits =
+            |start: usize, len: usize, end: usize| start.checked_add(len).is_some_and(|e| e <= end);
         assert!(
-            r0 + nr <= self.rows && c0 + nc <= self.cols,
+            fits(r0, nr, self.rows) && fits(c0, nc, self.cols),
             "block out of range"
         );
         let mut data = Vec::with_capacity(nr * nc);
@@ -190,9 +192,9 @@ impl Matrix {
     }
 }
 
-// The sums of the once-per-update linear algebra (summing the blocks' gradients), once per
-// build of the kernels: only the vector width differs, so the bits are the same in every
-// build.
+// The sum of a step's serial part ([`axpy_wide`]: the blocks' gradients added into the
+// batch's), once per build of the kernels: only the vector width differs, so the bits are
+// the same in every build.
 kernels::builds! {
     /// `y += a x`.
     #[inline(never)]
@@ -526,6 +528,17 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
 /// `y += a x`.
 #[inline]
 pub fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
+    debug_assert_eq!(x.len(), y.len());
+    for (yi, &xi) in y.iter_mut().zip(x) {
+        *yi += a * xi;
+    }
+}
+
+/// [`axpy`] in the vector width of the active build of the kernels: the same bits, for the
+/// long vectors of a step's serial part (a block gradient added into the batch's sum). The
+/// choice of build costs a call that cannot be inlined, so short vectors in a loop keep
+/// [`axpy`].
+pub(crate) fn axpy_wide(y: &mut [f64], a: f64, x: &[f64]) {
     debug_assert_eq!(x.len(), y.len());
     dispatch!(axpy_all(y, a, x));
 }

@@ -16,7 +16,7 @@
 //! [`Mlp::pull_back`] maps gradients with respect to W_eff to the raw parameters.
 
 use crate::core::lanes::{self, Init, LaneView, gemv, lanes, lanes_mut};
-use crate::core::linalg::{Matrix, TapeView, add_col_sums, add_gt_a, axpy, dot};
+use crate::core::linalg::{Matrix, TapeView, add_col_sums, add_gt_a, axpy_wide, dot};
 use crate::core::rng::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -292,8 +292,8 @@ impl Mlp {
     /// `self += other` (same shapes).
     pub fn add(&mut self, other: &Mlp) {
         for (a, b) in self.layers.iter_mut().zip(&other.layers) {
-            axpy(a.weight.as_mut_slice(), 1.0, b.weight.as_slice());
-            axpy(&mut a.bias, 1.0, &b.bias);
+            axpy_wide(a.weight.as_mut_slice(), 1.0, b.weight.as_slice());
+            axpy_wide(&mut a.bias, 1.0, &b.bias);
         }
     }
 

@@ -323,7 +323,10 @@ pub(crate) use builds;
 
 /// Calls function `f` (with its generic arguments, if any) of the module that [`builds!`]
 /// made for the build [`Kernels::active`] names: `dispatch!(f(args))`,
-/// `dispatch!(f::<L>(args))`.
+/// `dispatch!(f::<L>(args))`. The modules `build_generic`, `build_avx2` and `build_avx512`
+/// are looked up where the macro is called, so it serves a module that invokes [`builds!`]
+/// itself. The call is not inlined: for short work in a loop, call the build's function
+/// from inside a function of the same [`builds!`] instead.
 macro_rules! dispatch {
     ($f:ident $(:: <$($g:tt),*>)? ($($arg:expr),*)) => {
         match $crate::core::lanes::Kernels::active() {

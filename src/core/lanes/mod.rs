@@ -57,8 +57,11 @@ pub(crate) fn lanes_mut<const L: usize>(v: &mut [f64]) -> &mut [[f64; L]] {
 /// element's lanes one vector operation, provided they are all read before any is written
 /// ([`map2_assign`]); the same operations either way, so the same bits.
 ///
-/// With one lane there is nothing to gather: the elements are contiguous, and vectorising
-/// across them is what a one-rollout loop wants, so the mark is nothing then.
+/// With one lane there is no lane loop to make one vector operation of, so the mark is
+/// nothing then and the loop vectoriser may widen a one-rollout loop across its elements
+/// (the same operations per element, so the same bits). It could use gathers where a loop
+/// reads its elements at strided or listed indices; the binary has none (checked with
+/// objdump).
 #[inline(always)]
 pub(crate) fn per_element<const L: usize>() {
     #[cfg(any(target_arch = "x86_64", target_arch = "x86", target_arch = "aarch64"))]

@@ -14,7 +14,7 @@
 
 use super::{ImplicitGrads, ImplicitModel, OutputConvention, RenDims};
 use crate::core::lanes::{self, Init, LaneView, gemv, lanes, lanes_mut, per_element};
-use crate::core::linalg::{Matrix, TapeView, add_gt_a, add_gt_a_block, axpy};
+use crate::core::linalg::{Matrix, TapeView, add_gt_a, add_gt_a_block, axpy_wide};
 use faer::linalg::solvers::{PartialPivLu, Solve};
 
 /// The explicit REN, ready for time stepping. Vector layout of one step:
@@ -91,7 +91,7 @@ impl RenGrads {
             (&mut self.state, &other.state),
             (&mut self.out, &other.out),
         ] {
-            axpy(a, 1.0, b);
+            axpy_wide(a, 1.0, b);
         }
     }
 }
