@@ -196,12 +196,10 @@ impl Matrix {
 // batch's), once per build of the kernels: only the vector width differs, so the bits are
 // the same in every build.
 kernels::builds! {
-    /// `y += a x`.
+    /// [`axpy`], inlined into this build.
     #[inline(never)]
     pub(super) fn axpy_all(y: &mut [f64], a: f64, x: &[f64]) {
-        for (yi, &xi) in y.iter_mut().zip(x) {
-            *yi += a * xi;
-        }
+        axpy(y, a, x);
     }
 }
 
