@@ -207,7 +207,20 @@ impl Kernels {
     /// The build of this process, decided once: [`Self::from_env`], or, if `RPB_KERNELS` is
     /// invalid, [`Self::detected`] with a warning on stderr (the `rpb` binary refuses an
     /// invalid value before it gets here).
+    ///
+    /// Read at every dispatch ([`Self::active`]), so the read once decided is inlined and the
+    /// first decision is a call of its own.
+    #[inline]
     pub fn process_default() -> Kernels {
+        match PROCESS_DEFAULT.get() {
+            Some(&k) => k,
+            None => Self::decide_process_default(),
+        }
+    }
+
+    #[cold]
+    #[inline(never)]
+    fn decide_process_default() -> Kernels {
         *PROCESS_DEFAULT.get_or_init(|| {
             Kernels::from_env().unwrap_or_else(|e| {
                 let k = Kernels::detected();
