@@ -1325,7 +1325,7 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
     );
     let cases: Vec<String> = lines.map(str::to_string).collect();
     // One thread: the epoch once (not again "at all threads", which is the same one).
-    assert_eq!(cases.len(), 10, "{bench}");
+    assert_eq!(cases.len(), 11, "{bench}");
     assert_eq!(
         cases
             .iter()
@@ -1335,12 +1335,18 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
         "{bench}"
     );
     assert!(cases[5].contains("a disturbance every step"), "{bench}");
-    // The training step and the one-thread epoch again with the reference-aware M1.
+    // The multiply-add probe, on one thread, with a rate and no rollouts.
     assert!(
-        cases[6].starts_with("\"training step, batch 5, reference-aware M1\""),
+        cases[6].starts_with("multiply-add probe (12 chains of full vectors),1,"),
         "{bench}"
     );
-    assert!(cases[7].contains(", reference-aware M1\",1,"), "{bench}");
+    assert_eq!(cases[6].rsplit(',').nth(2), Some(""), "{bench}");
+    // The training step and the one-thread epoch again with the reference-aware M1.
+    assert!(
+        cases[7].starts_with("\"training step, batch 5, reference-aware M1\""),
+        "{bench}"
+    );
+    assert!(cases[8].contains(", reference-aware M1\",1,"), "{bench}");
     for (case, want) in cases.iter().zip([
         "forward rollout",
         "rollout + gradient",
@@ -1348,6 +1354,7 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
         "\"training step, batch 5\"",
         "\"epoch",
         "\"epoch",
+        "multiply-add probe",
         "\"training step, batch 5, reference-aware M1\"",
         "\"epoch",
     ]) {
@@ -1367,15 +1374,15 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
     // Last, a step beside its serial parts (what the scaling model starts from), timed
     // without a throughput, and the model's lines in the report: batch 5 is blocks of 4 and 1.
     assert!(
-        cases[8].starts_with("\"training step, batch 5, beside its serial parts\",1,"),
+        cases[9].starts_with("\"training step, batch 5, beside its serial parts\",1,"),
         "{bench}"
     );
     assert!(
-        cases[9].starts_with("\"serial parts of a training step, batch 5\",1,"),
+        cases[10].starts_with("\"serial parts of a training step, batch 5\",1,"),
         "{bench}"
     );
-    let serial: f64 = cases[9].rsplit(',').nth(6).unwrap().parse().unwrap();
-    let step: f64 = cases[8].rsplit(',').nth(6).unwrap().parse().unwrap();
+    let serial: f64 = cases[10].rsplit(',').nth(6).unwrap().parse().unwrap();
+    let step: f64 = cases[9].rsplit(',').nth(6).unwrap().parse().unwrap();
     assert!(serial > 0.0 && serial < step, "{bench}");
     let report = stdout(&o);
     assert!(
@@ -1386,6 +1393,15 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
     );
     assert!(
         report.contains("scaling model (an estimate, not a measurement)"),
+        "{report}"
+    );
+    // The probe's roof and the disturbed epoch's ceiling, labelled as a model.
+    assert!(
+        report.contains("multiply-add roof: the probe reaches "),
+        "{report}"
+    );
+    assert!(
+        report.contains("ceiling of that epoch (a model, not a measurement)"),
         "{report}"
     );
 

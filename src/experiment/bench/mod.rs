@@ -4,6 +4,7 @@
 
 pub mod cases;
 pub mod equations;
+pub mod probe;
 pub mod timing;
 
 use crate::core::controller::{Controller, ControllerSpec, Variant};
@@ -154,6 +155,14 @@ fn independent_workers<'a>(
 }
 
 /// An epoch's case name, with a prefix naming the config when it is not the suite's own.
+/// The row of the multiply-add probe ([`probe`]).
+const PROBE_CASE: &str = "multiply-add probe (12 chains of full vectors)";
+
+/// The case name of the epoch with a disturbance at every step.
+fn disturbed_case(s: &Suite) -> String {
+    format!("{}, a disturbance every step", epoch_case(s, ""))
+}
+
 fn epoch_case(s: &Suite, prefix: &str) -> String {
     format!(
         "{prefix}epoch: {} rollouts, batch {}",
@@ -323,15 +332,23 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
     }
     // The same epoch with a disturbance at every step: M2's input never repeats, so every
     // step evaluates it (what the lockstep kernels alone give).
+    // The multiply-add probe in turn with them: the roof their counted GFLOP/s is read
+    // against ([`probe`]).
     let disturbed = p.with_disturbances(0.01, 2);
     let n = disturbed.scenarios.len();
-    let cases = ends(&pools)
+    let mut cases: Vec<Case<'_>> = ends(&pools)
         .into_iter()
         .map(|pool| case(pool, Duration::ZERO, one_epoch(&disturbed, s.batch_size)))
         .collect();
-    for (threads, t) in interleaved(cases, 15) {
+    let build = Kernels::active();
+    cases.push(case(one, Duration::from_millis(20), move || {
+        build.scope_unchecked(probe::run)
+    }));
+    let mut timings = interleaved(cases, 15);
+    let (_, probe_timing) = timings.pop().expect("the probe's case");
+    for (threads, t) in timings {
         rows.push(Row {
-            case: format!("{}, a disturbance every step", epoch_case(s, "")),
+            case: disturbed_case(s),
             threads,
             throughput: Some(n as f64 / t.median),
             gflops: Some(n as f64 * counted_flops(&disturbed) / t.median / 1e9),
@@ -339,6 +356,14 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
             kernels: Kernels::active(),
         });
     }
+    rows.push(Row {
+        case: PROBE_CASE.to_string(),
+        threads: 1,
+        throughput: None,
+        gflops: Some(probe::flops_per_run(build) / probe_timing.median / 1e9),
+        timing: probe_timing,
+        kernels: build,
+    });
     // The same training steps and one-thread epoch with the other choice of M1's inputs
     // (the reference-aware M1 next to the default): the same plant, loss and scenarios.
     if let Some((label, controller)) = &s.m1_counterpart {
@@ -572,6 +597,7 @@ fn scaling_lines(s: &Suite, rows: &[Row]) -> String {
             ));
         }
     }
+    out.push_str(&roof_lines(s, rows));
     let b = s.batch_size.min(s.problem.scenarios.len());
     let widths = crate::core::rollout::block_widths(b);
     if let (Some(step), Some(serial)) = (median(&step_case(b), 1), median(&serial_case(b), 1)) {
@@ -598,6 +624,61 @@ fn scaling_lines(s: &Suite, rows: &[Row]) -> String {
         ));
     }
     out
+}
+
+/// What the multiply-add probe says of the epochs on one thread: the share of its rate that
+/// the disturbed epoch's counted FLOPs reach, and the most rollouts per second that epoch could
+/// reach with the rest of today's epoch as it is (a model, labelled as one): the epoch without
+/// disturbances plus M2's further counted multiply-adds at the probe's rate.
+fn roof_lines(s: &Suite, rows: &[Row]) -> String {
+    let one = |case: &str| rows.iter().find(|r| r.case == case && r.threads == 1);
+    let (Some(probe), Some(disturbed)) = (one(PROBE_CASE), one(&disturbed_case(s))) else {
+        return String::new();
+    };
+    let (Some(peak), Some(counted), Some(rate)) =
+        (probe.gflops, disturbed.gflops, disturbed.throughput)
+    else {
+        return String::new();
+    };
+    let mut out = format!(
+        "multiply-add roof: the probe reaches {peak:.1} GFLOP/s on one core ({} build); the epoch \
+         with a disturbance every step reaches {:.0} % of it on 1 thread in counted FLOPs (which \
+         leave out the activations, the plant and the loss)\n",
+        probe.kernels,
+        100.0 * counted / peak
+    );
+    let plain = one(&epoch_case(s, ""));
+    if let Some((Some(g), Some(r))) = plain.map(|p| (p.gflops, p.throughput))
+        && let Some((further, ceiling)) = disturbed_ceiling((r, g), (rate, counted), peak)
+    {
+        out.push_str(&format!(
+            "ceiling of that epoch (a model, not a measurement): the epoch without \
+             disturbances as measured ({r:.0} rollouts/s) plus M2's further {:.3} M counted \
+             FLOPs per rollout at the probe's rate gives at most {ceiling:.0} rollouts/s on 1 \
+             thread; it measured {rate:.0}\n",
+            further / 1e6
+        ));
+    }
+    out
+}
+
+/// The model of [`roof_lines`]: from the plain and the disturbed epoch's (rollouts/s, counted
+/// GFLOP/s) and the probe's GFLOP/s, the disturbed epoch's further counted FLOPs per rollout
+/// and the rollouts per second of a rollout that takes the plain epoch's time plus those FLOPs
+/// at the probe's rate. `None` unless the disturbed epoch counts more FLOPs per rollout and
+/// every figure is positive and finite.
+pub fn disturbed_ceiling(
+    plain: (f64, f64),
+    disturbed: (f64, f64),
+    peak: f64,
+) -> Option<(f64, f64)> {
+    let figures = [plain.0, plain.1, disturbed.0, disturbed.1, peak];
+    if !figures.iter().all(|x| x.is_finite() && *x > 0.0) {
+        return None;
+    }
+    let per_rollout = |(rate, gflops): (f64, f64)| gflops * 1e9 / rate;
+    let further = per_rollout(disturbed) - per_rollout(plain);
+    (further > 0.0).then(|| (further, 1.0 / (1.0 / plain.0 + further / (peak * 1e9))))
 }
 
 /// Which build of the kernels runs, how it was chosen, and how to force another.
@@ -776,6 +857,27 @@ mod tests {
         assert!((modelled_speedup(0.1, 8, 64) - 1.0 / (0.1 + 0.9 / 8.0)).abs() < 1e-12);
         assert!((modelled_speedup(0.2, 1, 64) - 1.0).abs() < 1e-12);
         assert!((modelled_speedup(0.5, 1000, 1000) - 1.0 / (0.5 + 0.5 / 1000.0)).abs() < 1e-12);
+    }
+
+    /// The disturbed epoch's ceiling: 40 000 rollouts/s at 10 GFLOP/s counted is 0.25 MFLOP per
+    /// rollout and 25 µs; 20 000 at 14 GFLOP/s is 0.7 MFLOP, so 0.45 MFLOP further, which at
+    /// 45 GFLOP/s takes 10 µs: 35 µs, 28 571 rollouts/s. No ceiling where the disturbed epoch
+    /// counts no more, or a figure is missing or not finite.
+    #[test]
+    fn the_disturbed_ceiling_adds_m2s_further_flops_at_the_probes_rate() {
+        let (further, ceiling) = disturbed_ceiling((40e3, 10.0), (20e3, 14.0), 45.0).unwrap();
+        assert!((further - 0.45e6).abs() < 1e-6, "{further}");
+        assert!((ceiling - 1.0 / 35e-6).abs() < 1e-6, "{ceiling}");
+        assert_eq!(disturbed_ceiling((40e3, 10.0), (40e3, 10.0), 45.0), None);
+        assert_eq!(disturbed_ceiling((40e3, 10.0), (20e3, 14.0), 0.0), None);
+        assert_eq!(
+            disturbed_ceiling((40e3, f64::NAN), (20e3, 14.0), 45.0),
+            None
+        );
+        assert_eq!(
+            disturbed_ceiling((f64::INFINITY, 10.0), (20e3, 14.0), 45.0),
+            None
+        );
     }
 
     /// The built-in mountain config is the paper's second experiment at its sizes, and the
