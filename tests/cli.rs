@@ -1395,6 +1395,13 @@ fn eval_compare_plot_and_bench_write_what_the_readme_promises() {
         report.contains("scaling model (an estimate, not a measurement)"),
         "{report}"
     );
+    // What the hypervisor took from the machine meanwhile (Linux counts it).
+    if cfg!(target_os = "linux") {
+        assert!(
+            report.contains("% of the time this machine's CPUs had work went to others"),
+            "{report}"
+        );
+    }
     // The probe's roof and the disturbed epoch's ceiling, labelled as a model.
     assert!(
         report.contains("multiply-add roof: the probe reaches "),

@@ -1,7 +1,8 @@
 //! `rpb bench [CONFIG]`: the suite of timings → [`run_all`] (and, with the paper's sizes,
-//! the mountain config's epochs) → tables and bench.csv.
+//! the mountain config's epochs) → tables, the host's share of the CPU time, and bench.csv.
 
 use super::{BenchArgs, emit};
+use crate::experiment::bench::host::{CpuTimes, steal_line};
 use crate::experiment::bench::{
     Suite, csv_bytes, epochs_summary, is_bench_csv, run_all, run_epochs, table, table_rows,
 };
@@ -20,6 +21,7 @@ pub(super) fn run(a: BenchArgs) -> Result<()> {
     let dir = a.out.unwrap_or_else(layout::runs_root);
     let path = dir.join(layout::bench::CSV);
     prepare_file_output(&path, "a bench.csv", is_bench_csv)?;
+    let before = CpuTimes::now();
     let mut rows = run_all(&suite);
     emit(&table(&suite, &rows))?;
     if a.config.is_none() {
@@ -35,6 +37,7 @@ pub(super) fn run(a: BenchArgs) -> Result<()> {
         emit(&table_rows(&equations))?;
         rows.extend(equations);
     }
+    emit(&steal_line(before, CpuTimes::now()))?;
     create_out_folder(&dir)?;
     write_own_file(&path, &csv_bytes(&rows)?, "a bench.csv", is_bench_csv)?;
     emit(&format!("wrote {}\n", path.display()))?;

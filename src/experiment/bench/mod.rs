@@ -4,6 +4,7 @@
 
 pub mod cases;
 pub mod equations;
+pub mod host;
 pub mod probe;
 pub mod timing;
 
