@@ -2,7 +2,9 @@
 //! hypervisor may run other guests on its cores ("steal time", counted by Linux in
 //! `/proc/stat`), and every timing of that sitting is then slower and noisier, the two-thread
 //! cases most (a step waits for its slowest unit). `rpb bench` reports the share so that a
-//! reader can tell a quiet sitting from a contended one.
+//! reader can tell a contended sitting. It does not see everything: a neighbour on the
+//! other hardware thread of the same core slows this one without any steal, which the
+//! multiply-add probe's rate ([`super::probe`]) shows instead.
 
 /// The machine's CPU time so far, summed over its CPUs, in the kernel's clock ticks: the time
 /// its CPUs had work (running it or, for `steal`, waiting while the hypervisor ran something
@@ -55,7 +57,9 @@ pub fn steal_line(before: Option<CpuTimes>, after: Option<CpuTimes>) -> String {
         Some(share) => format!(
             "host: {:.1} % of the time this machine's CPUs had work went to others on the host \
              during the run (steal time, /proc/stat); a machine of its own shows 0 %, and a \
-             sitting with more is slower and noisier, its two-thread cases most\n",
+             sitting with more is slower and noisier, its two-thread cases most (0 % does not \
+             prove a quiet sitting: a neighbour on the same physical core slows this one \
+             unseen here; the probe's rate shows it)\n",
             100.0 * share
         ),
         None => String::new(),
