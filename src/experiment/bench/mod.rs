@@ -155,7 +155,6 @@ fn independent_workers<'a>(
     }
 }
 
-/// An epoch's case name, with a prefix naming the config when it is not the suite's own.
 /// The row of the multiply-add probe ([`probe`]).
 const PROBE_CASE: &str = "multiply-add probe (12 chains of full vectors)";
 
@@ -164,6 +163,7 @@ fn disturbed_case(s: &Suite) -> String {
     format!("{}, a disturbance every step", epoch_case(s, ""))
 }
 
+/// An epoch's case name, with a prefix naming the config when it is not the suite's own.
 fn epoch_case(s: &Suite, prefix: &str) -> String {
     format!(
         "{prefix}epoch: {} rollouts, batch {}",
@@ -332,9 +332,8 @@ pub fn run_all(s: &Suite) -> Vec<Row> {
         );
     }
     // The same epoch with a disturbance at every step: M2's input never repeats, so every
-    // step evaluates it (what the lockstep kernels alone give).
-    // The multiply-add probe in turn with them: the roof their counted GFLOP/s is read
-    // against ([`probe`]).
+    // step evaluates it (what the lockstep kernels alone give); and the multiply-add probe in
+    // turn with them, the roof their counted GFLOP/s is read against ([`probe`]).
     let disturbed = p.with_disturbances(0.01, 2);
     let n = disturbed.scenarios.len();
     let mut cases: Vec<Case<'_>> = ends(&pools)

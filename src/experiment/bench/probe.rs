@@ -4,9 +4,9 @@
 //! The probe runs `CHAINS` independent chains `x ← x·a + b`, each a vector of the build's
 //! widest registers (2 lanes for the baseline's SSE2, 4 for AVX2, 8 for AVX-512), with fused
 //! multiply-adds where the build has them (AVX2, AVX-512) and a multiply then an add where it
-//! has not. Twelve chains are more than the latency × throughput of any x86-64 core's
-//! multiply-add units keeps busy, and few enough to stay in registers (16 on AVX2, 32 on
-//! AVX-512). Every operation counts as 2 floating-point operations (an FMA) or 1 (the
+//! has not. Twelve chains are more than two multiply-add units with a latency of 4 cycles
+//! need in flight (8), and few enough to stay in registers (16 on AVX2, 32 on AVX-512;
+//! objdump shows 12 `vfmadd213pd` on zmm registers per round in the AVX-512 build). Every operation counts as 2 floating-point operations (an FMA) or 1 (the
 //! separate multiply and add).
 
 use crate::core::lanes::Kernels;
