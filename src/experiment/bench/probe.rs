@@ -6,8 +6,9 @@
 //! multiply-adds where the build has them (AVX2, AVX-512) and a multiply then an add where it
 //! has not. Twelve chains are more than two multiply-add units with a latency of 4 cycles
 //! need in flight (8), and few enough to stay in registers (16 on AVX2, 32 on AVX-512;
-//! objdump shows 12 `vfmadd213pd` on zmm registers per round in the AVX-512 build). Every operation counts as 2 floating-point operations (an FMA) or 1 (the
-//! separate multiply and add).
+//! objdump shows 12 `vfmadd213pd` on zmm registers per round in the AVX-512 build). Every
+//! operation counts as 2 floating-point operations (an FMA) or 1 (the separate multiply and
+//! add).
 
 use crate::core::lanes::Kernels;
 
