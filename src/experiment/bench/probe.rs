@@ -51,12 +51,13 @@ crate::core::lanes::kernels::avx512_build! {
 /// Rounds of one probe run: about a quarter of a millisecond with AVX-512.
 pub const ROUNDS: u64 = 1 << 16;
 
-/// Lanes per chain and floating-point operations per lane per round in `build`.
-fn shape(build: Kernels) -> (usize, usize) {
+/// Lanes per chain in `build` (each lane takes 2 floating-point operations per round: one
+/// fused multiply-add, or a multiply and an add).
+fn lanes(build: Kernels) -> usize {
     match build {
-        Kernels::Generic => (2, 2),
-        Kernels::Avx2 => (4, 2),
-        Kernels::Avx512 => (8, 2),
+        Kernels::Generic => 2,
+        Kernels::Avx2 => 4,
+        Kernels::Avx512 => 8,
     }
 }
 
@@ -83,8 +84,7 @@ pub fn run() {
 
 /// Floating-point operations of one probe run ([`run`]) in `build`.
 pub fn flops_per_run(build: Kernels) -> f64 {
-    let (lanes, per_op) = shape(build);
-    (ROUNDS as usize * CHAINS * lanes * per_op) as f64
+    (ROUNDS as usize * CHAINS * lanes(build) * 2) as f64
 }
 
 #[cfg(test)]
@@ -98,7 +98,7 @@ mod tests {
     #[test]
     fn every_build_runs_every_chain_and_lane() {
         for build in Kernels::ALL.into_iter().filter(|k| k.available()) {
-            let (lanes, _) = shape(build);
+            let lanes = lanes(build);
             for n in [0u64, 1, 5, 40] {
                 let sum = build
                     .scope(|| run_with(n, 0.5, 1.0))
