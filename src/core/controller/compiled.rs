@@ -466,6 +466,23 @@ impl ControllerTape {
             && (!backward || self.gy.len() == self.slots * self.sizes.2 * self.lanes)
     }
 
+    /// The bytes of its per-step records and cotangents: at most what a block writes and its
+    /// backward sweep reads back (a shared M2 evaluation's records are written once).
+    pub fn step_bytes(&self) -> usize {
+        let records = [
+            &self.s,
+            &self.xi_next,
+            &self.y,
+            &self.acts,
+            &self.gy,
+            &self.g_xi,
+            &self.gz,
+            &self.mlp_gz,
+            &self.r_slots,
+        ];
+        records.iter().map(|v| v.len()).sum::<usize>() * size_of::<f64>()
+    }
+
     pub fn slots(&self) -> usize {
         self.slots
     }

@@ -200,6 +200,27 @@ impl Tape {
         }
     }
 
+    /// The bytes of its per-step buffers, the controller's included
+    /// ([`ControllerTape::step_bytes`]): for a block with its gradient, at most what the forward
+    /// pass writes and the backward sweep reads back (less where M2's evaluations are shared
+    /// or the model is the plant, whose records are then not written). It grows with slots ×
+    /// lanes; `cargo bench --bench horizons` times steps on tapes smaller and larger than a
+    /// core's L2 cache.
+    pub fn step_bytes(&self) -> usize {
+        let steps = [
+            &self.x,
+            &self.v,
+            &self.delta,
+            &self.r,
+            &self.plant_rec,
+            &self.model_rec,
+            &self.gloss_x,
+            &self.gloss_delta,
+        ];
+        steps.iter().map(|v| v.len()).sum::<usize>() * size_of::<f64>()
+            + self.controller.step_bytes()
+    }
+
     /// Whether this tape can hold `slots` steps of `lanes` rollouts of this problem (and
     /// their backward sweep).
     pub(crate) fn fits<P: Plant>(

@@ -197,3 +197,22 @@ fn a_block_lays_out_each_lanes_references_and_disturbances() {
     assert_eq!(got, (0..horizon).map(|t| t == 0).collect::<Vec<_>>());
     assert_eq!(tape.disturbances.len(), nx * 4);
 }
+
+/// A tape's footprint (`Tape::step_bytes`) grows with its slots and lanes, holds no
+/// cotangents for a simulation, and at the paper's sizes is 214 values per step and lane:
+/// the plant's x 8, v 4, δ 4, r 4 and two records of 4, the loss gradient's 8 + 4; the REN's
+/// records 24 + 8 + 4 and cotangents 4 + 8 + 8; M2's activations 12 + 15 + 20 + 14 + 4 and
+/// pre-activation cotangents 15 + 20 + 14 + 4.
+#[test]
+fn a_tapes_footprint_grows_with_its_steps_and_lanes() {
+    let mut rng = Rng::seed_from_u64(5);
+    let plant = BuiltinPlant::Robots(Robots::paper(2));
+    let ctrl = Controller::random(&ControllerSpec::paper(Variant::Rpb), 8, 4, &mut rng);
+    let compiled = ctrl.compile();
+    let bytes =
+        |slots, backward, lanes| Tape::new(&plant, &compiled, slots, backward, lanes).step_bytes();
+    assert_eq!(bytes(100, true, 8), 214 * 8 * 100 * 8);
+    assert_eq!(bytes(50, true, 8) * 2, bytes(100, true, 8));
+    assert_eq!(bytes(100, true, 4) * 2, bytes(100, true, 8));
+    assert!(bytes(100, false, 8) < bytes(100, true, 8));
+}

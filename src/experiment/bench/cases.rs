@@ -97,7 +97,7 @@ impl Problem {
     /// This problem with a disturbance of standard deviation `std` on every state component
     /// at every step: M2's input then changes at every step, and M2 is evaluated at every
     /// step (no shared evaluations).
-    pub(crate) fn with_disturbances(&self, std: f64, seed: u64) -> Self {
+    pub fn with_disturbances(&self, std: f64, seed: u64) -> Self {
         let mut rng = Rng::seed_from_u64(seed);
         let mut scenarios = self.scenarios.clone();
         for sc in &mut scenarios {

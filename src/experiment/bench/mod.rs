@@ -117,7 +117,7 @@ fn pools(max: usize) -> Vec<rayon::ThreadPool> {
 }
 
 /// One epoch: training steps over all scenarios in chunks of `batch`.
-fn one_epoch(p: &Problem, batch: usize) -> impl FnMut() + Send + '_ {
+pub fn one_epoch(p: &Problem, batch: usize) -> impl FnMut() + Send + '_ {
     let mut t = trainer(p);
     move || {
         for chunk in p.scenarios.chunks(batch) {

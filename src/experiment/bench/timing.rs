@@ -3,7 +3,7 @@
 
 use std::time::{Duration, Instant};
 
-pub(crate) type Seconds = f64;
+pub type Seconds = f64;
 
 /// Median, minimum and maximum over the repeats, in seconds per call.
 #[derive(Clone, Copy, Debug, PartialEq)]
