@@ -201,11 +201,11 @@ impl Tape {
     }
 
     /// The bytes of its per-step buffers, the controller's included
-    /// ([`ControllerTape::step_bytes`]): for a block with its gradient, at most what the forward
-    /// pass writes and the backward sweep reads back (less where M2's evaluations are shared
-    /// or the model is the plant, whose records are then not written). It grows with slots ×
-    /// lanes; `cargo bench --bench horizons` times steps on tapes smaller and larger than a
-    /// core's L2 cache.
+    /// ([`ControllerTape::step_bytes`]): for a block with its gradient, at most what the
+    /// forward pass writes and the backward sweep reads back (less where M2's evaluations are
+    /// shared, or where the model is the plant: the model's records are then not written). It
+    /// grows with slots × lanes; `cargo bench --bench horizons` times steps on tapes smaller
+    /// and larger than a core's L2 cache.
     pub fn step_bytes(&self) -> usize {
         let steps = [
             &self.x,
