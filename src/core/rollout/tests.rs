@@ -130,6 +130,14 @@ fn simulation_and_gradient_report_the_same_loss() {
     assert!((bg - batch).abs() <= 1e-12 * batch);
 }
 
+/// The paper's two robots and a random rPB controller of the paper's sizes, compiled.
+fn paper_robots_and_controller(
+    rng: &mut Rng,
+) -> (BuiltinPlant, crate::core::controller::CompiledController) {
+    let ctrl = Controller::random(&ControllerSpec::paper(Variant::Rpb), 8, 4, rng);
+    (BuiltinPlant::Robots(Robots::paper(2)), ctrl.compile())
+}
+
 /// What a block's step reads (`Tape::pack_block`): lane q of step t's reference and
 /// disturbance is scenario q's, −0 (the sign bit set: adding it changes nothing) where a
 /// scenario has no disturbance or a shorter one; a reference every lane holds from the step
@@ -137,9 +145,7 @@ fn simulation_and_gradient_report_the_same_loss() {
 #[test]
 fn a_block_lays_out_each_lanes_references_and_disturbances() {
     let mut rng = Rng::seed_from_u64(4);
-    let plant = BuiltinPlant::Robots(Robots::paper(2));
-    let ctrl = Controller::random(&ControllerSpec::paper(Variant::Rpb), 8, 4, &mut rng);
-    let compiled = ctrl.compile();
+    let (plant, compiled) = paper_robots_and_controller(&mut rng);
     let mut scs: Vec<Scenario> = (0..4).map(|_| scenario(&mut rng)).collect();
     // Lane 0: a constant reference, no disturbance after x₀; lane 1: its reference switches
     // at t = 1 (two entries); lane 2: a disturbance at t = 2 only, of 3 entries; lane 3: a
@@ -205,10 +211,7 @@ fn a_block_lays_out_each_lanes_references_and_disturbances() {
 /// pre-activation cotangents 15 + 20 + 14 + 4.
 #[test]
 fn a_tapes_footprint_grows_with_its_steps_and_lanes() {
-    let mut rng = Rng::seed_from_u64(5);
-    let plant = BuiltinPlant::Robots(Robots::paper(2));
-    let ctrl = Controller::random(&ControllerSpec::paper(Variant::Rpb), 8, 4, &mut rng);
-    let compiled = ctrl.compile();
+    let (plant, compiled) = paper_robots_and_controller(&mut Rng::seed_from_u64(5));
     let bytes =
         |slots, backward, lanes| Tape::new(&plant, &compiled, slots, backward, lanes).step_bytes();
     assert_eq!(bytes(100, true, 8), 214 * 8 * 100 * 8);
