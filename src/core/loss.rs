@@ -251,6 +251,17 @@ pub struct LossGrad<'a> {
     pub scale: f64,
 }
 
+/// One (obstacle, agent) pair of the obstacle term, with the obstacle's constants worked out
+/// once ([`LossConfig::obstacle_pairs_into`]) instead of at every step: its centre, 1/σ²ₓ,
+/// 1/σ²ᵧ and the density's normalisation 1/(2π √(σ²ₓ σ²ᵧ)), as the step computed them.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct ObstaclePair {
+    center: [f64; 2],
+    inv_cov: [f64; 2],
+    inv_norm: f64,
+    agent: usize,
+}
+
 impl LossConfig {
     /// Only the quadratic terms: tracking (weight `q`), speed (`q_speed`) and offset
     /// (`alpha_u`) — the loss for a plant without planar agents; add `limits` as needed.
@@ -281,6 +292,27 @@ impl LossConfig {
             names.push("limit");
         }
         names
+    }
+
+    /// Replaces `out` with the obstacle term's (obstacle, agent) pairs for `agents` planar
+    /// agents, in the order the step sums them: obstacle by obstacle, agent by agent. None
+    /// without an obstacle term. A block's tape keeps them for its steps.
+    pub(crate) fn obstacle_pairs_into(&self, agents: usize, out: &mut Vec<ObstaclePair>) {
+        out.clear();
+        if self.alpha_obst.is_none() {
+            return;
+        }
+        for ob in &self.obstacles {
+            let inv_cov = [1.0 / ob.cov[0], 1.0 / ob.cov[1]];
+            // N(p; c, diag(σ²)) = e^{…} / (2π √(σ²ₓ σ²ᵧ)).
+            let inv_norm = (inv_cov[0] * inv_cov[1]).sqrt() * (1.0 / std::f64::consts::TAU);
+            out.extend((0..agents).map(|agent| ObstaclePair {
+                center: ob.center,
+                inv_cov,
+                inv_norm,
+                agent,
+            }));
+        }
     }
 
     /// The soft box constraints' penalty at state x; with `grad`, adds scale × its gradient
@@ -347,14 +379,32 @@ impl LossConfig {
         terms
     }
 
+    /// [`Self::step`] for L rollouts in lockstep ([`crate::core::lanes`]: element-major,
+    /// lane-minor): lane q's terms and gradient are the bits of a one-lane step of it.
+    pub fn step_lanes<const L: usize>(
+        &self,
+        pos: &[[f64; L]],
+        vel: &[[f64; L]],
+        delta: &[[f64; L]],
+        r: &[[f64; L]],
+        grad: Option<LossGradLanes<'_, L>>,
+    ) -> [LossTerms; L] {
+        let mut pairs = Vec::new();
+        self.obstacle_pairs_into(pos.len() / 2, &mut pairs);
+        self.step_lanes_paired(&pairs, pos, vel, delta, r, grad)
+    }
+
     kernels::multiversion! {
-        /// [`Self::step`] for L rollouts in lockstep ([`crate::core::lanes`]: element-major,
-        /// lane-minor): lane q's terms and gradient are the bits of a one-lane step of it.
-        /// Compiled once per build of the kernels ([`crate::core::lanes::Kernels`]).
-        pub fn step_lanes as [step_lanes_generic, step_lanes_avx2, step_lanes_avx512]
+        /// [`Self::step_lanes`] with the obstacle term's pairs worked out before
+        /// ([`Self::obstacle_pairs_into`], for `pos.len() / 2` agents): a block's steps
+        /// share them. Compiled once per build of the kernels
+        /// ([`crate::core::lanes::Kernels`]).
+        pub(crate) fn step_lanes_paired
+            as [step_lanes_paired_generic, step_lanes_paired_avx2, step_lanes_paired_avx512]
             => step_lanes_body<const L: usize>
             (
                 &self,
+                pairs: &[ObstaclePair],
                 pos: &[[f64; L]],
                 vel: &[[f64; L]],
                 delta: &[[f64; L]],
@@ -366,6 +416,7 @@ impl LossConfig {
     #[inline(always)]
     fn step_lanes_body<const L: usize>(
         &self,
+        pairs: &[ObstaclePair],
         pos: &[[f64; L]],
         vel: &[[f64; L]],
         delta: &[[f64; L]],
@@ -455,47 +506,35 @@ impl LossConfig {
         if let Some(ao) = self.alpha_obst {
             // (obstacle, agent) pairs in order, in chunks: the exponents of a chunk's pairs
             // first, then one exponential over the whole chunk (full vectors, independent
-            // work for the processor to overlap), then the densities and their gradients;
-            // the covariance's reciprocals once per obstacle: divisions are the slowest vector
-            // operation here.
+            // work for the processor to overlap), then the densities and their gradients.
+            // The obstacles' reciprocals and normalisations come worked out (`pairs`):
+            // divisions and square roots are the slowest operations here.
+            debug_assert_eq!(pairs.len(), self.obstacles.len() * agents);
             let s = grad.as_ref().map_or(0.0, |g| g.scale);
             // Summed here and stored once: a lane vector, not a field of L structs.
             let mut total = [0.0; L];
             const CHUNK: usize = 16;
-            let pairs = self.obstacles.len() * agents;
-            let mut first = 0;
-            while first < pairs {
-                let n = (pairs - first).min(CHUNK);
+            for chunk in pairs.chunks(CHUNK) {
                 let mut dens = [[0.0; L]; CHUNK];
-                // Per pair: the obstacle's 1/σ²ₓ, 1/σ²ᵧ and normalisation.
-                let mut inv = [[0.0; 3]; CHUNK];
-                for k in 0..n {
+                for (d, pair) in dens.iter_mut().zip(chunk) {
                     per_element::<L>();
-                    let (ob, i) = (&self.obstacles[(first + k) / agents], (first + k) % agents);
-                    let (i0, i1) = if k > 0 && (first + k) % agents != 0 {
-                        (inv[k - 1][0], inv[k - 1][1])
-                    } else {
-                        (1.0 / ob.cov[0], 1.0 / ob.cov[1])
-                    };
-                    // N(p; c, diag(σ²)) = e^{…} / (2π √(σ²ₓ σ²ᵧ)).
-                    inv[k] = [i0, i1, (i0 * i1).sqrt() * (1.0 / std::f64::consts::TAU)];
-                    let (px, py) = (pos[2 * i], pos[2 * i + 1]);
-                    dens[k] = std::array::from_fn(|l| {
-                        let (dx, dy) = (px[l] - ob.center[0], py[l] - ob.center[1]);
+                    let ([c0, c1], [i0, i1]) = (pair.center, pair.inv_cov);
+                    let (px, py) = (pos[2 * pair.agent], pos[2 * pair.agent + 1]);
+                    *d = std::array::from_fn(|l| {
+                        let (dx, dy) = (px[l] - c0, py[l] - c1);
                         -0.5 * (dx * dx * i0 + dy * dy * i1)
                     });
                 }
-                crate::core::fastmath::exp_slice(dens[..n].as_flattened_mut());
-                for k in 0..n {
+                crate::core::fastmath::exp_slice(dens[..chunk.len()].as_flattened_mut());
+                for (d, pair) in dens.iter_mut().zip(chunk) {
                     per_element::<L>();
-                    let (ob, i) = (&self.obstacles[(first + k) / agents], (first + k) % agents);
-                    let [i0, i1, inv_norm] = inv[k];
+                    let ([c0, c1], [i0, i1]) = (pair.center, pair.inv_cov);
+                    let i = pair.agent;
                     let (px, py) = (pos[2 * i], pos[2 * i + 1]);
-                    let d = &mut dens[k];
                     let (mut gx, mut gy) = ([0.0; L], [0.0; L]);
                     for l in 0..L {
-                        let (dx, dy) = (px[l] - ob.center[0], py[l] - ob.center[1]);
-                        d[l] *= inv_norm;
+                        let (dx, dy) = (px[l] - c0, py[l] - c1);
+                        d[l] *= pair.inv_norm;
                         // ∂/∂p of ao·N is −ao·N·(p − c)/σ².
                         let g = s * ao * d[l];
                         gx[l] = g * dx * i0;
@@ -508,7 +547,6 @@ impl LossConfig {
                         gr.pos[2 * i + 1] = std::array::from_fn(|l| gpy[l] - gy[l]);
                     }
                 }
-                first += n;
             }
             for l in 0..L {
                 terms[l].obstacle = total[l];
@@ -620,10 +658,10 @@ mod tests {
 
     #[test]
     fn obstacle_term_sums_every_pair_across_chunks() {
-        // 5 obstacles × 3 agents = 15 pairs: more than one chunk of the vectorised loop.
+        // 6 obstacles × 3 agents = 18 pairs: more than one chunk (16) of the vectorised loop.
         let mut rng = Rng::seed_from_u64(8);
         let mut cfg = config();
-        cfg.obstacles = (0..5)
+        cfg.obstacles = (0..6)
             .map(|_| Obstacle {
                 center: [rng.normal(), rng.normal()],
                 cov: [0.2 + rng.uniform(), 0.2 + rng.uniform()],

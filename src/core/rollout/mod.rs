@@ -329,7 +329,10 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         let (pos, vel) = (lanes::<L>(&tape.pos), lanes::<L>(&tape.vel));
         let terms = match grad_scale {
             None => {
-                let mut terms = self.loss.step_lanes::<L>(pos, vel, dt, rt, None);
+                let pairs = &tape.obstacle_pairs;
+                let mut terms = self
+                    .loss
+                    .step_lanes_paired::<L>(pairs, pos, vel, dt, rt, None);
                 if !self.loss.limits.is_empty() {
                     let lim = self.loss.limits_step_lanes::<L>(xt, None);
                     for q in 0..L {
@@ -343,7 +346,8 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
                 tape.gvel.fill(0.0);
                 let gdt = &mut lanes_mut::<L>(&mut tape.gloss_delta)[c * nr..(c + 1) * nr];
                 gdt.fill([0.0; L]);
-                let mut terms = self.loss.step_lanes::<L>(
+                let mut terms = self.loss.step_lanes_paired::<L>(
+                    &tape.obstacle_pairs,
                     pos,
                     vel,
                     dt,
@@ -394,6 +398,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
     ) -> RolloutSummary {
         let mut tape = Tape::new(self.plant, self.controller, 2, false, 1);
         tape.fit_model(self.model.record_len());
+        tape.fit_loss(self.loss);
         tape.pack_block::<1>(&[sc], horizon);
         let (nx, nv, nr) = (tape.nx, tape.nv, tape.nr);
         if let Some(rec) = record.as_deref_mut() {
@@ -446,6 +451,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
     ) -> [RolloutSummary; L] {
         let mut tape = Tape::new(self.plant, self.controller, 2, false, L);
         tape.fit_model(self.model.record_len());
+        tape.fit_loss(self.loss);
         tape.pack_block::<L>(scs, horizon);
         let mut totals = [LossTerms::default(); L];
         let mut collisions = [0; L];
@@ -506,6 +512,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
             *tape = Tape::new(plant, self.controller, horizon, true, L);
         }
         tape.fit_model(self.model.record_len());
+        tape.fit_loss(self.loss);
         tape.pack_block::<L>(scs, horizon);
         // With the model the plant, the backward sweep needs no cotangent of ŵ (ŵ = w is
         // data), so M2's evaluations can be shared between steps with the same input.

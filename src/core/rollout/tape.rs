@@ -8,6 +8,7 @@
 //! loss all run on the same layout. With one lane it is the plain per-step layout.
 
 use crate::core::controller::{CompiledController, ControllerTape, ControllerWork};
+use crate::core::loss::{LossConfig, ObstaclePair};
 use crate::core::plant::Plant;
 use crate::core::plant::lanes::set_lane;
 use crate::core::rollout::Scenario;
@@ -52,6 +53,9 @@ pub struct Tape {
     pub(super) vel: Vec<f64>,
     pub(super) gpos: Vec<f64>,
     pub(super) gvel: Vec<f64>,
+    /// The loss's obstacle pairs, their constants worked out once per block
+    /// ([`Self::fit_loss`]).
+    pub(super) obstacle_pairs: Vec<ObstaclePair>,
     // Cotangents carried by the backward sweep.
     pub(super) gx: Vec<f64>,
     pub(super) gv: Vec<f64>,
@@ -134,6 +138,7 @@ impl Tape {
             vel: one(nvel),
             gpos: one(nr),
             gvel: one(nvel),
+            obstacle_pairs: Vec::new(),
             gx: one(nx),
             gv: one(nv),
             gdelta: one(nr),
@@ -248,6 +253,12 @@ impl Tape {
             self.model_rec_len = len;
             self.model_rec = vec![0.0; self.slots * self.lanes * len];
         }
+    }
+
+    /// Works out the obstacle term's pairs of `loss` for this tape's outputs, for the block
+    /// about to run (with no obstacle term, none).
+    pub(super) fn fit_loss(&mut self, loss: &LossConfig) {
+        loss.obstacle_pairs_into(self.nr / 2, &mut self.obstacle_pairs);
     }
 
     /// How many of the first `steps` steps of the last block run on this tape evaluated M2
