@@ -200,7 +200,7 @@ impl CompiledController {
                 // M1 and M2 are independent until their product: M2's pieces go between
                 // the links of M1's tanh chain, so that the processor works on them while it
                 // waits for each tanh (the same operations, so the same bits).
-                ren.chain_start(cur.s);
+                let mut z = ren.chain_start(cur.s);
                 debug_assert_eq!(m2_extra.len(), self.m2_extra_len());
                 let mlp_pieces = match &self.mlp {
                     Some(mlp) if m2_fresh => {
@@ -215,7 +215,7 @@ impl CompiledController {
                 let links = ren.dims().nl;
                 for j in 0..links.max(mlp_pieces) {
                     if j < links {
-                        ren.chain_link(cur.s, j);
+                        z = ren.chain_link(cur.s, j, z);
                     }
                     if let Some(mlp) = &self.mlp
                         && j < mlp_pieces

@@ -186,16 +186,17 @@ impl CompiledRen {
         xi_next: &mut [[f64; L]],
         y: &mut [[f64; L]],
     ) {
-        self.chain_start(s);
+        let mut z = self.chain_start(s);
         for j in 0..self.dims.nl {
-            self.chain_link(s, j);
+            z = self.chain_link(s, j, z);
         }
         self.chain_end(s, xi_next, y);
     }
 
-    /// The pre-activations z = Λ⁻¹(C1 ξ + D12 u) into the w block of s = [ξ; u; w].
+    /// The pre-activations z = Λ⁻¹(C1 ξ + D12 u) into the w block of s = [ξ; u; w]; returns
+    /// the first, for [`Self::chain_link`] 0 (zeros without a nonlinearity).
     #[inline(always)]
-    pub(crate) fn chain_start<const L: usize>(&self, s: &mut [[f64; L]]) {
+    pub(crate) fn chain_start<const L: usize>(&self, s: &mut [[f64; L]]) -> [f64; L] {
         let RenDims {
             state: n,
             input: m,
@@ -205,14 +206,25 @@ impl CompiledRen {
         debug_assert_eq!(s.len(), n + m + l);
         let (xu, w) = s.split_at_mut(n + m);
         gemv(w, Init::Zero, &self.pre_cm, xu);
+        w.first().copied().unwrap_or([0.0; L])
     }
 
     /// Link j of the triangular part: wⱼ = tanh(zⱼ + Σᵢ<ⱼ dⱼᵢ wᵢ), then, as soon as wⱼ is
     /// known, it is added into every later row (column j of D11), so consecutive tanh's are
     /// separated by a single multiply-add. Each zᵢ still sums its terms in the order
     /// j = 0, 1, … The branch-free tanh evaluates all lanes in one vector kernel.
+    ///
+    /// `zj` is wⱼ's completed sum zⱼ + Σᵢ<ⱼ dⱼᵢ wᵢ (also in s), as the link before returned it
+    /// ([`Self::chain_start`] for j = 0); the link returns link j + 1's (wⱼ itself after the
+    /// last link). Handed on in registers, the chain does not wait at each link for a value
+    /// stored to s and loaded back.
     #[inline(always)]
-    pub(crate) fn chain_link<const L: usize>(&self, s: &mut [[f64; L]], j: usize) {
+    pub(crate) fn chain_link<const L: usize>(
+        &self,
+        s: &mut [[f64; L]],
+        j: usize,
+        zj: [f64; L],
+    ) -> [f64; L] {
         let RenDims {
             state: n,
             input: m,
@@ -220,17 +232,26 @@ impl CompiledRen {
             ..
         } = self.dims;
         let w = &mut s[n + m..];
-        let mut wj = w[j];
+        debug_assert_eq!(zj.map(f64::to_bits), w[j].map(f64::to_bits));
+        let mut wj = zj;
         for v in wj.iter_mut() {
             *v = crate::core::fastmath::tanh(*v);
         }
         w[j] = wj;
         let col = &self.d11_cm[j * l + j + 1..(j + 1) * l];
-        for (wi, &dij) in w[j + 1..].iter_mut().zip(col) {
+        let Some((next, later)) = w[j + 1..].split_first_mut() else {
+            return wj;
+        };
+        // Row j + 1 first: the next link waits on it alone.
+        let nv = *next;
+        let z_next = std::array::from_fn(|q| col[0].mul_add(wj[q], nv[q]));
+        *next = z_next;
+        for (wi, &dij) in later.iter_mut().zip(&col[1..]) {
             per_element::<L>();
             let wv = *wi;
             *wi = std::array::from_fn(|q| dij.mul_add(wj[q], wv[q]));
         }
+        z_next
     }
 
     /// ξ⁺ and y from the completed s.
@@ -308,14 +329,25 @@ impl CompiledRen {
         // Equilibrium layer, back-substitution with (I − J Λ⁻¹D11)ᵀ, J = diag(1 − w²).
         let (g_xu, g_w) = g_s.split_at_mut(n + m);
         let w = &s[n + m..];
+        // The cotangent of wᵢ, complete once row i + 1 is done: handed from one row to the
+        // next in registers, as in the forward chain (Self::chain_link), so the chain does
+        // not wait on a store to g_w and its reload. Row i adds into wᵢ₋₁ first for that.
+        let mut gwi = g_w.last().copied().unwrap_or([0.0; L]);
         for i in (0..l).rev() {
+            debug_assert_eq!(gwi.map(f64::to_bits), g_w[i].map(f64::to_bits));
             let mut gzi = [0.0; L];
             for q in 0..L {
-                gzi[q] = g_w[i][q] * (1.0 - w[i][q] * w[i][q]);
+                gzi[q] = gwi[q] * (1.0 - w[i][q] * w[i][q]);
             }
             gz[i] = gzi;
             let row = &self.d11[i * l..i * l + i];
-            for (gwj, &dij) in g_w[..i].iter_mut().zip(row) {
+            let Some((prev, earlier)) = g_w[..i].split_last_mut() else {
+                break;
+            };
+            let pv = *prev;
+            gwi = std::array::from_fn(|q| row[i - 1].mul_add(gzi[q], pv[q]));
+            *prev = gwi;
+            for (gwj, &dij) in earlier.iter_mut().zip(row) {
                 per_element::<L>();
                 let gv = *gwj;
                 *gwj = std::array::from_fn(|q| dij.mul_add(gzi[q], gv[q]));
