@@ -307,7 +307,9 @@ impl CompiledController {
                     let want_in = g_w_hat.is_some() || g_m2_extra.is_some();
                     mlp.backward_lanes(rec.acts, gm, want_in.then_some(&mut *g_in), cot.mlp_gz);
                     if let Some(g_w_hat) = g_w_hat.as_deref_mut() {
-                        map2_assign(g_w_hat, g_in, |g, gi| g + gi);
+                        // M2's input is [ŵ, r, extra]: ŵ's block is the first.
+                        let nx = g_w_hat.len();
+                        map2_assign(g_w_hat, &g_in[..nx], |g, gi| g + gi);
                     }
                     if let Some(g_extra) = g_m2_extra {
                         // M2's input is [ŵ, r, extra]: the extra block is the last.
