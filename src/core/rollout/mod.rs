@@ -232,6 +232,16 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         std::ptr::addr_eq(self.plant as *const P, self.model as *const M)
     }
 
+    /// Readies `tape` for a block of the rollouts `scs`: room for the model's records, the
+    /// loss's obstacle pairs ([`Tape::fit_loss`]), and the block's references and
+    /// disturbances laid out as lane vectors ([`Tape::pack_block`]).
+    #[inline(always)]
+    fn ready_tape<const L: usize>(&self, tape: &mut Tape, scs: &[&Scenario; L], horizon: usize) {
+        tape.fit_model(self.model.record_len());
+        tape.fit_loss(self.loss);
+        tape.pack_block::<L>(scs, horizon);
+    }
+
     /// Closed-loop step t (steps 1–4 of the module doc) of a block of L rollouts in lockstep
     /// on `tape`, whose references and disturbances [`Tape::pack_block`] laid out: reads
     /// slot t − 1 (zeros at t = 0) and writes slot t:
@@ -397,9 +407,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         mut record: Option<&mut Trajectory>,
     ) -> RolloutSummary {
         let mut tape = Tape::new(self.plant, self.controller, 2, false, 1);
-        tape.fit_model(self.model.record_len());
-        tape.fit_loss(self.loss);
-        tape.pack_block::<1>(&[sc], horizon);
+        self.ready_tape::<1>(&mut tape, &[sc], horizon);
         let (nx, nv, nr) = (tape.nx, tape.nv, tape.nr);
         if let Some(rec) = record.as_deref_mut() {
             *rec = Trajectory {
@@ -450,9 +458,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         horizon: usize,
     ) -> [RolloutSummary; L] {
         let mut tape = Tape::new(self.plant, self.controller, 2, false, L);
-        tape.fit_model(self.model.record_len());
-        tape.fit_loss(self.loss);
-        tape.pack_block::<L>(scs, horizon);
+        self.ready_tape::<L>(&mut tape, scs, horizon);
         let mut totals = [LossTerms::default(); L];
         let mut collisions = [0; L];
         for t in 0..horizon {
@@ -511,9 +517,7 @@ impl<P: Plant, M: Plant> ClosedLoop<'_, P, M> {
         if !tape.fits(plant, self.controller, horizon, true, L) {
             *tape = Tape::new(plant, self.controller, horizon, true, L);
         }
-        tape.fit_model(self.model.record_len());
-        tape.fit_loss(self.loss);
-        tape.pack_block::<L>(scs, horizon);
+        self.ready_tape::<L>(tape, scs, horizon);
         // With the model the plant, the backward sweep needs no cotangent of ŵ (ŵ = w is
         // data), so M2's evaluations can be shared between steps with the same input.
         tape.controller.share_m2(self.model_is_plant());
